@@ -1,0 +1,3 @@
+//! `sure-core`: the SURE matcher for microcontrollers.
+#![no_std]
+#![deny(unsafe_code)]

@@ -1,0 +1,1 @@
+//! `sure-host`: std-side tooling around `sure-core`.

@@ -1,0 +1,3 @@
+fn main() {
+    println!("sure: command line not built yet");
+}
