@@ -1,0 +1,96 @@
+#!/usr/bin/env bash
+# Cross-build for the Cortex-M7 (thumbv7em-none-eabihf):
+#   1. sure-core alone, which proves it is no_std without alloc (the Debian route builds only
+#      `core` from source, so any use of `alloc` or `std` fails to compile);
+#   2. the firmware-example images (release), whose link has no global allocator either.
+#
+#   scripts/cross-build.sh [--core-only | --firmware-only]
+#
+# Route, chosen automatically (force one with SURE_CROSS_ROUTE=rustup|debian):
+# * rustup: the active rustup toolchain has the thumbv7em-none-eabihf target installed
+#   (`rustup target add thumbv7em-none-eabihf`): its prebuilt core is used, no build-std.
+# * debian: Debian's rustc-web (/usr/bin/rustc) with its library source (rust-web-src) builds
+#   core itself (cargo's build-std, enabled by RUSTC_BOOTSTRAP=1 for this build only).
+# Both link with arm-none-eabi-ld (binutils-arm-none-eabi). Missing apt packages are installed
+# when run as root; otherwise the script says which command to run and exits 1.
+# Outputs: target/cross/thumbv7em-none-eabihf/release/libsure_core.rlib and
+#          firmware-example/target/thumbv7em-none-eabihf/release/<bin> (e.g. boot).
+set -euo pipefail
+root="$(cd "$(dirname "$0")/.." && pwd)"
+triple=thumbv7em-none-eabihf
+what="${1:-all}"
+case "$what" in
+  all | --core-only | --firmware-only) ;;
+  *) echo "usage: $0 [--core-only | --firmware-only]" >&2; exit 2 ;;
+esac
+
+log() { echo "cross-build: $*" >&2; }
+
+# ensure_packages PKG... : install the missing Debian packages (root) or explain (non-root).
+ensure_packages() {
+  local missing=() p
+  for p in "$@"; do
+    if ! dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'install ok installed'; then
+      missing+=("$p")
+    fi
+  done
+  ((${#missing[@]} == 0)) && return 0
+  local cmd="apt-get install -y --no-install-recommends ${missing[*]}"
+  if [[ $(id -u) -eq 0 ]] && command -v apt-get >/dev/null; then
+    log "installing missing packages: ${missing[*]}"
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive $cmd
+  else
+    log "missing Debian packages: ${missing[*]}"
+    log "install them with:  sudo $cmd"
+    exit 1
+  fi
+}
+
+route="${SURE_CROSS_ROUTE:-}"
+if [[ -z $route ]]; then
+  route=debian
+  if command -v rustup >/dev/null && rustup target list --installed 2>/dev/null | grep -qx "$triple"; then
+    route=rustup
+  fi
+fi
+
+if ! command -v dpkg-query >/dev/null; then
+  # Not Debian/Ubuntu: the tools must already be there.
+  command -v arm-none-eabi-ld >/dev/null || { log "arm-none-eabi-ld (GNU binutils for arm-none-eabi) not found"; exit 1; }
+elif [[ $route == debian ]]; then
+  ensure_packages rustc-web rust-web-src binutils-arm-none-eabi
+else
+  ensure_packages binutils-arm-none-eabi
+fi
+
+# Cargo arguments per route, shared by both builds.
+case "$route" in
+  debian)
+    export RUSTC_BOOTSTRAP=1 # lets stable cargo honour build-std; only for this script
+    rustc=/usr/bin/rustc
+    [[ -d /usr/lib/rustlib/src/rust/library/core ]] || { log "rust-web-src's library source is missing"; exit 1; }
+    std_args=(--config 'unstable.build-std=["core"]')
+    ;;
+  rustup)
+    unset RUSTC_BOOTSTRAP # without it cargo ignores firmware-example's [unstable] build-std
+    rustc="$(rustup which rustc)"
+    std_args=()
+    ;;
+  *) log "SURE_CROSS_ROUTE must be rustup or debian, not '$route'"; exit 2 ;;
+esac
+log "route: $route ($("$rustc" --version))"
+
+if [[ $what != --firmware-only ]]; then
+  log "sure-core alone for $triple (no_std, no alloc)"
+  # A separate target dir: a different compiler must not evict the host builds in target/.
+  (cd "$root" && RUSTC="$rustc" cargo build -p sure-core --release --target "$triple" \
+    --target-dir target/cross "${std_args[@]}")
+fi
+
+if [[ $what != --core-only ]]; then
+  log "firmware-example images for $triple"
+  # firmware-example/.cargo/config.toml is only read with the CWD inside firmware-example/.
+  (cd "$root/firmware-example" && cargo build --release --bins --config "build.rustc=\"$rustc\"")
+  log "ELF: firmware-example/target/$triple/release/boot"
+fi
