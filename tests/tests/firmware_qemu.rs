@@ -1,0 +1,265 @@
+//! The example firmware under QEMU (`mps2-an500`, Cortex-M7) against the host.
+//!
+//! These tests need the cross toolchain (see `scripts/cross-build.sh`), `qemu-system-arm` and
+//! `defmt-print`. They are `#[ignore]`d so that a plain `cargo test --workspace` on a machine
+//! without them reports them as *ignored* (skipped), never as passed. `scripts/test.sh` (and so
+//! `.ci/run`) runs them explicitly:
+//!
+//! ```sh
+//! cargo test -p sure-tests --test firmware_qemu -- --ignored
+//! ```
+//!
+//! Run that way, a missing tool is a test failure with the install command in its message.
+//! Each test first runs `scripts/cross-build.sh --firmware-only` (incremental, about a second)
+//! so it never checks a stale ELF; `SURE_FIRMWARE_ELF=path` runs an already built ELF instead.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+
+const SKIP: &str = "SKIPPED: needs qemu-system-arm, defmt-print and the thumbv7em cross \
+                    toolchain; run scripts/test.sh or `cargo test -p sure-tests --test \
+                    firmware_qemu -- --ignored`";
+
+/// Frame size of the boot image (QVGA, 8-bit gray).
+const WIDTH: usize = 320;
+const HEIGHT: usize = 240;
+
+/// Instructions per SysTick tick at `-icount shift=0` on mps2-an500 (25 MHz): the resolution
+/// of the firmware's instruction counts.
+const INSNS_PER_TICK: u64 = 40;
+
+/// Wall-clock limit of one QEMU run (a healthy run takes well under a second).
+const RUN_TIMEOUT_S: u32 = 60;
+
+fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("tests/ lives in the repository root")
+        .to_path_buf()
+}
+
+fn require_tool(tool: &str, install: &str) {
+    let found = Command::new("sh")
+        .arg("-c")
+        .arg(format!("command -v {tool}"))
+        .output()
+        .map(|o| o.status.success())
+        .unwrap_or(false);
+    assert!(
+        found,
+        "`{tool}` is not installed (install: {install}); {SKIP}"
+    );
+}
+
+/// The firmware ELF, built once per test binary.
+fn firmware_elf() -> &'static Path {
+    static ELF: OnceLock<PathBuf> = OnceLock::new();
+    ELF.get_or_init(|| {
+        require_tool(
+            "qemu-system-arm",
+            "apt-get install --no-install-recommends qemu-system-arm",
+        );
+        require_tool(
+            "arm-none-eabi-readelf",
+            "apt-get install --no-install-recommends binutils-arm-none-eabi",
+        );
+        require_tool(
+            "defmt-print",
+            "cargo install defmt-print --version 1.2.0 --locked",
+        );
+        if let Some(elf) = std::env::var_os("SURE_FIRMWARE_ELF") {
+            let elf = PathBuf::from(elf);
+            assert!(
+                elf.is_file(),
+                "SURE_FIRMWARE_ELF={} is not a file",
+                elf.display()
+            );
+            return elf;
+        }
+        let root = repo_root();
+        let status = Command::new(root.join("scripts/cross-build.sh"))
+            .arg("--firmware-only")
+            .status()
+            .expect("run scripts/cross-build.sh");
+        assert!(
+            status.success(),
+            "scripts/cross-build.sh --firmware-only failed ({status}); {SKIP}"
+        );
+        root.join("firmware-example/target/thumbv7em-none-eabihf/release/boot")
+    })
+}
+
+/// One run of the boot image: its exit status and decoded defmt log.
+struct Run {
+    code: Option<i32>,
+    log: String,
+}
+
+impl Run {
+    /// The text after `key=` on the first log line that contains `marker`.
+    fn field(&self, marker: &str, key: &str) -> &str {
+        let line = self
+            .log
+            .lines()
+            .find(|l| l.contains(marker))
+            .unwrap_or_else(|| panic!("no log line with {marker:?} in:\n{}", self.log));
+        let start = line
+            .find(&format!("{key}="))
+            .unwrap_or_else(|| panic!("no {key}= in {line:?}"))
+            + key.len()
+            + 1;
+        line[start..].split_whitespace().next().unwrap_or("")
+    }
+
+    fn number(&self, marker: &str, key: &str) -> u64 {
+        let text = self.field(marker, key);
+        text.parse()
+            .unwrap_or_else(|_| panic!("{key}={text:?} is not a number"))
+    }
+
+    fn checksum(&self) -> u32 {
+        let text = self.field("result:", "checksum");
+        u32::from_str_radix(text.trim_start_matches("0x"), 16)
+            .unwrap_or_else(|_| panic!("checksum={text:?} is not hex"))
+    }
+}
+
+/// Runs the boot image under QEMU through the cargo runner `firmware-example/qemu-run.sh`,
+/// with `args` as its semihosting command line.
+fn run_boot(args: &[&str]) -> Run {
+    let root = repo_root();
+    // `timeout` signals the whole process group, so QEMU and defmt-print go down together.
+    let out = Command::new("timeout")
+        .arg("--kill-after=5")
+        .arg(RUN_TIMEOUT_S.to_string())
+        .arg(root.join("firmware-example/qemu-run.sh"))
+        .arg(firmware_elf())
+        .args(args)
+        .current_dir(root.join("firmware-example"))
+        .output()
+        .expect("run timeout + firmware-example/qemu-run.sh");
+    let log = String::from_utf8_lossy(&out.stdout).into_owned();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_ne!(
+        out.status.code(),
+        Some(124),
+        "QEMU ran past {RUN_TIMEOUT_S} s; log so far:\n{log}\n{stderr}"
+    );
+    println!(
+        "--- qemu-run.sh boot {args:?}: {}\n{log}{stderr}",
+        out.status
+    );
+    Run {
+        code: out.status.code(),
+        log,
+    }
+}
+
+/// The host twin of the firmware's measured region: FNV-1a over the frame bytes.
+fn fnv1a(bytes: &[u8]) -> u32 {
+    bytes.iter().fold(0x811c_9dc5u32, |h, &b| {
+        (h ^ u32::from(b)).wrapping_mul(0x0100_0193)
+    })
+}
+
+/// The boot image's built-in synthetic frame: `(x + 2 y) mod 256`.
+fn synthetic_frame() -> Vec<u8> {
+    (0..HEIGHT)
+        .flat_map(|y| (0..WIDTH).map(move |x| (x + 2 * y) as u8))
+        .collect()
+}
+
+#[test]
+#[ignore = "SKIPPED: needs qemu-system-arm, defmt-print and the cross toolchain; run scripts/test.sh"]
+fn boots_logs_and_counts_instructions() {
+    let run = run_boot(&[]);
+    assert_eq!(
+        run.code,
+        Some(0),
+        "boot must exit with success:\n{}",
+        run.log
+    );
+    assert!(
+        run.log.contains("boot: firmware-example") && run.log.contains("mps2-an500"),
+        "boot line missing:\n{}",
+        run.log
+    );
+    assert!(run.log.contains("frame: 320x240 synthetic"), "{}", run.log);
+    assert!(
+        run.log.lines().any(|l| l.trim_end().ends_with("done")),
+        "{}",
+        run.log
+    );
+
+    // The firmware computed the same result as the host on the same frame.
+    assert_eq!(run.checksum(), fnv1a(&synthetic_frame()));
+
+    // The instruction count is real: bounded by the work (FNV-1a over 76 800 bytes needs at
+    // least a load, an xor and a multiply per byte, and LLVM needs far fewer than 10), and
+    // the same region measured twice agrees to the counter's resolution of one tick.
+    let insns = run.number("region frame_checksum", "insns");
+    let repeat = run.number("region frame_checksum", "repeat_insns");
+    let bytes = (WIDTH * HEIGHT) as u64;
+    assert!(
+        (2 * bytes..10 * bytes).contains(&insns),
+        "implausible instruction count {insns} for {bytes} bytes"
+    );
+    assert!(
+        insns.abs_diff(repeat) <= INSNS_PER_TICK,
+        "two measurements of one region: {insns} vs {repeat}"
+    );
+    assert_eq!(
+        run.number("region frame_checksum", "ticks") * INSNS_PER_TICK,
+        insns
+    );
+}
+
+#[test]
+#[ignore = "SKIPPED: needs qemu-system-arm, defmt-print and the cross toolchain; run scripts/test.sh"]
+fn runs_are_deterministic() {
+    let a = run_boot(&[]);
+    let b = run_boot(&[]);
+    assert_eq!(a.code, Some(0));
+    assert_eq!(a.log, b.log, "two runs of the same image must log the same");
+}
+
+#[test]
+#[ignore = "SKIPPED: needs qemu-system-arm, defmt-print and the cross toolchain; run scripts/test.sh"]
+fn reads_a_frame_from_the_host() {
+    let frame: Vec<u8> = (0..WIDTH * HEIGHT)
+        .map(|i| ((i * 7 + i / WIDTH * 3) % 251) as u8)
+        .collect();
+    let path = std::env::temp_dir().join(format!("sure-firmware-frame-{}.raw", std::process::id()));
+    std::fs::write(&path, &frame).expect("write the frame file");
+    let run = run_boot(&[path.to_str().expect("temp path is UTF-8")]);
+    let _ = std::fs::remove_file(&path);
+    assert_eq!(run.code, Some(0), "{}", run.log);
+    assert!(run.log.contains("from host file"), "{}", run.log);
+    assert_eq!(run.checksum(), fnv1a(&frame));
+}
+
+#[test]
+#[ignore = "SKIPPED: needs qemu-system-arm, defmt-print and the cross toolchain; run scripts/test.sh"]
+fn failures_reach_the_exit_status() {
+    let run = run_boot(&["panic"]);
+    assert_eq!(
+        run.code,
+        Some(1),
+        "a panic must exit with failure:\n{}",
+        run.log
+    );
+    assert!(run.log.contains("panic requested"), "{}", run.log);
+
+    let short =
+        std::env::temp_dir().join(format!("sure-firmware-short-{}.raw", std::process::id()));
+    std::fs::write(&short, [0u8; 100]).expect("write the short frame file");
+    let run = run_boot(&[short.to_str().expect("temp path is UTF-8")]);
+    let _ = std::fs::remove_file(&short);
+    assert_eq!(run.code, Some(1), "{}", run.log);
+    assert!(run.log.contains("Size { bytes: 100 }"), "{}", run.log);
+
+    let run = run_boot(&["/nonexistent/frame.raw"]);
+    assert_eq!(run.code, Some(1), "{}", run.log);
+    assert!(run.log.contains("cannot read the frame"), "{}", run.log);
+}
