@@ -4,7 +4,12 @@
 #      `core` from source, so any use of `alloc` or `std` fails to compile);
 #   2. the firmware-example images (release), whose link has no global allocator either.
 #
-#   scripts/cross-build.sh [--core-only | --firmware-only]
+#   scripts/cross-build.sh [--core-only | --firmware-only | --clippy]
+#
+# --clippy runs clippy on firmware-example instead of building (warnings are errors). The
+# root's `cargo clippy --workspace` cannot reach the firmware (own workspace, thumb only), and
+# rustup's clippy cannot check code for a build-std target, so the Debian route uses Debian's
+# clippy-driver (package rust-web-clippy) as the workspace wrapper of Debian's rustc.
 #
 # Route, chosen automatically (force one with SURE_CROSS_ROUTE=rustup|debian):
 # * rustup: the active rustup toolchain has the thumbv7em-none-eabihf target installed
@@ -20,8 +25,8 @@ root="$(cd "$(dirname "$0")/.." && pwd)"
 triple=thumbv7em-none-eabihf
 what="${1:-all}"
 case "$what" in
-  all | --core-only | --firmware-only) ;;
-  *) echo "usage: $0 [--core-only | --firmware-only]" >&2; exit 2 ;;
+  all | --core-only | --firmware-only | --clippy) ;;
+  *) echo "usage: $0 [--core-only | --firmware-only | --clippy]" >&2; exit 2 ;;
 esac
 
 log() { echo "cross-build: $*" >&2; }
@@ -60,6 +65,7 @@ if ! command -v dpkg-query >/dev/null; then
   command -v arm-none-eabi-ld >/dev/null || { log "arm-none-eabi-ld (GNU binutils for arm-none-eabi) not found"; exit 1; }
 elif [[ $route == debian ]]; then
   ensure_packages rustc-web rust-web-src binutils-arm-none-eabi
+  [[ $what == --clippy ]] && ensure_packages rust-web-clippy
 else
   ensure_packages binutils-arm-none-eabi
 fi
@@ -80,6 +86,29 @@ case "$route" in
   *) log "SURE_CROSS_ROUTE must be rustup or debian, not '$route'"; exit 2 ;;
 esac
 log "route: $route ($("$rustc" --version))"
+
+if [[ $what == --clippy ]]; then
+  log "clippy on firmware-example (warnings are errors)"
+  cd "$root/firmware-example"
+  if [[ $route == debian ]]; then
+    out=$(RUSTC_WORKSPACE_WRAPPER=/usr/bin/clippy-driver cargo check --release --bins --config "build.rustc=\"$rustc\"" 2>&1) || {
+      echo "$out"
+      exit 1
+    }
+  else
+    out=$(cargo clippy --release --bins --config "build.rustc=\"$rustc\"" 2>&1) || {
+      echo "$out"
+      exit 1
+    }
+  fi
+  echo "$out"
+  # Cargo replays cached diagnostics, so a warning shows up on every run until it is fixed.
+  if grep -q '^warning' <<<"$out"; then
+    log "clippy reported warnings"
+    exit 1
+  fi
+  exit 0
+fi
 
 if [[ $what != --firmware-only ]]; then
   log "sure-core alone for $triple (no_std, no alloc)"

@@ -1,0 +1,82 @@
+#!/usr/bin/env bash
+# The project's test command (README "Run the tests"; .ci/run calls it on a fresh machine).
+#
+#   scripts/test.sh            # everything, in this order
+#   scripts/test.sh qemu size  # only the named steps (names below)
+#
+# Runs, and stops at the first failure:
+#   fmt        cargo fmt --check (root workspace and firmware-example)
+#   clippy     cargo clippy --workspace --all-targets -- -D warnings, and clippy on the firmware
+#   host tests cargo test --workspace
+#   python     tools/.venv/bin/python -m pytest tools/tests -q   (when tools/tests exists)
+#   cross      scripts/cross-build.sh: sure-core alone and firmware-example for thumbv7em-none-eabihf
+#   qemu       the firmware under qemu-system-arm -machine mps2-an500 (tests/tests/firmware_qemu.rs)
+#   size       scripts/size-report.sh against budgets/firmware.toml
+#
+# Nothing is skipped: a missing tool is a failure with the command that installs it (.ci/run
+# installs everything). The QEMU tests are #[ignore]d in a plain `cargo test`, so that they show
+# as ignored where QEMU is absent; this script runs them with --ignored.
+set -euo pipefail
+root="$(cd "$(dirname "$0")/.." && pwd)"
+cd "$root"
+
+missing=()
+need() { # need COMMAND HOW-TO-INSTALL
+  command -v "$1" >/dev/null || missing+=("  $1: $2")
+}
+need cargo "https://rustup.rs (rustup stable with rustfmt and clippy)"
+need qemu-system-arm "apt-get install -y --no-install-recommends qemu-system-arm"
+need arm-none-eabi-readelf "apt-get install -y --no-install-recommends binutils-arm-none-eabi"
+need defmt-print "cargo install defmt-print --version 1.2.0 --locked"
+if [[ -d tools/tests ]]; then
+  [[ -x tools/.venv/bin/python ]] ||
+    missing+=("  tools/.venv: python3 -m venv tools/.venv && tools/.venv/bin/pip install -r tools/requirements.txt")
+fi
+if ((${#missing[@]})); then
+  echo "scripts/test.sh: missing tools (or run .ci/run as root, which installs all of them):" >&2
+  printf '%s\n' "${missing[@]}" >&2
+  exit 1
+fi
+
+only=("$@")
+summary=()
+step() { # step NAME COMMAND...
+  local name="$1" t0=$SECONDS
+  shift
+  if ((${#only[@]})) && [[ " ${only[*]} " != *" $name "* ]]; then
+    return 0
+  fi
+  echo
+  echo "==> [$name] $*"
+  if "$@"; then
+    summary+=("$(printf '%-11s ok    %4d s' "$name" $((SECONDS - t0)))")
+  else
+    summary+=("$(printf '%-11s FAIL  %4d s' "$name" $((SECONDS - t0)))")
+    echo
+    printf '%s\n' "${summary[@]}"
+    echo "scripts/test.sh: FAILED at [$name]: $*" >&2
+    exit 1
+  fi
+}
+
+step fmt cargo fmt --all --check
+step fmt-fw bash -c 'cd firmware-example && cargo fmt --check'
+step clippy cargo clippy --workspace --all-targets -- -D warnings
+step host-tests cargo test --workspace
+if [[ -d tools/tests ]]; then
+  step python tools/.venv/bin/python -m pytest tools/tests -q
+elif ((${#only[@]} == 0)) || [[ " ${only[*]} " == *" python "* ]]; then
+  echo "==> [python] no tools/tests yet: nothing to run"
+fi
+step cross scripts/cross-build.sh
+step clippy-fw scripts/cross-build.sh --clippy
+step qemu cargo test -p sure-tests --test firmware_qemu -- --ignored --nocapture --test-threads 1
+step size scripts/size-report.sh
+
+echo
+printf '%s\n' "${summary[@]}"
+if ((${#only[@]})); then
+  echo "scripts/test.sh: steps ${only[*]} passed in $SECONDS s (not the full suite)"
+else
+  echo "scripts/test.sh: all passed in $SECONDS s"
+fi
