@@ -1,1 +1,9 @@
 //! `sure-host`: std-side tooling around `sure-core`.
+
+pub mod engine;
+pub mod geometry;
+pub mod hpatches;
+pub mod image_io;
+pub mod macs;
+pub mod report;
+pub mod viz;

@@ -1,3 +1,22 @@
-fn main() {
-    println!("sure: command line not built yet");
+//! `sure`: match, draw, evaluate and benchmark the SURE matcher (and import its weights).
+//!
+//! Every failure prints one line `error: …` on stderr and exits with status 1; bad arguments
+//! exit with status 2 (clap's usage message).
+
+mod cli;
+
+use std::process::ExitCode;
+
+use clap::Parser;
+
+fn main() -> ExitCode {
+    let args = cli::Cli::parse();
+    match cli::run(args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            // `{:#}` joins the context chain on one line: "cannot open model 'x': No such file".
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
 }

@@ -1,0 +1,116 @@
+//! `sure eval hpatches ROOT`: the HPatches homography protocol (see `sure_host::hpatches`).
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use sure_host::engine;
+use sure_host::hpatches::{self, EvalConfig, ModelRunner, TOP_K};
+use sure_host::report;
+
+/// Benchmarks of `sure eval`.
+#[derive(clap::Subcommand)]
+pub enum Benchmark {
+    /// HPatches: homography AUC@3/5/10 px and the uncertainty/error correlation.
+    Hpatches(HpatchesArgs),
+}
+
+/// Arguments of `sure eval hpatches`.
+#[derive(clap::Args)]
+pub struct HpatchesArgs {
+    /// Folder of sequences (HPatches release: `i_*/`, `v_*/` with 1.ppm…6.ppm and H_1_2…H_1_6;
+    /// generated sets: the same with .png).
+    pub root: PathBuf,
+    /// Shorter side of the model input, in pixels (the RANSAC threshold is 3 px at 480, scaled).
+    #[arg(long, default_value_t = 240)]
+    pub short_side: u32,
+    /// Model file (.sure or .safetensors); default as for `sure match`.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Matches kept per pair, by confidence.
+    #[arg(long, default_value_t = TOP_K)]
+    pub top_k: usize,
+    /// RANSAC seed (the result is deterministic for a seed).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Evaluate only the first N sequences (by name).
+    #[arg(long, value_name = "N")]
+    pub max_sequences: Option<usize>,
+    /// Write the full report (summary, uncertainty analysis, every pair) as JSON.
+    #[arg(long, value_name = "OUT.json")]
+    pub json: Option<PathBuf>,
+    /// Write the markdown summary (also printed) to a file.
+    #[arg(long, value_name = "OUT.md")]
+    pub markdown: Option<PathBuf>,
+}
+
+/// Runs `sure eval`.
+pub fn run(b: Benchmark) -> Result<()> {
+    let Benchmark::Hpatches(args) = b;
+    if args.short_side < sure_host::image_io::MIN_INPUT_SIDE {
+        anyhow::bail!(
+            "--short-side {} is below the smallest model input side ({} px)",
+            args.short_side,
+            sure_host::image_io::MIN_INPUT_SIDE
+        );
+    }
+    if args.top_k < 4 {
+        anyhow::bail!(
+            "--top-k {} leaves too few matches for a homography (at least 4)",
+            args.top_k
+        );
+    }
+    let sequences = hpatches::discover(&args.root)?;
+    let model = engine::load_model(args.model.as_deref())?;
+    eprintln!("model: {}", model.describe());
+    let cfg = EvalConfig {
+        short_side: args.short_side,
+        top_k: args.top_k,
+        seed: args.seed,
+        max_sequences: args.max_sequences,
+    };
+    let n_pairs: usize = sequences
+        .iter()
+        .take(cfg.max_sequences.unwrap_or(usize::MAX))
+        .map(|s| s.targets.len())
+        .sum();
+    let bar = ProgressBar::new(n_pairs as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} pairs {elapsed_precise} eta {eta} {msg}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let mut runner = ModelRunner::new(&model);
+    let result = hpatches::evaluate(
+        &sequences,
+        &mut runner,
+        &cfg,
+        &model.describe(),
+        &args.root,
+        &mut |_, _, p| {
+            bar.inc(1);
+            let err = p
+                .corner_error
+                .map_or_else(|| "fail".to_string(), |e| format!("{e:.1} px"));
+            bar.set_message(format!(
+                "{} 1-{}: {} matches, {err}",
+                p.sequence, p.k, p.n_matches
+            ));
+        },
+    );
+    bar.finish_and_clear();
+    let r = result?;
+    let md = report::eval_markdown(&r);
+    println!("{md}");
+    if let Some(p) = &args.markdown {
+        report::write_text(&md, p)?;
+        eprintln!("wrote {}", p.display());
+    }
+    if let Some(p) = &args.json {
+        report::write_json(&r, p)?;
+        eprintln!("wrote {}", p.display());
+    }
+    Ok(())
+}

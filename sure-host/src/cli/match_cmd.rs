@@ -1,0 +1,223 @@
+//! `sure match A B`: match two images and show the result.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+
+use sure_host::engine::{self, Match};
+use sure_host::geometry;
+use sure_host::hpatches::read_homography;
+use sure_host::image_io::{self, InputSize};
+use sure_host::viz::{self, ColorBy};
+
+/// Arguments of `sure match`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// First image (PNG, JPEG, PGM/PPM; colour and 16-bit are converted to 8-bit gray).
+    pub a: PathBuf,
+    /// Second image.
+    pub b: PathBuf,
+    /// Model file (.sure blob or .safetensors export). Default: models/sure-tiny-int8.sure,
+    /// else models/sure-tiny-f32.sure, else the random test weights.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Write the matches as JSON (coordinates in pixels of the original images).
+    #[arg(long, value_name = "OUT.json")]
+    pub json: Option<PathBuf>,
+    /// Draw the matches side by side, coloured by uncertainty.
+    #[arg(long, value_name = "OUT.png")]
+    pub viz: Option<PathBuf>,
+    /// Model input: image A's longer side is resized to this, keeping its aspect, both sides
+    /// rounded to multiples of 8; image B is resized to the same input size.
+    #[arg(long, default_value_t = 320, value_name = "S")]
+    pub max_side: u32,
+    /// Model input size WxH (multiples of 8), instead of --max-side.
+    #[arg(long, value_name = "WxH")]
+    pub size: Option<String>,
+    /// What colours the match lines.
+    #[arg(long, value_enum, default_value_t = ColorBy::Epistemic)]
+    pub color_by: ColorBy,
+    /// Ground-truth homography A -> B (3x3 text): also report end-point and corner errors.
+    #[arg(long, value_name = "H.txt")]
+    pub gt: Option<PathBuf>,
+}
+
+#[derive(Serialize)]
+struct MatchJson<'a> {
+    keypoints0: Vec<[f32; 2]>,
+    keypoints1: Vec<[f32; 2]>,
+    confidence: Vec<f32>,
+    aleatoric: Vec<f32>,
+    epistemic: Vec<f32>,
+    image0: &'a str,
+    image1: &'a str,
+    image0_size: [u32; 2],
+    image1_size: [u32; 2],
+    model: String,
+    model_input: [u32; 2],
+}
+
+fn percentile(sorted: &[f32], p: f64) -> f32 {
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+fn stats(name: &str, mut v: Vec<f32>) -> String {
+    v.retain(|x| x.is_finite());
+    if v.is_empty() {
+        return format!("{name}: n/a");
+    }
+    v.sort_by(f32::total_cmp);
+    format!(
+        "{name} median {:.4} (5%: {:.4}, 95%: {:.4})",
+        percentile(&v, 0.5),
+        percentile(&v, 0.05),
+        percentile(&v, 0.95)
+    )
+}
+
+/// Runs `sure match`.
+pub fn run(args: Args) -> Result<()> {
+    let a = image_io::load_gray(&args.a)?;
+    let b = image_io::load_gray(&args.b)?;
+    let size = match &args.size {
+        Some(s) => InputSize::parse(s)?,
+        None => InputSize::fit_longer(
+            a.size().0,
+            a.size().1,
+            args.max_side.max(image_io::MIN_INPUT_SIDE),
+        ),
+    };
+    let model = engine::load_model(args.model.as_deref())?;
+    println!("model:   {}", model.describe());
+    for (tag, img) in [("A", &a), ("B", &b)] {
+        let (w, h) = img.size();
+        let notes = if img.notes.is_empty() {
+            String::new()
+        } else {
+            format!(" ({})", img.notes.join("; "))
+        };
+        println!("image {tag}: {} {w}x{h}{notes}", img.path.display());
+    }
+    let aspect = |s: (u32, u32)| f64::from(s.0) / f64::from(s.1);
+    let how = if args.size.is_some() {
+        "as given"
+    } else {
+        "aspect of A kept"
+    };
+    println!("input:   {size} ({how}; both images resized to it)");
+    if (aspect(a.size()) / aspect(b.size()) - 1.0).abs() > 0.1 {
+        println!(
+            "note:    A and B differ in aspect; B is stretched to the input size and mapped back"
+        );
+    }
+    let mut matcher = engine::open_matcher(&model, size)?;
+    let result = engine::run_pair(matcher.as_mut(), &a, &b)?;
+    let ms: &[Match] = &result.matches;
+    println!(
+        "matches: {} in {:.1} ms",
+        ms.len(),
+        result.match_time.as_secs_f64() * 1e3
+    );
+    if !ms.is_empty() {
+        println!(
+            "         {}",
+            stats("u_a", ms.iter().map(|m| m.aleatoric).collect())
+        );
+        println!(
+            "         {}",
+            stats("u_e", ms.iter().map(|m| m.epistemic).collect())
+        );
+        println!(
+            "         {}",
+            stats("confidence", ms.iter().map(|m| m.confidence).collect())
+        );
+    }
+    if let Some(gt) = &args.gt {
+        let h = read_homography(gt)?;
+        let epe: Vec<f32> = ms
+            .iter()
+            .map(|m| {
+                geometry::apply(&h, [f64::from(m.a[0]), f64::from(m.a[1])])
+                    .map_or(f32::INFINITY, |p| {
+                        (p[0] - f64::from(m.b[0])).hypot(p[1] - f64::from(m.b[1])) as f32
+                    })
+            })
+            .collect();
+        if !epe.is_empty() {
+            let within =
+                |t: f32| epe.iter().filter(|&&e| e <= t).count() as f64 / epe.len() as f64 * 100.0;
+            println!(
+                "gt:      {}; within 3 px: {:.0}%, 8 px: {:.0}%",
+                stats("end-point error px", epe.clone()),
+                within(3.0),
+                within(8.0)
+            );
+            let src: Vec<[f64; 2]> = ms
+                .iter()
+                .map(|m| [f64::from(m.a[0]), f64::from(m.a[1])])
+                .collect();
+            let dst: Vec<[f64; 2]> = ms
+                .iter()
+                .map(|m| [f64::from(m.b[0]), f64::from(m.b[1])])
+                .collect();
+            let thr = 3.0 * f64::from(a.size().0.min(a.size().1)) / 480.0;
+            match geometry::ransac_homography(
+                &src,
+                &dst,
+                &geometry::RansacParams {
+                    threshold: thr.max(1.0),
+                    ..Default::default()
+                },
+            ) {
+                Some(r) => println!(
+                    "         RANSAC: {} inliers, corner error {:.2} px",
+                    r.n_inliers(),
+                    geometry::corner_error(&h, &r.h, a.size().0 as usize, a.size().1 as usize)
+                ),
+                None => println!("         RANSAC: no homography from {} matches", ms.len()),
+            }
+        }
+    }
+    if let Some(path) = &args.json {
+        let (a_path, b_path) = (args.a.display().to_string(), args.b.display().to_string());
+        let out = MatchJson {
+            keypoints0: ms.iter().map(|m| m.a).collect(),
+            keypoints1: ms.iter().map(|m| m.b).collect(),
+            confidence: ms.iter().map(|m| m.confidence).collect(),
+            aleatoric: ms.iter().map(|m| m.aleatoric).collect(),
+            epistemic: ms.iter().map(|m| m.epistemic).collect(),
+            image0: &a_path,
+            image1: &b_path,
+            image0_size: [a.size().0, a.size().1],
+            image1_size: [b.size().0, b.size().1],
+            model: model.path.display().to_string(),
+            model_input: [size.width, size.height],
+        };
+        let text = serde_json::to_string(&out).context("cannot serialise the matches")?;
+        std::fs::write(path, text + "\n")
+            .with_context(|| format!("cannot write '{}'", path.display()))?;
+        println!("wrote   {}", path.display());
+    }
+    if let Some(path) = &args.viz {
+        let stem = model
+            .path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let untrained = if model.untrained {
+            " (random weights)"
+        } else {
+            ""
+        };
+        let scene = viz::Scene {
+            a: &a.gray,
+            b: &b.gray,
+            matches: ms,
+            title: format!("{stem}{untrained}: {} matches at {size}", ms.len()),
+        };
+        viz::write_png(&scene, args.color_by, path)?;
+        println!("wrote   {}", path.display());
+    }
+    Ok(())
+}

@@ -1,0 +1,196 @@
+//! The bridge from the command line to `sure-core`: find and load a model file, run a pair of
+//! gray images through the matcher at a model input size, and map the matches back to the
+//! pixels of the original images.
+//!
+//! Both images of a pair go through the matcher at one input size (the matcher is planned for
+//! one frame size); each image is resized to it on its own, so the coordinates of each image are
+//! scaled back with its own factors.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use image::GrayImage;
+
+use crate::image_io::{self, GrayInput, InputSize};
+
+/// One match in pixel coordinates (continuous, pixel centres at `i + 0.5`).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct Match {
+    /// Position in image A.
+    pub a: [f32; 2],
+    /// Position in image B.
+    pub b: [f32; 2],
+    /// Coarse confidence (dual-softmax probability).
+    pub confidence: f32,
+    /// Aleatoric uncertainty u_a (in cells² of the coarse grid, as the model outputs it).
+    pub aleatoric: f32,
+    /// Epistemic uncertainty u_e.
+    pub epistemic: f32,
+}
+
+/// Where the default model is looked for, in order: an int8 blob, a float blob, and the random
+/// golden weights (imported on the fly).
+pub const DEFAULT_MODELS: [&str; 3] = [
+    "models/sure-tiny-int8.sure",
+    "models/sure-tiny-f32.sure",
+    "tests/golden/tiny_random.safetensors",
+];
+
+/// A model file read into memory.
+pub struct ModelFile {
+    /// The file it came from.
+    pub path: PathBuf,
+    /// The `.sure` blob (converted from safetensors when the file was one).
+    pub blob: Vec<u8>,
+    /// Whether the blob was imported from a safetensors file on loading.
+    pub imported: bool,
+    /// Whether the file is known to hold random (untrained) weights.
+    pub untrained: bool,
+}
+
+impl ModelFile {
+    /// A one-line description for the user.
+    pub fn describe(&self) -> String {
+        let mut s = format!("{}", self.path.display());
+        if self.imported {
+            s.push_str(" (safetensors, imported on the fly)");
+        }
+        if self.untrained {
+            s.push_str(" [RANDOM WEIGHTS: not trained, matches are meaningless]");
+        }
+        s
+    }
+}
+
+/// The first of [`DEFAULT_MODELS`] that exists, looked up in the current directory and then in
+/// the workspace this binary was built from.
+pub fn default_model_path() -> Option<PathBuf> {
+    let roots = [
+        PathBuf::from("."),
+        Path::new(env!("CARGO_MANIFEST_DIR")).join(".."),
+    ];
+    DEFAULT_MODELS
+        .iter()
+        .find_map(|rel| roots.iter().map(|r| r.join(rel)).find(|p| p.is_file()))
+}
+
+/// Reads a model: a `.sure` blob, or a `.safetensors` export (imported to a blob in memory).
+/// The blob is checked by parsing it, so a wrong version or a garbage file fails here.
+pub fn load_model(path: Option<&Path>) -> Result<ModelFile> {
+    let path = match path {
+        Some(p) => p.to_path_buf(),
+        None => default_model_path().with_context(|| {
+            format!(
+                "no model given and none of the default models exist ({}); pass --model FILE",
+                DEFAULT_MODELS.join(", ")
+            )
+        })?,
+    };
+    let shown = path.display();
+    if !path.is_file() {
+        bail!("model '{shown}' does not exist");
+    }
+    let bytes = std::fs::read(&path).with_context(|| format!("cannot read model '{shown}'"))?;
+    let untrained = path
+        .file_name()
+        .and_then(|n| n.to_str())
+        .is_some_and(|n| n.contains("random"));
+    let is_safetensors = path.extension().is_some_and(|e| e == "safetensors");
+    let (blob, imported) = if is_safetensors {
+        (
+            backend::import(&bytes).with_context(|| format!("cannot import model '{shown}'"))?,
+            true,
+        )
+    } else {
+        (bytes, false)
+    };
+    backend::check(&blob).with_context(|| format!("model '{shown}' is not a valid .sure blob"))?;
+    Ok(ModelFile {
+        path,
+        blob,
+        imported,
+        untrained,
+    })
+}
+
+/// Converts a safetensors export (`tools/export.py`) to a `.sure` blob.
+pub fn import_safetensors(bytes: &[u8]) -> Result<Vec<u8>> {
+    backend::import(bytes)
+}
+
+/// The model's config as the MAC counter reads it.
+pub fn net_shape(model: &ModelFile) -> Result<crate::macs::NetShape> {
+    backend::net_shape(&model.blob)
+}
+
+/// Runs image pairs at one input size.
+pub trait PairMatcher {
+    /// The model input size both images are resized to.
+    fn input_size(&self) -> InputSize;
+    /// Matches two frames of [`PairMatcher::input_size`]; coordinates in input pixels.
+    fn match_frames(&mut self, a: &GrayImage, b: &GrayImage) -> Result<Vec<Match>>;
+}
+
+/// Opens the matcher of `model` at `size`.
+pub fn open_matcher(model: &ModelFile, size: InputSize) -> Result<Box<dyn PairMatcher + '_>> {
+    backend::open(model, size)
+}
+
+/// The matches of one pair in original pixels, with timings.
+pub struct PairResult {
+    /// Matches, `a` in A's original pixels and `b` in B's.
+    pub matches: Vec<Match>,
+    /// Time spent in the matcher (both images, excluding resizing).
+    pub match_time: Duration,
+}
+
+/// Resizes both images to the matcher's input size, matches them and maps the coordinates back.
+pub fn run_pair(matcher: &mut dyn PairMatcher, a: &GrayInput, b: &GrayInput) -> Result<PairResult> {
+    let size = matcher.input_size();
+    let ra = image_io::resize_to(&a.gray, size);
+    let rb = image_io::resize_to(&b.gray, size);
+    let t0 = Instant::now();
+    let mut matches = matcher.match_frames(&ra, &rb)?;
+    let match_time = t0.elapsed();
+    let (sax, say) = image_io::to_original_scale(a.size(), size);
+    let (sbx, sby) = image_io::to_original_scale(b.size(), size);
+    for m in &mut matches {
+        m.a = [
+            (f64::from(m.a[0]) * sax) as f32,
+            (f64::from(m.a[1]) * say) as f32,
+        ];
+        m.b = [
+            (f64::from(m.b[0]) * sbx) as f32,
+            (f64::from(m.b[1]) * sby) as f32,
+        ];
+    }
+    Ok(PairResult {
+        matches,
+        match_time,
+    })
+}
+
+/// The `sure-core` side (kept in one place so that API changes touch only this module).
+mod backend {
+    use super::*;
+
+    pub(super) fn import(_safetensors: &[u8]) -> Result<Vec<u8>> {
+        bail!("this build has no safetensors import yet (sure_host::import is not built)")
+    }
+
+    pub(super) fn check(_blob: &[u8]) -> Result<()> {
+        bail!("this build has no model parser yet (sure-core's Model is not built)")
+    }
+
+    pub(super) fn net_shape(_blob: &[u8]) -> Result<crate::macs::NetShape> {
+        bail!("this build has no model parser yet (sure-core's Model is not built)")
+    }
+
+    pub(super) fn open<'m>(
+        _model: &'m ModelFile,
+        _size: InputSize,
+    ) -> Result<Box<dyn PairMatcher + 'm>> {
+        bail!("this build has no matcher yet (sure-core's Matcher is not built)")
+    }
+}
