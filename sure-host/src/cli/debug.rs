@@ -26,8 +26,9 @@ struct GeometryIn {
     threshold: f64,
     #[serde(default)]
     seed: u64,
+    /// Errors for the AUC; JSON has no infinity, so `null` stands for a failure.
     #[serde(default)]
-    errors: Vec<f64>,
+    errors: Vec<Option<f64>>,
     #[serde(default)]
     thresholds: Vec<f64>,
 }
@@ -52,8 +53,6 @@ pub fn run(c: Command) -> Result<()> {
     let Command::Geometry { input } = c;
     let text = std::fs::read_to_string(&input)
         .with_context(|| format!("cannot read '{}'", input.display()))?;
-    // JSON has no infinity: a null error stands for a failure.
-    let text = text.replace("Infinity", "1e309");
     let inp: GeometryIn = serde_json::from_str(&text)
         .with_context(|| format!("'{}' is not the expected JSON", input.display()))?;
     let dlt = geometry::dlt(&inp.src, &inp.dst);
@@ -68,7 +67,12 @@ pub fn run(c: Command) -> Result<()> {
         inliers: r.inliers,
         iterations: r.iterations,
     });
-    let auc = geometry::error_auc(&inp.errors, &inp.thresholds);
+    let errors: Vec<f64> = inp
+        .errors
+        .iter()
+        .map(|e| e.unwrap_or(f64::INFINITY))
+        .collect();
+    let auc = geometry::error_auc(&errors, &inp.thresholds);
     println!(
         "{}",
         serde_json::to_string(&GeometryOut {
