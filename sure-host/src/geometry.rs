@@ -97,6 +97,7 @@ fn hartley(points: &[[f64; 2]]) -> Option<Mat3> {
 
 /// Eigen-decomposition of a symmetric 9x9 matrix by cyclic Jacobi rotations; returns the
 /// eigenvector of the smallest eigenvalue.
+#[allow(clippy::needless_range_loop)] // Index form mirrors the rotation formulas.
 fn smallest_eigenvector(mut a: [[f64; 9]; 9]) -> [f64; 9] {
     let mut v = [[0.0; 9]; 9];
     for (i, row) in v.iter_mut().enumerate() {
@@ -197,6 +198,7 @@ pub fn reprojection_error_sq(h: &Mat3, s: [f64; 2], d: [f64; 2]) -> f64 {
 
 /// Solves the symmetric positive (semi-)definite system `m x = b` by Gaussian elimination with
 /// partial pivoting; `None` when it is singular.
+#[allow(clippy::needless_range_loop)] // Index form mirrors the elimination.
 fn solve8(mut m: [[f64; 8]; 8], mut b: [f64; 8]) -> Option<[f64; 8]> {
     for col in 0..8 {
         let piv = (col..8).max_by(|&i, &j| m[i][col].abs().total_cmp(&m[j][col].abs()))?;

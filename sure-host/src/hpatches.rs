@@ -69,7 +69,11 @@ fn read_sequence(dir: &Path) -> Result<Option<Sequence>> {
         let hfile = dir.join(format!("H_1_{k}"));
         let image = find_image(dir, k);
         match (image, hfile.is_file()) {
-            (Some(img), true) => targets.push((k, img, hfile)),
+            (Some(img), true) => {
+                // Read it now, so that a bad file stops the run before any matching.
+                read_homography(&hfile)?;
+                targets.push((k, img, hfile));
+            }
             (None, true) => bail!(
                 "'{}' exists but image {k} of '{}' does not",
                 hfile.display(),
@@ -481,7 +485,7 @@ mod tests {
                     let p = geometry::apply(&h, [f64::from(x), f64::from(y)]).unwrap();
                     // Deterministic noise: sign and size from the index.
                     let u = (i % 7) as f64 * 0.3;
-                    let s = if i % 2 == 0 { 1.0 } else { -1.0 };
+                    let s = if i & 1 == 0 { 1.0 } else { -1.0 };
                     let (dx, dy) = if self.outlier_every > 0 && i % self.outlier_every == 3 {
                         (40.0, -30.0)
                     } else {
@@ -621,8 +625,7 @@ mod tests {
             .contains("image 2"));
         GrayImage::new(16, 16).save(d.join("2.png")).unwrap();
         std::fs::write(d.join("H_1_2"), "1 0 0 0 1 0 0 0").unwrap();
-        let seqs = discover(tmp.path()).unwrap();
-        assert!(read_homography(&seqs[0].targets[0].2)
+        assert!(discover(tmp.path())
             .unwrap_err()
             .to_string()
             .contains("nine"));

@@ -152,7 +152,7 @@ impl fmt::Display for InputSize {
 impl InputSize {
     /// Checks an explicit size such as `--size 320x240`.
     pub fn new(width: u32, height: u32) -> Result<Self> {
-        if width % CELL != 0 || height % CELL != 0 {
+        if width / CELL * CELL != width || height / CELL * CELL != height {
             bail!("model input {width}x{height} must have both sides multiples of {CELL}");
         }
         if width < MIN_INPUT_SIDE || height < MIN_INPUT_SIDE {

@@ -66,7 +66,7 @@ fn frames(size: InputSize) -> Result<(GrayImage, GrayImage)> {
     }
     let tex = |dx: u32| {
         GrayImage::from_fn(size.width, size.height, move |x, y| {
-            image::Luma([(((x + dx) * 37 ^ y * 91).wrapping_mul(2_654_435_761) >> 24) as u8])
+            image::Luma([((((x + dx) * 37) ^ (y * 91)).wrapping_mul(2_654_435_761) >> 24) as u8])
         })
     };
     Ok((tex(0), tex(8)))

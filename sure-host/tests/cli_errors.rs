@@ -1,0 +1,248 @@
+//! The errors a new user meets, each through the built `sure` binary: one line on stderr that
+//! starts with `error:` and says what is wrong, a non-zero exit, never a panic.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use image::{GrayImage, ImageBuffer, Luma, Rgb, RgbImage};
+
+fn sure(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_sure"))
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("run sure")
+}
+
+fn demo(name: &str) -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../assets/demo")
+        .join(name)
+        .display()
+        .to_string()
+}
+
+/// Asserts a clean failure: exit status 1, one stderr line `error: …` containing `needle`, and
+/// no panic message.
+fn assert_clean_error(out: &Output, needle: &str) {
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "exit status; stderr: {stderr}");
+    assert!(!stderr.contains("panicked"), "panic: {stderr}");
+    let lines: Vec<&str> = stderr.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert_eq!(lines.len(), 1, "want one line, got: {stderr}");
+    assert!(lines[0].starts_with("error: "), "{stderr}");
+    assert!(lines[0].contains(needle), "want '{needle}' in: {stderr}");
+}
+
+fn tmp_file(dir: &tempfile::TempDir, name: &str) -> PathBuf {
+    dir.path().join(name)
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+#[test]
+fn missing_image() {
+    let out = sure(&["match", "no/such/a.png", &demo("b.png")]);
+    assert_clean_error(&out, "image 'no/such/a.png' does not exist");
+}
+
+#[test]
+fn directory_instead_of_image() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = sure(&["match", s(dir.path()), &demo("b.png")]);
+    assert_clean_error(&out, "is a directory");
+}
+
+#[test]
+fn not_an_image() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = tmp_file(&dir, "notes.txt");
+    std::fs::write(&p, "these are my notes, not a picture\n").unwrap();
+    let out = sure(&["match", s(&p), &demo("b.png")]);
+    assert_clean_error(&out, "is not a PNG, JPEG or PNM");
+    // Named like a picture: the decoder says why it is not one.
+    let p = tmp_file(&dir, "notes.png");
+    std::fs::write(&p, "these are my notes, not a picture\n").unwrap();
+    let out = sure(&["match", s(&p), &demo("b.png")]);
+    assert_clean_error(&out, "Invalid PNG signature");
+}
+
+#[test]
+fn truncated_png() {
+    let dir = tempfile::tempdir().unwrap();
+    let bytes = std::fs::read(demo("a.png")).unwrap();
+    let p = tmp_file(&dir, "cut.png");
+    std::fs::write(&p, &bytes[..bytes.len() / 2]).unwrap();
+    let out = sure(&["match", s(&p), &demo("b.png")]);
+    assert_clean_error(&out, "cannot decode image");
+}
+
+#[test]
+fn truncated_header() {
+    let dir = tempfile::tempdir().unwrap();
+    let bytes = std::fs::read(demo("a.png")).unwrap();
+    let p = tmp_file(&dir, "cut.png");
+    std::fs::write(&p, &bytes[..20]).unwrap();
+    let out = sure(&["match", &demo("a.png"), s(&p)]);
+    assert_clean_error(&out, "cannot decode image");
+}
+
+#[test]
+fn image_smaller_than_one_cell() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = tmp_file(&dir, "tiny.png");
+    GrayImage::from_pixel(6, 40, Luma([9])).save(&p).unwrap();
+    let out = sure(&["match", s(&p), &demo("b.png")]);
+    assert_clean_error(&out, "6x40 px, smaller than one coarse cell (8x8 px)");
+}
+
+#[test]
+fn huge_image_side_is_refused_before_decoding() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = tmp_file(&dir, "wide.png");
+    GrayImage::new(20_000, 8).save(&p).unwrap();
+    let out = sure(&["match", s(&p), &demo("b.png")]);
+    assert_clean_error(&out, "20000x8 px, above the limit of 16384 px per side");
+}
+
+#[test]
+fn huge_image_area_is_refused_before_decoding() {
+    // A PGM header claiming 9000x9000 (81 megapixels) with no pixels behind it: refused on its
+    // header, so nothing is allocated or decoded.
+    let dir = tempfile::tempdir().unwrap();
+    let p = tmp_file(&dir, "big.pgm");
+    std::fs::write(&p, b"P5\n9000 9000\n255\n\0\0\0\0").unwrap();
+    let out = sure(&["match", s(&p), &demo("b.png")]);
+    assert_clean_error(&out, "9000x9000 px, above the limit");
+}
+
+#[test]
+fn missing_model() {
+    let out = sure(&[
+        "match",
+        &demo("a.png"),
+        &demo("b.png"),
+        "--model",
+        "models/nope.sure",
+    ]);
+    assert_clean_error(&out, "model 'models/nope.sure' does not exist");
+}
+
+#[test]
+fn garbage_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = tmp_file(&dir, "garbage.sure");
+    std::fs::write(
+        &p,
+        (0..4096u32)
+            .map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8)
+            .collect::<Vec<u8>>(),
+    )
+    .unwrap();
+    let out = sure(&["match", &demo("a.png"), &demo("b.png"), "--model", s(&p)]);
+    assert_clean_error(&out, "is not a valid .sure blob");
+}
+
+#[test]
+fn empty_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = tmp_file(&dir, "empty.sure");
+    std::fs::write(&p, b"").unwrap();
+    let out = sure(&["match", &demo("a.png"), &demo("b.png"), "--model", s(&p)]);
+    assert_clean_error(&out, "is not a valid .sure blob");
+}
+
+#[test]
+fn garbage_safetensors_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = tmp_file(&dir, "weights.safetensors");
+    std::fs::write(&p, b"\x10\0\0\0\0\0\0\0{not json at all").unwrap();
+    let out = sure(&["match", &demo("a.png"), &demo("b.png"), "--model", s(&p)]);
+    assert_clean_error(&out, "cannot import model");
+}
+
+#[test]
+fn bad_input_size() {
+    let out = sure(&["match", &demo("a.png"), &demo("b.png"), "--size", "321x240"]);
+    assert_clean_error(&out, "multiples of 8");
+    let out = sure(&["match", &demo("a.png"), &demo("b.png"), "--size", "16x16"]);
+    assert_clean_error(&out, "too small");
+}
+
+#[test]
+fn eval_missing_folder() {
+    let out = sure(&["eval", "hpatches", "no/such/hpatches"]);
+    assert_clean_error(&out, "HPatches folder 'no/such/hpatches' does not exist");
+}
+
+#[test]
+fn eval_folder_without_sequences() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir(dir.path().join("empty_seq")).unwrap();
+    let out = sure(&["eval", "hpatches", s(dir.path())]);
+    assert_clean_error(&out, "no HPatches sequences under");
+}
+
+#[test]
+fn eval_bad_homography_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = dir.path().join("v_bad");
+    std::fs::create_dir(&seq).unwrap();
+    std::fs::copy(demo("a.png"), seq.join("1.png")).unwrap();
+    std::fs::copy(demo("b.png"), seq.join("2.png")).unwrap();
+    std::fs::write(seq.join("H_1_2"), "1 0 0\n0 1 0\n0 0 banana\n").unwrap();
+    let out = sure(&["eval", "hpatches", s(dir.path())]);
+    assert_clean_error(&out, "is not a number");
+}
+
+#[test]
+fn import_missing_input() {
+    let out = sure(&["import", "nope.safetensors", "/tmp/out.sure"]);
+    assert_clean_error(&out, "'nope.safetensors' does not exist");
+}
+
+#[test]
+fn bench_unknown_config() {
+    let out = sure(&["bench", "--macs-only", "huge"]);
+    assert_clean_error(&out, "unknown config 'huge'");
+}
+
+#[test]
+fn usage_errors_exit_2() {
+    let out = sure(&["match", &demo("a.png")]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("panicked"));
+}
+
+/// Colour and 16-bit inputs are converted with a note, not refused.
+#[test]
+#[ignore = "needs sure-core's Matcher (being wired in)"]
+fn colour_and_16_bit_inputs_are_converted() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = image::open(demo("a.png")).unwrap();
+    let rgb: RgbImage = a.to_rgb8();
+    let deep: ImageBuffer<Luma<u16>, Vec<u16>> =
+        ImageBuffer::from_fn(rgb.width(), rgb.height(), |x, y| {
+            let Rgb([r, g, b]) = *rgb.get_pixel(x, y);
+            Luma([(u16::from(r) + u16::from(g) + u16::from(b)) / 3 * 257])
+        });
+    let p16 = tmp_file(&dir, "deep.png");
+    deep.save(&p16).unwrap();
+    let out = sure(&["match", &demo("a.png"), s(&p16)]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("colour image converted to gray"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("16-bit samples converted to 8-bit"),
+        "{stdout}"
+    );
+}
