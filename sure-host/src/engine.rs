@@ -37,12 +37,48 @@ pub const DEFAULT_MODELS: [&str; 3] = [
     "tests/golden/tiny_random.safetensors",
 ];
 
+/// Bytes that start on a 16-byte boundary (sure-core views blobs and arenas in place as f32
+/// and needs that alignment), without unsafe code: the vector is over-allocated by 15 bytes and
+/// never resized, so the aligned window inside it stays put.
+pub struct AlignedBytes {
+    buf: Vec<u8>,
+    start: usize,
+    len: usize,
+}
+
+impl AlignedBytes {
+    /// `len` zero bytes.
+    pub fn zeroed(len: usize) -> Self {
+        let buf = vec![0u8; len + 15];
+        let start = buf.as_ptr().align_offset(16).min(15);
+        debug_assert_eq!(buf[start..].as_ptr() as usize % 16, 0);
+        Self { buf, start, len }
+    }
+
+    /// A copy of `bytes`.
+    pub fn copy_from(bytes: &[u8]) -> Self {
+        let mut a = Self::zeroed(bytes.len());
+        a.as_mut_slice().copy_from_slice(bytes);
+        a
+    }
+
+    /// The aligned bytes.
+    pub fn as_slice(&self) -> &[u8] {
+        &self.buf[self.start..self.start + self.len]
+    }
+
+    /// The aligned bytes, mutable.
+    pub fn as_mut_slice(&mut self) -> &mut [u8] {
+        &mut self.buf[self.start..self.start + self.len]
+    }
+}
+
 /// A model file read into memory.
 pub struct ModelFile {
     /// The file it came from.
     pub path: PathBuf,
-    /// The `.sure` blob (converted from safetensors when the file was one).
-    pub blob: Vec<u8>,
+    /// The `.sure` blob (converted from safetensors when the file was one), 16-byte aligned.
+    pub blob: AlignedBytes,
     /// Whether the blob was imported from a safetensors file on loading.
     pub imported: bool,
     /// Whether the file is known to hold random (untrained) weights.
@@ -105,7 +141,9 @@ pub fn load_model(path: Option<&Path>) -> Result<ModelFile> {
     } else {
         (bytes, false)
     };
-    backend::check(&blob).with_context(|| format!("model '{shown}' is not a valid .sure blob"))?;
+    let blob = AlignedBytes::copy_from(&blob);
+    backend::check(blob.as_slice())
+        .with_context(|| format!("model '{shown}' is not a valid .sure blob"))?;
     Ok(ModelFile {
         path,
         blob,
@@ -121,7 +159,7 @@ pub fn import_safetensors(bytes: &[u8]) -> Result<Vec<u8>> {
 
 /// The model's config as the MAC counter reads it.
 pub fn net_shape(model: &ModelFile) -> Result<crate::macs::NetShape> {
-    backend::net_shape(&model.blob)
+    backend::net_shape(model.blob.as_slice())
 }
 
 /// Runs image pairs at one input size.
@@ -192,5 +230,20 @@ mod backend {
         _size: InputSize,
     ) -> Result<Box<dyn PairMatcher + 'm>> {
         bail!("this build has no matcher yet (sure-core's Matcher is not built)")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn aligned_bytes_are_aligned_and_hold_the_copy() {
+        for n in [0, 1, 17, 1000] {
+            let src: Vec<u8> = (0..n).map(|i| i as u8).collect();
+            let a = AlignedBytes::copy_from(&src);
+            assert_eq!(a.as_slice(), &src[..]);
+            assert_eq!(a.as_slice().as_ptr() as usize % 16, 0);
+        }
     }
 }

@@ -1,0 +1,196 @@
+//! `sure match` and `sure eval hpatches` end to end through the built binary, on the committed
+//! demo pair and on a small HPatches-format folder made from it with known homographies.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use image::{GrayImage, Luma};
+
+fn sure(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_sure"))
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("run sure")
+}
+
+fn demo(name: &str) -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../assets/demo")
+        .join(name)
+        .display()
+        .to_string()
+}
+
+fn ok(out: &Output) -> String {
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "status {:?}\nstdout: {stdout}\nstderr: {}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    stdout
+}
+
+fn read_json(p: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+}
+
+#[test]
+#[ignore = "needs sure-core's Matcher (being wired in)"]
+fn match_demo_pair_writes_json_and_picture() {
+    let dir = tempfile::tempdir().unwrap();
+    let (json, png) = (dir.path().join("m.json"), dir.path().join("m.png"));
+    let out = sure(&[
+        "match",
+        &demo("a.png"),
+        &demo("b.png"),
+        "--json",
+        json.to_str().unwrap(),
+        "--viz",
+        png.to_str().unwrap(),
+        "--gt",
+        &demo("H_a_b.txt"),
+    ]);
+    let stdout = ok(&out);
+    assert!(stdout.contains("model:"), "{stdout}");
+    assert!(stdout.contains("input:   320x240"), "{stdout}");
+    assert!(
+        stdout.contains("colour image converted to gray"),
+        "{stdout}"
+    );
+    let v = read_json(&json);
+    let n = v["keypoints0"].as_array().unwrap().len();
+    for key in ["keypoints1", "confidence", "aleatoric", "epistemic"] {
+        assert_eq!(v[key].as_array().unwrap().len(), n, "{key}");
+    }
+    assert!(stdout.contains(&format!("matches: {n} in")), "{stdout}");
+    for kp in v["keypoints0"].as_array().unwrap() {
+        let (x, y) = (kp[0].as_f64().unwrap(), kp[1].as_f64().unwrap());
+        assert!(
+            (0.0..=320.0).contains(&x) && (0.0..=240.0).contains(&y),
+            "{kp}"
+        );
+    }
+    let img = image::open(&png).unwrap();
+    assert_eq!((img.width(), img.height()), (480 + 8 + 480, 16 + 360 + 52));
+}
+
+#[test]
+#[ignore = "needs sure-core's Matcher (being wired in)"]
+fn coordinates_are_in_original_pixels() {
+    // A at twice its size: the model still sees 320x240, the keypoints come back doubled.
+    let dir = tempfile::tempdir().unwrap();
+    let a = image::open(demo("a.png")).unwrap().to_luma8();
+    let big = image::imageops::resize(&a, 640, 480, image::imageops::FilterType::Triangle);
+    let pa = dir.path().join("a640.png");
+    big.save(&pa).unwrap();
+    let json = dir.path().join("m.json");
+    let stdout = ok(&sure(&[
+        "match",
+        pa.to_str().unwrap(),
+        &demo("b.png"),
+        "--json",
+        json.to_str().unwrap(),
+    ]));
+    assert!(stdout.contains("input:   320x240"), "{stdout}");
+    let v = read_json(&json);
+    let kps = v["keypoints0"].as_array().unwrap();
+    assert!(!kps.is_empty());
+    for kp in kps {
+        // Cell centres at 320x240 are 8k + 4; doubled they are 16k + 8.
+        let x = kp[0].as_f64().unwrap();
+        assert!(
+            ((x - 8.0) / 16.0 - ((x - 8.0) / 16.0).round()).abs() < 1e-4,
+            "{x}"
+        );
+        assert!(x <= 640.0);
+    }
+    assert_eq!(v["image0_size"], serde_json::json!([640, 480]));
+}
+
+/// Bilinear warp of `src` by `h` (maps source pixels to destination pixels).
+fn warp(src: &GrayImage, h: &[[f64; 3]; 3], w: u32, hgt: u32) -> GrayImage {
+    let inv = sure_host::geometry::invert(h).unwrap();
+    GrayImage::from_fn(w, hgt, |x, y| {
+        let Some([sx, sy]) =
+            sure_host::geometry::apply(&inv, [f64::from(x) + 0.5, f64::from(y) + 0.5])
+        else {
+            return Luma([0]);
+        };
+        let (fx, fy) = (sx - 0.5, sy - 0.5);
+        let (x0, y0) = (fx.floor(), fy.floor());
+        if x0 < 0.0
+            || y0 < 0.0
+            || x0 + 1.0 >= f64::from(src.width())
+            || y0 + 1.0 >= f64::from(src.height())
+        {
+            return Luma([30]);
+        }
+        let (ax, ay) = (fx - x0, fy - y0);
+        let p = |dx: u32, dy: u32| f64::from(src.get_pixel(x0 as u32 + dx, y0 as u32 + dy).0[0]);
+        let v = p(0, 0) * (1.0 - ax) * (1.0 - ay)
+            + p(1, 0) * ax * (1.0 - ay)
+            + p(0, 1) * (1.0 - ax) * ay
+            + p(1, 1) * ax * ay;
+        Luma([v.round() as u8])
+    })
+}
+
+fn write_seq(root: &Path, name: &str, hs: &[[[f64; 3]; 3]]) -> PathBuf {
+    let src = image::open(demo("a.png")).unwrap().to_luma8();
+    let d = root.join(name);
+    std::fs::create_dir_all(&d).unwrap();
+    src.save(d.join("1.png")).unwrap();
+    for (i, h) in hs.iter().enumerate() {
+        warp(&src, h, 320, 240)
+            .save(d.join(format!("{}.png", i + 2)))
+            .unwrap();
+        let rows: Vec<String> = h
+            .iter()
+            .map(|r| format!("{:e} {:e} {:e}", r[0], r[1], r[2]))
+            .collect();
+        std::fs::write(d.join(format!("H_1_{}", i + 2)), rows.join("\n") + "\n").unwrap();
+    }
+    d
+}
+
+#[test]
+#[ignore = "needs sure-core's Matcher (being wired in)"]
+fn eval_hpatches_on_a_generated_folder() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("hp");
+    let shift = [[1.0, 0.0, 6.0], [0.0, 1.0, -4.0], [0.0, 0.0, 1.0]];
+    let zoom = [[1.1, 0.02, -12.0], [-0.02, 1.1, -10.0], [1e-4, 0.0, 1.0]];
+    write_seq(&root, "v_demo", &[shift, zoom]);
+    write_seq(
+        &root,
+        "i_demo",
+        &[[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]],
+    );
+    let (json, md) = (dir.path().join("r.json"), dir.path().join("r.md"));
+    let stdout = ok(&sure(&[
+        "eval",
+        "hpatches",
+        root.to_str().unwrap(),
+        "--json",
+        json.to_str().unwrap(),
+        "--markdown",
+        md.to_str().unwrap(),
+    ]));
+    assert!(stdout.contains("AUC@3px"), "{stdout}");
+    let r = read_json(&json);
+    assert_eq!(r["pairs"].as_array().unwrap().len(), 3);
+    assert_eq!(r["summaries"][0]["n_pairs"], 3);
+    assert_eq!(r["summaries"].as_array().unwrap().len(), 3, "all, i_, v_");
+    assert_eq!(r["ransac_threshold_px"], 1.5);
+    for p in r["pairs"].as_array().unwrap() {
+        assert_eq!(p["input"], "320x240");
+        assert!(p["n_matches"].as_u64().unwrap() <= 1000);
+    }
+    for a in r["summaries"][0]["auc"].as_array().unwrap() {
+        assert!((0.0..=100.0).contains(&a.as_f64().unwrap()));
+    }
+    assert_eq!(std::fs::read_to_string(&md).unwrap().trim(), stdout.trim());
+}
