@@ -396,7 +396,7 @@ pub fn evaluate(
     let mut pool = Pool::default();
     for seq in seqs {
         let a = image_io::load_gray(&seq.reference)?;
-        let input = InputSize::fit_shorter(a.size().0, a.size().1, cfg.short_side);
+        let input = InputSize::fit_shorter(a.size().0, a.size().1, cfg.short_side)?;
         for (k, path, hfile) in &seq.targets {
             let t0 = Instant::now();
             let h_gt = read_homography(hfile)?;

@@ -26,6 +26,9 @@ pub const MAX_PIXELS: u64 = 64 * 1024 * 1024;
 pub const MIN_SIDE: u32 = 8;
 /// The model's coarse cell, in pixels of its input: input sides are multiples of it.
 pub const CELL: u32 = 8;
+/// Largest model input side. The matcher's work grows with the square of the cell count (the
+/// coarse similarity), so 2048 px (65,536 cells at 2048x2048) is already minutes per pair.
+pub const MAX_INPUT_SIDE: u32 = 2048;
 /// Smallest model input side: three coarse cells, the least that leaves a cell inside the
 /// one-cell border that coarse matching drops.
 pub const MIN_INPUT_SIDE: u32 = 3 * CELL;
@@ -158,8 +161,10 @@ impl InputSize {
         if width < MIN_INPUT_SIDE || height < MIN_INPUT_SIDE {
             bail!("model input {width}x{height} is too small: each side needs at least {MIN_INPUT_SIDE} px (three coarse cells)");
         }
-        if width > MAX_SIDE || height > MAX_SIDE {
-            bail!("model input {width}x{height} is above the limit of {MAX_SIDE} px per side");
+        if width > MAX_INPUT_SIDE || height > MAX_INPUT_SIDE {
+            bail!(
+                "model input {width}x{height} is above the limit of {MAX_INPUT_SIDE} px per side"
+            );
         }
         Ok(Self { width, height })
     }
@@ -182,27 +187,26 @@ impl InputSize {
 
     /// Keeps the aspect of a `w x h` image with its longer side at `max_side`, each side
     /// rounded to the nearest multiple of [`CELL`] (at least [`MIN_INPUT_SIDE`]).
-    pub fn fit_longer(w: u32, h: u32, max_side: u32) -> Self {
+    pub fn fit_longer(w: u32, h: u32, max_side: u32) -> Result<Self> {
         let s = f64::from(max_side) / f64::from(w.max(h).max(1));
         Self::scaled(w, h, s)
     }
 
     /// Keeps the aspect of a `w x h` image with its shorter side at `short_side` (the HPatches
     /// protocol), each side rounded to the nearest multiple of [`CELL`].
-    pub fn fit_shorter(w: u32, h: u32, short_side: u32) -> Self {
+    pub fn fit_shorter(w: u32, h: u32, short_side: u32) -> Result<Self> {
         let s = f64::from(short_side) / f64::from(w.min(h).max(1));
         Self::scaled(w, h, s)
     }
 
-    fn scaled(w: u32, h: u32, s: f64) -> Self {
+    fn scaled(w: u32, h: u32, s: f64) -> Result<Self> {
         let round = |v: u32| -> u32 {
-            let cells = (f64::from(v) * s / f64::from(CELL)).round() as u32;
-            (cells * CELL).clamp(MIN_INPUT_SIDE, MAX_SIDE / CELL * CELL)
+            let cells = (f64::from(v) * s / f64::from(CELL))
+                .round()
+                .min(f64::from(u32::MAX / CELL)) as u32;
+            (cells * CELL).max(MIN_INPUT_SIDE)
         };
-        Self {
-            width: round(w),
-            height: round(h),
-        }
+        Self::new(round(w), round(h)).with_context(|| format!("a {w}x{h} image scaled by {s:.3}"))
     }
 }
 
@@ -232,35 +236,33 @@ mod tests {
     #[test]
     fn sizes_keep_aspect_in_multiples_of_eight() {
         assert_eq!(
-            InputSize::fit_longer(640, 480, 320),
+            InputSize::fit_longer(640, 480, 320).unwrap(),
             InputSize {
                 width: 320,
                 height: 240
             }
         );
         assert_eq!(
-            InputSize::fit_longer(1000, 700, 320),
+            InputSize::fit_longer(1000, 700, 320).unwrap(),
             InputSize {
                 width: 320,
                 height: 224
             }
         );
         assert_eq!(
-            InputSize::fit_shorter(1000, 750, 240),
+            InputSize::fit_shorter(1000, 750, 240).unwrap(),
             InputSize {
                 width: 320,
                 height: 240
             }
         );
-        assert_eq!(
-            InputSize::fit_shorter(20, 2000, 240),
-            InputSize {
-                width: 240,
-                height: 16384
-            }
+        let err = InputSize::fit_shorter(20, 2000, 240).unwrap_err();
+        assert!(
+            format!("{err:#}").contains("above the limit of 2048"),
+            "{err:#}"
         );
         assert_eq!(
-            InputSize::fit_longer(4000, 10, 320),
+            InputSize::fit_longer(4000, 10, 320).unwrap(),
             InputSize {
                 width: 320,
                 height: 24

@@ -169,6 +169,17 @@ fn bad_input_size() {
     assert_clean_error(&out, "multiples of 8");
     let out = sure(&["match", &demo("a.png"), &demo("b.png"), "--size", "16x16"]);
     assert_clean_error(&out, "too small");
+    let out = sure(&[
+        "match",
+        &demo("a.png"),
+        &demo("b.png"),
+        "--max-side",
+        "5000",
+    ]);
+    assert_clean_error(
+        &out,
+        "model input 5000x3752 is above the limit of 2048 px per side",
+    );
 }
 
 #[test]

@@ -86,7 +86,7 @@ pub fn run(args: Args) -> Result<()> {
             a.size().0,
             a.size().1,
             args.max_side.max(image_io::MIN_INPUT_SIDE),
-        ),
+        )?,
     };
     let model = engine::load_model(args.model.as_deref())?;
     println!("model:   {}", model.describe());
