@@ -1,0 +1,8 @@
+//! Fused RepVGG block: 3x3 convolution, padding 1, stride 1 or 2, bias, ReLU, one output row
+//! at a time (the backbone streams rows through ring buffers).
+
+mod reference;
+pub use reference::{conv3x3_row_f32, conv3x3_row_u8_f32};
+
+#[cfg(test)]
+mod tests;

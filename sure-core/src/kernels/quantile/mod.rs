@@ -1,0 +1,7 @@
+//! Quantiles with linear interpolation (numpy's default method), as `torch.quantile` in f64.
+
+mod reference;
+pub use reference::quantile_linear_f64;
+
+#[cfg(test)]
+mod tests;

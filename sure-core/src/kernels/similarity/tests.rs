@@ -1,0 +1,99 @@
+use super::*;
+
+fn lcg(seed: &mut u64) -> f32 {
+    *seed = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
+    ((*seed >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+}
+
+/// The full N x M computation, in f64, as the Python reference writes it.
+fn dense(a: &[f32], b: &[f32], d: usize, scale: f32) -> Vec<Vec<f64>> {
+    let (n, m) = (a.len() / d, b.len() / d);
+    let s: Vec<Vec<f64>> = (0..n)
+        .map(|i| {
+            (0..m)
+                .map(|j| {
+                    (0..d)
+                        .map(|k| a[i * d + k] as f64 * b[j * d + k] as f64)
+                        .sum::<f64>()
+                        * scale as f64
+                })
+                .collect()
+        })
+        .collect();
+    let mut p = vec![vec![0.0; m]; n];
+    for i in 0..n {
+        let rm = s[i].iter().cloned().fold(f64::MIN, f64::max);
+        let rs: f64 = s[i].iter().map(|v| (v - rm).exp()).sum();
+        for j in 0..m {
+            let cm = (0..n).map(|k| s[k][j]).fold(f64::MIN, f64::max);
+            let cs: f64 = (0..n).map(|k| (s[k][j] - cm).exp()).sum();
+            p[i][j] = ((s[i][j] - rm).exp() / rs) * ((s[i][j] - cm).exp() / cs);
+        }
+    }
+    p
+}
+
+#[test]
+fn streaming_equals_dense_matrix() {
+    let mut seed = 3;
+    for &(n, m, d, scale) in &[
+        (9usize, 7usize, 4usize, 3.0f32),
+        (20, 25, 8, 10.0),
+        (1, 5, 3, 1.0),
+        (6, 1, 2, 0.5),
+    ] {
+        let a: Vec<f32> = (0..n * d).map(|_| lcg(&mut seed)).collect();
+        let b: Vec<f32> = (0..m * d).map(|_| lcg(&mut seed)).collect();
+        let want = dense(&a, &b, d, scale);
+        let mut bufs = vec![vec![0.0f32; n]; 4];
+        let mut cbufs = vec![vec![0.0f32; m]; 6];
+        let (r, c) = (&mut bufs, &mut cbufs);
+        let [r0, r1, r2, r3] = r.as_mut_slice() else {
+            unreachable!()
+        };
+        let [c0, c1, c2, c3, c4, c5] = c.as_mut_slice() else {
+            unreachable!()
+        };
+        let mut s = DualSoftmaxScratch {
+            row_max: r0,
+            row_sum: r1,
+            row_best: r2,
+            row_arg: r3,
+            col_max: c0,
+            col_sum: c1,
+            col_best: c2,
+            col_arg: c3,
+            s_row: c4,
+            p_row: c5,
+        };
+        let mut max_err = 0.0f64;
+        dual_softmax_mnn_f32(&a, &b, d, scale, &mut s, |i, _srow, prow| {
+            for j in 0..m {
+                max_err = max_err.max((prow[j] as f64 - want[i][j]).abs());
+            }
+        });
+        assert!(max_err < 1e-6, "{n}x{m}: {max_err}");
+        for i in 0..n {
+            let (mut bj, mut bv) = (0, f64::MIN);
+            for j in 0..m {
+                if want[i][j] > bv {
+                    bv = want[i][j];
+                    bj = j;
+                }
+            }
+            assert_eq!(s.row_arg[i] as usize, bj);
+        }
+        for j in 0..m {
+            let (mut bi, mut bv) = (0, f64::MIN);
+            for i in 0..n {
+                if want[i][j] > bv {
+                    bv = want[i][j];
+                    bi = i;
+                }
+            }
+            assert_eq!(s.col_arg[j] as usize, bi);
+        }
+    }
+}

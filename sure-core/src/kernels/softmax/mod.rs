@@ -1,0 +1,7 @@
+//! Numerically stable softmax of one vector.
+
+mod reference;
+pub use reference::softmax_f32;
+
+#[cfg(test)]
+mod tests;
