@@ -168,6 +168,10 @@ pub trait PairMatcher {
     fn input_size(&self) -> InputSize;
     /// Matches two frames of [`PairMatcher::input_size`]; coordinates in input pixels.
     fn match_frames(&mut self, a: &GrayImage, b: &GrayImage) -> Result<Vec<Match>>;
+    /// Per-stage times of the last [`PairMatcher::match_frames`], when the backend traces them.
+    fn stage_times(&self) -> Option<&StageTimes> {
+        None
+    }
 }
 
 /// Opens the matcher of `model` at `size`.
@@ -209,27 +213,175 @@ pub fn run_pair(matcher: &mut dyn PairMatcher, a: &GrayInput, b: &GrayInput) -> 
     })
 }
 
+/// Time spent per pipeline stage in one [`PairMatcher::match_frames`] call (both images).
+#[derive(Clone, Debug, Default)]
+pub struct StageTimes {
+    /// `(stage name, time)` in the order the stages first ran.
+    pub stages: Vec<(&'static str, Duration)>,
+}
+
+impl StageTimes {
+    fn add(&mut self, name: &'static str, d: Duration) {
+        match self.stages.iter_mut().find(|(n, _)| *n == name) {
+            Some((_, t)) => *t += d,
+            None => self.stages.push((name, d)),
+        }
+    }
+}
+
 /// The `sure-core` side (kept in one place so that API changes touch only this module).
 mod backend {
     use super::*;
+    use sure_core::{Frame, Matcher, Model, Stage, Trace};
 
-    pub(super) fn import(_safetensors: &[u8]) -> Result<Vec<u8>> {
+    pub(super) fn import(safetensors: &[u8]) -> Result<Vec<u8>> {
+        let _ = safetensors;
         bail!("this build has no safetensors import yet (sure_host::import is not built)")
     }
 
-    pub(super) fn check(_blob: &[u8]) -> Result<()> {
-        bail!("this build has no model parser yet (sure-core's Model is not built)")
+    fn parse(blob: &[u8]) -> Result<Model<'_>> {
+        Model::from_bytes(blob).map_err(|e| anyhow::anyhow!("{e}"))
     }
 
-    pub(super) fn net_shape(_blob: &[u8]) -> Result<crate::macs::NetShape> {
-        bail!("this build has no model parser yet (sure-core's Model is not built)")
+    pub(super) fn check(blob: &[u8]) -> Result<()> {
+        parse(blob).map(|_| ())
+    }
+
+    pub(super) fn net_shape(blob: &[u8]) -> Result<crate::macs::NetShape> {
+        use sure_core::config::{FineInput, InputMode, LayerType};
+        let model = parse(blob)?;
+        let c = model.config();
+        Ok(crate::macs::NetShape {
+            input: match c.input {
+                InputMode::Gray255 => "gray255",
+                InputMode::RgbImagenet => "rgb_imagenet",
+            }
+            .to_string(),
+            widths: c.widths,
+            blocks: c.blocks,
+            strides: c.strides,
+            nhead: c.nhead,
+            layer_types: c.layer_types[..c.n_layers]
+                .iter()
+                .map(|t| match t {
+                    LayerType::Cross => "cross".to_string(),
+                    _ => "self".to_string(),
+                })
+                .collect(),
+            agg_size: c.agg_size,
+            c_f: c.c_f,
+            head_hidden: c.head_hidden,
+            n_bins: c.n_bins,
+            bidirectional: c.bidirectional,
+            fine_input: match c.fine_input {
+                FineInput::Fused => "fused",
+                _ => "fused_plus_coarse",
+            }
+            .to_string(),
+        })
+    }
+
+    /// A parsed model with its arena, planned for one frame size. `sure_core::Matcher` borrows
+    /// both, so it is rebuilt per call (cheap: it checks and resolves, computes nothing).
+    struct CoreMatcher<'m> {
+        model: Model<'m>,
+        arena: AlignedBytes,
+        size: InputSize,
+        out: Vec<sure_core::Match>,
+        times: StageTimes,
+    }
+
+    /// Records when each stage starts; wants no tensors (so tracing costs nothing).
+    struct Timer<'t> {
+        last: Option<(Stage, Instant)>,
+        times: &'t mut StageTimes,
+    }
+
+    fn stage_name(s: Stage) -> &'static str {
+        match s {
+            Stage::Backbone => "backbone",
+            Stage::Fusion => "fusion",
+            Stage::CoarseAttention => "coarse_attention",
+            Stage::CoarseMatching => "coarse_matching",
+            Stage::EvidentialHead => "evidential_head",
+            Stage::Filter => "filter",
+            Stage::Done => "done",
+        }
+    }
+
+    impl Trace for Timer<'_> {
+        fn stage(&mut self, stage: Stage) {
+            let now = Instant::now();
+            if let Some((s, t0)) = self.last.take() {
+                self.times.add(stage_name(s), now - t0);
+            }
+            if stage != Stage::Done {
+                self.last = Some((stage, now));
+            }
+        }
+
+        fn wants_tensors(&self) -> bool {
+            false
+        }
+    }
+
+    impl PairMatcher for CoreMatcher<'_> {
+        fn input_size(&self) -> InputSize {
+            self.size
+        }
+
+        fn match_frames(&mut self, a: &GrayImage, b: &GrayImage) -> Result<Vec<Match>> {
+            let (w, h) = (self.size.width as usize, self.size.height as usize);
+            let mut matcher = Matcher::new(&self.model, self.arena.as_mut_slice(), w, h)
+                .map_err(|e| anyhow::anyhow!("cannot plan the matcher at {}: {e}", self.size))?;
+            let fa = Frame::new(a.as_raw(), a.width() as usize, a.height() as usize);
+            let fb = Frame::new(b.as_raw(), b.width() as usize, b.height() as usize);
+            self.times = StageTimes::default();
+            let mut timer = Timer {
+                last: None,
+                times: &mut self.times,
+            };
+            let n = matcher
+                .match_pair_traced(&fa, &fb, &mut self.out, &mut timer)
+                .map_err(|e| anyhow::anyhow!("matching failed: {e}"))?;
+            Ok(self.out[..n]
+                .iter()
+                .map(|m| Match {
+                    a: m.a,
+                    b: m.b,
+                    confidence: m.confidence,
+                    aleatoric: m.aleatoric,
+                    epistemic: m.epistemic,
+                })
+                .collect())
+        }
+
+        fn stage_times(&self) -> Option<&StageTimes> {
+            Some(&self.times)
+        }
     }
 
     pub(super) fn open<'m>(
-        _model: &'m ModelFile,
-        _size: InputSize,
+        model: &'m ModelFile,
+        size: InputSize,
     ) -> Result<Box<dyn PairMatcher + 'm>> {
-        bail!("this build has no matcher yet (sure-core's Matcher is not built)")
+        let parsed = parse(model.blob.as_slice())?;
+        let (w, h) = (size.width as usize, size.height as usize);
+        let bytes = sure_core::ArenaPlan::new(parsed.config(), w, h)
+            .map_err(|e| anyhow::anyhow!("model input {size}: {e}"))?
+            .bytes();
+        let mut arena = AlignedBytes::zeroed(bytes);
+        // Plan once here so that a bad size or an unsupported model fails before any image work.
+        let max = Matcher::new(&parsed, arena.as_mut_slice(), w, h)
+            .map_err(|e| anyhow::anyhow!("cannot plan the matcher at {size}: {e}"))?
+            .max_matches();
+        Ok(Box::new(CoreMatcher {
+            model: parsed,
+            arena,
+            size,
+            out: vec![sure_core::Match::default(); max],
+            times: StageTimes::default(),
+        }))
     }
 }
 

@@ -196,6 +196,10 @@ pub struct EvalConfig {
     pub seed: u64,
     /// Evaluate at most this many sequences (all when `None`).
     pub max_sequences: Option<usize>,
+    /// Write each pair's kept matches (model-input pixels), sizes and result as JSON here, for
+    /// `tools/crosscheck_geometry.py`.
+    #[serde(skip)]
+    pub dump_dir: Option<PathBuf>,
 }
 
 impl EvalConfig {
@@ -314,7 +318,7 @@ fn score_pair(
     input: InputSize,
     cfg: &EvalConfig,
     pool: &mut Pool,
-) -> (usize, Option<f64>, Option<f64>) {
+) -> Scored {
     matches.sort_by(|x, y| y.confidence.total_cmp(&x.confidence));
     matches.truncate(cfg.top_k);
     let (sax, say) = image_io::to_original_scale(a_size, input);
@@ -356,7 +360,39 @@ fn score_pair(
         pool.conf.push(f64::from(m.confidence));
     }
     let mut finite: Vec<f64> = epes.into_iter().filter(|e| e.is_finite()).collect();
-    (n_inliers, err, median(&mut finite))
+    Scored {
+        n_inliers,
+        corner_error: err,
+        median_epe: median(&mut finite),
+        src,
+        dst,
+    }
+}
+
+/// What [`score_pair`] found.
+struct Scored {
+    n_inliers: usize,
+    corner_error: Option<f64>,
+    median_epe: Option<f64>,
+    /// Kept matches in model-input pixels of A and B (what RANSAC saw).
+    src: Vec<[f64; 2]>,
+    dst: Vec<[f64; 2]>,
+}
+
+/// One pair as `--dump-matches` writes it.
+#[derive(Serialize)]
+struct PairDump<'a> {
+    sequence: &'a str,
+    k: usize,
+    /// Model input `[w, h]`; `src`/`dst` are in its pixels.
+    input: [u32; 2],
+    a_size: [u32; 2],
+    b_size: [u32; 2],
+    threshold: f64,
+    h_gt: Mat3,
+    src: &'a [[f64; 2]],
+    dst: &'a [[f64; 2]],
+    corner_error: Option<f64>,
 }
 
 fn summarise(subset: &str, pairs: &[&PairOutcome]) -> Summary {
@@ -407,7 +443,7 @@ pub fn evaluate(
             } = runner
                 .run(&a, &b, input)
                 .with_context(|| format!("pair {}/1-{k}", seq.name))?;
-            let (n_inliers, corner_error, median_epe) = score_pair(
+            let scored = score_pair(
                 &mut matches,
                 &h_gt,
                 a.size(),
@@ -416,14 +452,30 @@ pub fn evaluate(
                 cfg,
                 &mut pool,
             );
+            if let Some(dir) = &cfg.dump_dir {
+                let dump = PairDump {
+                    sequence: &seq.name,
+                    k: *k,
+                    input: [input.width, input.height],
+                    a_size: [a.size().0, a.size().1],
+                    b_size: [b.size().0, b.size().1],
+                    threshold: cfg.ransac_threshold(),
+                    h_gt,
+                    src: &scored.src,
+                    dst: &scored.dst,
+                    corner_error: scored.corner_error,
+                };
+                let path = dir.join(format!("{}_1_{k}.json", seq.name));
+                crate::report::write_json(&dump, &path)?;
+            }
             let outcome = PairOutcome {
                 sequence: seq.name.clone(),
                 k: *k,
                 input: input.to_string(),
                 n_matches: matches.len(),
-                n_inliers,
-                corner_error,
-                median_epe,
+                n_inliers: scored.n_inliers,
+                corner_error: scored.corner_error,
+                median_epe: scored.median_epe,
                 match_seconds: match_time.as_secs_f64(),
                 total_seconds: t0.elapsed().as_secs_f64(),
             };
@@ -544,6 +596,7 @@ mod tests {
             top_k: TOP_K,
             seed: 1,
             max_sequences: None,
+            dump_dir: None,
         };
         let mut calls = 0;
         let report = evaluate(
@@ -586,6 +639,7 @@ mod tests {
             top_k: 3,
             seed: 1,
             max_sequences: None,
+            dump_dir: None,
         };
         let report = evaluate(
             &seqs,

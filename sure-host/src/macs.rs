@@ -141,7 +141,8 @@ fn conv_out(n: usize, stride: usize) -> usize {
 }
 
 /// Per-stage MACs of one pair of `width x height` frames with `n_matches` coarse matches in
-/// the head. Stages: backbone, coarse attention, coarse matching, fusion, head (both images).
+/// the head. Stages in pipeline order: backbone, fusion, coarse attention, coarse matching,
+/// evidential head (both images).
 pub fn pair_macs(s: &NetShape, width: usize, height: usize, n_matches: usize) -> Vec<StageMacs> {
     let (mut h, mut w, mut c_in) = (height, width, s.in_channels());
     let mut backbone = 0u64;
@@ -186,6 +187,13 @@ pub fn pair_macs(s: &NetShape, width: usize, height: usize, n_matches: usize) ->
             similarity: 0,
         },
         StageMacs {
+            stage: "fusion",
+            conv: fusion,
+            linear: 0,
+            attention: 0,
+            similarity: 0,
+        },
+        StageMacs {
             stage: "coarse_attention",
             conv: att_conv,
             linear: att_linear,
@@ -198,13 +206,6 @@ pub fn pair_macs(s: &NetShape, width: usize, height: usize, n_matches: usize) ->
             linear: 0,
             attention: 0,
             similarity,
-        },
-        StageMacs {
-            stage: "fusion",
-            conv: fusion,
-            linear: 0,
-            attention: 0,
-            similarity: 0,
         },
         StageMacs {
             stage: "evidential_head",

@@ -1,7 +1,7 @@
 //! `sure bench`: MACs per stage from the model config, and time per pair on this host.
 
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use anyhow::Result;
 use image::GrayImage;
@@ -39,6 +39,8 @@ struct Timing {
     median_ms: f64,
     min_ms: f64,
     n_matches: usize,
+    /// Median time per stage over the runs, ms (stages as sure-core traces them).
+    stage_median_ms: Vec<(String, f64)>,
 }
 
 #[derive(Serialize)]
@@ -76,6 +78,15 @@ fn fmt_m(v: u64) -> String {
     format!("{:.2}", v as f64 / 1e6)
 }
 
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    if v.is_empty() {
+        0.0
+    } else {
+        v[v.len() / 2]
+    }
+}
+
 /// Runs `sure bench`.
 pub fn run(args: Args) -> Result<()> {
     let size = InputSize::parse(&args.size)?;
@@ -96,20 +107,35 @@ pub fn run(args: Args) -> Result<()> {
         let mut matcher = engine::open_matcher(&model, size)?;
         let (a, b) = frames(size)?;
         let mut n_matches = matcher.match_frames(&a, &b)?.len();
-        let mut times: Vec<Duration> = Vec::with_capacity(args.reps);
+        let mut totals = Vec::with_capacity(args.reps);
+        let mut per_stage: Vec<(&'static str, Vec<f64>)> = Vec::new();
         for _ in 0..args.reps {
             let t0 = Instant::now();
             n_matches = matcher.match_frames(&a, &b)?.len();
-            times.push(t0.elapsed());
+            totals.push(t0.elapsed().as_secs_f64() * 1e3);
+            for (name, d) in matcher
+                .stage_times()
+                .map(|t| t.stages.clone())
+                .unwrap_or_default()
+            {
+                match per_stage.iter_mut().find(|(n, _)| *n == name) {
+                    Some((_, v)) => v.push(d.as_secs_f64() * 1e3),
+                    None => per_stage.push((name, vec![d.as_secs_f64() * 1e3])),
+                }
+            }
         }
-        let mut ms: Vec<f64> = times.iter().map(|t| t.as_secs_f64() * 1e3).collect();
-        ms.sort_by(f64::total_cmp);
+        let mean_ms = totals.iter().sum::<f64>() / totals.len() as f64;
+        let min_ms = totals.iter().copied().fold(f64::INFINITY, f64::min);
         let timing = Timing {
             reps: args.reps,
-            mean_ms: ms.iter().sum::<f64>() / ms.len() as f64,
-            median_ms: ms[ms.len() / 2],
-            min_ms: ms[0],
+            mean_ms,
+            median_ms: median(&mut totals),
+            min_ms,
             n_matches,
+            stage_median_ms: per_stage
+                .into_iter()
+                .map(|(n, mut v)| (n.to_string(), median(&mut v)))
+                .collect(),
         };
         (shape, model.describe(), Some(timing))
     };
@@ -119,23 +145,45 @@ pub fn run(args: Args) -> Result<()> {
     );
     let stages = macs::pair_macs(&shape, size.width as usize, size.height as usize, head_rows);
     let total: u64 = stages.iter().map(StageMacs::total).sum();
-    println!(
-        "frame pair {size}, MACs per stage (head on {head_rows} matches, {} MACs each):\n",
-        shape.head_macs_per_match()
-    );
-    let mut rows: Vec<Vec<String>> = stages
-        .iter()
-        .map(|s| {
-            vec![
-                s.stage.to_string(),
-                fmt_m(s.conv),
-                fmt_m(s.linear),
-                fmt_m(s.attention),
-                fmt_m(s.similarity),
-                fmt_m(s.total()),
-            ]
+    println!("frame pair {size}; MACs counted as tools/sure_ref/model.py counts them (head on {head_rows} matches, {} MACs each):\n", shape.head_macs_per_match());
+    let stage_ms = |name: &str| {
+        timing.as_ref().and_then(|t| {
+            t.stage_median_ms
+                .iter()
+                .find(|(n, _)| n == name)
+                .map(|(_, v)| *v)
         })
-        .collect();
+    };
+    let mut names: Vec<String> = stages.iter().map(|s| s.stage.to_string()).collect();
+    if let Some(t) = &timing {
+        for (n, _) in &t.stage_median_ms {
+            if !names.contains(n) {
+                names.push(n.clone());
+            }
+        }
+    }
+    let mut rows = Vec::new();
+    for name in &names {
+        let m = stages.iter().find(|s| s.stage == name);
+        let ms = stage_ms(name);
+        let rate = match (m, ms) {
+            (Some(m), Some(ms)) if ms > 0.0 && m.total() > 0 => {
+                format!("{:.2}", m.total() as f64 / (ms * 1e-3) / 1e9)
+            }
+            _ => String::new(),
+        };
+        rows.push(vec![
+            name.clone(),
+            m.map_or_else(String::new, |m| fmt_m(m.conv)),
+            m.map_or_else(String::new, |m| fmt_m(m.linear)),
+            m.map_or_else(String::new, |m| fmt_m(m.attention)),
+            m.map_or_else(String::new, |m| fmt_m(m.similarity)),
+            m.map_or_else(|| "0".into(), |m| fmt_m(m.total())),
+            ms.map_or_else(String::new, |v| format!("{v:.2}")),
+            rate,
+        ]);
+    }
+    let total_ms = timing.as_ref().map(|t| t.median_ms);
     rows.push(vec![
         "**total**".into(),
         String::new(),
@@ -143,6 +191,10 @@ pub fn run(args: Args) -> Result<()> {
         String::new(),
         String::new(),
         fmt_m(total),
+        total_ms.map_or_else(String::new, |v| format!("{v:.2}")),
+        total_ms.map_or_else(String::new, |v| {
+            format!("{:.2}", total as f64 / (v * 1e-3) / 1e9)
+        }),
     ]);
     print!(
         "{}",
@@ -153,20 +205,17 @@ pub fn run(args: Args) -> Result<()> {
                 "linear M",
                 "attention M",
                 "similarity M",
-                "total M"
+                "total M MACs",
+                "median ms",
+                "GMAC/s"
             ],
             &rows
         )
     );
     if let Some(t) = &timing {
         println!(
-            "\ntime per pair on this host (whole pipeline; sure-core has no per-stage timer): mean {:.2} ms, median {:.2} ms, min {:.2} ms over {} runs; {} matches; {:.2} GMAC/s",
-            t.mean_ms,
-            t.median_ms,
-            t.min_ms,
-            t.reps,
-            t.n_matches,
-            total as f64 / (t.median_ms * 1e-3) / 1e9
+            "\nwhole pair (host, {} runs after one warm-up): mean {:.2} ms, median {:.2} ms, min {:.2} ms; {} matches",
+            t.reps, t.mean_ms, t.median_ms, t.min_ms, t.n_matches
         );
     }
     if let Some(p) = &args.json {

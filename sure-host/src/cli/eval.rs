@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use sure_host::engine;
@@ -37,6 +37,10 @@ pub struct HpatchesArgs {
     /// Evaluate only the first N sequences (by name).
     #[arg(long, value_name = "N")]
     pub max_sequences: Option<usize>,
+    /// Write each pair's kept matches and result as JSON into this folder (created), for
+    /// tools/crosscheck_geometry.py.
+    #[arg(long, value_name = "DIR")]
+    pub dump_matches: Option<PathBuf>,
     /// Write the full report (summary, uncertainty analysis, every pair) as JSON.
     #[arg(long, value_name = "OUT.json")]
     pub json: Option<PathBuf>,
@@ -62,6 +66,9 @@ pub fn run(b: Benchmark) -> Result<()> {
         );
     }
     let sequences = hpatches::discover(&args.root)?;
+    if let Some(d) = &args.dump_matches {
+        std::fs::create_dir_all(d).with_context(|| format!("cannot create '{}'", d.display()))?;
+    }
     let model = engine::load_model(args.model.as_deref())?;
     eprintln!("model: {}", model.describe());
     let cfg = EvalConfig {
@@ -69,6 +76,7 @@ pub fn run(b: Benchmark) -> Result<()> {
         top_k: args.top_k,
         seed: args.seed,
         max_sequences: args.max_sequences,
+        dump_dir: args.dump_matches.clone(),
     };
     let n_pairs: usize = sequences
         .iter()
