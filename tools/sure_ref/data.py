@@ -51,7 +51,9 @@ REJECT_NAME_PARTS = (
     "normal", "_nm.", "_nm_", "_n.", "-n.", "_norm", "bump", "_spec", "-spec", "specular",
     "gloss", "_mask", "-mask", "mask.", "alpha", "height", "_disp", "lightmap", "_ao.", "icon",
     "logo", "splash", "font", "cursor", "button", "thumb", "preview", "screenshot", "gui/",
-    "/icons/", "/ui/", "/fonts/", "/hud", "/cockpit", "instrument", "/models/",
+    "/icons/", "/ui/", "/fonts/", "/hud", "/cockpit", "instrument", "/aircraft/", "/docs/",
+    "/doc/", "/signs/", "/symbols/", "/skycultures/", "/nebulae/", "/themes/", "/gui/",
+    "/textures/sky/", "/planets/", "livery", "liveries", "interior",
 )
 
 
@@ -185,14 +187,15 @@ def hamming(a: int, b: int) -> int:
 
 @dataclass
 class ScreenParams:
-    min_side: int = 256  # both sides at least this (after the opaque crop)
-    min_pixels: int = 256 * 320
+    min_side: int = 200  # both sides at least this (after the opaque crop)
+    min_pixels: int = 200 * 256
+    work_side: int = 1280  # texture statistics at this longest side (the pool's resolution)
     max_transparent: float = 0.5
     min_entropy: float = 5.0  # bits, gray-level histogram
     min_texture: float = 0.15  # fraction of pixels whose gradient magnitude exceeds 8/255 * 4
-    max_flat: float = 0.5  # fraction of 8x8 blocks with std < 2 gray levels
-    max_normal_map: float = 0.6  # fraction of pixels that look like a tangent-space normal map
-    min_colours: int = 2000  # distinct (quantised) colours in a colour image
+    max_flat: float = 0.3  # fraction of 8x8 blocks with std < 2 gray levels (UV atlases, logos)
+    max_normal_map: float = 0.8  # fraction of pixels that look like a tangent-space normal map
+    min_colours: int = 64  # distinct (quantised, 5 bits per channel) colours: palette graphics
 
 
 def screen_image(img: np.ndarray, rel_path: str, p: ScreenParams = ScreenParams()
@@ -211,12 +214,17 @@ def screen_image(img: np.ndarray, rel_path: str, p: ScreenParams = ScreenParams(
     stats["w"], stats["h"] = w, h
     if min(h, w) < p.min_side or h * w < p.min_pixels:
         return None, "small", stats
+    if max(h, w) > p.work_side:
+        s = p.work_side / max(h, w)
+        img = cv2.resize(img, (round(w * s), round(h * s)), interpolation=cv2.INTER_AREA)
+        h, w = img.shape[:2]
     if img.ndim == 3:
         b, g, r = [img[:, :, i].astype(np.int16) for i in range(3)]
         # Tangent-space normal maps: blue high, red and green around the middle.
         nm = (b > 180) & (np.abs(r - 128) < 70) & (np.abs(g - 128) < 70)
         stats["normal_map"] = round(float(nm.mean()), 3)
-        if stats["normal_map"] > p.max_normal_map:
+        if stats["normal_map"] > p.max_normal_map and abs(float(r.mean()) - 128) < 25 \
+                and abs(float(g.mean()) - 128) < 25:
             return None, "normal_map", stats
         q = (img[::2, ::2] >> 3).astype(np.int32)
         ncol = len(np.unique(q[:, :, 0] * 1024 + q[:, :, 1] * 32 + q[:, :, 2]))
@@ -277,7 +285,8 @@ def build_pool(root: Path, packages: Iterable[str] = PACKAGES, max_side: int = 1
         deb = fetch_deb(pkg, cache)
         files = unpack_images(deb, raw / pkg)
         info = {"deb": deb.name, "deb_size": deb.stat().st_size, "deb_sha256": sha256_file(deb),
-                "images": len(files), "kept": 0, "rejected": {}}
+                "images": len(files), "kept": 0, "rejected": {},
+                "rejected_files": []}
         per_pkg[pkg] = info
         log(f"{pkg}: {len(files)} image files")
         for f in files:
@@ -285,11 +294,13 @@ def build_pool(root: Path, packages: Iterable[str] = PACKAGES, max_side: int = 1
             img = read_image(f)
             if img is None:
                 info["rejected"]["undecodable"] = info["rejected"].get("undecodable", 0) + 1
+                info["rejected_files"].append([rel, "undecodable"])
                 continue
             gray, reason, stats = screen_image(img, rel, params)
             if gray is None:
                 key = reason.split(":")[0]
                 info["rejected"][key] = info["rejected"].get(key, 0) + 1
+                info["rejected_files"].append([rel, reason])
                 continue
             candidates.append((pkg, rel, f, gray, phash(gray), stats))
     # Dedupe: the largest copy of each perceptual-hash cluster wins.
@@ -299,6 +310,7 @@ def build_pool(root: Path, packages: Iterable[str] = PACKAGES, max_side: int = 1
         if any(hamming(c[4], k[4]) <= 6 for k in kept):
             info = per_pkg[c[0]]
             info["rejected"]["duplicate"] = info["rejected"].get("duplicate", 0) + 1
+            info["rejected_files"].append([c[1], "duplicate"])
             continue
         kept.append(c)
     entries = []

@@ -1,0 +1,137 @@
+"""train.py: a 20-step smoke run whose loss decreases, resume, validation metrics, DDP (gloo)."""
+
+import csv
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+TOOLS = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(TOOLS))
+
+import train as T  # noqa: E402
+from sure_ref import data as D  # noqa: E402
+from test_data import texture  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("train")
+    files = []
+    for i in range(4):
+        f = d / f"img{i}.png"
+        cv2.imwrite(str(f), texture(480, 640, seed=100 + i))
+        files.append(f)
+    D.write_hpatches(files[:2], d / "hp", 2, 128, 96, seed=3)
+    return d, files
+
+
+def args_for(d, files, out, steps, extra=()):
+    return T.parse_args([
+        "--out", str(out), "--train-files", *map(str, files), "--val-seqs", str(d / "hp"),
+        "--size", "96x64", "--val-size", "128x96", "--batch", "4", "--steps", str(steps),
+        "--warmup", "2", "--lr", "2e-3", "--ref-batch", "4", "--log-every", "5",
+        "--val-every", "10", "--ckpt-every", "10", "--quiet", "--threads", "2", *extra])
+
+
+def rows(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def test_smoke_20_steps_loss_decreases(workdir):
+    d, files = workdir
+    out = d / "run"
+    hist = T.train(args_for(d, files, out, 20))
+    loss = np.array(hist["loss"])
+    assert len(loss) == 20 and np.isfinite(loss).all()
+    first, last = loss[:5].mean(), loss[-5:].mean()
+    print(f"smoke losses: first 5 mean {first:.3f}, last 5 mean {last:.3f}; all {np.round(loss, 3).tolist()}")
+    assert last < 0.7 * first
+    tr = rows(out / "log.csv")
+    assert [int(r["step"]) for r in tr] == [5, 10, 15, 20]
+    va = rows(out / "val.csv")
+    assert [int(r["step"]) for r in va] == [10, 20]
+    for r in va:
+        for k in ("precision", "recall", "auc3", "auc5", "auc10"):
+            assert 0.0 <= float(r[k]) <= 1.0
+    assert (out / "curves.png").stat().st_size > 1000
+    ck = torch.load(out / "latest.pt", weights_only=False)
+    assert ck["step"] == 20 and "optimizer" in ck
+    assert (out / "best.pt").exists()
+
+
+def test_resume_continues_from_checkpoint(workdir):
+    d, files = workdir
+    out = d / "resume"
+    T.train(args_for(d, files, out, 10))
+    ck10 = torch.load(out / "latest.pt", weights_only=False)
+    hist = T.train(args_for(d, files, out, 15, ["--resume"]))
+    assert len(hist["loss"]) == 5  # only steps 11..15 ran
+    ck15 = torch.load(out / "latest.pt", weights_only=False)
+    assert ck15["step"] == 15
+    assert any(not torch.equal(ck10["model"][k], ck15["model"][k]) for k in ck10["model"])
+    assert [int(r["step"]) for r in rows(out / "log.csv")] == [5, 10, 15]
+
+
+def test_auc_and_scale_homography():
+    assert T.auc([0.0, 0.0], [3])[0] == pytest.approx(1.0)
+    assert T.auc([float("inf")] * 3, [3, 5])[0] == 0.0
+    # Errors 1 and 6 px: recall 0.5 from 1 px on; AUC@3 = (2 * 0.5) / 3 (trapezoid from 0..1 adds 0.25/3).
+    assert T.auc([1.0, 6.0], [3])[0] == pytest.approx((0.5 * 1 * 0.5 + 2 * 0.5) / 3)
+    hm = np.array([[1.1, 0.05, 3], [-0.02, 0.95, -2], [1e-4, 2e-4, 1]])
+    s = T.scale_homography(hm, 0.5, 0.5, 0.5, 0.5)
+    p = np.array([[10.0, 20.0], [100.0, 50.0]])
+    q = D.warp_points(hm, p)
+    ps = (p + 0.5) * 0.5 - 0.5
+    qs = (q + 0.5) * 0.5 - 0.5
+    assert np.allclose(D.warp_points(s, ps), qs)
+
+
+def test_validation_on_perfect_matches_scores_one(workdir, monkeypatch):
+    """With a model replaced by one that outputs exact matches, precision and AUC are 1."""
+    from sure_ref.gt import homography_gt
+
+    d, _ = workdir
+    pairs = T.load_val_pairs(d / "hp", (128, 96))
+
+    class Oracle(torch.nn.Module):
+        def forward(self, a, b):
+            n, _, h, w = a.shape
+            gt = homography_gt(self.hm, (h, w), (h, w))
+            m = gt.b.numel()
+            return {"match_b": gt.b, "match_i": gt.i, "match_j": gt.j, "pts_a": gt.pts_a,
+                    "pts_b": gt.pts_b, "keep": torch.ones(m, dtype=torch.bool),
+                    "pts_conf": torch.ones(m)}
+
+    oracle = Oracle()
+    orig = T.homography_gt
+
+    def spy(hm, *a, **k):
+        oracle.hm = hm
+        return orig(hm, *a, **k)
+
+    monkeypatch.setattr(T, "homography_gt", spy)
+    v = T.validate(oracle, pairs, torch.device("cpu"))
+    assert v["precision"] == pytest.approx(1.0) and v["recall"] == pytest.approx(1.0)
+    assert v["epe_px"] < 1e-3 and v["auc3"] > 0.99
+
+
+@pytest.mark.skipif(os.environ.get("SURE_SKIP_DDP") == "1", reason="SURE_SKIP_DDP=1")
+def test_ddp_gloo_two_processes(workdir):
+    d, files = workdir
+    out = d / "ddp"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29533",
+           str(TOOLS / "train.py"), "--out", str(out), "--train-files", *map(str, files), "--no-val",
+           "--size", "64x64", "--batch", "2", "--steps", "3", "--log-every", "1", "--quiet", "--threads", "1"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    tr = rows(out / "log.csv")
+    assert [int(r["step"]) for r in tr] == [1, 2, 3]
+    assert float(tr[0]["pairs_per_s"]) > 0
+    assert torch.load(out / "latest.pt", weights_only=False)["args"]["batch"] == 2
