@@ -5,6 +5,8 @@
 //!   40 guest instructions; the DWT cycle counter is not emulated by QEMU 7.2.
 //! * [`hostfs`]: semihosting access to host files and to the command line given to QEMU,
 //!   the way frames and results travel between the emulator and the host tests.
+//! * [`qemu_camera`]: a `sure_camera::dma::CameraDma` that reads frames from a host file, so
+//!   the firmware runs the same double-buffered capture loop as on a real camera.
 //!
 //! The binaries in `src/bin/` are the firmware images; `boot` is the one the tests run.
 #![no_std]
@@ -12,6 +14,7 @@
 
 pub mod hostfs;
 pub mod icount;
+pub mod qemu_camera;
 
 /// SysTick core clock of mps2-an500 under QEMU, in Hz.
 pub const SYSCLK_HZ: u64 = 25_000_000;

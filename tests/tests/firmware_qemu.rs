@@ -118,10 +118,17 @@ impl Run {
             .unwrap_or_else(|_| panic!("{key}={text:?} is not a number"))
     }
 
-    fn checksum(&self) -> u32 {
-        let text = self.field("result:", "checksum");
-        u32::from_str_radix(text.trim_start_matches("0x"), 16)
-            .unwrap_or_else(|_| panic!("checksum={text:?} is not hex"))
+    /// The `checksum=` of every `result:` line, in log order.
+    fn checksums(&self) -> Vec<u32> {
+        self.log
+            .lines()
+            .filter(|l| l.contains("result:"))
+            .map(|l| {
+                let text = l.rsplit("checksum=").next().unwrap_or("").trim();
+                u32::from_str_radix(text.trim_start_matches("0x"), 16)
+                    .unwrap_or_else(|_| panic!("checksum in {l:?} is not hex"))
+            })
+            .collect()
     }
 }
 
@@ -193,7 +200,7 @@ fn boots_logs_and_counts_instructions() {
     );
 
     // The firmware computed the same result as the host on the same frame.
-    assert_eq!(run.checksum(), fnv1a(&synthetic_frame()));
+    assert_eq!(run.checksums(), [fnv1a(&synthetic_frame())]);
 
     // The instruction count is real: bounded by the work (FNV-1a over 76 800 bytes needs at
     // least a load, an xor and a multiply per byte, and LLVM needs far fewer than 10), and
@@ -226,17 +233,36 @@ fn runs_are_deterministic() {
 
 #[test]
 #[ignore = "SKIPPED: needs qemu-system-arm, defmt-print and the cross toolchain; run scripts/test.sh"]
-fn reads_a_frame_from_the_host() {
-    let frame: Vec<u8> = (0..WIDTH * HEIGHT)
-        .map(|i| ((i * 7 + i / WIDTH * 3) % 251) as u8)
+fn streams_frames_from_the_host_through_the_double_buffer() {
+    let frames: Vec<Vec<u8>> = (0..3)
+        .map(|k| {
+            (0..WIDTH * HEIGHT)
+                .map(|i| ((i * 7 + i / WIDTH * 3 + k * 50) % 251) as u8)
+                .collect()
+        })
         .collect();
-    let path = std::env::temp_dir().join(format!("sure-firmware-frame-{}.raw", std::process::id()));
-    std::fs::write(&path, &frame).expect("write the frame file");
+    let path = temp_file("stream", &frames.concat());
     let run = run_boot(&[path.to_str().expect("temp path is UTF-8")]);
     let _ = std::fs::remove_file(&path);
     assert_eq!(run.code, Some(0), "{}", run.log);
-    assert!(run.log.contains("from host file"), "{}", run.log);
-    assert_eq!(run.checksum(), fnv1a(&frame));
+    assert!(run.log.contains("(3 whole frames)"), "{}", run.log);
+    assert!(run.log.contains("stream: 3 frames"), "{}", run.log);
+    let expected: Vec<u32> = frames.iter().map(|f| fnv1a(f)).collect();
+    assert_eq!(run.checksums(), expected);
+}
+
+fn temp_file(tag: &str, bytes: &[u8]) -> PathBuf {
+    let path = std::env::temp_dir().join(format!("sure-firmware-{tag}-{}.raw", std::process::id()));
+    std::fs::write(&path, bytes).expect("write a temporary frame file");
+    path
+}
+
+/// Runs boot on a temporary frame file with `bytes` and returns the run.
+fn run_on_file(tag: &str, bytes: &[u8]) -> Run {
+    let path = temp_file(tag, bytes);
+    let run = run_boot(&[path.to_str().expect("temp path is UTF-8")]);
+    let _ = std::fs::remove_file(&path);
+    run
 }
 
 #[test]
@@ -251,15 +277,25 @@ fn failures_reach_the_exit_status() {
     );
     assert!(run.log.contains("panic requested"), "{}", run.log);
 
-    let short =
-        std::env::temp_dir().join(format!("sure-firmware-short-{}.raw", std::process::id()));
-    std::fs::write(&short, [0u8; 100]).expect("write the short frame file");
-    let run = run_boot(&[short.to_str().expect("temp path is UTF-8")]);
-    let _ = std::fs::remove_file(&short);
+    let run = run_on_file("short", &[0u8; 100]);
     assert_eq!(run.code, Some(1), "{}", run.log);
-    assert!(run.log.contains("Size { bytes: 100 }"), "{}", run.log);
+    assert!(run.log.contains("ShortFrame { bytes: 100 }"), "{}", run.log);
+
+    // One whole frame, then a partial one: the first is processed, then the run fails.
+    let run = run_on_file("partial", &vec![5u8; WIDTH * HEIGHT + 100]);
+    assert_eq!(run.code, Some(1), "{}", run.log);
+    assert_eq!(run.checksums().len(), 1, "{}", run.log);
+    assert!(run.log.contains("ShortFrame { bytes: 100 }"), "{}", run.log);
+
+    let run = run_on_file("empty", &[]);
+    assert_eq!(run.code, Some(1), "{}", run.log);
+    assert!(run.log.contains("EndOfStream"), "{}", run.log);
 
     let run = run_boot(&["/nonexistent/frame.raw"]);
     assert_eq!(run.code, Some(1), "{}", run.log);
-    assert!(run.log.contains("cannot read the frame"), "{}", run.log);
+    assert!(
+        run.log.contains("cannot open the frame file"),
+        "{}",
+        run.log
+    );
 }
