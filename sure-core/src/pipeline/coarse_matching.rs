@@ -5,6 +5,7 @@
 use crate::arena::{MATCH_FLOATS, STATS_ARRAYS};
 use crate::config::Config;
 use crate::error::Error;
+use crate::math;
 use crate::kernels::similarity::{dual_softmax_mnn_f32, DualSoftmaxScratch};
 use crate::pipeline::trace::{Trace, TraceData};
 
@@ -80,6 +81,21 @@ impl CoarseMatching {
                 );
             }
         });
+        if trace_rows {
+            // The golden statistics: log-sum-exp of S per row and column, max/argmax of P.
+            for (lse, (&mx, &sm)) in s.s_row.iter_mut().zip(s.row_max.iter().zip(s.row_sum.iter())) {
+                *lse = mx + math::ln(sm);
+            }
+            for (lse, (&mx, &sm)) in s.p_row.iter_mut().zip(s.col_max.iter().zip(s.col_sum.iter())) {
+                *lse = mx + math::ln(sm);
+            }
+            tr.tensor("sim_row_lse", TraceData::Vector { data: s.s_row });
+            tr.tensor("sim_col_lse", TraceData::Vector { data: s.p_row });
+            tr.tensor("conf_row_max", TraceData::Vector { data: s.row_best });
+            tr.tensor("conf_row_argmax", TraceData::Vector { data: s.row_arg });
+            tr.tensor("conf_col_max", TraceData::Vector { data: s.col_best });
+            tr.tensor("conf_col_argmax", TraceData::Vector { data: s.col_arg });
+        }
         let inside = |cell: usize| {
             let (r, c) = (cell / w8, cell % w8);
             r >= self.border && r + self.border < h8 && c >= self.border && c + self.border < w8

@@ -48,6 +48,8 @@ pub enum TraceData<'t> {
         i: usize,
         data: &'t [f32],
     },
+    /// A whole 1-D tensor.
+    Vector { data: &'t [f32] },
     /// Row `k` of a per-match tensor `[M, data.len()]` (M is known when the stage ends).
     MatchRow { k: usize, data: &'t [f32] },
 }
