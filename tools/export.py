@@ -66,36 +66,15 @@ def export_tensors(model: SureModel) -> Dict[str, torch.Tensor]:
     """The exported name -> tensor map of a fused model (see docs/MODEL.md)."""
     if not model.is_fused:
         raise ValueError("export_tensors needs a fused model (call fuse_for_export first)")
-    for bn in (model.fusion.merge_bn, model.fusion.residual_bn, model.head.x.bn, model.head.y.bn):
-        if isinstance(bn, (torch.nn.BatchNorm1d, torch.nn.BatchNorm2d)):
-            raise ValueError("export_tensors needs every BN folded (call fuse_for_export first)")
-    t: Dict[str, torch.Tensor] = {}
-    for s, stage in enumerate(model.backbone.stages()):
-        for b, block in enumerate(stage):
-            t[f"backbone.stage{s}.{b}.weight"] = block.rbr_reparam.weight
-            t[f"backbone.stage{s}.{b}.bias"] = block.rbr_reparam.bias
-    for l, layer in enumerate(model.coarse.layers):
-        p = f"coarse.layers.{l}"
-        if isinstance(layer.aggregate, torch.nn.Conv2d):
-            t[f"{p}.aggregate.weight"] = layer.aggregate.weight
-        for n in ("q_proj", "k_proj", "v_proj", "merge"):
-            t[f"{p}.{n}.weight"] = getattr(layer, n).weight
-        t[f"{p}.mlp.0.weight"] = layer.mlp[0].weight
-        t[f"{p}.mlp.2.weight"] = layer.mlp[2].weight
-        for n in ("norm1", "norm2"):
-            t[f"{p}.{n}.weight"] = getattr(layer, n).weight
-            t[f"{p}.{n}.bias"] = getattr(layer, n).bias
-    for n in ("proj2", "proj4", "proj8", "merge", "residual"):
-        conv = getattr(model.fusion, n)
-        t[f"fusion.{n}.weight"] = _mat(conv.weight)
-        t[f"fusion.{n}.bias"] = conv.bias
-    for axis in ("x", "y"):
-        h = getattr(model.head, axis)
-        t[f"head.{axis}.0.weight"] = h.fc0.weight
-        t[f"head.{axis}.0.bias"] = h.fc0.bias
-        t[f"head.{axis}.1.weight"] = h.fc1.weight
-        t[f"head.{axis}.1.bias"] = h.fc1.bias
-    return {k: v.detach().float().contiguous().clone() for k, v in t.items()}
+    if any(isinstance(m, (torch.nn.BatchNorm1d, torch.nn.BatchNorm2d)) for m in model.modules()):
+        raise ValueError("export_tensors needs every BN folded (call fuse_for_export first)")
+    out = {}
+    for k, v in _named_targets(model).items():
+        v = v.detach().float()
+        if k.startswith("fusion.") and v.dim() == 4:
+            v = _mat(v)
+        out[k] = v.contiguous().clone()
+    return out
 
 
 def save_weights(model: SureModel, path: str) -> Dict[str, torch.Tensor]:
@@ -159,10 +138,16 @@ def _named_targets(model: SureModel) -> Dict[str, torch.nn.Parameter]:
         conv = getattr(model.fusion, n)
         t[f"fusion.{n}.weight"] = conv.weight
         t[f"fusion.{n}.bias"] = conv.bias
+    head = model.head
     for axis in ("x", "y"):
-        h = getattr(model.head, axis)
-        t[f"head.{axis}.0.weight"], t[f"head.{axis}.0.bias"] = h.fc0.weight, h.fc0.bias
+        h = getattr(head, axis)
+        fc0 = h.fc0.c if model.cfg.head_type == "authors" else h.fc0
+        t[f"head.{axis}.0.weight"], t[f"head.{axis}.0.bias"] = fc0.weight, fc0.bias
         t[f"head.{axis}.1.weight"], t[f"head.{axis}.1.bias"] = h.fc1.weight, h.fc1.bias
+    if model.cfg.head_type == "authors":
+        for name in ("query", "reference", "merge"):
+            for n, m in enumerate(getattr(head, name)):
+                t[f"head.{name}.{n}.weight"], t[f"head.{name}.{n}.bias"] = m.c.weight, m.c.bias
     return t
 
 

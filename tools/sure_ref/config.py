@@ -17,6 +17,7 @@ ATTENTION_MODES = ("softmax", "cosine")
 MATCH_MODES = ("mnn", "topk")
 FINE_INPUTS = ("fused", "fused_plus_coarse")
 BIN_LAYOUTS = ("mid", "endpoints")
+HEAD_TYPES = ("mlp", "authors")
 ACTIVATIONS = ("relu", "gelu")
 
 
@@ -54,6 +55,9 @@ class SureConfig:
     c_f: int = 32
     residual_bn_relu: bool = False
     fine_input: str = "fused"
+    # `mlp`: per axis fc0 -> act -> fc1 on v (the paper's two 1-D convs). `authors`: the
+    # authors' FineMatching (query/reference encoders, merge, then the x/y heads).
+    head_type: str = "mlp"
     head_hidden: int = 64
     head_bn: bool = False
     head_act: str = "relu"
@@ -96,6 +100,7 @@ class SureConfig:
              "fused_plus_coarse needs c_f == d_model")
         need(self.bin_layout in BIN_LAYOUTS, f"bin_layout must be one of {BIN_LAYOUTS}")
         need(self.head_act in ACTIVATIONS, f"head_act must be one of {ACTIVATIONS}")
+        need(self.head_type in HEAD_TYPES, f"head_type must be one of {HEAD_TYPES}")
         need(self.n_bins >= 2, "n_bins >= 2")
         need(0.0 < self.tau, "tau > 0")
         need(0.0 <= self.quantile_a <= 1.0 and 0.0 <= self.quantile_e <= 1.0, "quantiles in [0, 1]")
@@ -155,6 +160,7 @@ def paper() -> SureConfig:
         c_f=256,
         residual_bn_relu=True,
         fine_input="fused_plus_coarse",
+        head_type="authors",
         head_hidden=512,
         head_bn=True,
         head_act="gelu",

@@ -113,3 +113,85 @@ def load_eloftr_checkpoint(model: SureModel, path: str, strict: bool = True) -> 
     """Load an official E-LoFTR `.ckpt` file (e.g. `eloftr_outdoor.ckpt`) into `model`."""
     sd = torch.load(path, map_location="cpu", weights_only=False)
     return load_eloftr_state_dict(model, sd, strict=strict)
+
+
+# ----------------------------------------------------------------------------------------------
+# The authors' SURE code (GitHub LSC-ALAN/SURE): `paper` state_dicts in their names.
+# ----------------------------------------------------------------------------------------------
+#
+# Their module tree: `backbone.layer{0..3}` (E-LoFTR's RepVGG, first conv on RGB),
+# `loftr_coarse.layers.{l}`, `FPN.{reduce_convs.{0,1,2}, fuse_conv.{0,1}, detail_path.{0,1}}`
+# (1x1 convs at full resolution, BN), `fine_matching.{query_encoder, reference_encoder,
+# merge_qr}.{0,1}.{c,bn}` and `fine_matching.{x,y}_head.{0.c, 0.bn, 1}` (1-D convs of kernel 1,
+# weights `[C_out, C_in, 1]`). No SURE checkpoint has been released; this map is written from
+# their model code, and `to_authors_state_dict` / `load_authors_state_dict` are inverse.
+
+_AUTHORS_RULES = [
+    (re.compile(r"^backbone\.stage0\.0\.(.+)$"), r"backbone.layer0.\1"),
+    (re.compile(r"^backbone\.stage([123])\.(\d+)\.(.+)$"), r"backbone.layer\1.\2.\3"),
+    (re.compile(r"^coarse\.layers\.(.+)$"), r"loftr_coarse.layers.\1"),
+    (re.compile(r"^fusion\.proj2\.(.+)$"), r"FPN.reduce_convs.0.\1"),
+    (re.compile(r"^fusion\.proj4\.(.+)$"), r"FPN.reduce_convs.1.\1"),
+    (re.compile(r"^fusion\.proj8\.(.+)$"), r"FPN.reduce_convs.2.\1"),
+    (re.compile(r"^fusion\.merge\.(.+)$"), r"FPN.fuse_conv.0.\1"),
+    (re.compile(r"^fusion\.merge_bn\.(.+)$"), r"FPN.fuse_conv.1.\1"),
+    (re.compile(r"^fusion\.residual\.(.+)$"), r"FPN.detail_path.0.\1"),
+    (re.compile(r"^fusion\.residual_bn\.(.+)$"), r"FPN.detail_path.1.\1"),
+    (re.compile(r"^head\.query\.(.+)$"), r"fine_matching.query_encoder.\1"),
+    (re.compile(r"^head\.reference\.(.+)$"), r"fine_matching.reference_encoder.\1"),
+    (re.compile(r"^head\.merge\.(.+)$"), r"fine_matching.merge_qr.\1"),
+    (re.compile(r"^head\.([xy])\.fc0\.(.+)$"), r"fine_matching.\1_head.0.\2"),
+    (re.compile(r"^head\.([xy])\.fc1\.(.+)$"), r"fine_matching.\1_head.1.\2"),
+]
+
+
+def sure_to_authors_key(key: str) -> str:
+    for pat, rep in _AUTHORS_RULES:
+        if pat.match(key):
+            return pat.sub(rep, key)
+    raise KeyError(f"{key}: no counterpart in the authors' SURE code")
+
+
+def _is_conv1d_weight(authors_key: str) -> bool:
+    return authors_key.startswith("fine_matching.") and authors_key.endswith("weight") and ".bn." not in authors_key
+
+
+def _check_authors_model(model: SureModel) -> None:
+    cfg = model.cfg
+    if cfg.head_type != "authors" or not cfg.residual_bn_relu or model.is_fused:
+        raise ValueError("the authors' names need the training-form `paper` model (head_type authors, "
+                         "residual_bn_relu)")
+
+
+def to_authors_state_dict(model: SureModel) -> Dict[str, torch.Tensor]:
+    """Our training-form `paper` state_dict renamed (and reshaped) as the authors' code has it."""
+    _check_authors_model(model)
+    out = {}
+    for k, v in model.state_dict().items():
+        ak = sure_to_authors_key(k)
+        out[ak] = v.unsqueeze(-1) if (_is_conv1d_weight(ak) and v.dim() == 2) else v
+    return out
+
+
+@torch.no_grad()
+def load_authors_state_dict(model: SureModel, state_dict: Mapping[str, torch.Tensor]) -> None:
+    """Load a state_dict of the authors' SURE code strictly: every key of theirs maps to one of
+    ours and back, with equal shapes (ValueError otherwise). A `matcher.` prefix is dropped."""
+    _check_authors_model(model)
+    if "state_dict" in state_dict and isinstance(state_dict["state_dict"], Mapping):
+        state_dict = state_dict["state_dict"]
+    theirs = {(k[len("matcher."):] if k.startswith("matcher.") else k): v for k, v in state_dict.items()}
+    ours = model.state_dict()
+    expect = {sure_to_authors_key(k): k for k in ours}
+    missing = sorted(set(expect) - set(theirs))
+    extra = sorted(set(theirs) - set(expect))
+    if missing or extra:
+        raise ValueError(f"authors' state_dict: missing {missing[:5]} ({len(missing)}), "
+                         f"unexpected {extra[:5]} ({len(extra)})")
+    for ak, k in expect.items():
+        v = theirs[ak]
+        if _is_conv1d_weight(ak) and v.dim() == 3 and v.shape[-1] == 1:
+            v = v[..., 0]
+        if tuple(v.shape) != tuple(ours[k].shape):
+            raise ValueError(f"{ak}: shape {tuple(v.shape)}, expected {tuple(ours[k].shape)}")
+        ours[k].copy_(v)

@@ -527,23 +527,81 @@ def nig_from_raw(raw: torch.Tensor, centres: torch.Tensor) -> Dict[str, torch.Te
     return {"psi": psi, "eta": eta, "kappa": kappa, "rho": rho, "u_a": u_a, "u_e": u_e}
 
 
+class LinearBNAct(nn.Module):
+    """act(BN(W v)) without bias: the authors' `Conv1d_BN_Act` (kernel 1) on `[M, C]` rows."""
+
+    def __init__(self, cin: int, cout: int, act: str):
+        super().__init__()
+        self.c = nn.Linear(cin, cout, bias=False)
+        self.bn: nn.Module = nn.BatchNorm1d(cout)
+        self.act = nn.GELU() if act == "gelu" else nn.ReLU()
+
+    def forward(self, v: torch.Tensor) -> torch.Tensor:
+        h = self.c(v)
+        if isinstance(self.bn, nn.BatchNorm1d) and self.training and h.shape[0] < 2:
+            h = F.batch_norm(h, self.bn.running_mean, self.bn.running_var, self.bn.weight, self.bn.bias,
+                             training=False, eps=self.bn.eps)
+        else:
+            h = self.bn(h)
+        return self.act(h)
+
+    @torch.no_grad()
+    def fold_bn(self) -> None:
+        if isinstance(self.bn, nn.BatchNorm1d):
+            w, b = _fold_bn(self.c.weight, None, self.bn)
+            lin = nn.Linear(self.c.in_features, self.c.out_features, bias=True).to(w.device)
+            lin.weight.copy_(w)
+            lin.bias.copy_(b)
+            self.c = lin
+            self.bn = nn.Identity()
+
+
+class AuthorsAxisHead(nn.Module):
+    """The authors' x/y head: fc1(LinearBNAct(u)), u the merged `[M, 2 c_f]` vector."""
+
+    def __init__(self, cfg: SureConfig):
+        super().__init__()
+        self.fc0 = LinearBNAct(2 * cfg.c_f, cfg.head_hidden, cfg.head_act)
+        self.fc1 = nn.Linear(cfg.head_hidden, cfg.n_bins + 3)
+
+    def forward(self, u: torch.Tensor) -> torch.Tensor:
+        return self.fc1(self.fc0(u))
+
+    def fold_bn(self) -> None:
+        self.fc0.fold_bn()
+
+
 class EvidentialHead(nn.Module):
     """Two independent axis heads `x` and `y` on v = cat(fine_A[i], fine_B[j]) (2 c_f).
 
     `fused_plus_coarse` (authors): fine_X = F_f^X + coarse^X (the last coarse attention output).
+    `head_type == "authors"`: q = query(v[:c_f]), r = reference(v[c_f:]) (two LinearBNAct each
+    at c_f), u = merge(cat(q, r)) (two LinearBNAct at 2 c_f), then x(u), y(u).
     """
 
     def __init__(self, cfg: SureConfig):
         super().__init__()
         self.cfg = cfg
-        self.x = AxisHead(cfg)
-        self.y = AxisHead(cfg)
+        if cfg.head_type == "authors":
+            c, a = cfg.c_f, cfg.head_act
+            self.query = nn.Sequential(LinearBNAct(c, c, a), LinearBNAct(c, c, a))
+            self.reference = nn.Sequential(LinearBNAct(c, c, a), LinearBNAct(c, c, a))
+            self.merge = nn.Sequential(LinearBNAct(2 * c, 2 * c, a), LinearBNAct(2 * c, 2 * c, a))
+            self.x = AuthorsAxisHead(cfg)
+            self.y = AuthorsAxisHead(cfg)
+        else:
+            self.x = AxisHead(cfg)
+            self.y = AxisHead(cfg)
         for m in self.modules():
             if isinstance(m, nn.Linear):
                 nn.init.kaiming_normal_(m.weight)
-                nn.init.zeros_(m.bias)
+                if m.bias is not None:
+                    nn.init.zeros_(m.bias)
 
     def forward(self, v: torch.Tensor) -> Dict[str, torch.Tensor]:
+        if self.cfg.head_type == "authors":
+            c = self.cfg.c_f
+            v = self.merge(torch.cat([self.query(v[:, :c]), self.reference(v[:, c:])], dim=1))
         raw_x, raw_y = self.x(v), self.y(v)
         c = bin_centres(self.cfg, v.device)
         px, py = nig_from_raw(raw_x, c), nig_from_raw(raw_y, c)
@@ -557,6 +615,10 @@ class EvidentialHead(nn.Module):
     def fold_bn(self) -> None:
         self.x.fold_bn()
         self.y.fold_bn()
+        if self.cfg.head_type == "authors":
+            for seq in (self.query, self.reference, self.merge):
+                for m in seq:
+                    m.fold_bn()
 
 
 # ----------------------------------------------------------------------------------------------

@@ -114,3 +114,52 @@ def test_rope_tables_equal_eloftr():
     x = torch.randn(2, 8, 10, 256)
     from sure_ref.model import apply_rope
     assert torch.allclose(apply_rope(x, cos, sin), pe(x).float(), atol=1e-5)
+
+
+# -- the authors' SURE names -----------------------------------------------------------------------
+
+# Written from the authors' model code (LSC-ALAN/SURE: sure.py, DetailEnhancedFPN,
+# fine_matching.py), independently of our map: a sample of keys and their shapes at the
+# paper's widths.
+AUTHORS_KEYS = {
+    "backbone.layer0.rbr_dense.conv.weight": (64, 3, 3, 3),
+    "backbone.layer1.1.rbr_identity.running_var": (64,),
+    "backbone.layer3.13.rbr_1x1.conv.weight": (256, 256, 1, 1),
+    "loftr_coarse.layers.7.aggregate.weight": (256, 1, 4, 4),
+    "loftr_coarse.layers.0.mlp.0.weight": (512, 512),
+    "FPN.reduce_convs.0.weight": (256, 64, 1, 1),
+    "FPN.reduce_convs.1.bias": (256,),
+    "FPN.fuse_conv.0.weight": (256, 768, 1, 1),
+    "FPN.fuse_conv.1.running_mean": (256,),
+    "FPN.detail_path.0.weight": (256, 64, 1, 1),
+    "FPN.detail_path.1.weight": (256,),
+    "fine_matching.query_encoder.0.c.weight": (256, 256, 1),
+    "fine_matching.reference_encoder.1.bn.bias": (256,),
+    "fine_matching.merge_qr.1.c.weight": (512, 512, 1),
+    "fine_matching.x_head.0.c.weight": (512, 512, 1),
+    "fine_matching.y_head.0.bn.num_batches_tracked": (),
+    "fine_matching.x_head.1.weight": (20, 512, 1),
+    "fine_matching.y_head.1.bias": (20,),
+}
+
+
+def test_paper_state_dict_in_the_authors_names():
+    from sure_ref.eloftr_compat import load_authors_state_dict, to_authors_state_dict
+    model = build_model(paper(), seed=11)
+    sd = to_authors_state_dict(model)
+    for k, shape in AUTHORS_KEYS.items():
+        assert tuple(sd[k].shape) == shape, k
+    prefixes = {"backbone", "loftr_coarse", "FPN", "fine_matching"}
+    assert {k.split(".")[0] for k in sd} == prefixes
+    other = build_model(paper(), seed=12)
+    load_authors_state_dict(other, {"matcher." + k: v for k, v in sd.items()})
+    for (k1, v1), (k2, v2) in zip(model.state_dict().items(), other.state_dict().items()):
+        assert k1 == k2 and torch.equal(v1, v2), k1
+    bad = dict(sd)
+    bad.pop("fine_matching.x_head.1.bias")
+    with pytest.raises(ValueError, match="missing"):
+        load_authors_state_dict(other, bad)
+    bad = dict(sd)
+    bad["FPN.fuse_conv.0.weight"] = torch.zeros(256, 512, 1, 1)
+    with pytest.raises(ValueError, match="shape"):
+        load_authors_state_dict(other, bad)

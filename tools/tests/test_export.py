@@ -46,6 +46,11 @@ def expected_shapes(cfg: SureConfig):
         shapes[f"head.{a}.0.bias"] = (cfg.head_hidden,)
         shapes[f"head.{a}.1.weight"] = (N + 3, cfg.head_hidden)
         shapes[f"head.{a}.1.bias"] = (N + 3,)
+    if cfg.head_type == "authors":
+        for name, c in (("query", cf), ("reference", cf), ("merge", 2 * cf)):
+            for n in range(2):
+                shapes[f"head.{name}.{n}.weight"] = (c, c)
+                shapes[f"head.{name}.{n}.bias"] = (c,)
     return shapes
 
 
