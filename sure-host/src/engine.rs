@@ -235,8 +235,7 @@ mod backend {
     use sure_core::{Frame, Matcher, Model, Stage, Trace};
 
     pub(super) fn import(safetensors: &[u8]) -> Result<Vec<u8>> {
-        let _ = safetensors;
-        bail!("this build has no safetensors import yet (sure_host::import is not built)")
+        crate::import::import_safetensors(safetensors)
     }
 
     fn parse(blob: &[u8]) -> Result<Model<'_>> {

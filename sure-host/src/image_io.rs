@@ -119,7 +119,7 @@ pub fn to_gray8(img: DynamicImage) -> (GrayImage, Vec<String>) {
         C::Rgb8 | C::Rgba8 | C::Rgb16 | C::Rgba16 | C::Rgb32F | C::Rgba32F
     );
     if colour {
-        notes.push("colour image converted to gray (Rec. 709 luma)".to_string());
+        notes.push("colour image converted to gray, Rec. 709 luma".to_string());
     }
     if deep {
         notes.push(format!(

@@ -229,7 +229,6 @@ fn usage_errors_exit_2() {
 
 /// Colour and 16-bit inputs are converted with a note, not refused.
 #[test]
-#[ignore = "needs sure-core's Matcher (being wired in)"]
 fn colour_and_16_bit_inputs_are_converted() {
     let dir = tempfile::tempdir().unwrap();
     let a = image::open(demo("a.png")).unwrap();
@@ -256,4 +255,80 @@ fn colour_and_16_bit_inputs_are_converted() {
         stdout.contains("16-bit samples converted to 8-bit"),
         "{stdout}"
     );
+}
+
+/// A real blob, imported from the committed random-weight export with `sure import`.
+fn real_blob(dir: &tempfile::TempDir) -> Vec<u8> {
+    let st = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/golden/tiny_random.safetensors");
+    let out = tmp_file(dir, "tiny.sure");
+    let r = sure(&["import", st.to_str().unwrap(), s(&out)]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    std::fs::read(&out).unwrap()
+}
+
+#[test]
+fn model_of_a_newer_version() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut blob = real_blob(&dir);
+    blob[8..10].copy_from_slice(&2u16.to_le_bytes());
+    let p = tmp_file(&dir, "v2.sure");
+    std::fs::write(&p, &blob).unwrap();
+    let out = sure(&["match", &demo("a.png"), &demo("b.png"), "--model", s(&p)]);
+    assert_clean_error(&out, "unsupported .sure version 2.0");
+}
+
+#[test]
+fn truncated_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let blob = real_blob(&dir);
+    let p = tmp_file(&dir, "cut.sure");
+    std::fs::write(&p, &blob[..blob.len() - 1000]).unwrap();
+    let out = sure(&["match", &demo("a.png"), &demo("b.png"), "--model", s(&p)]);
+    assert_clean_error(&out, "blob truncated");
+}
+
+#[test]
+fn corrupt_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut blob = real_blob(&dir);
+    let n = blob.len();
+    blob[n - 7] ^= 0x5a;
+    let p = tmp_file(&dir, "flip.sure");
+    std::fs::write(&p, &blob).unwrap();
+    let out = sure(&["match", &demo("a.png"), &demo("b.png"), "--model", s(&p)]);
+    assert_clean_error(&out, "checksum mismatch");
+}
+
+#[test]
+fn imported_blob_matches_like_the_safetensors() {
+    let dir = tempfile::tempdir().unwrap();
+    let blob = real_blob(&dir);
+    let p = tmp_file(&dir, "ok.sure");
+    std::fs::write(&p, &blob).unwrap();
+    let st = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/golden/tiny_random.safetensors");
+    let (j1, j2) = (tmp_file(&dir, "1.json"), tmp_file(&dir, "2.json"));
+    for (m, j) in [(s(&p), &j1), (st.to_str().unwrap(), &j2)] {
+        let out = sure(&[
+            "match",
+            &demo("a.png"),
+            &demo("b.png"),
+            "--model",
+            m,
+            "--json",
+            s(j),
+            "--size",
+            "160x120",
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let v1: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&j1).unwrap()).unwrap();
+    let v2: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&j2).unwrap()).unwrap();
+    assert_eq!(v1["keypoints0"], v2["keypoints0"]);
+    assert_eq!(v1["epistemic"], v2["epistemic"]);
 }

@@ -38,7 +38,6 @@ fn read_json(p: &Path) -> serde_json::Value {
 }
 
 #[test]
-#[ignore = "needs sure-core's Matcher (being wired in)"]
 fn match_demo_pair_writes_json_and_picture() {
     let dir = tempfile::tempdir().unwrap();
     let (json, png) = (dir.path().join("m.json"), dir.path().join("m.png"));
@@ -78,7 +77,6 @@ fn match_demo_pair_writes_json_and_picture() {
 }
 
 #[test]
-#[ignore = "needs sure-core's Matcher (being wired in)"]
 fn coordinates_are_in_original_pixels() {
     // A at twice its size: the model still sees 320x240, the keypoints come back doubled.
     let dir = tempfile::tempdir().unwrap();
@@ -157,7 +155,6 @@ fn write_seq(root: &Path, name: &str, hs: &[[[f64; 3]; 3]]) -> PathBuf {
 }
 
 #[test]
-#[ignore = "needs sure-core's Matcher (being wired in)"]
 fn eval_hpatches_on_a_generated_folder() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("hp");
