@@ -118,17 +118,26 @@ impl Run {
             .unwrap_or_else(|_| panic!("{key}={text:?} is not a number"))
     }
 
-    /// The `checksum=` of every `result:` line, in log order.
-    fn checksums(&self) -> Vec<u32> {
+    /// The hex value after `key=` on every `result:` line that has one, in log order.
+    fn results(&self, key: &str) -> Vec<u32> {
+        let tag = format!("{key}=");
         self.log
             .lines()
-            .filter(|l| l.contains("result:"))
+            .filter(|l| l.contains("result:") && l.contains(&tag))
             .map(|l| {
-                let text = l.rsplit("checksum=").next().unwrap_or("").trim();
+                let text = l.rsplit(&tag).next().unwrap_or("").trim();
                 u32::from_str_radix(text.trim_start_matches("0x"), 16)
-                    .unwrap_or_else(|_| panic!("checksum in {l:?} is not hex"))
+                    .unwrap_or_else(|_| panic!("{key} in {l:?} is not hex"))
             })
             .collect()
+    }
+
+    fn checksums(&self) -> Vec<u32> {
+        self.results("checksum")
+    }
+
+    fn stems(&self) -> Vec<u32> {
+        self.results("stem")
     }
 }
 
@@ -163,11 +172,47 @@ fn run_boot(args: &[&str]) -> Run {
     }
 }
 
-/// The host twin of the firmware's measured region: FNV-1a over the frame bytes.
+/// The host twin of the firmware's `frame_checksum` region: FNV-1a over the frame bytes.
 fn fnv1a(bytes: &[u8]) -> u32 {
     bytes.iter().fold(0x811c_9dc5u32, |h, &b| {
         (h ^ u32::from(b)).wrapping_mul(0x0100_0193)
     })
+}
+
+/// Output channels, stride and output size of the firmware's `backbone_stem` region.
+const STEM_C_OUT: usize = sure_core::Config::TINY.widths[0];
+const STEM_STRIDE: usize = 2;
+const STEM_W_OUT: usize = (WIDTH - 1) / STEM_STRIDE + 1;
+const STEM_H_OUT: usize = (HEIGHT - 1) / STEM_STRIDE + 1;
+
+/// The host twin of the firmware's `backbone_stem` region: sure-core's first backbone block
+/// with the same fixed weights (`stem_weights` in `firmware-example/src/bin/boot.rs`), FNV-1a
+/// over the f32 bit patterns of its output. Equal values mean bit-identical f32 output.
+fn stem_on_host(frame: &[u8]) -> u32 {
+    let weight: Vec<f32> = (0..STEM_C_OUT * 9)
+        .map(|i| ((i * 7) % 19) as f32 / 32.0 - 0.28125)
+        .collect();
+    let bias: Vec<f32> = (0..STEM_C_OUT).map(|c| c as f32 / 64.0 - 0.0625).collect();
+    let mut tmp = vec![0f32; 3 * WIDTH];
+    let mut out = vec![0f32; STEM_C_OUT * STEM_W_OUT];
+    let row = |y: usize| frame.get(y * WIDTH..(y + 1) * WIDTH);
+    let mut bytes = Vec::with_capacity(STEM_H_OUT * out.len() * 4);
+    for y in 0..STEM_H_OUT {
+        let cy = y * STEM_STRIDE;
+        let rows = [cy.checked_sub(1).and_then(row), row(cy), row(cy + 1)];
+        sure_core::kernels::conv3x3::conv3x3_row_u8_f32(
+            rows,
+            WIDTH,
+            STEM_STRIDE,
+            &weight,
+            &bias,
+            true,
+            &mut tmp,
+            &mut out,
+        );
+        bytes.extend(out.iter().flat_map(|v| v.to_bits().to_le_bytes()));
+    }
+    fnv1a(&bytes)
 }
 
 /// The boot image's built-in synthetic frame: `(x + 2 y) mod 256`.
@@ -199,8 +244,11 @@ fn boots_logs_and_counts_instructions() {
         run.log
     );
 
-    // The firmware computed the same result as the host on the same frame.
-    assert_eq!(run.checksums(), [fnv1a(&synthetic_frame())]);
+    // The firmware computed the same results as the host on the same frame, the sure-core
+    // kernel's f32 output bit for bit.
+    let frame = synthetic_frame();
+    assert_eq!(run.checksums(), [fnv1a(&frame)]);
+    assert_eq!(run.stems(), [stem_on_host(&frame)]);
 
     // The instruction count is real: bounded by the work (FNV-1a over 76 800 bytes needs at
     // least a load, an xor and a multiply per byte, and LLVM needs far fewer than 10), and
@@ -219,6 +267,21 @@ fn boots_logs_and_counts_instructions() {
     assert_eq!(
         run.number("region frame_checksum", "ticks") * INSNS_PER_TICK,
         insns
+    );
+
+    // The backbone stem: 9 multiply-adds per output value; the f32 reference kernel needs
+    // more than one instruction per MAC and, at -O3 with fat LTO, fewer than 40.
+    let macs = (STEM_C_OUT * STEM_W_OUT * STEM_H_OUT * 9) as u64;
+    let stem = run.number("region backbone_stem", "insns");
+    let stem_repeat = run.number("region backbone_stem", "repeat_insns");
+    assert!(
+        (macs..40 * macs).contains(&stem),
+        "implausible instruction count {stem} for {macs} MACs"
+    );
+    assert!(stem.abs_diff(stem_repeat) <= INSNS_PER_TICK);
+    println!(
+        "backbone_stem: {stem} instructions for {macs} MACs ({:.2} per MAC)",
+        stem as f64 / macs as f64
     );
 }
 
@@ -249,6 +312,8 @@ fn streams_frames_from_the_host_through_the_double_buffer() {
     assert!(run.log.contains("stream: 3 frames"), "{}", run.log);
     let expected: Vec<u32> = frames.iter().map(|f| fnv1a(f)).collect();
     assert_eq!(run.checksums(), expected);
+    let expected: Vec<u32> = frames.iter().map(|f| stem_on_host(f)).collect();
+    assert_eq!(run.stems(), expected);
 }
 
 fn temp_file(tag: &str, bytes: &[u8]) -> PathBuf {

@@ -16,6 +16,8 @@ use defmt_semihosting as _; // global logger: the defmt stream goes to semihosti
 use firmware_example::qemu_camera::{self, QemuCamera, SpinDelay};
 use firmware_example::{hostfs, icount, ICOUNT_SHIFT, SYSCLK_HZ};
 use sure_camera::dma::{self, Capture};
+use sure_core::kernels::conv3x3::conv3x3_row_u8_f32;
+use sure_core::Config;
 
 const WIDTH: usize = 320;
 const HEIGHT: usize = 240;
@@ -59,29 +61,82 @@ fn main() -> ! {
     exit(true)
 }
 
-/// Measures the region on one frame and logs its result and instruction count. The region
-/// runs twice: under -icount both counts agree to one SysTick tick (40 instructions).
-fn measure_frame(seq: u32, frame: &[u8]) {
-    let (sum, t1) = measured_checksum(frame);
-    let (sum2, t2) = measured_checksum(frame);
-    let insns = icount::instructions(t1, SYSCLK_HZ, ICOUNT_SHIFT);
-    let insns2 = icount::instructions(t2, SYSCLK_HZ, ICOUNT_SHIFT);
-    defmt::info!(
-        "region frame_checksum: frame={=u32} ticks={=u64} insns={=u64} repeat_insns={=u64}",
-        seq,
-        t1,
-        insns,
-        insns2
-    );
+/// Runs the measured regions on one frame and logs their results and instruction counts:
+/// * `frame_checksum`: FNV-1a over the frame bytes (did the frame arrive intact?);
+/// * `backbone_stem`: sure-core's first backbone block (fused RepVGG 3x3 conv, 1 -> 8
+///   channels, stride 2, ReLU, f32 reference kernel) over the whole frame, with fixed test
+///   weights; its result is FNV-1a over the output's f32 bit patterns, so the host test can
+///   demand bit-identical output.
+///
+/// Each region runs twice: under -icount both counts agree to one SysTick tick (40
+/// instructions), and both results must be equal.
+fn measure_frame(seq: u32, frame: &[u8; FRAME_BYTES]) {
+    let (sum, t1) = measured(frame, frame_checksum);
+    let (sum2, t2) = measured(frame, frame_checksum);
+    log_region("frame_checksum", seq, t1, t2);
     defmt::info!("result: frame={=u32} checksum={=u32:#010x}", seq, sum);
-    if sum != sum2 {
-        defmt::error!(
-            "the same region gave two results: {=u32:#x} vs {=u32:#x}",
-            sum,
-            sum2
-        );
+    let (stem, s1) = measured(frame, backbone_stem);
+    let (stem2, s2) = measured(frame, backbone_stem);
+    log_region("backbone_stem", seq, s1, s2);
+    defmt::info!("result: frame={=u32} stem={=u32:#010x}", seq, stem);
+    if sum != sum2 || stem != stem2 {
+        defmt::error!("a region gave two different results on the same frame");
         exit(false);
     }
+}
+
+fn log_region(name: &str, seq: u32, ticks: u64, repeat_ticks: u64) {
+    defmt::info!(
+        "region {=str}: frame={=u32} ticks={=u64} insns={=u64} repeat_insns={=u64}",
+        name,
+        seq,
+        ticks,
+        icount::instructions(ticks, SYSCLK_HZ, ICOUNT_SHIFT),
+        icount::instructions(repeat_ticks, SYSCLK_HZ, ICOUNT_SHIFT)
+    );
+}
+
+/// Output channels of the first backbone block of sure-core's `tiny` config.
+const STEM_C_OUT: usize = Config::TINY.widths[0];
+const STEM_STRIDE: usize = 2;
+const STEM_W_OUT: usize = (WIDTH - 1) / STEM_STRIDE + 1;
+const STEM_H_OUT: usize = (HEIGHT - 1) / STEM_STRIDE + 1;
+
+/// Fixed test weights `[c_out][1][3][3]` and bias `[c_out]`; the host test builds the same.
+fn stem_weights() -> ([f32; STEM_C_OUT * 9], [f32; STEM_C_OUT]) {
+    let weight = core::array::from_fn(|i| ((i * 7) % 19) as f32 / 32.0 - 0.28125);
+    let bias = core::array::from_fn(|c| c as f32 / 64.0 - 0.0625);
+    (weight, bias)
+}
+
+/// sure-core's first backbone block over the frame, one output row at a time, folded into
+/// FNV-1a over the output's f32 bit patterns (row by row, channel-major within a row).
+fn backbone_stem(frame: &[u8; FRAME_BYTES]) -> u32 {
+    let (weight, bias) = stem_weights();
+    let mut tmp = [0f32; 3 * WIDTH]; // three input rows as f32, [3][w_in]
+    let mut out = [0f32; STEM_C_OUT * STEM_W_OUT]; // one output row, [c_out][w_out]
+    let row = |y: usize| frame.get(y * WIDTH..(y + 1) * WIDTH);
+    let mut h = FNV_OFFSET;
+    for y in 0..STEM_H_OUT {
+        let cy = y * STEM_STRIDE;
+        let rows = [cy.checked_sub(1).and_then(row), row(cy), row(cy + 1)];
+        conv3x3_row_u8_f32(
+            rows,
+            WIDTH,
+            STEM_STRIDE,
+            &weight,
+            &bias,
+            true,
+            &mut tmp,
+            &mut out,
+        );
+        for v in &out {
+            for b in v.to_bits().to_le_bytes() {
+                h = fnv_step(h, b);
+            }
+        }
+    }
+    h
 }
 
 /// Captures every frame of the host file `path` through the two DMA buffers.
@@ -111,7 +166,10 @@ fn stream(path: &str, bufs: [&'static mut [u8; FRAME_BYTES]; 2]) {
     loop {
         match capture.next_frame(&mut delay, FRAME_TIMEOUT_US) {
             Ok(frame) => {
-                measure_frame(frame.seq(), frame.pixels());
+                let Ok(pixels) = <&[u8; FRAME_BYTES]>::try_from(frame.pixels()) else {
+                    fail("frame of the wrong size", frame.pixels().len())
+                };
+                measure_frame(frame.seq(), pixels);
                 frames += 1;
                 if let Err(e) = capture.release(frame) {
                     fail("cannot release a frame", e);
@@ -142,18 +200,22 @@ fn fill_synthetic(frame: &mut [u8; FRAME_BYTES]) {
     }
 }
 
-/// The measured region, as one out-of-line function so that both measurements run the same
-/// machine code.
+/// Measures `region` on `frame`, out of line, so that repeated measurements of one region run
+/// the same machine code.
 #[inline(never)]
-fn measured_checksum(frame: &[u8]) -> (u32, u64) {
-    icount::measure(|| frame_checksum(frame))
+fn measured(frame: &[u8; FRAME_BYTES], region: fn(&[u8; FRAME_BYTES]) -> u32) -> (u32, u64) {
+    icount::measure(|| region(frame))
+}
+
+const FNV_OFFSET: u32 = 0x811c_9dc5;
+
+fn fnv_step(h: u32, b: u8) -> u32 {
+    (h ^ u32::from(b)).wrapping_mul(0x0100_0193)
 }
 
 /// FNV-1a over the frame bytes.
-fn frame_checksum(frame: &[u8]) -> u32 {
-    frame.iter().fold(0x811c_9dc5u32, |h, &b| {
-        (h ^ u32::from(b)).wrapping_mul(0x0100_0193)
-    })
+fn frame_checksum(frame: &[u8; FRAME_BYTES]) -> u32 {
+    frame.iter().fold(FNV_OFFSET, |h, &b| fnv_step(h, b))
 }
 
 fn fail(what: &str, e: impl defmt::Format) -> ! {
