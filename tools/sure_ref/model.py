@@ -14,6 +14,12 @@ Pipeline, for a frame pair (A, B) of size H x W (multiples of 8):
                          pixel coordinates, u_a, u_e, quantile filter.
 
 Run `python -m sure_ref.model --report` (from `tools/`) to print parameter counts and MACs.
+Measured (2026-12-13): `tiny` 80,134 parameters (77,630 fused), 219.3 M MACs per pair at
+320x240 and 45.6 M at 160x120 (head counted on 0.35 of the cells); `paper` 16,480,680
+(15,505,576 fused), 37.8 G MACs per pair at 320x240.
+
+Known difference from the authors' code that no config switch covers: their match points are
+the cells' top-left corners (8 c, 8 r); ours (and the contract's) are the centres 8 (c + 0.5).
 """
 
 from __future__ import annotations
@@ -816,18 +822,19 @@ def measure_macs(model: SureModel, height: int, width: int, n_matches: Optional[
     model.eval()
     g = torch.Generator().manual_seed(0)
     c = model.cfg.in_channels
-    a = torch.randint(0, 256, (1, c, height, width), generator=g).float()
-    b = torch.randint(0, 256, (1, c, height, width), generator=g).float()
+    dev = next(model.parameters()).device
+    a = torch.randint(0, 256, (1, c, height, width), generator=g).float().to(dev)
+    b = torch.randint(0, 256, (1, c, height, width), generator=g).float().to(dev)
     h8, w8 = coarse_grid(height, width)
     m = n_matches if n_matches is not None else int(0.35 * h8 * w8)
-    ids = torch.arange(m) % (h8 * w8)
-    pairs = (torch.zeros(m, dtype=torch.long), ids, ids)
+    ids = (torch.arange(m) % (h8 * w8)).to(dev)
+    pairs = (torch.zeros(m, dtype=torch.long, device=dev), ids, ids)
     with count_macs(model) as cnt:
         model(a, b, pairs=pairs)
     with count_macs(model) as one:
-        out = {"fine_a": torch.zeros(1, model.cfg.c_f, 1, 1), "fine_b": torch.zeros(1, model.cfg.c_f, 1, 1),
-               "coarse_a": torch.zeros(1, model.cfg.d_model, 1, 1), "coarse_b": torch.zeros(1, model.cfg.d_model, 1, 1)}
-        z = torch.zeros(1, dtype=torch.long)
+        zf = {"fine": model.cfg.c_f, "coarse": model.cfg.d_model}
+        out = {f"{k}_{s}": torch.zeros(1, c, 1, 1, device=dev) for k, c in zf.items() for s in ("a", "b")}
+        z = torch.zeros(1, dtype=torch.long, device=dev)
         model.refine(out, z, z, z)
     res = dict(cnt)
     res["head_per_match"] = one.get("linear", 0)

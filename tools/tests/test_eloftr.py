@@ -4,7 +4,7 @@ into our `paper` backbone and coarse attention and gives the same coarse feature
 import pytest
 import torch
 
-efficientloftr = pytest.importorskip("efficientloftr_inference")
+import efficientloftr_inference as efficientloftr  # noqa: E402 (a requirement: fail, never skip)
 
 from sure_ref.config import paper  # noqa: E402
 from sure_ref.eloftr_compat import eloftr_to_sure_key, load_eloftr_state_dict  # noqa: E402

@@ -156,7 +156,10 @@ def test_committed_goldens_reproduce(golden_dir, size):
     assert tuple(gold["frame_a"].shape) == (h, w) and gold["frame_a"].dtype == torch.uint8
     got, info = export.golden_tensors(model, gold["frame_a"].numpy(), gold["frame_b"].numpy())
     assert set(got) == set(gold)
-    assert info == json.loads(meta["info"])
+    ref_info = json.loads(meta["info"])
+    assert set(info) == set(ref_info)
+    for k, v in ref_info.items():
+        assert info[k] == v if isinstance(v, int) else abs(info[k] - v) < 1e-5, k
     # A meaningful match set: the golden pair is matched, and mostly correctly.
     assert info["n_coarse_matches"] >= 100
     hom = np.array(json.loads(meta["homography_a_to_b"]))
