@@ -37,6 +37,7 @@ pub mod error;
 pub mod kernels;
 pub mod math;
 pub mod pipeline;
+pub mod quant;
 
 pub use arena::{arena_bytes, ArenaPlan};
 pub use blob::{DType, Model, Tensor, TensorKey, TensorKind};

@@ -11,3 +11,8 @@ pub use reference::{dual_softmax_mnn_f32, DualSoftmaxScratch};
 
 #[cfg(test)]
 mod tests;
+
+mod i8;
+pub use self::i8::dual_softmax_mnn_i8;
+#[cfg(test)]
+mod tests_i8;

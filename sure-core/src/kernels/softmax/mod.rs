@@ -5,3 +5,8 @@ pub use reference::softmax_f32;
 
 #[cfg(test)]
 mod tests;
+
+mod i8;
+pub use self::i8::softmax_i32_u8;
+#[cfg(test)]
+mod tests_i8;

@@ -1,0 +1,1 @@
+//! Property suite of the quantized linear kernels (see `crate::quant::testing`).

@@ -1,0 +1,1 @@
+//! Property suite of the quantized norm kernels (see `crate::quant::testing`).

@@ -1,0 +1,96 @@
+//! int8 twins of `reference.rs`: integer pooling, aggregation and upsampling.
+
+use crate::quant::div_round;
+
+/// Adds one int8 row `row` (`[c][w]`) into the int32 pooled token row `acc` (`[w / f][c]`).
+/// After `f` rows the caller rounds `acc / (f * f)` (the mean keeps the input's scale).
+pub fn avg_pool_accumulate_row_i8(row: &[i8], c: usize, w: usize, f: usize, acc: &mut [i32]) {
+    for ch in 0..c {
+        let r = &row[ch * w..(ch + 1) * w];
+        for (x, &v) in r.iter().enumerate() {
+            acc[(x / f) * c + ch] += v as i32;
+        }
+    }
+}
+
+/// Depth-wise `agg x agg` convolution with stride `agg` and zero padding at the bottom/right
+/// on an int8 token map `x` `[h][w][d]`, giving int32 accumulators `[hr][wr][d]` (the scale is
+/// `s_w[ch] * s_x`); `weight` is `[d][agg][agg]` int8.
+pub fn aggregate_dw_i8(x: &[i8], h: usize, w: usize, d: usize, agg: usize, weight: &[i8], out: &mut [i32]) {
+    let (hr, wr) = (h.div_ceil(agg), w.div_ceil(agg));
+    for r in 0..hr {
+        for c in 0..wr {
+            let o = &mut out[(r * wr + c) * d..(r * wr + c + 1) * d];
+            o.fill(0);
+            for ky in 0..agg.min(h - r * agg) {
+                for kx in 0..agg.min(w - c * agg) {
+                    let (y, xx) = (r * agg + ky, c * agg + kx);
+                    let t = &x[(y * w + xx) * d..(y * w + xx + 1) * d];
+                    for (ch, (ov, &tv)) in o.iter_mut().zip(t).enumerate() {
+                        *ov += weight[(ch * agg + ky) * agg + kx] as i32 * tv as i32;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// `agg x agg` max pooling with stride `agg` of an int8 token map (windows past the
+/// bottom/right take the maximum of their cells inside; exact, the scale is kept).
+pub fn max_pool_i8(x: &[i8], h: usize, w: usize, d: usize, agg: usize, out: &mut [i8]) {
+    let (hr, wr) = (h.div_ceil(agg), w.div_ceil(agg));
+    for r in 0..hr {
+        for c in 0..wr {
+            let o = &mut out[(r * wr + c) * d..(r * wr + c + 1) * d];
+            o.fill(i8::MIN);
+            for y in r * agg..((r + 1) * agg).min(h) {
+                for xx in c * agg..((c + 1) * agg).min(w) {
+                    let t = &x[(y * w + xx) * d..(y * w + xx + 1) * d];
+                    for (ov, &tv) in o.iter_mut().zip(t) {
+                        *ov = (*ov).max(tv);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Integer source of the bilinear upsampling by `agg` (align_corners = false), in units of
+/// `1 / (2 agg)`: `src = max((2 dst + 1 - agg) / (2 agg), 0)`; returns `(i0, i1, frac)` with
+/// `src = i0 + frac / (2 agg)` and `i1 = min(i0 + 1, n - 1)`.
+#[inline]
+fn source(dst: usize, agg: usize, n: usize) -> (usize, usize, i32) {
+    let den = 2 * agg;
+    let num = (2 * dst + 1).saturating_sub(agg);
+    let (i0, frac) = (num / den, (num % den) as i32);
+    let i0 = i0.min(n - 1);
+    let i1 = if i0 < n - 1 { i0 + 1 } else { i0 };
+    (i0, i1, frac)
+}
+
+/// Token `(y, x)` of the bilinear `agg`-times upsampling of the int8 map `m` `[hr][wr][d]`:
+/// the exact integer weights `(2agg - f)`, `f` over `(2 agg)^2`, rounded once (the scale is
+/// kept). Equals PyTorch's `interpolate(.., mode="bilinear", align_corners=False)` up to
+/// that rounding.
+#[allow(clippy::too_many_arguments)]
+pub fn bilinear_up_token_i8(
+    m: &[i8],
+    hr: usize,
+    wr: usize,
+    d: usize,
+    agg: usize,
+    y: usize,
+    x: usize,
+    out: &mut [i8],
+) {
+    let den = (2 * agg) as i32;
+    let (y0, y1, fy) = source(y, agg, hr);
+    let (x0, x1, fx) = source(x, agg, wr);
+    let (gy, gx) = (den - fy, den - fx);
+    let t = |r: usize, c: usize| &m[(r * wr + c) * d..(r * wr + c + 1) * d];
+    let (a, b, c, e) = (t(y0, x0), t(y0, x1), t(y1, x0), t(y1, x1));
+    for k in 0..d {
+        let v = gy * (gx * a[k] as i32 + fx * b[k] as i32) + fy * (gx * c[k] as i32 + fx * e[k] as i32);
+        out[k] = div_round(v, den * den) as i8;
+    }
+}

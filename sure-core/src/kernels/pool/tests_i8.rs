@@ -1,0 +1,1 @@
+//! Property suite of the quantized pool kernels (see `crate::quant::testing`).

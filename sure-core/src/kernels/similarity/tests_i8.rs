@@ -1,0 +1,1 @@
+//! Property suite of the quantized similarity kernels (see `crate::quant::testing`).

@@ -1,0 +1,1 @@
+//! Property suite of the quantized softmax kernels (see `crate::quant::testing`).

@@ -1,0 +1,212 @@
+//! Integer requantization and the documented f32 islands of the int8 path.
+//!
+//! # Scheme
+//!
+//! - Weights: per-output-channel symmetric int8 (`w = s_w[o] * q`, `q` in -127..=127).
+//! - Activations: per-tensor symmetric int8 (`x = s_x * q`, zero point 0). The frame itself is
+//!   the only unsigned input: the first convolution reads `u8` pixels with scale 1/255.
+//! - Biases: int32 at the accumulator's scale `s_w[o] * s_x`.
+//! - Accumulation: int32. A product of int8 by int8 is at most 2^14 in magnitude, so a dot
+//!   product of up to 2^16 terms cannot overflow (`tiny`'s longest is 3 x 3 x 32 = 288).
+//! - Requantization ([`Requant`]): `y = round(acc * M)` with `M = m * 2^-shift`, `m` a Q31
+//!   fixed-point number in [0.5, 1) (`fixed::types::I1F31`), computed in i64 as
+//!   `(acc * m + 2^(30 + shift)) >> (31 + shift)` (round half up), then saturated to int8.
+//!
+//! # f32 islands
+//!
+//! A few steps are not linear maps and run in f32 *islands* whose inputs are integers (exactly
+//! converted to f32) times constant scales, and whose outputs are immediately re-quantized:
+//! layer norm (`kernels::norm::layer_norm_i32_i8`), the attention softmax
+//! (`kernels::softmax::softmax_i32_u8`), the dual softmax of the coarse matching
+//! (`kernels::similarity::dual_softmax_mnn_i8`) and the evidential head's soft-argmax and
+//! softplus. They are deterministic across the host (x86-64, SSE2) and the Cortex-M7 because
+//! they use only IEEE-754 operations that are correctly rounded on both (`+ - * /`, `sqrt`,
+//! conversions), evaluated in program order (Rust never contracts `a * b + c` into a fused
+//! multiply-add), plus `libm`'s `expf`/`log1pf`, which is the same pure-Rust code on both
+//! targets (built from its own integer and basic-float operations, never a platform `libm`).
+//! The M7 FPU is used with flush-to-zero off (the reset value of FPSCR), so subnormals behave
+//! as on x86. Everything else (convolutions, linear layers, pooling, bilinear upsampling, the
+//! int8 attention products, RoPE) is integer arithmetic.
+
+use fixed::types::I1F31;
+
+/// Largest magnitude of a quantized int8 value (symmetric: -127..=127).
+pub const QMAX: i32 = 127;
+/// Scale of the frame pixels (`x = pixel / 255`).
+pub const PIXEL_SCALE: f32 = 1.0 / 255.0;
+/// Scale of the quantized attention probabilities (`p = q / 255`, `q` in 0..=255).
+pub const PROB_SCALE: f32 = 1.0 / 255.0;
+
+/// A fixed-point multiplier `M = mult * 2^-shift` with `mult` in [0.5, 1) (Q31), or 0.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Requant {
+    /// Q31 mantissa in [0.5, 1) (or 0 for a zero multiplier).
+    pub mult: I1F31,
+    /// Right shift after the Q31 product; -31..=30.
+    pub shift: i8,
+}
+
+/// Smallest and largest shifts a [`Requant`] may hold.
+pub const SHIFT_RANGE: (i8, i8) = (-31, 30);
+
+impl Requant {
+    /// The identity (`M = 1`).
+    pub const ONE: Requant = Requant { mult: I1F31::from_bits(1 << 30), shift: -1 };
+
+    /// The multiplier closest to `m` (`m >= 0`, finite, below 2^31); `None` otherwise.
+    /// Multipliers below 2^-61 become 0.
+    pub fn from_real(m: f64) -> Option<Requant> {
+        if !(m.is_finite() && m >= 0.0 && m < 2147483648.0) {
+            return None;
+        }
+        if m == 0.0 {
+            return Some(Requant { mult: I1F31::from_bits(0), shift: 0 });
+        }
+        // m = f * 2^e with f in [0.5, 1) (exact: scaling by 2 is exact in f64).
+        let (mut f, mut e) = (m, 0i32);
+        while f >= 1.0 {
+            f *= 0.5;
+            e += 1;
+        }
+        while f < 0.5 {
+            f *= 2.0;
+            e -= 1;
+        }
+        let mut q = libm::round(f * 2147483648.0) as i64;
+        if q == 1 << 31 {
+            q = 1 << 30;
+            e += 1;
+        }
+        let mut shift = -e;
+        if shift > SHIFT_RANGE.1 as i32 {
+            // Too small for the shift range: shift the mantissa instead.
+            let extra = shift - SHIFT_RANGE.1 as i32;
+            q = if extra >= 63 { 0 } else { (q + (1 << (extra - 1))) >> extra };
+            shift = SHIFT_RANGE.1 as i32;
+        }
+        if shift < SHIFT_RANGE.0 as i32 {
+            return None;
+        }
+        Some(Requant { mult: I1F31::from_bits(q as i32), shift: shift as i8 })
+    }
+
+    /// The real multiplier this represents.
+    pub fn to_real(self) -> f64 {
+        self.mult.to_bits() as f64 / 2147483648.0 * libm::pow(2.0, -(self.shift as f64))
+    }
+
+    /// `round(acc * M)` (half up), saturated to i32.
+    #[inline]
+    pub fn apply(self, acc: i32) -> i32 {
+        let total = 31 + self.shift as i32; // 0..=61 for a valid multiplier
+        let p = acc as i64 * self.mult.to_bits() as i64;
+        let r = if total <= 0 { p } else { (p + (1i64 << (total - 1))) >> total };
+        r.clamp(i32::MIN as i64, i32::MAX as i64) as i32
+    }
+
+    /// `round(acc * M)` saturated to int8 (-127..=127), or to 0..=127 when `relu`.
+    #[inline]
+    pub fn apply_i8(self, acc: i32, relu: bool) -> i8 {
+        let lo = if relu { 0 } else { -QMAX };
+        self.apply(acc).clamp(lo, QMAX) as i8
+    }
+
+    /// The two i32 words stored in a blob (`[mult bits, shift]`).
+    pub fn to_words(self) -> [i32; 2] {
+        [self.mult.to_bits(), self.shift as i32]
+    }
+
+    /// Reads two stored words; `None` if they are not a valid multiplier.
+    pub fn from_words(w: [i32; 2]) -> Option<Requant> {
+        let (m, s) = (w[0], w[1]);
+        let valid_mult = m == 0 || (1 << 30..=i32::MAX).contains(&m) || s == SHIFT_RANGE.1 as i32;
+        let valid_shift = (SHIFT_RANGE.0 as i32..=SHIFT_RANGE.1 as i32).contains(&s);
+        (m >= 0 && valid_mult && valid_shift)
+            .then(|| Requant { mult: I1F31::from_bits(m), shift: s as i8 })
+    }
+}
+
+/// `x * inv_scale` rounded half away from zero and saturated to -127..=127 (f32 island
+/// output; NaN becomes 0).
+#[inline]
+pub fn quantize_f32(x: f32, inv_scale: f32) -> i8 {
+    let r = x * inv_scale;
+    let q = if r >= 0.0 { r + 0.5 } else { r - 0.5 };
+    (q as i32).clamp(-QMAX, QMAX) as i8
+}
+
+/// Saturates an integer to int8 (-127..=127).
+#[inline]
+pub fn sat_i8(v: i32) -> i8 {
+    v.clamp(-QMAX, QMAX) as i8
+}
+
+/// `round(num / den)` for `den > 0`, halves away from zero (integer pooling and upsampling).
+#[inline]
+pub fn div_round(num: i32, den: i32) -> i32 {
+    if num >= 0 {
+        (num + den / 2) / den
+    } else {
+        -((-num + den / 2) / den)
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod testing;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn multiplier_round_trips_and_rounds() {
+        for &m in &[1.0, 0.5, 0.75, 1e-3, 3.7e-6, 123.456, 2.0, 0.999_999_999, 1e-12] {
+            let r = Requant::from_real(m).unwrap();
+            let rel = (r.to_real() - m).abs() / m;
+            assert!(rel < 1e-9 || m < 1e-10, "{m}: {} ({rel})", r.to_real());
+            assert_eq!(Requant::from_words(r.to_words()), Some(r));
+        }
+        let half = Requant::from_real(0.5).unwrap();
+        assert_eq!(half.apply(3), 2); // 1.5 rounds up
+        assert_eq!(half.apply(-3), -1); // -1.5 rounds up (half up)
+        assert_eq!(Requant::ONE.apply(-12345), -12345);
+        assert_eq!(Requant::from_real(0.0).unwrap().apply(1 << 30), 0);
+        assert!(Requant::from_real(-1.0).is_none());
+        assert!(Requant::from_real(f64::NAN).is_none());
+        assert!(Requant::from_words([5, 0]).is_none());
+        assert!(Requant::from_words([1 << 30, 40]).is_none());
+    }
+
+    #[test]
+    fn apply_equals_exact_rounding_on_random_values() {
+        let mut rng = testing::XorShift::new(11);
+        for _ in 0..20_000 {
+            let m = libm::pow(2.0, rng.range_f64(-20.0, 8.0));
+            let r = Requant::from_real(m).unwrap();
+            let acc = rng.range_i32(-(1 << 24), 1 << 24);
+            // Exact value of acc * mult * 2^-(31 + shift), rounded half up, in i128.
+            let total = 31 + r.shift as i32;
+            let p = acc as i128 * r.mult.to_bits() as i128;
+            let want = if total > 0 { (p + (1i128 << (total - 1))) >> total } else { p << -total };
+            assert_eq!(r.apply(acc) as i128, want.clamp(i32::MIN as i128, i32::MAX as i128));
+            // And within half an output unit (plus the mantissa's rounding) of the real product.
+            let real = acc as f64 * m;
+            let err = (r.apply(acc) as f64 - real).abs();
+            assert!(real.abs() >= 2147483647.0 || err <= 0.5 + real.abs() * 1e-9 + 1e-9, "{m} {acc} {r:?}: {} vs {real}", r.apply(acc));
+        }
+    }
+
+    #[test]
+    fn island_quantizer_rounds_half_away_and_saturates() {
+        assert_eq!(quantize_f32(0.5, 1.0), 1);
+        assert_eq!(quantize_f32(-0.5, 1.0), -1);
+        assert_eq!(quantize_f32(0.49, 1.0), 0);
+        assert_eq!(quantize_f32(1e9, 1.0), 127);
+        assert_eq!(quantize_f32(-1e9, 1.0), -127);
+        assert_eq!(quantize_f32(f32::NAN, 1.0), 0);
+        assert_eq!(div_round(7, 2), 4);
+        assert_eq!(div_round(-7, 2), -4);
+        assert_eq!(div_round(5, 16), 0);
+    }
+}
