@@ -137,8 +137,8 @@ const fn max(a: usize, b: usize) -> usize {
 impl ArenaPlan {
     /// The plan, or `BadDimensions` unless width and height are multiples of 8 in 24..=8192.
     pub const fn new(cfg: &Config, width: usize, height: usize) -> Result<ArenaPlan, Error> {
-        if width % 8 != 0
-            || height % 8 != 0
+        if !width.is_multiple_of(8)
+            || !height.is_multiple_of(8)
             || width < 24
             || height < 24
             || width > MAX_SIDE
@@ -275,7 +275,7 @@ pub fn carve<'b, const N: usize>(
 pub mod cast {
     /// `bytes` as f32 if it is 4-byte aligned and a multiple of 4 bytes long.
     pub fn f32_slice(bytes: &[u8]) -> Option<&[f32]> {
-        if bytes.as_ptr() as usize % core::mem::align_of::<f32>() != 0 || bytes.len() % 4 != 0 {
+        if !(bytes.as_ptr() as usize).is_multiple_of(core::mem::align_of::<f32>()) || !bytes.len().is_multiple_of(4) {
             return None;
         }
         // SAFETY: the pointer is non-null and aligned for f32 (checked above), the
@@ -286,7 +286,7 @@ pub mod cast {
 
     /// `bytes` as mutable f32 if it is 4-byte aligned (the length is rounded down to 4 bytes).
     pub fn f32_slice_mut(bytes: &mut [u8]) -> Option<&mut [f32]> {
-        if bytes.as_ptr() as usize % core::mem::align_of::<f32>() != 0 {
+        if !(bytes.as_ptr() as usize).is_multiple_of(core::mem::align_of::<f32>()) {
             return None;
         }
         let n = bytes.len() / 4;

@@ -442,10 +442,8 @@ impl<'a> Model<'a> {
         field("table_offset", 32, HEADER_LEN + CONFIG_LEN)?;
         field("entry_len", 40, ENTRY_LEN)?;
         field("flags", 52, 0)?;
-        for off in 56..HEADER_LEN {
-            if blob[off] != 0 {
-                return Err(BlobError::Reserved { offset: off });
-            }
+        if let Some(k) = blob[56..HEADER_LEN].iter().position(|&b| b != 0) {
+            return Err(BlobError::Reserved { offset: 56 + k });
         }
         let n_tensors = u32_at(blob, 36) as usize;
         if n_tensors > MAX_TENSORS {
@@ -471,10 +469,8 @@ impl<'a> Model<'a> {
                 value: data_len,
             });
         }
-        for off in table_end..data_off {
-            if blob[off] != 0 {
-                return Err(BlobError::Reserved { offset: off });
-            }
+        if let Some(k) = blob[table_end..data_off].iter().position(|&b| b != 0) {
+            return Err(BlobError::Reserved { offset: table_end + k });
         }
         let config = parse_config(&blob[HEADER_LEN..HEADER_LEN + CONFIG_LEN])?;
         let model = Model {
@@ -595,7 +591,7 @@ fn parse_entry<'a>(table: &'a [u8], data: &'a [u8], index: usize) -> Result<Tens
         *s = u32_at(e, 52 + 4 * k);
     }
     if !(1..=4).contains(&ndim)
-        || shape[..ndim].iter().any(|&d| d == 0)
+        || shape[..ndim].contains(&0)
         || shape[ndim..].iter().any(|&d| d != 0)
     {
         return Err(BlobError::BadShape { index });
@@ -618,7 +614,7 @@ fn parse_entry<'a>(table: &'a [u8], data: &'a [u8], index: usize) -> Result<Tens
             got: nbytes,
         });
     }
-    if offset % DATA_ALIGN != 0 {
+    if !offset.is_multiple_of(DATA_ALIGN) {
         return Err(BlobError::TensorMisaligned { index, offset });
     }
     let end = offset + nbytes; // both < 2^32, no overflow on 32/64-bit
@@ -688,11 +684,11 @@ fn parse_config(c: &[u8]) -> Result<Config, BlobError> {
         return Err(bad("strides", u(36)));
     }
     cfg.d_model = range("d_model", 52, 4, 4096)?;
-    if cfg.d_model != cfg.widths[3] || cfg.d_model % 4 != 0 {
+    if cfg.d_model != cfg.widths[3] || !cfg.d_model.is_multiple_of(4) {
         return Err(bad("d_model", u(52)));
     }
     cfg.nhead = range("nhead", 56, 1, 64)?;
-    if cfg.d_model % cfg.nhead != 0 {
+    if !cfg.d_model.is_multiple_of(cfg.nhead) {
         return Err(bad("nhead", u(56)));
     }
     cfg.n_layers = range("n_layers", 60, 0, MAX_LAYERS as u32)?;

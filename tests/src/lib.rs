@@ -39,8 +39,14 @@ impl Golden {
         for (name, view) in st.tensors() {
             let d = view.data();
             let values: Vec<f64> = match view.dtype() {
-                Dtype::F32 => d.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f64).collect(),
-                Dtype::I32 => d.chunks_exact(4).map(|c| i32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f64).collect(),
+                Dtype::F32 => d
+                    .chunks_exact(4)
+                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f64)
+                    .collect(),
+                Dtype::I32 => d
+                    .chunks_exact(4)
+                    .map(|c| i32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f64)
+                    .collect(),
                 Dtype::I64 => d
                     .chunks_exact(8)
                     .map(|c| i64::from_le_bytes(c.try_into().unwrap_or([0; 8])) as f64)
@@ -48,13 +54,22 @@ impl Golden {
                 Dtype::U8 | Dtype::BOOL => d.iter().map(|&v| v as f64).collect(),
                 other => bail!("{name}: dtype {other:?} not handled"),
             };
-            tensors.insert(name, GoldenTensor { shape: view.shape().to_vec(), dtype: view.dtype(), values });
+            tensors.insert(
+                name,
+                GoldenTensor {
+                    shape: view.shape().to_vec(),
+                    dtype: view.dtype(),
+                    values,
+                },
+            );
         }
         Ok(Golden { tensors, metadata })
     }
 
     pub fn get(&self, name: &str) -> Result<&GoldenTensor> {
-        self.tensors.get(name).ok_or_else(|| anyhow!("golden has no tensor '{name}'"))
+        self.tensors
+            .get(name)
+            .ok_or_else(|| anyhow!("golden has no tensor '{name}'"))
     }
 
     /// A u8 frame (`frame_a`, `frame_b`) and its width and height.
@@ -63,7 +78,11 @@ impl Golden {
         if t.shape.len() != 2 {
             bail!("{name}: shape {:?} is not [H, W]", t.shape);
         }
-        Ok((t.values.iter().map(|&v| v as u8).collect(), t.shape[1], t.shape[0]))
+        Ok((
+            t.values.iter().map(|&v| v as u8).collect(),
+            t.shape[1],
+            t.shape[0],
+        ))
     }
 }
 
@@ -102,7 +121,8 @@ impl Trace for Recorder {
             TraceData::ChwRow { c, h, w, y, data } => {
                 let r = self.slot(name, &[c, h, w]);
                 for ch in 0..c {
-                    r.values[(ch * h + y) * w..(ch * h + y + 1) * w].copy_from_slice(&data[ch * w..(ch + 1) * w]);
+                    r.values[(ch * h + y) * w..(ch * h + y + 1) * w]
+                        .copy_from_slice(&data[ch * w..(ch + 1) * w]);
                 }
             }
             TraceData::Token { h, w, c, t, data } => {
@@ -182,5 +202,9 @@ pub fn compare(got: &Recorded, want: &GoldenTensor) -> Result<Diff> {
         }
         max_b = max_b.max(b.abs());
     }
-    Ok(Diff { max_abs, scale: max_b.max(1.0), numel: want.values.len() })
+    Ok(Diff {
+        max_abs,
+        scale: max_b.max(1.0),
+        numel: want.values.len(),
+    })
 }

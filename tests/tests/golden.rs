@@ -7,13 +7,20 @@ use sure_host::engine::AlignedBytes;
 use sure_tests::{compare, Golden, Recorder};
 
 fn weights_blob() -> AlignedBytes {
-    let st = std::fs::read(sure_tests::root().join("tests/golden/tiny_random.safetensors")).expect("golden weights");
+    let st = std::fs::read(sure_tests::root().join("tests/golden/tiny_random.safetensors"))
+        .expect("golden weights");
     let blob = sure_host::import::import_safetensors(&st).expect("import");
     AlignedBytes::copy_from(&blob)
 }
 
 /// Tensors compared exactly (indices, decisions).
-const EXACT: &[&str] = &["match_i", "match_j", "keep", "conf_row_argmax", "conf_col_argmax"];
+const EXACT: &[&str] = &[
+    "match_i",
+    "match_j",
+    "keep",
+    "conf_row_argmax",
+    "conf_col_argmax",
+];
 
 struct Run {
     rec: Recorder,
@@ -30,7 +37,12 @@ fn run_golden(golden: &Golden) -> Run {
     let mut out = vec![Match::default(); m.max_matches()];
     let mut rec = Recorder::default();
     let n = m
-        .match_pair_traced(&Frame::new(&fa, w, h), &Frame::new(&fb, w, h), &mut out, &mut rec)
+        .match_pair_traced(
+            &Frame::new(&fa, w, h),
+            &Frame::new(&fb, w, h),
+            &mut out,
+            &mut rec,
+        )
         .expect("match_pair");
     out.truncate(n);
     Run { rec, matches: out }
@@ -63,7 +75,11 @@ fn check_stages(golden: &Golden, run: &Run) -> Vec<String> {
                     if exact { " (exact)" } else { "" }
                 ));
                 if !ok {
-                    failures.push(format!("{name}: max|a-b| {:.3e}, rel {:.3e}", d.max_abs, d.rel()));
+                    failures.push(format!(
+                        "{name}: max|a-b| {:.3e}, rel {:.3e}",
+                        d.max_abs,
+                        d.rel()
+                    ));
                 }
             }
             Err(e) => failures.push(format!("{name}: {e}")),
@@ -72,9 +88,21 @@ fn check_stages(golden: &Golden, run: &Run) -> Vec<String> {
     for line in &report {
         println!("{line}");
     }
-    let expected = golden.tensors.keys().filter(|n| !n.starts_with("frame_") && !n.starts_with("final_")).count();
-    assert_eq!(report.len(), expected, "every golden stage tensor is compared");
-    assert!(failures.is_empty(), "stages differ from PyTorch:\n{}", failures.join("\n"));
+    let expected = golden
+        .tensors
+        .keys()
+        .filter(|n| !n.starts_with("frame_") && !n.starts_with("final_"))
+        .count();
+    assert_eq!(
+        report.len(),
+        expected,
+        "every golden stage tensor is compared"
+    );
+    assert!(
+        failures.is_empty(),
+        "stages differ from PyTorch:\n{}",
+        failures.join("\n")
+    );
     report
 }
 
@@ -84,7 +112,9 @@ fn check_final(golden: &Golden, matches: &[Match], w8: usize) {
     let fj = &golden.get("final_j").unwrap().values;
     assert_eq!(matches.len(), fi.len(), "number of final matches");
     assert_eq!(fj.len(), fi.len());
-    let cell = |p: [f32; 2]| ((p[1] / 8.0 - 0.5).round() as usize) * w8 + (p[0] / 8.0 - 0.5).round() as usize;
+    let cell = |p: [f32; 2]| {
+        ((p[1] / 8.0 - 0.5).round() as usize) * w8 + (p[0] / 8.0 - 0.5).round() as usize
+    };
     for (k, m) in matches.iter().enumerate() {
         assert_eq!(cell(m.a), fi[k] as usize, "final match {k}: cell in A");
     }
@@ -93,12 +123,22 @@ fn check_final(golden: &Golden, matches: &[Match], w8: usize) {
     let pc = &golden.get("final_pts_conf").unwrap().values;
     let ua = &golden.get("final_u_a").unwrap().values;
     let ue = &golden.get("final_u_e").unwrap().values;
-    let tol = |got: f32, want: f64, scale: f64| (got as f64 - want).abs() <= sure_tests::REL_TOL * scale.max(1.0);
+    let tol = |got: f32, want: f64, scale: f64| {
+        (got as f64 - want).abs() <= sure_tests::REL_TOL * scale.max(1.0)
+    };
     let max_abs = |v: &[f64]| v.iter().fold(0.0f64, |a, &b| a.max(b.abs()));
     let (sb, sua, sue) = (max_abs(pb), max_abs(ua), max_abs(ue));
     for (k, m) in matches.iter().enumerate() {
-        assert_eq!(m.a, [pa[2 * k] as f32, pa[2 * k + 1] as f32], "final match {k}: a");
-        assert!(tol(m.b[0], pb[2 * k], sb) && tol(m.b[1], pb[2 * k + 1], sb), "final match {k}: b {:?}", m.b);
+        assert_eq!(
+            m.a,
+            [pa[2 * k] as f32, pa[2 * k + 1] as f32],
+            "final match {k}: a"
+        );
+        assert!(
+            tol(m.b[0], pb[2 * k], sb) && tol(m.b[1], pb[2 * k + 1], sb),
+            "final match {k}: b {:?}",
+            m.b
+        );
         assert!(tol(m.confidence, pc[k], 1.0), "final match {k}: confidence");
         assert!(tol(m.aleatoric, ua[k], sua), "final match {k}: u_a");
         assert!(tol(m.epistemic, ue[k], sue), "final match {k}: u_e");
@@ -135,7 +175,10 @@ fn keyframe_mode_equals_pair_mode() {
     let mut m = Matcher::new(&model, arena.as_mut_slice(), w, h).unwrap();
     let mut pair = vec![Match::default(); m.max_matches()];
     let n_pair = m.match_pair(&a, &b, &mut pair).unwrap();
-    assert_eq!(m.match_to_keyframe(&b, &mut pair.clone()), Err(Error::NoKeyframe));
+    assert_eq!(
+        m.match_to_keyframe(&b, &mut pair.clone()),
+        Err(Error::NoKeyframe)
+    );
     m.set_keyframe(&a).unwrap();
     for _ in 0..2 {
         // Twice: the keyframe's features must survive a match.
@@ -146,7 +189,13 @@ fn keyframe_mode_equals_pair_mode() {
     }
     // Too small an output is an error that says how much is needed.
     let mut small = vec![Match::default(); 3];
-    assert_eq!(m.match_to_keyframe(&b, &mut small), Err(Error::OutputTooSmall { needed: n_pair, got: 3 }));
+    assert_eq!(
+        m.match_to_keyframe(&b, &mut small),
+        Err(Error::OutputTooSmall {
+            needed: n_pair,
+            got: 3
+        })
+    );
 }
 
 #[test]
@@ -158,7 +207,10 @@ fn arena_and_frame_errors() {
     let short = &mut arena.as_mut_slice()[..need - 1];
     assert_eq!(
         Matcher::new(&model, short, 160, 120).err(),
-        Some(Error::ArenaTooSmall { needed: need, got: need - 1 })
+        Some(Error::ArenaTooSmall {
+            needed: need,
+            got: need - 1
+        })
     );
     let mut big = AlignedBytes::zeroed(need + 4);
     assert_eq!(
@@ -167,18 +219,39 @@ fn arena_and_frame_errors() {
     );
     assert_eq!(
         Matcher::new(&model, arena.as_mut_slice(), 161, 120).err(),
-        Some(Error::BadDimensions { width: 161, height: 120 })
+        Some(Error::BadDimensions {
+            width: 161,
+            height: 120
+        })
     );
     let mut m = Matcher::new(&model, arena.as_mut_slice(), 160, 120).unwrap();
     let px = vec![0u8; 160 * 120];
     let mut out = vec![Match::default(); 300];
     let ok = Frame::new(&px, 160, 120);
-    let short = Frame { data: &px[..160 * 120 - 1], ..ok };
-    assert_eq!(m.match_pair(&ok, &short, &mut out), Err(Error::FrameData { needed: 19_200, got: 19_199 }));
+    let short = Frame {
+        data: &px[..160 * 120 - 1],
+        ..ok
+    };
+    assert_eq!(
+        m.match_pair(&ok, &short, &mut out),
+        Err(Error::FrameData {
+            needed: 19_200,
+            got: 19_199
+        })
+    );
     let wrong = Frame::new(&px[..80 * 60], 80, 60);
-    assert!(matches!(m.match_pair(&wrong, &ok, &mut out), Err(Error::FrameSize { .. })));
+    assert!(matches!(
+        m.match_pair(&wrong, &ok, &mut out),
+        Err(Error::FrameSize { .. })
+    ));
     let stride = Frame { stride: 100, ..ok };
-    assert_eq!(m.match_pair(&ok, &stride, &mut out), Err(Error::FrameStride { width: 160, stride: 100 }));
+    assert_eq!(
+        m.match_pair(&ok, &stride, &mut out),
+        Err(Error::FrameStride {
+            width: 160,
+            stride: 100
+        })
+    );
     // A frame inside a wider buffer (stride > width) gives the same matches as a packed copy.
     let (mut wide, mut packed) = (vec![0u8; 200 * 120], vec![0u8; 160 * 120]);
     for y in 0..120 {
@@ -190,7 +263,20 @@ fn arena_and_frame_errors() {
     }
     let mut o1 = vec![Match::default(); 300];
     let mut o2 = vec![Match::default(); 300];
-    let n1 = m.match_pair(&Frame { data: &wide, width: 160, height: 120, stride: 200 }, &ok, &mut o1).unwrap();
-    let n2 = m.match_pair(&Frame::new(&packed, 160, 120), &ok, &mut o2).unwrap();
+    let n1 = m
+        .match_pair(
+            &Frame {
+                data: &wide,
+                width: 160,
+                height: 120,
+                stride: 200,
+            },
+            &ok,
+            &mut o1,
+        )
+        .unwrap();
+    let n2 = m
+        .match_pair(&Frame::new(&packed, 160, 120), &ok, &mut o2)
+        .unwrap();
     assert_eq!(o1[..n1], o2[..n2]);
 }

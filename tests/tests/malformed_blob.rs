@@ -485,7 +485,9 @@ fn flips_and_truncations_never_panic() {
     // Every byte of the header, the config and the first three table entries; every 5th byte
     // of the rest of the table and every 13th of the data (debug builds are slow).
     let dense = entry(3);
-    let positions = (0..dense).chain((dense..data_start).step_by(5)).chain((data_start..good.len()).step_by(13));
+    let positions = (0..dense)
+        .chain((dense..data_start).step_by(5))
+        .chain((data_start..good.len()).step_by(13));
     for pos in positions {
         for mask in [0x01u8, 0xFF] {
             let mut b = good.clone();
@@ -504,7 +506,11 @@ fn flips_and_truncations_never_panic() {
     }
     // Weight bytes are free to change, so some repaired flips parse; header/table ones do not.
     assert!(parsed_after_repair > 0);
-    println!("blob of {} bytes, {} tensors", good.len(), get_u32(&good, 36));
+    println!(
+        "blob of {} bytes, {} tensors",
+        good.len(),
+        get_u32(&good, 36)
+    );
     for len in 0..good.len() {
         assert!(parse(&good[..len]).is_err(), "truncated to {len} parsed");
     }

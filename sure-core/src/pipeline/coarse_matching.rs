@@ -5,8 +5,8 @@
 use crate::arena::{MATCH_FLOATS, STATS_ARRAYS};
 use crate::config::Config;
 use crate::error::Error;
-use crate::math;
 use crate::kernels::similarity::{dual_softmax_mnn_f32, DualSoftmaxScratch};
+use crate::math;
 use crate::pipeline::trace::{Trace, TraceData};
 
 pub struct CoarseMatching {
@@ -83,10 +83,18 @@ impl CoarseMatching {
         });
         if trace_rows {
             // The golden statistics: log-sum-exp of S per row and column, max/argmax of P.
-            for (lse, (&mx, &sm)) in s.s_row.iter_mut().zip(s.row_max.iter().zip(s.row_sum.iter())) {
+            for (lse, (&mx, &sm)) in s
+                .s_row
+                .iter_mut()
+                .zip(s.row_max.iter().zip(s.row_sum.iter()))
+            {
                 *lse = mx + math::ln(sm);
             }
-            for (lse, (&mx, &sm)) in s.p_row.iter_mut().zip(s.col_max.iter().zip(s.col_sum.iter())) {
+            for (lse, (&mx, &sm)) in s
+                .p_row
+                .iter_mut()
+                .zip(s.col_max.iter().zip(s.col_sum.iter()))
+            {
                 *lse = mx + math::ln(sm);
             }
             tr.tensor("sim_row_lse", TraceData::Vector { data: s.s_row });

@@ -73,8 +73,7 @@ pub fn dual_softmax_mnn_f32(
         let (rmax, rsum) = (s.row_max[i], s.row_sum[i]);
         let mut best = f32::NEG_INFINITY;
         let mut arg = 0usize;
-        for j in 0..m {
-            let v = row[j];
+        for (j, &v) in row.iter().enumerate() {
             let p = (math::exp(v - s.col_max[j]) / s.col_sum[j]) * (math::exp(v - rmax) / rsum);
             s.p_row[j] = p;
             if p > best {

@@ -36,6 +36,7 @@ fn dense(a: &[f32], b: &[f32], d: usize, scale: f32) -> Vec<Vec<f64>> {
 }
 
 #[test]
+#[allow(clippy::needless_range_loop)]
 fn streaming_equals_dense_matrix() {
     let mut seed = 3;
     for &(n, m, d, scale) in &[
