@@ -275,7 +275,9 @@ pub fn carve<'b, const N: usize>(
 pub mod cast {
     /// `bytes` as f32 if it is 4-byte aligned and a multiple of 4 bytes long.
     pub fn f32_slice(bytes: &[u8]) -> Option<&[f32]> {
-        if !(bytes.as_ptr() as usize).is_multiple_of(core::mem::align_of::<f32>()) || !bytes.len().is_multiple_of(4) {
+        if !(bytes.as_ptr() as usize).is_multiple_of(core::mem::align_of::<f32>())
+            || !bytes.len().is_multiple_of(4)
+        {
             return None;
         }
         // SAFETY: the pointer is non-null and aligned for f32 (checked above), the

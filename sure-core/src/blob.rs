@@ -470,7 +470,9 @@ impl<'a> Model<'a> {
             });
         }
         if let Some(k) = blob[table_end..data_off].iter().position(|&b| b != 0) {
-            return Err(BlobError::Reserved { offset: table_end + k });
+            return Err(BlobError::Reserved {
+                offset: table_end + k,
+            });
         }
         let config = parse_config(&blob[HEADER_LEN..HEADER_LEN + CONFIG_LEN])?;
         let model = Model {
