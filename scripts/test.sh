@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # The project's test command (README "Run the tests"; .ci/run calls it on a fresh machine).
 #
-#   scripts/test.sh            # everything, in this order
-#   scripts/test.sh qemu size  # only the named steps (names below)
+#   scripts/test.sh              # everything, in this order, stopping at the first failure
+#   scripts/test.sh qemu size    # only the named steps (names below)
+#   scripts/test.sh --keep-going # run every step, report all failures at the end (CI)
 #
-# Runs, and stops at the first failure:
+# Steps:
 #   fmt        cargo fmt --check (root workspace and firmware-example)
 #   clippy     cargo clippy --workspace --all-targets -- -D warnings, and clippy on the firmware
 #   host tests cargo test --workspace
@@ -38,8 +39,17 @@ if ((${#missing[@]})); then
   exit 1
 fi
 
-only=("$@")
+keep_going=0
+only=()
+for a in "$@"; do
+  case "$a" in
+    --keep-going) keep_going=1 ;;
+    -*) echo "usage: $0 [--keep-going] [STEP...]" >&2; exit 2 ;;
+    *) only+=("$a") ;;
+  esac
+done
 summary=()
+failed=()
 step() { # step NAME COMMAND...
   local name="$1" t0=$SECONDS
   shift
@@ -52,10 +62,13 @@ step() { # step NAME COMMAND...
     summary+=("$(printf '%-11s ok    %4d s' "$name" $((SECONDS - t0)))")
   else
     summary+=("$(printf '%-11s FAIL  %4d s' "$name" $((SECONDS - t0)))")
-    echo
-    printf '%s\n' "${summary[@]}"
-    echo "scripts/test.sh: FAILED at [$name]: $*" >&2
-    exit 1
+    failed+=("$name")
+    if ((!keep_going)); then
+      echo
+      printf '%s\n' "${summary[@]}"
+      echo "scripts/test.sh: FAILED at [$name]: $*" >&2
+      exit 1
+    fi
   fi
 }
 
@@ -75,6 +88,10 @@ step size scripts/size-report.sh
 
 echo
 printf '%s\n' "${summary[@]}"
+if ((${#failed[@]})); then
+  echo "scripts/test.sh: FAILED steps: ${failed[*]} ($SECONDS s)" >&2
+  exit 1
+fi
 if ((${#only[@]})); then
   echo "scripts/test.sh: steps ${only[*]} passed in $SECONDS s (not the full suite)"
 else
