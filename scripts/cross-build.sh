@@ -35,7 +35,7 @@ log() { echo "cross-build: $*" >&2; }
 ensure_packages() {
   local missing=() p
   for p in "$@"; do
-    if ! dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'install ok installed'; then
+    if [[ $(dpkg-query -W -f='${Status}' "$p" 2>/dev/null || true) != "install ok installed" ]]; then
       missing+=("$p")
     fi
   done
@@ -55,7 +55,8 @@ ensure_packages() {
 route="${SURE_CROSS_ROUTE:-}"
 if [[ -z $route ]]; then
   route=debian
-  if command -v rustup >/dev/null && rustup target list --installed 2>/dev/null | grep -qx "$triple"; then
+  if command -v rustup >/dev/null &&
+    [[ $'\n'$(rustup target list --installed 2>/dev/null || true)$'\n' == *$'\n'"$triple"$'\n'* ]]; then
     route=rustup
   fi
 fi
