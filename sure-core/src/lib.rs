@@ -38,6 +38,7 @@ pub mod kernels;
 pub mod math;
 pub mod pipeline;
 pub mod quant;
+pub mod quantized;
 
 pub use arena::{arena_bytes, ArenaPlan};
 pub use blob::{DType, Model, Tensor, TensorKey, TensorKind};

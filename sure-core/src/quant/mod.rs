@@ -38,21 +38,27 @@ pub const PIXEL_SCALE: f32 = 1.0 / 255.0;
 pub const PROB_SCALE: f32 = 1.0 / 255.0;
 
 /// A fixed-point multiplier `M = mult * 2^-shift` with `mult` in [0.5, 1) (Q31), or 0.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+///
+/// `#[repr(C)]`, two little-endian i32 words: a blob stores a `[c_out][2]` int32 tensor of
+/// them, viewed in place as `&[Requant]` after [`Requant::from_words`] checked every entry.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+#[repr(C)]
 pub struct Requant {
     /// Q31 mantissa in [0.5, 1) (or 0 for a zero multiplier).
     pub mult: I1F31,
     /// Right shift after the Q31 product; -31..=30.
-    pub shift: i8,
+    pub shift: i32,
 }
 
 /// Smallest and largest shifts a [`Requant`] may hold.
-pub const SHIFT_RANGE: (i8, i8) = (-31, 30);
+pub const SHIFT_RANGE: (i32, i32) = (-31, 30);
 
 impl Requant {
     /// The identity (`M = 1`).
-    pub const ONE: Requant = Requant { mult: I1F31::from_bits(1 << 30), shift: -1 };
+    pub const ONE: Requant = Requant {
+        mult: I1F31::from_bits(1 << 30),
+        shift: -1,
+    };
 
     /// The multiplier closest to `m` (`m >= 0`, finite, below 2^31); `None` otherwise.
     /// Multipliers below 2^-61 become 0.
@@ -61,7 +67,10 @@ impl Requant {
             return None;
         }
         if m == 0.0 {
-            return Some(Requant { mult: I1F31::from_bits(0), shift: 0 });
+            return Some(Requant {
+                mult: I1F31::from_bits(0),
+                shift: 0,
+            });
         }
         // m = f * 2^e with f in [0.5, 1) (exact: scaling by 2 is exact in f64).
         let (mut f, mut e) = (m, 0i32);
@@ -79,16 +88,23 @@ impl Requant {
             e += 1;
         }
         let mut shift = -e;
-        if shift > SHIFT_RANGE.1 as i32 {
+        if shift > SHIFT_RANGE.1 {
             // Too small for the shift range: shift the mantissa instead.
-            let extra = shift - SHIFT_RANGE.1 as i32;
-            q = if extra >= 63 { 0 } else { (q + (1 << (extra - 1))) >> extra };
-            shift = SHIFT_RANGE.1 as i32;
+            let extra = shift - SHIFT_RANGE.1;
+            q = if extra >= 63 {
+                0
+            } else {
+                (q + (1 << (extra - 1))) >> extra
+            };
+            shift = SHIFT_RANGE.1;
         }
-        if shift < SHIFT_RANGE.0 as i32 {
+        if shift < SHIFT_RANGE.0 {
             return None;
         }
-        Some(Requant { mult: I1F31::from_bits(q as i32), shift: shift as i8 })
+        Some(Requant {
+            mult: I1F31::from_bits(q as i32),
+            shift,
+        })
     }
 
     /// The real multiplier this represents.
@@ -99,9 +115,13 @@ impl Requant {
     /// `round(acc * M)` (half up), saturated to i32.
     #[inline]
     pub fn apply(self, acc: i32) -> i32 {
-        let total = 31 + self.shift as i32; // 0..=61 for a valid multiplier
+        let total = 31 + self.shift; // 0..=61 for a valid multiplier
         let p = acc as i64 * self.mult.to_bits() as i64;
-        let r = if total <= 0 { p } else { (p + (1i64 << (total - 1))) >> total };
+        let r = if total <= 0 {
+            p
+        } else {
+            (p + (1i64 << (total - 1))) >> total
+        };
         r.clamp(i32::MIN as i64, i32::MAX as i64) as i32
     }
 
@@ -114,16 +134,18 @@ impl Requant {
 
     /// The two i32 words stored in a blob (`[mult bits, shift]`).
     pub fn to_words(self) -> [i32; 2] {
-        [self.mult.to_bits(), self.shift as i32]
+        [self.mult.to_bits(), self.shift]
     }
 
     /// Reads two stored words; `None` if they are not a valid multiplier.
     pub fn from_words(w: [i32; 2]) -> Option<Requant> {
         let (m, s) = (w[0], w[1]);
-        let valid_mult = m == 0 || (1 << 30..=i32::MAX).contains(&m) || s == SHIFT_RANGE.1 as i32;
-        let valid_shift = (SHIFT_RANGE.0 as i32..=SHIFT_RANGE.1 as i32).contains(&s);
-        (m >= 0 && valid_mult && valid_shift)
-            .then(|| Requant { mult: I1F31::from_bits(m), shift: s as i8 })
+        let valid_mult = m == 0 || (1 << 30..=i32::MAX).contains(&m) || s == SHIFT_RANGE.1;
+        let valid_shift = (SHIFT_RANGE.0..=SHIFT_RANGE.1).contains(&s);
+        (m >= 0 && valid_mult && valid_shift).then(|| Requant {
+            mult: I1F31::from_bits(m),
+            shift: s,
+        })
     }
 }
 
@@ -161,7 +183,17 @@ mod tests {
 
     #[test]
     fn multiplier_round_trips_and_rounds() {
-        for &m in &[1.0, 0.5, 0.75, 1e-3, 3.7e-6, 123.456, 2.0, 0.999_999_999, 1e-12] {
+        for &m in &[
+            1.0,
+            0.5,
+            0.75,
+            1e-3,
+            3.7e-6,
+            123.456,
+            2.0,
+            0.999_999_999,
+            1e-12,
+        ] {
             let r = Requant::from_real(m).unwrap();
             let rel = (r.to_real() - m).abs() / m;
             assert!(rel < 1e-9 || m < 1e-10, "{m}: {} ({rel})", r.to_real());
@@ -188,12 +220,23 @@ mod tests {
             // Exact value of acc * mult * 2^-(31 + shift), rounded half up, in i128.
             let total = 31 + r.shift as i32;
             let p = acc as i128 * r.mult.to_bits() as i128;
-            let want = if total > 0 { (p + (1i128 << (total - 1))) >> total } else { p << -total };
-            assert_eq!(r.apply(acc) as i128, want.clamp(i32::MIN as i128, i32::MAX as i128));
+            let want = if total > 0 {
+                (p + (1i128 << (total - 1))) >> total
+            } else {
+                p << -total
+            };
+            assert_eq!(
+                r.apply(acc) as i128,
+                want.clamp(i32::MIN as i128, i32::MAX as i128)
+            );
             // And within half an output unit (plus the mantissa's rounding) of the real product.
             let real = acc as f64 * m;
             let err = (r.apply(acc) as f64 - real).abs();
-            assert!(real.abs() >= 2147483647.0 || err <= 0.5 + real.abs() * 1e-9 + 1e-9, "{m} {acc} {r:?}: {} vs {real}", r.apply(acc));
+            assert!(
+                real.abs() >= 2147483647.0 || err <= 0.5 + real.abs() * 1e-9 + 1e-9,
+                "{m} {acc} {r:?}: {} vs {real}",
+                r.apply(acc)
+            );
         }
     }
 

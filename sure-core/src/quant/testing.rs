@@ -82,7 +82,10 @@ impl Tolerance {
     pub fn assert_all(&self, what: &str, got: &[f64], want: &[f64]) {
         assert_eq!(got.len(), want.len(), "{what}: lengths");
         for (k, (&g, &w)) in got.iter().zip(want).enumerate() {
-            assert!(self.check(g, w), "{what}: element {k}: got {g}, want {w} ({self:?})");
+            assert!(
+                self.check(g, w),
+                "{what}: element {k}: got {g}, want {w} ({self:?})"
+            );
         }
     }
 }
@@ -107,7 +110,10 @@ pub fn run_suite<C: KernelCase>(seed: u64) {
     for n in 0..CASES {
         let case = C::random(&mut rng);
         let (got, want) = case.kernel_and_integer_reference();
-        assert_eq!(got, want, "case {n}: kernel differs from the integer reference: {case:?}");
+        assert_eq!(
+            got, want,
+            "case {n}: kernel differs from the integer reference: {case:?}"
+        );
         let (deq, float, tol) = case.dequantized_and_float();
         let what = std::format!("case {n} vs f32");
         tol.assert_all(&what, &deq, &float);
@@ -131,7 +137,12 @@ pub(crate) use kernel_suite;
 pub fn quantize_sym(v: &[f32]) -> (Vec<i8>, f32) {
     let m = v.iter().fold(0.0f32, |a, &b| a.max(b.abs()));
     let s = if m > 0.0 { m / 127.0 } else { 1.0 };
-    (v.iter().map(|&x| crate::quant::quantize_f32(x, 1.0 / s)).collect(), s)
+    (
+        v.iter()
+            .map(|&x| crate::quant::quantize_f32(x, 1.0 / s))
+            .collect(),
+        s,
+    )
 }
 
 /// Per-row symmetric quantization of a `[rows][cols]` matrix: int8 values and row scales.
@@ -150,9 +161,13 @@ pub fn quantize_rows(v: &[f32], rows: usize) -> (Vec<i8>, Vec<f32>) {
 /// The textbook requantization in i128: `acc * mult / 2^(31 + shift)` rounded half up,
 /// clamped to `lo..=hi`.
 pub fn requant_exact(acc: i64, r: crate::quant::Requant, lo: i64, hi: i64) -> i64 {
-    let total = 31 + r.shift as i32;
+    let total = 31 + r.shift;
     let p = acc as i128 * r.mult.to_bits() as i128;
-    let v = if total > 0 { (p + (1i128 << (total - 1))) >> total } else { p };
+    let v = if total > 0 {
+        (p + (1i128 << (total - 1))) >> total
+    } else {
+        p
+    };
     (v as i64).clamp(lo, hi)
 }
 

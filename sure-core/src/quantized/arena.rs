@@ -1,0 +1,318 @@
+//! Arena plan of the quantized matcher, in bytes, for int8 (1-byte activations) or f16/f32
+//! models (4-byte f32 activations), and the typed views of its regions.
+//!
+//! | region | shape | live during |
+//! | --- | --- | --- |
+//! | `feat8[A]`, `feat8[B]` | `[N8][d]` act | backbone → matching (attended in place) |
+//! | `fine[A]`, `fine[B]` | `[N8][c_f]` act | fusion → head |
+//! | **phase: backbone + fusion** (one image at a time) | | |
+//! | `map[0]`, `map[1]` | `[h][c][w]` act, the largest block output | backbone (ping-pong) |
+//! | `p2acc`, `p4acc` | `[N8][C1]`, `[N8][C2]` i32/f32 | pooled F(1/2), F(1/4) sums |
+//! | `p2`, `p4` | `[N8][C1]`, `[N8][C2]` act | fusion |
+//! | `tmp` | `[max(3 W, 5 c_f)]` f32 | first conv (f32 pixels), fusion |
+//! | **phase: attention** | | |
+//! | `q`, `k`, `v`, `stage`, `msg` | `[Nr][d]` act each | one layer |
+//! | `acc` | `[Nr][d]` i32 | aggregation accumulators |
+//! | `scores` | `[Nr]` i32/f32, `probs` `[Nr]` u8 | one query and head |
+//! | `tok` | `[7 d]` act + `[2 d]` i32 + `[2 d]` f32 | one cell |
+//! | **phase: matching + head + filter** | | |
+//! | `stats` | 10 x `[N8]` f32 | matching |
+//! | `coarse` | `[N8][7]` f32 | matching → filter |
+//! | `head_tmp` | `[2 c_f + hidden + N + 3]` act + as many f32 | head |
+//! | `sort_tmp` | `[N8]` f32 | filter |
+//!
+//! The backbone stores whole block outputs (simpler than the f32 reference's row rings; at
+//! QVGA two int8 maps are 2 x 153,600 B). Every region starts on a 16-byte boundary.
+
+use crate::arena::{MATCH_FLOATS, STATS_ARRAYS};
+use crate::config::{Config, N_STAGES};
+use crate::error::Error;
+use crate::quant::Requant;
+
+/// A byte span of the arena.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub struct Span {
+    pub off: usize,
+    pub len: usize,
+}
+
+impl Span {
+    const fn end(&self) -> usize {
+        self.off + self.len
+    }
+}
+
+const fn align16(x: usize) -> usize {
+    x.div_ceil(16) * 16
+}
+
+const fn max(a: usize, b: usize) -> usize {
+    if a > b {
+        a
+    } else {
+        b
+    }
+}
+
+/// Bump allocation of spans from `at`.
+struct Bump(usize);
+
+impl Bump {
+    const fn take(&mut self, len: usize) -> Span {
+        let s = Span { off: self.0, len };
+        self.0 = align16(self.0 + len);
+        s
+    }
+}
+
+/// The quantized matcher's arena layout.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct QuantPlan {
+    pub width: usize,
+    pub height: usize,
+    pub h8: usize,
+    pub w8: usize,
+    pub n8: usize,
+    pub hr: usize,
+    pub wr: usize,
+    pub nr: usize,
+    /// Bytes per activation (1 for int8, 4 for f32).
+    pub act: usize,
+    pub feat8: [Span; 2],
+    pub fine: [Span; 2],
+    pub map: [Span; 2],
+    pub p2acc: Span,
+    pub p4acc: Span,
+    pub p2: Span,
+    pub p4: Span,
+    pub tmp: Span,
+    pub q: Span,
+    pub k: Span,
+    pub v: Span,
+    pub stage: Span,
+    pub msg: Span,
+    pub acc: Span,
+    pub scores: Span,
+    pub probs: Span,
+    pub tok: Span,
+    pub tok_acc: Span,
+    pub tok_scale: Span,
+    pub stats: Span,
+    pub coarse: Span,
+    pub head_tmp: Span,
+    pub head_f32: Span,
+    pub sort_tmp: Span,
+    pub total: usize,
+}
+
+/// Largest block output `c_out * h_out * w_out` (elements).
+const fn max_map(cfg: &Config, width: usize, height: usize) -> usize {
+    let (mut w, mut h, mut m) = (width, height, 0);
+    let mut s = 0;
+    while s < N_STAGES {
+        let mut b = 0;
+        while b < cfg.blocks[s] {
+            let (_, c_out, stride) = cfg.block_io(s, b);
+            w = (w - 1) / stride + 1;
+            h = (h - 1) / stride + 1;
+            m = max(m, c_out * w * h);
+            b += 1;
+        }
+        s += 1;
+    }
+    m
+}
+
+impl QuantPlan {
+    /// The plan for activations of `act` bytes (1 or 4), or `BadDimensions`.
+    pub const fn new(cfg: &Config, width: usize, height: usize, act: usize) -> Result<QuantPlan, Error> {
+        if width % 8 != 0 || height % 8 != 0 || width < 24 || height < 24 || width > crate::arena::MAX_SIDE
+            || height > crate::arena::MAX_SIDE
+        {
+            return Err(Error::BadDimensions { width, height });
+        }
+        let (h8, w8) = (height / 8, width / 8);
+        let n8 = h8 * w8;
+        let (hr, wr) = (h8.div_ceil(cfg.agg_size), w8.div_ceil(cfg.agg_size));
+        let nr = hr * wr;
+        let (d, cf) = (cfg.d_model, cfg.c_f);
+        let mut b = Bump(0);
+        let feat8_a = b.take(n8 * d * act);
+        let fine_a = b.take(n8 * cf * act);
+        let feat8_b = b.take(n8 * d * act);
+        let fine_b = b.take(n8 * cf * act);
+        let base = b.0;
+        // Backbone + fusion.
+        let mm = max_map(cfg, width, height);
+        let map0 = b.take(mm * act);
+        let map1 = b.take(mm * act);
+        let p2acc = b.take(n8 * cfg.widths[1] * 4);
+        let p4acc = b.take(n8 * cfg.widths[2] * 4);
+        let p2 = b.take(n8 * cfg.widths[1] * act);
+        let p4 = b.take(n8 * cfg.widths[2] * act);
+        let tmp = b.take(max(3 * width, 5 * cf) * 4);
+        let end_backbone = b.0;
+        // Attention.
+        let mut b = Bump(base);
+        let q = b.take(nr * d * act);
+        let k = b.take(nr * d * act);
+        let v = b.take(nr * d * act);
+        let stage = b.take(nr * d * act);
+        let msg = b.take(nr * d * act);
+        let acc = b.take(nr * d * 4);
+        let scores = b.take(nr * 4);
+        let probs = b.take(nr);
+        let tok = b.take(7 * d * act);
+        let tok_acc = b.take(2 * d * 4);
+        let tok_scale = b.take(2 * d * 4);
+        let end_attention = b.0;
+        // Matching, head, filter.
+        let mut b = Bump(base);
+        let stats = b.take(STATS_ARRAYS * n8 * 4);
+        let coarse = b.take(MATCH_FLOATS * n8 * 4);
+        let head_len = cfg.fine_dim() + cfg.head_hidden + cfg.head_out();
+        let head_tmp = b.take(head_len * act);
+        let head_f32 = b.take(head_len * 4);
+        let sort_tmp = b.take(n8 * 4);
+        let total = max(end_backbone, max(end_attention, b.0));
+        Ok(QuantPlan {
+            width,
+            height,
+            h8,
+            w8,
+            n8,
+            hr,
+            wr,
+            nr,
+            act,
+            feat8: [feat8_a, feat8_b],
+            fine: [fine_a, fine_b],
+            map: [map0, map1],
+            p2acc,
+            p4acc,
+            p2,
+            p4,
+            tmp,
+            q,
+            k,
+            v,
+            stage,
+            msg,
+            acc,
+            scores,
+            probs,
+            tok,
+            tok_acc,
+            tok_scale,
+            stats,
+            coarse,
+            head_tmp,
+            head_f32,
+            sort_tmp,
+            total,
+        })
+    }
+
+    /// Exact arena bytes.
+    pub const fn bytes(&self) -> usize {
+        self.total
+    }
+}
+
+/// Exact arena bytes of the quantized matcher (`int8`: 1-byte activations, else 4); 0 for
+/// frame sizes it rejects.
+pub const fn quant_arena_bytes(cfg: &Config, width: usize, height: usize, int8: bool) -> usize {
+    match QuantPlan::new(cfg, width, height, if int8 { 1 } else { 4 }) {
+        Ok(p) => p.bytes(),
+        Err(_) => 0,
+    }
+}
+
+/// Disjoint mutable byte views of `N` spans of `arena` (in the order given).
+pub fn carve_bytes<'b, const N: usize>(arena: &'b mut [u8], spans: [Span; N]) -> Result<[&'b mut [u8]; N], Error> {
+    let mut order = [0usize; N];
+    for (k, o) in order.iter_mut().enumerate() {
+        *o = k;
+    }
+    for a in 1..N {
+        let mut b = a;
+        while b > 0 && spans[order[b - 1]].off > spans[order[b]].off {
+            order.swap(b - 1, b);
+            b -= 1;
+        }
+    }
+    let mut out: [Option<&'b mut [u8]>; N] = core::array::from_fn(|_| None);
+    let mut rest: &'b mut [u8] = arena;
+    let mut pos = 0;
+    for &k in order.iter() {
+        let r = spans[k];
+        if r.off < pos || r.end() - pos > rest.len() {
+            return Err(Error::Internal { code: 101 });
+        }
+        let tail = core::mem::take(&mut rest).split_at_mut(r.off - pos).1;
+        let (mine, tail) = tail.split_at_mut(r.len);
+        out[k] = Some(mine);
+        rest = tail;
+        pos = r.end();
+    }
+    Ok(out.map(|o| o.unwrap_or_default()))
+}
+
+/// Typed views of blob bytes and arena bytes: the quantized path's only `unsafe`.
+#[allow(unsafe_code)]
+pub mod cast {
+    use super::Requant;
+    use half::f16;
+
+    fn aligned<T>(bytes: &[u8]) -> bool {
+        bytes.as_ptr() as usize % core::mem::align_of::<T>() == 0 && bytes.len() % core::mem::size_of::<T>() == 0
+    }
+
+    /// `bytes` as int8.
+    pub fn i8_slice(bytes: &[u8]) -> &[i8] {
+        // SAFETY: i8 and u8 have the same size, alignment 1 and validity (every bit pattern).
+        unsafe { core::slice::from_raw_parts(bytes.as_ptr().cast::<i8>(), bytes.len()) }
+    }
+
+    /// `bytes` as mutable int8.
+    pub fn i8_slice_mut(bytes: &mut [u8]) -> &mut [i8] {
+        // SAFETY: as `i8_slice`; the exclusive borrow moves to the result.
+        unsafe { core::slice::from_raw_parts_mut(bytes.as_mut_ptr().cast::<i8>(), bytes.len()) }
+    }
+
+    /// `bytes` as i32 if 4-byte aligned and a multiple of 4 long.
+    pub fn i32_slice(bytes: &[u8]) -> Option<&[i32]> {
+        // SAFETY: alignment and length checked; every bit pattern is a valid i32.
+        aligned::<i32>(bytes).then(|| unsafe { core::slice::from_raw_parts(bytes.as_ptr().cast::<i32>(), bytes.len() / 4) })
+    }
+
+    /// `bytes` as mutable i32 (the length is rounded down), if 4-byte aligned.
+    pub fn i32_slice_mut(bytes: &mut [u8]) -> Option<&mut [i32]> {
+        let n = bytes.len() / 4;
+        // SAFETY: alignment checked, `4 n <= len`; every bit pattern is a valid i32; the
+        // exclusive borrow moves to the result.
+        (bytes.as_ptr() as usize % 4 == 0)
+            .then(|| unsafe { core::slice::from_raw_parts_mut(bytes.as_mut_ptr().cast::<i32>(), n) })
+    }
+
+    /// `bytes` as f16 if 2-byte aligned and of even length.
+    pub fn f16_slice(bytes: &[u8]) -> Option<&[f16]> {
+        // SAFETY: `f16` is `repr(transparent)` over u16; alignment and length checked; every
+        // bit pattern is a valid f16.
+        aligned::<f16>(bytes).then(|| unsafe { core::slice::from_raw_parts(bytes.as_ptr().cast::<f16>(), bytes.len() / 2) })
+    }
+
+    /// `bytes` as requantization pairs, if 4-byte aligned, a multiple of 8 long and every
+    /// pair is valid ([`Requant::from_words`]).
+    pub fn requant_slice(bytes: &[u8]) -> Option<&[Requant]> {
+        let words = i32_slice(bytes)?;
+        if words.len() % 2 != 0 || !words.chunks_exact(2).all(|w| Requant::from_words([w[0], w[1]]).is_some()) {
+            return None;
+        }
+        // SAFETY: `Requant` is `repr(C)` of an `I1F31` (`repr(transparent)` over i32) and an
+        // i32, so 8 bytes, align 4, no padding; alignment and length checked above; the bit
+        // patterns were checked to be valid multipliers (any bit pattern is a valid value of
+        // both field types anyway).
+        Some(unsafe { core::slice::from_raw_parts(bytes.as_ptr().cast::<Requant>(), words.len() / 2) })
+    }
+}

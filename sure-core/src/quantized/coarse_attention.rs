@@ -1,0 +1,517 @@
+//! Coarse attention on F(1/8) (E-LoFTR's aggregated attention, as
+//! [`crate::pipeline::coarse_attention`]) for float weights and for int8.
+//!
+//! int8 form of one layer updating `x` (scale `s_x`) from `source` (`s_src`):
+//! 1. `acc = dwconv_agg(x)` (int32), `q0 = LN1(acc * s_w s_x)` (f32 island → int8 `s_q0`);
+//!    `kv0 = LN1(maxpool_agg(source) * s_src)` (→ int8 `s_kv0`);
+//! 2. `q, k, v` = int8 linear layers requantized to `s_q`, `s_k`, `s_v`; RoPE (self layers) in
+//!    integers with Q15 cos/sin (`round(32768 cos)`; the angles as the reference computes them);
+//! 3. per head: `S = q.k` (int32), `A = softmax(S s_q s_k / sqrt(d_head))` as u8 (island,
+//!    scale 1/255), `o = A v` (int32: u8 x int8), requantized to `s_o`; `m = merge(o)` → `s_cat`;
+//! 4. per cell: `[rq(x → s_cat), up(m)]` (integer bilinear weights), `h = leaky(W1 cat)` with the
+//!    slope folded into a second requantization (`.rqn`), `y = W2 h` (int32),
+//!    `x_new = q(x s_x + LN2(y s_w2 s_h))` (island, → `s_out`).
+
+use crate::blob::{TensorKey, TensorKind};
+use crate::config::{AttentionMode, LayerType, MAX_LAYERS};
+use crate::error::Error;
+use crate::kernels::linear::{dot_f32, dot_i8, linear_i8, linear_leaky_i8, linear_rq_i8};
+use crate::kernels::norm::layer_norm_i32_i8;
+use crate::kernels::pool::{aggregate_dw_i8, bilinear_up_token_f32, bilinear_up_token_i8, max_pool_f32, max_pool_i8};
+use crate::kernels::softmax::{softmax_f32, softmax_i32_u8};
+use crate::math;
+use crate::quant::{sat_i8, Requant, PROB_SCALE};
+use crate::quantized::sites::x_site;
+use crate::quantized::{FloatWeight, Observer, QWeight, Resolver, Site};
+
+/// Geometry and options shared by both forms.
+#[derive(Clone, Copy)]
+struct Common {
+    n_layers: usize,
+    d: usize,
+    nhead: usize,
+    agg: usize,
+    attention: AttentionMode,
+    cosine_scale: f32,
+    slope: f32,
+    eps: f32,
+    rope_fp16: bool,
+    /// `-ln(10000) / (d / 4)` (RoPE frequency step), as the reference.
+    rope_step: f32,
+}
+
+impl Common {
+    fn of(r: &Resolver<'_, '_>) -> Common {
+        let cfg = r.model.config();
+        Common {
+            n_layers: cfg.n_layers,
+            d: cfg.d_model,
+            nhead: cfg.nhead,
+            agg: cfg.agg_size,
+            attention: cfg.attention,
+            cosine_scale: cfg.cosine_scale,
+            slope: cfg.mlp_slope,
+            eps: cfg.ln_eps,
+            rope_fp16: cfg.rope_fp16,
+            rope_step: (-libm::log(10000.0) / (cfg.d_model / 4) as f64) as f32,
+        }
+    }
+
+    /// `(cos, sin)` of RoPE pair `p` at reduced cell `(r, c)`, as the reference computes them.
+    fn rope_cs(&self, p: usize, r: usize, c: usize) -> (f32, f32) {
+        let omega = math::exp((p / 2) as f32 * self.rope_step);
+        let ang = if p % 2 == 0 { (r + 1) as f32 * omega } else { (c + 1) as f32 * omega };
+        let (mut cs, mut sn) = (math::cos(ang), math::sin(ang));
+        if self.rope_fp16 {
+            cs = half::f16::from_f32(cs).to_f32();
+            sn = half::f16::from_f32(sn).to_f32();
+        }
+        (cs, sn)
+    }
+
+    fn logit_scale(&self) -> f32 {
+        match self.attention {
+            AttentionMode::Softmax => (1.0 / libm::sqrt((self.d / self.nhead) as f64)) as f32,
+            AttentionMode::Cosine => self.cosine_scale,
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Float weights.
+
+#[derive(Clone, Copy)]
+struct FloatLayer<'w, W> {
+    aggregate: &'w [W],
+    q: &'w [W],
+    k: &'w [W],
+    v: &'w [W],
+    merge: &'w [W],
+    mlp0: &'w [W],
+    mlp2: &'w [W],
+    norm1_w: &'w [W],
+    norm1_b: &'w [W],
+    norm2_w: &'w [W],
+    norm2_b: &'w [W],
+    rope: bool,
+    cross: bool,
+}
+
+/// Scratch of a float layer (the attention regions of the arena).
+pub struct FloatScratch<'s> {
+    /// `[Nr][d]` queries, keys, values.
+    pub q: &'s mut [f32],
+    pub k: &'s mut [f32],
+    pub v: &'s mut [f32],
+    /// `[Nr][d]` the normalised pooled inputs.
+    pub stage: &'s mut [f32],
+    /// `[Nr][d]` the merged message.
+    pub msg: &'s mut [f32],
+    /// `[Nr]` attention weights of one query and head.
+    pub scores: &'s mut [f32],
+    /// `[7 d]` per-cell scratch.
+    pub tok: &'s mut [f32],
+}
+
+/// Float coarse attention (f32 or f16 weights).
+pub struct FloatAttention<'w, W: FloatWeight> {
+    layers: [Option<FloatLayer<'w, W>>; MAX_LAYERS],
+    c: Common,
+}
+
+impl<'w, W: FloatWeight> FloatAttention<'w, W> {
+    pub(crate) fn new(r: &Resolver<'_, 'w>) -> Result<Self, Error> {
+        use TensorKind::*;
+        let cfg = r.model.config();
+        let mut layers = [None; MAX_LAYERS];
+        for (l, lw) in layers.iter_mut().enumerate().take(cfg.n_layers) {
+            let t = |kind| r.float::<W>(TensorKey::new(kind, l, 0));
+            let cross = cfg.layer_types[l] == LayerType::Cross;
+            *lw = Some(FloatLayer {
+                aggregate: t(Aggregate)?,
+                q: t(QProj)?,
+                k: t(KProj)?,
+                v: t(VProj)?,
+                merge: t(Merge)?,
+                mlp0: t(Mlp0)?,
+                mlp2: t(Mlp2)?,
+                norm1_w: t(Norm1Weight)?,
+                norm1_b: t(Norm1Bias)?,
+                norm2_w: t(Norm2Weight)?,
+                norm2_b: t(Norm2Bias)?,
+                rope: cfg.rope && !cross,
+                cross,
+            });
+        }
+        Ok(FloatAttention { layers, c: Common::of(r) })
+    }
+
+    /// Runs every layer on `xa`, `xb` (`[h8][w8][d]`, in place).
+    pub fn run(&self, xa: &mut [f32], xb: &mut [f32], h8: usize, w8: usize, s: &mut FloatScratch<'_>, obs: &mut impl Observer) {
+        for (l, lw) in self.layers.iter().enumerate().take(self.c.n_layers) {
+            let Some(lw) = lw else { continue };
+            if lw.cross {
+                self.message(l, lw, xa, xb, h8, w8, s, obs);
+                self.update(l, lw, xa, h8, w8, s, obs);
+                self.message(l, lw, xb, xa, h8, w8, s, obs);
+                self.update(l, lw, xb, h8, w8, s, obs);
+            } else {
+                self.message(l, lw, xa, xa, h8, w8, s, obs);
+                self.update(l, lw, xa, h8, w8, s, obs);
+                self.message(l, lw, xb, xb, h8, w8, s, obs);
+                self.update(l, lw, xb, h8, w8, s, obs);
+            }
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn message(
+        &self,
+        l: usize,
+        lw: &FloatLayer<'_, W>,
+        x: &[f32],
+        source: &[f32],
+        h8: usize,
+        w8: usize,
+        s: &mut FloatScratch<'_>,
+        obs: &mut impl Observer,
+    ) {
+        let (d, agg) = (self.c.d, self.c.agg);
+        let (hr, wr) = (h8.div_ceil(agg), w8.div_ceil(agg));
+        let nr = hr * wr;
+        W::aggregate_dw(x, h8, w8, d, agg, lw.aggregate, s.stage);
+        for t in 0..nr {
+            let q0 = &mut s.stage[t * d..(t + 1) * d];
+            W::layer_norm(q0, lw.norm1_w, lw.norm1_b, self.c.eps);
+            W::linear(q0, lw.q, None, &mut s.q[t * d..(t + 1) * d]);
+            if obs.wants() {
+                obs.observe(Site::Q0(l), q0);
+                obs.observe(Site::Q(l), &s.q[t * d..(t + 1) * d]);
+            }
+        }
+        max_pool_f32(source, h8, w8, d, agg, s.stage);
+        for t in 0..nr {
+            let kv0 = &mut s.stage[t * d..(t + 1) * d];
+            W::layer_norm(kv0, lw.norm1_w, lw.norm1_b, self.c.eps);
+            W::linear(kv0, lw.k, None, &mut s.k[t * d..(t + 1) * d]);
+            W::linear(kv0, lw.v, None, &mut s.v[t * d..(t + 1) * d]);
+            if obs.wants() {
+                obs.observe(Site::Kv0(l), kv0);
+                obs.observe(Site::K(l), &s.k[t * d..(t + 1) * d]);
+                obs.observe(Site::V(l), &s.v[t * d..(t + 1) * d]);
+            }
+        }
+        if lw.rope {
+            for t in 0..nr {
+                let (r, c) = (t / wr, t % wr);
+                self.rope(&mut s.q[t * d..(t + 1) * d], r, c);
+                self.rope(&mut s.k[t * d..(t + 1) * d], r, c);
+                if obs.wants() {
+                    obs.observe(Site::Q(l), &s.q[t * d..(t + 1) * d]);
+                    obs.observe(Site::K(l), &s.k[t * d..(t + 1) * d]);
+                }
+            }
+        }
+        let dh = d / self.c.nhead;
+        if self.c.attention == AttentionMode::Cosine {
+            for t in 0..nr {
+                for h in 0..self.c.nhead {
+                    l2_normalize(&mut s.q[t * d + h * dh..t * d + (h + 1) * dh]);
+                    l2_normalize(&mut s.k[t * d + h * dh..t * d + (h + 1) * dh]);
+                }
+            }
+        }
+        let logit_scale = self.c.logit_scale();
+        let scores = &mut s.scores[..nr];
+        let (o, _) = s.tok.split_at_mut(d);
+        for t in 0..nr {
+            for h in 0..self.c.nhead {
+                let qh = &s.q[t * d + h * dh..t * d + (h + 1) * dh];
+                for (j, sc) in scores.iter_mut().enumerate() {
+                    *sc = dot_f32(qh, &s.k[j * d + h * dh..j * d + (h + 1) * dh]) * logit_scale;
+                }
+                softmax_f32(scores);
+                let oh = &mut o[h * dh..(h + 1) * dh];
+                oh.fill(0.0);
+                for (j, &a) in scores.iter().enumerate() {
+                    for (ov, &vv) in oh.iter_mut().zip(&s.v[j * d + h * dh..j * d + (h + 1) * dh]) {
+                        *ov += a * vv;
+                    }
+                }
+            }
+            if obs.wants() {
+                obs.observe(Site::O(l), o);
+            }
+            W::linear(o, lw.merge, None, &mut s.msg[t * d..(t + 1) * d]);
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn update(&self, l: usize, lw: &FloatLayer<'_, W>, x: &mut [f32], h8: usize, w8: usize, s: &mut FloatScratch<'_>, obs: &mut impl Observer) {
+        let (d, agg) = (self.c.d, self.c.agg);
+        let (hr, wr) = (h8.div_ceil(agg), w8.div_ceil(agg));
+        let (_, rest) = s.tok.split_at_mut(d);
+        let (cat, rest) = rest.split_at_mut(2 * d);
+        let (hidden, rest) = rest.split_at_mut(2 * d);
+        let y = &mut rest[..d];
+        for r in 0..h8 {
+            for c in 0..w8 {
+                let t = r * w8 + c;
+                let xt = &mut x[t * d..(t + 1) * d];
+                cat[..d].copy_from_slice(xt);
+                bilinear_up_token_f32(s.msg, hr, wr, d, agg, r, c, &mut cat[d..]);
+                W::linear(cat, lw.mlp0, None, hidden);
+                for hv in hidden.iter_mut() {
+                    if *hv < 0.0 {
+                        *hv *= self.c.slope;
+                    }
+                }
+                W::linear(hidden, lw.mlp2, None, y);
+                W::layer_norm(y, lw.norm2_w, lw.norm2_b, self.c.eps);
+                for (xv, &yv) in xt.iter_mut().zip(y.iter()) {
+                    *xv += yv;
+                }
+                if obs.wants() {
+                    obs.observe(Site::Cat(l), cat);
+                    obs.observe(Site::Hidden(l), hidden);
+                    obs.observe(Site::Out(l), xt);
+                }
+            }
+        }
+    }
+
+    fn rope(&self, x: &mut [f32], r: usize, c: usize) {
+        for p in 0..x.len() / 2 {
+            let (cs, sn) = self.c.rope_cs(p, r, c);
+            let (a, b) = (x[2 * p], x[2 * p + 1]);
+            x[2 * p] = a * cs + -b * sn;
+            x[2 * p + 1] = b * cs + a * sn;
+        }
+    }
+}
+
+/// `x / max(||x||, 1e-12)`.
+fn l2_normalize(x: &mut [f32]) {
+    let n = math::sqrt(x.iter().map(|v| v * v).sum::<f32>()).max(1e-12);
+    for v in x.iter_mut() {
+        *v /= n;
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// int8.
+
+#[derive(Clone, Copy, Default)]
+struct Int8Layer<'w> {
+    aggregate: QWeight<'w>,
+    q: QWeight<'w>,
+    k: QWeight<'w>,
+    v: QWeight<'w>,
+    merge: QWeight<'w>,
+    mlp0: QWeight<'w>,
+    mlp2: QWeight<'w>,
+    norm1_w: &'w [f32],
+    norm1_b: &'w [f32],
+    norm2_w: &'w [f32],
+    norm2_b: &'w [f32],
+    rope: bool,
+    cross: bool,
+    /// Scales: input x, queries before Wq, pooled source, q, k, v, o, concat, hidden, output.
+    s_x: f32,
+    s_q0: f32,
+    s_kv0: f32,
+    s_q: f32,
+    s_k: f32,
+    s_v: f32,
+    s_hid: f32,
+    s_out: f32,
+    /// `x` (at `s_x`) to the concat scale, and `A v` (`PROB_SCALE s_v`) to `s_o`.
+    x_to_cat: Requant,
+    pv_to_o: Requant,
+}
+
+/// Scratch of an int8 layer (the attention regions of the arena).
+pub struct Int8Scratch<'s> {
+    /// `[Nr][d]` int8 each.
+    pub q: &'s mut [i8],
+    pub k: &'s mut [i8],
+    pub v: &'s mut [i8],
+    pub stage: &'s mut [i8],
+    pub msg: &'s mut [i8],
+    /// `[Nr][d]` aggregation accumulators.
+    pub acc: &'s mut [i32],
+    /// `[Nr]` logits of one query and head, and their probabilities.
+    pub scores: &'s mut [i32],
+    pub probs: &'s mut [u8],
+    /// `[7 d]`: `o [d]`, `cat [2d]`, `hidden [2d]`, a copy of `x_t [d]`.
+    pub tok: &'s mut [i8],
+    /// `[2 d]` accumulators of one cell.
+    pub tok_acc: &'s mut [i32],
+    /// `[2 d]` per-channel input scales of a layer norm.
+    pub tok_scale: &'s mut [f32],
+}
+
+/// int8 coarse attention.
+pub struct Int8Attention<'w> {
+    layers: [Int8Layer<'w>; MAX_LAYERS],
+    c: Common,
+}
+
+impl<'w> Int8Attention<'w> {
+    pub(crate) fn new(r: &Resolver<'_, 'w>, scales: &[f32]) -> Result<Self, Error> {
+        use TensorKind::*;
+        let cfg = r.model.config();
+        if cfg.attention != AttentionMode::Softmax {
+            return Err(Error::Unsupported { what: "int8 cosine attention" });
+        }
+        let layer_rq = r.layer_rq()?;
+        let sc = |s: Site| scales[s.index(cfg)];
+        let mut layers = [Int8Layer::default(); MAX_LAYERS];
+        for (l, lw) in layers.iter_mut().enumerate().take(cfg.n_layers) {
+            let k = |kind| TensorKey::new(kind, l, 0);
+            let cross = cfg.layer_types[l] == LayerType::Cross;
+            *lw = Int8Layer {
+                aggregate: r.qweight(k(Aggregate), None, false, false)?,
+                q: r.qweight(k(QProj), None, true, false)?,
+                k: r.qweight(k(KProj), None, true, false)?,
+                v: r.qweight(k(VProj), None, true, false)?,
+                merge: r.qweight(k(Merge), None, true, false)?,
+                mlp0: r.qweight(k(Mlp0), None, true, true)?,
+                mlp2: r.qweight(k(Mlp2), None, false, false)?,
+                norm1_w: r.model.f32(k(Norm1Weight))?,
+                norm1_b: r.model.f32(k(Norm1Bias))?,
+                norm2_w: r.model.f32(k(Norm2Weight))?,
+                norm2_b: r.model.f32(k(Norm2Bias))?,
+                rope: cfg.rope && !cross,
+                cross,
+                s_x: sc(x_site(cfg, l)),
+                s_q0: sc(Site::Q0(l)),
+                s_kv0: sc(Site::Kv0(l)),
+                s_q: sc(Site::Q(l)),
+                s_k: sc(Site::K(l)),
+                s_v: sc(Site::V(l)),
+                s_hid: sc(Site::Hidden(l)),
+                s_out: sc(Site::Out(l)),
+                x_to_cat: layer_rq[2 * l],
+                pv_to_o: layer_rq[2 * l + 1],
+            };
+        }
+        Ok(Int8Attention { layers, c: Common::of(r) })
+    }
+
+    /// Runs every layer on `xa`, `xb` (`[h8][w8][d]` int8, in place; they enter at the scale
+    /// of F(1/8) and leave at the last layer's output scale).
+    pub fn run(&self, xa: &mut [i8], xb: &mut [i8], h8: usize, w8: usize, s: &mut Int8Scratch<'_>) {
+        for lw in self.layers.iter().take(self.c.n_layers) {
+            if lw.cross {
+                self.message(lw, xa, lw.s_x, xb, lw.s_x, h8, w8, s);
+                self.update(lw, xa, h8, w8, s);
+                self.message(lw, xb, lw.s_x, xa, lw.s_out, h8, w8, s);
+                self.update(lw, xb, h8, w8, s);
+            } else {
+                self.message(lw, xa, lw.s_x, xa, lw.s_x, h8, w8, s);
+                self.update(lw, xa, h8, w8, s);
+                self.message(lw, xb, lw.s_x, xb, lw.s_x, h8, w8, s);
+                self.update(lw, xb, h8, w8, s);
+            }
+        }
+    }
+
+    /// The merged message `s.msg` (int8, the concat scale) for `x` attending to `source`.
+    #[allow(clippy::too_many_arguments)]
+    fn message(&self, lw: &Int8Layer<'_>, x: &[i8], s_x: f32, source: &[i8], s_src: f32, h8: usize, w8: usize, s: &mut Int8Scratch<'_>) {
+        let (d, agg) = (self.c.d, self.c.agg);
+        let (hr, wr) = (h8.div_ceil(agg), w8.div_ceil(agg));
+        let nr = hr * wr;
+        // Queries.
+        aggregate_dw_i8(x, h8, w8, d, agg, lw.aggregate.w, s.acc);
+        let in_scale = &mut s.tok_scale[..d];
+        for (v, &ws) in in_scale.iter_mut().zip(lw.aggregate.wscale) {
+            *v = ws * s_x;
+        }
+        for t in 0..nr {
+            let q0 = &mut s.stage[t * d..(t + 1) * d];
+            layer_norm_i32_i8(&s.acc[t * d..(t + 1) * d], in_scale, lw.norm1_w, lw.norm1_b, self.c.eps, None, lw.s_q0, q0);
+            linear_rq_i8(q0, lw.q.w, None, lw.q.rq, false, &mut s.q[t * d..(t + 1) * d]);
+        }
+        // Keys and values from LN1(maxpool(source)), pooled through `msg`.
+        max_pool_i8(source, h8, w8, d, agg, s.msg);
+        for t in 0..nr {
+            let kv0 = &mut s.stage[t * d..(t + 1) * d];
+            layer_norm_i32_i8(&s.msg[t * d..(t + 1) * d], &[s_src], lw.norm1_w, lw.norm1_b, self.c.eps, None, lw.s_kv0, kv0);
+            linear_rq_i8(kv0, lw.k.w, None, lw.k.rq, false, &mut s.k[t * d..(t + 1) * d]);
+            linear_rq_i8(kv0, lw.v.w, None, lw.v.rq, false, &mut s.v[t * d..(t + 1) * d]);
+        }
+        if lw.rope {
+            for t in 0..nr {
+                let (r, c) = (t / wr, t % wr);
+                self.rope(&mut s.q[t * d..(t + 1) * d], r, c);
+                self.rope(&mut s.k[t * d..(t + 1) * d], r, c);
+            }
+        }
+        let dh = d / self.c.nhead;
+        let logit = lw.s_q * lw.s_k * self.c.logit_scale();
+        let (scores, probs) = (&mut s.scores[..nr], &mut s.probs[..nr]);
+        let (o, _) = s.tok.split_at_mut(d);
+        for t in 0..nr {
+            for h in 0..self.c.nhead {
+                let qh = &s.q[t * d + h * dh..t * d + (h + 1) * dh];
+                for (j, sc) in scores.iter_mut().enumerate() {
+                    *sc = dot_i8(qh, &s.k[j * d + h * dh..j * d + (h + 1) * dh]);
+                }
+                softmax_i32_u8(scores, logit, probs);
+                for ch in 0..dh {
+                    let mut acc = 0i32;
+                    for (j, &p) in probs.iter().enumerate() {
+                        acc += p as i32 * s.v[j * d + h * dh + ch] as i32;
+                    }
+                    o[h * dh + ch] = lw.pv_to_o.apply_i8(acc, false);
+                }
+            }
+            linear_rq_i8(o, lw.merge.w, None, lw.merge.rq, false, &mut s.msg[t * d..(t + 1) * d]);
+        }
+    }
+
+    /// `x = q(x s_x + LN2(W2 leaky(W1 [x, up(msg)])))` for every cell.
+    fn update(&self, lw: &Int8Layer<'_>, x: &mut [i8], h8: usize, w8: usize, s: &mut Int8Scratch<'_>) {
+        let (d, agg) = (self.c.d, self.c.agg);
+        let (hr, wr) = (h8.div_ceil(agg), w8.div_ceil(agg));
+        let (_, rest) = s.tok.split_at_mut(d);
+        let (cat, rest) = rest.split_at_mut(2 * d);
+        let (hidden, rest) = rest.split_at_mut(2 * d);
+        let x_copy = &mut rest[..d];
+        let acc = &mut s.tok_acc[..d];
+        let in_scale = &mut s.tok_scale[..d];
+        for (v, &ws) in in_scale.iter_mut().zip(lw.mlp2.wscale) {
+            *v = ws * lw.s_hid;
+        }
+        for r in 0..h8 {
+            for c in 0..w8 {
+                let t = r * w8 + c;
+                let xt = &mut x[t * d..(t + 1) * d];
+                x_copy.copy_from_slice(xt);
+                for (cv, &xv) in cat[..d].iter_mut().zip(x_copy.iter()) {
+                    *cv = lw.x_to_cat.apply_i8(xv as i32, false);
+                }
+                bilinear_up_token_i8(s.msg, hr, wr, d, agg, r, c, &mut cat[d..]);
+                linear_leaky_i8(cat, lw.mlp0.w, lw.mlp0.rq, lw.mlp0.rqn, hidden);
+                linear_i8(hidden, lw.mlp2.w, None, acc);
+                layer_norm_i32_i8(acc, in_scale, lw.norm2_w, lw.norm2_b, self.c.eps, Some((x_copy, lw.s_x)), lw.s_out, xt);
+            }
+        }
+    }
+
+    /// RoPE in integers: `y = round((x R) / 32768)` with `R` the Q15 rotation.
+    fn rope(&self, x: &mut [i8], r: usize, c: usize) {
+        for p in 0..x.len() / 2 {
+            let (cs, sn) = self.c.rope_cs(p, r, c);
+            let (cq, sq) = (libm::roundf(cs * 32768.0) as i32, libm::roundf(sn * 32768.0) as i32);
+            let (a, b) = (x[2 * p] as i32, x[2 * p + 1] as i32);
+            x[2 * p] = sat_i8((a * cq - b * sq + (1 << 14)) >> 15);
+            x[2 * p + 1] = sat_i8((b * cq + a * sq + (1 << 14)) >> 15);
+        }
+    }
+}
+
+/// The attention probabilities' scale (re-exported for the quantizer).
+pub const ATTENTION_PROB_SCALE: f32 = PROB_SCALE;

@@ -1,0 +1,71 @@
+//! Coarse matching of the int8 path: `S = <a_i, b_j> s_x^2 / (d tau)` from exact int32 dot
+//! products, dual softmax (f32 island, `kernels::similarity::dual_softmax_mnn_i8`), mutual
+//! nearest neighbours with `P > tau_c` off the border, as [`crate::pipeline::coarse_matching`].
+//! (Float models use the reference's stage directly.)
+
+use crate::arena::{MATCH_FLOATS, STATS_ARRAYS};
+use crate::config::Config;
+use crate::error::Error;
+use crate::kernels::similarity::{dual_softmax_mnn_i8, DualSoftmaxScratch};
+use crate::quantized::Site;
+
+pub struct Int8Matching {
+    d: usize,
+    scale: f32,
+    tau_c: f32,
+    border: usize,
+}
+
+impl Int8Matching {
+    pub fn new(cfg: &Config, scales: &[f32]) -> Self {
+        let s_x = scales[Site::Out(cfg.n_layers.saturating_sub(1)).index(cfg)];
+        let s_x = if cfg.n_layers == 0 { scales[Site::Block(cfg.n_blocks() - 1).index(cfg)] } else { s_x };
+        Int8Matching {
+            d: cfg.d_model,
+            scale: (s_x as f64 * s_x as f64 / (cfg.d_model as f64 * cfg.tau as f64)) as f32,
+            tau_c: cfg.tau_c,
+            border: cfg.border_rm,
+        }
+    }
+
+    /// Writes `(i, j, P)` of each coarse match into the records `coarse` and returns their
+    /// number; `stats` is `STATS_ARRAYS * N8` f32.
+    pub fn run(&self, xa: &[i8], xb: &[i8], h8: usize, w8: usize, stats: &mut [f32], coarse: &mut [f32]) -> Result<usize, Error> {
+        let n = h8 * w8;
+        if stats.len() < STATS_ARRAYS * n || coarse.len() < MATCH_FLOATS * n {
+            return Err(Error::Internal { code: 130 });
+        }
+        let mut parts = stats.chunks_exact_mut(n);
+        let mut next = || parts.next().unwrap_or_default();
+        let mut s = DualSoftmaxScratch {
+            row_max: next(),
+            row_sum: next(),
+            col_max: next(),
+            col_sum: next(),
+            row_best: next(),
+            row_arg: next(),
+            col_best: next(),
+            col_arg: next(),
+            s_row: next(),
+            p_row: next(),
+        };
+        dual_softmax_mnn_i8(&xa[..n * self.d], &xb[..n * self.d], self.d, self.scale, &mut s, |_, _, _| {});
+        let inside = |cell: usize| {
+            let (r, c) = (cell / w8, cell % w8);
+            r >= self.border && r + self.border < h8 && c >= self.border && c + self.border < w8
+        };
+        let mut n_matches = 0;
+        for i in 0..n {
+            let j = s.row_arg[i] as usize;
+            let p = s.row_best[i];
+            if j < n && s.col_arg[j] as usize == i && p > self.tau_c && inside(i) && inside(j) {
+                let rec = &mut coarse[n_matches * MATCH_FLOATS..(n_matches + 1) * MATCH_FLOATS];
+                rec[0] = i as f32;
+                rec[1] = j as f32;
+                rec[2] = p;
+                n_matches += 1;
+            }
+        }
+        Ok(n_matches)
+    }
+}

@@ -1,0 +1,157 @@
+//! Evidential regression head (paper section III-D) for float weights and for int8.
+//!
+//! int8: `v = [F_f^A[i], F_f^B[j]]` (int8, the fine scale); `h = relu(W0 v + b0)` requantized
+//! to the head's hidden scale; `o = W1 h + b1` (int32), then an f32 island: `o * s_w1 s_h`,
+//! soft-argmax over the bins (`psi`), softplus for `eta`, `kappa`, `rho`, and
+//! `u_a = rho / (kappa - 1)`, `u_e = rho / (eta (kappa - 1))`, averaged over the axes.
+
+use crate::arena::MATCH_FLOATS;
+use crate::blob::{TensorKey, TensorKind};
+use crate::config::{BinLayout, Config, HeadAct, MAX_BINS};
+use crate::error::Error;
+use crate::kernels::linear::{linear_i8, linear_rq_i8};
+use crate::kernels::softmax::softmax_f32;
+use crate::math;
+use crate::quantized::{FloatWeight, Observer, QWeight, Resolver, Site};
+
+/// Bin centres and widths shared by both forms.
+#[derive(Clone, Copy)]
+struct Common {
+    c_f: usize,
+    hidden: usize,
+    n_bins: usize,
+    act: HeadAct,
+    centres: [f32; MAX_BINS],
+}
+
+impl Common {
+    fn of(cfg: &Config) -> Common {
+        let n = cfg.n_bins;
+        let mut centres = [0.0f32; MAX_BINS];
+        for (k, c) in centres.iter_mut().enumerate().take(n) {
+            let kf = k as f32;
+            *c = match cfg.bin_layout {
+                BinLayout::Mid => -0.5 + (kf + 0.5) / n as f32,
+                BinLayout::Endpoints => kf / (n - 1) as f32 - 0.5,
+            };
+        }
+        Common { c_f: cfg.c_f, hidden: cfg.head_hidden, n_bins: n, act: cfg.head_act, centres }
+    }
+
+    /// `(psi, u_a, u_e)` of one axis from the raw outputs `o` (overwritten).
+    fn nig(&self, o: &mut [f32]) -> (f32, f32, f32) {
+        let n = self.n_bins;
+        let (eta_raw, kappa_raw, rho_raw) = (o[n], o[n + 1], o[n + 2]);
+        let bins = &mut o[..n];
+        softmax_f32(bins);
+        let psi = bins.iter().zip(&self.centres[..n]).map(|(&p, &c)| p * c).sum::<f32>();
+        let eta = math::softplus(eta_raw);
+        let kappa = 1.0 + math::softplus(kappa_raw);
+        let rho = math::softplus(rho_raw);
+        (psi, rho / (kappa - 1.0), rho / (eta * (kappa - 1.0)))
+    }
+}
+
+fn store(rec: &mut [f32], axes: [(f32, f32, f32); 2]) {
+    rec[3] = axes[0].0;
+    rec[4] = axes[1].0;
+    rec[5] = 0.5 * (axes[0].1 + axes[1].1);
+    rec[6] = 0.5 * (axes[0].2 + axes[1].2);
+}
+
+/// The float head (f32 or f16 weights): per axis `[w0, b0, w1, b1]`.
+pub struct FloatHead<'w, W: FloatWeight> {
+    axes: [[&'w [W]; 4]; 2],
+    c: Common,
+}
+
+impl<'w, W: FloatWeight> FloatHead<'w, W> {
+    pub(crate) fn new(r: &Resolver<'_, 'w>) -> Result<Self, Error> {
+        use TensorKind::*;
+        let axis = |a: usize| -> Result<[&'w [W]; 4], Error> {
+            let t = |kind| r.float::<W>(TensorKey::new(kind, a, 0));
+            Ok([t(Head0Weight)?, t(Head0Bias)?, t(Head1Weight)?, t(Head1Bias)?])
+        };
+        Ok(FloatHead { axes: [axis(0)?, axis(1)?], c: Common::of(r.model.config()) })
+    }
+
+    /// Fills fields 3..7 of the first `n` records; `tmp` holds `2 c_f + hidden + n_bins + 3`.
+    pub fn run(&self, fine_a: &[f32], fine_b: &[f32], coarse: &mut [f32], n: usize, tmp: &mut [f32], obs: &mut impl Observer) {
+        let (cf, hh) = (self.c.c_f, self.c.hidden);
+        let (v, rest) = tmp.split_at_mut(2 * cf);
+        let (h, rest) = rest.split_at_mut(hh);
+        let o = &mut rest[..self.c.n_bins + 3];
+        for k in 0..n {
+            let rec = &mut coarse[k * MATCH_FLOATS..(k + 1) * MATCH_FLOATS];
+            let (i, j) = (rec[0] as usize, rec[1] as usize);
+            v[..cf].copy_from_slice(&fine_a[i * cf..(i + 1) * cf]);
+            v[cf..].copy_from_slice(&fine_b[j * cf..(j + 1) * cf]);
+            let mut axes = [(0.0, 0.0, 0.0); 2];
+            for (a, [w0, b0, w1, b1]) in self.axes.iter().enumerate() {
+                W::linear(v, w0, Some(b0), h);
+                for hv in h.iter_mut() {
+                    *hv = match self.c.act {
+                        HeadAct::Relu => hv.max(0.0),
+                        HeadAct::Gelu => math::gelu(*hv),
+                    };
+                }
+                if obs.wants() {
+                    obs.observe(Site::HeadHidden(a), h);
+                }
+                W::linear(h, w1, Some(b1), o);
+                axes[a] = self.c.nig(o);
+            }
+            store(rec, axes);
+        }
+    }
+}
+
+/// The int8 head.
+pub struct Int8Head<'w> {
+    axes: [(QWeight<'w>, QWeight<'w>); 2],
+    /// Hidden scale of each axis.
+    s_h: [f32; 2],
+    c: Common,
+}
+
+impl<'w> Int8Head<'w> {
+    pub(crate) fn new(r: &Resolver<'_, 'w>, scales: &[f32]) -> Result<Self, Error> {
+        use TensorKind::*;
+        let cfg = r.model.config();
+        let axis = |a: usize| -> Result<(QWeight<'w>, QWeight<'w>), Error> {
+            let k = |kind| TensorKey::new(kind, a, 0);
+            Ok((
+                r.qweight(k(Head0Weight), Some(k(Head0Bias)), true, false)?,
+                r.qweight(k(Head1Weight), Some(k(Head1Bias)), false, false)?,
+            ))
+        };
+        let s_h = [scales[Site::HeadHidden(0).index(cfg)], scales[Site::HeadHidden(1).index(cfg)]];
+        Ok(Int8Head { axes: [axis(0)?, axis(1)?], s_h, c: Common::of(cfg) })
+    }
+
+    /// Fills fields 3..7 of the first `n` records; `tmp` holds `2 c_f + hidden` bytes and
+    /// `tmp_f` `n_bins + 3` f32 (with `hidden` i32 words before them).
+    pub fn run(&self, fine_a: &[i8], fine_b: &[i8], coarse: &mut [f32], n: usize, tmp: &mut [i8], tmp_f: &mut [f32]) {
+        let (cf, hh, no) = (self.c.c_f, self.c.hidden, self.c.n_bins + 3);
+        let (v, rest) = tmp.split_at_mut(2 * cf);
+        let h = &mut rest[..hh];
+        let o = &mut tmp_f[..no];
+        let mut acc = [0i32; MAX_BINS + 3];
+        for k in 0..n {
+            let rec = &mut coarse[k * MATCH_FLOATS..(k + 1) * MATCH_FLOATS];
+            let (i, j) = (rec[0] as usize, rec[1] as usize);
+            v[..cf].copy_from_slice(&fine_a[i * cf..(i + 1) * cf]);
+            v[cf..].copy_from_slice(&fine_b[j * cf..(j + 1) * cf]);
+            let mut axes = [(0.0, 0.0, 0.0); 2];
+            for (a, (q0, q1)) in self.axes.iter().enumerate() {
+                linear_rq_i8(v, q0.w, q0.b, q0.rq, true, h);
+                linear_i8(h, q1.w, q1.b, &mut acc[..no]);
+                for ((ov, &av), &ws) in o.iter_mut().zip(acc.iter()).zip(q1.wscale) {
+                    *ov = av as f32 * (ws * self.s_h[a]);
+                }
+                axes[a] = self.c.nig(o);
+            }
+            store(rec, axes);
+        }
+    }
+}

@@ -1,0 +1,125 @@
+//! Spatial fusion to 1/8 (paper eq. 4), per coarse cell:
+//! `F_f = relu(merge([proj2(p2), proj4(p4), proj8(F(1/8))])) + residual(p2)`.
+//! int8: the three projections requantize to one concat scale ([`Site::FusionCat`]); the
+//! merge (with ReLU) and the residual requantize to the fine scale and are added with
+//! saturation.
+
+use crate::blob::{TensorKey, TensorKind};
+use crate::error::Error;
+use crate::kernels::linear::linear_rq_i8;
+use crate::quant::sat_i8;
+use crate::quantized::{FloatWeight, Observer, QWeight, Resolver, Site};
+
+fn key(kind: TensorKind) -> TensorKey {
+    TensorKey::new(kind, 0, 0)
+}
+
+/// Widths the fusion reads.
+#[derive(Clone, Copy)]
+struct Dims {
+    c2: usize,
+    c4: usize,
+    d: usize,
+    c_f: usize,
+}
+
+impl Dims {
+    fn of(r: &Resolver<'_, '_>) -> Dims {
+        let cfg = r.model.config();
+        Dims { c2: cfg.widths[1], c4: cfg.widths[2], d: cfg.d_model, c_f: cfg.c_f }
+    }
+}
+
+/// The float fusion (f32 or f16 weights): `[weight, bias]` of proj2, proj4, proj8, merge,
+/// residual.
+pub struct FloatFusion<'w, W: FloatWeight> {
+    convs: [(&'w [W], &'w [W]); 5],
+    dims: Dims,
+}
+
+impl<'w, W: FloatWeight> FloatFusion<'w, W> {
+    pub(crate) fn new(r: &Resolver<'_, 'w>) -> Result<Self, Error> {
+        use TensorKind::*;
+        let c = |w, b| -> Result<(&'w [W], &'w [W]), Error> { Ok((r.float(key(w))?, r.float(key(b))?)) };
+        Ok(FloatFusion {
+            convs: [
+                c(Proj2Weight, Proj2Bias)?,
+                c(Proj4Weight, Proj4Bias)?,
+                c(Proj8Weight, Proj8Bias)?,
+                c(FusionMergeWeight, FusionMergeBias)?,
+                c(ResidualWeight, ResidualBias)?,
+            ],
+            dims: Dims::of(r),
+        })
+    }
+
+    /// `fine` `[N8][c_f]` from `p2`, `p4`, `feat8`; `tmp` holds `5 c_f`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn run(&self, p2: &[f32], p4: &[f32], feat8: &[f32], fine: &mut [f32], tmp: &mut [f32], n8: usize, obs: &mut impl Observer) {
+        let Dims { c2, c4, d, c_f: cf } = self.dims;
+        let (cat, rest) = tmp.split_at_mut(3 * cf);
+        let (fused, rest) = rest.split_at_mut(cf);
+        let res = &mut rest[..cf];
+        let [p2w, p4w, p8w, mw, rw] = self.convs;
+        for t in 0..n8 {
+            let x2 = &p2[t * c2..(t + 1) * c2];
+            W::linear(x2, p2w.0, Some(p2w.1), &mut cat[..cf]);
+            W::linear(&p4[t * c4..(t + 1) * c4], p4w.0, Some(p4w.1), &mut cat[cf..2 * cf]);
+            W::linear(&feat8[t * d..(t + 1) * d], p8w.0, Some(p8w.1), &mut cat[2 * cf..]);
+            W::linear(cat, mw.0, Some(mw.1), fused);
+            W::linear(x2, rw.0, Some(rw.1), res);
+            let f = &mut fine[t * cf..(t + 1) * cf];
+            for ((o, &a), &b) in f.iter_mut().zip(fused.iter()).zip(res.iter()) {
+                *o = a.max(0.0) + b;
+            }
+            if obs.wants() {
+                obs.observe(Site::FusionCat, cat);
+                obs.observe(Site::Fine, f);
+            }
+        }
+    }
+}
+
+/// The int8 fusion.
+pub struct Int8Fusion<'w> {
+    convs: [QWeight<'w>; 5],
+    dims: Dims,
+}
+
+impl<'w> Int8Fusion<'w> {
+    pub(crate) fn new(r: &Resolver<'_, 'w>) -> Result<Self, Error> {
+        use TensorKind::*;
+        let q = |w, b| r.qweight(key(w), Some(key(b)), true, false);
+        Ok(Int8Fusion {
+            convs: [
+                q(Proj2Weight, Proj2Bias)?,
+                q(Proj4Weight, Proj4Bias)?,
+                q(Proj8Weight, Proj8Bias)?,
+                q(FusionMergeWeight, FusionMergeBias)?,
+                q(ResidualWeight, ResidualBias)?,
+            ],
+            dims: Dims::of(r),
+        })
+    }
+
+    /// `fine` `[N8][c_f]` int8 from `p2`, `p4`, `feat8` (int8); `tmp` holds `5 c_f` bytes.
+    pub fn run(&self, p2: &[i8], p4: &[i8], feat8: &[i8], fine: &mut [i8], tmp: &mut [i8], n8: usize) {
+        let Dims { c2, c4, d, c_f: cf } = self.dims;
+        let (cat, rest) = tmp.split_at_mut(3 * cf);
+        let (fused, rest) = rest.split_at_mut(cf);
+        let res = &mut rest[..cf];
+        let [p2w, p4w, p8w, mw, rw] = &self.convs;
+        for t in 0..n8 {
+            let x2 = &p2[t * c2..(t + 1) * c2];
+            linear_rq_i8(x2, p2w.w, p2w.b, p2w.rq, false, &mut cat[..cf]);
+            linear_rq_i8(&p4[t * c4..(t + 1) * c4], p4w.w, p4w.b, p4w.rq, false, &mut cat[cf..2 * cf]);
+            linear_rq_i8(&feat8[t * d..(t + 1) * d], p8w.w, p8w.b, p8w.rq, false, &mut cat[2 * cf..]);
+            linear_rq_i8(cat, mw.w, mw.b, mw.rq, true, fused);
+            linear_rq_i8(x2, rw.w, rw.b, rw.rq, false, res);
+            let f = &mut fine[t * cf..(t + 1) * cf];
+            for ((o, &a), &b) in f.iter_mut().zip(fused.iter()).zip(res.iter()) {
+                *o = sat_i8(a as i32 + b as i32);
+            }
+        }
+    }
+}

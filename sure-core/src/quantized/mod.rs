@@ -1,0 +1,473 @@
+//! The quantized matcher: int8 models (integer kernels with documented f32 islands, see
+//! [`crate::quant`]) and f16 models (f16 weights, f32 activations and accumulation), plus the
+//! same network with f32 weights, which the host's calibration runs with an [`Observer`] to
+//! record every activation that the int8 path quantizes.
+//!
+//! The stages have the names of [`crate::pipeline`] (paper section III):
+//! [`backbone`] → [`fusion`] → [`coarse_attention`] → [`coarse_matching`] →
+//! [`evidential_head`] → filter (the reference's [`crate::pipeline::filter`], which works on
+//! the f32 match records both paths produce).
+//!
+//! [`QuantMatcher::new`] looks at the dtype of `backbone.stage0.0.weight` (`I8`, `F16` or
+//! `F32`), checks and resolves every weight and quantization tensor once; `match_pair` then
+//! checks only the frames. Nothing allocates: the caller passes an arena of
+//! [`quant_arena_bytes`] bytes.
+
+pub mod arena;
+pub mod backbone;
+pub mod coarse_attention;
+pub mod coarse_matching;
+pub mod evidential_head;
+pub mod fusion;
+pub mod sites;
+
+use half::f16;
+
+use crate::arena::cast as fcast;
+use crate::blob::{DType, Model, Tensor, TensorKey, TensorKind};
+use crate::config::{FineInput, HeadAct, InputMode, MatchMode};
+use crate::error::{BlobError, Error};
+use crate::kernels;
+use crate::pipeline::{filter::filter, Frame, Match};
+use crate::quant::Requant;
+pub use arena::{quant_arena_bytes, QuantPlan};
+use arena::{carve_bytes, cast};
+pub use sites::Site;
+
+/// Numeric form of a model.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Precision {
+    /// f32 weights and activations (the calibration run of the host).
+    F32,
+    /// f16 weights, f32 activations and accumulation.
+    F16,
+    /// int8 weights and activations, int32 accumulation.
+    I8,
+}
+
+impl Precision {
+    /// The precision of `model` (the dtype of its first backbone weight).
+    pub fn of(model: &Model<'_>) -> Result<Precision, Error> {
+        let key = TensorKey::new(TensorKind::BackboneWeight, 0, 0);
+        let t = model.get(key).ok_or(BlobError::MissingTensor { key })?;
+        match t.dtype {
+            DType::F32 => Ok(Precision::F32),
+            DType::F16 => Ok(Precision::F16),
+            DType::I8 => Ok(Precision::I8),
+            DType::I32 => Err(Error::WeightDtype { key }),
+        }
+    }
+
+    /// Bytes per activation in the arena.
+    pub const fn act_bytes(self) -> usize {
+        match self {
+            Precision::I8 => 1,
+            _ => 4,
+        }
+    }
+}
+
+/// Receives the f32 activations at every quantization [`Site`] (calibration). `()` observes
+/// nothing.
+pub trait Observer {
+    /// `values` is a piece (a row, a token) of the tensor at `site`.
+    fn observe(&mut self, site: Site, values: &[f32]);
+    /// Whether `observe` wants data.
+    fn wants(&self) -> bool {
+        true
+    }
+}
+
+impl Observer for () {
+    fn observe(&mut self, _site: Site, _values: &[f32]) {}
+    fn wants(&self) -> bool {
+        false
+    }
+}
+
+/// A weight element type of the float paths (f32 or f16), with its kernels.
+pub trait FloatWeight: Copy + 'static {
+    /// The tensor's data as `Self`, if it has this dtype.
+    fn view<'a>(t: &Tensor<'a>) -> Option<&'a [Self]>;
+    #[allow(clippy::too_many_arguments)]
+    fn conv3x3_row(rows: [Option<&[f32]>; 3], c_in: usize, w_in: usize, stride: usize, w: &[Self], b: &[Self], relu: bool, out: &mut [f32]);
+    #[allow(clippy::too_many_arguments)]
+    fn conv3x3_row_u8(rows: [Option<&[u8]>; 3], w_in: usize, stride: usize, w: &[Self], b: &[Self], relu: bool, tmp: &mut [f32], out: &mut [f32]);
+    fn linear(x: &[f32], w: &[Self], b: Option<&[Self]>, out: &mut [f32]);
+    fn layer_norm(x: &mut [f32], gamma: &[Self], beta: &[Self], eps: f32);
+    fn aggregate_dw(x: &[f32], h: usize, w: usize, d: usize, agg: usize, weight: &[Self], out: &mut [f32]);
+}
+
+impl FloatWeight for f32 {
+    fn view<'a>(t: &Tensor<'a>) -> Option<&'a [f32]> {
+        t.as_f32()
+    }
+    fn conv3x3_row(rows: [Option<&[f32]>; 3], c_in: usize, w_in: usize, stride: usize, w: &[f32], b: &[f32], relu: bool, out: &mut [f32]) {
+        kernels::conv3x3::conv3x3_row_f32(rows, c_in, w_in, stride, w, b, relu, out)
+    }
+    fn conv3x3_row_u8(rows: [Option<&[u8]>; 3], w_in: usize, stride: usize, w: &[f32], b: &[f32], relu: bool, tmp: &mut [f32], out: &mut [f32]) {
+        kernels::conv3x3::conv3x3_row_u8_f32(rows, w_in, stride, w, b, relu, tmp, out)
+    }
+    fn linear(x: &[f32], w: &[f32], b: Option<&[f32]>, out: &mut [f32]) {
+        kernels::linear::linear_f32(x, w, b, out)
+    }
+    fn layer_norm(x: &mut [f32], gamma: &[f32], beta: &[f32], eps: f32) {
+        kernels::norm::layer_norm_f32(x, gamma, beta, eps)
+    }
+    fn aggregate_dw(x: &[f32], h: usize, w: usize, d: usize, agg: usize, weight: &[f32], out: &mut [f32]) {
+        kernels::pool::aggregate_dw_f32(x, h, w, d, agg, weight, out)
+    }
+}
+
+impl FloatWeight for f16 {
+    fn view<'a>(t: &Tensor<'a>) -> Option<&'a [f16]> {
+        if t.dtype == DType::F16 {
+            cast::f16_slice(t.data)
+        } else {
+            None
+        }
+    }
+    fn conv3x3_row(rows: [Option<&[f32]>; 3], c_in: usize, w_in: usize, stride: usize, w: &[f16], b: &[f16], relu: bool, out: &mut [f32]) {
+        kernels::conv3x3::conv3x3_row_f16(rows, c_in, w_in, stride, w, b, relu, out)
+    }
+    fn conv3x3_row_u8(rows: [Option<&[u8]>; 3], w_in: usize, stride: usize, w: &[f16], b: &[f16], relu: bool, tmp: &mut [f32], out: &mut [f32]) {
+        kernels::conv3x3::conv3x3_row_u8_f16(rows, w_in, stride, w, b, relu, tmp, out)
+    }
+    fn linear(x: &[f32], w: &[f16], b: Option<&[f16]>, out: &mut [f32]) {
+        kernels::linear::linear_f16(x, w, b, out)
+    }
+    fn layer_norm(x: &mut [f32], gamma: &[f16], beta: &[f16], eps: f32) {
+        kernels::norm::layer_norm_f16(x, gamma, beta, eps)
+    }
+    fn aggregate_dw(x: &[f32], h: usize, w: usize, d: usize, agg: usize, weight: &[f16], out: &mut [f32]) {
+        kernels::pool::aggregate_dw_f16(x, h, w, d, agg, weight, out)
+    }
+}
+
+/// Resolves tensors of an int8 or float blob (every accessor names what is wrong).
+pub(crate) struct Resolver<'r, 'm> {
+    pub model: &'r Model<'m>,
+}
+
+/// An int8 weight with its per-channel scales and (if it has one) its requantization.
+#[derive(Clone, Copy, Default)]
+pub(crate) struct QWeight<'w> {
+    pub w: &'w [i8],
+    pub b: Option<&'w [i32]>,
+    pub wscale: &'w [f32],
+    pub rq: &'w [Requant],
+    pub rqn: &'w [Requant],
+}
+
+const BAD_QUANT: Error = Error::Unsupported { what: "int8 blob: missing or malformed quantization tensor (.wscale, .rq, .rqn, quant.*)" };
+
+impl<'m> Resolver<'_, 'm> {
+    pub fn float<W: FloatWeight>(&self, key: TensorKey) -> Result<&'m [W], Error> {
+        let t = self.model.get(key).ok_or(BlobError::MissingTensor { key })?;
+        W::view(&t).ok_or(Error::WeightDtype { key })
+    }
+
+    fn aux(&self, key: TensorKey, suffix: &str) -> Result<Tensor<'m>, Error> {
+        self.model.tensor(sites::aux_name(key, suffix).as_str()).ok_or(BAD_QUANT)
+    }
+
+    /// Rows of `quant` tensors must be `c_out` long.
+    fn rq(&self, key: TensorKey, suffix: &str, c_out: usize) -> Result<&'m [Requant], Error> {
+        let t = self.aux(key, suffix)?;
+        let r = if t.dtype == DType::I32 { cast::requant_slice(t.data) } else { None };
+        r.filter(|r| r.len() == c_out).ok_or(BAD_QUANT)
+    }
+
+    /// The int8 weight `key` (and its bias `bias`, if any); `rq`/`rqn`: which requantizations
+    /// it has.
+    pub fn qweight(&self, key: TensorKey, bias: Option<TensorKey>, rq: bool, rqn: bool) -> Result<QWeight<'m>, Error> {
+        let t = self.model.get(key).ok_or(BlobError::MissingTensor { key })?;
+        if t.dtype != DType::I8 {
+            return Err(Error::WeightDtype { key });
+        }
+        let c_out = t.shape[0] as usize;
+        let b = match bias {
+            Some(bk) => {
+                let bt = self.model.get(bk).ok_or(BlobError::MissingTensor { key: bk })?;
+                let v = if bt.dtype == DType::I32 { cast::i32_slice(bt.data) } else { None };
+                Some(v.ok_or(Error::WeightDtype { key: bk })?)
+            }
+            None => None,
+        };
+        let ws = self.aux(key, "wscale")?;
+        let wscale = ws.as_f32().filter(|s| s.len() == c_out && s.iter().all(|v| v.is_finite() && *v > 0.0)).ok_or(BAD_QUANT)?;
+        Ok(QWeight {
+            w: cast::i8_slice(t.data),
+            b,
+            wscale,
+            rq: if rq { self.rq(key, "rq", c_out)? } else { &[] },
+            rqn: if rqn { self.rq(key, "rqn", c_out)? } else { &[] },
+        })
+    }
+
+    /// `quant.act_scale`, every entry finite and positive.
+    pub fn act_scales(&self) -> Result<&'m [f32], Error> {
+        let n = Site::count(self.model.config());
+        let t = self.model.tensor(sites::ACT_SCALE).ok_or(BAD_QUANT)?;
+        t.as_f32().filter(|s| s.len() == n && s.iter().all(|v| v.is_finite() && *v > 0.0)).ok_or(BAD_QUANT)
+    }
+
+    /// `quant.layer_rq` as `[n_layers][2]` requantizations.
+    pub fn layer_rq(&self) -> Result<&'m [Requant], Error> {
+        let n = self.model.config().n_layers;
+        let t = self.model.tensor(sites::LAYER_RQ).ok_or(BAD_QUANT)?;
+        let r = if t.dtype == DType::I32 { cast::requant_slice(t.data) } else { None };
+        r.filter(|r| r.len() == 2 * n).ok_or(BAD_QUANT)
+    }
+}
+
+/// The resolved network of one precision.
+enum Net<'m> {
+    F32(FloatNet<'m, f32>),
+    F16(FloatNet<'m, f16>),
+    I8(Int8Net<'m>),
+}
+
+struct FloatNet<'m, W: FloatWeight> {
+    backbone: backbone::FloatBackbone<'m, W>,
+    fusion: fusion::FloatFusion<'m, W>,
+    attention: coarse_attention::FloatAttention<'m, W>,
+    head: evidential_head::FloatHead<'m, W>,
+}
+
+struct Int8Net<'m> {
+    backbone: backbone::Int8Backbone<'m>,
+    fusion: fusion::Int8Fusion<'m>,
+    attention: coarse_attention::Int8Attention<'m>,
+    matching: coarse_matching::Int8Matching,
+    head: evidential_head::Int8Head<'m>,
+}
+
+impl<'m, W: FloatWeight> FloatNet<'m, W> {
+    fn new(r: &Resolver<'_, 'm>, geo: backbone::Geometry) -> Result<Self, Error> {
+        Ok(FloatNet {
+            backbone: backbone::FloatBackbone::new(r, geo)?,
+            fusion: fusion::FloatFusion::new(r)?,
+            attention: coarse_attention::FloatAttention::new(r)?,
+            head: evidential_head::FloatHead::new(r)?,
+        })
+    }
+}
+
+/// The quantized (int8 / f16) matcher, also running f32 blobs through the same stages.
+pub struct QuantMatcher<'m, 'a> {
+    plan: QuantPlan,
+    arena: &'a mut [u8],
+    net: Net<'m>,
+    precision: Precision,
+    matching: crate::pipeline::coarse_matching::CoarseMatching,
+    quantile_a: f64,
+    quantile_e: f64,
+}
+
+impl<'m, 'a> QuantMatcher<'m, 'a> {
+    /// Checks the model (options, dtypes, quantization tensors), the frame size and the arena,
+    /// and resolves every weight.
+    pub fn new(model: &Model<'m>, arena: &'a mut [u8], width: usize, height: usize) -> Result<Self, Error> {
+        let cfg = model.config();
+        let unsupported = |what| Err(Error::Unsupported { what });
+        if cfg.input != InputMode::Gray255 {
+            return unsupported("input rgb_imagenet (frames are 8-bit gray)");
+        }
+        if cfg.match_mode != MatchMode::Mnn {
+            return unsupported("match_mode topk");
+        }
+        if cfg.fine_input != FineInput::Fused {
+            return unsupported("fine_input fused_plus_coarse");
+        }
+        if cfg.bidirectional || cfg.residual_bn_relu {
+            return unsupported("bidirectional / residual_bn_relu");
+        }
+        let precision = Precision::of(model)?;
+        if precision == Precision::I8 && cfg.head_act != HeadAct::Relu {
+            return unsupported("int8 head with GELU");
+        }
+        let plan = QuantPlan::new(cfg, width, height, precision.act_bytes())?;
+        if arena.len() < plan.bytes() {
+            return Err(Error::ArenaTooSmall { needed: plan.bytes(), got: arena.len() });
+        }
+        let address_mod_4 = arena.as_ptr() as usize % 4;
+        if address_mod_4 != 0 {
+            return Err(Error::ArenaMisaligned { address_mod_4 });
+        }
+        let r = Resolver { model };
+        let geo = backbone::Geometry::new(cfg, width, height);
+        let net = match precision {
+            Precision::F32 => Net::F32(FloatNet::new(&r, geo)?),
+            Precision::F16 => Net::F16(FloatNet::new(&r, geo)?),
+            Precision::I8 => {
+                let scales = r.act_scales()?;
+                Net::I8(Int8Net {
+                    backbone: backbone::Int8Backbone::new(&r, geo, scales)?,
+                    fusion: fusion::Int8Fusion::new(&r)?,
+                    attention: coarse_attention::Int8Attention::new(&r, scales)?,
+                    matching: coarse_matching::Int8Matching::new(cfg, scales),
+                    head: evidential_head::Int8Head::new(&r, scales)?,
+                })
+            }
+        };
+        Ok(QuantMatcher {
+            plan,
+            arena: &mut arena[..plan.bytes()],
+            net,
+            precision,
+            matching: crate::pipeline::coarse_matching::CoarseMatching::new(cfg),
+            quantile_a: cfg.quantile_a,
+            quantile_e: cfg.quantile_e,
+        })
+    }
+
+    /// The model's precision.
+    pub fn precision(&self) -> Precision {
+        self.precision
+    }
+
+    /// The arena plan.
+    pub fn plan(&self) -> &QuantPlan {
+        &self.plan
+    }
+
+    /// Most matches a pair can give.
+    pub fn max_matches(&self) -> usize {
+        self.plan.n8
+    }
+
+    /// Matches `a` to `b`; writes the filtered matches to `out` and returns their number.
+    pub fn match_pair(&mut self, a: &Frame<'_>, b: &Frame<'_>, out: &mut [Match]) -> Result<usize, Error> {
+        self.match_pair_observed(a, b, out, &mut ())
+    }
+
+    /// [`QuantMatcher::match_pair`] reporting the f32 activations at every [`Site`] to `obs`
+    /// (f32 and f16 models; an int8 model reports nothing).
+    pub fn match_pair_observed(
+        &mut self,
+        a: &Frame<'_>,
+        b: &Frame<'_>,
+        out: &mut [Match],
+        obs: &mut impl Observer,
+    ) -> Result<usize, Error> {
+        check_frame(a, &self.plan)?;
+        check_frame(b, &self.plan)?;
+        let n = match &self.net {
+            Net::F32(net) => run_float(net, &self.plan, self.arena, &self.matching, a, b, obs)?,
+            Net::F16(net) => run_float(net, &self.plan, self.arena, &self.matching, a, b, obs)?,
+            Net::I8(net) => run_int8(net, &self.plan, self.arena, a, b)?,
+        };
+        let p = self.plan;
+        let [coarse, sort_tmp] = carve_bytes(self.arena, [p.coarse, p.sort_tmp])?;
+        let coarse = fcast::f32_slice_mut(coarse).ok_or(Error::Internal { code: 102 })?;
+        let sort_tmp = fcast::f32_slice_mut(sort_tmp).ok_or(Error::Internal { code: 102 })?;
+        filter(coarse, n, p.w8, self.quantile_a, self.quantile_e, sort_tmp, out, &mut ())
+    }
+}
+
+fn check_frame(f: &Frame<'_>, p: &QuantPlan) -> Result<(), Error> {
+    if f.width != p.width || f.height != p.height {
+        return Err(Error::FrameSize { expected_width: p.width, expected_height: p.height, width: f.width, height: f.height });
+    }
+    if f.stride < f.width {
+        return Err(Error::FrameStride { width: f.width, stride: f.stride });
+    }
+    let needed = f.stride * (f.height - 1) + f.width;
+    if f.data.len() < needed {
+        return Err(Error::FrameData { needed, got: f.data.len() });
+    }
+    Ok(())
+}
+
+fn f32_view(b: &mut [u8]) -> Result<&mut [f32], Error> {
+    fcast::f32_slice_mut(b).ok_or(Error::Internal { code: 103 })
+}
+
+fn i32_view(b: &mut [u8]) -> Result<&mut [i32], Error> {
+    cast::i32_slice_mut(b).ok_or(Error::Internal { code: 104 })
+}
+
+/// Backbone, fusion, attention and matching of a float model; returns the coarse matches (in
+/// the `coarse` records, head outputs filled).
+fn run_float<W: FloatWeight>(
+    net: &FloatNet<'_, W>,
+    p: &QuantPlan,
+    arena: &mut [u8],
+    matching: &crate::pipeline::coarse_matching::CoarseMatching,
+    a: &Frame<'_>,
+    b: &Frame<'_>,
+    obs: &mut impl Observer,
+) -> Result<usize, Error> {
+    for (side, frame) in [(0, a), (1, b)] {
+        let [feat8, fine, m0, m1, p2, p4, tmp] =
+            carve_bytes(arena, [p.feat8[side], p.fine[side], p.map[0], p.map[1], p.p2acc, p.p4acc, p.tmp])?;
+        let (feat8, fine, p2, p4, tmp) = (f32_view(feat8)?, f32_view(fine)?, f32_view(p2)?, f32_view(p4)?, f32_view(tmp)?);
+        net.backbone.run(frame, [f32_view(m0)?, f32_view(m1)?], tmp, feat8, p2, p4, obs);
+        net.fusion.run(p2, p4, feat8, fine, tmp, p.n8, obs);
+    }
+    {
+        let [xa, xb, q, k, v, stage, msg, scores, tok] =
+            carve_bytes(arena, [p.feat8[0], p.feat8[1], p.q, p.k, p.v, p.stage, p.msg, p.scores, p.tok])?;
+        let mut s = coarse_attention::FloatScratch {
+            q: f32_view(q)?,
+            k: f32_view(k)?,
+            v: f32_view(v)?,
+            stage: f32_view(stage)?,
+            msg: f32_view(msg)?,
+            scores: f32_view(scores)?,
+            tok: f32_view(tok)?,
+        };
+        net.attention.run(f32_view(xa)?, f32_view(xb)?, p.h8, p.w8, &mut s, obs);
+    }
+    let [xa, xb, fa, fb, stats, coarse, head] =
+        carve_bytes(arena, [p.feat8[0], p.feat8[1], p.fine[0], p.fine[1], p.stats, p.coarse, p.head_f32])?;
+    let coarse = f32_view(coarse)?;
+    let n = matching.run(f32_view(xa)?, f32_view(xb)?, p.h8, p.w8, f32_view(stats)?, coarse, &mut ())?;
+    net.head.run(f32_view(fa)?, f32_view(fb)?, coarse, n, f32_view(head)?, obs);
+    Ok(n)
+}
+
+/// The int8 model's stages; returns the number of coarse matches.
+fn run_int8(net: &Int8Net<'_>, p: &QuantPlan, arena: &mut [u8], a: &Frame<'_>, b: &Frame<'_>) -> Result<usize, Error> {
+    for (side, frame) in [(0, a), (1, b)] {
+        let [feat8, fine, m0, m1, p2acc, p4acc, p2, p4, tmp] = carve_bytes(
+            arena,
+            [p.feat8[side], p.fine[side], p.map[0], p.map[1], p.p2acc, p.p4acc, p.p2, p.p4, p.tmp],
+        )?;
+        let (feat8, p2, p4) = (cast::i8_slice_mut(feat8), cast::i8_slice_mut(p2), cast::i8_slice_mut(p4));
+        let maps = [cast::i8_slice_mut(m0), cast::i8_slice_mut(m1)];
+        net.backbone.run(frame, maps, feat8, i32_view(p2acc)?, i32_view(p4acc)?, p2, p4);
+        net.fusion.run(p2, p4, feat8, cast::i8_slice_mut(fine), cast::i8_slice_mut(tmp), p.n8);
+    }
+    {
+        let [xa, xb, q, k, v, stage, msg, acc, scores, probs, tok, tok_acc, tok_scale] = carve_bytes(
+            arena,
+            [
+                p.feat8[0], p.feat8[1], p.q, p.k, p.v, p.stage, p.msg, p.acc, p.scores, p.probs, p.tok,
+                p.tok_acc, p.tok_scale,
+            ],
+        )?;
+        let mut s = coarse_attention::Int8Scratch {
+            q: cast::i8_slice_mut(q),
+            k: cast::i8_slice_mut(k),
+            v: cast::i8_slice_mut(v),
+            stage: cast::i8_slice_mut(stage),
+            msg: cast::i8_slice_mut(msg),
+            acc: i32_view(acc)?,
+            scores: i32_view(scores)?,
+            probs,
+            tok: cast::i8_slice_mut(tok),
+            tok_acc: i32_view(tok_acc)?,
+            tok_scale: f32_view(tok_scale)?,
+        };
+        net.attention.run(cast::i8_slice_mut(xa), cast::i8_slice_mut(xb), p.h8, p.w8, &mut s);
+    }
+    let [xa, xb, fa, fb, stats, coarse, head, head_f] =
+        carve_bytes(arena, [p.feat8[0], p.feat8[1], p.fine[0], p.fine[1], p.stats, p.coarse, p.head_tmp, p.head_f32])?;
+    let coarse = f32_view(coarse)?;
+    let n = net.matching.run(cast::i8_slice(xa), cast::i8_slice(xb), p.h8, p.w8, f32_view(stats)?, coarse)?;
+    net.head.run(cast::i8_slice(fa), cast::i8_slice(fb), coarse, n, cast::i8_slice_mut(head), f32_view(head_f)?);
+    Ok(n)
+}
