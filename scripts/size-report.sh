@@ -6,7 +6,8 @@
 # With no ELF, reports every image of firmware-example's release build (build it first with
 # scripts/cross-build.sh). Prints flash (vector table + text + rodata + data initialisers) and
 # static RAM (data + bss + uninit) per image and exits 1 when either exceeds the budget in
-# budgets/firmware.toml (another file: SIZE_BUDGET=path/to/budget.toml).
+# budgets/firmware.toml (another file: SIZE_BUDGET=path/to/budget.toml). Below each image it
+# lists the largest static-RAM symbols (SIZE_TOP_SYMBOLS=N of them, default 5).
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 budget_file="${SIZE_BUDGET:-$root/budgets/firmware.toml}"
@@ -64,6 +65,12 @@ for elf in "${elves[@]}"; do
   printf '%s: flash %d B (%.1f%% of budget), RAM %d B (%.1f%% of budget) [%s ]\n' "$(basename "$elf")" \
     "$flash" "$(awk -v a="$flash" -v b="$flash_budget" 'BEGIN { print 100 * a / b }')" \
     "$ram" "$(awk -v a="$ram" -v b="$ram_budget" 'BEGIN { print 100 * a / b }')" "$detail"
+  # Where the static RAM goes: the largest RAM symbols (frame buffers, arena, ...).
+  syms=$(arm-none-eabi-nm -S --size-sort -C "$elf" 2>/dev/null || true)
+  awk '$3 ~ /^[bBdD]$/ { size = 0; h = tolower($2)
+         for (i = 1; i <= length(h); i++) size = size * 16 + index("0123456789abcdef", substr(h, i, 1)) - 1
+         $1 = $2 = $3 = ""; sub(/^ +/, ""); printf "    RAM %8d B  %s\n", size, $0 }' <<<"$syms" |
+    sort -k2,2nr | head -n "${SIZE_TOP_SYMBOLS:-5}"
   if ((flash > flash_budget)); then
     echo "FAIL $(basename "$elf"): flash $flash B > budget $flash_budget B"
     rc=1

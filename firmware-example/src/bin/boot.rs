@@ -48,8 +48,10 @@ fn main() -> ! {
     }
 
     // The two frame buffers (static, so the size report sees them and DMA may own them).
-    let a = cortex_m::singleton!(: [u8; FRAME_BYTES] = [0; FRAME_BYTES]).expect("taken once");
-    let b = cortex_m::singleton!(: [u8; FRAME_BYTES] = [0; FRAME_BYTES]).expect("taken once");
+    let a =
+        cortex_m::singleton!(FRAME_A: [u8; FRAME_BYTES] = [0; FRAME_BYTES]).expect("taken once");
+    let b =
+        cortex_m::singleton!(FRAME_B: [u8; FRAME_BYTES] = [0; FRAME_BYTES]).expect("taken once");
     if arg.is_empty() {
         fill_synthetic(a);
         defmt::info!("frame: {=usize}x{=usize} synthetic", WIDTH, HEIGHT);
