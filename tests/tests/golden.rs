@@ -280,3 +280,56 @@ fn arena_and_frame_errors() {
         .unwrap();
     assert_eq!(o1[..n1], o2[..n2]);
 }
+
+/// Host time per pair (run with `cargo test --release -p sure-tests --test golden -- --ignored
+/// --nocapture`): median of 11 `match_pair` calls on the golden frames, per stage as traced.
+#[test]
+#[ignore]
+fn time_per_pair() {
+    use std::time::Instant;
+    struct Timer {
+        last: Option<(sure_core::Stage, Instant)>,
+        spent: Vec<(sure_core::Stage, f64)>,
+    }
+    impl sure_core::Trace for Timer {
+        fn stage(&mut self, s: sure_core::Stage) {
+            let now = Instant::now();
+            if let Some((prev, t)) = self.last.take() {
+                self.spent.push((prev, (now - t).as_secs_f64()));
+            }
+            self.last = Some((s, now));
+        }
+        fn wants_tensors(&self) -> bool {
+            false
+        }
+    }
+    for file in ["tiny_random_golden_160x120.safetensors", "tiny_random_golden_320x240.safetensors"] {
+        let golden = Golden::load(file).unwrap();
+        let blob = weights_blob();
+        let model = Model::from_bytes(blob.as_slice()).unwrap();
+        let (fa, w, h) = golden.frame("frame_a").unwrap();
+        let (fb, _, _) = golden.frame("frame_b").unwrap();
+        let mut arena = AlignedBytes::zeroed(arena_bytes(model.config(), w, h));
+        let mut m = Matcher::new(&model, arena.as_mut_slice(), w, h).unwrap();
+        let mut out = vec![Match::default(); m.max_matches()];
+        let (a, b) = (Frame::new(&fa, w, h), Frame::new(&fb, w, h));
+        let mut times = Vec::new();
+        let mut stages: std::collections::BTreeMap<String, Vec<f64>> = Default::default();
+        for _ in 0..11 {
+            let mut t = Timer { last: None, spent: Vec::new() };
+            let t0 = Instant::now();
+            m.match_pair_traced(&a, &b, &mut out, &mut t).unwrap();
+            times.push(t0.elapsed().as_secs_f64());
+            for (s, dt) in t.spent {
+                stages.entry(format!("{s:?}")).or_default().push(dt);
+            }
+        }
+        times.sort_by(f64::total_cmp);
+        println!("{w}x{h}: median {:.2} ms per pair (min {:.2} ms)", times[5] * 1e3, times[0] * 1e3);
+        for (s, v) in stages {
+            // Backbone and Fusion run twice per pair (A, B): report the per-pair sum.
+            let per_pair = v.iter().sum::<f64>() / 11.0;
+            println!("  {s:16} {:.2} ms per pair", per_pair * 1e3);
+        }
+    }
+}
