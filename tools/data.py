@@ -53,6 +53,10 @@ def cmd_hpatches(args) -> None:
     root = Path(args.root)
     w, h = parse_size(args.size)
     files = D.pool_files(root, args.split)
+    # Prefer the sources that cover the frame with the least upsampling (largest first).
+    cover = {f: (lambda im: min(im.shape[0] / h, im.shape[1] / w))(D.load_gray(f)) for f in files}
+    files = sorted(files, key=lambda f: (-cover[f], f.name))[:args.n]
+    print(f"{sum(cover[f] >= 1 for f in files)} of the {len(files)} sources cover {w}x{h} unscaled")
     seqs = D.write_hpatches(files, Path(args.out), args.n, w, h, seed=args.seed)
     print(f"wrote {len(seqs)} sequences at {w}x{h} to {args.out}")
 

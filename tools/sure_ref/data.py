@@ -508,7 +508,8 @@ def write_hpatches(files: Sequence[Path], out: Path, n_seq: int, w: int, h: int,
         f = files[s % len(files)]
         src = load_gray(f)
         sh, sw = src.shape
-        seq = out / f"g_{s:03d}_{f.stem[:40]}"
+        pkg, _, rest = f.stem.partition("__")
+        seq = out / f"g_{s:03d}_{pkg.split('-')[0]}_{rest.rsplit('__', 1)[-1][:32]}"
         seq.mkdir(parents=True, exist_ok=True)
         k = min(sw / w, sh / h) * rng.uniform(0.6, 0.9)
         k = max(k, 1e-3)
