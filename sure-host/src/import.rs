@@ -46,11 +46,19 @@ struct PyConfig {
     head_hidden: usize,
     head_bn: bool,
     head_act: String,
+    /// `mlp` (docs/MODEL.md) or `authors` (the authors' head, not in sure-core); absent in
+    /// exports written before the field existed.
+    #[serde(default = "default_head_type")]
+    head_type: String,
     n_bins: usize,
     bin_layout: String,
     bidirectional: bool,
     quantile_a: f64,
     quantile_e: f64,
+}
+
+fn default_head_type() -> String {
+    "mlp".to_string()
 }
 
 fn four(v: &[usize], what: &str) -> Result<[usize; 4]> {
@@ -79,6 +87,12 @@ pub fn config_from_json(json: &str) -> Result<Config> {
         bail!(
             "{} coarse layers, at most {MAX_LAYERS} supported",
             p.layer_types.len()
+        );
+    }
+    if p.head_type != "mlp" {
+        bail!(
+            "config head_type = '{}' is not supported (sure-core implements 'mlp')",
+            p.head_type
         );
     }
     let mut layer_types = [LayerType::SelfAttention; MAX_LAYERS];

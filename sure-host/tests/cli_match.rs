@@ -166,7 +166,11 @@ fn eval_hpatches_on_a_generated_folder() {
         "i_demo",
         &[[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]],
     );
-    let (json, md) = (dir.path().join("r.json"), dir.path().join("r.md"));
+    let (json, md, dump) = (
+        dir.path().join("r.json"),
+        dir.path().join("r.md"),
+        dir.path().join("dump"),
+    );
     let stdout = ok(&sure(&[
         "eval",
         "hpatches",
@@ -175,9 +179,19 @@ fn eval_hpatches_on_a_generated_folder() {
         json.to_str().unwrap(),
         "--markdown",
         md.to_str().unwrap(),
+        "--dump-matches",
+        dump.to_str().unwrap(),
     ]));
     assert!(stdout.contains("AUC@3px"), "{stdout}");
     let r = read_json(&json);
+    // One dump per pair, with the kept matches RANSAC saw (for tools/crosscheck_geometry.py).
+    let d = read_json(&dump.join("v_demo_1_3.json"));
+    assert_eq!(d["threshold"], 1.5);
+    assert_eq!(
+        d["src"].as_array().unwrap().len(),
+        r["pairs"][2]["n_matches"].as_u64().unwrap() as usize
+    );
+    assert_eq!(std::fs::read_dir(&dump).unwrap().count(), 3);
     assert_eq!(r["pairs"].as_array().unwrap().len(), 3);
     assert_eq!(r["summaries"][0]["n_pairs"], 3);
     assert_eq!(r["summaries"].as_array().unwrap().len(), 3, "all, i_, v_");

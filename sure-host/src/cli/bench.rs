@@ -145,7 +145,15 @@ pub fn run(args: Args) -> Result<()> {
     );
     let stages = macs::pair_macs(&shape, size.width as usize, size.height as usize, head_rows);
     let total: u64 = stages.iter().map(StageMacs::total).sum();
-    println!("frame pair {size}; MACs counted as tools/sure_ref/model.py counts them (head on {head_rows} matches, {} MACs each):\n", shape.head_macs_per_match());
+    let head_note = if timing.is_some() {
+        "the matches found; the head also runs on the few the filter then drops"
+    } else {
+        "0.35 of the cells, as tools/sure_ref/model.py assumes"
+    };
+    println!(
+        "frame pair {size}; MACs counted as tools/sure_ref/model.py counts them (head on {head_rows} rows: {head_note}; {} MACs each):\n",
+        shape.head_macs_per_match()
+    );
     let stage_ms = |name: &str| {
         timing.as_ref().and_then(|t| {
             t.stage_median_ms

@@ -1,14 +1,37 @@
 //! The subcommands, one module each. To add one: a module with `Args` and `run`, a variant in
 //! [`Command`] and a line in [`run`].
+//!
+//! ```text
+//! sure match assets/demo/a.png assets/demo/b.png --json m.json --viz m.png --gt assets/demo/H_a_b.txt
+//! sure eval hpatches ROOT [--short-side 240] [--json r.json] [--markdown r.md] [--dump-matches DIR]
+//! sure bench [--size 320x240] [--reps 10]      sure bench --macs-only tiny --size 160x120
+//! sure import tests/golden/tiny_random.safetensors models/sure-tiny-f32.sure
+//! ```
+//!
+//! Behaviour a user should know:
+//! - Model: `--model FILE` (`.sure` blob or `.safetensors` export, imported in memory); without
+//!   it the first of `models/sure-tiny-int8.sure`, `models/sure-tiny-f32.sure`,
+//!   `tests/golden/tiny_random.safetensors` that exists (in the current folder, then in the
+//!   source tree). A file whose name contains `random` is announced as untrained.
+//! - Input size: image A's longer side becomes `--max-side` (320), aspect kept, both sides
+//!   rounded to multiples of 8 (at least 24, at most 2048); `--size WxH` fixes it. Image B is
+//!   resized to the same size. Output coordinates are in pixels of the original images.
+//! - Images: PNG, JPEG, PGM/PPM. Colour becomes gray (Rec. 709 luma) and 16-bit becomes 8-bit
+//!   (scaled), each with a note. Refused with a one-line error: a side under 8 px (one coarse
+//!   cell), a side over 16384 px or more than 64 megapixels (checked on the header, before
+//!   decoding), truncated or non-image files.
+//! - Errors: one line `error: …` on stderr, exit status 1; usage errors exit with 2.
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
 mod bench;
+mod compare;
 mod debug;
 mod eval;
 mod import;
 mod match_cmd;
+mod quantize;
 
 /// SURE feature matching with uncertainty, for microcontrollers: host tools.
 #[derive(Parser)]
@@ -29,6 +52,10 @@ enum Command {
     Bench(bench::Args),
     /// Convert a safetensors export (tools/export.py) to a .sure blob.
     Import(import::Args),
+    /// Quantize a float model to int8 (calibrated) or f16.
+    Quantize(quantize::Args),
+    /// Measure a quantized model against its float model on image pairs.
+    Compare(compare::Args),
     /// Developer checks (geometry cross-checks against OpenCV).
     #[command(hide = true, subcommand)]
     Debug(debug::Command),
@@ -41,6 +68,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Eval(b) => eval::run(b),
         Command::Bench(a) => bench::run(a),
         Command::Import(a) => import::run(a),
+        Command::Quantize(a) => quantize::run(a),
+        Command::Compare(a) => compare::run(a),
         Command::Debug(c) => debug::run(c),
     }
 }
