@@ -46,35 +46,23 @@ impl XorShift {
         self.range_f64(lo as f64, hi as f64) as f32
     }
 
-    pub fn i8s(&mut self, n: usize) -> Vec<i8> {
-        (0..n).map(|_| self.range_i32(-127, 127) as i8).collect()
-    }
-
     pub fn f32s(&mut self, n: usize, lo: f32, hi: f32) -> Vec<f32> {
         (0..n).map(|_| self.range_f32(lo, hi)).collect()
     }
 }
 
-/// A named tolerance: `|got - want| <= abs + rel * |want|`, or a bound in f16 ULPs.
+/// A named tolerance: `|got - want| <= abs + rel * |want|` (the tests name each bound they
+/// derive, e.g. `CONV_I8_QUANT_BOUND`).
 #[derive(Clone, Copy, Debug)]
 pub enum Tolerance {
-    /// Bit-identical.
-    Exact,
     /// Absolute plus relative error.
     Close { abs: f64, rel: f64 },
-    /// At most `n` units in the last place of an f16 of the expected value, plus `abs`.
-    F16Ulps { n: f64, abs: f64 },
 }
 
 impl Tolerance {
     pub fn check(&self, got: f64, want: f64) -> bool {
         match *self {
-            Tolerance::Exact => got == want,
             Tolerance::Close { abs, rel } => (got - want).abs() <= abs + rel * want.abs(),
-            Tolerance::F16Ulps { n, abs } => {
-                let ulp = half::f16::from_f64(want.abs()).to_f64() * (1.0 / 1024.0);
-                (got - want).abs() <= n * ulp.max(f64::from(half::f16::MIN_POSITIVE)) + abs
-            }
         }
     }
 

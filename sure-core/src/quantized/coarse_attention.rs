@@ -316,13 +316,12 @@ struct Int8Layer<'w> {
     norm2_b: &'w [f32],
     rope: bool,
     cross: bool,
-    /// Scales: input x, queries before Wq, pooled source, q, k, v, o, concat, hidden, output.
+    /// Scales: input x, queries before Wq, pooled source, q, k, hidden, output.
     s_x: f32,
     s_q0: f32,
     s_kv0: f32,
     s_q: f32,
     s_k: f32,
-    s_v: f32,
     s_hid: f32,
     s_out: f32,
     /// `x` (at `s_x`) to the concat scale, and `A v` (`PROB_SCALE s_v`) to `s_o`.
@@ -389,7 +388,6 @@ impl<'w> Int8Attention<'w> {
                 s_kv0: sc(Site::Kv0(l)),
                 s_q: sc(Site::Q(l)),
                 s_k: sc(Site::K(l)),
-                s_v: sc(Site::V(l)),
                 s_hid: sc(Site::Hidden(l)),
                 s_out: sc(Site::Out(l)),
                 x_to_cat: layer_rq[2 * l],

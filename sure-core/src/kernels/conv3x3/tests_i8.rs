@@ -4,7 +4,9 @@ use std::vec;
 use std::vec::Vec;
 
 use super::{conv3x3_row_f16, conv3x3_row_f32, conv3x3_row_i8, conv3x3_row_u8_i8};
-use crate::quant::testing::{kernel_suite, quantize_rows, quantize_sym, requant_exact, rq, KernelCase, Tolerance, XorShift};
+use crate::quant::testing::{
+    kernel_suite, quantize_rows, quantize_sym, requant_exact, rq, KernelCase, Tolerance, XorShift,
+};
 use crate::quant::Requant;
 
 extern crate std;
@@ -33,7 +35,16 @@ struct ConvCase {
 }
 
 /// `[c][h][w]` textbook convolution in f64 (zero padding), then ReLU.
-fn conv_f64(x: &[f64], c_in: usize, h: usize, w: usize, stride: usize, wt: &[f64], b: &[f64], relu: bool) -> Vec<f64> {
+fn conv_f64(
+    x: &[f64],
+    c_in: usize,
+    h: usize,
+    w: usize,
+    stride: usize,
+    wt: &[f64],
+    b: &[f64],
+    relu: bool,
+) -> Vec<f64> {
     let c_out = b.len();
     let (ho, wo) = ((h - 1) / stride + 1, (w - 1) / stride + 1);
     let mut out = vec![0.0; c_out * ho * wo];
@@ -44,9 +55,13 @@ fn conv_f64(x: &[f64], c_in: usize, h: usize, w: usize, stride: usize, wt: &[f64
                 for ci in 0..c_in {
                     for ky in 0..3 {
                         for kx in 0..3 {
-                            let (iy, ix) = ((oy * stride + ky) as isize - 1, (ox * stride + kx) as isize - 1);
+                            let (iy, ix) = (
+                                (oy * stride + ky) as isize - 1,
+                                (ox * stride + kx) as isize - 1,
+                            );
                             if iy >= 0 && ix >= 0 && (iy as usize) < h && (ix as usize) < w {
-                                acc += wt[((co * c_in + ci) * 3 + ky) * 3 + kx] * x[(ci * h + iy as usize) * w + ix as usize];
+                                acc += wt[((co * c_in + ci) * 3 + ky) * 3 + kx]
+                                    * x[(ci * h + iy as usize) * w + ix as usize];
                             }
                         }
                     }
@@ -60,7 +75,10 @@ fn conv_f64(x: &[f64], c_in: usize, h: usize, w: usize, stride: usize, wt: &[f64
 
 impl ConvCase {
     fn dims(&self) -> (usize, usize) {
-        ((self.h - 1) / self.stride + 1, (self.w - 1) / self.stride + 1)
+        (
+            (self.h - 1) / self.stride + 1,
+            (self.w - 1) / self.stride + 1,
+        )
     }
 
     /// The quantized input as integers `[c][h][w]`.
@@ -78,9 +96,15 @@ impl ConvCase {
         let (c_in, h, w) = (self.c_in, self.h, self.w);
         let mut out = vec![0i8; self.c_out * ho * wo];
         let rows_i8: Vec<Vec<i8>> = (0..if self.pixels { 0 } else { h })
-            .map(|y| (0..c_in).flat_map(|c| self.xq[(c * h + y) * w..(c * h + y + 1) * w].to_vec()).collect())
+            .map(|y| {
+                (0..c_in)
+                    .flat_map(|c| self.xq[(c * h + y) * w..(c * h + y + 1) * w].to_vec())
+                    .collect()
+            })
             .collect();
-        let rows_u8: Vec<Vec<u8>> = (0..if self.pixels { h } else { 0 }).map(|y| self.px[y * w..(y + 1) * w].to_vec()).collect();
+        let rows_u8: Vec<Vec<u8>> = (0..if self.pixels { h } else { 0 })
+            .map(|y| self.px[y * w..(y + 1) * w].to_vec())
+            .collect();
         let mut row_out = vec![0i8; self.c_out * wo];
         for oy in 0..ho {
             let c = (oy * self.stride) as isize;
@@ -88,14 +112,34 @@ impl ConvCase {
             if self.pixels {
                 let pick = |r: isize| ok(r).then(|| rows_u8[r as usize].as_slice());
                 let rows = [pick(c - 1), pick(c), pick(c + 1)];
-                conv3x3_row_u8_i8(rows, w, self.stride, &self.wq, &self.bq, &self.rq, self.relu, &mut row_out);
+                conv3x3_row_u8_i8(
+                    rows,
+                    w,
+                    self.stride,
+                    &self.wq,
+                    &self.bq,
+                    &self.rq,
+                    self.relu,
+                    &mut row_out,
+                );
             } else {
                 let pick = |r: isize| ok(r).then(|| rows_i8[r as usize].as_slice());
                 let rows = [pick(c - 1), pick(c), pick(c + 1)];
-                conv3x3_row_i8(rows, c_in, w, self.stride, &self.wq, &self.bq, &self.rq, self.relu, &mut row_out);
+                conv3x3_row_i8(
+                    rows,
+                    c_in,
+                    w,
+                    self.stride,
+                    &self.wq,
+                    &self.bq,
+                    &self.rq,
+                    self.relu,
+                    &mut row_out,
+                );
             }
             for co in 0..self.c_out {
-                out[(co * ho + oy) * wo..(co * ho + oy + 1) * wo].copy_from_slice(&row_out[co * wo..(co + 1) * wo]);
+                out[(co * ho + oy) * wo..(co * ho + oy + 1) * wo]
+                    .copy_from_slice(&row_out[co * wo..(co + 1) * wo]);
             }
         }
         out
@@ -106,7 +150,11 @@ impl KernelCase for ConvCase {
     fn random(rng: &mut XorShift) -> Self {
         let pixels = rng.range_usize(0, 3) == 0;
         let c_in = if pixels { 1 } else { rng.range_usize(1, 6) };
-        let (c_out, h, w) = (rng.range_usize(1, 6), rng.range_usize(1, 7), rng.range_usize(1, 9));
+        let (c_out, h, w) = (
+            rng.range_usize(1, 6),
+            rng.range_usize(1, 7),
+            rng.range_usize(1, 9),
+        );
         let (stride, relu) = (rng.range_usize(1, 2), rng.range_usize(0, 1) == 1);
         let amp = rng.range_f32(0.01, 4.0);
         let px: Vec<u8> = (0..h * w).map(|_| rng.range_i32(0, 255) as u8).collect();
@@ -115,19 +163,46 @@ impl KernelCase for ConvCase {
         } else {
             rng.f32s(c_in * h * w, -amp, amp)
         };
-        let (xq, sx) = if pixels { (vec![], crate::quant::PIXEL_SCALE) } else { quantize_sym(&x) };
+        let (xq, sx) = if pixels {
+            (vec![], crate::quant::PIXEL_SCALE)
+        } else {
+            quantize_sym(&x)
+        };
         let wt = rng.f32s(c_out * c_in * 9, -1.0, 1.0);
         let b = rng.f32s(c_out, -0.5 * amp, 0.5 * amp);
         let (wq, sw) = quantize_rows(&wt, c_out);
-        let bq: Vec<i32> = (0..c_out).map(|o| libm::round(b[o] as f64 / (sw[o] as f64 * sx as f64)) as i32).collect();
+        let bq: Vec<i32> = (0..c_out)
+            .map(|o| libm::round(b[o] as f64 / (sw[o] as f64 * sx as f64)) as i32)
+            .collect();
         let xd: Vec<f64> = x.iter().map(|&v| v as f64).collect();
         let wd: Vec<f64> = wt.iter().map(|&v| v as f64).collect();
         let bd: Vec<f64> = b.iter().map(|&v| v as f64).collect();
         let yf = conv_f64(&xd, c_in, h, w, stride, &wd, &bd, relu);
         let m = yf.iter().fold(0.0f64, |a, &v| a.max(v.abs()));
         let sy = if m > 0.0 { (m / 127.0) as f32 } else { 1.0 };
-        let rqv = (0..c_out).map(|o| rq(sw[o] as f64 * sx as f64 / sy as f64)).collect();
-        ConvCase { c_in, c_out, h, w, stride, relu, pixels, x, wt, b, xq, px, sx, wq, sw, bq, sy, rq: rqv }
+        let rqv = (0..c_out)
+            .map(|o| rq(sw[o] as f64 * sx as f64 / sy as f64))
+            .collect();
+        ConvCase {
+            c_in,
+            c_out,
+            h,
+            w,
+            stride,
+            relu,
+            pixels,
+            x,
+            wt,
+            b,
+            xq,
+            px,
+            sx,
+            wq,
+            sw,
+            bq,
+            sy,
+            rq: rqv,
+        }
     }
 
     fn kernel_and_integer_reference(&self) -> (Vec<i64>, Vec<i64>) {
@@ -144,7 +219,10 @@ impl KernelCase for ConvCase {
                     for ci in 0..c_in {
                         for ky in 0..3 {
                             for kx in 0..3 {
-                                let (iy, ix) = ((oy * self.stride + ky) as isize - 1, (ox * self.stride + kx) as isize - 1);
+                                let (iy, ix) = (
+                                    (oy * self.stride + ky) as isize - 1,
+                                    (ox * self.stride + kx) as isize - 1,
+                                );
                                 if iy >= 0 && ix >= 0 && (iy as usize) < h && (ix as usize) < w {
                                     acc += self.wq[((co * c_in + ci) * 3 + ky) * 3 + kx] as i64
                                         * xi[(ci * h + iy as usize) * w + ix as usize];
@@ -161,11 +239,24 @@ impl KernelCase for ConvCase {
     }
 
     fn dequantized_and_float(&self) -> (Vec<f64>, Vec<f64>, Tolerance) {
-        let got: Vec<f64> = self.run_kernel().iter().map(|&v| v as f64 * self.sy as f64).collect();
+        let got: Vec<f64> = self
+            .run_kernel()
+            .iter()
+            .map(|&v| v as f64 * self.sy as f64)
+            .collect();
         let xd: Vec<f64> = self.x.iter().map(|&v| v as f64).collect();
         let wd: Vec<f64> = self.wt.iter().map(|&v| v as f64).collect();
         let bd: Vec<f64> = self.b.iter().map(|&v| v as f64).collect();
-        let want = conv_f64(&xd, self.c_in, self.h, self.w, self.stride, &wd, &bd, self.relu);
+        let want = conv_f64(
+            &xd,
+            self.c_in,
+            self.h,
+            self.w,
+            self.stride,
+            &wd,
+            &bd,
+            self.relu,
+        );
         // CONV_I8_QUANT_BOUND: 9 c_in taps, each off by |w| s_x / 2 + |x| s_w / 2 + s_w s_x / 4
         // (input and weight rounding; pixels are exact), the bias by s_w s_x / 2, the output
         // by s_y / 2 (+ a little for the Q31 multiplier).
@@ -173,9 +264,17 @@ impl KernelCase for ConvCase {
         let swm = self.sw.iter().fold(0.0f32, |a, &v| a.max(v)) as f64;
         let sx = if self.pixels { 0.0 } else { self.sx as f64 };
         let taps = 9.0 * self.c_in as f64;
-        let bound = taps * (sx / 2.0 + xmax * swm / 2.0 + swm * sx / 4.0) + swm * self.sx as f64 / 2.0
+        let bound = taps * (sx / 2.0 + xmax * swm / 2.0 + swm * sx / 4.0)
+            + swm * self.sx as f64 / 2.0
             + self.sy as f64 * 0.501;
-        (got, want, Tolerance::Close { abs: bound, rel: 1e-6 })
+        (
+            got,
+            want,
+            Tolerance::Close {
+                abs: bound,
+                rel: 1e-6,
+            },
+        )
     }
 }
 
@@ -185,7 +284,12 @@ kernel_suite!(conv3x3_row_i8_suite, ConvCase, 0xC0_4E);
 fn conv3x3_row_f16_equals_f32_on_rounded_weights_and_is_within_f16_error() {
     let mut rng = XorShift::new(5);
     for _ in 0..200 {
-        let (c_in, c_out, w, stride) = (rng.range_usize(1, 5), rng.range_usize(1, 5), rng.range_usize(1, 9), rng.range_usize(1, 2));
+        let (c_in, c_out, w, stride) = (
+            rng.range_usize(1, 5),
+            rng.range_usize(1, 5),
+            rng.range_usize(1, 9),
+            rng.range_usize(1, 2),
+        );
         let rows: Vec<Vec<f32>> = (0..3).map(|_| rng.f32s(c_in * w, -2.0, 2.0)).collect();
         let wt = rng.f32s(c_out * c_in * 9, -1.0, 1.0);
         let b = rng.f32s(c_out, -1.0, 1.0);
@@ -194,17 +298,41 @@ fn conv3x3_row_f16_equals_f32_on_rounded_weights_and_is_within_f16_error() {
         let wr: Vec<f32> = wh.iter().map(|v| v.to_f32()).collect();
         let br: Vec<f32> = bh.iter().map(|v| v.to_f32()).collect();
         let wo = (w - 1) / stride + 1;
-        let r = [Some(rows[0].as_slice()), Some(rows[1].as_slice()), Some(rows[2].as_slice())];
-        let (mut got, mut same, mut orig) = (vec![0.0; c_out * wo], vec![0.0; c_out * wo], vec![0.0; c_out * wo]);
+        let r = [
+            Some(rows[0].as_slice()),
+            Some(rows[1].as_slice()),
+            Some(rows[2].as_slice()),
+        ];
+        let (mut got, mut same, mut orig) = (
+            vec![0.0; c_out * wo],
+            vec![0.0; c_out * wo],
+            vec![0.0; c_out * wo],
+        );
         conv3x3_row_f16(r, c_in, w, stride, &wh, &bh, false, &mut got);
         conv3x3_row_f32(r, c_in, w, stride, &wr, &br, false, &mut same);
         conv3x3_row_f32(r, c_in, w, stride, &wt, &b, false, &mut orig);
         let g: Vec<f64> = got.iter().map(|&v| v as f64).collect();
         // F16_CONV_SUM_ORDER: the same products summed in another order (f32 rounding only).
-        Tolerance::Close { abs: 1e-5, rel: 1e-5 }.assert_all("f16 vs f32 on rounded weights", &g, &same.iter().map(|&v| v as f64).collect::<Vec<_>>());
+        Tolerance::Close {
+            abs: 1e-5,
+            rel: 1e-5,
+        }
+        .assert_all(
+            "f16 vs f32 on rounded weights",
+            &g,
+            &same.iter().map(|&v| v as f64).collect::<Vec<_>>(),
+        );
         // F16_CONV_WEIGHT_ROUNDING: each weight off by at most half an f16 ulp (2^-11 relative),
         // 9 c_in taps of |x| <= 2, plus the bias.
         let bound = (9 * c_in) as f64 * 2.0 * (1.0 / 2048.0) + 1.0 / 2048.0 + 1e-5;
-        Tolerance::Close { abs: bound, rel: 0.0 }.assert_all("f16 vs f32", &g, &orig.iter().map(|&v| v as f64).collect::<Vec<_>>());
+        Tolerance::Close {
+            abs: bound,
+            rel: 0.0,
+        }
+        .assert_all(
+            "f16 vs f32",
+            &g,
+            &orig.iter().map(|&v| v as f64).collect::<Vec<_>>(),
+        );
     }
 }

@@ -1,0 +1,769 @@
+//! Post-training quantization: calibration, activation-scale criteria, and the int8 and f16
+//! blobs; and the `PairMatcher` of `sure_core::quantized::QuantMatcher`.
+//!
+//! 1. **Calibration.** The float model runs through the quantized matcher's f32 path (the
+//!    same stages as the int8 path) with an observer that histograms `|x|` at every
+//!    quantization site (`sure_core::quantized::Site`), over `--pairs` image pairs (default
+//!    128). Pairs come from a folder: the project's Debian image pool (`data/pool`, its `train/`
+//!    images; `val/` for the criterion choice), HPatches-format sequences, or plain images.
+//!    Single images become pairs through a random homography (corners moved by up to 15 % of
+//!    the side, seeded), rendered by bilinear warping.
+//! 2. **Scales.** Every site gets a clip value by each criterion — `max`, `p99.99` (the
+//!    99.99th percentile of `|x|`) and `mse` (the clip minimizing the histogram's expected
+//!    squared error: clipping beyond it plus uniform rounding noise `(c/127)^2/12` inside) —
+//!    and the scale `clip / 127`.
+//! 3. **Choice.** Each criterion's int8 blob is compared with the float model on held-out
+//!    pairs; the kept criterion minimizes `median coordinate difference + 8 px x (1 - Jaccard)`
+//!    (a coarse match that differs costs about a cell).
+//! 4. **Blobs.** int8: per-output-channel symmetric weights (`max |w| / 127`), int32 biases at
+//!    `s_w s_in`, per-site activation scales, Q31 multipliers and shifts (`sure_core::quant`),
+//!    layer norms in f32 (see `sure_core::quantized::sites` for the tensor names). f16: every
+//!    tensor rounded to IEEE half.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{anyhow, bail, Context, Result};
+use image::GrayImage;
+use serde::Serialize;
+use sure_core::blob::{for_each_required, TensorKey, TensorKind};
+use sure_core::quant::{Requant, PIXEL_SCALE, PROB_SCALE};
+use sure_core::quantized::sites::{self, role, x_site, WeightRole};
+use sure_core::quantized::{quant_arena_bytes, Observer, Precision, QuantMatcher, Site};
+use sure_core::{Config, DType, Frame, Model};
+
+use crate::blob_writer::{BlobWriter, TensorSpec};
+use crate::compare::{self, LoadedPair};
+use crate::engine::{self, AlignedBytes, Match, ModelFile, PairMatcher};
+use crate::geometry::{self, Mat3};
+use crate::hpatches;
+use crate::image_io::{self, InputSize};
+
+fn core_err(e: sure_core::Error) -> anyhow::Error {
+    anyhow!("{e}")
+}
+
+/// The precision of a blob.
+pub fn precision(blob: &[u8]) -> Result<Precision> {
+    let model = Model::from_bytes(blob).map_err(|e| anyhow!("{e}"))?;
+    Precision::of(&model).map_err(core_err)
+}
+
+/// `sure_core::quantized::QuantMatcher` as a [`PairMatcher`] (any precision).
+pub struct QuantPairMatcher<'m> {
+    model: Model<'m>,
+    arena: AlignedBytes,
+    size: InputSize,
+    out: Vec<sure_core::Match>,
+}
+
+impl<'m> QuantPairMatcher<'m> {
+    /// Plans the quantized matcher of `blob` at `size`.
+    pub fn new(blob: &'m [u8], size: InputSize) -> Result<Self> {
+        let model = Model::from_bytes(blob).map_err(|e| anyhow!("{e}"))?;
+        let p = Precision::of(&model).map_err(core_err)?;
+        let (w, h) = (size.width as usize, size.height as usize);
+        let bytes = quant_arena_bytes(model.config(), w, h, p == Precision::I8);
+        let mut arena = AlignedBytes::zeroed(bytes.max(16));
+        let max = QuantMatcher::new(&model, arena.as_mut_slice(), w, h)
+            .map_err(|e| anyhow!("cannot plan the quantized matcher at {size}: {e}"))?
+            .max_matches();
+        Ok(QuantPairMatcher {
+            model,
+            arena,
+            size,
+            out: vec![sure_core::Match::default(); max],
+        })
+    }
+
+    /// Matches two frames, reporting the f32 activations to `obs` (f32 and f16 models).
+    pub fn match_observed(
+        &mut self,
+        a: &GrayImage,
+        b: &GrayImage,
+        obs: &mut impl Observer,
+    ) -> Result<Vec<Match>> {
+        let (w, h) = (self.size.width as usize, self.size.height as usize);
+        let mut m =
+            QuantMatcher::new(&self.model, self.arena.as_mut_slice(), w, h).map_err(core_err)?;
+        let fa = Frame::new(a.as_raw(), a.width() as usize, a.height() as usize);
+        let fb = Frame::new(b.as_raw(), b.width() as usize, b.height() as usize);
+        let n = m
+            .match_pair_observed(&fa, &fb, &mut self.out, obs)
+            .map_err(|e| anyhow!("matching failed: {e}"))?;
+        Ok(self.out[..n]
+            .iter()
+            .map(|m| Match {
+                a: m.a,
+                b: m.b,
+                confidence: m.confidence,
+                aleatoric: m.aleatoric,
+                epistemic: m.epistemic,
+            })
+            .collect())
+    }
+}
+
+impl PairMatcher for QuantPairMatcher<'_> {
+    fn input_size(&self) -> InputSize {
+        self.size
+    }
+
+    fn match_frames(&mut self, a: &GrayImage, b: &GrayImage) -> Result<Vec<Match>> {
+        self.match_observed(a, b, &mut ())
+    }
+}
+
+/// The matcher for any model: f32 blobs through the reference `sure_core::Matcher`, int8 and
+/// f16 blobs through the quantized matcher.
+pub fn open_any(model: &ModelFile, size: InputSize) -> Result<Box<dyn PairMatcher + '_>> {
+    match precision(model.blob.as_slice())? {
+        Precision::F32 => engine::open_matcher(model, size),
+        _ => Ok(Box::new(QuantPairMatcher::new(
+            model.blob.as_slice(),
+            size,
+        )?)),
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Calibration data.
+
+/// Where calibration pairs come from.
+pub enum PairSource {
+    /// Images turned into pairs by random homographies.
+    Images(Vec<PathBuf>),
+    /// HPatches pairs (with their homographies).
+    Pairs(Vec<compare::PairSpec>),
+}
+
+impl PairSource {
+    pub fn describe(&self) -> String {
+        match self {
+            PairSource::Images(v) => format!("{} images (pairs by random homographies)", v.len()),
+            PairSource::Pairs(v) => format!("{} HPatches pairs", v.len()),
+        }
+    }
+}
+
+fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("cannot list '{}'", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.is_file()
+                && p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
+                    ["png", "jpg", "jpeg", "pgm", "ppm"].contains(&e.to_ascii_lowercase().as_str())
+                })
+        })
+        .collect();
+    v.sort();
+    Ok(v)
+}
+
+/// The calibration source and the held-out source for the criterion choice under `dir`: an
+/// image pool (`train/` and `val/`), HPatches sequences (held out: the same pairs), or a folder
+/// of images (held out: the same images with other homographies).
+pub fn sources(dir: &Path) -> Result<(PairSource, PairSource)> {
+    if !dir.is_dir() {
+        bail!(
+            "calibration folder '{}' does not exist or is not a folder",
+            dir.display()
+        );
+    }
+    let (train, val) = (dir.join("train"), dir.join("val"));
+    if train.is_dir() {
+        let t = list_images(&train)?;
+        let v = if val.is_dir() {
+            list_images(&val)?
+        } else {
+            Vec::new()
+        };
+        if t.is_empty() {
+            bail!("no images in '{}'", train.display());
+        }
+        let v = if v.is_empty() { t.clone() } else { v };
+        return Ok((PairSource::Images(t), PairSource::Images(v)));
+    }
+    if let Ok(seqs) = hpatches::discover(dir) {
+        let pairs: Vec<compare::PairSpec> = seqs
+            .into_iter()
+            .flat_map(|s| {
+                let r = s.reference.clone();
+                let name = s.name.clone();
+                s.targets
+                    .into_iter()
+                    .map(move |(k, b, h)| compare::PairSpec {
+                        name: format!("{name}/1-{k}"),
+                        a: r.clone(),
+                        b,
+                        h: Some(h),
+                    })
+            })
+            .collect();
+        return Ok((PairSource::Pairs(pairs.clone()), PairSource::Pairs(pairs)));
+    }
+    let imgs = list_images(dir)?;
+    if imgs.is_empty() {
+        bail!(
+            "no images in '{}' (expected an image pool with train/, HPatches sequences, or images)",
+            dir.display()
+        );
+    }
+    Ok((PairSource::Images(imgs.clone()), PairSource::Images(imgs)))
+}
+
+/// SplitMix64 (deterministic homographies).
+struct Rng(u64);
+
+impl Rng {
+    fn next(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+/// A homography moving each corner of a `w x h` frame by up to 15 % of the side (seeded).
+pub fn random_homography(w: u32, h: u32, seed: u64) -> Mat3 {
+    let mut rng = Rng(seed);
+    let (w, h) = (f64::from(w), f64::from(h));
+    let src = [[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]];
+    let dst: Vec<[f64; 2]> = src
+        .iter()
+        .map(|p| {
+            [
+                p[0] + (rng.next() - 0.5) * 0.3 * w,
+                p[1] + (rng.next() - 0.5) * 0.3 * h,
+            ]
+        })
+        .collect();
+    geometry::dlt(&src, &dst).unwrap_or([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+}
+
+/// `a` seen through `h` (A → B): bilinear, pixel centres at `i + 0.5`, black outside.
+pub fn warp(a: &GrayImage, h: &Mat3) -> GrayImage {
+    let (w, hh) = a.dimensions();
+    let inv = geometry::invert(h).unwrap_or([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]);
+    GrayImage::from_fn(w, hh, |x, y| {
+        let Some(p) = geometry::apply(&inv, [f64::from(x) + 0.5, f64::from(y) + 0.5]) else {
+            return image::Luma([0]);
+        };
+        let (fx, fy) = (p[0] - 0.5, p[1] - 0.5);
+        if fx < 0.0 || fy < 0.0 || fx > f64::from(w - 1) || fy > f64::from(hh - 1) {
+            return image::Luma([0]);
+        }
+        let (x0, y0) = (fx.floor() as u32, fy.floor() as u32);
+        let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(hh - 1));
+        let (lx, ly) = (fx - f64::from(x0), fy - f64::from(y0));
+        let g = |x: u32, y: u32| f64::from(a.get_pixel(x, y).0[0]);
+        let v = (1.0 - ly) * ((1.0 - lx) * g(x0, y0) + lx * g(x1, y0))
+            + ly * ((1.0 - lx) * g(x0, y1) + lx * g(x1, y1));
+        image::Luma([v.round().clamp(0.0, 255.0) as u8])
+    })
+}
+
+/// Pair `k` of `source` at `input` (images cycle, each pair with its own homography seed).
+pub fn make_pair(source: &PairSource, k: usize, seed: u64, input: InputSize) -> Result<LoadedPair> {
+    match source {
+        PairSource::Pairs(p) => compare::load_pair(&p[k % p.len()], input),
+        PairSource::Images(v) => {
+            let path = &v[k % v.len()];
+            let img = image_io::load_gray(path)?;
+            let a = image_io::resize_to(&img.gray, input);
+            let h = random_homography(
+                input.width,
+                input.height,
+                seed ^ (k as u64).wrapping_mul(0x1000_0001),
+            );
+            let b = warp(&a, &h);
+            let size = (input.width, input.height);
+            Ok(LoadedPair {
+                name: format!(
+                    "{}#{k}",
+                    path.file_name()
+                        .map(|n| n.to_string_lossy())
+                        .unwrap_or_default()
+                ),
+                a,
+                b,
+                gt: Some((h, size, size)),
+            })
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Histograms and criteria.
+
+const BINS: usize = 2048;
+
+/// Histogram of `|x|` over `[0, range)` that doubles its range when a larger value comes.
+#[derive(Clone, Debug)]
+pub struct Hist {
+    bins: Vec<u64>,
+    range: f64,
+    pub count: u64,
+    pub max: f64,
+}
+
+impl Default for Hist {
+    fn default() -> Self {
+        Hist {
+            bins: vec![0; BINS],
+            range: 0.0,
+            count: 0,
+            max: 0.0,
+        }
+    }
+}
+
+impl Hist {
+    pub fn add(&mut self, values: &[f32]) {
+        for &v in values {
+            let a = f64::from(v.abs());
+            if !a.is_finite() {
+                continue;
+            }
+            if a >= self.range {
+                if self.range == 0.0 {
+                    if a > 0.0 {
+                        self.range = 2f64.powi(a.log2().ceil() as i32 + 1);
+                    }
+                } else {
+                    while a >= self.range {
+                        for i in 0..BINS / 2 {
+                            self.bins[i] = self.bins[2 * i] + self.bins[2 * i + 1];
+                        }
+                        self.bins[BINS / 2..].fill(0);
+                        self.range *= 2.0;
+                    }
+                }
+            }
+            let b = if self.range == 0.0 {
+                0
+            } else {
+                ((a / self.range * BINS as f64) as usize).min(BINS - 1)
+            };
+            self.bins[b] += 1;
+            self.count += 1;
+            self.max = self.max.max(a);
+        }
+    }
+
+    fn width(&self) -> f64 {
+        self.range / BINS as f64
+    }
+
+    /// The `p` quantile of `|x|` (upper edge of its bin, at most the maximum).
+    pub fn percentile(&self, p: f64) -> f64 {
+        let target = (p * self.count as f64).ceil() as u64;
+        let mut acc = 0;
+        for (k, &n) in self.bins.iter().enumerate() {
+            acc += n;
+            if acc >= target {
+                return (self.width() * (k + 1) as f64).min(self.max);
+            }
+        }
+        self.max
+    }
+
+    /// The clip with the smallest expected squared quantization error.
+    pub fn mse_clip(&self) -> f64 {
+        let w = self.width();
+        let mut best = (f64::INFINITY, self.max);
+        for step in 1..=400 {
+            let c = self.max * f64::from(step) / 400.0;
+            let noise = (c / 127.0).powi(2) / 12.0;
+            let mut err = 0.0;
+            for (k, &n) in self.bins.iter().enumerate() {
+                if n == 0 {
+                    continue;
+                }
+                let v = w * (k as f64 + 0.5);
+                err += n as f64 * if v <= c { noise } else { (v - c).powi(2) };
+            }
+            if err < best.0 {
+                best = (err, c);
+            }
+        }
+        best.1
+    }
+}
+
+/// The calibration observer: one histogram per site.
+pub struct Calibrator {
+    pub cfg: Config,
+    pub hists: Vec<Hist>,
+}
+
+impl Calibrator {
+    pub fn new(cfg: &Config) -> Self {
+        Calibrator {
+            cfg: *cfg,
+            hists: vec![Hist::default(); Site::count(cfg)],
+        }
+    }
+}
+
+impl Observer for Calibrator {
+    fn observe(&mut self, site: Site, values: &[f32]) {
+        self.hists[site.index(&self.cfg)].add(values);
+    }
+}
+
+/// A criterion for the activation scales.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub enum Criterion {
+    /// The largest `|x|` seen.
+    Max,
+    /// The 99.99th percentile of `|x|`.
+    P9999,
+    /// The MSE-optimal clip.
+    Mse,
+}
+
+impl Criterion {
+    pub const ALL: [Criterion; 3] = [Criterion::Max, Criterion::P9999, Criterion::Mse];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Criterion::Max => "max",
+            Criterion::P9999 => "p99.99",
+            Criterion::Mse => "mse",
+        }
+    }
+
+    /// Scale per site (`clip / 127`; 1.0 for a site that never saw a non-zero value).
+    pub fn scales(self, cal: &Calibrator) -> Vec<f32> {
+        cal.hists
+            .iter()
+            .map(|h| {
+                let c = match self {
+                    Criterion::Max => h.max,
+                    Criterion::P9999 => h.percentile(0.9999),
+                    Criterion::Mse => h.mse_clip(),
+                };
+                if c > 0.0 && c.is_finite() {
+                    (c / 127.0) as f32
+                } else {
+                    1.0
+                }
+            })
+            .collect()
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Blobs.
+
+fn shape_of(t: &sure_core::Tensor<'_>) -> Vec<u32> {
+    t.shape[..t.ndim].to_vec()
+}
+
+fn i32_spec(name: &str, shape: &[u32], v: &[i32]) -> TensorSpec {
+    TensorSpec {
+        name: name.to_string(),
+        dtype: DType::I32,
+        shape: shape.to_vec(),
+        data: v.iter().flat_map(|x| x.to_le_bytes()).collect(),
+        scale: 1.0,
+        zero_point: 0,
+    }
+}
+
+/// Per-row symmetric int8 quantization: values and row scales.
+fn quantize_rows(w: &[f32], rows: usize) -> (Vec<i8>, Vec<f32>) {
+    let cols = w.len() / rows;
+    let mut q = Vec::with_capacity(w.len());
+    let mut s = Vec::with_capacity(rows);
+    for r in 0..rows {
+        let row = &w[r * cols..(r + 1) * cols];
+        let m = row.iter().fold(0.0f32, |a, &b| a.max(b.abs()));
+        let sc = if m > 0.0 { m / 127.0 } else { 1.0 };
+        q.extend(
+            row.iter()
+                .map(|&x| sure_core::quant::quantize_f32(x, 1.0 / sc)),
+        );
+        s.push(sc);
+    }
+    (q, s)
+}
+
+fn f32_of<'a>(model: &Model<'a>, key: TensorKey) -> Result<(&'a [f32], Vec<u32>)> {
+    let t = model
+        .get(key)
+        .with_context(|| format!("missing tensor {key}"))?;
+    let v = t
+        .as_f32()
+        .with_context(|| format!("tensor {key} is not f32 (quantize a float model)"))?;
+    Ok((v, shape_of(&t)))
+}
+
+fn requant(m: f64, what: &str) -> Result<Requant> {
+    Requant::from_real(m).with_context(|| format!("{what}: multiplier {m:e} cannot be represented"))
+}
+
+/// The int8 blob of the float `model` with activation `scales` (one per site).
+pub fn int8_blob(model: &Model<'_>, scales: &[f32]) -> Result<Vec<u8>> {
+    let cfg = *model.config();
+    if scales.len() != Site::count(&cfg) {
+        bail!(
+            "{} activation scales for {} sites",
+            scales.len(),
+            Site::count(&cfg)
+        );
+    }
+    if cfg.mlp_slope < 0.0 {
+        bail!(
+            "int8 needs a non-negative LeakyReLU slope (got {})",
+            cfg.mlp_slope
+        );
+    }
+    let sc = |s: Site| f64::from(scales[s.index(&cfg)]);
+    let in_scale = |input: Option<Site>| input.map_or(f64::from(PIXEL_SCALE), sc);
+    let mut w = BlobWriter::new(cfg);
+    let mut err = None;
+    for_each_required(&cfg, |key| -> Result<(), ()> {
+        let r = (|| -> Result<()> {
+            match role(&cfg, key) {
+                WeightRole::Float => {
+                    let (v, shape) = f32_of(model, key)?;
+                    w.push(TensorSpec::f32(key.name().as_str(), &shape, v));
+                }
+                WeightRole::Requantized {
+                    input,
+                    out,
+                    relu: _,
+                } => {
+                    push_weight(&mut w, model, key)?;
+                    let (v, shape) = f32_of(model, key)?;
+                    let (_, ws) = quantize_rows(v, shape[0] as usize);
+                    let (s_in, s_out) = (in_scale(input), sc(out));
+                    let what = key.name();
+                    let rq: Vec<Requant> = ws
+                        .iter()
+                        .map(|&s| requant(f64::from(s) * s_in / s_out, what.as_str()))
+                        .collect::<Result<_>>()?;
+                    let words: Vec<i32> = rq.iter().flat_map(|r| r.to_words()).collect();
+                    w.push(i32_spec(
+                        sites::aux_name(key, "rq").as_str(),
+                        &[shape[0], 2],
+                        &words,
+                    ));
+                    if key.kind == TensorKind::Mlp0 {
+                        let slope = f64::from(cfg.mlp_slope);
+                        let rqn: Vec<i32> = ws
+                            .iter()
+                            .map(|&s| {
+                                requant(f64::from(s) * s_in / s_out * slope, what.as_str())
+                                    .map(|r| r.to_words())
+                            })
+                            .collect::<Result<Vec<_>>>()?
+                            .into_iter()
+                            .flatten()
+                            .collect();
+                        w.push(i32_spec(
+                            sites::aux_name(key, "rqn").as_str(),
+                            &[shape[0], 2],
+                            &rqn,
+                        ));
+                    }
+                }
+                WeightRole::Island { .. } => push_weight(&mut w, model, key)?,
+                WeightRole::Bias { weight } => {
+                    let wkey = TensorKey::new(weight, key.i as usize, key.j as usize);
+                    let (wv, wshape) = f32_of(model, wkey)?;
+                    let (_, ws) = quantize_rows(wv, wshape[0] as usize);
+                    let input = match role(&cfg, wkey) {
+                        WeightRole::Requantized { input, .. } => input,
+                        WeightRole::Island { input } => Some(input),
+                        _ => bail!("bias {key} of a weight that is not int8"),
+                    };
+                    let s_in = in_scale(input);
+                    let (b, shape) = f32_of(model, key)?;
+                    let q: Vec<i32> = b
+                        .iter()
+                        .zip(&ws)
+                        .map(|(&b, &s)| {
+                            (f64::from(b) / (f64::from(s) * s_in))
+                                .round()
+                                .clamp(i32::MIN as f64, i32::MAX as f64)
+                                as i32
+                        })
+                        .collect();
+                    w.push(i32_spec(key.name().as_str(), &shape, &q));
+                }
+            }
+            Ok(())
+        })();
+        r.map_err(|e| {
+            err = Some(e);
+        })
+    })
+    .map_err(|()| err.take().unwrap_or_else(|| anyhow!("quantization failed")))?;
+    w.push(TensorSpec::f32(
+        sites::ACT_SCALE,
+        &[scales.len() as u32],
+        scales,
+    ));
+    let mut layer = Vec::new();
+    for l in 0..cfg.n_layers {
+        let x_to_cat = requant(sc(x_site(&cfg, l)) / sc(Site::Cat(l)), "x to concat")?;
+        let pv_to_o = requant(
+            f64::from(PROB_SCALE) * sc(Site::V(l)) / sc(Site::O(l)),
+            "A v to o",
+        )?;
+        layer.extend(x_to_cat.to_words());
+        layer.extend(pv_to_o.to_words());
+    }
+    if cfg.n_layers > 0 {
+        w.push(i32_spec(
+            sites::LAYER_RQ,
+            &[cfg.n_layers as u32, 2, 2],
+            &layer,
+        ));
+    }
+    w.finish()
+}
+
+/// Pushes the int8 weight `key` and its `.wscale`.
+fn push_weight(w: &mut BlobWriter, model: &Model<'_>, key: TensorKey) -> Result<()> {
+    let (v, shape) = f32_of(model, key)?;
+    let (q, ws) = quantize_rows(v, shape[0] as usize);
+    w.push(TensorSpec {
+        name: key.name().as_str().to_string(),
+        dtype: DType::I8,
+        shape: shape.clone(),
+        data: q.iter().map(|&x| x as u8).collect(),
+        scale: 1.0,
+        zero_point: 0,
+    });
+    w.push(TensorSpec::f32(
+        sites::aux_name(key, "wscale").as_str(),
+        &[shape[0]],
+        &ws,
+    ));
+    Ok(())
+}
+
+/// The f16 blob of the float `model` (every tensor rounded to IEEE half).
+pub fn f16_blob(model: &Model<'_>) -> Result<Vec<u8>> {
+    let cfg = *model.config();
+    let mut w = BlobWriter::new(cfg);
+    let mut err = None;
+    for_each_required(&cfg, |key| match f32_of(model, key) {
+        Ok((v, shape)) => {
+            let data = v
+                .iter()
+                .flat_map(|&x| half::f16::from_f32(x).to_le_bytes())
+                .collect();
+            w.push(TensorSpec {
+                name: key.name().as_str().to_string(),
+                dtype: DType::F16,
+                shape,
+                data,
+                scale: 1.0,
+                zero_point: 0,
+            });
+            Ok(())
+        }
+        Err(e) => {
+            err = Some(e);
+            Err(())
+        }
+    })
+    .map_err(|()| {
+        err.take()
+            .unwrap_or_else(|| anyhow!("f16 conversion failed"))
+    })?;
+    w.finish()
+}
+
+// ---------------------------------------------------------------------------------------------
+// The quantize command.
+
+/// Settings of `sure quantize`.
+#[derive(Clone, Debug, Serialize)]
+pub struct QuantizeConfig {
+    pub dtype: String,
+    pub input: [u32; 2],
+    pub pairs: usize,
+    pub eval_pairs: usize,
+    pub seed: u64,
+}
+
+/// One criterion's held-out comparison.
+#[derive(Clone, Debug, Serialize)]
+pub struct CriterionResult {
+    pub criterion: Criterion,
+    pub jaccard: f64,
+    pub median_px: Option<f64>,
+    pub p95_px: Option<f64>,
+    pub auc_float: Option<[f64; 3]>,
+    pub auc_quant: Option<[f64; 3]>,
+    pub score: f64,
+}
+
+/// What `sure quantize` did.
+#[derive(Clone, Debug, Serialize)]
+pub struct QuantizeReport {
+    pub config: QuantizeConfig,
+    pub calibration: String,
+    pub held_out: String,
+    pub criteria: Vec<CriterionResult>,
+    pub chosen: Option<Criterion>,
+    /// `(site, scale)` of the chosen criterion.
+    pub scales: Vec<(String, f32)>,
+    pub float_bytes: usize,
+    pub out_bytes: usize,
+}
+
+/// Calibrates the float `model` on `n` pairs of `source` (`progress(done)` after each).
+pub fn calibrate(
+    model_blob: &[u8],
+    source: &PairSource,
+    n: usize,
+    seed: u64,
+    input: InputSize,
+    progress: &mut dyn FnMut(usize),
+) -> Result<Calibrator> {
+    let model = Model::from_bytes(model_blob).map_err(|e| anyhow!("{e}"))?;
+    let mut cal = Calibrator::new(model.config());
+    let mut m = QuantPairMatcher::new(model_blob, input)?;
+    for k in 0..n {
+        let p = make_pair(source, k, seed, input)?;
+        m.match_observed(&p.a, &p.b, &mut cal)
+            .with_context(|| format!("calibration pair {}", p.name))?;
+        progress(k + 1);
+    }
+    Ok(cal)
+}
+
+/// Scores an int8 blob against the float model on held-out pairs.
+pub fn score_blob(
+    float: &ModelFile,
+    blob: &[u8],
+    held_out: &PairSource,
+    n: usize,
+    seed: u64,
+    input: InputSize,
+) -> Result<compare::CompareReport> {
+    let mut fm = engine::open_matcher(float, input)?;
+    let aligned = AlignedBytes::copy_from(blob);
+    let mut qm = QuantPairMatcher::new(aligned.as_slice(), input)?;
+    compare::compare_loaded(
+        fm.as_mut(),
+        &mut qm,
+        n,
+        &mut |k| make_pair(held_out, k, seed, input),
+        ("float", "int8"),
+        &mut |_, _| {},
+    )
+}
+
+/// The choice score of a comparison (lower is better; see the module doc).
+pub fn choice_score(r: &compare::CompareReport) -> f64 {
+    r.median_px.unwrap_or(8.0) + 8.0 * (1.0 - r.jaccard)
+}
