@@ -1,11 +1,13 @@
 //! `sure-host`: std-side tooling around `sure-core`.
 
 pub mod blob_writer;
+pub mod compare;
 pub mod engine;
 pub mod geometry;
 pub mod hpatches;
 pub mod image_io;
 pub mod import;
 pub mod macs;
+pub mod quantize;
 pub mod report;
 pub mod viz;
