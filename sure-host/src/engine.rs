@@ -83,15 +83,19 @@ pub struct ModelFile {
     pub imported: bool,
     /// Whether the file is known to hold random (untrained) weights.
     pub untrained: bool,
+    /// Numeric form of the weights: `f32`, `f16` or `int8`.
+    pub precision: &'static str,
 }
 
 impl ModelFile {
     /// A one-line description for the user.
     pub fn describe(&self) -> String {
-        let mut s = format!("{}", self.path.display());
-        if self.imported {
-            s.push_str(" (safetensors, imported on the fly)");
-        }
+        let how = if self.imported {
+            ", imported from safetensors on the fly"
+        } else {
+            ""
+        };
+        let mut s = format!("{} ({}{how})", self.path.display(), self.precision);
         if self.untrained {
             s.push_str(" [RANDOM WEIGHTS: not trained, matches are meaningless]");
         }
@@ -144,11 +148,13 @@ pub fn load_model(path: Option<&Path>) -> Result<ModelFile> {
     let blob = AlignedBytes::copy_from(&blob);
     backend::check(blob.as_slice())
         .with_context(|| format!("model '{shown}' is not a valid .sure blob"))?;
+    let precision = backend::precision(blob.as_slice())?;
     Ok(ModelFile {
         path,
         blob,
         imported,
         untrained,
+        precision,
     })
 }
 
@@ -232,6 +238,7 @@ impl StageTimes {
 /// The `sure-core` side (kept in one place so that API changes touch only this module).
 mod backend {
     use super::*;
+    use sure_core::quantized::{Precision, QuantMatcher, QuantPlan};
     use sure_core::{Frame, Matcher, Model, Stage, Trace};
 
     pub(super) fn import(safetensors: &[u8]) -> Result<Vec<u8>> {
@@ -360,12 +367,76 @@ mod backend {
         }
     }
 
+    /// The quantized matcher (int8 or f16 blobs): no stage tracing, only the whole pair.
+    struct QuantCore<'m> {
+        model: Model<'m>,
+        arena: AlignedBytes,
+        size: InputSize,
+        out: Vec<sure_core::Match>,
+    }
+
+    impl PairMatcher for QuantCore<'_> {
+        fn input_size(&self) -> InputSize {
+            self.size
+        }
+
+        fn match_frames(&mut self, a: &GrayImage, b: &GrayImage) -> Result<Vec<Match>> {
+            let (w, h) = (self.size.width as usize, self.size.height as usize);
+            let mut matcher = QuantMatcher::new(&self.model, self.arena.as_mut_slice(), w, h)
+                .map_err(|e| anyhow::anyhow!("cannot plan the matcher at {}: {e}", self.size))?;
+            let fa = Frame::new(a.as_raw(), a.width() as usize, a.height() as usize);
+            let fb = Frame::new(b.as_raw(), b.width() as usize, b.height() as usize);
+            let n = matcher
+                .match_pair(&fa, &fb, &mut self.out)
+                .map_err(|e| anyhow::anyhow!("matching failed: {e}"))?;
+            Ok(self.out[..n]
+                .iter()
+                .map(|m| Match {
+                    a: m.a,
+                    b: m.b,
+                    confidence: m.confidence,
+                    aleatoric: m.aleatoric,
+                    epistemic: m.epistemic,
+                })
+                .collect())
+        }
+    }
+
+    /// `f32`, `f16` or `int8`: the numeric form of the blob's weights.
+    pub(super) fn precision(blob: &[u8]) -> Result<&'static str> {
+        let model = parse(blob)?;
+        Ok(
+            match Precision::of(&model).map_err(|e| anyhow::anyhow!("{e}"))? {
+                Precision::F32 => "f32",
+                Precision::F16 => "f16",
+                Precision::I8 => "int8",
+            },
+        )
+    }
+
     pub(super) fn open<'m>(
         model: &'m ModelFile,
         size: InputSize,
     ) -> Result<Box<dyn PairMatcher + 'm>> {
         let parsed = parse(model.blob.as_slice())?;
         let (w, h) = (size.width as usize, size.height as usize);
+        let precision = Precision::of(&parsed).map_err(|e| anyhow::anyhow!("{e}"))?;
+        if precision != Precision::F32 {
+            let bytes = QuantPlan::new(parsed.config(), w, h, precision.act_bytes())
+                .map_err(|e| anyhow::anyhow!("model input {size}: {e}"))?
+                .bytes();
+            let mut arena = AlignedBytes::zeroed(bytes);
+            let max = QuantMatcher::new(&parsed, arena.as_mut_slice(), w, h)
+                .map_err(|e| anyhow::anyhow!("cannot plan the matcher at {size}: {e}"))?
+                .max_matches();
+            return Ok(Box::new(QuantCore {
+                model: parsed,
+                arena,
+                size,
+                out: vec![sure_core::Match::default(); max],
+            }));
+        }
+        // f32 blobs run on the reference pipeline, which reports per-stage times.
         let bytes = sure_core::ArenaPlan::new(parsed.config(), w, h)
             .map_err(|e| anyhow::anyhow!("model input {size}: {e}"))?
             .bytes();

@@ -332,3 +332,20 @@ fn imported_blob_matches_like_the_safetensors() {
     assert_eq!(v1["keypoints0"], v2["keypoints0"]);
     assert_eq!(v1["epistemic"], v2["epistemic"]);
 }
+
+#[test]
+fn closed_stdout_is_not_a_panic() {
+    // `sure match … | head -1`: the reader goes away; sure must stop quietly, not panic.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_sure"))
+        .args(["match", &demo("a.png"), &demo("b.png"), "--size", "160x120"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert!(out.status.success(), "{stderr}");
+}

@@ -102,7 +102,7 @@ pub fn run(args: Args) -> Result<()> {
             anyhow::bail!("--reps must be at least 1");
         }
         let model = engine::load_model(args.model.as_deref())?;
-        println!("model: {}", model.describe());
+        outln!("model: {}", model.describe());
         let shape = engine::net_shape(&model)?;
         let mut matcher = engine::open_matcher(&model, size)?;
         let (a, b) = frames(size)?;
@@ -150,7 +150,7 @@ pub fn run(args: Args) -> Result<()> {
     } else {
         "0.35 of the cells, as tools/sure_ref/model.py assumes"
     };
-    println!(
+    outln!(
         "frame pair {size}; MACs counted as tools/sure_ref/model.py counts them (head on {head_rows} rows: {head_note}; {} MACs each):\n",
         shape.head_macs_per_match()
     );
@@ -221,7 +221,7 @@ pub fn run(args: Args) -> Result<()> {
         )
     );
     if let Some(t) = &timing {
-        println!(
+        outln!(
             "\nwhole pair (host, {} runs after one warm-up): mean {:.2} ms, median {:.2} ms, min {:.2} ms; {} matches",
             t.reps, t.mean_ms, t.median_ms, t.min_ms, t.n_matches
         );
@@ -237,7 +237,7 @@ pub fn run(args: Args) -> Result<()> {
             timing,
         };
         report::write_json(&out, p)?;
-        println!("wrote {}", p.display());
+        outln!("wrote {}", p.display());
     }
     Ok(())
 }

@@ -73,7 +73,7 @@ pub fn run(c: Command) -> Result<()> {
         .map(|e| e.unwrap_or(f64::INFINITY))
         .collect();
     let auc = geometry::error_auc(&errors, &inp.thresholds);
-    println!(
+    outln!(
         "{}",
         serde_json::to_string(&GeometryOut {
             dlt,

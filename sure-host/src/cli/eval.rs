@@ -111,7 +111,7 @@ pub fn run(b: Benchmark) -> Result<()> {
     bar.finish_and_clear();
     let r = result?;
     let md = report::eval_markdown(&r);
-    println!("{md}");
+    outln!("{md}");
     if let Some(p) = &args.markdown {
         report::write_text(&md, p)?;
         eprintln!("wrote {}", p.display());

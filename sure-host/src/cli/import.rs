@@ -24,7 +24,7 @@ pub fn run(args: Args) -> Result<()> {
         .with_context(|| format!("cannot import '{}'", args.input.display()))?;
     std::fs::write(&args.output, &blob)
         .with_context(|| format!("cannot write '{}'", args.output.display()))?;
-    println!(
+    outln!(
         "wrote {} ({} bytes) from {}",
         args.output.display(),
         blob.len(),

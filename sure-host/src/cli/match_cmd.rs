@@ -89,7 +89,7 @@ pub fn run(args: Args) -> Result<()> {
         )?,
     };
     let model = engine::load_model(args.model.as_deref())?;
-    println!("model:   {}", model.describe());
+    outln!("model:   {}", model.describe());
     for (tag, img) in [("A", &a), ("B", &b)] {
         let (w, h) = img.size();
         let notes = if img.notes.is_empty() {
@@ -97,7 +97,7 @@ pub fn run(args: Args) -> Result<()> {
         } else {
             format!(" ({})", img.notes.join("; "))
         };
-        println!("image {tag}: {} {w}x{h}{notes}", img.path.display());
+        outln!("image {tag}: {} {w}x{h}{notes}", img.path.display());
     }
     let aspect = |s: (u32, u32)| f64::from(s.0) / f64::from(s.1);
     let how = if args.size.is_some() {
@@ -105,30 +105,30 @@ pub fn run(args: Args) -> Result<()> {
     } else {
         "aspect of A kept"
     };
-    println!("input:   {size} ({how}; both images resized to it)");
+    outln!("input:   {size} ({how}; both images resized to it)");
     if (aspect(a.size()) / aspect(b.size()) - 1.0).abs() > 0.1 {
-        println!(
+        outln!(
             "note:    A and B differ in aspect; B is stretched to the input size and mapped back"
         );
     }
     let mut matcher = engine::open_matcher(&model, size)?;
     let result = engine::run_pair(matcher.as_mut(), &a, &b)?;
     let ms: &[Match] = &result.matches;
-    println!(
+    outln!(
         "matches: {} in {:.1} ms",
         ms.len(),
         result.match_time.as_secs_f64() * 1e3
     );
     if !ms.is_empty() {
-        println!(
+        outln!(
             "         {}",
             stats("u_a", ms.iter().map(|m| m.aleatoric).collect())
         );
-        println!(
+        outln!(
             "         {}",
             stats("u_e", ms.iter().map(|m| m.epistemic).collect())
         );
-        println!(
+        outln!(
             "         {}",
             stats("confidence", ms.iter().map(|m| m.confidence).collect())
         );
@@ -147,7 +147,7 @@ pub fn run(args: Args) -> Result<()> {
         if !epe.is_empty() {
             let within =
                 |t: f32| epe.iter().filter(|&&e| e <= t).count() as f64 / epe.len() as f64 * 100.0;
-            println!(
+            outln!(
                 "gt:      {}; within 3 px: {:.0}%, 8 px: {:.0}%",
                 stats("end-point error px", epe.clone()),
                 within(3.0),
@@ -170,12 +170,12 @@ pub fn run(args: Args) -> Result<()> {
                     ..Default::default()
                 },
             ) {
-                Some(r) => println!(
+                Some(r) => outln!(
                     "         RANSAC: {} inliers, corner error {:.2} px",
                     r.n_inliers(),
                     geometry::corner_error(&h, &r.h, a.size().0 as usize, a.size().1 as usize)
                 ),
-                None => println!("         RANSAC: no homography from {} matches", ms.len()),
+                None => outln!("         RANSAC: no homography from {} matches", ms.len()),
             }
         }
     }
@@ -197,7 +197,7 @@ pub fn run(args: Args) -> Result<()> {
         let text = serde_json::to_string(&out).context("cannot serialise the matches")?;
         std::fs::write(path, text + "\n")
             .with_context(|| format!("cannot write '{}'", path.display()))?;
-        println!("wrote   {}", path.display());
+        outln!("wrote   {}", path.display());
     }
     if let Some(path) = &args.viz {
         let stem = model
@@ -217,7 +217,7 @@ pub fn run(args: Args) -> Result<()> {
             title: format!("{stem}{untrained}: {} matches at {size}", ms.len()),
         };
         viz::write_png(&scene, args.color_by, path)?;
-        println!("wrote   {}", path.display());
+        outln!("wrote   {}", path.display());
     }
     Ok(())
 }

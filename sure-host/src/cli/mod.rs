@@ -25,6 +25,15 @@
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
+/// `println!` that returns an error instead of panicking when stdout is closed
+/// (`sure match … | head`); `main` exits quietly on a broken pipe.
+macro_rules! outln {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        writeln!(std::io::stdout().lock(), $($arg)*)?;
+    }};
+}
+
 mod bench;
 mod compare;
 mod debug;
