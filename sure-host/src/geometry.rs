@@ -375,6 +375,43 @@ fn inlier_mask(h: &Mat3, src: &[[f64; 2]], dst: &[[f64; 2]], thr_sq: f64) -> Vec
         .collect()
 }
 
+/// Least-squares refits on the inliers of `h`, kept while each gains inliers (at most 4).
+fn local_optimisation(
+    mut h: Mat3,
+    mut count: usize,
+    src: &[[f64; 2]],
+    dst: &[[f64; 2]],
+    thr_sq: f64,
+) -> (usize, Mat3) {
+    for _ in 0..4 {
+        let mask = inlier_mask(&h, src, dst, thr_sq);
+        let s: Vec<[f64; 2]> = src
+            .iter()
+            .zip(&mask)
+            .filter(|(_, &m)| m)
+            .map(|(p, _)| *p)
+            .collect();
+        let d: Vec<[f64; 2]> = dst
+            .iter()
+            .zip(&mask)
+            .filter(|(_, &m)| m)
+            .map(|(p, _)| *p)
+            .collect();
+        let Some(fit) = dlt(&s, &d) else { break };
+        let c = src
+            .iter()
+            .zip(dst)
+            .filter(|(a, b)| reprojection_error_sq(&fit, **a, **b) <= thr_sq)
+            .count();
+        if c <= count {
+            break;
+        }
+        count = c;
+        h = fit;
+    }
+    (count, h)
+}
+
 /// Robust homography by RANSAC on minimal samples of four, with an adaptive number of
 /// hypotheses, then a least-squares fit and Levenberg–Marquardt refinement on the inliers of the
 /// best hypothesis. `None` for fewer than four correspondences or when no hypothesis has four
@@ -418,6 +455,9 @@ pub fn ransac_homography(
             .filter(|(s, d)| reprojection_error_sq(&h, **s, **d) <= thr_sq)
             .count();
         if count >= 4 && best.as_ref().is_none_or(|(c, _)| count > *c) {
+            // Local optimisation (as in LO-RANSAC): refit on the new best's inliers while that
+            // gains inliers, so one lucky sample is enough.
+            let (count, h) = local_optimisation(h, count, src, dst, thr_sq);
             best = Some((count, h));
             let ratio = count as f64 / n as f64;
             let p_good = ratio.powi(4);
