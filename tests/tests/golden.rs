@@ -45,6 +45,16 @@ fn run_golden(golden: &Golden) -> Run {
         )
         .expect("match_pair");
     out.truncate(n);
+    // The untraced path (log-domain matching pass, no per-stage tensors) gives the same matches.
+    let mut plain = vec![Match::default(); m.max_matches()];
+    let n_plain = m
+        .match_pair(&Frame::new(&fa, w, h), &Frame::new(&fb, w, h), &mut plain)
+        .expect("match_pair");
+    assert_eq!(
+        plain[..n_plain],
+        out[..],
+        "untraced matches differ from traced ones"
+    );
     Run { rec, matches: out }
 }
 
@@ -303,7 +313,10 @@ fn time_per_pair() {
             false
         }
     }
-    for file in ["tiny_random_golden_160x120.safetensors", "tiny_random_golden_320x240.safetensors"] {
+    for file in [
+        "tiny_random_golden_160x120.safetensors",
+        "tiny_random_golden_320x240.safetensors",
+    ] {
         let golden = Golden::load(file).unwrap();
         let blob = weights_blob();
         let model = Model::from_bytes(blob.as_slice()).unwrap();
@@ -316,7 +329,10 @@ fn time_per_pair() {
         let mut times = Vec::new();
         let mut stages: std::collections::BTreeMap<String, Vec<f64>> = Default::default();
         for _ in 0..11 {
-            let mut t = Timer { last: None, spent: Vec::new() };
+            let mut t = Timer {
+                last: None,
+                spent: Vec::new(),
+            };
             let t0 = Instant::now();
             m.match_pair_traced(&a, &b, &mut out, &mut t).unwrap();
             times.push(t0.elapsed().as_secs_f64());
@@ -325,7 +341,11 @@ fn time_per_pair() {
             }
         }
         times.sort_by(f64::total_cmp);
-        println!("{w}x{h}: median {:.2} ms per pair (min {:.2} ms)", times[5] * 1e3, times[0] * 1e3);
+        println!(
+            "{w}x{h}: median {:.2} ms per pair (min {:.2} ms)",
+            times[5] * 1e3,
+            times[0] * 1e3
+        );
         for (s, v) in stages {
             // Backbone and Fusion run twice per pair (A, B): report the per-pair sum.
             let per_pair = v.iter().sum::<f64>() / 11.0;

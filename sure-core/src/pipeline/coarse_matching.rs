@@ -5,7 +5,7 @@
 use crate::arena::{MATCH_FLOATS, STATS_ARRAYS};
 use crate::config::Config;
 use crate::error::Error;
-use crate::kernels::similarity::{dual_softmax_mnn_f32, DualSoftmaxScratch};
+use crate::kernels::similarity::{dual_softmax_mnn_traced_f32, DualSoftmaxScratch};
 use crate::math;
 use crate::pipeline::trace::{Trace, TraceData};
 
@@ -59,8 +59,14 @@ impl CoarseMatching {
             p_row: next(),
         };
         let trace_rows = tr.wants_tensors();
-        dual_softmax_mnn_f32(xa, xb, self.d, self.scale, &mut s, |i, srow, prow| {
-            if trace_rows {
+        dual_softmax_mnn_traced_f32(
+            xa,
+            xb,
+            self.d,
+            self.scale,
+            &mut s,
+            trace_rows,
+            |i, srow, prow| {
                 tr.tensor(
                     "sim",
                     TraceData::MatRow {
@@ -79,8 +85,8 @@ impl CoarseMatching {
                         data: prow,
                     },
                 );
-            }
-        });
+            },
+        );
         if trace_rows {
             // The golden statistics: log-sum-exp of S per row and column, max/argmax of P.
             for (lse, (&mx, &sm)) in s

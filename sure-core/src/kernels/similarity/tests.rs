@@ -77,6 +77,14 @@ fn streaming_equals_dense_matrix() {
         });
         assert!(max_err < 1e-6, "{n}x{m}: {max_err}");
         for i in 0..n {
+            let best = want[i].iter().cloned().fold(f64::MIN, f64::max);
+            assert!((s.row_best[i] as f64 - best).abs() < 1e-6);
+        }
+        for j in 0..m {
+            let best = (0..n).map(|i| want[i][j]).fold(f64::MIN, f64::max);
+            assert!((s.col_best[j] as f64 - best).abs() < 1e-6);
+        }
+        for i in 0..n {
             let (mut bj, mut bv) = (0, f64::MIN);
             for j in 0..m {
                 if want[i][j] > bv {
@@ -96,5 +104,55 @@ fn streaming_equals_dense_matrix() {
             }
             assert_eq!(s.col_arg[j] as usize, bi);
         }
+    }
+}
+
+#[test]
+fn log_domain_pass_equals_full_pass() {
+    let mut seed = 11;
+    for &(n, m, d, scale) in &[
+        (40usize, 33usize, 8usize, 12.0f32),
+        (7, 9, 4, 2.0),
+        (1, 1, 2, 1.0),
+    ] {
+        let a: Vec<f32> = (0..n * d).map(|_| lcg(&mut seed)).collect();
+        let b: Vec<f32> = (0..m * d).map(|_| lcg(&mut seed)).collect();
+        let run = |want_rows: bool| {
+            let mut r = vec![vec![0.0f32; n]; 4];
+            let mut c = vec![vec![0.0f32; m]; 6];
+            let [r0, r1, r2, r3] = r.as_mut_slice() else {
+                unreachable!()
+            };
+            let [c0, c1, c2, c3, c4, c5] = c.as_mut_slice() else {
+                unreachable!()
+            };
+            let mut s = DualSoftmaxScratch {
+                row_max: r0,
+                row_sum: r1,
+                row_best: r2,
+                row_arg: r3,
+                col_max: c0,
+                col_sum: c1,
+                col_best: c2,
+                col_arg: c3,
+                s_row: c4,
+                p_row: c5,
+            };
+            dual_softmax_mnn_traced_f32(&a, &b, d, scale, &mut s, want_rows, |_, _, _| {});
+            (
+                s.row_arg.to_vec(),
+                s.col_arg.to_vec(),
+                s.row_best.to_vec(),
+                s.col_best.to_vec(),
+            )
+        };
+        let (full, fast) = (run(true), run(false));
+        assert_eq!(full.0, fast.0, "row argmax");
+        assert_eq!(full.1, fast.1, "column argmax");
+        assert_eq!(
+            full.2, fast.2,
+            "row maxima (same formula at the same cells)"
+        );
+        assert_eq!(full.3, fast.3, "column maxima");
     }
 }
