@@ -286,9 +286,10 @@ def save_checkpoint(path: Path, model, opt, step: int, sampler: D.PairSampler, a
                     best: float, extra: Optional[dict] = None) -> None:
     state = {
         "model": model.state_dict(), "optimizer": opt.state_dict(), "step": step,
-        "config": cfg.to_json(), "args": vars(args), "best_auc5": best,
+        "config": cfg.to_json(), "args": {k: v for k, v in vars(args).items() if k[0] != "_"},
+        "best_auc5": best,
         "numpy_rng": sampler.rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
-        "format": "sure-train-v1",
+        "format": "sure-train-v1", "elapsed_s": getattr(args, "_elapsed", lambda: 0.0)(),
     }
     if extra:
         state.update(extra)
@@ -320,6 +321,23 @@ def setup_ddp():
 
 
 def parse_args(argv=None):
+    """Parses the CLI. With --resume, the arguments stored in --out/latest.pt are the defaults,
+    so `train.py --out DIR --resume` continues the run as it was started (flags given on the
+    command line, such as a larger --steps, still win)."""
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    ck = Path(args.out) / "latest.pt"
+    if args.resume and ck.exists():
+        saved = torch.load(ck, map_location="cpu", weights_only=False).get("args", {})
+        known = {a.dest for a in ap._actions}
+        keep = {"out", "resume"}
+        ap.set_defaults(**{k: (tuple(v) if k in ("size", "val_size") else v)
+                           for k, v in saved.items() if k in known and k not in keep})
+        args = ap.parse_args(argv)
+    return args
+
+
+def build_parser():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--config", default="tiny")
     ap.add_argument("--data", default=str(ROOT / "data"), help="folder with pool/{train,val}")
@@ -349,7 +367,7 @@ def parse_args(argv=None):
     ap.add_argument("--train-files", nargs="*", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--no-val", action="store_true")
     ap.add_argument("--quiet", action="store_true")
-    return ap.parse_args(argv)
+    return ap
 
 
 def train(args) -> Dict[str, list]:
@@ -404,7 +422,7 @@ def train(args) -> Dict[str, list]:
         val_pairs = load_val_pairs(Path(args.val_seqs), args.val_size, args.val_max_seq or None)
     if rank == 0:
         (out / "run.json").write_text(json.dumps({
-            "config": cfg.to_dict(), "args": vars(args), "params": n_params, "world": world,
+            "config": cfg.to_dict(), "args": {k: v for k, v in vars(args).items() if k[0] != "_"}, "params": n_params, "world": world,
             "global_batch": global_batch, "peak_lr": peak, "warmup": warmup,
             "train_images": len(files), "val_pairs": len(val_pairs) if val_pairs else 0,
             "torch": torch.__version__, "device": str(device),
@@ -417,7 +435,8 @@ def train(args) -> Dict[str, list]:
 
         bar = tqdm(total=args.steps, initial=start_step, dynamic_ncols=True,
                    mininterval=1.0 if sys.stderr.isatty() else 30.0)
-    t_start = time.time()
+    t_start = time.time() - (ck.get("elapsed_s", 0.0) if ck is not None else 0.0)
+    args._elapsed = lambda: time.time() - t_start  # wall time of the run over all sittings
     last_ckpt = time.time()
     acc: Dict[str, float] = {}
     t_log = time.time()

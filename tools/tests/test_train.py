@@ -71,7 +71,10 @@ def test_resume_continues_from_checkpoint(workdir):
     out = d / "resume"
     T.train(args_for(d, files, out, 10))
     ck10 = torch.load(out / "latest.pt", weights_only=False)
-    hist = T.train(args_for(d, files, out, 15, ["--resume"]))
+    # The stored arguments are the defaults of a resumed run; --steps extends it.
+    args = T.parse_args(["--out", str(out), "--resume", "--steps", "15"])
+    assert args.size == (96, 64) and args.batch == 4 and args.ref_batch == 4 and args.quiet
+    hist = T.train(args)
     assert len(hist["loss"]) == 5  # only steps 11..15 ran
     ck15 = torch.load(out / "latest.pt", weights_only=False)
     assert ck15["step"] == 15
