@@ -1,8 +1,8 @@
 //! Criterion benches of the hot f32 kernels of `sure-core` at the shapes of the `tiny` model at
 //! 320x240, of the whole matcher, and of the host's RANSAC (the hot loop of `sure eval`).
 //!
-//! Run: `cargo bench -p sure-host --bench kernels` (add `-- conv3x3` to pick one). The int8
-//! kernels get their own groups here when they exist.
+//! Run: `cargo bench -p sure-host --bench kernels` (add `-- conv3x3` to pick one). Each f32
+//! kernel with an int8 twin is benched beside it at the same shape (`*_i8` groups).
 
 use std::hint::black_box;
 
@@ -48,6 +48,78 @@ fn bench_conv3x3(c: &mut Criterion) {
                     true,
                     &mut out,
                 );
+                black_box(&out);
+            })
+        });
+    }
+    g.finish();
+}
+
+/// Deterministic int8 values.
+fn values_i8(n: usize, seed: u32) -> Vec<i8> {
+    values(n, seed)
+        .into_iter()
+        .map(|v| (v * 127.0) as i8)
+        .collect()
+}
+
+fn requants(n: usize) -> Vec<sure_core::quant::Requant> {
+    (0..n)
+        .map(|i| {
+            sure_core::quant::Requant::from_real(0.002 + i as f64 * 1e-5).expect("valid multiplier")
+        })
+        .collect()
+}
+
+fn bench_conv3x3_i8(c: &mut Criterion) {
+    let mut g = c.benchmark_group("conv3x3_row_i8");
+    for (name, c_in, w_in, c_out, stride) in [
+        ("s1_8x160_to_8", 8, 160, 8, 1),
+        ("s2_8x160_to_16_s2", 8, 160, 16, 2),
+        ("s3_32x40_to_32", 32, 40, 32, 1),
+    ] {
+        let rows: Vec<Vec<i8>> = (0..3).map(|k| values_i8(c_in * w_in, k)).collect();
+        let weight = values_i8(c_out * c_in * 9, 7);
+        let bias: Vec<i32> = (0..c_out as i32).map(|i| i * 17 - 100).collect();
+        let rq = requants(c_out);
+        let w_out = (w_in - 1) / stride + 1;
+        let mut out = vec![0i8; c_out * w_out];
+        g.throughput(Throughput::Elements((c_out * w_out * c_in * 9) as u64));
+        g.bench_function(BenchmarkId::from_parameter(name), |b| {
+            b.iter(|| {
+                conv3x3::conv3x3_row_i8(
+                    [Some(&rows[0]), Some(&rows[1]), Some(&rows[2])],
+                    c_in,
+                    w_in,
+                    stride,
+                    black_box(&weight),
+                    &bias,
+                    &rq,
+                    true,
+                    &mut out,
+                );
+                black_box(&out);
+            })
+        });
+    }
+    g.finish();
+}
+
+fn bench_linear_i8(c: &mut Criterion) {
+    let mut g = c.benchmark_group("linear_i8");
+    for (name, n_in, n_out) in [
+        ("mlp0_64_to_64", 64, 64),
+        ("q_proj_32_to_32", 32, 32),
+        ("head1_64_to_19", 64, 19),
+    ] {
+        let x = values_i8(n_in, 1);
+        let w = values_i8(n_in * n_out, 2);
+        let bias: Vec<i32> = (0..n_out as i32).collect();
+        let mut out = vec![0i32; n_out];
+        g.throughput(Throughput::Elements((n_in * n_out) as u64));
+        g.bench_function(BenchmarkId::from_parameter(name), |b| {
+            b.iter(|| {
+                linear::linear_i8(black_box(&x), &w, Some(&bias), &mut out);
                 black_box(&out);
             })
         });
@@ -148,7 +220,9 @@ fn bench_ransac(c: &mut Criterion) {
 criterion_group!(
     benches,
     bench_conv3x3,
+    bench_conv3x3_i8,
     bench_linear,
+    bench_linear_i8,
     bench_similarity,
     bench_small,
     bench_ransac
