@@ -628,6 +628,82 @@ mod tests {
         assert_eq!(report.ransac_threshold_px, 1.0);
     }
 
+    /// Image k of another size than image 1 (as in the HPatches release): exact matches in
+    /// original pixels must give a zero corner error after the round trip through input pixels.
+    #[test]
+    fn different_image_sizes_round_trip() {
+        let h_gt = [[0.8, 0.05, 20.0], [-0.03, 0.85, 12.0], [1e-4, 5e-5, 1.0]];
+        let (a_size, b_size) = ((900, 600), (640, 512));
+        let input = InputSize::fit_shorter(a_size.0, a_size.1, 240).unwrap();
+        assert_eq!(
+            input,
+            InputSize {
+                width: 360,
+                height: 240
+            }
+        );
+        let mut matches: Vec<Match> = (0..200)
+            .map(|i| {
+                let a = [
+                    f64::from(i % 20) * 40.0 + 30.0,
+                    f64::from(i / 20) * 55.0 + 20.0,
+                ];
+                let b = geometry::apply(&h_gt, a).unwrap();
+                Match {
+                    a: [a[0] as f32, a[1] as f32],
+                    b: [b[0] as f32, b[1] as f32],
+                    confidence: 0.9,
+                    aleatoric: 0.1,
+                    epistemic: 0.1,
+                }
+            })
+            .collect();
+        let cfg = EvalConfig {
+            short_side: 240,
+            top_k: TOP_K,
+            seed: 3,
+            max_sequences: None,
+            dump_dir: None,
+        };
+        let scored = score_pair(
+            &mut matches,
+            &h_gt,
+            a_size,
+            b_size,
+            input,
+            &cfg,
+            &mut Pool::default(),
+        );
+        assert_eq!(scored.n_inliers, 200);
+        assert!(
+            scored.corner_error.unwrap() < 0.01,
+            "{:?}",
+            scored.corner_error
+        );
+        assert!(scored.median_epe.unwrap() < 1e-3);
+    }
+
+    #[test]
+    fn real_layout_with_ppm_images() {
+        let tmp = tempfile::tempdir().unwrap();
+        let d = tmp.path().join("v_ppm");
+        std::fs::create_dir_all(&d).unwrap();
+        for k in 1..=3 {
+            image::RgbImage::from_pixel(40, 32, image::Rgb([10, 200, 30]))
+                .save(d.join(format!("{k}.ppm")))
+                .unwrap();
+        }
+        for k in 2..=3 {
+            std::fs::write(d.join(format!("H_1_{k}")), "1 0 0\n0 1 0\n0 0 1\n").unwrap();
+        }
+        let seqs = discover(tmp.path()).unwrap();
+        assert_eq!(seqs[0].targets.len(), 2);
+        assert!(seqs[0].reference.ends_with("1.ppm"));
+        let img = image_io::load_gray(&seqs[0].targets[1].1).unwrap();
+        assert_eq!(img.size(), (40, 32));
+        assert!(img.notes[0].contains("colour"));
+    }
+
     #[test]
     fn top_k_and_failures() {
         let tmp = tempfile::tempdir().unwrap();
