@@ -8,7 +8,7 @@
 # Steps:
 #   fmt        cargo fmt --check (root workspace and firmware-example)
 #   clippy     cargo clippy --workspace --all-targets -- -D warnings, and clippy on the firmware
-#   host tests cargo test --workspace
+#   host tests cargo test --workspace --no-fail-fast
 #   python     tools/.venv/bin/python -m pytest tools/tests -q   (when tools/tests exists)
 #   cross      scripts/cross-build.sh: sure-core alone and firmware-example for thumbv7em-none-eabihf
 #   qemu       the firmware under qemu-system-arm -machine mps2-an500 (tests/tests/firmware_qemu.rs)
@@ -75,7 +75,7 @@ step() { # step NAME COMMAND...
 step fmt cargo fmt --all --check
 step fmt-fw bash -c 'cd firmware-example && cargo fmt --check'
 step clippy cargo clippy --workspace --all-targets -- -D warnings
-step host-tests cargo test --workspace
+step host-tests cargo test --workspace --no-fail-fast
 if [[ -d tools/tests ]]; then
   step python tools/.venv/bin/python -m pytest tools/tests -q
 elif ((${#only[@]} == 0)) || [[ " ${only[*]} " == *" python "* ]]; then
