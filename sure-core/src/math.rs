@@ -2,8 +2,10 @@
 //!
 //! `core` has no `exp`, `ln` or `sqrt` for f32 on stable; these wrap the `libm` crate, whose
 //! results are correctly rounded or within 1 ulp, so that the reference path equals PyTorch to
-//! f32 rounding. (micromath's approximations are a few per cent off on `sqrt`; an optimized
-//! path may use them only where the measured loss in matches is nil.)
+//! f32 rounding. micromath's approximations, measured on the ranges the pipeline uses
+//! (`micromath_error_on_pipeline_ranges`): `exp` 2.4e-3 relative on [-30, 0] (softmax
+//! arguments), `sqrt` 6.1e-2 on [1e-5, 300] (LayerNorm); both far above the 1e-4 golden
+//! tolerance, so an optimized path may use them only where the measured loss in matches is nil.
 
 /// `e^x`.
 #[inline]
@@ -83,6 +85,29 @@ mod tests {
             );
         }
         assert_eq!(softplus(25.0), 25.0);
+    }
+
+    /// Measures micromath's approximations on the ranges the pipeline feeds them (softmax and
+    /// dual-softmax arguments `x - max <= 0`, LayerNorm's `sqrt(var + eps)`), to show why the
+    /// reference path uses libm. Printed with `--nocapture`; the bounds pin the measurement.
+    #[test]
+    fn micromath_error_on_pipeline_ranges() {
+        use micromath::F32Ext;
+        let (mut exp_rel, mut sqrt_rel) = (0.0f64, 0.0f64);
+        for k in 0..=30_000 {
+            let x = -(k as f32) * 1e-3; // softmax arguments in [-30, 0]
+            let want = (x as f64).exp();
+            exp_rel = exp_rel.max(((F32Ext::exp(x) as f64) - want).abs() / want);
+        }
+        for k in 1..=30_000 {
+            let v = k as f32 * 1e-2 + 1e-5; // var + eps of LayerNorm inputs
+            let want = (v as f64).sqrt();
+            sqrt_rel = sqrt_rel.max(((F32Ext::sqrt(v) as f64) - want).abs() / want);
+        }
+        std::println!("micromath: exp max rel error {exp_rel:.2e} on [-30, 0], sqrt {sqrt_rel:.2e} on [1e-5, 300]");
+        // Far above the 1e-4 golden tolerance: not usable in the reference path.
+        assert!(exp_rel > 1e-4 && sqrt_rel > 1e-4);
+        assert!(exp_rel < 0.2 && sqrt_rel < 0.2);
     }
 
     #[test]
