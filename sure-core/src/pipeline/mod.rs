@@ -187,6 +187,22 @@ impl<'m, 'a> Matcher<'m, 'a> {
         self.match_features(false, out, tr)
     }
 
+    /// [`Matcher::match_pair`] into a `heapless::Vec` (cleared first; filled up to its
+    /// capacity, `OutputTooSmall` beyond).
+    pub fn match_pair_heapless<const N: usize>(
+        &mut self,
+        a: &Frame<'_>,
+        b: &Frame<'_>,
+        out: &mut heapless::Vec<Match, N>,
+    ) -> Result<usize, Error> {
+        out.clear();
+        out.resize_default(N)
+            .map_err(|_| Error::Internal { code: 60 })?;
+        let r = self.match_pair(a, b, out);
+        out.truncate(*r.as_ref().unwrap_or(&0));
+        r
+    }
+
     /// Computes and keeps the backbone and fusion features of keyframe `k`.
     pub fn set_keyframe(&mut self, k: &Frame<'_>) -> Result<(), Error> {
         self.set_keyframe_traced(k, &mut ())
