@@ -131,8 +131,14 @@ pub fn render(scene: &Scene, color_by: ColorBy) -> RgbImage {
     let values: Vec<f32> = scene.matches.iter().map(|m| color_by.value(m)).collect();
     let (lo, hi) = value_range(&values);
     let reversed = color_by == ColorBy::Confidence;
+    // Heavy-tailed uncertainties (u_e often spans decades) are shown on a log scale.
+    let log = lo > 0.0 && hi / lo > 20.0;
     let t_of = |v: f32| {
-        let t = (v - lo) / (hi - lo);
+        let t = if log {
+            (v.max(lo * 1e-3).ln() - lo.ln()) / (hi.ln() - lo.ln())
+        } else {
+            (v - lo) / (hi - lo)
+        };
         if reversed {
             1.0 - t
         } else {
@@ -173,7 +179,14 @@ pub fn render(scene: &Scene, color_by: ColorBy) -> RgbImage {
     let (l_lo, l_hi) = if reversed { (hi, lo) } else { (lo, hi) };
     let labels = [
         (0.0, fmt_value(l_lo)),
-        (0.5, fmt_value((l_lo + l_hi) / 2.0)),
+        (
+            0.5,
+            fmt_value(if log {
+                (l_lo * l_hi).sqrt()
+            } else {
+                (l_lo + l_hi) / 2.0
+            }),
+        ),
         (1.0, fmt_value(l_hi)),
     ];
     for (t, s) in labels {
@@ -182,12 +195,16 @@ pub fn render(scene: &Scene, color_by: ColorBy) -> RgbImage {
         let x = x.clamp(0, i64::from(width) - tw as i64 - 1) as u32;
         draw_text(&mut canvas, x, ly + 16, &s, Rgb([0, 0, 0]), 1);
     }
-    let note = if reversed {
-        "GREEN = CONFIDENT, RED = UNSURE (2-98 PCT RANGE)"
-    } else {
-        "GREEN = CERTAIN, RED = UNCERTAIN (2-98 PCT RANGE)"
-    };
-    draw_text(&mut canvas, bar_x, ly + 28, note, Rgb([60, 60, 60]), 1);
+    let note = format!(
+        "{} (2-98 PCT RANGE{})",
+        if reversed {
+            "GREEN = CONFIDENT, RED = UNSURE"
+        } else {
+            "GREEN = CERTAIN, RED = UNCERTAIN"
+        },
+        if log { ", LOG SCALE" } else { "" }
+    );
+    draw_text(&mut canvas, bar_x, ly + 28, &note, Rgb([60, 60, 60]), 1);
     canvas
 }
 
@@ -404,6 +421,27 @@ mod tests {
         // The colour bar starts green and ends red.
         let ly = 16 + DISPLAY_HEIGHT + 6 + 5;
         assert_eq!(*img.get_pixel(110, ly), colormap(0.0));
+    }
+
+    #[test]
+    fn heavy_tails_use_a_log_scale() {
+        let a = GrayImage::from_pixel(320, 240, image::Luma([100]));
+        // 1, 10, …, 1e4: on a log scale the middle value sits in the middle of the bar.
+        let matches: Vec<Match> = (0..5)
+            .map(|k| {
+                let y = 20.0 + 40.0 * k as f32;
+                m([20.0 + 60.0 * k as f32, y], [300.0, y], 10f32.powi(k))
+            })
+            .collect();
+        let scene = Scene {
+            a: &a,
+            b: &a,
+            matches: &matches,
+            title: String::new(),
+        };
+        let img = render(&scene, ColorBy::Epistemic);
+        let mid = img.get_pixel((140.0 * 1.5) as u32, 16 + 150);
+        assert_eq!(*mid, colormap(0.5));
     }
 
     #[test]
