@@ -17,7 +17,7 @@
 //! A few steps are not linear maps and run in f32 *islands* whose inputs are integers (exactly
 //! converted to f32) times constant scales, and whose outputs are immediately re-quantized:
 //! layer norm (`kernels::norm::layer_norm_i32_i8`), the attention softmax
-//! (`kernels::softmax::softmax_i32_u8`), the dual softmax of the coarse matching
+//! (`kernels::softmax::softmax_i32_q15`), the dual softmax of the coarse matching
 //! (`kernels::similarity::dual_softmax_mnn_i8`) and the evidential head's soft-argmax and
 //! softplus. They are deterministic across the host (x86-64, SSE2) and the Cortex-M7 because
 //! they use only IEEE-754 operations that are correctly rounded on both (`+ - * /`, `sqrt`,
@@ -34,8 +34,13 @@ use fixed::types::I1F31;
 pub const QMAX: i32 = 127;
 /// Scale of the frame pixels (`x = pixel / 255`).
 pub const PIXEL_SCALE: f32 = 1.0 / 255.0;
-/// Scale of the quantized attention probabilities (`p = q / 255`, `q` in 0..=255).
-pub const PROB_SCALE: f32 = 1.0 / 255.0;
+/// The quantized attention probability 1.0 (Q15: `p = q / 32767`, `q` in 0..=32767).
+pub const PROB_ONE: i32 = 32767;
+/// Scale of the quantized attention probabilities.
+pub const PROB_SCALE: f32 = 1.0 / PROB_ONE as f32;
+/// Most keys one int8 attention query may see: `A v` sums `keys` products of at most
+/// `32767 x 127` in int32.
+pub const MAX_KEYS: usize = (i32::MAX / (PROB_ONE * QMAX)) as usize;
 
 /// A fixed-point multiplier `M = mult * 2^-shift` with `mult` in [0.5, 1) (Q31), or 0.
 ///

@@ -13,7 +13,7 @@
 //! | **phase: attention** | | |
 //! | `q`, `k`, `v`, `stage`, `msg` | `[Nr][d]` act each | one layer |
 //! | `acc` | `[Nr][d]` i32 | aggregation accumulators |
-//! | `scores` | `[Nr]` i32/f32, `probs` `[Nr]` u8 | one query and head |
+//! | `scores` | `[Nr]` i32/f32, `probs` `[Nr]` u16 (Q15) | one query and head |
 //! | `tok` | `[7 d]` act + `[2 d]` i32 + `[2 d]` f32 | one cell |
 //! | **phase: matching + head + filter** | | |
 //! | `stats` | 10 x `[N8]` f32 | matching |
@@ -125,8 +125,17 @@ const fn max_map(cfg: &Config, width: usize, height: usize) -> usize {
 
 impl QuantPlan {
     /// The plan for activations of `act` bytes (1 or 4), or `BadDimensions`.
-    pub const fn new(cfg: &Config, width: usize, height: usize, act: usize) -> Result<QuantPlan, Error> {
-        if width % 8 != 0 || height % 8 != 0 || width < 24 || height < 24 || width > crate::arena::MAX_SIDE
+    pub const fn new(
+        cfg: &Config,
+        width: usize,
+        height: usize,
+        act: usize,
+    ) -> Result<QuantPlan, Error> {
+        if width % 8 != 0
+            || height % 8 != 0
+            || width < 24
+            || height < 24
+            || width > crate::arena::MAX_SIDE
             || height > crate::arena::MAX_SIDE
         {
             return Err(Error::BadDimensions { width, height });
@@ -161,7 +170,7 @@ impl QuantPlan {
         let msg = b.take(nr * d * act);
         let acc = b.take(nr * d * 4);
         let scores = b.take(nr * 4);
-        let probs = b.take(nr);
+        let probs = b.take(2 * nr);
         let tok = b.take(7 * d * act);
         let tok_acc = b.take(2 * d * 4);
         let tok_scale = b.take(2 * d * 4);
@@ -229,7 +238,10 @@ pub const fn quant_arena_bytes(cfg: &Config, width: usize, height: usize, int8: 
 }
 
 /// Disjoint mutable byte views of `N` spans of `arena` (in the order given).
-pub fn carve_bytes<'b, const N: usize>(arena: &'b mut [u8], spans: [Span; N]) -> Result<[&'b mut [u8]; N], Error> {
+pub fn carve_bytes<'b, const N: usize>(
+    arena: &'b mut [u8],
+    spans: [Span; N],
+) -> Result<[&'b mut [u8]; N], Error> {
     let mut order = [0usize; N];
     for (k, o) in order.iter_mut().enumerate() {
         *o = k;
@@ -265,7 +277,8 @@ pub mod cast {
     use half::f16;
 
     fn aligned<T>(bytes: &[u8]) -> bool {
-        bytes.as_ptr() as usize % core::mem::align_of::<T>() == 0 && bytes.len() % core::mem::size_of::<T>() == 0
+        bytes.as_ptr() as usize % core::mem::align_of::<T>() == 0
+            && bytes.len() % core::mem::size_of::<T>() == 0
     }
 
     /// `bytes` as int8.
@@ -280,10 +293,21 @@ pub mod cast {
         unsafe { core::slice::from_raw_parts_mut(bytes.as_mut_ptr().cast::<i8>(), bytes.len()) }
     }
 
+    /// `bytes` as mutable u16 (the length is rounded down), if 2-byte aligned.
+    pub fn u16_slice_mut(bytes: &mut [u8]) -> Option<&mut [u16]> {
+        let n = bytes.len() / 2;
+        // SAFETY: alignment checked, `2 n <= len`; every bit pattern is a valid u16; the
+        // exclusive borrow moves to the result.
+        (bytes.as_ptr() as usize % 2 == 0)
+            .then(|| unsafe { core::slice::from_raw_parts_mut(bytes.as_mut_ptr().cast::<u16>(), n) })
+    }
+
     /// `bytes` as i32 if 4-byte aligned and a multiple of 4 long.
     pub fn i32_slice(bytes: &[u8]) -> Option<&[i32]> {
         // SAFETY: alignment and length checked; every bit pattern is a valid i32.
-        aligned::<i32>(bytes).then(|| unsafe { core::slice::from_raw_parts(bytes.as_ptr().cast::<i32>(), bytes.len() / 4) })
+        aligned::<i32>(bytes).then(|| unsafe {
+            core::slice::from_raw_parts(bytes.as_ptr().cast::<i32>(), bytes.len() / 4)
+        })
     }
 
     /// `bytes` as mutable i32 (the length is rounded down), if 4-byte aligned.
@@ -291,28 +315,53 @@ pub mod cast {
         let n = bytes.len() / 4;
         // SAFETY: alignment checked, `4 n <= len`; every bit pattern is a valid i32; the
         // exclusive borrow moves to the result.
-        (bytes.as_ptr() as usize % 4 == 0)
-            .then(|| unsafe { core::slice::from_raw_parts_mut(bytes.as_mut_ptr().cast::<i32>(), n) })
+        (bytes.as_ptr() as usize % 4 == 0).then(|| unsafe {
+            core::slice::from_raw_parts_mut(bytes.as_mut_ptr().cast::<i32>(), n)
+        })
     }
 
     /// `bytes` as f16 if 2-byte aligned and of even length.
     pub fn f16_slice(bytes: &[u8]) -> Option<&[f16]> {
         // SAFETY: `f16` is `repr(transparent)` over u16; alignment and length checked; every
         // bit pattern is a valid f16.
-        aligned::<f16>(bytes).then(|| unsafe { core::slice::from_raw_parts(bytes.as_ptr().cast::<f16>(), bytes.len() / 2) })
+        aligned::<f16>(bytes).then(|| unsafe {
+            core::slice::from_raw_parts(bytes.as_ptr().cast::<f16>(), bytes.len() / 2)
+        })
     }
 
     /// `bytes` as requantization pairs, if 4-byte aligned, a multiple of 8 long and every
     /// pair is valid ([`Requant::from_words`]).
     pub fn requant_slice(bytes: &[u8]) -> Option<&[Requant]> {
         let words = i32_slice(bytes)?;
-        if words.len() % 2 != 0 || !words.chunks_exact(2).all(|w| Requant::from_words([w[0], w[1]]).is_some()) {
+        if words.len() % 2 != 0
+            || !words
+                .chunks_exact(2)
+                .all(|w| Requant::from_words([w[0], w[1]]).is_some())
+        {
             return None;
         }
         // SAFETY: `Requant` is `repr(C)` of an `I1F31` (`repr(transparent)` over i32) and an
         // i32, so 8 bytes, align 4, no padding; alignment and length checked above; the bit
         // patterns were checked to be valid multipliers (any bit pattern is a valid value of
         // both field types anyway).
-        Some(unsafe { core::slice::from_raw_parts(bytes.as_ptr().cast::<Requant>(), words.len() / 2) })
+        Some(unsafe {
+            core::slice::from_raw_parts(bytes.as_ptr().cast::<Requant>(), words.len() / 2)
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn documented_sizes() {
+        // int8 at QVGA: persistent 4 x 38,400 B; backbone phase 2 x 153,600 (maps) + 38,400 +
+        // 76,800 (pool sums) + 9,600 + 19,200 (pooled) + 3,840 (tmp) = 455,040 B.
+        assert_eq!(quant_arena_bytes(&Config::TINY, 320, 240, true), 153_600 + 455_040);
+        assert_eq!(quant_arena_bytes(&Config::TINY, 160, 120, true), 38_400 + 76_800 + 9_600 + 19_200 + 2_400 + 4_800 + 1_920);
+        // f16/f32 activations: four times the activation regions.
+        assert_eq!(quant_arena_bytes(&Config::TINY, 320, 240, false), 614_400 + 2 * 614_400 + 38_400 + 76_800 + 38_400 + 76_800 + 3_840);
+        assert_eq!(quant_arena_bytes(&Config::TINY, 321, 240, true), 0);
     }
 }

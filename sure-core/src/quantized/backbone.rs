@@ -52,14 +52,27 @@ impl Geometry {
         for s in 0..N_STAGES {
             for b in 0..cfg.blocks[s] {
                 let (c_in, c_out, stride) = cfg.block_io(s, b);
-                let g = BlockGeom { c_in, c_out, stride, w_in: w, h_in: h, ends_stage: (b + 1 == cfg.blocks[s]).then_some(s) };
+                let g = BlockGeom {
+                    c_in,
+                    c_out,
+                    stride,
+                    w_in: w,
+                    h_in: h,
+                    ends_stage: (b + 1 == cfg.blocks[s]).then_some(s),
+                };
                 w = g.w_out();
                 h = g.h_out();
                 blocks[n] = g;
                 n += 1;
             }
         }
-        Geometry { blocks, n, c2: cfg.widths[1], c4: cfg.widths[2], d: cfg.d_model }
+        Geometry {
+            blocks,
+            n,
+            c2: cfg.widths[1],
+            c4: cfg.widths[2],
+            d: cfg.d_model,
+        }
     }
 }
 
@@ -81,19 +94,29 @@ fn drive<T: Copy>(
     let [m0, m1] = maps;
     for l in 0..geo.n {
         let b = geo.blocks[l];
-        let (src, dst): (&[T], &mut [T]) = if l % 2 == 0 { (&*m1, &mut *m0) } else { (&*m0, &mut *m1) };
+        let (src, dst): (&[T], &mut [T]) = if l % 2 == 0 {
+            (&*m1, &mut *m0)
+        } else {
+            (&*m0, &mut *m1)
+        };
         let (row_in, row_out) = (b.c_in * b.w_in, b.c_out * b.w_out());
         for y in 0..b.h_out() {
             let c = (y * b.stride) as isize;
             let ok = |r: isize| r >= 0 && (r as usize) < b.h_in;
             let pick = [c - 1, c, c + 1];
-            let rows = if l == 0 {
-                Rows::Frame(pick.map(|r| {
-                    ok(r).then(|| &frame.data[r as usize * frame.stride..r as usize * frame.stride + frame.width])
-                }))
-            } else {
-                Rows::Map(pick.map(|r| ok(r).then(|| &src[r as usize * row_in..(r as usize + 1) * row_in])))
-            };
+            let rows =
+                if l == 0 {
+                    Rows::Frame(pick.map(|r| {
+                        ok(r).then(|| {
+                            &frame.data
+                                [r as usize * frame.stride..r as usize * frame.stride + frame.width]
+                        })
+                    }))
+                } else {
+                    Rows::Map(pick.map(|r| {
+                        ok(r).then(|| &src[r as usize * row_in..(r as usize + 1) * row_in])
+                    }))
+                };
             let out = &mut dst[y * row_out..(y + 1) * row_out];
             conv(l, rows, out);
             tap(l, y, out);
@@ -152,7 +175,16 @@ impl<'w, W: FloatWeight> FloatBackbone<'w, W> {
         let conv = |l: usize, rows: Rows<'_, f32>, out: &mut [f32]| {
             let (b, (w, bias)) = (&geo.blocks[l], self.weights[l]);
             match rows {
-                Rows::Frame(r) => W::conv3x3_row_u8(r, b.w_in, b.stride, w, bias, true, &mut tmp[..3 * b.w_in], out),
+                Rows::Frame(r) => W::conv3x3_row_u8(
+                    r,
+                    b.w_in,
+                    b.stride,
+                    w,
+                    bias,
+                    true,
+                    &mut tmp[..3 * b.w_in],
+                    out,
+                ),
                 Rows::Map(r) => W::conv3x3_row(r, b.c_in, b.w_in, b.stride, w, bias, true, out),
             }
         };
@@ -163,8 +195,20 @@ impl<'w, W: FloatWeight> FloatBackbone<'w, W> {
             }
             let w = b.w_out();
             match b.ends_stage {
-                Some(1) => avg_pool_accumulate_row_f32(row, geo.c2, w, 4, &mut p2[(y / 4) * (w / 4) * geo.c2..][..(w / 4) * geo.c2]),
-                Some(2) => avg_pool_accumulate_row_f32(row, geo.c4, w, 2, &mut p4[(y / 2) * (w / 2) * geo.c4..][..(w / 2) * geo.c4]),
+                Some(1) => avg_pool_accumulate_row_f32(
+                    row,
+                    geo.c2,
+                    w,
+                    4,
+                    &mut p2[(y / 4) * (w / 4) * geo.c2..][..(w / 4) * geo.c2],
+                ),
+                Some(2) => avg_pool_accumulate_row_f32(
+                    row,
+                    geo.c4,
+                    w,
+                    2,
+                    &mut p4[(y / 2) * (w / 2) * geo.c4..][..(w / 2) * geo.c4],
+                ),
                 Some(3) => tokens(row, geo.d, w, y, feat8),
                 _ => {}
             }
@@ -221,16 +265,32 @@ impl<'w> Int8Backbone<'w> {
             let (b, q) = (&geo.blocks[l], &self.blocks[l]);
             let bias = q.b.unwrap_or_default();
             match rows {
-                Rows::Frame(r) => conv3x3_row_u8_i8(r, b.w_in, b.stride, q.w, bias, q.rq, true, out),
-                Rows::Map(r) => conv3x3_row_i8(r, b.c_in, b.w_in, b.stride, q.w, bias, q.rq, true, out),
+                Rows::Frame(r) => {
+                    conv3x3_row_u8_i8(r, b.w_in, b.stride, q.w, bias, q.rq, true, out)
+                }
+                Rows::Map(r) => {
+                    conv3x3_row_i8(r, b.c_in, b.w_in, b.stride, q.w, bias, q.rq, true, out)
+                }
             }
         };
         let tap = |l: usize, y: usize, row: &[i8]| {
             let b = &geo.blocks[l];
             let w = b.w_out();
             match b.ends_stage {
-                Some(1) => avg_pool_accumulate_row_i8(row, geo.c2, w, 4, &mut p2acc[(y / 4) * (w / 4) * geo.c2..][..(w / 4) * geo.c2]),
-                Some(2) => avg_pool_accumulate_row_i8(row, geo.c4, w, 2, &mut p4acc[(y / 2) * (w / 2) * geo.c4..][..(w / 2) * geo.c4]),
+                Some(1) => avg_pool_accumulate_row_i8(
+                    row,
+                    geo.c2,
+                    w,
+                    4,
+                    &mut p2acc[(y / 4) * (w / 4) * geo.c2..][..(w / 4) * geo.c2],
+                ),
+                Some(2) => avg_pool_accumulate_row_i8(
+                    row,
+                    geo.c4,
+                    w,
+                    2,
+                    &mut p4acc[(y / 2) * (w / 2) * geo.c4..][..(w / 2) * geo.c4],
+                ),
                 Some(3) => tokens(row, geo.d, w, y, feat8),
                 _ => {}
             }

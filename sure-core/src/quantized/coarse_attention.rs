@@ -17,8 +17,10 @@ use crate::config::{AttentionMode, LayerType, MAX_LAYERS};
 use crate::error::Error;
 use crate::kernels::linear::{dot_f32, dot_i8, linear_i8, linear_leaky_i8, linear_rq_i8};
 use crate::kernels::norm::layer_norm_i32_i8;
-use crate::kernels::pool::{aggregate_dw_i8, bilinear_up_token_f32, bilinear_up_token_i8, max_pool_f32, max_pool_i8};
-use crate::kernels::softmax::{softmax_f32, softmax_i32_u8};
+use crate::kernels::pool::{
+    aggregate_dw_i8, bilinear_up_token_f32, bilinear_up_token_i8, max_pool_f32, max_pool_i8,
+};
+use crate::kernels::softmax::{softmax_f32, softmax_i32_q15};
 use crate::math;
 use crate::quant::{sat_i8, Requant, PROB_SCALE};
 use crate::quantized::sites::x_site;
@@ -60,7 +62,11 @@ impl Common {
     /// `(cos, sin)` of RoPE pair `p` at reduced cell `(r, c)`, as the reference computes them.
     fn rope_cs(&self, p: usize, r: usize, c: usize) -> (f32, f32) {
         let omega = math::exp((p / 2) as f32 * self.rope_step);
-        let ang = if p % 2 == 0 { (r + 1) as f32 * omega } else { (c + 1) as f32 * omega };
+        let ang = if p % 2 == 0 {
+            (r + 1) as f32 * omega
+        } else {
+            (c + 1) as f32 * omega
+        };
         let (mut cs, mut sn) = (math::cos(ang), math::sin(ang));
         if self.rope_fp16 {
             cs = half::f16::from_f32(cs).to_f32();
@@ -143,11 +149,22 @@ impl<'w, W: FloatWeight> FloatAttention<'w, W> {
                 cross,
             });
         }
-        Ok(FloatAttention { layers, c: Common::of(r) })
+        Ok(FloatAttention {
+            layers,
+            c: Common::of(r),
+        })
     }
 
     /// Runs every layer on `xa`, `xb` (`[h8][w8][d]`, in place).
-    pub fn run(&self, xa: &mut [f32], xb: &mut [f32], h8: usize, w8: usize, s: &mut FloatScratch<'_>, obs: &mut impl Observer) {
+    pub fn run(
+        &self,
+        xa: &mut [f32],
+        xb: &mut [f32],
+        h8: usize,
+        w8: usize,
+        s: &mut FloatScratch<'_>,
+        obs: &mut impl Observer,
+    ) {
         for (l, lw) in self.layers.iter().enumerate().take(self.c.n_layers) {
             let Some(lw) = lw else { continue };
             if lw.cross {
@@ -234,7 +251,10 @@ impl<'w, W: FloatWeight> FloatAttention<'w, W> {
                 let oh = &mut o[h * dh..(h + 1) * dh];
                 oh.fill(0.0);
                 for (j, &a) in scores.iter().enumerate() {
-                    for (ov, &vv) in oh.iter_mut().zip(&s.v[j * d + h * dh..j * d + (h + 1) * dh]) {
+                    for (ov, &vv) in oh
+                        .iter_mut()
+                        .zip(&s.v[j * d + h * dh..j * d + (h + 1) * dh])
+                    {
                         *ov += a * vv;
                     }
                 }
@@ -247,7 +267,16 @@ impl<'w, W: FloatWeight> FloatAttention<'w, W> {
     }
 
     #[allow(clippy::too_many_arguments)]
-    fn update(&self, l: usize, lw: &FloatLayer<'_, W>, x: &mut [f32], h8: usize, w8: usize, s: &mut FloatScratch<'_>, obs: &mut impl Observer) {
+    fn update(
+        &self,
+        l: usize,
+        lw: &FloatLayer<'_, W>,
+        x: &mut [f32],
+        h8: usize,
+        w8: usize,
+        s: &mut FloatScratch<'_>,
+        obs: &mut impl Observer,
+    ) {
         let (d, agg) = (self.c.d, self.c.agg);
         let (hr, wr) = (h8.div_ceil(agg), w8.div_ceil(agg));
         let (_, rest) = s.tok.split_at_mut(d);
@@ -339,9 +368,9 @@ pub struct Int8Scratch<'s> {
     pub msg: &'s mut [i8],
     /// `[Nr][d]` aggregation accumulators.
     pub acc: &'s mut [i32],
-    /// `[Nr]` logits of one query and head, and their probabilities.
+    /// `[Nr]` logits of one query and head, and their Q15 probabilities.
     pub scores: &'s mut [i32],
-    pub probs: &'s mut [u8],
+    pub probs: &'s mut [u16],
     /// `[7 d]`: `o [d]`, `cat [2d]`, `hidden [2d]`, a copy of `x_t [d]`.
     pub tok: &'s mut [i8],
     /// `[2 d]` accumulators of one cell.
@@ -361,7 +390,9 @@ impl<'w> Int8Attention<'w> {
         use TensorKind::*;
         let cfg = r.model.config();
         if cfg.attention != AttentionMode::Softmax {
-            return Err(Error::Unsupported { what: "int8 cosine attention" });
+            return Err(Error::Unsupported {
+                what: "int8 cosine attention",
+            });
         }
         let layer_rq = r.layer_rq()?;
         let sc = |s: Site| scales[s.index(cfg)];
@@ -394,7 +425,10 @@ impl<'w> Int8Attention<'w> {
                 pv_to_o: layer_rq[2 * l + 1],
             };
         }
-        Ok(Int8Attention { layers, c: Common::of(r) })
+        Ok(Int8Attention {
+            layers,
+            c: Common::of(r),
+        })
     }
 
     /// Runs every layer on `xa`, `xb` (`[h8][w8][d]` int8, in place; they enter at the scale
@@ -417,7 +451,17 @@ impl<'w> Int8Attention<'w> {
 
     /// The merged message `s.msg` (int8, the concat scale) for `x` attending to `source`.
     #[allow(clippy::too_many_arguments)]
-    fn message(&self, lw: &Int8Layer<'_>, x: &[i8], s_x: f32, source: &[i8], s_src: f32, h8: usize, w8: usize, s: &mut Int8Scratch<'_>) {
+    fn message(
+        &self,
+        lw: &Int8Layer<'_>,
+        x: &[i8],
+        s_x: f32,
+        source: &[i8],
+        s_src: f32,
+        h8: usize,
+        w8: usize,
+        s: &mut Int8Scratch<'_>,
+    ) {
         let (d, agg) = (self.c.d, self.c.agg);
         let (hr, wr) = (h8.div_ceil(agg), w8.div_ceil(agg));
         let nr = hr * wr;
@@ -429,16 +473,55 @@ impl<'w> Int8Attention<'w> {
         }
         for t in 0..nr {
             let q0 = &mut s.stage[t * d..(t + 1) * d];
-            layer_norm_i32_i8(&s.acc[t * d..(t + 1) * d], in_scale, lw.norm1_w, lw.norm1_b, self.c.eps, None, lw.s_q0, q0);
-            linear_rq_i8(q0, lw.q.w, None, lw.q.rq, false, &mut s.q[t * d..(t + 1) * d]);
+            layer_norm_i32_i8(
+                &s.acc[t * d..(t + 1) * d],
+                in_scale,
+                lw.norm1_w,
+                lw.norm1_b,
+                self.c.eps,
+                None,
+                lw.s_q0,
+                q0,
+            );
+            linear_rq_i8(
+                q0,
+                lw.q.w,
+                None,
+                lw.q.rq,
+                false,
+                &mut s.q[t * d..(t + 1) * d],
+            );
         }
         // Keys and values from LN1(maxpool(source)), pooled through `msg`.
         max_pool_i8(source, h8, w8, d, agg, s.msg);
         for t in 0..nr {
             let kv0 = &mut s.stage[t * d..(t + 1) * d];
-            layer_norm_i32_i8(&s.msg[t * d..(t + 1) * d], &[s_src], lw.norm1_w, lw.norm1_b, self.c.eps, None, lw.s_kv0, kv0);
-            linear_rq_i8(kv0, lw.k.w, None, lw.k.rq, false, &mut s.k[t * d..(t + 1) * d]);
-            linear_rq_i8(kv0, lw.v.w, None, lw.v.rq, false, &mut s.v[t * d..(t + 1) * d]);
+            layer_norm_i32_i8(
+                &s.msg[t * d..(t + 1) * d],
+                &[s_src],
+                lw.norm1_w,
+                lw.norm1_b,
+                self.c.eps,
+                None,
+                lw.s_kv0,
+                kv0,
+            );
+            linear_rq_i8(
+                kv0,
+                lw.k.w,
+                None,
+                lw.k.rq,
+                false,
+                &mut s.k[t * d..(t + 1) * d],
+            );
+            linear_rq_i8(
+                kv0,
+                lw.v.w,
+                None,
+                lw.v.rq,
+                false,
+                &mut s.v[t * d..(t + 1) * d],
+            );
         }
         if lw.rope {
             for t in 0..nr {
@@ -457,7 +540,7 @@ impl<'w> Int8Attention<'w> {
                 for (j, sc) in scores.iter_mut().enumerate() {
                     *sc = dot_i8(qh, &s.k[j * d + h * dh..j * d + (h + 1) * dh]);
                 }
-                softmax_i32_u8(scores, logit, probs);
+                softmax_i32_q15(scores, logit, probs);
                 for ch in 0..dh {
                     let mut acc = 0i32;
                     for (j, &p) in probs.iter().enumerate() {
@@ -466,12 +549,26 @@ impl<'w> Int8Attention<'w> {
                     o[h * dh + ch] = lw.pv_to_o.apply_i8(acc, false);
                 }
             }
-            linear_rq_i8(o, lw.merge.w, None, lw.merge.rq, false, &mut s.msg[t * d..(t + 1) * d]);
+            linear_rq_i8(
+                o,
+                lw.merge.w,
+                None,
+                lw.merge.rq,
+                false,
+                &mut s.msg[t * d..(t + 1) * d],
+            );
         }
     }
 
     /// `x = q(x s_x + LN2(W2 leaky(W1 [x, up(msg)])))` for every cell.
-    fn update(&self, lw: &Int8Layer<'_>, x: &mut [i8], h8: usize, w8: usize, s: &mut Int8Scratch<'_>) {
+    fn update(
+        &self,
+        lw: &Int8Layer<'_>,
+        x: &mut [i8],
+        h8: usize,
+        w8: usize,
+        s: &mut Int8Scratch<'_>,
+    ) {
         let (d, agg) = (self.c.d, self.c.agg);
         let (hr, wr) = (h8.div_ceil(agg), w8.div_ceil(agg));
         let (_, rest) = s.tok.split_at_mut(d);
@@ -494,7 +591,16 @@ impl<'w> Int8Attention<'w> {
                 bilinear_up_token_i8(s.msg, hr, wr, d, agg, r, c, &mut cat[d..]);
                 linear_leaky_i8(cat, lw.mlp0.w, lw.mlp0.rq, lw.mlp0.rqn, hidden);
                 linear_i8(hidden, lw.mlp2.w, None, acc);
-                layer_norm_i32_i8(acc, in_scale, lw.norm2_w, lw.norm2_b, self.c.eps, Some((x_copy, lw.s_x)), lw.s_out, xt);
+                layer_norm_i32_i8(
+                    acc,
+                    in_scale,
+                    lw.norm2_w,
+                    lw.norm2_b,
+                    self.c.eps,
+                    Some((x_copy, lw.s_x)),
+                    lw.s_out,
+                    xt,
+                );
             }
         }
     }
@@ -503,7 +609,10 @@ impl<'w> Int8Attention<'w> {
     fn rope(&self, x: &mut [i8], r: usize, c: usize) {
         for p in 0..x.len() / 2 {
             let (cs, sn) = self.c.rope_cs(p, r, c);
-            let (cq, sq) = (libm::roundf(cs * 32768.0) as i32, libm::roundf(sn * 32768.0) as i32);
+            let (cq, sq) = (
+                libm::roundf(cs * 32768.0) as i32,
+                libm::roundf(sn * 32768.0) as i32,
+            );
             let (a, b) = (x[2 * p] as i32, x[2 * p + 1] as i32);
             x[2 * p] = sat_i8((a * cq - b * sq + (1 << 14)) >> 15);
             x[2 * p + 1] = sat_i8((b * cq + a * sq + (1 << 14)) >> 15);

@@ -19,7 +19,11 @@ pub struct Int8Matching {
 impl Int8Matching {
     pub fn new(cfg: &Config, scales: &[f32]) -> Self {
         let s_x = scales[Site::Out(cfg.n_layers.saturating_sub(1)).index(cfg)];
-        let s_x = if cfg.n_layers == 0 { scales[Site::Block(cfg.n_blocks() - 1).index(cfg)] } else { s_x };
+        let s_x = if cfg.n_layers == 0 {
+            scales[Site::Block(cfg.n_blocks() - 1).index(cfg)]
+        } else {
+            s_x
+        };
         Int8Matching {
             d: cfg.d_model,
             scale: (s_x as f64 * s_x as f64 / (cfg.d_model as f64 * cfg.tau as f64)) as f32,
@@ -30,7 +34,15 @@ impl Int8Matching {
 
     /// Writes `(i, j, P)` of each coarse match into the records `coarse` and returns their
     /// number; `stats` is `STATS_ARRAYS * N8` f32.
-    pub fn run(&self, xa: &[i8], xb: &[i8], h8: usize, w8: usize, stats: &mut [f32], coarse: &mut [f32]) -> Result<usize, Error> {
+    pub fn run(
+        &self,
+        xa: &[i8],
+        xb: &[i8],
+        h8: usize,
+        w8: usize,
+        stats: &mut [f32],
+        coarse: &mut [f32],
+    ) -> Result<usize, Error> {
         let n = h8 * w8;
         if stats.len() < STATS_ARRAYS * n || coarse.len() < MATCH_FLOATS * n {
             return Err(Error::Internal { code: 130 });
@@ -49,7 +61,15 @@ impl Int8Matching {
             s_row: next(),
             p_row: next(),
         };
-        dual_softmax_mnn_i8(&xa[..n * self.d], &xb[..n * self.d], self.d, self.scale, &mut s, |_, _, _| {});
+        dual_softmax_mnn_i8(
+            &xa[..n * self.d],
+            &xb[..n * self.d],
+            self.d,
+            self.scale,
+            &mut s,
+            false,
+            |_, _, _| {},
+        );
         let inside = |cell: usize| {
             let (r, c) = (cell / w8, cell % w8);
             r >= self.border && r + self.border < h8 && c >= self.border && c + self.border < w8

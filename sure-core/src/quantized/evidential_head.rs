@@ -35,7 +35,13 @@ impl Common {
                 BinLayout::Endpoints => kf / (n - 1) as f32 - 0.5,
             };
         }
-        Common { c_f: cfg.c_f, hidden: cfg.head_hidden, n_bins: n, act: cfg.head_act, centres }
+        Common {
+            c_f: cfg.c_f,
+            hidden: cfg.head_hidden,
+            n_bins: n,
+            act: cfg.head_act,
+            centres,
+        }
     }
 
     /// `(psi, u_a, u_e)` of one axis from the raw outputs `o` (overwritten).
@@ -44,7 +50,11 @@ impl Common {
         let (eta_raw, kappa_raw, rho_raw) = (o[n], o[n + 1], o[n + 2]);
         let bins = &mut o[..n];
         softmax_f32(bins);
-        let psi = bins.iter().zip(&self.centres[..n]).map(|(&p, &c)| p * c).sum::<f32>();
+        let psi = bins
+            .iter()
+            .zip(&self.centres[..n])
+            .map(|(&p, &c)| p * c)
+            .sum::<f32>();
         let eta = math::softplus(eta_raw);
         let kappa = 1.0 + math::softplus(kappa_raw);
         let rho = math::softplus(rho_raw);
@@ -70,13 +80,29 @@ impl<'w, W: FloatWeight> FloatHead<'w, W> {
         use TensorKind::*;
         let axis = |a: usize| -> Result<[&'w [W]; 4], Error> {
             let t = |kind| r.float::<W>(TensorKey::new(kind, a, 0));
-            Ok([t(Head0Weight)?, t(Head0Bias)?, t(Head1Weight)?, t(Head1Bias)?])
+            Ok([
+                t(Head0Weight)?,
+                t(Head0Bias)?,
+                t(Head1Weight)?,
+                t(Head1Bias)?,
+            ])
         };
-        Ok(FloatHead { axes: [axis(0)?, axis(1)?], c: Common::of(r.model.config()) })
+        Ok(FloatHead {
+            axes: [axis(0)?, axis(1)?],
+            c: Common::of(r.model.config()),
+        })
     }
 
     /// Fills fields 3..7 of the first `n` records; `tmp` holds `2 c_f + hidden + n_bins + 3`.
-    pub fn run(&self, fine_a: &[f32], fine_b: &[f32], coarse: &mut [f32], n: usize, tmp: &mut [f32], obs: &mut impl Observer) {
+    pub fn run(
+        &self,
+        fine_a: &[f32],
+        fine_b: &[f32],
+        coarse: &mut [f32],
+        n: usize,
+        tmp: &mut [f32],
+        obs: &mut impl Observer,
+    ) {
         let (cf, hh) = (self.c.c_f, self.c.hidden);
         let (v, rest) = tmp.split_at_mut(2 * cf);
         let (h, rest) = rest.split_at_mut(hh);
@@ -125,13 +151,28 @@ impl<'w> Int8Head<'w> {
                 r.qweight(k(Head1Weight), Some(k(Head1Bias)), false, false)?,
             ))
         };
-        let s_h = [scales[Site::HeadHidden(0).index(cfg)], scales[Site::HeadHidden(1).index(cfg)]];
-        Ok(Int8Head { axes: [axis(0)?, axis(1)?], s_h, c: Common::of(cfg) })
+        let s_h = [
+            scales[Site::HeadHidden(0).index(cfg)],
+            scales[Site::HeadHidden(1).index(cfg)],
+        ];
+        Ok(Int8Head {
+            axes: [axis(0)?, axis(1)?],
+            s_h,
+            c: Common::of(cfg),
+        })
     }
 
     /// Fills fields 3..7 of the first `n` records; `tmp` holds `2 c_f + hidden` bytes and
     /// `tmp_f` `n_bins + 3` f32 (with `hidden` i32 words before them).
-    pub fn run(&self, fine_a: &[i8], fine_b: &[i8], coarse: &mut [f32], n: usize, tmp: &mut [i8], tmp_f: &mut [f32]) {
+    pub fn run(
+        &self,
+        fine_a: &[i8],
+        fine_b: &[i8],
+        coarse: &mut [f32],
+        n: usize,
+        tmp: &mut [i8],
+        tmp_f: &mut [f32],
+    ) {
         let (cf, hh, no) = (self.c.c_f, self.c.hidden, self.c.n_bins + 3);
         let (v, rest) = tmp.split_at_mut(2 * cf);
         let h = &mut rest[..hh];

@@ -26,7 +26,12 @@ struct Dims {
 impl Dims {
     fn of(r: &Resolver<'_, '_>) -> Dims {
         let cfg = r.model.config();
-        Dims { c2: cfg.widths[1], c4: cfg.widths[2], d: cfg.d_model, c_f: cfg.c_f }
+        Dims {
+            c2: cfg.widths[1],
+            c4: cfg.widths[2],
+            d: cfg.d_model,
+            c_f: cfg.c_f,
+        }
     }
 }
 
@@ -40,7 +45,9 @@ pub struct FloatFusion<'w, W: FloatWeight> {
 impl<'w, W: FloatWeight> FloatFusion<'w, W> {
     pub(crate) fn new(r: &Resolver<'_, 'w>) -> Result<Self, Error> {
         use TensorKind::*;
-        let c = |w, b| -> Result<(&'w [W], &'w [W]), Error> { Ok((r.float(key(w))?, r.float(key(b))?)) };
+        let c = |w, b| -> Result<(&'w [W], &'w [W]), Error> {
+            Ok((r.float(key(w))?, r.float(key(b))?))
+        };
         Ok(FloatFusion {
             convs: [
                 c(Proj2Weight, Proj2Bias)?,
@@ -55,7 +62,16 @@ impl<'w, W: FloatWeight> FloatFusion<'w, W> {
 
     /// `fine` `[N8][c_f]` from `p2`, `p4`, `feat8`; `tmp` holds `5 c_f`.
     #[allow(clippy::too_many_arguments)]
-    pub fn run(&self, p2: &[f32], p4: &[f32], feat8: &[f32], fine: &mut [f32], tmp: &mut [f32], n8: usize, obs: &mut impl Observer) {
+    pub fn run(
+        &self,
+        p2: &[f32],
+        p4: &[f32],
+        feat8: &[f32],
+        fine: &mut [f32],
+        tmp: &mut [f32],
+        n8: usize,
+        obs: &mut impl Observer,
+    ) {
         let Dims { c2, c4, d, c_f: cf } = self.dims;
         let (cat, rest) = tmp.split_at_mut(3 * cf);
         let (fused, rest) = rest.split_at_mut(cf);
@@ -64,8 +80,18 @@ impl<'w, W: FloatWeight> FloatFusion<'w, W> {
         for t in 0..n8 {
             let x2 = &p2[t * c2..(t + 1) * c2];
             W::linear(x2, p2w.0, Some(p2w.1), &mut cat[..cf]);
-            W::linear(&p4[t * c4..(t + 1) * c4], p4w.0, Some(p4w.1), &mut cat[cf..2 * cf]);
-            W::linear(&feat8[t * d..(t + 1) * d], p8w.0, Some(p8w.1), &mut cat[2 * cf..]);
+            W::linear(
+                &p4[t * c4..(t + 1) * c4],
+                p4w.0,
+                Some(p4w.1),
+                &mut cat[cf..2 * cf],
+            );
+            W::linear(
+                &feat8[t * d..(t + 1) * d],
+                p8w.0,
+                Some(p8w.1),
+                &mut cat[2 * cf..],
+            );
             W::linear(cat, mw.0, Some(mw.1), fused);
             W::linear(x2, rw.0, Some(rw.1), res);
             let f = &mut fine[t * cf..(t + 1) * cf];
@@ -103,7 +129,15 @@ impl<'w> Int8Fusion<'w> {
     }
 
     /// `fine` `[N8][c_f]` int8 from `p2`, `p4`, `feat8` (int8); `tmp` holds `5 c_f` bytes.
-    pub fn run(&self, p2: &[i8], p4: &[i8], feat8: &[i8], fine: &mut [i8], tmp: &mut [i8], n8: usize) {
+    pub fn run(
+        &self,
+        p2: &[i8],
+        p4: &[i8],
+        feat8: &[i8],
+        fine: &mut [i8],
+        tmp: &mut [i8],
+        n8: usize,
+    ) {
         let Dims { c2, c4, d, c_f: cf } = self.dims;
         let (cat, rest) = tmp.split_at_mut(3 * cf);
         let (fused, rest) = rest.split_at_mut(cf);
@@ -112,8 +146,22 @@ impl<'w> Int8Fusion<'w> {
         for t in 0..n8 {
             let x2 = &p2[t * c2..(t + 1) * c2];
             linear_rq_i8(x2, p2w.w, p2w.b, p2w.rq, false, &mut cat[..cf]);
-            linear_rq_i8(&p4[t * c4..(t + 1) * c4], p4w.w, p4w.b, p4w.rq, false, &mut cat[cf..2 * cf]);
-            linear_rq_i8(&feat8[t * d..(t + 1) * d], p8w.w, p8w.b, p8w.rq, false, &mut cat[2 * cf..]);
+            linear_rq_i8(
+                &p4[t * c4..(t + 1) * c4],
+                p4w.w,
+                p4w.b,
+                p4w.rq,
+                false,
+                &mut cat[cf..2 * cf],
+            );
+            linear_rq_i8(
+                &feat8[t * d..(t + 1) * d],
+                p8w.w,
+                p8w.b,
+                p8w.rq,
+                false,
+                &mut cat[2 * cf..],
+            );
             linear_rq_i8(cat, mw.w, mw.b, mw.rq, true, fused);
             linear_rq_i8(x2, rw.w, rw.b, rw.rq, false, res);
             let f = &mut fine[t * cf..(t + 1) * cf];

@@ -30,8 +30,8 @@ use crate::error::{BlobError, Error};
 use crate::kernels;
 use crate::pipeline::{filter::filter, Frame, Match};
 use crate::quant::Requant;
-pub use arena::{quant_arena_bytes, QuantPlan};
 use arena::{carve_bytes, cast};
+pub use arena::{quant_arena_bytes, QuantPlan};
 pub use sites::Site;
 
 /// Numeric form of a model.
@@ -91,22 +91,66 @@ pub trait FloatWeight: Copy + 'static {
     /// The tensor's data as `Self`, if it has this dtype.
     fn view<'a>(t: &Tensor<'a>) -> Option<&'a [Self]>;
     #[allow(clippy::too_many_arguments)]
-    fn conv3x3_row(rows: [Option<&[f32]>; 3], c_in: usize, w_in: usize, stride: usize, w: &[Self], b: &[Self], relu: bool, out: &mut [f32]);
+    fn conv3x3_row(
+        rows: [Option<&[f32]>; 3],
+        c_in: usize,
+        w_in: usize,
+        stride: usize,
+        w: &[Self],
+        b: &[Self],
+        relu: bool,
+        out: &mut [f32],
+    );
     #[allow(clippy::too_many_arguments)]
-    fn conv3x3_row_u8(rows: [Option<&[u8]>; 3], w_in: usize, stride: usize, w: &[Self], b: &[Self], relu: bool, tmp: &mut [f32], out: &mut [f32]);
+    fn conv3x3_row_u8(
+        rows: [Option<&[u8]>; 3],
+        w_in: usize,
+        stride: usize,
+        w: &[Self],
+        b: &[Self],
+        relu: bool,
+        tmp: &mut [f32],
+        out: &mut [f32],
+    );
     fn linear(x: &[f32], w: &[Self], b: Option<&[Self]>, out: &mut [f32]);
     fn layer_norm(x: &mut [f32], gamma: &[Self], beta: &[Self], eps: f32);
-    fn aggregate_dw(x: &[f32], h: usize, w: usize, d: usize, agg: usize, weight: &[Self], out: &mut [f32]);
+    fn aggregate_dw(
+        x: &[f32],
+        h: usize,
+        w: usize,
+        d: usize,
+        agg: usize,
+        weight: &[Self],
+        out: &mut [f32],
+    );
 }
 
 impl FloatWeight for f32 {
     fn view<'a>(t: &Tensor<'a>) -> Option<&'a [f32]> {
         t.as_f32()
     }
-    fn conv3x3_row(rows: [Option<&[f32]>; 3], c_in: usize, w_in: usize, stride: usize, w: &[f32], b: &[f32], relu: bool, out: &mut [f32]) {
+    fn conv3x3_row(
+        rows: [Option<&[f32]>; 3],
+        c_in: usize,
+        w_in: usize,
+        stride: usize,
+        w: &[f32],
+        b: &[f32],
+        relu: bool,
+        out: &mut [f32],
+    ) {
         kernels::conv3x3::conv3x3_row_f32(rows, c_in, w_in, stride, w, b, relu, out)
     }
-    fn conv3x3_row_u8(rows: [Option<&[u8]>; 3], w_in: usize, stride: usize, w: &[f32], b: &[f32], relu: bool, tmp: &mut [f32], out: &mut [f32]) {
+    fn conv3x3_row_u8(
+        rows: [Option<&[u8]>; 3],
+        w_in: usize,
+        stride: usize,
+        w: &[f32],
+        b: &[f32],
+        relu: bool,
+        tmp: &mut [f32],
+        out: &mut [f32],
+    ) {
         kernels::conv3x3::conv3x3_row_u8_f32(rows, w_in, stride, w, b, relu, tmp, out)
     }
     fn linear(x: &[f32], w: &[f32], b: Option<&[f32]>, out: &mut [f32]) {
@@ -115,7 +159,15 @@ impl FloatWeight for f32 {
     fn layer_norm(x: &mut [f32], gamma: &[f32], beta: &[f32], eps: f32) {
         kernels::norm::layer_norm_f32(x, gamma, beta, eps)
     }
-    fn aggregate_dw(x: &[f32], h: usize, w: usize, d: usize, agg: usize, weight: &[f32], out: &mut [f32]) {
+    fn aggregate_dw(
+        x: &[f32],
+        h: usize,
+        w: usize,
+        d: usize,
+        agg: usize,
+        weight: &[f32],
+        out: &mut [f32],
+    ) {
         kernels::pool::aggregate_dw_f32(x, h, w, d, agg, weight, out)
     }
 }
@@ -128,10 +180,28 @@ impl FloatWeight for f16 {
             None
         }
     }
-    fn conv3x3_row(rows: [Option<&[f32]>; 3], c_in: usize, w_in: usize, stride: usize, w: &[f16], b: &[f16], relu: bool, out: &mut [f32]) {
+    fn conv3x3_row(
+        rows: [Option<&[f32]>; 3],
+        c_in: usize,
+        w_in: usize,
+        stride: usize,
+        w: &[f16],
+        b: &[f16],
+        relu: bool,
+        out: &mut [f32],
+    ) {
         kernels::conv3x3::conv3x3_row_f16(rows, c_in, w_in, stride, w, b, relu, out)
     }
-    fn conv3x3_row_u8(rows: [Option<&[u8]>; 3], w_in: usize, stride: usize, w: &[f16], b: &[f16], relu: bool, tmp: &mut [f32], out: &mut [f32]) {
+    fn conv3x3_row_u8(
+        rows: [Option<&[u8]>; 3],
+        w_in: usize,
+        stride: usize,
+        w: &[f16],
+        b: &[f16],
+        relu: bool,
+        tmp: &mut [f32],
+        out: &mut [f32],
+    ) {
         kernels::conv3x3::conv3x3_row_u8_f16(rows, w_in, stride, w, b, relu, tmp, out)
     }
     fn linear(x: &[f32], w: &[f16], b: Option<&[f16]>, out: &mut [f32]) {
@@ -140,7 +210,15 @@ impl FloatWeight for f16 {
     fn layer_norm(x: &mut [f32], gamma: &[f16], beta: &[f16], eps: f32) {
         kernels::norm::layer_norm_f16(x, gamma, beta, eps)
     }
-    fn aggregate_dw(x: &[f32], h: usize, w: usize, d: usize, agg: usize, weight: &[f16], out: &mut [f32]) {
+    fn aggregate_dw(
+        x: &[f32],
+        h: usize,
+        w: usize,
+        d: usize,
+        agg: usize,
+        weight: &[f16],
+        out: &mut [f32],
+    ) {
         kernels::pool::aggregate_dw_f16(x, h, w, d, agg, weight, out)
     }
 }
@@ -160,49 +238,83 @@ pub(crate) struct QWeight<'w> {
     pub rqn: &'w [Requant],
 }
 
-const BAD_QUANT: Error = Error::Unsupported { what: "int8 blob: missing or malformed quantization tensor (.wscale, .rq, .rqn, quant.*)" };
+const BAD_QUANT: Error = Error::Unsupported {
+    what: "int8 blob: missing or malformed quantization tensor (.wscale, .rq, .rqn, quant.*)",
+};
 
 impl<'m> Resolver<'_, 'm> {
     pub fn float<W: FloatWeight>(&self, key: TensorKey) -> Result<&'m [W], Error> {
-        let t = self.model.get(key).ok_or(BlobError::MissingTensor { key })?;
+        let t = self
+            .model
+            .get(key)
+            .ok_or(BlobError::MissingTensor { key })?;
         W::view(&t).ok_or(Error::WeightDtype { key })
     }
 
     fn aux(&self, key: TensorKey, suffix: &str) -> Result<Tensor<'m>, Error> {
-        self.model.tensor(sites::aux_name(key, suffix).as_str()).ok_or(BAD_QUANT)
+        self.model
+            .tensor(sites::aux_name(key, suffix).as_str())
+            .ok_or(BAD_QUANT)
     }
 
     /// Rows of `quant` tensors must be `c_out` long.
     fn rq(&self, key: TensorKey, suffix: &str, c_out: usize) -> Result<&'m [Requant], Error> {
         let t = self.aux(key, suffix)?;
-        let r = if t.dtype == DType::I32 { cast::requant_slice(t.data) } else { None };
+        let r = if t.dtype == DType::I32 {
+            cast::requant_slice(t.data)
+        } else {
+            None
+        };
         r.filter(|r| r.len() == c_out).ok_or(BAD_QUANT)
     }
 
     /// The int8 weight `key` (and its bias `bias`, if any); `rq`/`rqn`: which requantizations
     /// it has.
-    pub fn qweight(&self, key: TensorKey, bias: Option<TensorKey>, rq: bool, rqn: bool) -> Result<QWeight<'m>, Error> {
-        let t = self.model.get(key).ok_or(BlobError::MissingTensor { key })?;
+    pub fn qweight(
+        &self,
+        key: TensorKey,
+        bias: Option<TensorKey>,
+        rq: bool,
+        rqn: bool,
+    ) -> Result<QWeight<'m>, Error> {
+        let t = self
+            .model
+            .get(key)
+            .ok_or(BlobError::MissingTensor { key })?;
         if t.dtype != DType::I8 {
             return Err(Error::WeightDtype { key });
         }
         let c_out = t.shape[0] as usize;
         let b = match bias {
             Some(bk) => {
-                let bt = self.model.get(bk).ok_or(BlobError::MissingTensor { key: bk })?;
-                let v = if bt.dtype == DType::I32 { cast::i32_slice(bt.data) } else { None };
+                let bt = self
+                    .model
+                    .get(bk)
+                    .ok_or(BlobError::MissingTensor { key: bk })?;
+                let v = if bt.dtype == DType::I32 {
+                    cast::i32_slice(bt.data)
+                } else {
+                    None
+                };
                 Some(v.ok_or(Error::WeightDtype { key: bk })?)
             }
             None => None,
         };
         let ws = self.aux(key, "wscale")?;
-        let wscale = ws.as_f32().filter(|s| s.len() == c_out && s.iter().all(|v| v.is_finite() && *v > 0.0)).ok_or(BAD_QUANT)?;
+        let wscale = ws
+            .as_f32()
+            .filter(|s| s.len() == c_out && s.iter().all(|v| v.is_finite() && *v > 0.0))
+            .ok_or(BAD_QUANT)?;
         Ok(QWeight {
             w: cast::i8_slice(t.data),
             b,
             wscale,
             rq: if rq { self.rq(key, "rq", c_out)? } else { &[] },
-            rqn: if rqn { self.rq(key, "rqn", c_out)? } else { &[] },
+            rqn: if rqn {
+                self.rq(key, "rqn", c_out)?
+            } else {
+                &[]
+            },
         })
     }
 
@@ -210,14 +322,20 @@ impl<'m> Resolver<'_, 'm> {
     pub fn act_scales(&self) -> Result<&'m [f32], Error> {
         let n = Site::count(self.model.config());
         let t = self.model.tensor(sites::ACT_SCALE).ok_or(BAD_QUANT)?;
-        t.as_f32().filter(|s| s.len() == n && s.iter().all(|v| v.is_finite() && *v > 0.0)).ok_or(BAD_QUANT)
+        t.as_f32()
+            .filter(|s| s.len() == n && s.iter().all(|v| v.is_finite() && *v > 0.0))
+            .ok_or(BAD_QUANT)
     }
 
     /// `quant.layer_rq` as `[n_layers][2]` requantizations.
     pub fn layer_rq(&self) -> Result<&'m [Requant], Error> {
         let n = self.model.config().n_layers;
         let t = self.model.tensor(sites::LAYER_RQ).ok_or(BAD_QUANT)?;
-        let r = if t.dtype == DType::I32 { cast::requant_slice(t.data) } else { None };
+        let r = if t.dtype == DType::I32 {
+            cast::requant_slice(t.data)
+        } else {
+            None
+        };
         r.filter(|r| r.len() == 2 * n).ok_or(BAD_QUANT)
     }
 }
@@ -269,7 +387,12 @@ pub struct QuantMatcher<'m, 'a> {
 impl<'m, 'a> QuantMatcher<'m, 'a> {
     /// Checks the model (options, dtypes, quantization tensors), the frame size and the arena,
     /// and resolves every weight.
-    pub fn new(model: &Model<'m>, arena: &'a mut [u8], width: usize, height: usize) -> Result<Self, Error> {
+    pub fn new(
+        model: &Model<'m>,
+        arena: &'a mut [u8],
+        width: usize,
+        height: usize,
+    ) -> Result<Self, Error> {
         let cfg = model.config();
         let unsupported = |what| Err(Error::Unsupported { what });
         if cfg.input != InputMode::Gray255 {
@@ -289,8 +412,14 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
             return unsupported("int8 head with GELU");
         }
         let plan = QuantPlan::new(cfg, width, height, precision.act_bytes())?;
+        if precision == Precision::I8 && plan.nr > crate::quant::MAX_KEYS {
+            return unsupported("int8 attention over more than 516 keys (frame too large)");
+        }
         if arena.len() < plan.bytes() {
-            return Err(Error::ArenaTooSmall { needed: plan.bytes(), got: arena.len() });
+            return Err(Error::ArenaTooSmall {
+                needed: plan.bytes(),
+                got: arena.len(),
+            });
         }
         let address_mod_4 = arena.as_ptr() as usize % 4;
         if address_mod_4 != 0 {
@@ -339,7 +468,12 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
     }
 
     /// Matches `a` to `b`; writes the filtered matches to `out` and returns their number.
-    pub fn match_pair(&mut self, a: &Frame<'_>, b: &Frame<'_>, out: &mut [Match]) -> Result<usize, Error> {
+    pub fn match_pair(
+        &mut self,
+        a: &Frame<'_>,
+        b: &Frame<'_>,
+        out: &mut [Match],
+    ) -> Result<usize, Error> {
         self.match_pair_observed(a, b, out, &mut ())
     }
 
@@ -363,20 +497,40 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
         let [coarse, sort_tmp] = carve_bytes(self.arena, [p.coarse, p.sort_tmp])?;
         let coarse = fcast::f32_slice_mut(coarse).ok_or(Error::Internal { code: 102 })?;
         let sort_tmp = fcast::f32_slice_mut(sort_tmp).ok_or(Error::Internal { code: 102 })?;
-        filter(coarse, n, p.w8, self.quantile_a, self.quantile_e, sort_tmp, out, &mut ())
+        filter(
+            coarse,
+            n,
+            p.w8,
+            self.quantile_a,
+            self.quantile_e,
+            sort_tmp,
+            out,
+            &mut (),
+        )
     }
 }
 
 fn check_frame(f: &Frame<'_>, p: &QuantPlan) -> Result<(), Error> {
     if f.width != p.width || f.height != p.height {
-        return Err(Error::FrameSize { expected_width: p.width, expected_height: p.height, width: f.width, height: f.height });
+        return Err(Error::FrameSize {
+            expected_width: p.width,
+            expected_height: p.height,
+            width: f.width,
+            height: f.height,
+        });
     }
     if f.stride < f.width {
-        return Err(Error::FrameStride { width: f.width, stride: f.stride });
+        return Err(Error::FrameStride {
+            width: f.width,
+            stride: f.stride,
+        });
     }
     let needed = f.stride * (f.height - 1) + f.width;
     if f.data.len() < needed {
-        return Err(Error::FrameData { needed, got: f.data.len() });
+        return Err(Error::FrameData {
+            needed,
+            got: f.data.len(),
+        });
     }
     Ok(())
 }
@@ -401,15 +555,43 @@ fn run_float<W: FloatWeight>(
     obs: &mut impl Observer,
 ) -> Result<usize, Error> {
     for (side, frame) in [(0, a), (1, b)] {
-        let [feat8, fine, m0, m1, p2, p4, tmp] =
-            carve_bytes(arena, [p.feat8[side], p.fine[side], p.map[0], p.map[1], p.p2acc, p.p4acc, p.tmp])?;
-        let (feat8, fine, p2, p4, tmp) = (f32_view(feat8)?, f32_view(fine)?, f32_view(p2)?, f32_view(p4)?, f32_view(tmp)?);
-        net.backbone.run(frame, [f32_view(m0)?, f32_view(m1)?], tmp, feat8, p2, p4, obs);
+        let [feat8, fine, m0, m1, p2, p4, tmp] = carve_bytes(
+            arena,
+            [
+                p.feat8[side],
+                p.fine[side],
+                p.map[0],
+                p.map[1],
+                p.p2acc,
+                p.p4acc,
+                p.tmp,
+            ],
+        )?;
+        let (feat8, fine, p2, p4, tmp) = (
+            f32_view(feat8)?,
+            f32_view(fine)?,
+            f32_view(p2)?,
+            f32_view(p4)?,
+            f32_view(tmp)?,
+        );
+        net.backbone.run(
+            frame,
+            [f32_view(m0)?, f32_view(m1)?],
+            tmp,
+            feat8,
+            p2,
+            p4,
+            obs,
+        );
         net.fusion.run(p2, p4, feat8, fine, tmp, p.n8, obs);
     }
     {
-        let [xa, xb, q, k, v, stage, msg, scores, tok] =
-            carve_bytes(arena, [p.feat8[0], p.feat8[1], p.q, p.k, p.v, p.stage, p.msg, p.scores, p.tok])?;
+        let [xa, xb, q, k, v, stage, msg, scores, tok] = carve_bytes(
+            arena,
+            [
+                p.feat8[0], p.feat8[1], p.q, p.k, p.v, p.stage, p.msg, p.scores, p.tok,
+            ],
+        )?;
         let mut s = coarse_attention::FloatScratch {
             q: f32_view(q)?,
             k: f32_view(k)?,
@@ -419,36 +601,103 @@ fn run_float<W: FloatWeight>(
             scores: f32_view(scores)?,
             tok: f32_view(tok)?,
         };
-        net.attention.run(f32_view(xa)?, f32_view(xb)?, p.h8, p.w8, &mut s, obs);
+        net.attention
+            .run(f32_view(xa)?, f32_view(xb)?, p.h8, p.w8, &mut s, obs);
     }
-    let [xa, xb, fa, fb, stats, coarse, head] =
-        carve_bytes(arena, [p.feat8[0], p.feat8[1], p.fine[0], p.fine[1], p.stats, p.coarse, p.head_f32])?;
+    let [xa, xb, fa, fb, stats, coarse, head] = carve_bytes(
+        arena,
+        [
+            p.feat8[0], p.feat8[1], p.fine[0], p.fine[1], p.stats, p.coarse, p.head_f32,
+        ],
+    )?;
     let coarse = f32_view(coarse)?;
-    let n = matching.run(f32_view(xa)?, f32_view(xb)?, p.h8, p.w8, f32_view(stats)?, coarse, &mut ())?;
-    net.head.run(f32_view(fa)?, f32_view(fb)?, coarse, n, f32_view(head)?, obs);
+    let n = matching.run(
+        f32_view(xa)?,
+        f32_view(xb)?,
+        p.h8,
+        p.w8,
+        f32_view(stats)?,
+        coarse,
+        &mut (),
+    )?;
+    net.head.run(
+        f32_view(fa)?,
+        f32_view(fb)?,
+        coarse,
+        n,
+        f32_view(head)?,
+        obs,
+    );
     Ok(n)
 }
 
 /// The int8 model's stages; returns the number of coarse matches.
-fn run_int8(net: &Int8Net<'_>, p: &QuantPlan, arena: &mut [u8], a: &Frame<'_>, b: &Frame<'_>) -> Result<usize, Error> {
+fn run_int8(
+    net: &Int8Net<'_>,
+    p: &QuantPlan,
+    arena: &mut [u8],
+    a: &Frame<'_>,
+    b: &Frame<'_>,
+) -> Result<usize, Error> {
     for (side, frame) in [(0, a), (1, b)] {
         let [feat8, fine, m0, m1, p2acc, p4acc, p2, p4, tmp] = carve_bytes(
             arena,
-            [p.feat8[side], p.fine[side], p.map[0], p.map[1], p.p2acc, p.p4acc, p.p2, p.p4, p.tmp],
-        )?;
-        let (feat8, p2, p4) = (cast::i8_slice_mut(feat8), cast::i8_slice_mut(p2), cast::i8_slice_mut(p4));
-        let maps = [cast::i8_slice_mut(m0), cast::i8_slice_mut(m1)];
-        net.backbone.run(frame, maps, feat8, i32_view(p2acc)?, i32_view(p4acc)?, p2, p4);
-        net.fusion.run(p2, p4, feat8, cast::i8_slice_mut(fine), cast::i8_slice_mut(tmp), p.n8);
-    }
-    {
-        let [xa, xb, q, k, v, stage, msg, acc, scores, probs, tok, tok_acc, tok_scale] = carve_bytes(
-            arena,
             [
-                p.feat8[0], p.feat8[1], p.q, p.k, p.v, p.stage, p.msg, p.acc, p.scores, p.probs, p.tok,
-                p.tok_acc, p.tok_scale,
+                p.feat8[side],
+                p.fine[side],
+                p.map[0],
+                p.map[1],
+                p.p2acc,
+                p.p4acc,
+                p.p2,
+                p.p4,
+                p.tmp,
             ],
         )?;
+        let (feat8, p2, p4) = (
+            cast::i8_slice_mut(feat8),
+            cast::i8_slice_mut(p2),
+            cast::i8_slice_mut(p4),
+        );
+        let maps = [cast::i8_slice_mut(m0), cast::i8_slice_mut(m1)];
+        net.backbone.run(
+            frame,
+            maps,
+            feat8,
+            i32_view(p2acc)?,
+            i32_view(p4acc)?,
+            p2,
+            p4,
+        );
+        net.fusion.run(
+            p2,
+            p4,
+            feat8,
+            cast::i8_slice_mut(fine),
+            cast::i8_slice_mut(tmp),
+            p.n8,
+        );
+    }
+    {
+        let [xa, xb, q, k, v, stage, msg, acc, scores, probs, tok, tok_acc, tok_scale] =
+            carve_bytes(
+                arena,
+                [
+                    p.feat8[0],
+                    p.feat8[1],
+                    p.q,
+                    p.k,
+                    p.v,
+                    p.stage,
+                    p.msg,
+                    p.acc,
+                    p.scores,
+                    p.probs,
+                    p.tok,
+                    p.tok_acc,
+                    p.tok_scale,
+                ],
+            )?;
         let mut s = coarse_attention::Int8Scratch {
             q: cast::i8_slice_mut(q),
             k: cast::i8_slice_mut(k),
@@ -457,17 +706,41 @@ fn run_int8(net: &Int8Net<'_>, p: &QuantPlan, arena: &mut [u8], a: &Frame<'_>, b
             msg: cast::i8_slice_mut(msg),
             acc: i32_view(acc)?,
             scores: i32_view(scores)?,
-            probs,
+            probs: cast::u16_slice_mut(probs).ok_or(Error::Internal { code: 105 })?,
             tok: cast::i8_slice_mut(tok),
             tok_acc: i32_view(tok_acc)?,
             tok_scale: f32_view(tok_scale)?,
         };
-        net.attention.run(cast::i8_slice_mut(xa), cast::i8_slice_mut(xb), p.h8, p.w8, &mut s);
+        net.attention.run(
+            cast::i8_slice_mut(xa),
+            cast::i8_slice_mut(xb),
+            p.h8,
+            p.w8,
+            &mut s,
+        );
     }
-    let [xa, xb, fa, fb, stats, coarse, head, head_f] =
-        carve_bytes(arena, [p.feat8[0], p.feat8[1], p.fine[0], p.fine[1], p.stats, p.coarse, p.head_tmp, p.head_f32])?;
+    let [xa, xb, fa, fb, stats, coarse, head, head_f] = carve_bytes(
+        arena,
+        [
+            p.feat8[0], p.feat8[1], p.fine[0], p.fine[1], p.stats, p.coarse, p.head_tmp, p.head_f32,
+        ],
+    )?;
     let coarse = f32_view(coarse)?;
-    let n = net.matching.run(cast::i8_slice(xa), cast::i8_slice(xb), p.h8, p.w8, f32_view(stats)?, coarse)?;
-    net.head.run(cast::i8_slice(fa), cast::i8_slice(fb), coarse, n, cast::i8_slice_mut(head), f32_view(head_f)?);
+    let n = net.matching.run(
+        cast::i8_slice(xa),
+        cast::i8_slice(xb),
+        p.h8,
+        p.w8,
+        f32_view(stats)?,
+        coarse,
+    )?;
+    net.head.run(
+        cast::i8_slice(fa),
+        cast::i8_slice(fb),
+        coarse,
+        n,
+        cast::i8_slice_mut(head),
+        f32_view(head_f)?,
+    );
     Ok(n)
 }

@@ -155,7 +155,10 @@ pub fn stage_end_block(cfg: &Config, s: usize) -> usize {
 /// `<base>.<suffix>` for the int8 weight `key` (`backbone.stage0.0.wscale`).
 pub fn aux_name(key: TensorKey, suffix: &str) -> NameBuf {
     let full = key.name();
-    let base = full.as_str().strip_suffix(".weight").unwrap_or(full.as_str());
+    let base = full
+        .as_str()
+        .strip_suffix(".weight")
+        .unwrap_or(full.as_str());
     let mut n = NameBuf::new();
     let _ = write!(n, "{base}.{suffix}");
     n
@@ -165,7 +168,11 @@ pub fn aux_name(key: TensorKey, suffix: &str) -> NameBuf {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum WeightRole {
     /// int8 weight with a `.rq` requantization to `out` (`relu` clamps at 0).
-    Requantized { input: Option<Site>, out: Site, relu: bool },
+    Requantized {
+        input: Option<Site>,
+        out: Site,
+        relu: bool,
+    },
     /// int8 weight whose accumulator goes to an f32 island (`.wscale` only).
     Island { input: Site },
     /// int32 bias of an int8 weight (at `s_w[o] * s_input`).
@@ -179,34 +186,73 @@ pub fn role(cfg: &Config, key: TensorKey) -> WeightRole {
     use TensorKind::*;
     let (i, j) = (key.i as usize, key.j as usize);
     let block_index = |s: usize, b: usize| cfg.blocks[..s].iter().sum::<usize>() + b;
-    let req = |input: Option<Site>, out: Site, relu: bool| WeightRole::Requantized { input, out, relu };
+    let req =
+        |input: Option<Site>, out: Site, relu: bool| WeightRole::Requantized { input, out, relu };
     match key.kind {
         BackboneWeight => {
             let idx = block_index(i, j);
             req(idx.checked_sub(1).map(Site::Block), Site::Block(idx), true)
         }
-        Proj2Weight => req(Some(Site::Block(stage_end_block(cfg, 1))), Site::FusionCat, false),
-        Proj4Weight => req(Some(Site::Block(stage_end_block(cfg, 2))), Site::FusionCat, false),
-        Proj8Weight => req(Some(Site::Block(stage_end_block(cfg, 3))), Site::FusionCat, false),
+        Proj2Weight => req(
+            Some(Site::Block(stage_end_block(cfg, 1))),
+            Site::FusionCat,
+            false,
+        ),
+        Proj4Weight => req(
+            Some(Site::Block(stage_end_block(cfg, 2))),
+            Site::FusionCat,
+            false,
+        ),
+        Proj8Weight => req(
+            Some(Site::Block(stage_end_block(cfg, 3))),
+            Site::FusionCat,
+            false,
+        ),
         FusionMergeWeight => req(Some(Site::FusionCat), Site::Fine, true),
-        ResidualWeight => req(Some(Site::Block(stage_end_block(cfg, 1))), Site::Fine, false),
-        Aggregate => WeightRole::Island { input: x_site(cfg, i) },
+        ResidualWeight => req(
+            Some(Site::Block(stage_end_block(cfg, 1))),
+            Site::Fine,
+            false,
+        ),
+        Aggregate => WeightRole::Island {
+            input: x_site(cfg, i),
+        },
         QProj => req(Some(Site::Q0(i)), Site::Q(i), false),
         KProj => req(Some(Site::Kv0(i)), Site::K(i), false),
         VProj => req(Some(Site::Kv0(i)), Site::V(i), false),
         Merge => req(Some(Site::O(i)), Site::Cat(i), false),
         Mlp0 => req(Some(Site::Cat(i)), Site::Hidden(i), false),
-        Mlp2 => WeightRole::Island { input: Site::Hidden(i) },
+        Mlp2 => WeightRole::Island {
+            input: Site::Hidden(i),
+        },
         Head0Weight => req(Some(Site::Fine), Site::HeadHidden(i), true),
-        Head1Weight => WeightRole::Island { input: Site::HeadHidden(i) },
-        BackboneBias => WeightRole::Bias { weight: BackboneWeight },
-        Proj2Bias => WeightRole::Bias { weight: Proj2Weight },
-        Proj4Bias => WeightRole::Bias { weight: Proj4Weight },
-        Proj8Bias => WeightRole::Bias { weight: Proj8Weight },
-        FusionMergeBias => WeightRole::Bias { weight: FusionMergeWeight },
-        ResidualBias => WeightRole::Bias { weight: ResidualWeight },
-        Head0Bias => WeightRole::Bias { weight: Head0Weight },
-        Head1Bias => WeightRole::Bias { weight: Head1Weight },
+        Head1Weight => WeightRole::Island {
+            input: Site::HeadHidden(i),
+        },
+        BackboneBias => WeightRole::Bias {
+            weight: BackboneWeight,
+        },
+        Proj2Bias => WeightRole::Bias {
+            weight: Proj2Weight,
+        },
+        Proj4Bias => WeightRole::Bias {
+            weight: Proj4Weight,
+        },
+        Proj8Bias => WeightRole::Bias {
+            weight: Proj8Weight,
+        },
+        FusionMergeBias => WeightRole::Bias {
+            weight: FusionMergeWeight,
+        },
+        ResidualBias => WeightRole::Bias {
+            weight: ResidualWeight,
+        },
+        Head0Bias => WeightRole::Bias {
+            weight: Head0Weight,
+        },
+        Head1Bias => WeightRole::Bias {
+            weight: Head1Weight,
+        },
         Norm1Weight | Norm1Bias | Norm2Weight | Norm2Bias => WeightRole::Float,
     }
 }

@@ -7,6 +7,6 @@ pub use reference::softmax_f32;
 mod tests;
 
 mod i8;
-pub use self::i8::softmax_i32_u8;
+pub use self::i8::softmax_i32_q15;
 #[cfg(test)]
 mod tests_i8;

@@ -3,7 +3,7 @@
 extern crate std;
 use std::vec::Vec;
 
-use super::softmax_i32_u8;
+use super::softmax_i32_q15;
 use crate::quant::testing::XorShift;
 
 #[test]
@@ -14,22 +14,35 @@ fn softmax_island_is_its_f32_expression_and_within_half_a_step_of_f64() {
         let spread = rng.range_i32(1, 20000);
         let acc: Vec<i32> = (0..n).map(|_| rng.range_i32(-spread, spread)).collect();
         let scale = rng.range_f32(1e-5, 1e-2);
-        let mut got = std::vec![0u8; n];
-        softmax_i32_u8(&acc, scale, &mut got);
+        let mut got = std::vec![0u16; n];
+        softmax_i32_q15(&acc, scale, &mut got);
         let m = *acc.iter().max().unwrap();
-        let e: Vec<f32> = acc.iter().map(|&v| libm::expf((v - m) as f32 * scale)).collect();
+        let e: Vec<f32> = acc
+            .iter()
+            .map(|&v| libm::expf((v - m) as f32 * scale))
+            .collect();
         let mut sum = 0.0f32;
         for &x in &e {
             sum += x;
         }
-        let r = 255.0 / sum;
-        let want: Vec<u8> = e.iter().map(|&x| ((x * r + 0.5) as i32).clamp(0, 255) as u8).collect();
+        let r = 32767.0 / sum;
+        let want: Vec<u16> = e
+            .iter()
+            .map(|&x| ((x * r + 0.5) as i32).clamp(0, 32767) as u16)
+            .collect();
         assert_eq!(got, want, "case {case}");
-        let ed: Vec<f64> = acc.iter().map(|&v| ((v - m) as f64 * scale as f64).exp()).collect();
+        let ed: Vec<f64> = acc
+            .iter()
+            .map(|&v| ((v - m) as f64 * scale as f64).exp())
+            .collect();
         let sd: f64 = ed.iter().sum();
         for (k, &g) in got.iter().enumerate() {
-            // SOFTMAX_U8_ROUNDING: half a step of 1/255 (plus f32 exp error).
-            assert!((g as f64 - 255.0 * ed[k] / sd).abs() <= 0.5 + 1e-3, "case {case}: {g} vs {}", 255.0 * ed[k] / sd);
+            // SOFTMAX_Q15_ROUNDING: half a step of 1/32767 (plus the f32 exp and sum error).
+            assert!(
+                (g as f64 - 32767.0 * ed[k] / sd).abs() <= 0.5 + 32767.0 * 2e-6,
+                "case {case}: {g} vs {}",
+                32767.0 * ed[k] / sd
+            );
         }
     }
 }

@@ -1,0 +1,278 @@
+//! Quantized models against float: the quantized matcher's f32 path equals the reference
+//! matcher; f16 and int8 stay within stated tolerances of float; the int8 path is
+//! deterministic; and `sure compare` with tolerances passes on the committed regression set
+//! (`tests/data/regression`, see its README) and fails when a tolerance cannot hold.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use sure_core::quantized::{quant_arena_bytes, Precision, QuantMatcher};
+use sure_core::{Frame, Match, Matcher, Model};
+use sure_host::compare::shared_matches;
+use sure_host::engine::AlignedBytes;
+use sure_tests::{root, Golden};
+
+fn float_blob() -> AlignedBytes {
+    let st =
+        std::fs::read(root().join("tests/golden/tiny_random.safetensors")).expect("golden weights");
+    AlignedBytes::copy_from(&sure_host::import::import_safetensors(&st).expect("import"))
+}
+
+fn regression(name: &str) -> AlignedBytes {
+    let p = root().join("tests/data/regression").join(name);
+    AlignedBytes::copy_from(&std::fs::read(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display())))
+}
+
+/// The golden 320x240 pair.
+fn golden_frames() -> (Vec<u8>, Vec<u8>, usize, usize) {
+    let g = Golden::load("tiny_random_golden_320x240.safetensors").expect("golden");
+    let (a, w, h) = g.frame("frame_a").expect("frame_a");
+    let (b, _, _) = g.frame("frame_b").expect("frame_b");
+    (a, b, w, h)
+}
+
+fn run_reference(blob: &[u8], a: &[u8], b: &[u8], w: usize, h: usize) -> Vec<Match> {
+    let model = Model::from_bytes(blob).expect("parse");
+    let mut arena = AlignedBytes::zeroed(sure_core::arena_bytes(model.config(), w, h));
+    let mut m = Matcher::new(&model, arena.as_mut_slice(), w, h).expect("matcher");
+    let mut out = vec![Match::default(); m.max_matches()];
+    let n = m
+        .match_pair(&Frame::new(a, w, h), &Frame::new(b, w, h), &mut out)
+        .expect("match");
+    out.truncate(n);
+    out
+}
+
+fn run_quant(blob: &[u8], a: &[u8], b: &[u8], w: usize, h: usize) -> (Precision, Vec<Match>) {
+    let model = Model::from_bytes(blob).expect("parse");
+    let p = Precision::of(&model).expect("precision");
+    let mut arena =
+        AlignedBytes::zeroed(quant_arena_bytes(model.config(), w, h, p == Precision::I8));
+    let mut m = QuantMatcher::new(&model, arena.as_mut_slice(), w, h).expect("quant matcher");
+    let mut out = vec![Match::default(); m.max_matches()];
+    let n = m
+        .match_pair(&Frame::new(a, w, h), &Frame::new(b, w, h), &mut out)
+        .expect("match");
+    out.truncate(n);
+    (p, out)
+}
+
+fn to_host(m: &[Match]) -> Vec<sure_host::engine::Match> {
+    m.iter()
+        .map(|m| sure_host::engine::Match {
+            a: m.a,
+            b: m.b,
+            confidence: m.confidence,
+            aleatoric: m.aleatoric,
+            epistemic: m.epistemic,
+        })
+        .collect()
+}
+
+/// `(Jaccard, median |b_f - b_q| px)` of two match sets at a 320x240 grid.
+fn agreement(f: &[Match], q: &[Match], w: usize, h: usize) -> (f64, f64) {
+    let (union, shared) = shared_matches(&to_host(f), &to_host(q), w / 8, h / 8);
+    let mut d: Vec<f64> = shared
+        .iter()
+        .map(|&(i, j)| f64::from(f[i].b[0] - q[j].b[0]).hypot(f64::from(f[i].b[1] - q[j].b[1])))
+        .collect();
+    d.sort_by(f64::total_cmp);
+    let med = if d.is_empty() {
+        f64::INFINITY
+    } else {
+        d[d.len() / 2]
+    };
+    (shared.len() as f64 / union.max(1) as f64, med)
+}
+
+#[test]
+fn quantized_matcher_f32_path_equals_the_reference_matcher() {
+    let blob = float_blob();
+    let (a, b, w, h) = golden_frames();
+    let want = run_reference(blob.as_slice(), &a, &b, w, h);
+    let (p, got) = run_quant(blob.as_slice(), &a, &b, w, h);
+    assert_eq!(p, Precision::F32);
+    assert!(
+        want.len() > 100,
+        "golden pair should match well, got {}",
+        want.len()
+    );
+    assert_eq!(got.len(), want.len());
+    for (g, e) in got.iter().zip(&want) {
+        // F32_PATHS_SAME_KERNELS: the same reference kernels in the same order.
+        assert_eq!(g.a, e.a);
+        for k in 0..2 {
+            assert!((g.b[k] - e.b[k]).abs() <= 1e-4, "{g:?} vs {e:?}");
+        }
+        assert!((g.aleatoric - e.aleatoric).abs() <= 1e-4 * e.aleatoric.abs().max(1.0));
+    }
+}
+
+#[test]
+fn f16_model_is_within_tolerance_of_float() {
+    let blob = float_blob();
+    let model = Model::from_bytes(blob.as_slice()).unwrap();
+    let f16 = AlignedBytes::copy_from(&sure_host::quantize::f16_blob(&model).expect("f16 blob"));
+    let (a, b, w, h) = golden_frames();
+    let float = run_reference(blob.as_slice(), &a, &b, w, h);
+    let (p, q) = run_quant(f16.as_slice(), &a, &b, w, h);
+    assert_eq!(p, Precision::F16);
+    let (jac, med) = agreement(&float, &q, w, h);
+    // F16_VS_F32 (measured: see docs/QUANTIZATION.md).
+    assert!(
+        jac >= 0.98 && med <= 0.02,
+        "f16: Jaccard {jac}, median {med} px"
+    );
+    assert!(
+        f16.as_slice().len() * 100 < blob.as_slice().len() * 55,
+        "f16 blob about half of f32"
+    );
+}
+
+#[test]
+fn int8_model_is_deterministic_and_within_tolerance_of_float() {
+    let blob = float_blob();
+    let int8 = regression("tiny_random_int8.sure");
+    let (a, b, w, h) = golden_frames();
+    let float = run_reference(blob.as_slice(), &a, &b, w, h);
+    let (p, q1) = run_quant(int8.as_slice(), &a, &b, w, h);
+    let (_, q2) = run_quant(int8.as_slice(), &a, &b, w, h);
+    assert_eq!(p, Precision::I8);
+    // Integer-deterministic: a second run (fresh arena) gives the same bits.
+    let bits = |m: &[Match]| {
+        m.iter()
+            .flat_map(|m| {
+                [
+                    m.a[0],
+                    m.a[1],
+                    m.b[0],
+                    m.b[1],
+                    m.confidence,
+                    m.aleatoric,
+                    m.epistemic,
+                ]
+                .map(f32::to_bits)
+            })
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(bits(&q1), bits(&q2));
+    let (jac, med) = agreement(&float, &q1, w, h);
+    // INT8_VS_F32_GOLDEN (measured: see docs/QUANTIZATION.md).
+    assert!(
+        jac >= 0.80 && med <= 0.25,
+        "int8: Jaccard {jac}, median {med} px"
+    );
+    let ratio = int8.as_slice().len() as f64 / blob.as_slice().len() as f64;
+    assert!(ratio < 0.40, "int8 blob is {ratio:.3} of f32");
+}
+
+#[test]
+fn int8_blob_is_reproduced_from_its_scales() {
+    // Re-quantizing the float weights with the committed blob's activation scales gives the
+    // committed blob byte for byte (weights, biases, multipliers are a function of the scales).
+    let blob = float_blob();
+    let model = Model::from_bytes(blob.as_slice()).unwrap();
+    let int8 = regression("tiny_random_int8.sure");
+    let q = Model::from_bytes(int8.as_slice()).unwrap();
+    let scales = q
+        .tensor(sure_core::quantized::sites::ACT_SCALE)
+        .and_then(|t| t.as_f32())
+        .expect("scales");
+    let again = sure_host::quantize::int8_blob(&model, scales).expect("int8 blob");
+    assert!(
+        again == int8.as_slice(),
+        "re-quantized blob differs from the committed one"
+    );
+}
+
+/// The `sure` binary of this workspace (built on demand, in this test's profile).
+fn sure_bin() -> PathBuf {
+    let exe = std::env::current_exe().expect("test exe");
+    let profile_dir = exe
+        .parent()
+        .and_then(|d| d.parent())
+        .expect("target/<profile>")
+        .to_path_buf();
+    let release = profile_dir.file_name().is_some_and(|n| n == "release");
+    let mut cmd = Command::new(env!("CARGO"));
+    cmd.current_dir(root())
+        .args(["build", "-q", "-p", "sure-host", "--bin", "sure"]);
+    if release {
+        cmd.arg("--release");
+    }
+    let st = cmd.status().expect("cargo build");
+    assert!(st.success(), "building sure failed");
+    profile_dir.join("sure")
+}
+
+fn compare_cmd(quant: &str, extra: &[&str]) -> std::process::Output {
+    let r = root();
+    Command::new(sure_bin())
+        .current_dir(&r)
+        .args(["compare", "tests/golden/tiny_random.safetensors"])
+        .arg(format!("tests/data/regression/{quant}"))
+        .arg("tests/data/regression")
+        .args(extra)
+        .output()
+        .expect("run sure compare")
+}
+
+#[test]
+fn sure_compare_regression_set_holds_its_tolerances() {
+    let dir = std::env::temp_dir().join(format!("sure-compare-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let json = dir.join("int8.json");
+    // REGRESSION_TOLERANCES (README of tests/data/regression: measured values and margins).
+    let int8 = compare_cmd(
+        "tiny_random_int8.sure",
+        &[
+            "--max-median-px",
+            "0.25",
+            "--max-p95-px",
+            "1.0",
+            "--min-jaccard",
+            "0.70",
+            "--max-auc5-drop",
+            "5.0",
+            "--json",
+            json.to_str().unwrap(),
+        ],
+    );
+    assert!(
+        int8.status.success(),
+        "int8 compare failed:\n{}\n{}",
+        String::from_utf8_lossy(&int8.stdout),
+        String::from_utf8_lossy(&int8.stderr)
+    );
+    let report = std::fs::read_to_string(&json).unwrap();
+    assert!(
+        report.contains("\"jaccard\"") && report.contains("\"auc_quant\""),
+        "{report}"
+    );
+    let f16 = compare_cmd(
+        "tiny_random_f16.sure",
+        &[
+            "--max-median-px",
+            "0.02",
+            "--min-jaccard",
+            "0.98",
+            "--max-auc5-drop",
+            "5.0",
+        ],
+    );
+    assert!(
+        f16.status.success(),
+        "f16 compare failed:\n{}\n{}",
+        String::from_utf8_lossy(&f16.stdout),
+        String::from_utf8_lossy(&f16.stderr)
+    );
+    // A tolerance that cannot hold makes it fail, naming it.
+    let bad = compare_cmd("tiny_random_int8.sure", &["--min-jaccard", "1.01"]);
+    assert!(!bad.status.success());
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        err.contains("coarse Jaccard") && err.contains("below the limit 1.01"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
