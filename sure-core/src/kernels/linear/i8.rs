@@ -21,7 +21,14 @@ pub fn linear_i8(x: &[i8], w: &[i8], bias: Option<&[i32]>, out: &mut [i32]) {
 }
 
 /// [`linear_i8`] requantized per output channel to int8 (0..=127 when `relu`).
-pub fn linear_rq_i8(x: &[i8], w: &[i8], bias: Option<&[i32]>, rq: &[Requant], relu: bool, out: &mut [i8]) {
+pub fn linear_rq_i8(
+    x: &[i8],
+    w: &[i8],
+    bias: Option<&[i32]>,
+    rq: &[Requant],
+    relu: bool,
+    out: &mut [i8],
+) {
     let n_in = x.len();
     for (o, ov) in out.iter_mut().enumerate() {
         let mut acc = dot_i8(&w[o * n_in..(o + 1) * n_in], x);

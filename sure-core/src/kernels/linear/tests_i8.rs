@@ -4,7 +4,9 @@ extern crate std;
 use std::vec::Vec;
 
 use super::{linear_f16, linear_f32, linear_i8, linear_leaky_i8, linear_rq_i8};
-use crate::quant::testing::{kernel_suite, quantize_rows, quantize_sym, requant_exact, rq, KernelCase, Tolerance, XorShift};
+use crate::quant::testing::{
+    kernel_suite, quantize_rows, quantize_sym, requant_exact, rq, KernelCase, Tolerance, XorShift,
+};
 use crate::quant::Requant;
 
 #[derive(Debug)]
@@ -31,7 +33,9 @@ impl LinearCase {
     fn float_out(&self) -> Vec<f64> {
         (0..self.n_out)
             .map(|o| {
-                let mut acc: f64 = (0..self.n_in).map(|i| self.w[o * self.n_in + i] as f64 * self.x[i] as f64).sum();
+                let mut acc: f64 = (0..self.n_in)
+                    .map(|i| self.w[o * self.n_in + i] as f64 * self.x[i] as f64)
+                    .sum();
                 if let Some(b) = &self.b {
                     acc += b[o] as f64;
                 }
@@ -49,7 +53,14 @@ impl LinearCase {
         if self.act == 2 {
             linear_leaky_i8(&self.xq, &self.wq, &self.rq, &self.rqn, &mut out);
         } else {
-            linear_rq_i8(&self.xq, &self.wq, self.bq.as_deref(), &self.rq, self.act == 1, &mut out);
+            linear_rq_i8(
+                &self.xq,
+                &self.wq,
+                self.bq.as_deref(),
+                &self.rq,
+                self.act == 1,
+                &mut out,
+            );
         }
         out
     }
@@ -57,7 +68,11 @@ impl LinearCase {
 
 impl KernelCase for LinearCase {
     fn random(rng: &mut XorShift) -> Self {
-        let (n_in, n_out, act) = (rng.range_usize(1, 64), rng.range_usize(1, 9), rng.range_usize(0, 2));
+        let (n_in, n_out, act) = (
+            rng.range_usize(1, 64),
+            rng.range_usize(1, 9),
+            rng.range_usize(0, 2),
+        );
         let slope = rng.range_f64(0.0, 0.3);
         let amp = rng.range_f32(0.01, 8.0);
         let x = rng.f32s(n_in, -amp, amp);
@@ -65,12 +80,36 @@ impl KernelCase for LinearCase {
         let b = (act != 2 && rng.range_usize(0, 1) == 1).then(|| rng.f32s(n_out, -amp, amp));
         let (xq, sx) = quantize_sym(&x);
         let (wq, sw) = quantize_rows(&w, n_out);
-        let bq = b.as_ref().map(|b| (0..n_out).map(|o| libm::round(b[o] as f64 / (sw[o] as f64 * sx as f64)) as i32).collect());
-        let mut c = LinearCase { n_in, n_out, act, slope, x, w, b, xq, sx, wq, sw, bq, sy: 1.0, rq: Vec::new(), rqn: Vec::new() };
+        let bq = b.as_ref().map(|b| {
+            (0..n_out)
+                .map(|o| libm::round(b[o] as f64 / (sw[o] as f64 * sx as f64)) as i32)
+                .collect()
+        });
+        let mut c = LinearCase {
+            n_in,
+            n_out,
+            act,
+            slope,
+            x,
+            w,
+            b,
+            xq,
+            sx,
+            wq,
+            sw,
+            bq,
+            sy: 1.0,
+            rq: Vec::new(),
+            rqn: Vec::new(),
+        };
         let m = c.float_out().iter().fold(0.0f64, |a, &v| a.max(v.abs()));
         c.sy = if m > 0.0 { (m / 127.0) as f32 } else { 1.0 };
-        c.rq = (0..n_out).map(|o| rq(c.sw[o] as f64 * sx as f64 / c.sy as f64)).collect();
-        c.rqn = (0..n_out).map(|o| rq(c.sw[o] as f64 * sx as f64 / c.sy as f64 * slope)).collect();
+        c.rq = (0..n_out)
+            .map(|o| rq(c.sw[o] as f64 * sx as f64 / c.sy as f64))
+            .collect();
+        c.rqn = (0..n_out)
+            .map(|o| rq(c.sw[o] as f64 * sx as f64 / c.sy as f64 * slope))
+            .collect();
         c
     }
 
@@ -78,11 +117,17 @@ impl KernelCase for LinearCase {
         let got = self.run().iter().map(|&v| v as i64).collect();
         let want = (0..self.n_out)
             .map(|o| {
-                let mut acc: i64 = (0..self.n_in).map(|i| self.wq[o * self.n_in + i] as i64 * self.xq[i] as i64).sum();
+                let mut acc: i64 = (0..self.n_in)
+                    .map(|i| self.wq[o * self.n_in + i] as i64 * self.xq[i] as i64)
+                    .sum();
                 if let Some(b) = &self.bq {
                     acc += b[o] as i64;
                 }
-                let r = if self.act == 2 && acc < 0 { self.rqn[o] } else { self.rq[o] };
+                let r = if self.act == 2 && acc < 0 {
+                    self.rqn[o]
+                } else {
+                    self.rq[o]
+                };
                 requant_exact(acc, r, if self.act == 1 { 0 } else { -127 }, 127)
             })
             .collect();
@@ -90,7 +135,9 @@ impl KernelCase for LinearCase {
         let mut acc = std::vec![0i32; self.n_out];
         linear_i8(&self.xq, &self.wq, self.bq.as_deref(), &mut acc);
         for o in 0..self.n_out {
-            let mut a: i64 = (0..self.n_in).map(|i| self.wq[o * self.n_in + i] as i64 * self.xq[i] as i64).sum();
+            let mut a: i64 = (0..self.n_in)
+                .map(|i| self.wq[o * self.n_in + i] as i64 * self.xq[i] as i64)
+                .sum();
             a += self.bq.as_ref().map_or(0, |b| b[o] as i64);
             assert_eq!(acc[o] as i64, a);
         }
@@ -98,14 +145,27 @@ impl KernelCase for LinearCase {
     }
 
     fn dequantized_and_float(&self) -> (Vec<f64>, Vec<f64>, Tolerance) {
-        let got = self.run().iter().map(|&v| v as f64 * self.sy as f64).collect();
+        let got = self
+            .run()
+            .iter()
+            .map(|&v| v as f64 * self.sy as f64)
+            .collect();
         // LINEAR_I8_QUANT_BOUND: n_in products, each off by |w| s_x / 2 + |x| s_w / 2 +
         // s_w s_x / 4, the bias by s_w s_x / 2, the output by s_y / 2.
         let xmax = self.x.iter().fold(0.0f32, |a, &v| a.max(v.abs())) as f64;
         let swm = self.sw.iter().fold(0.0f32, |a, &v| a.max(v)) as f64;
         let sx = self.sx as f64;
-        let bound = self.n_in as f64 * (sx / 2.0 + xmax * swm / 2.0 + swm * sx / 4.0) + swm * sx / 2.0 + self.sy as f64 * 0.501;
-        (got, self.float_out(), Tolerance::Close { abs: bound, rel: 1e-6 })
+        let bound = self.n_in as f64 * (sx / 2.0 + xmax * swm / 2.0 + swm * sx / 4.0)
+            + swm * sx / 2.0
+            + self.sy as f64 * 0.501;
+        (
+            got,
+            self.float_out(),
+            Tolerance::Close {
+                abs: bound,
+                rel: 1e-6,
+            },
+        )
     }
 }
 
@@ -123,7 +183,11 @@ fn linear_f16_is_within_half_precision_of_f32() {
         let bh: Vec<half::f16> = b.iter().map(|&v| half::f16::from_f32(v)).collect();
         let wr: Vec<f32> = wh.iter().map(|v| v.to_f32()).collect();
         let br: Vec<f32> = bh.iter().map(|v| v.to_f32()).collect();
-        let (mut got, mut same, mut orig) = (std::vec![0.0; n_out], std::vec![0.0; n_out], std::vec![0.0; n_out]);
+        let (mut got, mut same, mut orig) = (
+            std::vec![0.0; n_out],
+            std::vec![0.0; n_out],
+            std::vec![0.0; n_out],
+        );
         linear_f16(&x, &wh, Some(&bh), &mut got);
         linear_f32(&x, &wr, Some(&br), &mut same);
         linear_f32(&x, &w, Some(&b), &mut orig);
@@ -132,6 +196,10 @@ fn linear_f16_is_within_half_precision_of_f32() {
         // F16_LINEAR_WEIGHT_ROUNDING: n_in |x| <= 3 terms each off by half an f16 ulp (2^-11 rel).
         let g: Vec<f64> = got.iter().map(|&v| v as f64).collect();
         let o: Vec<f64> = orig.iter().map(|&v| v as f64).collect();
-        Tolerance::Close { abs: n_in as f64 * 3.0 / 2048.0 + 1.0 / 2048.0 + 1e-5, rel: 0.0 }.assert_all("f16", &g, &o);
+        Tolerance::Close {
+            abs: n_in as f64 * 3.0 / 2048.0 + 1.0 / 2048.0 + 1e-5,
+            rel: 0.0,
+        }
+        .assert_all("f16", &g, &o);
     }
 }

@@ -20,7 +20,13 @@ pub fn layer_norm_i32_i8<T: Copy + Into<i32>>(
     out: &mut [i8],
 ) {
     let n = x.len();
-    let sc = |k: usize| if in_scale.len() == 1 { in_scale[0] } else { in_scale[k] };
+    let sc = |k: usize| {
+        if in_scale.len() == 1 {
+            in_scale[0]
+        } else {
+            in_scale[k]
+        }
+    };
     let v = |k: usize| x[k].into() as f32 * sc(k);
     let nf = n as f32;
     let mut sum = 0.0f32;

@@ -5,8 +5,8 @@ extern crate std;
 use std::vec::Vec;
 
 use super::{layer_norm_f16, layer_norm_f32, layer_norm_i32_i8};
-use crate::quant::testing::{Tolerance, XorShift};
 use crate::quant::quantize_f32;
+use crate::quant::testing::{Tolerance, XorShift};
 
 #[test]
 fn layer_norm_island_is_its_f32_expression_and_within_quantization_of_f64() {
@@ -15,17 +15,33 @@ fn layer_norm_island_is_its_f32_expression_and_within_quantization_of_f64() {
         let n = rng.range_usize(2, 80);
         let acc: Vec<i32> = (0..n).map(|_| rng.range_i32(-20000, 20000)).collect();
         let per_channel = rng.range_usize(0, 1) == 1;
-        let in_scale: Vec<f32> = if per_channel { rng.f32s(n, 1e-4, 1e-2) } else { std::vec![rng.range_f32(1e-4, 1e-2)] };
+        let in_scale: Vec<f32> = if per_channel {
+            rng.f32s(n, 1e-4, 1e-2)
+        } else {
+            std::vec![rng.range_f32(1e-4, 1e-2)]
+        };
         let gamma = rng.f32s(n, -2.0, 2.0);
         let beta = rng.f32s(n, -1.0, 1.0);
         let res: Vec<i8> = (0..n).map(|_| rng.range_i32(-127, 127) as i8).collect();
         let with_res = rng.range_usize(0, 1) == 1;
-        let (rs, out_scale, eps) = (rng.range_f32(0.001, 0.05), rng.range_f32(0.01, 0.1), 1e-5f32);
+        let (rs, out_scale, eps) = (
+            rng.range_f32(0.001, 0.05),
+            rng.range_f32(0.01, 0.1),
+            1e-5f32,
+        );
         let mut got = std::vec![0i8; n];
         let residual = with_res.then_some((res.as_slice(), rs));
-        layer_norm_i32_i8(&acc, &in_scale, &gamma, &beta, eps, residual, out_scale, &mut got);
+        layer_norm_i32_i8(
+            &acc, &in_scale, &gamma, &beta, eps, residual, out_scale, &mut got,
+        );
         // The textbook f32 expression, written out.
-        let sc = |k: usize| if per_channel { in_scale[k] } else { in_scale[0] };
+        let sc = |k: usize| {
+            if per_channel {
+                in_scale[k]
+            } else {
+                in_scale[0]
+            }
+        };
         let v: Vec<f32> = (0..n).map(|k| acc[k] as f32 * sc(k)).collect();
         let mut sum = 0.0f32;
         for &x in &v {
@@ -52,10 +68,17 @@ fn layer_norm_island_is_its_f32_expression_and_within_quantization_of_f64() {
         layer_norm_f32(&mut f, &gamma, &beta, eps);
         let g: Vec<f64> = got.iter().map(|&q| q as f64 * out_scale as f64).collect();
         let w: Vec<f64> = (0..n)
-            .map(|k| (f[k] + if with_res { res[k] as f32 * rs } else { 0.0 }).clamp(-127.0 * out_scale, 127.0 * out_scale) as f64)
+            .map(|k| {
+                (f[k] + if with_res { res[k] as f32 * rs } else { 0.0 })
+                    .clamp(-127.0 * out_scale, 127.0 * out_scale) as f64
+            })
             .collect();
         // LN_I8_OUTPUT_ROUNDING: half an output step (plus f32 rounding of the sums).
-        Tolerance::Close { abs: out_scale as f64 * 0.5 + 1e-5, rel: 1e-5 }.assert_all("ln", &g, &w);
+        Tolerance::Close {
+            abs: out_scale as f64 * 0.5 + 1e-5,
+            rel: 1e-5,
+        }
+        .assert_all("ln", &g, &w);
     }
 }
 
@@ -65,8 +88,16 @@ fn layer_norm_f16_equals_f32_on_rounded_parameters() {
     for _ in 0..100 {
         let n = rng.range_usize(2, 64);
         let x = rng.f32s(n, -5.0, 5.0);
-        let g: Vec<half::f16> = rng.f32s(n, -2.0, 2.0).iter().map(|&v| half::f16::from_f32(v)).collect();
-        let b: Vec<half::f16> = rng.f32s(n, -2.0, 2.0).iter().map(|&v| half::f16::from_f32(v)).collect();
+        let g: Vec<half::f16> = rng
+            .f32s(n, -2.0, 2.0)
+            .iter()
+            .map(|&v| half::f16::from_f32(v))
+            .collect();
+        let b: Vec<half::f16> = rng
+            .f32s(n, -2.0, 2.0)
+            .iter()
+            .map(|&v| half::f16::from_f32(v))
+            .collect();
         let (mut a, mut c) = (x.clone(), x.clone());
         layer_norm_f16(&mut a, &g, &b, 1e-5);
         let gf: Vec<f32> = g.iter().map(|v| v.to_f32()).collect();

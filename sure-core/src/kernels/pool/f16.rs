@@ -3,7 +3,15 @@
 use half::f16;
 
 /// [`super::aggregate_dw_f32`] with `weight` `[d][agg][agg]` in f16.
-pub fn aggregate_dw_f16(x: &[f32], h: usize, w: usize, d: usize, agg: usize, weight: &[f16], out: &mut [f32]) {
+pub fn aggregate_dw_f16(
+    x: &[f32],
+    h: usize,
+    w: usize,
+    d: usize,
+    agg: usize,
+    weight: &[f16],
+    out: &mut [f32],
+) {
     let (hr, wr) = (h.div_ceil(agg), w.div_ceil(agg));
     for r in 0..hr {
         for c in 0..wr {

@@ -16,7 +16,15 @@ pub fn avg_pool_accumulate_row_i8(row: &[i8], c: usize, w: usize, f: usize, acc:
 /// Depth-wise `agg x agg` convolution with stride `agg` and zero padding at the bottom/right
 /// on an int8 token map `x` `[h][w][d]`, giving int32 accumulators `[hr][wr][d]` (the scale is
 /// `s_w[ch] * s_x`); `weight` is `[d][agg][agg]` int8.
-pub fn aggregate_dw_i8(x: &[i8], h: usize, w: usize, d: usize, agg: usize, weight: &[i8], out: &mut [i32]) {
+pub fn aggregate_dw_i8(
+    x: &[i8],
+    h: usize,
+    w: usize,
+    d: usize,
+    agg: usize,
+    weight: &[i8],
+    out: &mut [i32],
+) {
     let (hr, wr) = (h.div_ceil(agg), w.div_ceil(agg));
     for r in 0..hr {
         for c in 0..wr {
@@ -90,7 +98,8 @@ pub fn bilinear_up_token_i8(
     let t = |r: usize, c: usize| &m[(r * wr + c) * d..(r * wr + c + 1) * d];
     let (a, b, c, e) = (t(y0, x0), t(y0, x1), t(y1, x0), t(y1, x1));
     for k in 0..d {
-        let v = gy * (gx * a[k] as i32 + fx * b[k] as i32) + fy * (gx * c[k] as i32 + fx * e[k] as i32);
+        let v =
+            gy * (gx * a[k] as i32 + fx * b[k] as i32) + fy * (gx * c[k] as i32 + fx * e[k] as i32);
         out[k] = div_round(v, den * den) as i8;
     }
 }

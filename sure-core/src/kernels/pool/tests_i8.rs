@@ -4,11 +4,13 @@ extern crate std;
 use std::vec::Vec;
 
 use super::{
-    aggregate_dw_f16, aggregate_dw_f32, aggregate_dw_i8, avg_pool_accumulate_row_i8, bilinear_up_token_f32,
-    bilinear_up_token_i8, max_pool_i8,
+    aggregate_dw_f16, aggregate_dw_f32, aggregate_dw_i8, avg_pool_accumulate_row_i8,
+    bilinear_up_token_f32, bilinear_up_token_i8, max_pool_i8,
 };
 use crate::quant::div_round;
-use crate::quant::testing::{kernel_suite, quantize_rows, quantize_sym, KernelCase, Tolerance, XorShift};
+use crate::quant::testing::{
+    kernel_suite, quantize_rows, quantize_sym, KernelCase, Tolerance, XorShift,
+};
 
 #[derive(Debug)]
 struct AggCase {
@@ -32,18 +34,40 @@ impl AggCase {
 
 impl KernelCase for AggCase {
     fn random(rng: &mut XorShift) -> Self {
-        let (h, w, d, agg) = (rng.range_usize(1, 9), rng.range_usize(1, 9), rng.range_usize(1, 8), rng.range_usize(1, 4));
+        let (h, w, d, agg) = (
+            rng.range_usize(1, 9),
+            rng.range_usize(1, 9),
+            rng.range_usize(1, 8),
+            rng.range_usize(1, 4),
+        );
         let x = rng.f32s(h * w * d, -2.0, 2.0);
         let wt = rng.f32s(d * agg * agg, -1.0, 1.0);
         let (xq, sx) = quantize_sym(&x);
         let (wq, sw) = quantize_rows(&wt, d);
-        AggCase { h, w, d, agg, x, wt, xq, sx, wq, sw }
+        AggCase {
+            h,
+            w,
+            d,
+            agg,
+            x,
+            wt,
+            xq,
+            sx,
+            wq,
+            sw,
+        }
     }
 
     fn kernel_and_integer_reference(&self) -> (Vec<i64>, Vec<i64>) {
         let mut got = std::vec![0i32; self.out_len()];
-        aggregate_dw_i8(&self.xq, self.h, self.w, self.d, self.agg, &self.wq, &mut got);
-        let (hr, wr, a) = (self.h.div_ceil(self.agg), self.w.div_ceil(self.agg), self.agg);
+        aggregate_dw_i8(
+            &self.xq, self.h, self.w, self.d, self.agg, &self.wq, &mut got,
+        );
+        let (hr, wr, a) = (
+            self.h.div_ceil(self.agg),
+            self.w.div_ceil(self.agg),
+            self.agg,
+        );
         let mut want = std::vec![0i64; self.out_len()];
         for r in 0..hr {
             for c in 0..wr {
@@ -53,7 +77,8 @@ impl KernelCase for AggCase {
                         for kx in 0..a {
                             let (y, x) = (r * a + ky, c * a + kx);
                             if y < self.h && x < self.w {
-                                acc += self.wq[(ch * a + ky) * a + kx] as i64 * self.xq[(y * self.w + x) * self.d + ch] as i64;
+                                acc += self.wq[(ch * a + ky) * a + kx] as i64
+                                    * self.xq[(y * self.w + x) * self.d + ch] as i64;
                             }
                         }
                     }
@@ -82,15 +107,29 @@ impl KernelCase for AggCase {
 
     fn dequantized_and_float(&self) -> (Vec<f64>, Vec<f64>, Tolerance) {
         let mut acc = std::vec![0i32; self.out_len()];
-        aggregate_dw_i8(&self.xq, self.h, self.w, self.d, self.agg, &self.wq, &mut acc);
-        let got = acc.iter().enumerate().map(|(k, &v)| v as f64 * self.sw[k % self.d] as f64 * self.sx as f64).collect();
+        aggregate_dw_i8(
+            &self.xq, self.h, self.w, self.d, self.agg, &self.wq, &mut acc,
+        );
+        let got = acc
+            .iter()
+            .enumerate()
+            .map(|(k, &v)| v as f64 * self.sw[k % self.d] as f64 * self.sx as f64)
+            .collect();
         let mut f = std::vec![0.0f32; self.out_len()];
         aggregate_dw_f32(&self.x, self.h, self.w, self.d, self.agg, &self.wt, &mut f);
         // AGG_I8_QUANT_BOUND: agg^2 products, each off by |w| s_x / 2 + |x| s_w / 2 + s_w s_x / 4.
         let swm = self.sw.iter().fold(0.0f32, |a, &v| a.max(v)) as f64;
         let sx = self.sx as f64;
-        let bound = (self.agg * self.agg) as f64 * (sx / 2.0 + 2.0 * swm / 2.0 + swm * sx / 4.0) + 1e-5;
-        (got, f.iter().map(|&v| v as f64).collect(), Tolerance::Close { abs: bound, rel: 1e-6 })
+        let bound =
+            (self.agg * self.agg) as f64 * (sx / 2.0 + 2.0 * swm / 2.0 + swm * sx / 4.0) + 1e-5;
+        (
+            got,
+            f.iter().map(|&v| v as f64).collect(),
+            Tolerance::Close {
+                abs: bound,
+                rel: 1e-6,
+            },
+        )
     }
 }
 
@@ -100,8 +139,15 @@ kernel_suite!(aggregate_dw_i8_suite, AggCase, 0xA6);
 fn bilinear_i8_is_exact_rational_rounding_and_close_to_f32() {
     let mut rng = XorShift::new(77);
     for _ in 0..300 {
-        let (hr, wr, d, agg) = (rng.range_usize(1, 5), rng.range_usize(1, 5), rng.range_usize(1, 6), rng.range_usize(1, 5));
-        let m: Vec<i8> = (0..hr * wr * d).map(|_| rng.range_i32(-127, 127) as i8).collect();
+        let (hr, wr, d, agg) = (
+            rng.range_usize(1, 5),
+            rng.range_usize(1, 5),
+            rng.range_usize(1, 6),
+            rng.range_usize(1, 5),
+        );
+        let m: Vec<i8> = (0..hr * wr * d)
+            .map(|_| rng.range_i32(-127, 127) as i8)
+            .collect();
         let mf: Vec<f32> = m.iter().map(|&v| v as f32).collect();
         for y in 0..hr * agg {
             for x in 0..wr * agg {
@@ -123,7 +169,12 @@ fn bilinear_i8_is_exact_rational_rounding_and_close_to_f32() {
                         + fy * ((den - fx) * t(y1, x0, k) + fx * t(y1, x1, k));
                     assert_eq!(got[k] as i32, div_round(v as i32, (den * den) as i32));
                     // BILINEAR_I8_ROUNDING: one rounding of the exact value.
-                    assert!((got[k] as f32 - f[k]).abs() <= 0.5 + 1e-3, "{} vs {}", got[k], f[k]);
+                    assert!(
+                        (got[k] as f32 - f[k]).abs() <= 0.5 + 1e-3,
+                        "{} vs {}",
+                        got[k],
+                        f[k]
+                    );
                 }
             }
         }
@@ -134,7 +185,11 @@ fn bilinear_i8_is_exact_rational_rounding_and_close_to_f32() {
 fn avg_pool_sums_and_f16_aggregation() {
     let mut rng = XorShift::new(8);
     for _ in 0..100 {
-        let (c, w, f) = (rng.range_usize(1, 5), 4 * rng.range_usize(1, 5), rng.range_usize(1, 4));
+        let (c, w, f) = (
+            rng.range_usize(1, 5),
+            4 * rng.range_usize(1, 5),
+            rng.range_usize(1, 4),
+        );
         let w = w - w % f;
         let row: Vec<i8> = (0..c * w).map(|_| rng.range_i32(-127, 127) as i8).collect();
         let mut acc = std::vec![0i32; (w / f) * c];
@@ -145,9 +200,18 @@ fn avg_pool_sums_and_f16_aggregation() {
                 assert_eq!(acc[x * c + ch], s);
             }
         }
-        let (h, ww, d, agg) = (rng.range_usize(1, 6), rng.range_usize(1, 6), rng.range_usize(1, 5), rng.range_usize(1, 3));
+        let (h, ww, d, agg) = (
+            rng.range_usize(1, 6),
+            rng.range_usize(1, 6),
+            rng.range_usize(1, 5),
+            rng.range_usize(1, 3),
+        );
         let x = rng.f32s(h * ww * d, -1.0, 1.0);
-        let wh: Vec<half::f16> = rng.f32s(d * agg * agg, -1.0, 1.0).iter().map(|&v| half::f16::from_f32(v)).collect();
+        let wh: Vec<half::f16> = rng
+            .f32s(d * agg * agg, -1.0, 1.0)
+            .iter()
+            .map(|&v| half::f16::from_f32(v))
+            .collect();
         let wf: Vec<f32> = wh.iter().map(|v| v.to_f32()).collect();
         let n = h.div_ceil(agg) * ww.div_ceil(agg) * d;
         let (mut a, mut b) = (std::vec![0.0; n], std::vec![0.0; n]);
