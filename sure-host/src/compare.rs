@@ -246,8 +246,11 @@ pub struct LoadedPair {
     pub name: String,
     pub a: image::GrayImage,
     pub b: image::GrayImage,
-    pub gt: Option<(Mat3, (u32, u32), (u32, u32))>,
+    pub gt: Option<GroundTruth>,
 }
+
+/// A ground-truth homography (original pixels of A to B) with the original sizes of A and B.
+pub type GroundTruth = (Mat3, (u32, u32), (u32, u32));
 
 /// Loads pair `p` resized to `input`.
 pub fn load_pair(p: &PairSpec, input: InputSize) -> Result<LoadedPair> {

@@ -68,7 +68,7 @@ impl Requant {
     /// The multiplier closest to `m` (`m >= 0`, finite, below 2^31); `None` otherwise.
     /// Multipliers below 2^-61 become 0.
     pub fn from_real(m: f64) -> Option<Requant> {
-        if !(m.is_finite() && m >= 0.0 && m < 2147483648.0) {
+        if !(0.0..2147483648.0).contains(&m) {
             return None;
         }
         if m == 0.0 {

@@ -131,8 +131,8 @@ impl QuantPlan {
         height: usize,
         act: usize,
     ) -> Result<QuantPlan, Error> {
-        if width % 8 != 0
-            || height % 8 != 0
+        if !width.is_multiple_of(8)
+            || !height.is_multiple_of(8)
             || width < 24
             || height < 24
             || width > crate::arena::MAX_SIDE
@@ -277,8 +277,8 @@ pub mod cast {
     use half::f16;
 
     fn aligned<T>(bytes: &[u8]) -> bool {
-        bytes.as_ptr() as usize % core::mem::align_of::<T>() == 0
-            && bytes.len() % core::mem::size_of::<T>() == 0
+        (bytes.as_ptr() as usize).is_multiple_of(core::mem::align_of::<T>())
+            && bytes.len().is_multiple_of(core::mem::size_of::<T>())
     }
 
     /// `bytes` as int8.
@@ -298,8 +298,9 @@ pub mod cast {
         let n = bytes.len() / 2;
         // SAFETY: alignment checked, `2 n <= len`; every bit pattern is a valid u16; the
         // exclusive borrow moves to the result.
-        (bytes.as_ptr() as usize % 2 == 0)
-            .then(|| unsafe { core::slice::from_raw_parts_mut(bytes.as_mut_ptr().cast::<u16>(), n) })
+        (bytes.as_ptr() as usize).is_multiple_of(2).then(|| unsafe {
+            core::slice::from_raw_parts_mut(bytes.as_mut_ptr().cast::<u16>(), n)
+        })
     }
 
     /// `bytes` as i32 if 4-byte aligned and a multiple of 4 long.
@@ -315,7 +316,7 @@ pub mod cast {
         let n = bytes.len() / 4;
         // SAFETY: alignment checked, `4 n <= len`; every bit pattern is a valid i32; the
         // exclusive borrow moves to the result.
-        (bytes.as_ptr() as usize % 4 == 0).then(|| unsafe {
+        (bytes.as_ptr() as usize).is_multiple_of(4).then(|| unsafe {
             core::slice::from_raw_parts_mut(bytes.as_mut_ptr().cast::<i32>(), n)
         })
     }
@@ -358,10 +359,19 @@ mod tests {
     fn documented_sizes() {
         // int8 at QVGA: persistent 4 x 38,400 B; backbone phase 2 x 153,600 (maps) + 38,400 +
         // 76,800 (pool sums) + 9,600 + 19,200 (pooled) + 3,840 (tmp) = 455,040 B.
-        assert_eq!(quant_arena_bytes(&Config::TINY, 320, 240, true), 153_600 + 455_040);
-        assert_eq!(quant_arena_bytes(&Config::TINY, 160, 120, true), 38_400 + 76_800 + 9_600 + 19_200 + 2_400 + 4_800 + 1_920);
+        assert_eq!(
+            quant_arena_bytes(&Config::TINY, 320, 240, true),
+            153_600 + 455_040
+        );
+        assert_eq!(
+            quant_arena_bytes(&Config::TINY, 160, 120, true),
+            38_400 + 76_800 + 9_600 + 19_200 + 2_400 + 4_800 + 1_920
+        );
         // f16/f32 activations: four times the activation regions.
-        assert_eq!(quant_arena_bytes(&Config::TINY, 320, 240, false), 614_400 + 2 * 614_400 + 38_400 + 76_800 + 38_400 + 76_800 + 3_840);
+        assert_eq!(
+            quant_arena_bytes(&Config::TINY, 320, 240, false),
+            614_400 + 2 * 614_400 + 38_400 + 76_800 + 38_400 + 76_800 + 3_840
+        );
         assert_eq!(quant_arena_bytes(&Config::TINY, 321, 240, true), 0);
     }
 }

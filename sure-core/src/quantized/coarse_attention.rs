@@ -62,7 +62,7 @@ impl Common {
     /// `(cos, sin)` of RoPE pair `p` at reduced cell `(r, c)`, as the reference computes them.
     fn rope_cs(&self, p: usize, r: usize, c: usize) -> (f32, f32) {
         let omega = math::exp((p / 2) as f32 * self.rope_step);
-        let ang = if p % 2 == 0 {
+        let ang = if p.is_multiple_of(2) {
             (r + 1) as f32 * omega
         } else {
             (c + 1) as f32 * omega

@@ -340,7 +340,9 @@ impl<'m> Resolver<'_, 'm> {
     }
 }
 
-/// The resolved network of one precision.
+/// The resolved network of one precision (held by value: `sure-core` does not allocate, and
+/// a matcher holds exactly one).
+#[allow(clippy::large_enum_variant)]
 enum Net<'m> {
     F32(FloatNet<'m, f32>),
     F16(FloatNet<'m, f16>),

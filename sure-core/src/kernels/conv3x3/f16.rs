@@ -30,7 +30,7 @@ pub fn conv3x3_row_f16(
                     let c = ox * stride;
                     let mut acc = k[1] * x[c];
                     if c > 0 {
-                        acc = k[0] * x[c - 1] + acc;
+                        acc += k[0] * x[c - 1];
                     }
                     if c + 1 < w_in {
                         acc += k[2] * x[c + 1];

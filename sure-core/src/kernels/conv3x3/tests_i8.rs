@@ -35,6 +35,7 @@ struct ConvCase {
 }
 
 /// `[c][h][w]` textbook convolution in f64 (zero padding), then ReLU.
+#[allow(clippy::too_many_arguments)]
 fn conv_f64(
     x: &[f64],
     c_in: usize,
