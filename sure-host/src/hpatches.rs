@@ -336,8 +336,10 @@ fn score_pair(
         seed: cfg.seed,
         ..RansacParams::default()
     };
+    let mut h_input = None;
     let (n_inliers, err) = match geometry::ransac_homography(&src, &dst, &params) {
         Some(r) => {
+            h_input = Some(r.h);
             let h_orig = geometry::mul(
                 &geometry::scaling(sbx, sby),
                 &geometry::mul(&r.h, &geometry::scaling(1.0 / sax, 1.0 / say)),
@@ -362,6 +364,7 @@ fn score_pair(
     let mut finite: Vec<f64> = epes.into_iter().filter(|e| e.is_finite()).collect();
     Scored {
         n_inliers,
+        h_input,
         corner_error: err,
         median_epe: median(&mut finite),
         src,
@@ -372,6 +375,8 @@ fn score_pair(
 /// What [`score_pair`] found.
 struct Scored {
     n_inliers: usize,
+    /// The RANSAC estimate in model-input pixels.
+    h_input: Option<Mat3>,
     corner_error: Option<f64>,
     median_epe: Option<f64>,
     /// Kept matches in model-input pixels of A and B (what RANSAC saw).
@@ -390,6 +395,9 @@ struct PairDump<'a> {
     b_size: [u32; 2],
     threshold: f64,
     h_gt: Mat3,
+    /// sure's estimate (model-input pixels) and its inlier count.
+    h_input: Option<Mat3>,
+    n_inliers: usize,
     src: &'a [[f64; 2]],
     dst: &'a [[f64; 2]],
     corner_error: Option<f64>,
@@ -461,6 +469,8 @@ pub fn evaluate(
                     b_size: [b.size().0, b.size().1],
                     threshold: cfg.ransac_threshold(),
                     h_gt,
+                    h_input: scored.h_input,
+                    n_inliers: scored.n_inliers,
                     src: &scored.src,
                     dst: &scored.dst,
                     corner_error: scored.corner_error,

@@ -136,3 +136,39 @@ def test_auc_equals_loftr_formula(sure_bin, tmp_path):
     r = run_sure(sure_bin, tmp_path, src=[], dst=[], threshold=1.0,
                  errors=[float(e) if np.isfinite(e) else None for e in errors], thresholds=thresholds)
     np.testing.assert_allclose(r["auc"], loftr_error_auc(errors, thresholds), rtol=1e-12, atol=1e-12)
+
+
+def test_eval_dump_rescored_by_opencv(sure_bin, tmp_path):
+    """`sure eval hpatches --dump-matches` on the committed mini set, re-scored with OpenCV on the
+    same matches (tools/crosscheck_geometry.py): the report's AUC is the AUC of its own pair
+    errors; sure's homography has the inlier count it reports; and it keeps at least as many
+    inliers as cv2.findHomography finds, up to RANSAC's randomness."""
+    import sys
+    sys.path.insert(0, str(ROOT / "tools"))
+    import crosscheck_geometry as cg
+
+    mini = ROOT / "tests" / "data" / "hpatches-mini"
+    if not mini.is_dir():
+        pytest.skip("tests/data/hpatches-mini is not in this checkout")
+    dump, report = tmp_path / "dump", tmp_path / "r.json"
+    subprocess.run([str(sure_bin), "eval", "hpatches", str(mini), "--max-sequences", "1", "--short-side", "120",
+                    "--dump-matches", str(dump), "--json", str(report)], check=True, capture_output=True)
+    dumps = [json.loads(f.read_text()) for f in sorted(dump.glob("*.json"))]
+    assert len(dumps) == 5
+    rep = json.loads(report.read_text())
+    assert rep["ransac_threshold_px"] == 1.0
+    ours = [d["corner_error"] if d["corner_error"] is not None else float("inf") for d in dumps]
+    np.testing.assert_allclose(rep["summaries"][0]["auc"], [100 * a for a in cg.error_auc(ours)], atol=1e-9)
+    compared = 0
+    for d, p in zip(dumps, rep["pairs"]):
+        src, dst = np.array(d["src"], float).reshape(-1, 2), np.array(d["dst"], float).reshape(-1, 2)
+        assert d["n_inliers"] == p["n_inliers"]
+        if d["h_input"] is None or len(src) < 8:
+            continue
+        thr = d["threshold"]
+        err = np.linalg.norm(warp(np.array(d["h_input"]), src) - dst, axis=1)
+        assert (err <= thr + 1e-9).sum() == d["n_inliers"]
+        _, mask = cv2.findHomography(src, dst, cv2.RANSAC, thr, maxIters=2000, confidence=0.995)
+        assert d["n_inliers"] >= int(mask.sum()) - 2, (d["sequence"], d["k"], d["n_inliers"], int(mask.sum()))
+        compared += 1
+    assert compared >= 3
