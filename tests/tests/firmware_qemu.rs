@@ -84,7 +84,8 @@ fn firmware_elf() -> &'static Path {
             .expect("run scripts/cross-build.sh");
         assert!(
             status.success(),
-            "scripts/cross-build.sh --firmware-only failed ({status}); {SKIP}"
+            "the firmware did not build: scripts/cross-build.sh --firmware-only failed \
+             ({status}); its output is above"
         );
         root.join("firmware-example/target/thumbv7em-none-eabihf/release/boot")
     })
