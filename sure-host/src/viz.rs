@@ -54,6 +54,8 @@ pub struct Scene<'a> {
 
 /// Display height of the images in the figure (each is scaled to it, keeping its aspect).
 const DISPLAY_HEIGHT: u32 = 360;
+/// Largest display width of one image.
+const MAX_DISPLAY_WIDTH: u32 = 960;
 const LEGEND_HEIGHT: u32 = 52;
 const GAP: u32 = 8;
 
@@ -91,26 +93,28 @@ fn value_range(values: &[f32]) -> (f32, f32) {
 
 /// Renders the figure.
 pub fn render(scene: &Scene, color_by: ColorBy) -> RgbImage {
-    let scale_a = f64::from(DISPLAY_HEIGHT) / f64::from(scene.a.height().max(1));
-    let scale_b = f64::from(DISPLAY_HEIGHT) / f64::from(scene.b.height().max(1));
-    let wa = ((f64::from(scene.a.width()) * scale_a).round() as u32).max(1);
-    let wb = ((f64::from(scene.b.width()) * scale_b).round() as u32).max(1);
+    // Each image at the display height, unless that makes it wider than MAX_DISPLAY_WIDTH
+    // (a very wide panorama): then at that width, and less tall.
+    let fit = |img: &GrayImage| -> (f64, u32, u32) {
+        let (w, h) = (
+            f64::from(img.width().max(1)),
+            f64::from(img.height().max(1)),
+        );
+        let s = (f64::from(DISPLAY_HEIGHT) / h).min(f64::from(MAX_DISPLAY_WIDTH) / w);
+        (
+            s,
+            ((w * s).round() as u32).max(1),
+            ((h * s).round() as u32).clamp(1, DISPLAY_HEIGHT),
+        )
+    };
+    let (scale_a, wa, ha) = fit(scene.a);
+    let (scale_b, wb, hb) = fit(scene.b);
     let width = (wa + GAP + wb).max(360);
     let title_h = 16;
     let height = title_h + DISPLAY_HEIGHT + LEGEND_HEIGHT;
     let mut canvas = RgbImage::from_pixel(width, height, Rgb([255, 255, 255]));
-    let a = image::imageops::resize(
-        scene.a,
-        wa,
-        DISPLAY_HEIGHT,
-        image::imageops::FilterType::Triangle,
-    );
-    let b = image::imageops::resize(
-        scene.b,
-        wb,
-        DISPLAY_HEIGHT,
-        image::imageops::FilterType::Triangle,
-    );
+    let a = image::imageops::resize(scene.a, wa, ha, image::imageops::FilterType::Triangle);
+    let b = image::imageops::resize(scene.b, wb, hb, image::imageops::FilterType::Triangle);
     let bx = wa + GAP;
     for (img, ox) in [(&a, 0), (&b, bx)] {
         for (x, y, p) in img.enumerate_pixels() {
@@ -442,6 +446,21 @@ mod tests {
         let img = render(&scene, ColorBy::Epistemic);
         let mid = img.get_pixel((140.0 * 1.5) as u32, 16 + 150);
         assert_eq!(*mid, colormap(0.5));
+    }
+
+    #[test]
+    fn very_wide_images_stay_bounded() {
+        let a = GrayImage::from_pixel(16_000, 8, image::Luma([100]));
+        let matches = [m([8000.0, 4.0], [8000.0, 4.0], 0.5)];
+        let scene = Scene {
+            a: &a,
+            b: &a,
+            matches: &matches,
+            title: "wide".into(),
+        };
+        let img = render(&scene, ColorBy::Aleatoric);
+        assert_eq!(img.width(), 2 * MAX_DISPLAY_WIDTH + GAP);
+        assert_eq!(img.height(), 16 + DISPLAY_HEIGHT + LEGEND_HEIGHT);
     }
 
     #[test]
