@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Cross-build for the Cortex-M7 (thumbv7em-none-eabihf):
-#   1. sure-core alone, which proves it is no_std without alloc (the Debian route builds only
-#      `core` from source, so any use of `alloc` or `std` fails to compile);
+#   1. sure-core alone (cargo check), which proves it is no_std without alloc (the Debian route
+#      builds only `core` from source, so any use of `alloc` or `std` fails to compile);
 #   2. the firmware-example images (release), whose link has no global allocator either.
 #
 #   scripts/cross-build.sh [--core-only | --firmware-only | --clippy]
@@ -18,8 +18,8 @@
 #   core itself (cargo's build-std, enabled by RUSTC_BOOTSTRAP=1 for this build only).
 # Both link with arm-none-eabi-ld (binutils-arm-none-eabi). Missing apt packages are installed
 # when run as root; otherwise the script says which command to run and exits 1.
-# Outputs: target/cross/thumbv7em-none-eabihf/release/libsure_core.rlib and
-#          firmware-example/target/thumbv7em-none-eabihf/release/<bin> (e.g. boot).
+# Output: firmware-example/target/thumbv7em-none-eabihf/release/<bin> (e.g. boot); sure-core
+# alone is checked (cargo check) in target/cross/.
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 triple=thumbv7em-none-eabihf
@@ -114,7 +114,9 @@ fi
 if [[ $what != --firmware-only ]]; then
   log "sure-core alone for $triple (no_std, no alloc)"
   # A separate target dir: a different compiler must not evict the host builds in target/.
-  (cd "$root" && RUSTC="$rustc" cargo build -p sure-core --release --target "$triple" \
+  # `check` type-checks every item as `build` does (a use of alloc or std fails the same way)
+  # without code generation, which the firmware build below does anyway.
+  (cd "$root" && RUSTC="$rustc" cargo check -p sure-core --release --target "$triple" \
     --target-dir target/cross "${std_args[@]}")
 fi
 
