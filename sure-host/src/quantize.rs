@@ -537,10 +537,22 @@ pub fn int8_blob(model: &Model<'_>, scales: &[f32]) -> Result<Vec<u8>> {
                     out,
                     relu: _,
                 } => {
-                    push_weight(&mut w, model, key)?;
                     let (v, shape) = f32_of(model, key)?;
-                    let (_, ws) = quantize_rows(v, shape[0] as usize);
-                    let (s_in, s_out) = (in_scale(input), sc(out));
+                    // The MLP reads `[x, up(m)]` at two scales: they are folded into the
+                    // weight's columns (`W'[:, :d] = W s_x`, `W'[:, d:] = W s_m`), so its input
+                    // scale is 1 and each half keeps its own int8 resolution.
+                    let (v, s_in) = if key.kind == TensorKind::Mlp0 {
+                        let l = key.i as usize;
+                        let (s_x, s_m) = (sc(x_site(&cfg, l)), sc(Site::Cat(l)));
+                        (
+                            fold_columns(v, shape[1] as usize, cfg.d_model, s_x, s_m),
+                            1.0,
+                        )
+                    } else {
+                        (v.to_vec(), in_scale(input))
+                    };
+                    let ws = push_weight_values(&mut w, key, &shape, &v);
+                    let s_out = sc(out);
                     let what = key.name();
                     let rq: Vec<Requant> = ws
                         .iter()
@@ -571,7 +583,10 @@ pub fn int8_blob(model: &Model<'_>, scales: &[f32]) -> Result<Vec<u8>> {
                         ));
                     }
                 }
-                WeightRole::Island { .. } => push_weight(&mut w, model, key)?,
+                WeightRole::Island { .. } => {
+                    let (v, shape) = f32_of(model, key)?;
+                    push_weight_values(&mut w, key, &shape, v);
+                }
                 WeightRole::Bias { weight } => {
                     let wkey = TensorKey::new(weight, key.i as usize, key.j as usize);
                     let (wv, wshape) = f32_of(model, wkey)?;
@@ -610,7 +625,8 @@ pub fn int8_blob(model: &Model<'_>, scales: &[f32]) -> Result<Vec<u8>> {
     ));
     let mut layer = Vec::new();
     for l in 0..cfg.n_layers {
-        let x_to_cat = requant(sc(x_site(&cfg, l)) / sc(Site::Cat(l)), "x to concat")?;
+        // `x` enters the MLP at its own scale (folded into `mlp.0`): the identity.
+        let x_to_cat = Requant::ONE;
         let pv_to_o = requant(
             f64::from(PROB_SCALE) * sc(Site::V(l)) / sc(Site::O(l)),
             "A v to o",
@@ -628,14 +644,21 @@ pub fn int8_blob(model: &Model<'_>, scales: &[f32]) -> Result<Vec<u8>> {
     w.finish()
 }
 
-/// Pushes the int8 weight `key` and its `.wscale`.
-fn push_weight(w: &mut BlobWriter, model: &Model<'_>, key: TensorKey) -> Result<()> {
-    let (v, shape) = f32_of(model, key)?;
+/// `[rows][cols]` with the first `d` columns times `s_x` and the rest times `s_m`.
+fn fold_columns(w: &[f32], cols: usize, d: usize, s_x: f64, s_m: f64) -> Vec<f32> {
+    w.iter()
+        .enumerate()
+        .map(|(k, &v)| (f64::from(v) * if k % cols < d { s_x } else { s_m }) as f32)
+        .collect()
+}
+
+/// Pushes the int8 weight `key` (values `v`) and its `.wscale`; returns the row scales.
+fn push_weight_values(w: &mut BlobWriter, key: TensorKey, shape: &[u32], v: &[f32]) -> Vec<f32> {
     let (q, ws) = quantize_rows(v, shape[0] as usize);
     w.push(TensorSpec {
         name: key.name().as_str().to_string(),
         dtype: DType::I8,
-        shape: shape.clone(),
+        shape: shape.to_vec(),
         data: q.iter().map(|&x| x as u8).collect(),
         scale: 1.0,
         zero_point: 0,
@@ -645,7 +668,7 @@ fn push_weight(w: &mut BlobWriter, model: &Model<'_>, key: TensorKey) -> Result<
         &[shape[0]],
         &ws,
     ));
-    Ok(())
+    ws
 }
 
 /// The f16 blob of the float `model` (every tensor rounded to IEEE half).

@@ -10,6 +10,8 @@
 //! | `p2acc`, `p4acc` | `[N8][C1]`, `[N8][C2]` i32/f32 | pooled F(1/2), F(1/4) sums |
 //! | `p2`, `p4` | `[N8][C1]`, `[N8][C2]` act | fusion |
 //! | `tmp` | `[max(3 W, 5 c_f)]` f32 | first conv (f32 pixels), fusion |
+//! | `key_copy` | `[N8][d]` act | keyframe mode: attention → matching (the keyframe's `feat8[A]` stays) |
+//! | `matches` | `[N8]` `Match` (28 B) | keyframe mode: the filtered matches, returned in place |
 //! | **phase: attention** | | |
 //! | `q`, `k`, `v`, `stage`, `msg` | `[Nr][d]` act each | one layer |
 //! | `acc` | `[Nr][d]` i32 | aggregation accumulators |
@@ -27,7 +29,13 @@
 use crate::arena::{MATCH_FLOATS, STATS_ARRAYS};
 use crate::config::{Config, N_STAGES};
 use crate::error::Error;
+use crate::pipeline::Match;
 use crate::quant::Requant;
+
+/// Bytes of one [`Match`] (seven f32).
+const MATCH_BYTES: usize = 28;
+const _: () =
+    assert!(core::mem::size_of::<Match>() == MATCH_BYTES && core::mem::align_of::<Match>() == 4);
 
 /// A byte span of the arena.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -102,6 +110,10 @@ pub struct QuantPlan {
     pub head_tmp: Span,
     pub head_f32: Span,
     pub sort_tmp: Span,
+    /// Keyframe mode: the attended copy of the keyframe's `feat8[A]`.
+    pub key_copy: Span,
+    /// Keyframe mode: the filtered matches.
+    pub matches: Span,
     pub total: usize,
 }
 
@@ -161,8 +173,15 @@ impl QuantPlan {
         let p4 = b.take(n8 * cfg.widths[2] * act);
         let tmp = b.take(max(3 * width, 5 * cf) * 4);
         let end_backbone = b.0;
+        // Keyframe mode: the copy of the keyframe's coarse features that attention and matching
+        // work on, at the start of both phases.
+        let key_copy = Span {
+            off: base,
+            len: n8 * d * act,
+        };
+        let after_key = align16(key_copy.end());
         // Attention.
-        let mut b = Bump(base);
+        let mut b = Bump(after_key);
         let q = b.take(nr * d * act);
         let k = b.take(nr * d * act);
         let v = b.take(nr * d * act);
@@ -175,14 +194,15 @@ impl QuantPlan {
         let tok_acc = b.take(2 * d * 4);
         let tok_scale = b.take(2 * d * 4);
         let end_attention = b.0;
-        // Matching, head, filter.
-        let mut b = Bump(base);
+        // Matching, head, filter (and the keyframe mode's in-arena matches).
+        let mut b = Bump(after_key);
         let stats = b.take(STATS_ARRAYS * n8 * 4);
         let coarse = b.take(MATCH_FLOATS * n8 * 4);
         let head_len = cfg.fine_dim() + cfg.head_hidden + cfg.head_out();
         let head_tmp = b.take(head_len * act);
         let head_f32 = b.take(head_len * 4);
         let sort_tmp = b.take(n8 * 4);
+        let matches = b.take(n8 * MATCH_BYTES);
         let total = max(end_backbone, max(end_attention, b.0));
         Ok(QuantPlan {
             width,
@@ -218,6 +238,8 @@ impl QuantPlan {
             head_tmp,
             head_f32,
             sort_tmp,
+            key_copy,
+            matches,
             total,
         })
     }
@@ -327,6 +349,17 @@ pub mod cast {
         // bit pattern is a valid f16.
         aligned::<f16>(bytes).then(|| unsafe {
             core::slice::from_raw_parts(bytes.as_ptr().cast::<f16>(), bytes.len() / 2)
+        })
+    }
+
+    /// `bytes` as mutable [`Match`] records (the length is rounded down), if 4-byte aligned.
+    pub fn match_slice_mut(bytes: &mut [u8]) -> Option<&mut [crate::pipeline::Match]> {
+        let n = bytes.len() / super::MATCH_BYTES;
+        // SAFETY: `Match` is seven f32 fields (28 bytes, align 4, no padding: asserted at
+        // compile time above), so every bit pattern is a valid value; alignment checked,
+        // `28 n <= len`; the exclusive borrow moves to the result.
+        (bytes.as_ptr() as usize).is_multiple_of(4).then(|| unsafe {
+            core::slice::from_raw_parts_mut(bytes.as_mut_ptr().cast::<crate::pipeline::Match>(), n)
         })
     }
 

@@ -8,8 +8,9 @@
 //!    integers with Q15 cos/sin (`round(32768 cos)`; the angles as the reference computes them);
 //! 3. per head: `S = q.k` (int32), `A = softmax(S s_q s_k / sqrt(d_head))` as u8 (island,
 //!    scale 1/255), `o = A v` (int32: u8 x int8), requantized to `s_o`; `m = merge(o)` → `s_cat`;
-//! 4. per cell: `[rq(x → s_cat), up(m)]` (integer bilinear weights), `h = leaky(W1 cat)` with the
-//!    slope folded into a second requantization (`.rqn`), `y = W2 h` (int32),
+//! 4. per cell: `[x, up(m)]` (integer bilinear weights; `x` at `s_x`, `m` at `s_cat`, both
+//!    scales folded into the columns of `W1`), `h = leaky(W1 cat)` with the slope folded into
+//!    a second requantization (`.rqn`), `y = W2 h` (int32),
 //!    `x_new = q(x s_x + LN2(y s_w2 s_h))` (island, → `s_out`).
 
 use crate::blob::{TensorKey, TensorKind};
@@ -301,7 +302,7 @@ impl<'w, W: FloatWeight> FloatAttention<'w, W> {
                     *xv += yv;
                 }
                 if obs.wants() {
-                    obs.observe(Site::Cat(l), cat);
+                    obs.observe(Site::Cat(l), &cat[d..]);
                     obs.observe(Site::Hidden(l), hidden);
                     obs.observe(Site::Out(l), xt);
                 }

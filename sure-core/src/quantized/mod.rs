@@ -19,6 +19,7 @@ pub mod coarse_attention;
 pub mod coarse_matching;
 pub mod evidential_head;
 pub mod fusion;
+mod keyframe;
 pub mod sites;
 
 use half::f16;
@@ -30,8 +31,9 @@ use crate::error::{BlobError, Error};
 use crate::kernels;
 use crate::pipeline::{filter::filter, Frame, Match};
 use crate::quant::Requant;
-use arena::{carve_bytes, cast};
+use arena::{carve_bytes, cast, Span};
 pub use arena::{quant_arena_bytes, QuantPlan};
+pub use keyframe::{Stage, StageHook};
 pub use sites::Site;
 
 /// Numeric form of a model.
@@ -384,6 +386,8 @@ pub struct QuantMatcher<'m, 'a> {
     matching: crate::pipeline::coarse_matching::CoarseMatching,
     quantile_a: f64,
     quantile_e: f64,
+    /// `feat8[A]`/`fine[A]` hold a keyframe ([`QuantMatcher::set_keyframe`]).
+    has_keyframe: bool,
 }
 
 impl<'m, 'a> QuantMatcher<'m, 'a> {
@@ -451,6 +455,7 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
             matching: crate::pipeline::coarse_matching::CoarseMatching::new(cfg),
             quantile_a: cfg.quantile_a,
             quantile_e: cfg.quantile_e,
+            has_keyframe: false,
         })
     }
 
@@ -470,6 +475,7 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
     }
 
     /// Matches `a` to `b`; writes the filtered matches to `out` and returns their number.
+    /// Reuses the keyframe's storage: call [`QuantMatcher::set_keyframe`] again afterwards.
     pub fn match_pair(
         &mut self,
         a: &Frame<'_>,
@@ -490,6 +496,7 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
     ) -> Result<usize, Error> {
         check_frame(a, &self.plan)?;
         check_frame(b, &self.plan)?;
+        self.has_keyframe = false;
         let n = match &self.net {
             Net::F32(net) => run_float(net, &self.plan, self.arena, &self.matching, a, b, obs)?,
             Net::F16(net) => run_float(net, &self.plan, self.arena, &self.matching, a, b, obs)?,
@@ -641,51 +648,77 @@ fn run_int8(
     a: &Frame<'_>,
     b: &Frame<'_>,
 ) -> Result<usize, Error> {
-    for (side, frame) in [(0, a), (1, b)] {
-        let [feat8, fine, m0, m1, p2acc, p4acc, p2, p4, tmp] = carve_bytes(
-            arena,
-            [
-                p.feat8[side],
-                p.fine[side],
-                p.map[0],
-                p.map[1],
-                p.p2acc,
-                p.p4acc,
-                p.p2,
-                p.p4,
-                p.tmp,
-            ],
-        )?;
-        let (feat8, p2, p4) = (
-            cast::i8_slice_mut(feat8),
-            cast::i8_slice_mut(p2),
-            cast::i8_slice_mut(p4),
-        );
-        let maps = [cast::i8_slice_mut(m0), cast::i8_slice_mut(m1)];
-        net.backbone.run(
-            frame,
-            maps,
-            feat8,
-            i32_view(p2acc)?,
-            i32_view(p4acc)?,
-            p2,
-            p4,
-        );
-        net.fusion.run(
-            p2,
-            p4,
-            feat8,
-            cast::i8_slice_mut(fine),
-            cast::i8_slice_mut(tmp),
-            p.n8,
-        );
-    }
+    int8_side(net, p, arena, 0, a, &mut ())?;
+    int8_side(net, p, arena, 1, b, &mut ())?;
+    int8_rest(net, p, arena, p.feat8[0], &mut ())
+}
+
+/// Backbone and fusion of one frame into `feat8[side]` and `fine[side]`.
+fn int8_side(
+    net: &Int8Net<'_>,
+    p: &QuantPlan,
+    arena: &mut [u8],
+    side: usize,
+    frame: &Frame<'_>,
+    hook: &mut impl StageHook,
+) -> Result<(), Error> {
+    let [feat8, fine, m0, m1, p2acc, p4acc, p2, p4, tmp] = carve_bytes(
+        arena,
+        [
+            p.feat8[side],
+            p.fine[side],
+            p.map[0],
+            p.map[1],
+            p.p2acc,
+            p.p4acc,
+            p.p2,
+            p.p4,
+            p.tmp,
+        ],
+    )?;
+    let (feat8, p2, p4) = (
+        cast::i8_slice_mut(feat8),
+        cast::i8_slice_mut(p2),
+        cast::i8_slice_mut(p4),
+    );
+    let maps = [cast::i8_slice_mut(m0), cast::i8_slice_mut(m1)];
+    hook.at(Stage::Backbone);
+    net.backbone.run(
+        frame,
+        maps,
+        feat8,
+        i32_view(p2acc)?,
+        i32_view(p4acc)?,
+        p2,
+        p4,
+    );
+    hook.at(Stage::Fusion);
+    net.fusion.run(
+        p2,
+        p4,
+        feat8,
+        cast::i8_slice_mut(fine),
+        cast::i8_slice_mut(tmp),
+        p.n8,
+    );
+    Ok(())
+}
+
+/// Attention, matching and head on A's coarse features at `xa` (`feat8[A]`, or the keyframe
+/// copy) and `feat8[B]`; returns the number of coarse matches.
+fn int8_rest(
+    net: &Int8Net<'_>,
+    p: &QuantPlan,
+    arena: &mut [u8],
+    xa: Span,
+    hook: &mut impl StageHook,
+) -> Result<usize, Error> {
     {
         let [xa, xb, q, k, v, stage, msg, acc, scores, probs, tok, tok_acc, tok_scale] =
             carve_bytes(
                 arena,
                 [
-                    p.feat8[0],
+                    xa,
                     p.feat8[1],
                     p.q,
                     p.k,
@@ -713,6 +746,7 @@ fn run_int8(
             tok_acc: i32_view(tok_acc)?,
             tok_scale: f32_view(tok_scale)?,
         };
+        hook.at(Stage::Attention);
         net.attention.run(
             cast::i8_slice_mut(xa),
             cast::i8_slice_mut(xb),
@@ -724,10 +758,11 @@ fn run_int8(
     let [xa, xb, fa, fb, stats, coarse, head, head_f] = carve_bytes(
         arena,
         [
-            p.feat8[0], p.feat8[1], p.fine[0], p.fine[1], p.stats, p.coarse, p.head_tmp, p.head_f32,
+            xa, p.feat8[1], p.fine[0], p.fine[1], p.stats, p.coarse, p.head_tmp, p.head_f32,
         ],
     )?;
     let coarse = f32_view(coarse)?;
+    hook.at(Stage::Matching);
     let n = net.matching.run(
         cast::i8_slice(xa),
         cast::i8_slice(xb),
@@ -736,6 +771,7 @@ fn run_int8(
         f32_view(stats)?,
         coarse,
     )?;
+    hook.at(Stage::Head);
     net.head.run(
         cast::i8_slice(fa),
         cast::i8_slice(fb),

@@ -7,7 +7,7 @@
 //! | name | dtype, shape | what |
 //! | --- | --- | --- |
 //! | `quant.act_scale` | F32 `[n_sites]` | per-tensor activation scale of every [`Site`], in [`Site::index`] order |
-//! | `quant.layer_rq` | I32 `[n_layers, 2, 2]` | per layer: the requantization of `x` to the concat scale, and of `A v` (probabilities 1/255 times `s_v`) to `s_o` |
+//! | `quant.layer_rq` | I32 `[n_layers, 2, 2]` | per layer: the requantization of `x` into the MLP's first half (the identity since the scales are folded into `mlp.0`), and of `A v` (Q15 probabilities times `s_v`) to `s_o` |
 //! | `<w>.wscale` | F32 `[c_out]` | per-output-channel scale of int8 weight `<w>.weight` (every int8 weight) |
 //! | `<w>.rq` | I32 `[c_out, 2]` | requantization of the accumulator to the output site (weights followed by a linear map) |
 //! | `<w>.rqn` | I32 `[c_out, 2]` | the same multiplied by the LeakyReLU slope (`coarse.layers.{l}.mlp.0` only) |
@@ -48,7 +48,8 @@ pub enum Site {
     V(usize),
     /// Attention output `A v` of layer `l` (heads concatenated, before `merge`).
     O(usize),
-    /// The MLP input `[x, up(merge(o))]` of layer `l`.
+    /// The merged message `m = merge(o)` of layer `l` (the second half of the MLP input; the
+    /// first half, `x`, keeps its own scale, folded into `mlp.0`'s columns).
     Cat(usize),
     /// The MLP hidden layer of layer `l`, after LeakyReLU.
     Hidden(usize),

@@ -36,8 +36,8 @@ pub enum CriterionArg {
 pub struct Args {
     /// The float model (.sure or .safetensors).
     pub float: PathBuf,
-    /// Calibration images: an image pool (with train/ and val/, e.g. data/pool), HPatches-format
-    /// sequences, or a folder of images (required for int8).
+    /// Calibration images: an image pool (with train/ and val/; default data/pool if it exists),
+    /// HPatches-format sequences, or a folder of images.
     pub calib_dir: Option<PathBuf>,
     /// The blob to write.
     #[arg(long)]
@@ -104,10 +104,12 @@ pub fn run(args: Args) -> Result<()> {
         );
         return Ok(());
     }
-    let dir = args
-        .calib_dir
-        .as_deref()
-        .context("int8 needs a calibration folder (CALIB_DIR)")?;
+    let pool = PathBuf::from("data/pool");
+    let dir = match args.calib_dir.as_deref() {
+        Some(d) => d,
+        None if pool.is_dir() => pool.as_path(),
+        None => bail!("int8 needs a calibration folder (CALIB_DIR; the default data/pool does not exist: run tools/data.py)"),
+    };
     if args.pairs == 0 || args.eval_pairs == 0 {
         bail!("--pairs and --eval-pairs must be positive");
     }
