@@ -141,7 +141,7 @@ pub fn run(args: Args) -> Result<()> {
         CriterionArg::P9999 => vec![Criterion::P9999],
         CriterionArg::Mse => vec![Criterion::Mse],
     };
-    let eval_seed = args.seed.wrapping_add(0x5EED_0F_4E1D);
+    let eval_seed = args.seed.wrapping_add(0x5E_ED0F_4E1D);
     let mut results = Vec::new();
     let mut best: Option<(f64, Criterion, Vec<u8>, Vec<f32>)> = None;
     for c in criteria {
