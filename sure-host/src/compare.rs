@@ -503,3 +503,86 @@ pub fn markdown(r: &CompareReport) -> String {
     }
     s
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn m(a: [f32; 2], b: [f32; 2]) -> Match {
+        Match {
+            a,
+            b,
+            confidence: 0.5,
+            aleatoric: 1.0,
+            epistemic: 1.0,
+        }
+    }
+
+    #[test]
+    fn cells_and_shared_matches() {
+        // 40x30 grid (320x240): a at the centre of cell (row 2, col 3), b refined into cell 5.
+        let x = m([28.0, 20.0], [44.0 + 3.9, 4.0 - 3.9]);
+        assert_eq!(cells(&x, 40, 30), (2 * 40 + 3, 5));
+        let f = vec![x, m([4.0, 4.0], [12.0, 4.0]), m([12.0, 4.0], [20.0, 4.0])];
+        let q = vec![m([4.0, 4.0], [12.5, 4.0]), x];
+        let (union, shared) = shared_matches(&f, &q, 40, 30);
+        assert_eq!(shared, vec![(0, 1), (1, 0)]);
+        assert_eq!(union, 3);
+    }
+
+    #[test]
+    fn tolerances_report_violations() {
+        let mut r = CompareReport {
+            float_model: "f".into(),
+            quant_model: "q".into(),
+            input: [320, 240],
+            n_pairs: 1,
+            jaccard: 0.8,
+            n_shared: 10,
+            median_px: Some(0.1),
+            p95_px: Some(0.4),
+            max_px: Some(0.5),
+            spearman_ua: Some(0.99),
+            spearman_ue: None,
+            n_gt: 1,
+            auc_float: Some([10.0, 20.0, 30.0]),
+            auc_quant: Some([9.0, 18.5, 30.0]),
+            tolerances: Tolerances::default(),
+            violations: Vec::new(),
+            pairs: Vec::new(),
+        };
+        let ok = Tolerances {
+            max_median_px: Some(0.25),
+            min_jaccard: Some(0.7),
+            max_auc5_drop: Some(2.0),
+            ..Default::default()
+        };
+        check(&mut r, &ok);
+        assert!(r.violations.is_empty(), "{:?}", r.violations);
+        let bad = Tolerances {
+            max_p95_px: Some(0.3),
+            max_auc5_drop: Some(1.0),
+            min_spearman_ue: Some(0.5),
+            ..Default::default()
+        };
+        check(&mut r, &bad);
+        assert_eq!(r.violations.len(), 3, "{:?}", r.violations);
+        assert!(markdown(&r).contains("Tolerance violations"));
+    }
+
+    #[test]
+    fn discovers_plain_and_hpatches_pairs() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let plain = discover_pairs(&root.join("tests/data/regression")).unwrap();
+        assert_eq!(plain.len(), 4);
+        assert!(plain
+            .iter()
+            .all(|p| p.h.is_some() && p.name.starts_with("synth_")));
+        let hp = discover_pairs(&root.join("tests/data/hpatches-mini")).unwrap();
+        assert!(hp.len() >= 5 && hp[0].name.ends_with("/1-2"));
+        let demo = discover_pairs(&root.join("assets/demo")).unwrap();
+        assert_eq!(demo.len(), 1);
+        assert!(demo[0].h.is_some());
+        assert!(discover_pairs(&root.join("docs")).is_err());
+    }
+}
