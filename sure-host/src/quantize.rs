@@ -408,7 +408,7 @@ impl Calibrator {
 }
 
 impl Observer for Calibrator {
-    fn observe(&mut self, site: Site, values: &[f32]) {
+    fn observe(&mut self, site: Site, values: &mut [f32]) {
         self.hists[site.index(&self.cfg)].add(values);
     }
 }
@@ -453,6 +453,102 @@ impl Criterion {
             })
             .collect()
     }
+}
+
+/// Fake quantization of the f32 path: rounds the activations of the enabled sites to the int8
+/// grid of their scale (`q(x / s) s`), for sensitivity studies.
+pub struct FakeQuant {
+    pub cfg: Config,
+    pub scales: Vec<f32>,
+    pub enabled: Vec<bool>,
+}
+
+impl Observer for FakeQuant {
+    fn observe(&mut self, site: Site, values: &mut [f32]) {
+        let k = site.index(&self.cfg);
+        if self.enabled[k] {
+            let s = self.scales[k];
+            for v in values.iter_mut() {
+                *v = f32::from(sure_core::quant::quantize_f32(*v, 1.0 / s)) * s;
+            }
+        }
+    }
+}
+
+/// Groups of sites for [`sensitivity`].
+pub const SITE_GROUPS: [(&str, fn(Site) -> bool); 8] = [
+    ("backbone blocks", |s| matches!(s, Site::Block(_))),
+    ("fusion (concat, F_f)", |s| {
+        matches!(s, Site::FusionCat | Site::Fine)
+    }),
+    ("attention q0, kv0", |s| {
+        matches!(s, Site::Q0(_) | Site::Kv0(_))
+    }),
+    ("attention q, k, v", |s| {
+        matches!(s, Site::Q(_) | Site::K(_) | Site::V(_))
+    }),
+    ("attention output o", |s| matches!(s, Site::O(_))),
+    ("MLP message, hidden", |s| {
+        matches!(s, Site::Cat(_) | Site::Hidden(_))
+    }),
+    ("layer outputs (residual stream)", |s| {
+        matches!(s, Site::Out(_))
+    }),
+    ("head hidden", |s| matches!(s, Site::HeadHidden(_))),
+];
+
+/// For each group of [`SITE_GROUPS`] (and all together): the f32 model with only those sites
+/// fake-quantized at `scales`, against the plain f32 model on `pairs` — pooled Jaccard and
+/// median coordinate difference (px).
+pub fn sensitivity(
+    float_blob: &[u8],
+    scales: &[f32],
+    pairs: &[LoadedPair],
+    input: InputSize,
+) -> Result<Vec<(String, f64, Option<f64>)>> {
+    let model = Model::from_bytes(float_blob).map_err(|e| anyhow!("{e}"))?;
+    let cfg = *model.config();
+    let mut m = QuantPairMatcher::new(float_blob, input)?;
+    let plain: Vec<Vec<Match>> = pairs
+        .iter()
+        .map(|p| m.match_frames(&p.a, &p.b))
+        .collect::<Result<_>>()?;
+    let n = Site::count(&cfg);
+    let mut groups: Vec<(String, Vec<bool>)> = SITE_GROUPS
+        .iter()
+        .map(|(name, f)| {
+            (
+                name.to_string(),
+                (0..n)
+                    .map(|k| Site::from_index(&cfg, k).is_some_and(f))
+                    .collect(),
+            )
+        })
+        .collect();
+    groups.push(("all sites".to_string(), vec![true; n]));
+    let (w8, h8) = ((input.width / 8) as usize, (input.height / 8) as usize);
+    let mut out = Vec::new();
+    for (name, enabled) in groups {
+        let mut fq = FakeQuant {
+            cfg,
+            scales: scales.to_vec(),
+            enabled,
+        };
+        let (mut inter, mut union, mut diffs) = (0, 0, Vec::new());
+        for (p, f) in pairs.iter().zip(&plain) {
+            let q = m.match_observed(&p.a, &p.b, &mut fq)?;
+            let (u, shared) = compare::shared_matches(f, &q, w8, h8);
+            inter += shared.len();
+            union += u;
+            diffs.extend(shared.iter().map(|&(i, j)| {
+                f64::from(f[i].b[0] - q[j].b[0]).hypot(f64::from(f[i].b[1] - q[j].b[1]))
+            }));
+        }
+        diffs.sort_by(f64::total_cmp);
+        let med = (!diffs.is_empty()).then(|| diffs[diffs.len() / 2]);
+        out.push((name, inter as f64 / union.max(1) as f64, med));
+    }
+    Ok(out)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -841,7 +937,7 @@ mod tests {
     fn criteria_give_one_scale_per_site() {
         let cfg = Config::TINY;
         let mut cal = Calibrator::new(&cfg);
-        cal.observe(Site::Fine, &[1.0, -2.54, 0.5]);
+        cal.observe(Site::Fine, &mut [1.0, -2.54, 0.5]);
         for c in Criterion::ALL {
             let s = c.scales(&cal);
             assert_eq!(s.len(), Site::count(&cfg));

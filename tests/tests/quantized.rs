@@ -276,3 +276,38 @@ fn sure_compare_regression_set_holds_its_tolerances() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// Which activations cost the int8 model its coarse agreement: the f32 model with one group
+/// of sites fake-quantized at the committed blob's scales, on the regression set. Slow in
+/// debug; run `cargo test --release -p sure-tests --test quantized -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn int8_sensitivity_by_site_group() {
+    let blob = float_blob();
+    let int8 = regression("tiny_random_int8.sure");
+    let q = Model::from_bytes(int8.as_slice()).unwrap();
+    let scales = q
+        .tensor(sure_core::quantized::sites::ACT_SCALE)
+        .and_then(|t| t.as_f32())
+        .expect("scales");
+    let input = sure_host::image_io::InputSize::new(320, 240).unwrap();
+    let specs = sure_host::compare::discover_pairs(&root().join("tests/data/regression")).unwrap();
+    let pairs: Vec<_> = specs
+        .iter()
+        .map(|p| sure_host::compare::load_pair(p, input).unwrap())
+        .collect();
+    let rows = sure_host::quantize::sensitivity(blob.as_slice(), scales, &pairs, input)
+        .expect("sensitivity");
+    println!("| fake-quantized sites | Jaccard vs f32 | median px |\n| --- | --- | --- |");
+    for (name, jac, med) in &rows {
+        println!(
+            "| {name} | {jac:.4} | {} |",
+            med.map_or("n/a".into(), |m| format!("{m:.4}"))
+        );
+    }
+    let all = rows.last().unwrap();
+    assert!(
+        all.1 < 1.0,
+        "fake-quantizing every site changes some matches"
+    );
+}

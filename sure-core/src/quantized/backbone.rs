@@ -89,7 +89,7 @@ fn drive<T: Copy>(
     frame: &Frame<'_>,
     maps: [&mut [T]; 2],
     mut conv: impl FnMut(usize, Rows<'_, T>, &mut [T]),
-    mut tap: impl FnMut(usize, usize, &[T]),
+    mut tap: impl FnMut(usize, usize, &mut [T]),
 ) {
     let [m0, m1] = maps;
     for l in 0..geo.n {
@@ -188,11 +188,12 @@ impl<'w, W: FloatWeight> FloatBackbone<'w, W> {
                 Rows::Map(r) => W::conv3x3_row(r, b.c_in, b.w_in, b.stride, w, bias, true, out),
             }
         };
-        let tap = |l: usize, y: usize, row: &[f32]| {
+        let tap = |l: usize, y: usize, row: &mut [f32]| {
             let b = &geo.blocks[l];
             if obs.wants() {
                 obs.observe(Site::Block(l), row);
             }
+            let row = &*row;
             let w = b.w_out();
             match b.ends_stage {
                 Some(1) => avg_pool_accumulate_row_f32(
@@ -273,7 +274,8 @@ impl<'w> Int8Backbone<'w> {
                 }
             }
         };
-        let tap = |l: usize, y: usize, row: &[i8]| {
+        let tap = |l: usize, y: usize, row: &mut [i8]| {
+            let row = &*row;
             let b = &geo.blocks[l];
             let w = b.w_out();
             match b.ends_stage {

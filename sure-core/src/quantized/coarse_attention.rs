@@ -201,22 +201,26 @@ impl<'w, W: FloatWeight> FloatAttention<'w, W> {
         for t in 0..nr {
             let q0 = &mut s.stage[t * d..(t + 1) * d];
             W::layer_norm(q0, lw.norm1_w, lw.norm1_b, self.c.eps);
-            W::linear(q0, lw.q, None, &mut s.q[t * d..(t + 1) * d]);
             if obs.wants() {
                 obs.observe(Site::Q0(l), q0);
-                obs.observe(Site::Q(l), &s.q[t * d..(t + 1) * d]);
+            }
+            W::linear(q0, lw.q, None, &mut s.q[t * d..(t + 1) * d]);
+            if obs.wants() {
+                obs.observe(Site::Q(l), &mut s.q[t * d..(t + 1) * d]);
             }
         }
         max_pool_f32(source, h8, w8, d, agg, s.stage);
         for t in 0..nr {
             let kv0 = &mut s.stage[t * d..(t + 1) * d];
             W::layer_norm(kv0, lw.norm1_w, lw.norm1_b, self.c.eps);
+            if obs.wants() {
+                obs.observe(Site::Kv0(l), kv0);
+            }
             W::linear(kv0, lw.k, None, &mut s.k[t * d..(t + 1) * d]);
             W::linear(kv0, lw.v, None, &mut s.v[t * d..(t + 1) * d]);
             if obs.wants() {
-                obs.observe(Site::Kv0(l), kv0);
-                obs.observe(Site::K(l), &s.k[t * d..(t + 1) * d]);
-                obs.observe(Site::V(l), &s.v[t * d..(t + 1) * d]);
+                obs.observe(Site::K(l), &mut s.k[t * d..(t + 1) * d]);
+                obs.observe(Site::V(l), &mut s.v[t * d..(t + 1) * d]);
             }
         }
         if lw.rope {
@@ -225,8 +229,8 @@ impl<'w, W: FloatWeight> FloatAttention<'w, W> {
                 self.rope(&mut s.q[t * d..(t + 1) * d], r, c);
                 self.rope(&mut s.k[t * d..(t + 1) * d], r, c);
                 if obs.wants() {
-                    obs.observe(Site::Q(l), &s.q[t * d..(t + 1) * d]);
-                    obs.observe(Site::K(l), &s.k[t * d..(t + 1) * d]);
+                    obs.observe(Site::Q(l), &mut s.q[t * d..(t + 1) * d]);
+                    obs.observe(Site::K(l), &mut s.k[t * d..(t + 1) * d]);
                 }
             }
         }
@@ -290,11 +294,17 @@ impl<'w, W: FloatWeight> FloatAttention<'w, W> {
                 let xt = &mut x[t * d..(t + 1) * d];
                 cat[..d].copy_from_slice(xt);
                 bilinear_up_token_f32(s.msg, hr, wr, d, agg, r, c, &mut cat[d..]);
+                if obs.wants() {
+                    obs.observe(Site::Cat(l), &mut cat[d..]);
+                }
                 W::linear(cat, lw.mlp0, None, hidden);
                 for hv in hidden.iter_mut() {
                     if *hv < 0.0 {
                         *hv *= self.c.slope;
                     }
+                }
+                if obs.wants() {
+                    obs.observe(Site::Hidden(l), hidden);
                 }
                 W::linear(hidden, lw.mlp2, None, y);
                 W::layer_norm(y, lw.norm2_w, lw.norm2_b, self.c.eps);
@@ -302,8 +312,6 @@ impl<'w, W: FloatWeight> FloatAttention<'w, W> {
                     *xv += yv;
                 }
                 if obs.wants() {
-                    obs.observe(Site::Cat(l), &cat[d..]);
-                    obs.observe(Site::Hidden(l), hidden);
                     obs.observe(Site::Out(l), xt);
                 }
             }

@@ -92,6 +92,9 @@ impl<'w, W: FloatWeight> FloatFusion<'w, W> {
                 Some(p8w.1),
                 &mut cat[2 * cf..],
             );
+            if obs.wants() {
+                obs.observe(Site::FusionCat, cat);
+            }
             W::linear(cat, mw.0, Some(mw.1), fused);
             W::linear(x2, rw.0, Some(rw.1), res);
             let f = &mut fine[t * cf..(t + 1) * cf];
@@ -99,7 +102,6 @@ impl<'w, W: FloatWeight> FloatFusion<'w, W> {
                 *o = a.max(0.0) + b;
             }
             if obs.wants() {
-                obs.observe(Site::FusionCat, cat);
                 obs.observe(Site::Fine, f);
             }
         }

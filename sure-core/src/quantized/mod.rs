@@ -70,11 +70,12 @@ impl Precision {
     }
 }
 
-/// Receives the f32 activations at every quantization [`Site`] (calibration). `()` observes
-/// nothing.
+/// Receives the f32 activations at every quantization [`Site`], right after they are computed
+/// and before anything reads them: calibration records them, and a sensitivity study may
+/// change them (fake quantization). `()` observes nothing.
 pub trait Observer {
     /// `values` is a piece (a row, a token) of the tensor at `site`.
-    fn observe(&mut self, site: Site, values: &[f32]);
+    fn observe(&mut self, site: Site, values: &mut [f32]);
     /// Whether `observe` wants data.
     fn wants(&self) -> bool {
         true
@@ -82,7 +83,7 @@ pub trait Observer {
 }
 
 impl Observer for () {
-    fn observe(&mut self, _site: Site, _values: &[f32]) {}
+    fn observe(&mut self, _site: Site, _values: &mut [f32]) {}
     fn wants(&self) -> bool {
         false
     }
