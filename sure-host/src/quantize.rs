@@ -497,6 +497,14 @@ pub const SITE_GROUPS: [(&str, fn(Site) -> bool); 8] = [
     ("head hidden", |s| matches!(s, Site::HeadHidden(_))),
 ];
 
+/// One row of [`sensitivity`].
+#[derive(Clone, Debug, Serialize)]
+pub struct Sensitivity {
+    pub group: String,
+    pub jaccard: f64,
+    pub median_px: Option<f64>,
+}
+
 /// For each group of [`SITE_GROUPS`] (and all together): the f32 model with only those sites
 /// fake-quantized at `scales`, against the plain f32 model on `pairs` — pooled Jaccard and
 /// median coordinate difference (px).
@@ -505,7 +513,7 @@ pub fn sensitivity(
     scales: &[f32],
     pairs: &[LoadedPair],
     input: InputSize,
-) -> Result<Vec<(String, f64, Option<f64>)>> {
+) -> Result<Vec<Sensitivity>> {
     let model = Model::from_bytes(float_blob).map_err(|e| anyhow!("{e}"))?;
     let cfg = *model.config();
     let mut m = QuantPairMatcher::new(float_blob, input)?;
@@ -546,7 +554,11 @@ pub fn sensitivity(
         }
         diffs.sort_by(f64::total_cmp);
         let med = (!diffs.is_empty()).then(|| diffs[diffs.len() / 2]);
-        out.push((name, inter as f64 / union.max(1) as f64, med));
+        out.push(Sensitivity {
+            group: name,
+            jaccard: inter as f64 / union.max(1) as f64,
+            median_px: med,
+        });
     }
     Ok(out)
 }
