@@ -475,8 +475,11 @@ impl Observer for FakeQuant {
     }
 }
 
+/// A named group of sites.
+pub type SiteGroup = (&'static str, fn(Site) -> bool);
+
 /// Groups of sites for [`sensitivity`].
-pub const SITE_GROUPS: [(&str, fn(Site) -> bool); 8] = [
+pub const SITE_GROUPS: [SiteGroup; 8] = [
     ("backbone blocks", |s| matches!(s, Site::Block(_))),
     ("fusion (concat, F_f)", |s| {
         matches!(s, Site::FusionCat | Site::Fine)

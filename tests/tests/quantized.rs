@@ -299,15 +299,13 @@ fn int8_sensitivity_by_site_group() {
     let rows = sure_host::quantize::sensitivity(blob.as_slice(), scales, &pairs, input)
         .expect("sensitivity");
     println!("| fake-quantized sites | Jaccard vs f32 | median px |\n| --- | --- | --- |");
-    for (name, jac, med) in &rows {
-        println!(
-            "| {name} | {jac:.4} | {} |",
-            med.map_or("n/a".into(), |m| format!("{m:.4}"))
-        );
+    for r in &rows {
+        let med = r.median_px.map_or("n/a".into(), |m| format!("{m:.4}"));
+        println!("| {} | {:.4} | {med} |", r.group, r.jaccard);
     }
     let all = rows.last().unwrap();
     assert!(
-        all.1 < 1.0,
+        all.jaccard < 1.0,
         "fake-quantizing every site changes some matches"
     );
 }
