@@ -1,0 +1,519 @@
+//! The match loop: frames from the camera (on QEMU: a host file read over semihosting into the
+//! two DMA buffers), the first frame becomes the keyframe, each next frame is matched to it by
+//! sure-core's int8 `QuantMatcher` in keyframe mode, and a frame whose match count falls below
+//! the threshold becomes the next keyframe. Per frame it logs (defmt) the match count, the
+//! median u_a and u_e, the instructions per stage and in total, and the estimated time at
+//! 480 MHz; it writes each pair's matches to a host file (bit patterns, so the host test can
+//! demand bit identity). See docs/FIRMWARE.md.
+//!
+//! Command line (semihosting; `cargo run --release --bin matcher -- ARGS`):
+//!
+//! ```text
+//! matcher FRAMES [OUT_DIR [MIN_MATCHES]]
+//! ```
+//! * `FRAMES`: host file of `W x H` 8-bit gray frames back to back (`SURE_FRAME`, default
+//!   320x240);
+//! * `OUT_DIR`: existing host directory for `frame_NNN.bin` (one per matched frame); without
+//!   it nothing is written;
+//! * `MIN_MATCHES`: re-key threshold (default [`DEFAULT_MIN_MATCHES`]).
+//!
+//! The embedded model is chosen at build time (`SURE_MODEL`, see build.rs).
+#![no_std]
+#![no_main]
+
+use cortex_m_rt::{entry, exception, ExceptionFrame};
+use cortex_m_semihosting::debug;
+use defmt_semihosting as _; // global logger: the defmt stream goes to semihosting stdout
+use firmware_example::qemu_camera::{self, QemuCamera, SpinDelay};
+use firmware_example::{hostfs, icount, ICOUNT_SHIFT, SYSCLK_HZ};
+use sure_camera::dma::{self, Capture};
+use sure_core::blob::Model;
+use sure_core::pipeline::{Frame, Match};
+use sure_core::quantized::{quant_arena_bytes, Precision, QuantMatcher, Stage, StageHook};
+use sure_core::Config;
+
+const fn parse_usize(s: &str) -> usize {
+    let b = s.as_bytes();
+    let mut i = 0;
+    let mut v = 0;
+    while i < b.len() {
+        assert!(b[i].is_ascii_digit(), "frame size must be decimal");
+        v = v * 10 + (b[i] - b'0') as usize;
+        i += 1;
+    }
+    v
+}
+
+/// Frame size, chosen at build time (`SURE_FRAME=WxH`).
+const WIDTH: usize = parse_usize(env!("SURE_FRAME_WIDTH"));
+const HEIGHT: usize = parse_usize(env!("SURE_FRAME_HEIGHT"));
+const FRAME_BYTES: usize = WIDTH * HEIGHT;
+/// Coarse cells: the most matches a pair can give.
+const N8: usize = (WIDTH / 8) * (HEIGHT / 8);
+/// The int8 arena, planned for the `tiny` config (the shipped model's); another config that
+/// needs more is refused at start-up with `ArenaTooSmall`.
+const ARENA_BYTES: usize = quant_arena_bytes(&Config::TINY, WIDTH, HEIGHT, true);
+const _: () = assert!(
+    ARENA_BYTES > 0,
+    "SURE_FRAME is not a frame size the matcher takes"
+);
+
+/// Re-key when a frame gives fewer matches than this, a quarter of the coarse cells (the
+/// command line overrides it).
+const DEFAULT_MIN_MATCHES: usize = N8 / 4;
+/// Longest wait for one frame from the camera.
+const FRAME_TIMEOUT_US: u32 = 100_000;
+/// Clock of the product MCU for the time estimate (STM32H7-class Cortex-M7).
+const TARGET_HZ: u64 = 480_000_000;
+/// Results file: magic, then u32 LE key_seq, frame_seq, count, then count x 7 u32 LE bit
+/// patterns (a.x, a.y, b.x, b.y, confidence, aleatoric, epistemic).
+const RESULT_MAGIC: &[u8; 8] = b"SUREFWM1";
+
+/// 16-byte aligned storage (the blob's tensors and the arena's regions need it).
+#[repr(C, align(16))]
+struct Aligned<T: ?Sized>(T);
+
+/// The int8 model, embedded at build time.
+static MODEL: &Aligned<[u8]> = &Aligned(*include_bytes!(env!("SURE_MODEL_PATH")));
+
+// The big buffers are statics so that the size report sees them (and DMA may own the frames).
+// Each is taken exactly once, in `main`.
+static mut ARENA: Aligned<[u8; ARENA_BYTES]> = Aligned([0; ARENA_BYTES]);
+static mut FRAME_A: Aligned<[u8; FRAME_BYTES]> = Aligned([0; FRAME_BYTES]);
+static mut FRAME_B: Aligned<[u8; FRAME_BYTES]> = Aligned([0; FRAME_BYTES]);
+/// Scratch for the medians of u_a and u_e.
+static mut MEDIAN_TMP: [f32; N8] = [0.0; N8];
+
+#[exception]
+fn SysTick() {
+    icount::on_systick();
+}
+
+#[entry]
+fn main() -> ! {
+    let stack = stack::paint();
+    let mut core = cortex_m::Peripherals::take().expect("core peripherals are taken once");
+    icount::start(&mut core.SYST);
+    // SAFETY: `main` runs once and takes each static exactly once; nothing else names them.
+    #[allow(unsafe_code)]
+    let (arena, frame_a, frame_b, median_tmp) = unsafe {
+        (
+            &mut (*core::ptr::addr_of_mut!(ARENA)).0,
+            &mut (*core::ptr::addr_of_mut!(FRAME_A)).0,
+            &mut (*core::ptr::addr_of_mut!(FRAME_B)).0,
+            &mut *core::ptr::addr_of_mut!(MEDIAN_TMP),
+        )
+    };
+
+    let mut args_buf = [0u8; 512];
+    let args = hostfs::cmdline(&mut args_buf).unwrap_or("");
+    let mut it = args.split(' ').skip(1).filter(|a| !a.is_empty());
+    let Some(frames_path) = it.next() else {
+        fail("usage", "matcher FRAMES [OUT_DIR [MIN_MATCHES]]")
+    };
+    let out_dir = it.next();
+    let min_matches = match it.next().map(str::parse::<usize>) {
+        None => DEFAULT_MIN_MATCHES,
+        Some(Ok(v)) => v,
+        Some(Err(_)) => fail("MIN_MATCHES is not a number", ()),
+    };
+
+    let blob = &MODEL.0;
+    let model = match Model::from_bytes(blob) {
+        Ok(m) => m,
+        Err(e) => fail("cannot parse the embedded model", defmt::Debug2Format(&e)),
+    };
+    let precision = match Precision::of(&model) {
+        Ok(p) => p,
+        Err(e) => fail("cannot read the model's precision", defmt::Debug2Format(&e)),
+    };
+    if precision != Precision::I8 {
+        fail("the embedded model is not int8", precision);
+    }
+    defmt::info!(
+        "matcher: model {=usize} B fnv={=u32:#010x} int8, frame {=usize}x{=usize}, arena {=usize} B, min_matches {=usize}",
+        blob.len(),
+        fnv1a(blob),
+        WIDTH,
+        HEIGHT,
+        ARENA_BYTES,
+        min_matches
+    );
+    let t0 = icount::ticks();
+    let qm = QuantMatcher::new(&model, arena, WIDTH, HEIGHT);
+    let t_new = icount::ticks() - t0;
+    let mut qm = match qm {
+        Ok(m) => m,
+        Err(e) => fail("cannot build the int8 matcher", defmt::Debug2Format(&e)),
+    };
+    let setup_stack = stack::peak(&stack);
+    defmt::info!(
+        "matcher: QuantMatcher::new {=u64} insns (weights resolved once), {=usize} B matcher state, stack peak so far {=usize} B",
+        insns(t_new),
+        core::mem::size_of_val(&qm),
+        setup_stack
+    );
+    // Paint again below the live frames: the loop's own peak.
+    let stack = stack::paint();
+
+    let mut cpath = [0u8; 256];
+    let Some(cpath) = nul_terminated(frames_path, &mut cpath) else {
+        fail("frame file path too long", frames_path.len())
+    };
+    let camera = match QemuCamera::open(cpath, FRAME_BYTES) {
+        Ok(c) => c,
+        Err(e) => fail("cannot open the frame file", e),
+    };
+    defmt::info!(
+        "camera: {=usize} whole frames in {=str}",
+        camera.frames_in_file(),
+        frames_path
+    );
+    let bufs: [&'static mut [u8]; 2] = [&mut frame_a[..], &mut frame_b[..]];
+    let mut capture: Capture<QemuCamera, 2> = match Capture::new(camera, bufs) {
+        Ok(c) => c,
+        Err(e) => fail("cannot start the capture", e),
+    };
+
+    let mut delay = SpinDelay;
+    let mut key_seq: Option<u32> = None;
+    let (mut pairs, mut rekeys, mut total_pair_insns) = (0u32, 0u32, 0u64);
+    loop {
+        let frame = match capture.next_frame(&mut delay, FRAME_TIMEOUT_US) {
+            Ok(f) => f,
+            Err(dma::Error::Dma(qemu_camera::Error::EndOfStream)) if key_seq.is_some() => break,
+            Err(e) => fail("capture failed", e),
+        };
+        let seq = frame.seq();
+        let image = Frame::new(frame.pixels(), WIDTH, HEIGHT);
+        match key_seq {
+            None => {
+                set_keyframe(&mut qm, &image, seq, "first frame");
+                key_seq = Some(seq);
+            }
+            Some(key) => {
+                let mut timer = StageTimer::new();
+                let matches = match qm.match_to_keyframe_in_arena(&image, &mut timer) {
+                    Ok(m) => m,
+                    Err(e) => fail("match_to_keyframe failed", defmt::Debug2Format(&e)),
+                };
+                let total = timer.log(seq, "match");
+                total_pair_insns += total;
+                pairs += 1;
+                let (med_a, med_e) = medians(matches, median_tmp);
+                defmt::info!(
+                    "pair key={=u32} frame={=u32}: matches={=usize} median_ua={=f32} median_ue={=f32} insns={=u64} est_ms_480MHz={=f32}",
+                    key,
+                    seq,
+                    matches.len(),
+                    med_a,
+                    med_e,
+                    total,
+                    est_ms(total)
+                );
+                if let Some(dir) = out_dir {
+                    write_results(dir, key, seq, matches);
+                }
+                if matches.len() < min_matches {
+                    set_keyframe(&mut qm, &image, seq, "match count below threshold");
+                    key_seq = Some(seq);
+                    rekeys += 1;
+                }
+            }
+        }
+        if let Err(e) = capture.release(frame) {
+            fail("cannot release a frame", e);
+        }
+    }
+    let loop_stack = stack::peak(&stack);
+    defmt::info!(
+        "done: {=u32} pairs, {=u32} re-keys, {=u64} insns per pair on average ({=f32} ms at 480 MHz, CPI 1 assumed)",
+        pairs,
+        rekeys,
+        total_pair_insns / u64::from(pairs.max(1)),
+        est_ms(total_pair_insns / u64::from(pairs.max(1)))
+    );
+    defmt::info!(
+        "ram: arena={=usize} frames={=usize} median_tmp={=usize} stack_peak_setup={=usize} stack_peak_loop={=usize} B",
+        ARENA_BYTES,
+        2 * FRAME_BYTES,
+        N8 * 4,
+        setup_stack,
+        loop_stack
+    );
+    exit(true)
+}
+
+/// Makes `image` the keyframe and logs its cost.
+fn set_keyframe(qm: &mut QuantMatcher<'_, '_>, image: &Frame<'_>, seq: u32, why: &str) {
+    let mut timer = StageTimer::new();
+    if let Err(e) = qm.set_keyframe_staged(image, &mut timer) {
+        fail("set_keyframe failed", defmt::Debug2Format(&e));
+    }
+    let total = timer.log(seq, "keyframe");
+    defmt::info!(
+        "keyframe: frame={=u32} ({=str}) insns={=u64} est_ms_480MHz={=f32}",
+        seq,
+        why,
+        total,
+        est_ms(total)
+    );
+}
+
+/// Records the SysTick reading at each stage boundary.
+struct StageTimer {
+    events: [(Stage, u64); 8],
+    n: usize,
+    begin: u64,
+}
+
+impl StageTimer {
+    fn new() -> Self {
+        StageTimer {
+            events: [(Stage::End, 0); 8],
+            n: 0,
+            begin: icount::ticks(),
+        }
+    }
+
+    /// Logs one line per stage and returns the instructions of the whole call.
+    fn log(&self, seq: u32, what: &str) -> u64 {
+        let end = self.events[..self.n].last().map_or(self.begin, |&(_, t)| t);
+        for w in self.events[..self.n].windows(2) {
+            let ((stage, t0), (_, t1)) = (w[0], w[1]);
+            defmt::info!(
+                "stage {=str} frame={=u32} {=str}: insns={=u64}",
+                what,
+                seq,
+                stage.name(),
+                insns(t1 - t0)
+            );
+        }
+        insns(end - self.begin)
+    }
+}
+
+impl StageHook for StageTimer {
+    fn at(&mut self, stage: Stage) {
+        if let Some(e) = self.events.get_mut(self.n) {
+            *e = (stage, icount::ticks());
+            self.n += 1;
+        }
+    }
+}
+
+fn insns(ticks: u64) -> u64 {
+    icount::instructions(ticks, SYSCLK_HZ, ICOUNT_SHIFT)
+}
+
+/// Milliseconds at [`TARGET_HZ`] if one instruction took one cycle (CPI 1: an assumption; the
+/// M7 is dual-issue but stalls on memory, so the real figure may be either side).
+fn est_ms(insns: u64) -> f32 {
+    (insns as f64 * 1000.0 / TARGET_HZ as f64) as f32
+}
+
+/// Lower medians (element `(n - 1) / 2` in ascending order) of u_a and u_e; NaN when empty.
+fn medians(m: &[Match], tmp: &mut [f32; N8]) -> (f32, f32) {
+    let n = m.len().min(N8);
+    if n == 0 {
+        return (f32::NAN, f32::NAN);
+    }
+    let mut median = |f: fn(&Match) -> f32| {
+        for (t, x) in tmp.iter_mut().zip(m) {
+            *t = f(x);
+        }
+        let v = &mut tmp[..n];
+        *v.select_nth_unstable_by((n - 1) / 2, f32::total_cmp).1
+    };
+    (median(|x| x.aleatoric), median(|x| x.epistemic))
+}
+
+/// Writes `OUT_DIR/frame_NNN.bin` (format: [`RESULT_MAGIC`]).
+fn write_results(dir: &str, key: u32, seq: u32, matches: &[Match]) {
+    let mut path = PathBuf::new();
+    let ok = path.push(dir) && path.push("/frame_") && path.push_num(seq, 3) && path.push(".bin");
+    let Some(cpath) = ok.then(|| path.as_cstr()).flatten() else {
+        fail("results path too long", dir.len())
+    };
+    let mut f = match hostfs::open(cpath, hostfs::mode::W_TRUNC_BINARY) {
+        Ok(f) => f,
+        Err(e) => fail("cannot create a results file", e),
+    };
+    let mut head = [0u8; 20];
+    head[..8].copy_from_slice(RESULT_MAGIC);
+    head[8..12].copy_from_slice(&key.to_le_bytes());
+    head[12..16].copy_from_slice(&seq.to_le_bytes());
+    head[16..20].copy_from_slice(&(matches.len() as u32).to_le_bytes());
+    let mut r = f.write_all(&head);
+    // Records in chunks of 64 matches (1,792 B on the stack).
+    for chunk in matches.chunks(64) {
+        let mut buf = [0u8; 64 * 28];
+        for (m, out) in chunk.iter().zip(buf.chunks_exact_mut(28)) {
+            let v = [
+                m.a[0],
+                m.a[1],
+                m.b[0],
+                m.b[1],
+                m.confidence,
+                m.aleatoric,
+                m.epistemic,
+            ];
+            for (x, o) in v.iter().zip(out.chunks_exact_mut(4)) {
+                o.copy_from_slice(&x.to_bits().to_le_bytes());
+            }
+        }
+        r = r.and(f.write_all(&buf[..chunk.len() * 28]));
+    }
+    if let Err(e) = r {
+        fail("cannot write a results file", e);
+    }
+}
+
+/// A NUL-terminated host path built piece by piece.
+struct PathBuf {
+    buf: [u8; 256],
+    len: usize,
+}
+
+impl PathBuf {
+    fn new() -> Self {
+        PathBuf {
+            buf: [0; 256],
+            len: 0,
+        }
+    }
+
+    fn push(&mut self, s: &str) -> bool {
+        let end = self.len + s.len();
+        if end >= self.buf.len() {
+            return false;
+        }
+        self.buf[self.len..end].copy_from_slice(s.as_bytes());
+        self.len = end;
+        true
+    }
+
+    /// `v` in decimal, at least `width` digits.
+    fn push_num(&mut self, mut v: u32, width: usize) -> bool {
+        let mut digits = [b'0'; 10];
+        let mut n = 0;
+        while v > 0 || n < width.max(1) {
+            digits[n] = b'0' + (v % 10) as u8;
+            v /= 10;
+            n += 1;
+        }
+        digits[..n].reverse();
+        core::str::from_utf8(&digits[..n]).is_ok_and(|s| self.push(s))
+    }
+
+    fn as_cstr(&mut self) -> Option<&str> {
+        self.buf[self.len] = 0;
+        core::str::from_utf8(&self.buf[..=self.len]).ok()
+    }
+}
+
+fn nul_terminated<'a>(s: &str, buf: &'a mut [u8]) -> Option<&'a str> {
+    if s.len() >= buf.len() {
+        return None;
+    }
+    buf[..s.len()].copy_from_slice(s.as_bytes());
+    buf[s.len()] = 0;
+    core::str::from_utf8(&buf[..=s.len()]).ok()
+}
+
+/// FNV-1a, to name the embedded blob in the log (the host test compares it with its file).
+fn fnv1a(bytes: &[u8]) -> u32 {
+    bytes.iter().fold(0x811c_9dc5u32, |h, &b| {
+        (h ^ u32::from(b)).wrapping_mul(0x0100_0193)
+    })
+}
+
+/// Stack high-water mark by painting: the free RAM between the end of the statics and the
+/// current stack pointer is filled with a pattern at start-up; at the end the lowest word
+/// that no longer holds it marks the deepest the stack went.
+mod stack {
+    const PAINT: u32 = 0xC0FF_EE5A;
+    /// Words left unpainted just below the stack pointer of `paint` itself.
+    const MARGIN_WORDS: usize = 64;
+
+    extern "C" {
+        static mut __sheap: u32; // cortex-m-rt: end of .bss/.uninit (start of the free RAM)
+        static _stack_start: u32; // cortex-m-rt: initial stack pointer (top of RAM)
+    }
+
+    /// What [`peak`] needs: the painted range.
+    pub struct Painted {
+        bottom: usize,
+        top: usize,
+    }
+
+    #[allow(unsafe_code)]
+    #[inline(never)]
+    pub fn paint() -> Painted {
+        let sp = cortex_m::register::msp::read() as usize;
+        // Only the addresses of the linker symbols; nothing is read through them here.
+        let (bottom, top) = (
+            core::ptr::addr_of_mut!(__sheap) as usize,
+            core::ptr::addr_of!(_stack_start) as usize,
+        );
+        let end = sp - MARGIN_WORDS * 4;
+        let mut p = bottom;
+        while p < end {
+            // SAFETY: [bottom, end) is RAM above every static and below the live stack (the
+            // current frame and its callers are above `sp`); nothing else uses it yet.
+            unsafe { core::ptr::write_volatile(p as *mut u32, PAINT) };
+            p += 4;
+        }
+        Painted { bottom, top }
+    }
+
+    /// Deepest stack use since [`paint`], in bytes below the initial stack pointer.
+    #[allow(unsafe_code)]
+    pub fn peak(p: &Painted) -> usize {
+        let mut a = p.bottom;
+        // SAFETY: reads of the RAM that `paint` wrote (or that the stack has used since).
+        while a < p.top && unsafe { core::ptr::read_volatile(a as *const u32) } == PAINT {
+            a += 4;
+        }
+        p.top - a
+    }
+}
+
+fn fail(what: &str, e: impl defmt::Format) -> ! {
+    defmt::error!("{=str}: {}", what, e);
+    exit(false)
+}
+
+fn exit(success: bool) -> ! {
+    debug::exit(if success {
+        debug::EXIT_SUCCESS
+    } else {
+        debug::EXIT_FAILURE
+    });
+    // Only reached when semihosting is off (real hardware): park the core.
+    loop {
+        cortex_m::asm::wfi();
+    }
+}
+
+#[exception]
+unsafe fn HardFault(frame: &ExceptionFrame) -> ! {
+    defmt::error!("hard fault at pc={=u32:#010x}", frame.pc());
+    exit(false)
+}
+
+#[defmt::panic_handler]
+fn defmt_panic() -> ! {
+    exit(false)
+}
+
+/// Core panics (`expect`, bounds checks): the location only, so that `core::fmt` stays out
+/// of flash.
+#[panic_handler]
+fn panic(info: &core::panic::PanicInfo) -> ! {
+    match info.location() {
+        Some(l) => defmt::error!("panicked at {=str}:{=u32}", l.file(), l.line()),
+        None => defmt::error!("panicked"),
+    }
+    exit(false)
+}
