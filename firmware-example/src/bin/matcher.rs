@@ -81,8 +81,6 @@ static MODEL: &Aligned<[u8]> = &Aligned(*include_bytes!(env!("SURE_MODEL_PATH"))
 static mut ARENA: Aligned<[u8; ARENA_BYTES]> = Aligned([0; ARENA_BYTES]);
 static mut FRAME_A: Aligned<[u8; FRAME_BYTES]> = Aligned([0; FRAME_BYTES]);
 static mut FRAME_B: Aligned<[u8; FRAME_BYTES]> = Aligned([0; FRAME_BYTES]);
-/// Scratch for the medians of u_a and u_e.
-static mut MEDIAN_TMP: [f32; N8] = [0.0; N8];
 
 #[exception]
 fn SysTick() {
@@ -96,12 +94,11 @@ fn main() -> ! {
     icount::start(&mut core.SYST);
     // SAFETY: `main` runs once and takes each static exactly once; nothing else names them.
     #[allow(unsafe_code)]
-    let (arena, frame_a, frame_b, median_tmp) = unsafe {
+    let (arena, frame_a, frame_b) = unsafe {
         (
             &mut (*core::ptr::addr_of_mut!(ARENA)).0,
             &mut (*core::ptr::addr_of_mut!(FRAME_A)).0,
             &mut (*core::ptr::addr_of_mut!(FRAME_B)).0,
-            &mut *core::ptr::addr_of_mut!(MEDIAN_TMP),
         )
     };
 
@@ -140,12 +137,8 @@ fn main() -> ! {
         min_matches
     );
     let t0 = icount::ticks();
-    let qm = QuantMatcher::new(&model, arena, WIDTH, HEIGHT);
+    let mut qm = new_matcher(&model, arena);
     let t_new = icount::ticks() - t0;
-    let mut qm = match qm {
-        Ok(m) => m,
-        Err(e) => fail("cannot build the int8 matcher", defmt::Debug2Format(&e)),
-    };
     let setup_stack = stack::peak(&stack);
     defmt::info!(
         "matcher: QuantMatcher::new {=u64} insns (weights resolved once), {=usize} B matcher state, stack peak so far {=usize} B",
@@ -192,29 +185,10 @@ fn main() -> ! {
                 key_seq = Some(seq);
             }
             Some(key) => {
-                let mut timer = StageTimer::new();
-                let matches = match qm.match_to_keyframe_in_arena(&image, &mut timer) {
-                    Ok(m) => m,
-                    Err(e) => fail("match_to_keyframe failed", defmt::Debug2Format(&e)),
-                };
-                let total = timer.log(seq, "match");
+                let (n, total) = match_frame(&mut qm, &image, key, seq, out_dir);
                 total_pair_insns += total;
                 pairs += 1;
-                let (med_a, med_e) = medians(matches, median_tmp);
-                defmt::info!(
-                    "pair key={=u32} frame={=u32}: matches={=usize} median_ua={=f32} median_ue={=f32} insns={=u64} est_ms_480MHz={=f32}",
-                    key,
-                    seq,
-                    matches.len(),
-                    med_a,
-                    med_e,
-                    total,
-                    est_ms(total)
-                );
-                if let Some(dir) = out_dir {
-                    write_results(dir, key, seq, matches);
-                }
-                if matches.len() < min_matches {
+                if n < min_matches {
                     set_keyframe(&mut qm, &image, seq, "match count below threshold");
                     key_seq = Some(seq);
                     rekeys += 1;
@@ -234,17 +208,62 @@ fn main() -> ! {
         est_ms(total_pair_insns / u64::from(pairs.max(1)))
     );
     defmt::info!(
-        "ram: arena={=usize} frames={=usize} median_tmp={=usize} stack_peak_setup={=usize} stack_peak_loop={=usize} B",
+        "ram: arena={=usize} frames={=usize} stack_peak_setup={=usize} stack_peak_loop={=usize} B",
         ARENA_BYTES,
         2 * FRAME_BYTES,
-        N8 * 4,
         setup_stack,
         loop_stack
     );
     exit(true)
 }
 
+/// The matcher (out of line: its construction's temporaries stay out of `main`'s frame).
+#[inline(never)]
+fn new_matcher<'m, 'a>(model: &Model<'m>, arena: &'a mut [u8]) -> QuantMatcher<'m, 'a> {
+    match QuantMatcher::new(model, arena, WIDTH, HEIGHT) {
+        Ok(m) => m,
+        Err(e) => fail("cannot build the int8 matcher", defmt::Debug2Format(&e)),
+    }
+}
+
+/// Matches `image` (frame `seq`) to keyframe `key`, logs the pair, writes its results file
+/// when `out_dir` is given; returns the match count and the instructions of the match.
+#[inline(never)]
+fn match_frame(
+    qm: &mut QuantMatcher<'_, '_>,
+    image: &Frame<'_>,
+    key: u32,
+    seq: u32,
+    out_dir: Option<&str>,
+) -> (usize, u64) {
+    let mut timer = StageTimer::new();
+    let matches = match qm.match_to_keyframe_in_arena(image, &mut timer) {
+        Ok(m) => m,
+        Err(e) => fail("match_to_keyframe failed", defmt::Debug2Format(&e)),
+    };
+    let total = timer.log(seq, "match");
+    let t_med = icount::ticks();
+    let (med_a, med_e) = medians(matches);
+    let med_insns = insns(icount::ticks() - t_med);
+    defmt::info!(
+        "pair key={=u32} frame={=u32}: matches={=usize} median_ua={=f32} median_ue={=f32} insns={=u64} est_ms_480MHz={=f32} (medians: {=u64} insns)",
+        key,
+        seq,
+        matches.len(),
+        med_a,
+        med_e,
+        total,
+        est_ms(total),
+        med_insns
+    );
+    if let Some(dir) = out_dir {
+        write_results(dir, key, seq, matches);
+    }
+    (matches.len(), total)
+}
+
 /// Makes `image` the keyframe and logs its cost.
+#[inline(never)]
 fn set_keyframe(qm: &mut QuantMatcher<'_, '_>, image: &Frame<'_>, seq: u32, why: &str) {
     let mut timer = StageTimer::new();
     if let Err(e) = qm.set_keyframe_staged(image, &mut timer) {
@@ -313,22 +332,35 @@ fn est_ms(insns: u64) -> f32 {
 }
 
 /// Lower medians (element `(n - 1) / 2` in ascending order) of u_a and u_e; NaN when empty.
-fn medians(m: &[Match], tmp: &mut [f32; N8]) -> (f32, f32) {
-    let n = m.len().min(N8);
-    if n == 0 {
-        return (f32::NAN, f32::NAN);
-    }
-    let mut median = |f: fn(&Match) -> f32| {
-        for (t, x) in tmp.iter_mut().zip(m) {
-            *t = f(x);
-        }
-        let v = &mut tmp[..n];
-        *v.select_nth_unstable_by((n - 1) / 2, f32::total_cmp).1
+fn medians(m: &[Match]) -> (f32, f32) {
+    (
+        lower_median(m, |x| x.aleatoric),
+        lower_median(m, |x| x.epistemic),
+    )
+}
+
+/// The lower median of `f` over `m` without scratch memory: the value with at most `k` smaller
+/// and more than `k` smaller-or-equal values, `k = (n - 1) / 2`. O(n^2) comparisons: measured
+/// 4.5 M instructions for 635 matches (0.2 % of the match); it saves a `[f32; N8]` buffer.
+fn lower_median(m: &[Match], f: fn(&Match) -> f32) -> f32 {
+    let Some(k) = m.len().checked_sub(1).map(|n| n / 2) else {
+        return f32::NAN;
     };
-    (median(|x| x.aleatoric), median(|x| x.epistemic))
+    for c in m.iter().map(f) {
+        let (mut less, mut le) = (0, 0);
+        for v in m.iter().map(f) {
+            less += usize::from(v.total_cmp(&c).is_lt());
+            le += usize::from(v.total_cmp(&c).is_le());
+        }
+        if less <= k && k < le {
+            return c;
+        }
+    }
+    f32::NAN // unreachable: some value always satisfies the rank condition
 }
 
 /// Writes `OUT_DIR/frame_NNN.bin` (format: [`RESULT_MAGIC`]).
+#[inline(never)]
 fn write_results(dir: &str, key: u32, seq: u32, matches: &[Match]) {
     let mut path = PathBuf::new();
     let ok = path.push(dir) && path.push("/frame_") && path.push_num(seq, 3) && path.push(".bin");
