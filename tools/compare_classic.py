@@ -41,6 +41,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import re
 import subprocess
 import sys
@@ -385,6 +386,7 @@ def crosscheck_eval(root: Path, sure_bin: Path, model: Path, side: int, ours: Re
                  "ms_per_pair": float(np.mean([q["match_seconds"] for q in rep["pairs"]])) * 1e3,
                  "pair_matches": rust_matches},
         "python": {k: mine[k] for k in ("auc3", "auc5", "auc10", "matches", "ms_per_pair")},
+        "rust_summary": rep["summaries"][0], "rust_uncertainty": rep["uncertainty"],
         "pair_matches_equal": rust_matches == ours.matches,
     }
 
@@ -397,9 +399,14 @@ def markdown(summaries: list[dict], sides, title: str) -> str:
     lines = [f"### {title}", "",
              "| method | S | AUC@3 | AUC@5 | AUC@10 | matches | inliers | failed | ms/pair |",
              "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    def rank(r):
+        m = r["method"]
+        return (CLASSIC.index(m), "") if m in CLASSIC else (len(CLASSIC), m)
+
     for s in sides:
-        for r in (x for x in summaries if x["short_side"] == s):
-            lines.append(f"| {r['method']} | {s} | {r['auc3']:.1f} | {r['auc5']:.1f} | "
+        for r in sorted((x for x in summaries if x["short_side"] == s), key=rank):
+            name = r["method"].upper() if r["method"] in CLASSIC else r["method"]
+            lines.append(f"| {name} | {s} | {r['auc3']:.1f} | {r['auc5']:.1f} | "
                          f"{r['auc10']:.1f} | {r['matches']:.0f} | {r['inliers']:.0f} | "
                          f"{r['failed']}/{r['pairs']} | {r['ms_per_pair']:.1f} |")
     return "\n".join(lines) + "\n"
@@ -432,6 +439,9 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--markdown", type=Path, default=None)
     ap.add_argument("--title", default="HPatches-protocol homography estimation")
+    ap.add_argument("--include", type=Path, action="append", default=[], metavar="REPORT.json",
+                    help="add the rows of an earlier report of this script on the same ROOT "
+                         "(e.g. the classic baselines, which do not depend on the model)")
     args = ap.parse_args(argv)
 
     try:
@@ -445,18 +455,34 @@ def main(argv=None) -> int:
             raise FileNotFoundError(f"{args.sure_bin}: no sure binary (cargo build --release --bin sure)")
         if args.crosscheck_eval is not None and args.crosscheck_eval not in args.sides:
             raise ValueError(f"--crosscheck-eval {args.crosscheck_eval} is not one of --sides")
+        included = [json.loads(p.read_text()) for p in args.include]
+        for p, inc in zip(args.include, included):
+            if inc["root"] != str(args.root) or inc["pairs"] != sum(len(s.targets) for s in seqs):
+                raise ValueError(f"--include {p}: made on {inc['root']} ({inc['pairs']} pairs), "
+                                 f"not on this ROOT")
+        load0 = os.getloadavg()
+        t0 = time.time()
         results = evaluate(seqs, args.methods, sures, args.sides, args.sure_bin, args.threads)
+        load1 = os.getloadavg()
         summaries = [r.summary() for r in results]
+        details = [{"method": r.method, "short_side": r.short_side, "pairs": r.pairs,
+                    "corner_error": [e if math.isfinite(e) else None for e in r.errors],
+                    "matches": r.matches, "ms": r.ms} for r in results]
+        for inc in included:
+            summaries += [x for x in inc["summary"] if x["short_side"] in args.sides]
+            details += [x for x in inc["pairs_detail"] if x["short_side"] in args.sides]
         report = {
             "root": str(args.root), "sequences": len(seqs), "pairs": sum(len(s.targets) for s in seqs),
             "protocol": {"top_k": TOP_K, "ratio": RATIO, "orb": f"cross-check, {ORB_FEATURES} features",
                          "ransac": "cv2.findHomography RANSAC maxIters=2000 confidence=0.995",
                          "threshold_px": {str(s): ransac_threshold(s) for s in args.sides},
                          "opencv": cv2.__version__, "threads": args.threads},
+            "machine": {"cpus": os.cpu_count(), "loadavg_start": load0, "loadavg_end": load1,
+                        "wall_s": time.time() - t0,
+                        "date": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime())},
             "summary": summaries,
-            "pairs_detail": [{"method": r.method, "short_side": r.short_side, "pairs": r.pairs,
-                              "corner_error": [e if math.isfinite(e) else None for e in r.errors],
-                              "matches": r.matches, "ms": r.ms} for r in results],
+            "included": [str(p) for p in args.include],
+            "pairs_detail": details,
         }
         rc = 0
         if args.crosscheck_eval is not None:

@@ -1,0 +1,273 @@
+#!/usr/bin/env bash
+# Ship a trained `tiny` checkpoint: export -> import -> quantize (int8 calibrated on the TRAIN
+# split, f16) -> `sure compare` against float on the VAL sequences -> evaluation against
+# OpenCV SIFT / ORB / AKAZE -> models/MODEL_CARD.md.
+#
+#   scripts/ship-model.sh                       # runs/tiny-v1/best.pt -> models/
+#   CKPT=runs/tiny-v1/latest.pt scripts/ship-model.sh
+#   CLASSIC=1 scripts/ship-model.sh             # also re-run the classic baselines
+#
+# Environment: RUN (runs/tiny-v1), CKPT ($RUN/best.pt), OUT (models), VAL (data/hpatches-val,
+# written by `tools/data.py hpatches` from the pool's val split), POOL (data/pool), PAIRS (128
+# calibration pairs, drawn from $POOL/train only), SIDES ("120 240 480"), CLASSIC (0: reuse
+# $OUT/eval-classic-baselines.json when it exists; the classic numbers do not depend on the
+# model).
+#
+# Quantization targets (docs/QUANTIZATION.md, issue 8): int8 AUC@5 within 1.0 point of float
+# and median coordinate difference <= 0.25 px; f16 AUC@5 within 0.1 point. A missed target
+# does not stop the script: `sure compare` writes the numbers, the card states the verdict.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+RUN=${RUN:-runs/tiny-v1}
+CKPT=${CKPT:-$RUN/best.pt}
+OUT=${OUT:-models}
+VAL=${VAL:-data/hpatches-val}
+POOL=${POOL:-data/pool}
+PAIRS=${PAIRS:-128}
+SIDES=${SIDES:-120 240 480}
+CLASSIC=${CLASSIC:-0}
+PY=tools/.venv/bin/python
+SURE=target/release/sure
+CONTRIB=data/cache/opencv-contrib
+
+say() { printf '\n== %s\n' "$*"; }
+die() { printf 'error: %s\n' "$*" >&2; exit 1; }
+
+[ -f "$CKPT" ] || die "no checkpoint $CKPT"
+[ -x "$PY" ] || die "no Python venv: python3 -m venv tools/.venv && tools/.venv/bin/pip install -r tools/requirements.txt"
+[ -d "$POOL/train" ] || die "no $POOL/train: tools/.venv/bin/python tools/data.py build"
+[ -d "$VAL" ] || die "no $VAL: tools/.venv/bin/python tools/data.py hpatches"
+[ "$PAIRS" -ge 100 ] || die "PAIRS=$PAIRS: use at least 100 calibration pairs"
+mkdir -p "$OUT"
+
+say "build the sure binary (release)"
+cargo build --release -q --bin sure
+
+# AKAZE lives in opencv-contrib's xfeatures2d since OpenCV 5; install the contrib build of the
+# same version beside the venv (not into it) and put it first on PYTHONPATH for the comparison.
+if ! "$PY" -c 'import cv2, sys; sys.exit(0 if hasattr(cv2, "AKAZE_create") else 1)'; then
+    if ! PYTHONPATH=$CONTRIB "$PY" -c 'import cv2; cv2.xfeatures2d.AKAZE_create()' 2>/dev/null; then
+        ver=$("$PY" -c 'import importlib.metadata as m; print(m.version("opencv-python-headless"))')
+        say "install opencv-contrib-python-headless==$ver into $CONTRIB (for AKAZE)"
+        "$PY" -m pip install -q --no-deps --target "$CONTRIB" "opencv-contrib-python-headless==$ver"
+    fi
+    export PYTHONPATH=$CONTRIB${PYTHONPATH:+:$PYTHONPATH}
+fi
+
+F32_ST=$OUT/sure-tiny-f32.safetensors
+F32=$OUT/sure-tiny-f32.sure
+F16=$OUT/sure-tiny-f16.sure
+INT8=$OUT/sure-tiny-int8.sure
+
+say "export $CKPT -> $F32_ST"
+"$PY" tools/export.py weights --checkpoint "$CKPT" --out "$F32_ST"
+say "import -> $F32"
+"$SURE" import "$F32_ST" "$F32"
+
+say "quantize int8: $PAIRS calibration pairs from $POOL/train (criterion choice on other train pairs)"
+"$SURE" quantize "$F32" "$POOL/train" --dtype int8 --out "$INT8" --pairs "$PAIRS" --size 320x240 \
+    --json "$OUT/quantize-int8.json" --markdown "$OUT/quantize-int8.md"
+say "quantize f16 (rounding, no calibration)"
+"$SURE" quantize "$F32" "$POOL/train" --dtype f16 --out "$F16" | tee "$OUT/quantize-f16.txt"
+
+say "compare int8 and f16 with float on $VAL (320x240)"
+set +e
+"$SURE" compare "$F32" "$INT8" "$VAL" --size 320x240 --max-auc5-drop 1.0 --max-median-px 0.25 \
+    --json "$OUT/compare-int8.json" --markdown "$OUT/compare-int8.md" > "$OUT/compare-int8.txt"
+echo "int8 compare exit status $?" | tee -a "$OUT/compare-int8.txt"
+"$SURE" compare "$F32" "$F16" "$VAL" --size 320x240 --max-auc5-drop 0.1 \
+    --json "$OUT/compare-f16.json" --markdown "$OUT/compare-f16.md" > "$OUT/compare-f16.txt"
+echo "f16 compare exit status $?" | tee -a "$OUT/compare-f16.txt"
+set -e
+tail -n 4 "$OUT/compare-int8.txt" "$OUT/compare-f16.txt"
+
+read -r -a sides <<< "$SIDES"
+if [ "$CLASSIC" = 1 ] || [ ! -f "$OUT/eval-classic-baselines.json" ]; then
+    say "classic baselines (SIFT, ORB, AKAZE) on $VAL at ${sides[*]}"
+    "$PY" tools/compare_classic.py "$VAL" --sides "${sides[@]}" --pool "$POOL" \
+        --title "Classic baselines" \
+        --json "$OUT/eval-classic-baselines.json" --markdown "$OUT/eval-classic-baselines.md"
+fi
+say "sure int8 and f32 through the same protocol; cross-check with sure eval hpatches at 240"
+"$PY" tools/compare_classic.py "$VAL" --sides "${sides[@]}" --pool "$POOL" --methods \
+    --sure "sure-tiny int8=$INT8" --sure "sure-tiny f32=$F32" \
+    --include "$OUT/eval-classic-baselines.json" --crosscheck-eval 240 \
+    --title "sure-tiny vs classic matchers, HPatches protocol on the val sequences" \
+    --json "$OUT/eval-classic.json" --markdown "$OUT/eval-classic.md"
+
+say "model card"
+MACS=$(cd tools && .venv/bin/python -m sure_ref.model --report --config tiny --size 160x120 320x240 640x480)
+export RUN CKPT OUT VAL POOL PAIRS MACS
+"$PY" - <<'EOF'
+import csv, json, os, subprocess
+from pathlib import Path
+
+import torch
+
+run, out, ckpt = Path(os.environ["RUN"]), Path(os.environ["OUT"]), Path(os.environ["CKPT"])
+rj = json.loads((run / "run.json").read_text())
+man = json.loads(Path("data/manifest.json").read_text())
+ck = torch.load(ckpt, map_location="cpu", weights_only=False)
+log = list(csv.DictReader(open(run / "log.csv")))
+val = list(csv.DictReader(open(run / "val.csv")))
+q8 = json.loads((out / "quantize-int8.json").read_text())
+c8 = json.loads((out / "compare-int8.json").read_text())
+c16 = json.loads((out / "compare-f16.json").read_text())
+ev = json.loads((out / "eval-classic.json").read_text())
+cross = {c["name"]: c for c in ev["crosscheck_eval"]}
+size = lambda p: (out / p).stat().st_size
+
+counts = {}
+for im in man["images"]:
+    c = counts.setdefault(im["package"], {"train": 0, "val": 0})
+    c[im["split"]] += 1
+last = log[-1]
+best = max(val, key=lambda r: float(r["auc5"]))
+cfg = rj["config"]
+a = rj["args"]
+
+
+def md_table(rows, head):
+    return "\n".join(["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+                     + ["| " + " | ".join(str(x) for x in r) + " |" for r in rows])
+
+
+def verdict(c, auc_drop, median=None):
+    drop = c["auc_float"][1] - c["auc_quant"][1]
+    ok = drop <= auc_drop and (median is None or c["median_px"] <= median)
+    return drop, ("met" if ok else "NOT met")
+
+
+git = lambda *a: subprocess.run(["git", *a], capture_output=True, text=True).stdout.strip()
+head = git("rev-parse", "--short", "HEAD")
+changed = git("status", "--porcelain", "--", "sure-core", "sure-host", "tools/sure_ref", "tools/export.py")
+dirty = ("; uncommitted changes in the working tree then: "
+         + ", ".join(f"`{l[3:]}`" for l in changed.splitlines())) if changed else ""
+date = ev["machine"]["date"] + " UTC"
+d8, v8 = verdict(c8, 1.0, 0.25)
+d16, v16 = verdict(c16, 0.1)
+L = []
+L.append(f"""# Model card: sure-tiny
+
+The default model of `sure`: the `tiny` configuration of the SURE matcher (docs/MODEL.md),
+trained on the project's Debian photo pool, shipped as float (`sure-tiny-f32.safetensors`,
+`sure-tiny-f32.sure`), fp16 (`sure-tiny-f16.sure`) and int8 (`sure-tiny-int8.sure`, the one
+`sure match` picks by default). Everything below is regenerated by `scripts/ship-model.sh`.
+
+Built from commit `{head}` by `scripts/ship-model.sh` on {date}{dirty}.
+
+## Files
+
+| file | bytes | what |
+| --- | ---: | --- |
+| `sure-tiny-f32.safetensors` | {size('sure-tiny-f32.safetensors')} | fused, BN-folded float weights (`tools/export.py weights`) |
+| `sure-tiny-f32.sure` | {size('sure-tiny-f32.sure')} | the same as a `.sure` blob (`sure import`) |
+| `sure-tiny-f16.sure` | {size('sure-tiny-f16.sure')} | every tensor rounded to IEEE half (`sure quantize --dtype f16`) |
+| `sure-tiny-int8.sure` | {size('sure-tiny-int8.sure')} | int8 weights/activations, calibrated (`sure quantize --dtype int8`, criterion `{q8.get('chosen', '?')}`) |
+
+## Data
+
+Debian packages, screened and de-duplicated by `tools/data.py build` (manifest
+`data/manifest.json`, format `{man['format']}`, longest side {man['max_side']} px, {man['val_percent']} % of
+the images to the val split by hash): {man['counts']['train']} train and {man['counts']['val']} val images.
+
+""")
+L.append(md_table([(p, man["packages"][p].get("deb", ""), counts.get(p, {}).get("train", 0),
+                    counts.get(p, {}).get("val", 0)) for p in sorted(man["packages"])],
+                  ["package", "deb", "train images", "val images"]))
+L.append(f"""
+
+Training pairs: each train image warped by a random homography (strength {a['strength']}) and
+photometric changes, at {a['size'][0]}x{a['size'][1]} (`tools/train.py`; the run saw
+{rj.get('train_images')} train images). Validation: {ev['pairs']} pairs of
+{ev['sequences']} HPatches-format sequences that `tools/data.py hpatches` wrote from the val split
+(640x480, five synthetic homographies per sequence, `{os.environ['VAL']}`); `--pool` checks that
+every sequence's SOURCE image is a val image.
+
+## Training
+
+`{run}/run.json`: config `{cfg['name']}`, batch {a['batch']}, peak learning rate {rj.get('peak_lr')},
+warm-up {rj.get('warmup')} steps, weight decay {a['weight_decay']}, gradient clip {a['clip']},
+{a['steps']} steps planned, seed {a['seed']}, torch {rj.get('torch')} on {rj.get('device')}
+({a['threads']} thread). Log: `{run}/log.csv`, validation: `{run}/val.csv`, curves:
+`{run}/curves.png`.
+
+* Logged: step {last['step']} after {float(last['time_s']) / 3600:.2f} h of training wall time.
+* Shipped checkpoint: `{ckpt}`, step {ck.get('step')} (best validation AUC@5 {100 * float(ck.get('best_auc5', 0)):.1f} %
+  at 320x240 in train.py's own validation, which uses the torch model).
+* Best validation row in val.csv: step {best['step']}, AUC@3/5/10 {100 * float(best['auc3']):.1f} /
+  {100 * float(best['auc5']):.1f} / {100 * float(best['auc10']):.1f}, {float(best['matches']):.0f} matches.
+
+Config: widths {cfg['widths']}, blocks {cfg['blocks']}, strides {cfg['strides']}, d_model {cfg['d_model']},
+{cfg['nhead']} heads, layers {cfg['layer_types']}, RoPE {cfg['rope']}, aggregation {cfg['agg_size']},
+match mode {cfg['match_mode']} (tau {cfg['tau']}), fine features c_f {cfg['c_f']}, head
+{cfg['head_type']} ({cfg['head_hidden']} hidden, {cfg['n_bins']} bins).
+
+Parameters and MACs (`cd tools && .venv/bin/python -m sure_ref.model --report`):
+
+```
+{os.environ['MACS'].strip()}
+```
+
+## Evaluation (val sequences, HPatches protocol)
+
+`tools/compare_classic.py` (see its docstring for the protocol): resize so the shorter side is
+S, top 1000 matches, `cv2.findHomography` RANSAC at max(1, 3 S / 480) px, mean corner error in
+original pixels, AUC@3/5/10 px in percent.
+
+""")
+L.append(Path(out / "eval-classic.md").read_text())
+L.append("""
+`sure eval hpatches` (Rust: seeded RANSAC with local optimisation and LM refinement) at S = 240,
+the same matches (per-pair counts identical to the table's):
+
+| model | AUC@3 | AUC@5 | AUC@10 | matches | failed | ms/pair | Spearman(error, u_a) | Spearman(error, u_e) |
+| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |
+""")
+fmt = lambda v: "n/a" if v is None else f"{v:.3f}"
+for name, c in cross.items():
+    s, u = c["rust_summary"], c["rust_uncertainty"]
+    L.append(f"| {name} | {s['auc'][0]:.1f} | {s['auc'][1]:.1f} | {s['auc'][2]:.1f} | {s['mean_matches']:.0f} | "
+             f"{s['n_failed']}/{s['n_pairs']} | {s['mean_match_ms']:.1f} | {fmt(u['spearman_epe_aleatoric'])} | "
+             f"{fmt(u['spearman_epe_epistemic'])} |\n")
+L.append("""
+## Quantization (`sure compare` against float, val sequences, 320x240)
+
+| model | bytes | Jaccard | median px | p95 px | Spearman u_a | Spearman u_e | AUC@3/5/10 float | AUC@3/5/10 quantized | AUC@5 drop | target |
+| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- | --- | ---: | --- |
+""")
+for name, c, d, v, tgt in (("int8", c8, d8, v8, "drop <= 1.0, median <= 0.25 px"),
+                           ("f16", c16, d16, v16, "drop <= 0.1")):
+    f = "/".join(f"{x:.2f}" for x in c["auc_float"])
+    qq = "/".join(f"{x:.2f}" for x in c["auc_quant"])
+    L.append(f"| {name} | {size('sure-tiny-' + name + '.sure')} | {c['jaccard']:.3f} | {c['median_px']:.3f} | "
+             f"{c['p95_px']:.3f} | {c['spearman_ua']:.3f} | {c['spearman_ue']:.3f} | {f} | {qq} | "
+             f"{d:+.2f} | {tgt}: **{v}** |\n")
+L.append(f"""
+int8 calibration: {q8['config']['pairs']} pairs from `{os.environ['POOL']}/train` at
+{q8['config']['input'][0]}x{q8['config']['input'][1]}, criterion chosen on {q8['config']['eval_pairs']} other train pairs
+(`quantize-int8.md`). Per-pair numbers: `compare-int8.md`, `compare-f16.md`.
+""")
+Path(out / "MODEL_CARD.md").write_text("".join(L))
+print(f"wrote {out / 'MODEL_CARD.md'}")
+EOF
+cat >> "$OUT/MODEL_CARD.md" <<'EOF'
+
+## Limits, read before trusting the numbers
+
+* **In-distribution validation.** The val images come from the same Debian packages as the
+  training images (a hash split of one pool: game textures, wallpapers, sky maps), not from
+  another source. The numbers say how well the model learned this pool, not how it does on
+  real drone or rover frames.
+* **Synthetic homographies.** The val sequences are single images warped by random
+  homographies with photometric changes: no parallax, no real illumination change, no sensor
+  noise model. This is HPatches' protocol on generated data, not HPatches.
+* **CPU-starved training.** The run trained on one CPU thread of a shared 2-core machine, at
+  160x120, for a few thousand steps; validation was noisy between checkpoints. The model is
+  far from converged by the paper's standards.
+* **Timings** are single-threaded on that shared, loaded machine (the `machine` record in
+  `eval-classic*.json` has the load average); compare them within one table only.
+EOF
+say "done: $(ls -l "$OUT" | wc -l) files in $OUT"
+ls -l "$OUT"
