@@ -435,18 +435,22 @@ impl Criterion {
         }
     }
 
-    /// Scale per site (`clip / 127`; 1.0 for a site that never saw a non-zero value).
+    /// Scale per site (`clip / 127`, or `clip / 255` for the asymmetric sites of
+    /// `sites::zero_point`; 1.0 for a site that never saw a non-zero value).
     pub fn scales(self, cal: &Calibrator) -> Vec<f32> {
         cal.hists
             .iter()
-            .map(|h| {
+            .enumerate()
+            .map(|(k, h)| {
                 let c = match self {
                     Criterion::Max => h.max,
                     Criterion::P9999 => h.percentile(0.9999),
                     Criterion::Mse => h.mse_clip(),
                 };
+                let levels =
+                    Site::from_index(&cal.cfg, k).map_or(127.0, |s| sites::levels(&cal.cfg, s));
                 if c > 0.0 && c.is_finite() {
-                    (c / 127.0) as f32
+                    (c / levels) as f32
                 } else {
                     1.0
                 }
@@ -468,8 +472,14 @@ impl Observer for FakeQuant {
         let k = site.index(&self.cfg);
         if self.enabled[k] {
             let s = self.scales[k];
+            let zp = sites::zero_point(&self.cfg, site);
             for v in values.iter_mut() {
-                *v = f32::from(sure_core::quant::quantize_f32(*v, 1.0 / s)) * s;
+                let q = if zp == 0 {
+                    i32::from(sure_core::quant::quantize_f32(*v, 1.0 / s))
+                } else {
+                    ((*v / s).round() as i32 + zp).clamp(-128, 127)
+                };
+                *v = (q - zp) as f32 * s;
             }
         }
     }
@@ -701,7 +711,7 @@ pub fn int8_blob(model: &Model<'_>, scales: &[f32]) -> Result<Vec<u8>> {
                 WeightRole::Bias { weight } => {
                     let wkey = TensorKey::new(weight, key.i as usize, key.j as usize);
                     let (wv, wshape) = f32_of(model, wkey)?;
-                    let (_, ws) = quantize_rows(wv, wshape[0] as usize);
+                    let (wq, ws) = quantize_rows(wv, wshape[0] as usize);
                     let input = match role(&cfg, wkey) {
                         WeightRole::Requantized { input, .. } => input,
                         WeightRole::Island { input } => Some(input),
@@ -719,6 +729,27 @@ pub fn int8_blob(model: &Model<'_>, scales: &[f32]) -> Result<Vec<u8>> {
                                 as i32
                         })
                         .collect();
+                    // A linear layer reading an asymmetric input computes `W (q - zp)`: the
+                    // `- zp W 1` is folded into its bias (convolutions subtract the zero point
+                    // per tap instead, because their padding is the real zero).
+                    let zp = input.map_or(0, |s| sites::zero_point(&cfg, s));
+                    let cols = wq.len() / ws.len();
+                    let q: Vec<i32> = if zp != 0 && weight != TensorKind::BackboneWeight {
+                        q.iter()
+                            .enumerate()
+                            .map(|(o, &b)| {
+                                let sum: i64 = wq[o * cols..(o + 1) * cols]
+                                    .iter()
+                                    .map(|&v| i64::from(v))
+                                    .sum();
+                                (i64::from(b) - i64::from(zp) * sum)
+                                    .clamp(i64::from(i32::MIN), i64::from(i32::MAX))
+                                    as i32
+                            })
+                            .collect()
+                    } else {
+                        q
+                    };
                     w.push(i32_spec(key.name().as_str(), &shape, &q));
                 }
             }

@@ -222,7 +222,8 @@ fn sure_compare_regression_set_holds_its_tolerances() {
     let dir = std::env::temp_dir().join(format!("sure-compare-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let json = dir.join("int8.json");
-    // REGRESSION_TOLERANCES (README of tests/data/regression: measured values and margins).
+    // REGRESSION_TOLERANCES (README of tests/data/regression: measured values and margins; the
+    // AUC of four pairs is too noisy for a tight int8 bound, so only f16 gets one).
     let int8 = compare_cmd(
         "tiny_random_int8.sure",
         &[
@@ -231,9 +232,11 @@ fn sure_compare_regression_set_holds_its_tolerances() {
             "--max-p95-px",
             "1.0",
             "--min-jaccard",
-            "0.70",
-            "--max-auc5-drop",
-            "5.0",
+            "0.72",
+            "--min-spearman-ua",
+            "0.99",
+            "--min-spearman-ue",
+            "0.97",
             "--json",
             json.to_str().unwrap(),
         ],

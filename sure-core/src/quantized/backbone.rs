@@ -9,6 +9,7 @@ use crate::kernels::conv3x3::{conv3x3_row_i8, conv3x3_row_u8_i8};
 use crate::kernels::pool::{avg_pool_accumulate_row_f32, avg_pool_accumulate_row_i8};
 use crate::pipeline::Frame;
 use crate::quant::div_round;
+use crate::quantized::sites::zero_point;
 use crate::quantized::{FloatWeight, Observer, QWeight, Resolver, Site};
 
 /// Most backbone blocks.
@@ -228,26 +229,34 @@ impl<'w, W: FloatWeight> FloatBackbone<'w, W> {
 pub struct Int8Backbone<'w> {
     geo: Geometry,
     blocks: [QWeight<'w>; MAX_BLOCKS],
+    /// `[input, output]` zero points of each block (`sites::zero_point`).
+    zp: [[i32; 2]; MAX_BLOCKS],
 }
 
 impl<'w> Int8Backbone<'w> {
     pub(crate) fn new(r: &Resolver<'_, 'w>, geo: Geometry, _scales: &[f32]) -> Result<Self, Error> {
         let cfg = r.model.config();
         let mut blocks = [QWeight::default(); MAX_BLOCKS];
+        let mut zp = [[0; 2]; MAX_BLOCKS];
         let mut n = 0;
         for s in 0..N_STAGES {
             for b in 0..cfg.blocks[s] {
                 let key = TensorKey::new(TensorKind::BackboneWeight, s, b);
                 let bias = TensorKey::new(TensorKind::BackboneBias, s, b);
                 blocks[n] = r.qweight(key, Some(bias), true, false)?;
+                let x_zp = n
+                    .checked_sub(1)
+                    .map_or(0, |p| zero_point(cfg, Site::Block(p)));
+                zp[n] = [x_zp, zero_point(cfg, Site::Block(n))];
                 n += 1;
             }
         }
-        Ok(Int8Backbone { geo, blocks })
+        Ok(Int8Backbone { geo, blocks, zp })
     }
 
     /// As the float backbone, in int8: `p2acc`, `p4acc` are the int32 pooling sums, `p2`, `p4`
-    /// their rounded means (the scales of the stage outputs).
+    /// their rounded means (the scales and zero points of the stage outputs: the mean of
+    /// `q` is the `q` of the mean).
     #[allow(clippy::too_many_arguments)]
     pub fn run(
         &self,
@@ -266,12 +275,20 @@ impl<'w> Int8Backbone<'w> {
             let (b, q) = (&geo.blocks[l], &self.blocks[l]);
             let bias = q.b.unwrap_or_default();
             match rows {
-                Rows::Frame(r) => {
-                    conv3x3_row_u8_i8(r, b.w_in, b.stride, q.w, bias, q.rq, true, out)
-                }
-                Rows::Map(r) => {
-                    conv3x3_row_i8(r, b.c_in, b.w_in, b.stride, q.w, bias, q.rq, true, out)
-                }
+                Rows::Frame(r) => conv3x3_row_u8_i8(
+                    r,
+                    b.w_in,
+                    b.stride,
+                    q.w,
+                    bias,
+                    q.rq,
+                    self.zp[l][1],
+                    true,
+                    out,
+                ),
+                Rows::Map(r) => conv3x3_row_i8(
+                    r, b.c_in, b.w_in, b.stride, q.w, bias, q.rq, self.zp[l], true, out,
+                ),
             }
         };
         let tap = |l: usize, y: usize, row: &mut [i8]| {

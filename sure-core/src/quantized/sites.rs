@@ -6,7 +6,7 @@
 //!
 //! | name | dtype, shape | what |
 //! | --- | --- | --- |
-//! | `quant.act_scale` | F32 `[n_sites]` | per-tensor activation scale of every [`Site`], in [`Site::index`] order |
+//! | `quant.act_scale` | F32 `[n_sites]` | per-tensor activation scale of every [`Site`], in [`Site::index`] order (zero points: [`zero_point`]) |
 //! | `quant.layer_rq` | I32 `[n_layers, 2, 2]` | per layer: the requantization of `x` into the MLP's first half (the identity since the scales are folded into `mlp.0`), and of `A v` (Q15 probabilities times `s_v`) to `s_o` |
 //! | `<w>.wscale` | F32 `[c_out]` | per-output-channel scale of int8 weight `<w>.weight` (every int8 weight) |
 //! | `<w>.rq` | I32 `[c_out, 2]` | requantization of the accumulator to the output site (weights followed by a linear map) |
@@ -136,6 +136,25 @@ impl Site {
             Site::HeadHidden(a) => write!(n, "head.{}.hidden", if a == 0 { "x" } else { "y" }),
         };
         n
+    }
+}
+
+/// Zero point of `site`'s int8 values (`x = s (q - zp)`): -128 for the ReLU outputs that only
+/// the backbone and the fusion read (every block but the last: 256 steps over `[0, clip]`,
+/// scale `clip / 255`), 0 (symmetric, scale `clip / 127`) for every other site.
+pub fn zero_point(cfg: &Config, site: Site) -> i32 {
+    match site {
+        Site::Block(b) if b + 1 < cfg.n_blocks() => -128,
+        _ => 0,
+    }
+}
+
+/// Steps above the zero point of `site`'s grid (255 or 127).
+pub fn levels(cfg: &Config, site: Site) -> f64 {
+    if zero_point(cfg, site) != 0 {
+        255.0
+    } else {
+        127.0
     }
 }
 

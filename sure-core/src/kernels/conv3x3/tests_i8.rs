@@ -27,6 +27,9 @@ struct ConvCase {
     xq: Vec<i8>,
     px: Vec<u8>,
     sx: f32,
+    /// Zero points of input and output (0 or -128).
+    x_zp: i32,
+    y_zp: i32,
     wq: Vec<i8>,
     sw: Vec<f32>,
     bq: Vec<i32>,
@@ -87,7 +90,10 @@ impl ConvCase {
         if self.pixels {
             self.px.iter().map(|&p| p as i64).collect()
         } else {
-            self.xq.iter().map(|&q| q as i64).collect()
+            self.xq
+                .iter()
+                .map(|&q| q as i64 - self.x_zp as i64)
+                .collect()
         }
     }
 
@@ -120,6 +126,7 @@ impl ConvCase {
                     &self.wq,
                     &self.bq,
                     &self.rq,
+                    self.y_zp,
                     self.relu,
                     &mut row_out,
                 );
@@ -134,6 +141,7 @@ impl ConvCase {
                     &self.wq,
                     &self.bq,
                     &self.rq,
+                    [self.x_zp, self.y_zp],
                     self.relu,
                     &mut row_out,
                 );
@@ -159,15 +167,36 @@ impl KernelCase for ConvCase {
         let (stride, relu) = (rng.range_usize(1, 2), rng.range_usize(0, 1) == 1);
         let amp = rng.range_f32(0.01, 4.0);
         let px: Vec<u8> = (0..h * w).map(|_| rng.range_i32(0, 255) as u8).collect();
+        // Asymmetric input (a ReLU output, zero point -128) or symmetric.
+        let x_zp = if !pixels && rng.range_usize(0, 1) == 1 {
+            -128
+        } else {
+            0
+        };
         let x: Vec<f32> = if pixels {
             px.iter().map(|&p| p as f32 / 255.0).collect()
+        } else if x_zp != 0 {
+            rng.f32s(c_in * h * w, 0.0, amp)
         } else {
             rng.f32s(c_in * h * w, -amp, amp)
         };
         let (xq, sx) = if pixels {
             (vec![], crate::quant::PIXEL_SCALE)
+        } else if x_zp != 0 {
+            let m = x.iter().fold(0.0f32, |a, &v| a.max(v));
+            let s = if m > 0.0 { m / 255.0 } else { 1.0 };
+            let q = x
+                .iter()
+                .map(|&v| ((libm::roundf(v / s) as i32) + x_zp).clamp(-128, 127) as i8)
+                .collect();
+            (q, s)
         } else {
             quantize_sym(&x)
+        };
+        let y_zp = if relu && rng.range_usize(0, 1) == 1 {
+            -128
+        } else {
+            0
         };
         let wt = rng.f32s(c_out * c_in * 9, -1.0, 1.0);
         let b = rng.f32s(c_out, -0.5 * amp, 0.5 * amp);
@@ -180,7 +209,8 @@ impl KernelCase for ConvCase {
         let bd: Vec<f64> = b.iter().map(|&v| v as f64).collect();
         let yf = conv_f64(&xd, c_in, h, w, stride, &wd, &bd, relu);
         let m = yf.iter().fold(0.0f64, |a, &v| a.max(v.abs()));
-        let sy = if m > 0.0 { (m / 127.0) as f32 } else { 1.0 };
+        let levels = if y_zp != 0 { 255.0 } else { 127.0 };
+        let sy = if m > 0.0 { (m / levels) as f32 } else { 1.0 };
         let rqv = (0..c_out)
             .map(|o| rq(sw[o] as f64 * sx as f64 / sy as f64))
             .collect();
@@ -198,6 +228,8 @@ impl KernelCase for ConvCase {
             xq,
             px,
             sx,
+            x_zp,
+            y_zp,
             wq,
             sw,
             bq,
@@ -231,8 +263,9 @@ impl KernelCase for ConvCase {
                             }
                         }
                     }
-                    let lo = if self.relu { 0 } else { -127 };
-                    want[(co * ho + oy) * wo + ox] = requant_exact(acc, self.rq[co], lo, 127);
+                    let lo = if self.relu { self.y_zp as i64 } else { -127 };
+                    let r = requant_exact(acc, self.rq[co], i64::MIN / 4, i64::MAX / 4);
+                    want[(co * ho + oy) * wo + ox] = (r + self.y_zp as i64).clamp(lo, 127);
                 }
             }
         }
@@ -243,7 +276,7 @@ impl KernelCase for ConvCase {
         let got: Vec<f64> = self
             .run_kernel()
             .iter()
-            .map(|&v| v as f64 * self.sy as f64)
+            .map(|&v| (v as i32 - self.y_zp) as f64 * self.sy as f64)
             .collect();
         let xd: Vec<f64> = self.x.iter().map(|&v| v as f64).collect();
         let wd: Vec<f64> = self.wt.iter().map(|&v| v as f64).collect();
