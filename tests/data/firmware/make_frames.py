@@ -1,4 +1,5 @@
-"""Writes the firmware test's frame stream: 320x240 8-bit gray frames back to back (raw).
+"""Writes the firmware test's frame stream: 320x240 8-bit gray frames back to back (raw),
+and the same stream at 160x120 (frames_160x120.raw).
 
     tools/.venv/bin/python tests/data/firmware/make_frames.py
 
@@ -53,6 +54,12 @@ def main():
     frames = [k0, warp(k0, H1), warp(k0, H2), k1, warp(k1, H4)]
     out = HERE / "frames_320x240.raw"
     out.write_bytes(b"".join(f.tobytes() for f in frames))
+    # The 160x120 stream (SURE_FRAME=160x120, the small-RAM fallback): the same frames,
+    # area-averaged 2x2.
+    small = HERE / "frames_160x120.raw"
+    small.write_bytes(
+        b"".join(cv2.resize(f, (W // 2, H // 2), interpolation=cv2.INTER_AREA).tobytes() for f in frames)
+    )
     with open(HERE / "homographies.txt", "w") as f:
         f.write("# H mapping pixels of the frame's keyframe to the frame (frames 1, 2: key 0; 4: key 3)\n")
         for i, m in ((1, H1), (2, H2), (4, H4)):
