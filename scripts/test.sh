@@ -34,7 +34,7 @@ if [[ -d tools/tests ]]; then
     missing+=("  tools/.venv: python3 -m venv tools/.venv && tools/.venv/bin/pip install -r tools/requirements.txt")
 fi
 if ((${#missing[@]})); then
-  echo "scripts/test.sh: missing tools (or run .ci/run as root, which installs all of them):" >&2
+  echo "scripts/test.sh: missing tools (or run .ci/run, which installs all of them):" >&2
   printf '%s\n' "${missing[@]}" >&2
   exit 1
 fi

@@ -7,6 +7,7 @@
 //!   the way frames and results travel between the emulator and the host tests.
 //! * [`qemu_camera`]: a `sure_camera::dma::CameraDma` that reads frames from a host file, so
 //!   the firmware runs the same double-buffered capture loop as on a real camera.
+//! * [`stack`]: peak stack use by painting, the runtime half of the RAM budget.
 //!
 //! The binaries in `src/bin/` are the firmware images; `boot` is the one the tests run.
 #![no_std]
@@ -15,6 +16,7 @@
 pub mod hostfs;
 pub mod icount;
 pub mod qemu_camera;
+pub mod stack;
 
 /// SysTick core clock of mps2-an500 under QEMU, in Hz.
 pub const SYSCLK_HZ: u64 = 25_000_000;

@@ -280,6 +280,14 @@ fn boots_logs_and_counts_instructions() {
         "implausible instruction count {stem} for {macs} MACs"
     );
     assert!(stem.abs_diff(stem_repeat) <= INSNS_PER_TICK);
+
+    // Peak stack, measured by painting: the stem's row buffers (3.75 KiB + 5 KiB of f32) live
+    // on the stack, and nothing else is large.
+    let stack = run.number("stack:", "peak");
+    assert!(
+        (9 * 1024..64 * 1024).contains(&stack),
+        "implausible peak stack {stack} B"
+    );
     println!(
         "backbone_stem: {stem} instructions for {macs} MACs ({:.2} per MAC)",
         stem as f64 / macs as f64

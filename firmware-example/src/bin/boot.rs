@@ -14,7 +14,7 @@ use cortex_m_rt::{entry, exception, ExceptionFrame};
 use cortex_m_semihosting::debug;
 use defmt_semihosting as _; // global logger: the defmt stream goes to semihosting stdout
 use firmware_example::qemu_camera::{self, QemuCamera, SpinDelay};
-use firmware_example::{hostfs, icount, ICOUNT_SHIFT, SYSCLK_HZ};
+use firmware_example::{hostfs, icount, stack, ICOUNT_SHIFT, SYSCLK_HZ};
 use sure_camera::dma::{self, Capture};
 use sure_core::kernels::conv3x3::conv3x3_row_u8_f32;
 use sure_core::Config;
@@ -32,6 +32,7 @@ fn SysTick() {
 
 #[entry]
 fn main() -> ! {
+    stack::paint();
     let mut core = cortex_m::Peripherals::take().expect("core peripherals are taken once");
     icount::start(&mut core.SYST);
     defmt::info!(
@@ -59,6 +60,11 @@ fn main() -> ! {
     } else {
         stream(arg, [a, b]);
     }
+    defmt::info!(
+        "stack: peak={=usize} B of {=usize} B",
+        stack::peak_bytes(),
+        stack::capacity_bytes()
+    );
     defmt::info!("done");
     exit(true)
 }
