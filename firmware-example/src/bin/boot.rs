@@ -1,6 +1,7 @@
-//! Boot image: brings up the instruction counter, gets a QVGA frame, runs a measured region on
-//! it, logs everything with defmt and exits through semihosting with the status that the host
-//! test reads (0 = success).
+//! Boot image: paints the stack, brings up the instruction counter, gets QVGA frames, runs two
+//! measured regions on each (see [`measure_frame`]), logs everything with defmt, reports the
+//! peak stack, and exits through semihosting with the status that the host test reads
+//! (0 = success).
 //!
 //! Command line (semihosting, `cargo run --release --bin boot -- ARGS`):
 //! * no argument: one synthetic frame (`frame = (x + 2 y) mod 256`);
