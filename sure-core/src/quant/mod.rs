@@ -3,8 +3,9 @@
 //! # Scheme
 //!
 //! - Weights: per-output-channel symmetric int8 (`w = s_w[o] * q`, `q` in -127..=127).
-//! - Activations: per-tensor symmetric int8 (`x = s_x * q`, zero point 0). The frame itself is
-//!   the only unsigned input: the first convolution reads `u8` pixels with scale 1/255.
+//! - Activations: per-tensor int8, `x = s_x (q - zp)`: symmetric (`zp = 0`) everywhere except
+//!   the ReLU outputs of the backbone blocks before the last (`zp = -128`, see
+//!   `quantized::sites::zero_point`). The frame is read as `u8` pixels with scale 1/255.
 //! - Biases: int32 at the accumulator's scale `s_w[o] * s_x`.
 //! - Accumulation: int32. A product of int8 by int8 is at most 2^14 in magnitude, so a dot
 //!   product of up to 2^16 terms cannot overflow (`tiny`'s longest is 3 x 3 x 32 = 288).
