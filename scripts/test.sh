@@ -11,7 +11,7 @@
 #   host tests cargo test --workspace --no-fail-fast
 #   python     tools/.venv/bin/python -m pytest tools/tests -q   (when tools/tests exists)
 #   cross      scripts/cross-build.sh: sure-core alone and firmware-example for thumbv7em-none-eabihf
-#   qemu       the firmware under qemu-system-arm -machine mps2-an500 (tests/tests/firmware_qemu.rs)
+#   qemu       the firmware under qemu-system-arm -machine mps2-an500 (tests/tests/firmware_*.rs)
 #   size       scripts/size-report.sh against budgets/firmware.toml
 #
 # Nothing is skipped: a missing tool is a failure with the command that installs it (.ci/run
@@ -83,7 +83,13 @@ elif ((${#only[@]} == 0)) || [[ " ${only[*]} " == *" python "* ]]; then
 fi
 step cross scripts/cross-build.sh
 step clippy-fw scripts/cross-build.sh --clippy
-step qemu cargo test -p sure-tests --test firmware_qemu -- --ignored --nocapture --test-threads 1
+# Every tests/tests/firmware_*.rs is a QEMU test, #[ignore]d in a plain `cargo test`; run them
+# all here (the other #[ignore]d tests in tests/ are slow measurements, not part of CI).
+fw_tests=()
+for f in tests/tests/firmware_*.rs; do
+  [[ -f $f ]] && fw_tests+=(--test "$(basename "$f" .rs)")
+done
+step qemu cargo test -p sure-tests "${fw_tests[@]}" -- --ignored --nocapture --test-threads 1
 step size scripts/size-report.sh
 
 echo
