@@ -118,6 +118,7 @@ fn f16_model_is_within_tolerance_of_float() {
     let (p, q) = run_quant(f16.as_slice(), &a, &b, w, h);
     assert_eq!(p, Precision::F16);
     let (jac, med) = agreement(&float, &q, w, h);
+    eprintln!("f16 on the golden 320x240 pair: Jaccard {jac:.4}, median {med:.4} px");
     // F16_VS_F32 (measured: see docs/QUANTIZATION.md).
     assert!(
         jac >= 0.98 && med <= 0.02,
@@ -157,6 +158,7 @@ fn int8_model_is_deterministic_and_within_tolerance_of_float() {
     };
     assert_eq!(bits(&q1), bits(&q2));
     let (jac, med) = agreement(&float, &q1, w, h);
+    eprintln!("int8 on the golden 320x240 pair: Jaccard {jac:.4}, median {med:.4} px");
     // INT8_VS_F32_GOLDEN (measured: see docs/QUANTIZATION.md).
     assert!(
         jac >= 0.80 && med <= 0.25,
