@@ -95,6 +95,7 @@ fn bench_conv3x3_i8(c: &mut Criterion) {
                     black_box(&weight),
                     &bias,
                     &rq,
+                    [0, 0],
                     true,
                     &mut out,
                 );

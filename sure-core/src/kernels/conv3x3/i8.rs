@@ -85,5 +85,16 @@ pub fn conv3x3_row_u8_i8(
     relu: bool,
     out: &mut [i8],
 ) {
-    conv3x3_row(rows, 1, w_in, stride, weight, bias, rq, [0, y_zp], relu, out);
+    conv3x3_row(
+        rows,
+        1,
+        w_in,
+        stride,
+        weight,
+        bias,
+        rq,
+        [0, y_zp],
+        relu,
+        out,
+    );
 }
