@@ -1,23 +1,25 @@
 //! The int8 match loop of the example firmware (`firmware-example/src/bin/matcher.rs`) under
 //! QEMU (`mps2-an500`, Cortex-M7) against sure-core's `QuantMatcher` on the host: same blob,
-//! same committed frames (`tests/data/firmware/frames_320x240.raw`), bit-identical matches.
+//! same committed frames (`tests/data/firmware/frames_320x240.raw`), bit-identical matches,
+//! the same keyframe sequence. The re-key threshold is derived from the host's match counts
+//! (see `host_loop`) and handed to the firmware on its command line.
 //!
 //! The QEMU test needs the cross toolchain (`scripts/cross-build.sh`), `qemu-system-arm` and
 //! `defmt-print`, so it is `#[ignore]`d like `firmware_qemu.rs`: a plain `cargo test` reports it
 //! as *ignored*, never as passed. Run it with
 //!
 //! ```sh
-//! cargo test --release -p sure-tests --test firmware_match -- --ignored --nocapture
+//! cargo test -p sure-tests --test firmware_match -- --ignored --nocapture
 //! ```
 //!
 //! (`scripts/test.sh` does). Run that way a missing tool is a failure with the install
-//! command. The firmware is built by `scripts/cross-build.sh --firmware-only` with the default
-//! `SURE_MODEL` and `SURE_FRAME` (so it embeds the committed regression blob at 320x240);
-//! `SURE_FIRMWARE_MATCHER_ELF=path` runs an already built ELF instead (then `SURE_MODEL` must
-//! name the blob it embeds, which the test checks by its FNV-1a hash).
+//! command. The firmware is built by `scripts/cross-build.sh --firmware-only` at 320x240
+//! (`SURE_FRAME` is cleared) with the blob that `SURE_MODEL` names (default: the committed
+//! regression blob), and the host loads the same file; the test checks by FNV-1a hash that both
+//! use the same bytes. `SURE_FIRMWARE_MATCHER_ELF=path` runs an already built ELF instead.
 //!
-//! The host-only test (`keyframe_mode_equals_match_pair`) always runs: keyframe mode of the
-//! int8 matcher gives the bits of `match_pair(keyframe, frame)`.
+//! The host-only test (`keyframe_mode_equals_match_pair`, on the 160x120 stream) always runs:
+//! keyframe mode of the int8 matcher gives the bits of `match_pair(keyframe, frame)`.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -26,12 +28,18 @@ use sure_core::quantized::{quant_arena_bytes, QuantMatcher, Stage};
 use sure_core::{Frame, Match, Model};
 use sure_host::engine::AlignedBytes;
 
-const WIDTH: usize = 320;
-const HEIGHT: usize = 240;
-const FRAME_BYTES: usize = WIDTH * HEIGHT;
-/// Re-key threshold given to the firmware: the committed stream's frame 3 (another scene)
-/// gives fewer matches and becomes the keyframe of frame 4.
-const MIN_MATCHES: usize = 300;
+/// Frame size of the default firmware build (`SURE_FRAME` unset) and of the QEMU test.
+const QVGA: Size = Size { w: 320, h: 240 };
+/// The host-only keyframe test runs on the same stream at 160x120 (a debug build of the
+/// matcher is slow; the keyframe logic does not depend on the size).
+const QQVGA: Size = Size { w: 160, h: 120 };
+
+#[derive(Clone, Copy)]
+struct Size {
+    w: usize,
+    h: usize,
+}
+
 /// A healthy run takes about 30 s (10 G instructions on QEMU); slow CI machines get 10x.
 const RUN_TIMEOUT_S: u32 = 300;
 
@@ -53,16 +61,30 @@ fn model_path() -> PathBuf {
     }
 }
 
-fn frames() -> Vec<Vec<u8>> {
-    let path = repo_root().join("tests/data/firmware/frames_320x240.raw");
+/// The committed stream at `size` (`tests/data/firmware/frames_WxH.raw`, see make_frames.py).
+fn frames(size: Size) -> Vec<Vec<u8>> {
+    let path = frames_path(size);
     let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    assert_eq!(
-        bytes.len() % FRAME_BYTES,
-        0,
+    let n = size.w * size.h;
+    assert!(
+        !bytes.is_empty() && bytes.len().is_multiple_of(n),
         "{} is not whole frames",
         path.display()
     );
-    bytes.chunks(FRAME_BYTES).map(<[u8]>::to_vec).collect()
+    let frames: Vec<Vec<u8>> = bytes.chunks(n).map(<[u8]>::to_vec).collect();
+    assert!(
+        frames.len() >= 5,
+        "{}: the stream has 5 frames",
+        path.display()
+    );
+    frames
+}
+
+fn frames_path(size: Size) -> PathBuf {
+    repo_root().join(format!(
+        "tests/data/firmware/frames_{}x{}.raw",
+        size.w, size.h
+    ))
 }
 
 /// Matches as bit patterns: (a.x, a.y, b.x, b.y, confidence, aleatoric, epistemic).
@@ -104,50 +126,81 @@ impl Host {
         self.blob.as_slice()
     }
 
-    fn with_matcher<R>(&self, f: impl FnOnce(&mut QuantMatcher<'_, '_>) -> R) -> R {
+    fn with_matcher<R>(&self, size: Size, f: impl FnOnce(&mut QuantMatcher<'_, '_>) -> R) -> R {
         let model = Model::from_bytes(self.bytes()).expect("parse the int8 blob");
         let mut arena =
-            AlignedBytes::zeroed(quant_arena_bytes(model.config(), WIDTH, HEIGHT, true));
+            AlignedBytes::zeroed(quant_arena_bytes(model.config(), size.w, size.h, true));
         let mut m =
-            QuantMatcher::new(&model, arena.as_mut_slice(), WIDTH, HEIGHT).expect("int8 matcher");
+            QuantMatcher::new(&model, arena.as_mut_slice(), size.w, size.h).expect("int8 matcher");
         f(&mut m)
     }
 }
 
-/// The host's run of the firmware's loop: frame 0 is the keyframe; each next frame is matched
-/// to the keyframe (`match_pair(key, frame)`, the reference the firmware's keyframe mode must
-/// equal) and becomes the keyframe when it gives fewer than `min_matches`. Returns
-/// (key, frame, matches) per pair.
-fn host_loop(host: &Host, frames: &[Vec<u8>], min_matches: usize) -> Vec<(u32, u32, Vec<Bits>)> {
-    host.with_matcher(|m| {
+/// One matched pair: (keyframe, frame, matches).
+type Pair = (u32, u32, Vec<Bits>);
+
+/// The host's run of the firmware's loop, and the re-key threshold that it chose.
+///
+/// The stream is frame 0, two views of the same scene (1, 2), another scene (3) and a view of
+/// it (4). The threshold is taken from the data, halfway between frame 3's match count and the
+/// smaller of frames 1 and 2 (so that a regenerated blob does not silently stop re-keying), and
+/// the premise, that the other scene gives fewer matches, is checked. Then, as the firmware:
+/// frame 0 is the keyframe, each next frame is matched to the keyframe (`match_pair(key,
+/// frame)`, the reference that the firmware's keyframe mode must equal), and a frame with
+/// fewer matches than the threshold becomes the keyframe.
+fn host_loop(host: &Host, size: Size, frames: &[Vec<u8>]) -> (usize, Vec<Pair>) {
+    host.with_matcher(size, |m| {
         let mut out = vec![Match::default(); m.max_matches()];
-        let mut key = 0usize;
-        let mut pairs = Vec::new();
-        for i in 1..frames.len() {
+        let mut pair = |k: usize, i: usize| -> Vec<Bits> {
             let n = m
                 .match_pair(
-                    &Frame::new(&frames[key], WIDTH, HEIGHT),
-                    &Frame::new(&frames[i], WIDTH, HEIGHT),
+                    &Frame::new(&frames[k], size.w, size.h),
+                    &Frame::new(&frames[i], size.w, size.h),
                     &mut out,
                 )
                 .expect("host match_pair");
-            pairs.push((key as u32, i as u32, out[..n].iter().map(bits).collect()));
-            if n < min_matches {
+            out[..n].iter().map(bits).collect()
+        };
+        let first: Vec<Vec<Bits>> = (1..=3).map(|i| pair(0, i)).collect();
+        let same = first[0].len().min(first[1].len());
+        let other = first[2].len();
+        assert!(
+            other + 2 <= same,
+            "the other scene (frame 3) must give fewer matches than the same scene: {} {} {other}",
+            first[0].len(),
+            first[1].len()
+        );
+        let threshold = other + 1 + (same - other - 1) / 2;
+        let mut key = 0;
+        let mut pairs = Vec::new();
+        for (i, matches) in (1..).zip(first) {
+            let short = matches.len() < threshold;
+            pairs.push((key as u32, i as u32, matches));
+            if short {
                 key = i;
             }
         }
-        pairs
+        for i in 4..frames.len() {
+            let matches = pair(key, i);
+            let short = matches.len() < threshold;
+            pairs.push((key as u32, i as u32, matches));
+            if short {
+                key = i;
+            }
+        }
+        (threshold, pairs)
     })
 }
 
 #[test]
 fn keyframe_mode_equals_match_pair() {
     let host = Host::load();
-    let frames = frames();
-    let reference = host_loop(&host, &frames, MIN_MATCHES);
-    let keyed = host.with_matcher(|m| {
+    let size = QQVGA;
+    let frames = frames(size);
+    let (threshold, reference) = host_loop(&host, size, &frames);
+    let keyed = host.with_matcher(size, |m| {
         let mut out = vec![Match::default(); m.max_matches()];
-        let frame = |i: usize| Frame::new(&frames[i], WIDTH, HEIGHT);
+        let frame = |i: usize| Frame::new(&frames[i], size.w, size.h);
         // Before any keyframe: a clear error, not a panic.
         assert_eq!(
             m.match_to_keyframe(&frame(1), &mut out),
@@ -183,7 +236,7 @@ fn keyframe_mode_equals_match_pair() {
                     .expect("match_to_keyframe");
                 assert_eq!(out[..n].iter().map(bits).collect::<Vec<_>>(), got);
             }
-            let short = got.len() < MIN_MATCHES;
+            let short = got.len() < threshold;
             pairs.push((key, i as u32, got));
             if short {
                 m.set_keyframe(&frame(i)).expect("re-key");
@@ -213,7 +266,7 @@ fn keyframe_mode_equals_match_pair() {
     assert_eq!(keys, [0, 0, 0, 3], "match counts: {:?}", counts(&reference));
 }
 
-fn counts(pairs: &[(u32, u32, Vec<Bits>)]) -> Vec<usize> {
+fn counts(pairs: &[Pair]) -> Vec<usize> {
     pairs.iter().map(|p| p.2.len()).collect()
 }
 
@@ -267,7 +320,7 @@ fn matcher_elf() -> PathBuf {
 }
 
 /// One results file of the firmware: (key, frame, matches).
-fn read_results(path: &Path) -> (u32, u32, Vec<Bits>) {
+fn read_results(path: &Path) -> Pair {
     let b = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     assert!(
         b.len() >= 20 && &b[..8] == b"SUREFWM1",
@@ -302,10 +355,18 @@ fn field<'l>(log: &'l str, marker: &str, key: &str) -> &'l str {
 fn firmware_matches_are_bit_identical_to_the_host() {
     let elf = matcher_elf();
     let root = repo_root();
+    // The host side first: it picks the re-key threshold that the firmware gets.
+    let host = Host::load();
+    let frames = frames(QVGA);
+    let (threshold, expected) = host_loop(&host, QVGA, &frames);
+    println!(
+        "host: match counts {:?}, re-key threshold {threshold}",
+        counts(&expected)
+    );
     let out_dir = std::env::temp_dir().join(format!("sure-firmware-match-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out_dir);
     std::fs::create_dir_all(&out_dir).expect("create the results directory");
-    let frames_path = root.join("tests/data/firmware/frames_320x240.raw");
+    let frames_path = frames_path(QVGA);
     let t0 = std::time::Instant::now();
     let out = Command::new("timeout")
         .arg("--kill-after=5")
@@ -314,7 +375,7 @@ fn firmware_matches_are_bit_identical_to_the_host() {
         .arg(&elf)
         .arg(&frames_path)
         .arg(&out_dir)
-        .arg(MIN_MATCHES.to_string())
+        .arg(threshold.to_string())
         .current_dir(root.join("firmware-example"))
         .output()
         .expect("run timeout + firmware-example/qemu-run.sh");
@@ -336,8 +397,7 @@ fn firmware_matches_are_bit_identical_to_the_host() {
         "the firmware must exit with success"
     );
 
-    // The firmware embedded the blob that the host uses.
-    let host = Host::load();
+    // The firmware embedded the blob that the host uses, and got the threshold.
     let fnv = format!("{:#010x}", fnv1a(host.bytes()));
     assert_eq!(
         field(&log, "matcher: model", "fnv"),
@@ -346,13 +406,20 @@ fn firmware_matches_are_bit_identical_to_the_host() {
         model_path().display()
     );
 
-    let frames = frames();
-    let expected = host_loop(&host, &frames, MIN_MATCHES);
+    assert_eq!(
+        field(&log, "matcher: model", "min_matches"),
+        threshold.to_string()
+    );
+    assert!(
+        log.contains("frame 320x240"),
+        "the firmware was built for another SURE_FRAME"
+    );
     let mut got = Vec::new();
     for i in 1..frames.len() {
         got.push(read_results(&out_dir.join(format!("frame_{i:03}.bin"))));
     }
     let _ = std::fs::remove_dir_all(&out_dir);
+    assert_eq!(got.len(), expected.len());
     for (g, e) in got.iter().zip(&expected) {
         assert_eq!((g.0, g.1), (e.0, e.1), "keyframe of frame {}", e.1);
         assert!(!e.2.is_empty(), "frame {}: the host found no matches", e.1);

@@ -128,7 +128,7 @@ fn main() -> ! {
         fail("the embedded model is not int8", precision);
     }
     defmt::info!(
-        "matcher: model {=usize} B fnv={=u32:#010x} int8, frame {=usize}x{=usize}, arena {=usize} B, min_matches {=usize}",
+        "matcher: model {=usize} B fnv={=u32:#010x} int8, frame {=usize}x{=usize}, arena {=usize} B, min_matches={=usize}",
         blob.len(),
         fnv1a(blob),
         WIDTH,
