@@ -13,8 +13,10 @@
 //!    squared error: clipping beyond it plus uniform rounding noise `(c/127)^2/12` inside) —
 //!    and the scale `clip / 127`.
 //! 3. **Choice.** Each criterion's int8 blob is compared with the float model on held-out
-//!    pairs; the kept criterion minimizes `median coordinate difference + 8 px x (1 - Jaccard)`
-//!    (a coarse match that differs costs about a cell).
+//!    pairs; the kept criterion has the smallest AUC@5 drop when the float model's held-out
+//!    AUC@5 is at least 10 points (a model that matches), else the smallest
+//!    `median coordinate difference + 8 px x (1 - Jaccard)` (a coarse match that differs costs
+//!    about a cell; random weights).
 //! 4. **Blobs.** int8: per-output-channel symmetric weights (`max |w| / 127`), int32 biases at
 //!    `s_w s_in`, per-site activation scales, Q31 multipliers and shifts (`sure_core::quant`),
 //!    layer norms in f32 (see `sure_core::quantized::sites` for the tensor names). f16: every
@@ -928,9 +930,19 @@ pub fn score_blob(
     )
 }
 
-/// The choice score of a comparison (lower is better; see the module doc).
+/// Float AUC@5 (points) on the held-out pairs from which the AUC drop decides.
+pub const AUC_DECIDES_FROM: f64 = 10.0;
+
+/// The choice score of a comparison (lower is better; see the module doc): the AUC@5 drop
+/// when the float model's held-out AUC@5 is at least [`AUC_DECIDES_FROM`] (a model that
+/// matches), else `median coordinate difference + 8 px x (1 - Jaccard)`, which also breaks
+/// ties. All criteria are scored on the same pairs, so they take the same branch.
 pub fn choice_score(r: &compare::CompareReport) -> f64 {
-    r.median_px.unwrap_or(8.0) + 8.0 * (1.0 - r.jaccard)
+    let matches = r.median_px.unwrap_or(8.0) + 8.0 * (1.0 - r.jaccard);
+    match (r.auc_float, r.auc_quant) {
+        (Some(f), Some(q)) if f[1] >= AUC_DECIDES_FROM => (f[1] - q[1]) + 1e-3 * matches,
+        _ => matches,
+    }
 }
 
 #[cfg(test)]
@@ -977,6 +989,33 @@ mod tests {
         assert_ne!(r, random_homography(320, 240, 8));
         let c = geometry::apply(&r, [0.0, 0.0]).unwrap();
         assert!(c[0].abs() <= 0.15 * 320.0 + 1e-6 && c[1].abs() <= 0.15 * 240.0 + 1e-6);
+    }
+
+    #[test]
+    fn choice_uses_the_auc_drop_only_for_a_model_that_matches() {
+        let rep = |auc_f: f64, auc_q: f64, jaccard: f64| compare::CompareReport {
+            float_model: String::new(),
+            quant_model: String::new(),
+            input: [320, 240],
+            n_pairs: 1,
+            jaccard,
+            n_shared: 1,
+            median_px: Some(0.1),
+            p95_px: None,
+            max_px: None,
+            spearman_ua: None,
+            spearman_ue: None,
+            n_gt: 1,
+            auc_float: Some([0.0, auc_f, 0.0]),
+            auc_quant: Some([0.0, auc_q, 0.0]),
+            tolerances: compare::Tolerances::default(),
+            violations: Vec::new(),
+            pairs: Vec::new(),
+        };
+        // A matching model: the smaller AUC drop wins even with a lower Jaccard.
+        assert!(choice_score(&rep(60.0, 53.0, 0.70)) < choice_score(&rep(60.0, 44.0, 0.75)));
+        // Random weights (float AUC@5 below 10): the match-level score decides.
+        assert!(choice_score(&rep(3.0, 0.0, 0.62)) < choice_score(&rep(3.0, 3.0, 0.57)));
     }
 
     #[test]
