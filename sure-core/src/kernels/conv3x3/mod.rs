@@ -11,5 +11,7 @@ mod f16;
 mod i8;
 pub use self::f16::{conv3x3_row_f16, conv3x3_row_u8_f16};
 pub use self::i8::{conv3x3_row_i8, conv3x3_row_u8_i8};
+mod i8_fast;
+pub use self::i8_fast::{conv3x3_row_i8_fast, conv3x3_row_u8_i8_fast};
 #[cfg(test)]
 mod tests_i8;

@@ -3,13 +3,30 @@
 use std::vec;
 use std::vec::Vec;
 
-use super::{conv3x3_row_f16, conv3x3_row_f32, conv3x3_row_i8, conv3x3_row_u8_i8};
+use super::{
+    conv3x3_row_f16, conv3x3_row_f32, conv3x3_row_i8, conv3x3_row_i8_fast, conv3x3_row_u8_i8,
+    conv3x3_row_u8_i8_fast,
+};
 use crate::quant::testing::{
     kernel_suite, quantize_rows, quantize_sym, requant_exact, rq, KernelCase, Tolerance, XorShift,
 };
 use crate::quant::Requant;
 
 extern crate std;
+
+type ConvI8 = fn(
+    [Option<&[i8]>; 3],
+    usize,
+    usize,
+    usize,
+    &[i8],
+    &[i32],
+    &[Requant],
+    [i32; 2],
+    bool,
+    &mut [i8],
+);
+type ConvU8 = fn([Option<&[u8]>; 3], usize, usize, &[i8], &[i32], &[Requant], i32, bool, &mut [i8]);
 
 #[derive(Debug)]
 struct ConvCase {
@@ -97,8 +114,17 @@ impl ConvCase {
         }
     }
 
-    /// Runs the row kernel over every output row; `[c_out][ho][wo]`.
-    fn run_kernel(&self) -> Vec<i8> {
+    /// Runs the row kernel (the reference twin, or the fast one) over every output row;
+    /// `[c_out][ho][wo]`.
+    fn run_kernel(&self, fast: bool) -> Vec<i8> {
+        let (k, ku8) = if fast {
+            (
+                conv3x3_row_i8_fast as ConvI8,
+                conv3x3_row_u8_i8_fast as ConvU8,
+            )
+        } else {
+            (conv3x3_row_i8 as ConvI8, conv3x3_row_u8_i8 as ConvU8)
+        };
         let (ho, wo) = self.dims();
         let (c_in, h, w) = (self.c_in, self.h, self.w);
         let mut out = vec![0i8; self.c_out * ho * wo];
@@ -119,7 +145,7 @@ impl ConvCase {
             if self.pixels {
                 let pick = |r: isize| ok(r).then(|| rows_u8[r as usize].as_slice());
                 let rows = [pick(c - 1), pick(c), pick(c + 1)];
-                conv3x3_row_u8_i8(
+                ku8(
                     rows,
                     w,
                     self.stride,
@@ -133,7 +159,7 @@ impl ConvCase {
             } else {
                 let pick = |r: isize| ok(r).then(|| rows_i8[r as usize].as_slice());
                 let rows = [pick(c - 1), pick(c), pick(c + 1)];
-                conv3x3_row_i8(
+                k(
                     rows,
                     c_in,
                     w,
@@ -157,12 +183,27 @@ impl ConvCase {
 
 impl KernelCase for ConvCase {
     fn random(rng: &mut XorShift) -> Self {
+        ConvCase::random_up_to_width(rng, 9)
+    }
+
+    fn kernel_and_integer_reference(&self) -> (Vec<i64>, Vec<i64>) {
+        self.kernel_and_integer_reference_impl()
+    }
+
+    fn dequantized_and_float(&self) -> (Vec<f64>, Vec<f64>, Tolerance) {
+        self.dequantized_and_float_impl()
+    }
+}
+
+impl ConvCase {
+    /// A random case with `1..=w_max` columns.
+    fn random_up_to_width(rng: &mut XorShift, w_max: usize) -> Self {
         let pixels = rng.range_usize(0, 3) == 0;
         let c_in = if pixels { 1 } else { rng.range_usize(1, 6) };
         let (c_out, h, w) = (
             rng.range_usize(1, 6),
             rng.range_usize(1, 7),
-            rng.range_usize(1, 9),
+            rng.range_usize(1, w_max),
         );
         let (stride, relu) = (rng.range_usize(1, 2), rng.range_usize(0, 1) == 1);
         let amp = rng.range_f32(0.01, 4.0);
@@ -238,8 +279,8 @@ impl KernelCase for ConvCase {
         }
     }
 
-    fn kernel_and_integer_reference(&self) -> (Vec<i64>, Vec<i64>) {
-        let got: Vec<i64> = self.run_kernel().iter().map(|&v| v as i64).collect();
+    fn kernel_and_integer_reference_impl(&self) -> (Vec<i64>, Vec<i64>) {
+        let got: Vec<i64> = self.run_kernel(false).iter().map(|&v| v as i64).collect();
         // Plain integer reference: textbook loops in i64, then the i128 requantization.
         let (ho, wo) = self.dims();
         let (c_in, h, w) = (self.c_in, self.h, self.w);
@@ -272,9 +313,9 @@ impl KernelCase for ConvCase {
         (got, want)
     }
 
-    fn dequantized_and_float(&self) -> (Vec<f64>, Vec<f64>, Tolerance) {
+    fn dequantized_and_float_impl(&self) -> (Vec<f64>, Vec<f64>, Tolerance) {
         let got: Vec<f64> = self
-            .run_kernel()
+            .run_kernel(false)
             .iter()
             .map(|&v| (v as i32 - self.y_zp) as f64 * self.sy as f64)
             .collect();
@@ -313,6 +354,38 @@ impl KernelCase for ConvCase {
 }
 
 kernel_suite!(conv3x3_row_i8_suite, ConvCase, 0xC0_4E);
+
+/// The fast twin on the same kind of cases (wider rows, so that the four-output blocks, their
+/// tails and both borders all run), against the same integer reference and bit for bit against
+/// the reference twin.
+#[derive(Debug)]
+struct ConvCaseFast(ConvCase);
+
+impl KernelCase for ConvCaseFast {
+    fn random(rng: &mut XorShift) -> Self {
+        // Half the cases as wide as 40 columns (the base case has w <= 9).
+        let w_max = if rng.range_usize(0, 1) == 1 { 40 } else { 9 };
+        ConvCaseFast(ConvCase::random_up_to_width(rng, w_max))
+    }
+
+    fn kernel_and_integer_reference(&self) -> (Vec<i64>, Vec<i64>) {
+        let (_, want) = self.0.kernel_and_integer_reference_impl();
+        let slow = self.0.run_kernel(false);
+        let fast = self.0.run_kernel(true);
+        assert_eq!(
+            fast, slow,
+            "fast twin differs from the reference twin: {:?}",
+            self.0
+        );
+        (fast.iter().map(|&v| v as i64).collect(), want)
+    }
+
+    fn dequantized_and_float(&self) -> (Vec<f64>, Vec<f64>, Tolerance) {
+        self.0.dequantized_and_float_impl()
+    }
+}
+
+kernel_suite!(conv3x3_row_i8_fast_suite, ConvCaseFast, 0xC0_4F);
 
 #[test]
 fn conv3x3_row_f16_equals_f32_on_rounded_weights_and_is_within_f16_error() {
