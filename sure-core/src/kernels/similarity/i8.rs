@@ -15,18 +15,38 @@ pub fn dual_softmax_mnn_i8(
     scale: f32,
     s: &mut DualSoftmaxScratch<'_>,
     want_rows: bool,
+    on_row: impl FnMut(usize, &[f32], &[f32]),
+) {
+    dual_softmax_mnn_i8_by(a, b, d, scale, s, want_rows, on_row, sim_row_i8);
+}
+
+/// One row of S: `out[j] = <ai, b_j> * scale` for the `out.len()` rows `b_j` of `b` `[M][d]`,
+/// `d = ai.len()` (the plain loop; `i8_fast.rs` has the blocked twin).
+pub fn sim_row_i8(ai: &[i8], b: &[i8], scale: f32, out: &mut [f32]) {
+    let d = ai.len();
+    for (j, o) in out.iter_mut().enumerate() {
+        *o = dot_i8(ai, &b[j * d..(j + 1) * d]) as f32 * scale;
+    }
+}
+
+/// [`dual_softmax_mnn_i8`] with the rows of S from `row` (same contract as [`sim_row_i8`],
+/// which it must equal bit for bit).
+#[allow(clippy::too_many_arguments)]
+pub(super) fn dual_softmax_mnn_i8_by(
+    a: &[i8],
+    b: &[i8],
+    d: usize,
+    scale: f32,
+    s: &mut DualSoftmaxScratch<'_>,
+    want_rows: bool,
     mut on_row: impl FnMut(usize, &[f32], &[f32]),
+    row: fn(&[i8], &[i8], f32, &mut [f32]),
 ) {
     let n = a.len() / d;
     let m = b.len() / d;
     let sim =
         |i: usize, j: usize| dot_i8(&a[i * d..(i + 1) * d], &b[j * d..(j + 1) * d]) as f32 * scale;
-    let sim_row = |i: usize, out: &mut [f32]| {
-        let ai = &a[i * d..(i + 1) * d];
-        for (j, o) in out.iter_mut().enumerate() {
-            *o = dot_i8(ai, &b[j * d..(j + 1) * d]) as f32 * scale;
-        }
-    };
+    let sim_row = |i: usize, out: &mut [f32]| row(&a[i * d..(i + 1) * d], b, scale, out);
     let (col_max, col_sum) = (&mut s.col_max[..m], &mut s.col_sum[..m]);
     col_max.fill(f32::NEG_INFINITY);
     col_sum.fill(0.0);

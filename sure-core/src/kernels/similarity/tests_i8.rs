@@ -4,8 +4,11 @@ extern crate std;
 use std::vec;
 use std::vec::Vec;
 
-use super::{dual_softmax_mnn_f32, dual_softmax_mnn_i8, DualSoftmaxScratch};
-use crate::quant::testing::XorShift;
+use super::{
+    dual_softmax_mnn_f32, dual_softmax_mnn_i8, dual_softmax_mnn_i8_fast, sim_row_i8,
+    sim_row_i8_fast, DualSoftmaxScratch,
+};
+use crate::quant::testing::{kernel_suite, KernelCase, Tolerance, XorShift};
 
 fn run<F: FnMut(&mut DualSoftmaxScratch<'_>)>(
     n: usize,
@@ -80,6 +83,128 @@ fn dual_softmax_i8_equals_f32_on_dequantized_features() {
         }
         for j in 0..m {
             assert!((q.2[j] - f.2[j]).abs() <= 1e-5);
+        }
+    }
+}
+
+/// One row of S from the fast twin (and the reference twin, which it must equal bit for bit).
+#[derive(Debug)]
+struct SimRowCase {
+    a: Vec<i8>,
+    b: Vec<i8>,
+    m: usize,
+    scale: f32,
+}
+
+impl SimRowCase {
+    fn run(&self, fast: bool) -> Vec<f32> {
+        let mut out = vec![f32::NAN; self.m];
+        if fast {
+            sim_row_i8_fast(&self.a, &self.b, self.scale, &mut out);
+        } else {
+            sim_row_i8(&self.a, &self.b, self.scale, &mut out);
+        }
+        out
+    }
+
+    fn exact(&self) -> Vec<f32> {
+        let d = self.a.len();
+        (0..self.m)
+            .map(|j| {
+                let mut dot = 0i64;
+                for k in 0..d {
+                    dot += self.a[k] as i64 * self.b[j * d + k] as i64;
+                }
+                dot as f32 * self.scale
+            })
+            .collect()
+    }
+}
+
+impl KernelCase for SimRowCase {
+    fn random(rng: &mut XorShift) -> Self {
+        // d = 0, odd d (the portable tail) and multiples of 4 (the DSP path on the M7); m not
+        // a multiple of 4 (the remainder rows).
+        let d = [0, 1, 3, 4, 8, 17, 32, 64][rng.range_usize(0, 7)];
+        let m = rng.range_usize(1, 23);
+        let a = (0..d).map(|_| rng.range_i32(-128, 127) as i8).collect();
+        let b = (0..m * d + rng.range_usize(0, 5))
+            .map(|_| rng.range_i32(-128, 127) as i8)
+            .collect();
+        let scale = rng.range_f32(-0.01, 0.05);
+        SimRowCase { a, b, m, scale }
+    }
+
+    fn kernel_and_integer_reference(&self) -> (Vec<i64>, Vec<i64>) {
+        let bits = |v: Vec<f32>| v.iter().map(|x| x.to_bits() as i64).collect::<Vec<_>>();
+        let fast = bits(self.run(true));
+        assert_eq!(
+            fast,
+            bits(self.run(false)),
+            "fast vs reference twin: {self:?}"
+        );
+        (fast, bits(self.exact()))
+    }
+
+    fn dequantized_and_float(&self) -> (Vec<f64>, Vec<f64>, Tolerance) {
+        let d = self.a.len();
+        let got = self.run(true).iter().map(|&v| v as f64).collect();
+        let want = (0..self.m)
+            .map(|j| {
+                (0..d)
+                    .map(|k| self.a[k] as f64 * self.b[j * d + k] as f64)
+                    .sum::<f64>()
+                    * self.scale as f64
+            })
+            .collect();
+        // SIM_ROW_F32_PRODUCT: one f32 rounding of the exact dot times the scale.
+        (
+            got,
+            want,
+            Tolerance::Close {
+                abs: 0.0,
+                rel: 1e-7,
+            },
+        )
+    }
+}
+
+kernel_suite!(sim_row_i8_fast_suite, SimRowCase, 0x51_3F);
+
+#[test]
+fn dual_softmax_i8_fast_is_bit_identical_with_the_reference_twin() {
+    let mut rng = XorShift::new(43);
+    for _ in 0..100 {
+        let (n, m, d) = (
+            rng.range_usize(1, 30),
+            rng.range_usize(1, 30),
+            rng.range_usize(1, 40),
+        );
+        let a: Vec<i8> = (0..n * d).map(|_| rng.range_i32(-127, 127) as i8).collect();
+        let b: Vec<i8> = (0..m * d).map(|_| rng.range_i32(-127, 127) as i8).collect();
+        let scale = rng.range_f32(1e-5, 0.05);
+        for want_rows in [false, true] {
+            let (mut rows_ref, mut rows_fast) = (Vec::new(), Vec::new());
+            let r = run(n, m, |s| {
+                dual_softmax_mnn_i8(&a, &b, d, scale, s, want_rows, |_, sr, pr| {
+                    rows_ref.push((sr.to_vec(), pr.to_vec()))
+                })
+            });
+            let f = run(n, m, |s| {
+                dual_softmax_mnn_i8_fast(&a, &b, d, scale, s, want_rows, |_, sr, pr| {
+                    rows_fast.push((sr.to_vec(), pr.to_vec()))
+                })
+            });
+            let bits = |v: &Vec<f32>| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&r.0), bits(&f.0));
+            assert_eq!(bits(&r.1), bits(&f.1));
+            assert_eq!(bits(&r.2), bits(&f.2));
+            assert_eq!(bits(&r.3), bits(&f.3));
+            assert_eq!(rows_ref.len(), rows_fast.len());
+            for (x, y) in rows_ref.iter().zip(&rows_fast) {
+                assert_eq!(bits(&x.0), bits(&y.0));
+                assert_eq!(bits(&x.1), bits(&y.1));
+            }
         }
     }
 }
