@@ -2,7 +2,9 @@
 //! QEMU (`mps2-an500`, Cortex-M7) against sure-core's `QuantMatcher` on the host: same blob,
 //! same committed frames (`tests/data/firmware/frames_320x240.raw`), bit-identical matches,
 //! the same keyframe sequence. The re-key threshold is derived from the host's match counts
-//! (see `host_loop`) and handed to the firmware on its command line.
+//! (see `host_loop`) and handed to the firmware on its command line. The QEMU test also
+//! checks the whole RAM: static RAM of the ELF plus the deeper of the stack peaks the firmware
+//! measures (matcher construction, match loop) must fit `ram` of `budgets/firmware.toml`.
 //!
 //! The QEMU test needs the cross toolchain (`scripts/cross-build.sh`), `qemu-system-arm` and
 //! `defmt-print`, so it is `#[ignore]`d like `firmware_qemu.rs`: a plain `cargo test` reports it
@@ -336,6 +338,76 @@ fn read_results(path: &Path) -> Pair {
     (key, frame, matches)
 }
 
+/// Static RAM of `elf` as `scripts/size-report.sh` counts it (`.data` + `.bss` + `.uninit`).
+fn static_ram(elf: &Path) -> usize {
+    let out = Command::new(repo_root().join("scripts/size-report.sh"))
+        .arg(elf)
+        .output()
+        .expect("run scripts/size-report.sh");
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line = text
+        .lines()
+        .find(|l| l.starts_with("matcher: flash"))
+        .unwrap_or_else(|| panic!("no `matcher: flash` line in the size report:\n{text}"));
+    let ram = line
+        .split(", RAM ")
+        .nth(1)
+        .and_then(|r| r.split_whitespace().next())
+        .and_then(|v| v.parse().ok());
+    ram.unwrap_or_else(|| panic!("no static RAM in {line:?}"))
+}
+
+/// `ram = BYTES` of budgets/firmware.toml.
+fn ram_budget() -> usize {
+    let path = repo_root().join("budgets/firmware.toml");
+    let text = std::fs::read_to_string(&path).expect("read budgets/firmware.toml");
+    text.lines()
+        .map(|l| l.split('#').next().unwrap_or("").trim())
+        .find_map(|l| {
+            let (k, v) = l.split_once('=')?;
+            (k.trim() == "ram").then(|| v.trim().parse().ok())?
+        })
+        .unwrap_or_else(|| panic!("no integer `ram = BYTES` in {}", path.display()))
+}
+
+/// The whole RAM the firmware used fits the budget: static RAM (from the ELF) plus the deeper
+/// of the two stack peaks it measured by painting (construction of the matcher, the loop).
+/// The size report alone checks only the static part.
+fn ram_fits_the_budget(elf: &Path, log: &str) {
+    let num = |key: &str| -> usize {
+        field(log, "ram: arena=", key)
+            .parse()
+            .unwrap_or_else(|_| panic!("ram: {key}= is not a number"))
+    };
+    let (arena, frames) = (num("arena"), num("frames"));
+    let (setup, looped) = (num("stack_peak_setup"), num("stack_peak_loop"));
+    let statics = static_ram(elf);
+    let budget = ram_budget();
+    let total = statics + setup.max(looped);
+    println!(
+        "ram: static {statics} B (arena {arena} + frames {frames} + {} other), stack peak \
+         set-up {setup} B / loop {looped} B; static + deepest stack {total} B of {budget} B \
+         ({:.1} %)",
+        statics.saturating_sub(arena + frames),
+        100.0 * total as f64 / budget as f64
+    );
+    assert!(
+        arena + frames <= statics,
+        "the arena and frames ({}) must be part of the static RAM ({statics})",
+        arena + frames
+    );
+    assert!(
+        setup > 0 && looped > 0,
+        "stack peaks must be measured: {setup} {looped}"
+    );
+    assert!(
+        total <= budget,
+        "RAM over budget: static {statics} B + stack peak {} B (set-up {setup}, loop {looped}) \
+         = {total} B > {budget} B (budgets/firmware.toml)",
+        setup.max(looped)
+    );
+}
+
 /// The number after `key=` on the first log line containing `marker`.
 fn field<'l>(log: &'l str, marker: &str, key: &str) -> &'l str {
     let line = log
@@ -443,6 +515,8 @@ fn firmware_matches_are_bit_identical_to_the_host() {
         log.contains("keyframe: frame=3 (match count below threshold)"),
         "{log}"
     );
+
+    ram_fits_the_budget(&elf, &log);
 
     // Instruction counts are logged per stage and add up to the pair's total (each stage
     // boundary is one SysTick reading, so the sum is exact up to the readings themselves).

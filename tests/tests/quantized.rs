@@ -169,6 +169,65 @@ fn int8_model_is_deterministic_and_within_tolerance_of_float() {
 }
 
 #[test]
+fn new_in_builds_the_int8_matcher_in_place_and_clears_the_slot_on_error() {
+    let int8 = regression("tiny_random_int8.sure");
+    let model = Model::from_bytes(int8.as_slice()).expect("parse");
+    // The golden pair at half size (every other pixel): cheap in a debug build.
+    let (a, b, w2, h2) = golden_frames();
+    let half = |f: &[u8]| -> Vec<u8> {
+        (0..h2 / 2)
+            .flat_map(|y| (0..w2 / 2).map(move |x| (y, x)))
+            .map(|(y, x)| f[2 * y * w2 + 2 * x])
+            .collect()
+    };
+    let (a, b, w, h) = (half(&a), half(&b), w2 / 2, h2 / 2);
+    let (_, by_value) = run_quant(int8.as_slice(), &a, &b, w, h);
+    assert!(!by_value.is_empty());
+
+    let need = quant_arena_bytes(model.config(), w, h, true);
+    let mut arena = AlignedBytes::zeroed(need);
+    let mut small = AlignedBytes::zeroed(need - 4);
+    let mut slot = None;
+    let m = QuantMatcher::new_in(&mut slot, &model, arena.as_mut_slice(), w, h).expect("new_in");
+    assert_eq!(m.precision(), Precision::I8);
+    let mut out = vec![Match::default(); m.max_matches()];
+    let n = m
+        .match_pair(&Frame::new(&a, w, h), &Frame::new(&b, w, h), &mut out)
+        .expect("match");
+    // Built in place or by value: the same matcher, the same bits.
+    let bits = |m: &[Match]| -> Vec<[u32; 7]> {
+        m.iter()
+            .map(|m| {
+                [
+                    m.a[0],
+                    m.a[1],
+                    m.b[0],
+                    m.b[1],
+                    m.confidence,
+                    m.aleatoric,
+                    m.epistemic,
+                ]
+                .map(f32::to_bits)
+            })
+            .collect()
+    };
+    assert_eq!(bits(&out[..n]), bits(&by_value));
+    assert!(slot.is_some());
+    // A failed construction leaves no half-built matcher behind.
+    let err = QuantMatcher::new_in(&mut slot, &model, small.as_mut_slice(), w, h)
+        .err()
+        .expect("a too small arena is refused");
+    assert_eq!(
+        err,
+        sure_core::Error::ArenaTooSmall {
+            needed: need,
+            got: need - 4
+        }
+    );
+    assert!(slot.is_none());
+}
+
+#[test]
 fn int8_blob_is_reproduced_from_its_scales() {
     // Re-quantizing the float weights with the committed blob's activation scales gives the
     // committed blob byte for byte (weights, biases, multipliers are a function of the scales).

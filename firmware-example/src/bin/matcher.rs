@@ -137,13 +137,16 @@ fn main() -> ! {
         min_matches
     );
     let t0 = icount::ticks();
-    let mut qm = new_matcher(&model, arena);
+    // The matcher lives in `main`'s frame and is built there in place (`new_in`): its
+    // construction needs no stack of the matcher's size beyond this slot.
+    let mut slot = None;
+    let qm = new_matcher(&model, arena, &mut slot);
     let t_new = icount::ticks() - t0;
     let setup_stack = stack::peak(&stack);
     defmt::info!(
-        "matcher: QuantMatcher::new {=u64} insns (weights resolved once), {=usize} B matcher state, stack peak so far {=usize} B",
+        "matcher: QuantMatcher::new_in {=u64} insns (weights resolved once), {=usize} B matcher state, stack peak so far {=usize} B",
         insns(t_new),
-        core::mem::size_of_val(&qm),
+        core::mem::size_of_val(qm),
         setup_stack
     );
     // Paint again below the live frames: the loop's own peak.
@@ -181,15 +184,15 @@ fn main() -> ! {
         let image = Frame::new(frame.pixels(), WIDTH, HEIGHT);
         match key_seq {
             None => {
-                set_keyframe(&mut qm, &image, seq, "first frame");
+                set_keyframe(qm, &image, seq, "first frame");
                 key_seq = Some(seq);
             }
             Some(key) => {
-                let (n, total) = match_frame(&mut qm, &image, key, seq, out_dir);
+                let (n, total) = match_frame(qm, &image, key, seq, out_dir);
                 total_pair_insns += total;
                 pairs += 1;
                 if n < min_matches {
-                    set_keyframe(&mut qm, &image, seq, "match count below threshold");
+                    set_keyframe(qm, &image, seq, "match count below threshold");
                     key_seq = Some(seq);
                     rekeys += 1;
                 }
@@ -217,10 +220,15 @@ fn main() -> ! {
     exit(true)
 }
 
-/// The matcher (out of line: its construction's temporaries stay out of `main`'s frame).
+/// The matcher, built in `slot` (out of line: its construction's temporaries stay out of
+/// `main`'s frame).
 #[inline(never)]
-fn new_matcher<'m, 'a>(model: &Model<'m>, arena: &'a mut [u8]) -> QuantMatcher<'m, 'a> {
-    match QuantMatcher::new(model, arena, WIDTH, HEIGHT) {
+fn new_matcher<'s, 'm, 'a>(
+    model: &Model<'m>,
+    arena: &'a mut [u8],
+    slot: &'s mut Option<QuantMatcher<'m, 'a>>,
+) -> &'s mut QuantMatcher<'m, 'a> {
+    match QuantMatcher::new_in(slot, model, arena, WIDTH, HEIGHT) {
         Ok(m) => m,
         Err(e) => fail("cannot build the int8 matcher", defmt::Debug2Format(&e)),
     }

@@ -5,7 +5,7 @@
 use crate::blob::{TensorKey, TensorKind};
 use crate::config::{Config, MAX_BLOCKS_PER_STAGE, N_STAGES};
 use crate::error::Error;
-use crate::kernels::conv3x3::{conv3x3_row_i8, conv3x3_row_u8_i8};
+use crate::kernels::conv3x3::{conv3x3_row_i8_fast, conv3x3_row_u8_i8_fast};
 use crate::kernels::pool::{avg_pool_accumulate_row_f32, avg_pool_accumulate_row_i8};
 use crate::pipeline::Frame;
 use crate::quant::div_round;
@@ -28,6 +28,16 @@ pub struct BlockGeom {
 }
 
 impl BlockGeom {
+    /// No block (the fill of unused entries).
+    pub const EMPTY: BlockGeom = BlockGeom {
+        c_in: 0,
+        c_out: 0,
+        stride: 1,
+        w_in: 0,
+        h_in: 0,
+        ends_stage: None,
+    };
+
     pub fn w_out(&self) -> usize {
         (self.w_in - 1) / self.stride + 1
     }
@@ -47,8 +57,25 @@ pub struct Geometry {
 }
 
 impl Geometry {
+    /// No blocks (the start of [`Geometry::fill`]).
+    pub const EMPTY: Geometry = Geometry {
+        blocks: [BlockGeom::EMPTY; MAX_BLOCKS],
+        n: 0,
+        c2: 0,
+        c4: 0,
+        d: 0,
+    };
+
     pub fn new(cfg: &Config, width: usize, height: usize) -> Self {
-        let mut blocks = [BlockGeom::default(); MAX_BLOCKS];
+        let mut g = Geometry::EMPTY;
+        g.fill(cfg, width, height);
+        g
+    }
+
+    /// Sets `self` to [`Geometry::new`]`(cfg, width, height)` in place (no by-value copy of
+    /// the block table, which matters on a small stack).
+    pub fn fill(&mut self, cfg: &Config, width: usize, height: usize) {
+        self.blocks.fill(BlockGeom::EMPTY);
         let (mut n, mut w, mut h) = (0, width, height);
         for s in 0..N_STAGES {
             for b in 0..cfg.blocks[s] {
@@ -63,17 +90,14 @@ impl Geometry {
                 };
                 w = g.w_out();
                 h = g.h_out();
-                blocks[n] = g;
+                self.blocks[n] = g;
                 n += 1;
             }
         }
-        Geometry {
-            blocks,
-            n,
-            c2: cfg.widths[1],
-            c4: cfg.widths[2],
-            d: cfg.d_model,
-        }
+        self.n = n;
+        self.c2 = cfg.widths[1];
+        self.c4 = cfg.widths[2];
+        self.d = cfg.d_model;
     }
 }
 
@@ -141,20 +165,33 @@ pub struct FloatBackbone<'w, W: FloatWeight> {
 }
 
 impl<'w, W: FloatWeight> FloatBackbone<'w, W> {
-    pub(crate) fn new(r: &Resolver<'_, 'w>, geo: Geometry) -> Result<Self, Error> {
+    /// Nothing resolved yet (the start of [`FloatBackbone::init`]).
+    pub(crate) const EMPTY: FloatBackbone<'w, W> = FloatBackbone {
+        geo: Geometry::EMPTY,
+        weights: [(&[], &[]); MAX_BLOCKS],
+    };
+
+    /// Resolves every block's weights for `width x height` frames into `self`, in place.
+    pub(crate) fn init(
+        &mut self,
+        r: &Resolver<'_, 'w>,
+        width: usize,
+        height: usize,
+    ) -> Result<(), Error> {
         let cfg = r.model.config();
-        let mut weights = [(&[][..], &[][..]); MAX_BLOCKS];
+        self.geo.fill(cfg, width, height);
+        self.weights.fill((&[], &[]));
         let mut n = 0;
         for s in 0..N_STAGES {
             for b in 0..cfg.blocks[s] {
-                weights[n] = (
+                self.weights[n] = (
                     r.float(TensorKey::new(TensorKind::BackboneWeight, s, b))?,
                     r.float(TensorKey::new(TensorKind::BackboneBias, s, b))?,
                 );
                 n += 1;
             }
         }
-        Ok(FloatBackbone { geo, weights })
+        Ok(())
     }
 
     /// F(1/8) tokens into `feat8`, pooled F(1/2), F(1/4) into `p2`, `p4` (`[N8][C]`);
@@ -234,24 +271,40 @@ pub struct Int8Backbone<'w> {
 }
 
 impl<'w> Int8Backbone<'w> {
-    pub(crate) fn new(r: &Resolver<'_, 'w>, geo: Geometry, _scales: &[f32]) -> Result<Self, Error> {
+    /// Nothing resolved yet (the start of [`Int8Backbone::init`]).
+    pub(crate) const EMPTY: Int8Backbone<'w> = Int8Backbone {
+        geo: Geometry::EMPTY,
+        blocks: [QWeight::EMPTY; MAX_BLOCKS],
+        zp: [[0; 2]; MAX_BLOCKS],
+    };
+
+    /// Resolves every block's weights for `width x height` frames into `self`, in place: the
+    /// backbone is the largest part of the int8 network (4.9 KB on a 32-bit target), and
+    /// building it by value cost its size again on the stack for every move.
+    pub(crate) fn init(
+        &mut self,
+        r: &Resolver<'_, 'w>,
+        width: usize,
+        height: usize,
+    ) -> Result<(), Error> {
         let cfg = r.model.config();
-        let mut blocks = [QWeight::default(); MAX_BLOCKS];
-        let mut zp = [[0; 2]; MAX_BLOCKS];
+        self.geo.fill(cfg, width, height);
+        self.blocks.fill(QWeight::EMPTY);
+        self.zp.fill([0; 2]);
         let mut n = 0;
         for s in 0..N_STAGES {
             for b in 0..cfg.blocks[s] {
                 let key = TensorKey::new(TensorKind::BackboneWeight, s, b);
                 let bias = TensorKey::new(TensorKind::BackboneBias, s, b);
-                blocks[n] = r.qweight(key, Some(bias), true, false)?;
+                self.blocks[n] = r.qweight(key, Some(bias), true, false)?;
                 let x_zp = n
                     .checked_sub(1)
                     .map_or(0, |p| zero_point(cfg, Site::Block(p)));
-                zp[n] = [x_zp, zero_point(cfg, Site::Block(n))];
+                self.zp[n] = [x_zp, zero_point(cfg, Site::Block(n))];
                 n += 1;
             }
         }
-        Ok(Int8Backbone { geo, blocks, zp })
+        Ok(())
     }
 
     /// As the float backbone, in int8: `p2acc`, `p4acc` are the int32 pooling sums, `p2`, `p4`
@@ -275,7 +328,7 @@ impl<'w> Int8Backbone<'w> {
             let (b, q) = (&geo.blocks[l], &self.blocks[l]);
             let bias = q.b.unwrap_or_default();
             match rows {
-                Rows::Frame(r) => conv3x3_row_u8_i8(
+                Rows::Frame(r) => conv3x3_row_u8_i8_fast(
                     r,
                     b.w_in,
                     b.stride,
@@ -286,7 +339,7 @@ impl<'w> Int8Backbone<'w> {
                     true,
                     out,
                 ),
-                Rows::Map(r) => conv3x3_row_i8(
+                Rows::Map(r) => conv3x3_row_i8_fast(
                     r, b.c_in, b.w_in, b.stride, q.w, bias, q.rq, self.zp[l], true, out,
                 ),
             }

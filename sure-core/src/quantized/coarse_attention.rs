@@ -44,6 +44,20 @@ struct Common {
 }
 
 impl Common {
+    /// No layers (the start of an in-place [`Int8Attention::init`]).
+    const EMPTY: Common = Common {
+        n_layers: 0,
+        d: 0,
+        nhead: 1,
+        agg: 1,
+        attention: AttentionMode::Softmax,
+        cosine_scale: 0.0,
+        slope: 0.0,
+        eps: 0.0,
+        rope_fp16: false,
+        rope_step: 0.0,
+    };
+
     fn of(r: &Resolver<'_, '_>) -> Common {
         let cfg = r.model.config();
         Common {
@@ -127,11 +141,22 @@ pub struct FloatAttention<'w, W: FloatWeight> {
 }
 
 impl<'w, W: FloatWeight> FloatAttention<'w, W> {
-    pub(crate) fn new(r: &Resolver<'_, 'w>) -> Result<Self, Error> {
+    /// Nothing resolved yet (the start of [`FloatAttention::init`]).
+    pub(crate) const EMPTY: FloatAttention<'w, W> = FloatAttention {
+        layers: [None; MAX_LAYERS],
+        c: Common::EMPTY,
+    };
+
+    /// Resolves every layer's weights into `self`, in place.
+    pub(crate) fn init(&mut self, r: &Resolver<'_, 'w>) -> Result<(), Error> {
         use TensorKind::*;
         let cfg = r.model.config();
-        let mut layers = [None; MAX_LAYERS];
-        for (l, lw) in layers.iter_mut().enumerate().take(cfg.n_layers) {
+        self.c = Common::of(r);
+        for (l, lw) in self.layers.iter_mut().enumerate() {
+            if l >= cfg.n_layers {
+                *lw = None;
+                continue;
+            }
             let t = |kind| r.float::<W>(TensorKey::new(kind, l, 0));
             let cross = cfg.layer_types[l] == LayerType::Cross;
             *lw = Some(FloatLayer {
@@ -150,10 +175,7 @@ impl<'w, W: FloatWeight> FloatAttention<'w, W> {
                 cross,
             });
         }
-        Ok(FloatAttention {
-            layers,
-            c: Common::of(r),
-        })
+        Ok(())
     }
 
     /// Runs every layer on `xa`, `xb` (`[h8][w8][d]`, in place).
@@ -367,6 +389,34 @@ struct Int8Layer<'w> {
     pv_to_o: Requant,
 }
 
+impl Int8Layer<'_> {
+    /// An unused layer.
+    const EMPTY: Int8Layer<'static> = Int8Layer {
+        aggregate: QWeight::EMPTY,
+        q: QWeight::EMPTY,
+        k: QWeight::EMPTY,
+        v: QWeight::EMPTY,
+        merge: QWeight::EMPTY,
+        mlp0: QWeight::EMPTY,
+        mlp2: QWeight::EMPTY,
+        norm1_w: &[],
+        norm1_b: &[],
+        norm2_w: &[],
+        norm2_b: &[],
+        rope: false,
+        cross: false,
+        s_x: 0.0,
+        s_q0: 0.0,
+        s_kv0: 0.0,
+        s_q: 0.0,
+        s_k: 0.0,
+        s_hid: 0.0,
+        s_out: 0.0,
+        x_to_cat: Requant::ONE,
+        pv_to_o: Requant::ONE,
+    };
+}
+
 /// Scratch of an int8 layer (the attention regions of the arena).
 pub struct Int8Scratch<'s> {
     /// `[Nr][d]` int8 each.
@@ -395,7 +445,15 @@ pub struct Int8Attention<'w> {
 }
 
 impl<'w> Int8Attention<'w> {
-    pub(crate) fn new(r: &Resolver<'_, 'w>, scales: &[f32]) -> Result<Self, Error> {
+    /// Nothing resolved yet (the start of [`Int8Attention::init`]).
+    pub(crate) const EMPTY: Int8Attention<'w> = Int8Attention {
+        layers: [Int8Layer::EMPTY; MAX_LAYERS],
+        c: Common::EMPTY,
+    };
+
+    /// Resolves every layer's weights and scales into `self`, in place (the layer table is
+    /// 5.8 KB on a 32-bit target; by value it was copied on the stack at every move).
+    pub(crate) fn init(&mut self, r: &Resolver<'_, 'w>, scales: &[f32]) -> Result<(), Error> {
         use TensorKind::*;
         let cfg = r.model.config();
         if cfg.attention != AttentionMode::Softmax {
@@ -405,8 +463,12 @@ impl<'w> Int8Attention<'w> {
         }
         let layer_rq = r.layer_rq()?;
         let sc = |s: Site| scales[s.index(cfg)];
-        let mut layers = [Int8Layer::default(); MAX_LAYERS];
-        for (l, lw) in layers.iter_mut().enumerate().take(cfg.n_layers) {
+        self.c = Common::of(r);
+        for (l, lw) in self.layers.iter_mut().enumerate() {
+            if l >= cfg.n_layers {
+                *lw = Int8Layer::EMPTY;
+                continue;
+            }
             let k = |kind| TensorKey::new(kind, l, 0);
             let cross = cfg.layer_types[l] == LayerType::Cross;
             *lw = Int8Layer {
@@ -434,10 +496,7 @@ impl<'w> Int8Attention<'w> {
                 pv_to_o: layer_rq[2 * l + 1],
             };
         }
-        Ok(Int8Attention {
-            layers,
-            c: Common::of(r),
-        })
+        Ok(())
     }
 
     /// Runs every layer on `xa`, `xb` (`[h8][w8][d]` int8, in place; they enter at the scale

@@ -17,6 +17,14 @@ pub struct Int8Matching {
 }
 
 impl Int8Matching {
+    /// Not set up yet.
+    pub(crate) const EMPTY: Int8Matching = Int8Matching {
+        d: 0,
+        scale: 0.0,
+        tau_c: 0.0,
+        border: 0,
+    };
+
     pub fn new(cfg: &Config, scales: &[f32]) -> Self {
         let s_x = scales[Site::Out(cfg.n_layers.saturating_sub(1)).index(cfg)];
         let s_x = if cfg.n_layers == 0 {

@@ -25,6 +25,14 @@ struct Common {
 }
 
 impl Common {
+    const EMPTY: Common = Common {
+        c_f: 0,
+        hidden: 0,
+        n_bins: 0,
+        act: HeadAct::Relu,
+        centres: [0.0; MAX_BINS],
+    };
+
     fn of(cfg: &Config) -> Common {
         let n = cfg.n_bins;
         let mut centres = [0.0f32; MAX_BINS];
@@ -76,6 +84,12 @@ pub struct FloatHead<'w, W: FloatWeight> {
 }
 
 impl<'w, W: FloatWeight> FloatHead<'w, W> {
+    /// Nothing resolved yet.
+    pub(crate) const EMPTY: FloatHead<'w, W> = FloatHead {
+        axes: [[&[]; 4]; 2],
+        c: Common::EMPTY,
+    };
+
     pub(crate) fn new(r: &Resolver<'_, 'w>) -> Result<Self, Error> {
         use TensorKind::*;
         let axis = |a: usize| -> Result<[&'w [W]; 4], Error> {
@@ -141,6 +155,13 @@ pub struct Int8Head<'w> {
 }
 
 impl<'w> Int8Head<'w> {
+    /// Nothing resolved yet.
+    pub(crate) const EMPTY: Int8Head<'w> = Int8Head {
+        axes: [(QWeight::EMPTY, QWeight::EMPTY); 2],
+        s_h: [0.0; 2],
+        c: Common::EMPTY,
+    };
+
     pub(crate) fn new(r: &Resolver<'_, 'w>, scales: &[f32]) -> Result<Self, Error> {
         use TensorKind::*;
         let cfg = r.model.config();

@@ -24,6 +24,13 @@ struct Dims {
 }
 
 impl Dims {
+    const EMPTY: Dims = Dims {
+        c2: 0,
+        c4: 0,
+        d: 0,
+        c_f: 0,
+    };
+
     fn of(r: &Resolver<'_, '_>) -> Dims {
         let cfg = r.model.config();
         Dims {
@@ -43,6 +50,12 @@ pub struct FloatFusion<'w, W: FloatWeight> {
 }
 
 impl<'w, W: FloatWeight> FloatFusion<'w, W> {
+    /// Nothing resolved yet.
+    pub(crate) const EMPTY: FloatFusion<'w, W> = FloatFusion {
+        convs: [(&[], &[]); 5],
+        dims: Dims::EMPTY,
+    };
+
     pub(crate) fn new(r: &Resolver<'_, 'w>) -> Result<Self, Error> {
         use TensorKind::*;
         let c = |w, b| -> Result<(&'w [W], &'w [W]), Error> {
@@ -115,6 +128,12 @@ pub struct Int8Fusion<'w> {
 }
 
 impl<'w> Int8Fusion<'w> {
+    /// Nothing resolved yet.
+    pub(crate) const EMPTY: Int8Fusion<'w> = Int8Fusion {
+        convs: [QWeight::EMPTY; 5],
+        dims: Dims::EMPTY,
+    };
+
     pub(crate) fn new(r: &Resolver<'_, 'w>) -> Result<Self, Error> {
         use TensorKind::*;
         let q = |w, b| r.qweight(key(w), Some(key(b)), true, false);

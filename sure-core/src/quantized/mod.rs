@@ -241,6 +241,17 @@ pub(crate) struct QWeight<'w> {
     pub rqn: &'w [Requant],
 }
 
+impl QWeight<'_> {
+    /// No weight (an unused slot of a fixed-capacity table).
+    pub const EMPTY: QWeight<'static> = QWeight {
+        w: &[],
+        b: None,
+        wscale: &[],
+        rq: &[],
+        rqn: &[],
+    };
+}
+
 const BAD_QUANT: Error = Error::Unsupported {
     what: "int8 blob: missing or malformed quantization tensor (.wscale, .rq, .rqn, quant.*)",
 };
@@ -344,9 +355,13 @@ impl<'m> Resolver<'_, 'm> {
 }
 
 /// The resolved network of one precision (held by value: `sure-core` does not allocate, and
-/// a matcher holds exactly one).
+/// a matcher holds exactly one). Resolved in place ([`Net::resolve`]): the int8 network is
+/// 11.7 KB on a 32-bit target, and every by-value move of it during construction used to cost
+/// that much stack again.
 #[allow(clippy::large_enum_variant)]
 enum Net<'m> {
+    /// Not resolved (only while [`QuantMatcher::new_in`] runs).
+    Unresolved,
     F32(FloatNet<'m, f32>),
     F16(FloatNet<'m, f16>),
     I8(Int8Net<'m>),
@@ -367,14 +382,74 @@ struct Int8Net<'m> {
     head: evidential_head::Int8Head<'m>,
 }
 
+impl<'m> Int8Net<'m> {
+    const EMPTY: Int8Net<'m> = Int8Net {
+        backbone: backbone::Int8Backbone::EMPTY,
+        fusion: fusion::Int8Fusion::EMPTY,
+        attention: coarse_attention::Int8Attention::EMPTY,
+        matching: coarse_matching::Int8Matching::EMPTY,
+        head: evidential_head::Int8Head::EMPTY,
+    };
+}
+
+impl<'m> Net<'m> {
+    /// Resolves the network of `precision` for `width x height` frames into `self`, in place,
+    /// part by part (no temporary of the network's size).
+    fn resolve(
+        &mut self,
+        r: &Resolver<'_, 'm>,
+        precision: Precision,
+        width: usize,
+        height: usize,
+    ) -> Result<(), Error> {
+        match precision {
+            Precision::F32 => {
+                *self = Net::F32(FloatNet::EMPTY);
+                match self {
+                    Net::F32(net) => net.init(r, width, height)?,
+                    _ => return Err(Error::Internal { code: 107 }),
+                }
+            }
+            Precision::F16 => {
+                *self = Net::F16(FloatNet::EMPTY);
+                match self {
+                    Net::F16(net) => net.init(r, width, height)?,
+                    _ => return Err(Error::Internal { code: 107 }),
+                }
+            }
+            Precision::I8 => {
+                let cfg = r.model.config();
+                let scales = r.act_scales()?;
+                *self = Net::I8(Int8Net::EMPTY);
+                let Net::I8(net) = self else {
+                    return Err(Error::Internal { code: 107 });
+                };
+                net.backbone.init(r, width, height)?;
+                net.fusion = fusion::Int8Fusion::new(r)?;
+                net.attention.init(r, scales)?;
+                net.matching = coarse_matching::Int8Matching::new(cfg, scales);
+                net.head = evidential_head::Int8Head::new(r, scales)?;
+            }
+        }
+        Ok(())
+    }
+}
+
 impl<'m, W: FloatWeight> FloatNet<'m, W> {
-    fn new(r: &Resolver<'_, 'm>, geo: backbone::Geometry) -> Result<Self, Error> {
-        Ok(FloatNet {
-            backbone: backbone::FloatBackbone::new(r, geo)?,
-            fusion: fusion::FloatFusion::new(r)?,
-            attention: coarse_attention::FloatAttention::new(r)?,
-            head: evidential_head::FloatHead::new(r)?,
-        })
+    const EMPTY: FloatNet<'m, W> = FloatNet {
+        backbone: backbone::FloatBackbone::EMPTY,
+        fusion: fusion::FloatFusion::EMPTY,
+        attention: coarse_attention::FloatAttention::EMPTY,
+        head: evidential_head::FloatHead::EMPTY,
+    };
+
+    /// Resolves the float network into `self`, in place.
+    fn init(&mut self, r: &Resolver<'_, 'm>, width: usize, height: usize) -> Result<(), Error> {
+        self.backbone.init(r, width, height)?;
+        self.fusion = fusion::FloatFusion::new(r)?;
+        self.attention.init(r)?;
+        self.head = evidential_head::FloatHead::new(r)?;
+        Ok(())
     }
 }
 
@@ -393,71 +468,52 @@ pub struct QuantMatcher<'m, 'a> {
 
 impl<'m, 'a> QuantMatcher<'m, 'a> {
     /// Checks the model (options, dtypes, quantization tensors), the frame size and the arena,
-    /// and resolves every weight.
+    /// and resolves every weight. The matcher is returned by value (11.7 KB for an int8 model
+    /// on a 32-bit target); on a small stack use [`QuantMatcher::new_in`].
     pub fn new(
         model: &Model<'m>,
         arena: &'a mut [u8],
         width: usize,
         height: usize,
     ) -> Result<Self, Error> {
+        let mut slot = None;
+        Self::new_in(&mut slot, model, arena, width, height)?;
+        slot.ok_or(Error::Internal { code: 108 })
+    }
+
+    /// [`QuantMatcher::new`] into caller-provided storage: the matcher is built in `slot`
+    /// (a `static`, or a local of the caller's frame) without a by-value temporary of the
+    /// resolved network, so construction needs little more stack than matching. On an error
+    /// `slot` is `None`.
+    pub fn new_in<'s>(
+        slot: &'s mut Option<Self>,
+        model: &Model<'m>,
+        arena: &'a mut [u8],
+        width: usize,
+        height: usize,
+    ) -> Result<&'s mut Self, Error> {
+        *slot = None;
+        let (plan, precision) = check_setup(model, arena, width, height)?;
         let cfg = model.config();
-        let unsupported = |what| Err(Error::Unsupported { what });
-        if cfg.input != InputMode::Gray255 {
-            return unsupported("input rgb_imagenet (frames are 8-bit gray)");
-        }
-        if cfg.match_mode != MatchMode::Mnn {
-            return unsupported("match_mode topk");
-        }
-        if cfg.fine_input != FineInput::Fused {
-            return unsupported("fine_input fused_plus_coarse");
-        }
-        if cfg.bidirectional || cfg.residual_bn_relu {
-            return unsupported("bidirectional / residual_bn_relu");
-        }
-        let precision = Precision::of(model)?;
-        if precision == Precision::I8 && cfg.head_act != HeadAct::Relu {
-            return unsupported("int8 head with GELU");
-        }
-        let plan = QuantPlan::new(cfg, width, height, precision.act_bytes())?;
-        if precision == Precision::I8 && plan.nr > crate::quant::MAX_KEYS {
-            return unsupported("int8 attention over more than 516 keys (frame too large)");
-        }
-        if arena.len() < plan.bytes() {
-            return Err(Error::ArenaTooSmall {
-                needed: plan.bytes(),
-                got: arena.len(),
-            });
-        }
-        let address_mod_4 = arena.as_ptr() as usize % 4;
-        if address_mod_4 != 0 {
-            return Err(Error::ArenaMisaligned { address_mod_4 });
-        }
-        let r = Resolver { model };
-        let geo = backbone::Geometry::new(cfg, width, height);
-        let net = match precision {
-            Precision::F32 => Net::F32(FloatNet::new(&r, geo)?),
-            Precision::F16 => Net::F16(FloatNet::new(&r, geo)?),
-            Precision::I8 => {
-                let scales = r.act_scales()?;
-                Net::I8(Int8Net {
-                    backbone: backbone::Int8Backbone::new(&r, geo, scales)?,
-                    fusion: fusion::Int8Fusion::new(&r)?,
-                    attention: coarse_attention::Int8Attention::new(&r, scales)?,
-                    matching: coarse_matching::Int8Matching::new(cfg, scales),
-                    head: evidential_head::Int8Head::new(&r, scales)?,
-                })
-            }
-        };
-        Ok(QuantMatcher {
+        *slot = Some(QuantMatcher {
             plan,
             arena: &mut arena[..plan.bytes()],
-            net,
+            net: Net::Unresolved,
             precision,
             matching: crate::pipeline::coarse_matching::CoarseMatching::new(cfg),
             quantile_a: cfg.quantile_a,
             quantile_e: cfg.quantile_e,
             has_keyframe: false,
-        })
+        });
+        let resolved = match slot {
+            Some(m) => m.net.resolve(&Resolver { model }, precision, width, height),
+            None => Err(Error::Internal { code: 108 }),
+        };
+        if let Err(e) = resolved {
+            *slot = None;
+            return Err(e);
+        }
+        slot.as_mut().ok_or(Error::Internal { code: 108 })
     }
 
     /// The model's precision.
@@ -499,6 +555,7 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
         check_frame(b, &self.plan)?;
         self.has_keyframe = false;
         let n = match &self.net {
+            Net::Unresolved => return Err(Error::Internal { code: 107 }),
             Net::F32(net) => run_float(net, &self.plan, self.arena, &self.matching, a, b, obs)?,
             Net::F16(net) => run_float(net, &self.plan, self.arena, &self.matching, a, b, obs)?,
             Net::I8(net) => run_int8(net, &self.plan, self.arena, a, b)?,
@@ -518,6 +575,49 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
             &mut (),
         )
     }
+}
+
+/// The checks of [`QuantMatcher::new`] before any weight is resolved: model options, frame
+/// size, arena size and alignment. Returns the arena plan and the model's precision.
+fn check_setup(
+    model: &Model<'_>,
+    arena: &[u8],
+    width: usize,
+    height: usize,
+) -> Result<(QuantPlan, Precision), Error> {
+    let cfg = model.config();
+    let unsupported = |what| Err(Error::Unsupported { what });
+    if cfg.input != InputMode::Gray255 {
+        return unsupported("input rgb_imagenet (frames are 8-bit gray)");
+    }
+    if cfg.match_mode != MatchMode::Mnn {
+        return unsupported("match_mode topk");
+    }
+    if cfg.fine_input != FineInput::Fused {
+        return unsupported("fine_input fused_plus_coarse");
+    }
+    if cfg.bidirectional || cfg.residual_bn_relu {
+        return unsupported("bidirectional / residual_bn_relu");
+    }
+    let precision = Precision::of(model)?;
+    if precision == Precision::I8 && cfg.head_act != HeadAct::Relu {
+        return unsupported("int8 head with GELU");
+    }
+    let plan = QuantPlan::new(cfg, width, height, precision.act_bytes())?;
+    if precision == Precision::I8 && plan.nr > crate::quant::MAX_KEYS {
+        return unsupported("int8 attention over more than 516 keys (frame too large)");
+    }
+    if arena.len() < plan.bytes() {
+        return Err(Error::ArenaTooSmall {
+            needed: plan.bytes(),
+            got: arena.len(),
+        });
+    }
+    let address_mod_4 = arena.as_ptr() as usize % 4;
+    if address_mod_4 != 0 {
+        return Err(Error::ArenaMisaligned { address_mod_4 });
+    }
+    Ok((plan, precision))
 }
 
 fn check_frame(f: &Frame<'_>, p: &QuantPlan) -> Result<(), Error> {
