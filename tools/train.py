@@ -453,8 +453,9 @@ def train(args) -> Dict[str, list]:
         tb = torch.from_numpy(b)[:, None].to(device).float()
         gt = homography_gt(torch.from_numpy(hm), (h, w), (h, w))
         gt_conf, gt_fine = gt.conf.to(device), gt.fine.to(device)
-        res = ddp_model(ta, tb, pairs=(gt.b.to(device), gt.i.to(device), gt.j.to(device)))
-        losses = sure_loss(res, gt_conf, gt_fine, weights)
+        gt_idx = (gt.b.to(device), gt.i.to(device), gt.j.to(device))
+        res = ddp_model(ta, tb, pairs=gt_idx)
+        losses = sure_loss(res, gt_conf, gt_fine, weights, gt_idx)
         opt.zero_grad(set_to_none=True)
         losses["loss"].backward()
         gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), args.clip) if args.clip > 0 else None

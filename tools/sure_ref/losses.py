@@ -8,7 +8,7 @@ truth matches G, L_c = FL(G, P_AB) + FL(G, P_BA). Each FL is computed as LoFTR/E
 a probability matrix: positives -alpha (1 - p)^gamma log p (mean over G), negatives
 -alpha p^gamma log(1 - p) (mean over the rest), weighted pos_weight / neg_weight (1, 1 as
 E-LoFTR's config); alpha = 0.25, gamma = 2. log p comes from log_softmax and log(1 - p) from
-log1p(-p) clamped, so extreme logits stay finite.
+log(1 - p) with p clamped to 1 - 1e-6, so extreme logits stay finite.
 
 Fine, per axis (the NIG of Deep Evidential Regression, Amini et al. 2020, paper eq. evi-loss,
 with psi = gamma, eta = nu, kappa = alpha, rho = beta, Theta = 2 rho (1 + eta)):
@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Dict
+from typing import Dict, Optional, Tuple
 
 import torch
 import torch.nn.functional as F
@@ -43,34 +43,44 @@ class LossWeights:
 
 
 def focal_from_log(logp: torch.Tensor, gt: torch.Tensor, alpha: float, gamma: float,
-                   pos_weight: float = 1.0, neg_weight: float = 1.0) -> torch.Tensor:
-    """Focal loss of one probability matrix given as log p `[N, L, S]` and bool targets."""
-    p = logp.exp()
+                   pos_weight: float = 1.0, neg_weight: float = 1.0,
+                   pos_idx: Optional[Tuple[torch.Tensor, ...]] = None) -> torch.Tensor:
+    """Focal loss of one probability matrix given as log p `[N, L, S]` and bool targets.
+
+    `pos_idx` (the (b, i, j) index tensors of the True entries of `gt`) avoids a search of the
+    mask. The negatives are summed densely with the positives masked out (no boolean
+    indexing: at 320x240 and batch 8 the matrices hold 11.5 M entries)."""
+    if pos_idx is None:
+        pos_idx = gt.nonzero(as_tuple=True)
+    n_pos = pos_idx[0].numel()
+    n_neg = gt.numel() - n_pos
     zero = logp.sum() * 0.0
-    pos = gt
-    neg = ~gt
-    if pos.any():
-        lp = logp[pos]
-        loss_pos = (-alpha * (1.0 - p[pos]).pow(gamma) * lp).mean()
+    if n_pos:
+        lp = logp[pos_idx]
+        loss_pos = (-alpha * (1.0 - lp.exp()).pow(gamma) * lp).mean()
     else:
         loss_pos = zero
-    if neg.any() and neg_weight > 0:
-        pn = p[neg].clamp(max=1.0 - EPS)
-        loss_neg = (-alpha * pn.pow(gamma) * torch.log1p(-pn)).mean()
+    if n_neg and neg_weight > 0:
+        p = logp.exp().clamp(max=1.0 - EPS)
+        pg = p * p if gamma == 2.0 else p.pow(gamma)
+        # log(1 - p) rather than log1p(-p): vectorised on CPU; where they differ (p < 1e-7)
+        # the term is below p^2 * 1e-7 anyway.
+        loss_neg = (pg * torch.log(1.0 - p)).masked_fill(gt, 0.0).sum() * (-alpha / n_neg)
     else:
         loss_neg = zero
     return pos_weight * loss_pos + neg_weight * loss_neg
 
 
-def dual_focal_loss(sim: torch.Tensor, gt: torch.Tensor, w: LossWeights = LossWeights()
-                    ) -> torch.Tensor:
+def dual_focal_loss(sim: torch.Tensor, gt: torch.Tensor, w: LossWeights = LossWeights(),
+                    pos_idx: Optional[Tuple[torch.Tensor, ...]] = None) -> torch.Tensor:
     """L_c = FL(G, softmax_rows(S)) + FL(G, softmax_cols(S)) for S `[N, L, S]`."""
     if sim.shape != gt.shape:
         raise ValueError(f"sim {tuple(sim.shape)} and gt {tuple(gt.shape)} differ")
     sim = sim.float()
-    l_ab = focal_from_log(F.log_softmax(sim, dim=2), gt, w.alpha, w.gamma, w.pos_weight, w.neg_weight)
-    l_ba = focal_from_log(F.log_softmax(sim, dim=1), gt, w.alpha, w.gamma, w.pos_weight, w.neg_weight)
-    return l_ab + l_ba
+    if pos_idx is None:
+        pos_idx = gt.nonzero(as_tuple=True)
+    args = (gt, w.alpha, w.gamma, w.pos_weight, w.neg_weight, pos_idx)
+    return focal_from_log(F.log_softmax(sim, dim=2), *args) + focal_from_log(F.log_softmax(sim, dim=1), *args)
 
 
 def nig_nll(y: torch.Tensor, psi: torch.Tensor, eta: torch.Tensor, kappa: torch.Tensor,
@@ -102,10 +112,12 @@ def fine_loss(y: torch.Tensor, psi: torch.Tensor, eta: torch.Tensor, kappa: torc
 
 
 def sure_loss(out: Dict[str, torch.Tensor], gt_conf: torch.Tensor, gt_fine: torch.Tensor,
-              w: LossWeights = LossWeights()) -> Dict[str, torch.Tensor]:
+              w: LossWeights = LossWeights(),
+              gt_idx: Optional[Tuple[torch.Tensor, ...]] = None) -> Dict[str, torch.Tensor]:
     """Total loss of a model output whose head ran on the ground-truth pairs (same order as
-    gt_fine). Returns loss, loss_c, loss_fx, loss_fy and the fine L1 error (no gradient)."""
-    loss_c = dual_focal_loss(out["sim"], gt_conf, w)
+    gt_fine; `gt_idx` = their (b, i, j), the True entries of gt_conf). Returns loss, loss_c,
+    loss_fx, loss_fy and the fine L1 error (no gradient)."""
+    loss_c = dual_focal_loss(out["sim"], gt_conf, w, gt_idx)
     m = gt_fine.shape[0]
     psi, eta, kappa, rho = (out[k][:m] for k in ("psi", "eta", "kappa", "rho"))
     lf = fine_loss(gt_fine, psi, eta, kappa, rho, w.zeta)
