@@ -3,11 +3,17 @@
 extern crate std;
 use std::vec::Vec;
 
-use super::{linear_f16, linear_f32, linear_i8, linear_leaky_i8, linear_rq_i8};
+use super::{
+    linear_f16, linear_f32, linear_i8, linear_i8_fast, linear_leaky_i8, linear_leaky_i8_fast,
+    linear_rq_i8, linear_rq_i8_fast,
+};
 use crate::quant::testing::{
     kernel_suite, quantize_rows, quantize_sym, requant_exact, rq, KernelCase, Tolerance, XorShift,
 };
 use crate::quant::Requant;
+
+type LeakyFn = fn(&[i8], &[i8], &[Requant], &[Requant], &mut [i8]);
+type RqFn = fn(&[i8], &[i8], Option<&[i32]>, &[Requant], bool, &mut [i8]);
 
 #[derive(Debug)]
 struct LinearCase {
@@ -49,11 +55,21 @@ impl LinearCase {
     }
 
     fn run(&self) -> Vec<i8> {
+        self.run_twin(false)
+    }
+
+    /// The reference twin, or the fast one.
+    fn run_twin(&self, fast: bool) -> Vec<i8> {
         let mut out = std::vec![0i8; self.n_out];
-        if self.act == 2 {
-            linear_leaky_i8(&self.xq, &self.wq, &self.rq, &self.rqn, &mut out);
+        let (leaky, rq) = if fast {
+            (linear_leaky_i8_fast as LeakyFn, linear_rq_i8_fast as RqFn)
         } else {
-            linear_rq_i8(
+            (linear_leaky_i8 as LeakyFn, linear_rq_i8 as RqFn)
+        };
+        if self.act == 2 {
+            leaky(&self.xq, &self.wq, &self.rq, &self.rqn, &mut out);
+        } else {
+            rq(
                 &self.xq,
                 &self.wq,
                 self.bq.as_deref(),
@@ -170,6 +186,35 @@ impl KernelCase for LinearCase {
 }
 
 kernel_suite!(linear_rq_i8_suite, LinearCase, 0x11_AE);
+
+/// The fast twins on the same cases: against the integer reference, and bit for bit against
+/// the reference twins (requantized outputs and raw accumulators).
+#[derive(Debug)]
+struct LinearCaseFast(LinearCase);
+
+impl KernelCase for LinearCaseFast {
+    fn random(rng: &mut XorShift) -> Self {
+        LinearCaseFast(LinearCase::random(rng))
+    }
+
+    fn kernel_and_integer_reference(&self) -> (Vec<i64>, Vec<i64>) {
+        let c = &self.0;
+        let (_, want) = c.kernel_and_integer_reference();
+        let fast = c.run_twin(true);
+        assert_eq!(fast, c.run_twin(false), "fast vs reference twin: {c:?}");
+        let (mut a, mut b) = (std::vec![0i32; c.n_out], std::vec![0i32; c.n_out]);
+        linear_i8(&c.xq, &c.wq, c.bq.as_deref(), &mut a);
+        linear_i8_fast(&c.xq, &c.wq, c.bq.as_deref(), &mut b);
+        assert_eq!(a, b, "fast vs reference accumulators: {c:?}");
+        (fast.iter().map(|&v| v as i64).collect(), want)
+    }
+
+    fn dequantized_and_float(&self) -> (Vec<f64>, Vec<f64>, Tolerance) {
+        self.0.dequantized_and_float()
+    }
+}
+
+kernel_suite!(linear_i8_fast_suite, LinearCaseFast, 0x11_AF);
 
 #[test]
 fn linear_f16_is_within_half_precision_of_f32() {

@@ -1,11 +1,11 @@
 //! Fast twin of `i8.rs`: the same f32 island, with the rows of S from a blocked dot product
 //! (four rows of `b` per pass, sharing each load of `a_i`; on a Cortex-M with the DSP
-//! extension, packed 16-bit multiply-accumulates, see `i8_dsp.rs`). The integer dots are exact,
+//! extension, packed 16-bit multiply-accumulates: `kernels::linear::dot4_i8`). The integer dots are exact,
 //! so S, and everything after it, is bit-identical with the reference twin.
 
 use super::i8::dual_softmax_mnn_i8_by;
 use super::DualSoftmaxScratch;
-use crate::kernels::linear::dot_i8;
+use crate::kernels::linear::{dot4_i8, dot_i8};
 
 /// Fast twin of [`super::sim_row_i8`]: `out[j] = <ai, b_j> * scale`, four `j` per pass.
 pub fn sim_row_i8_fast(ai: &[i8], b: &[i8], scale: f32, out: &mut [f32]) {
@@ -22,7 +22,7 @@ pub fn sim_row_i8_fast(ai: &[i8], b: &[i8], scale: f32, out: &mut [f32]) {
         let (b0, r) = bb.split_at(d);
         let (b1, r) = r.split_at(d);
         let (b2, b3) = r.split_at(d);
-        let [s0, s1, s2, s3] = dot4(ai, [b0, b1, b2, b3]);
+        let [s0, s1, s2, s3] = dot4_i8(ai, [b0, b1, b2, b3]);
         o[0] = s0 as f32 * scale;
         o[1] = s1 as f32 * scale;
         o[2] = s2 as f32 * scale;
@@ -35,32 +35,6 @@ pub fn sim_row_i8_fast(ai: &[i8], b: &[i8], scale: f32, out: &mut [f32]) {
     {
         *o = dot_i8(ai, bj) as f32 * scale;
     }
-}
-
-/// `<a, b_k>` for four rows of `a.len()` values each (exact int32).
-#[inline(always)]
-fn dot4(a: &[i8], b: [&[i8]; 4]) -> [i32; 4] {
-    #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
-    if a.len() % 4 == 0 {
-        return super::i8_dsp::dot4_dsp(a, b);
-    }
-    dot4_portable(a, b)
-}
-
-/// [`dot4`] in plain Rust: one load of `a[k]` feeds four multiply-accumulates.
-#[inline(always)]
-pub(super) fn dot4_portable(a: &[i8], b: [&[i8]; 4]) -> [i32; 4] {
-    let d = a.len();
-    let (b0, b1, b2, b3) = (&b[0][..d], &b[1][..d], &b[2][..d], &b[3][..d]);
-    let (mut s0, mut s1, mut s2, mut s3) = (0i32, 0i32, 0i32, 0i32);
-    for k in 0..d {
-        let x = a[k] as i32;
-        s0 += x * b0[k] as i32;
-        s1 += x * b1[k] as i32;
-        s2 += x * b2[k] as i32;
-        s3 += x * b3[k] as i32;
-    }
-    [s0, s1, s2, s3]
 }
 
 /// Fast twin of [`super::dual_softmax_mnn_i8`] (same arguments, bit-identical results).

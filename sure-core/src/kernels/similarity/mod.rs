@@ -18,7 +18,5 @@ mod i8;
 pub use self::i8::{dual_softmax_mnn_i8, sim_row_i8};
 mod i8_fast;
 pub use self::i8_fast::{dual_softmax_mnn_i8_fast, sim_row_i8_fast};
-#[cfg(all(target_arch = "arm", target_feature = "dsp"))]
-mod i8_dsp;
 #[cfg(test)]
 mod tests_i8;

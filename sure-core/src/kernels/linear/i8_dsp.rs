@@ -1,10 +1,14 @@
-//! Cortex-M DSP-extension twin of `dot4_portable` in `i8_fast.rs` (compiled only for
+//! Cortex-M DSP-extension twin of `dot4_i8_portable` in `i8_fast.rs` (compiled only for
 //! `target_arch = "arm"` with `target_feature = "dsp"`, e.g. thumbv7em; checked against the
 //! host by the QEMU bit-identity test `tests/firmware_match.rs`).
 //!
 //! Four int8 values are one 32-bit load; `SXTB16` sign-extends bytes 0 and 2 (and, rotated by
 //! 8, bytes 1 and 3) into two 16-bit lanes; `SMLAD` adds both lane products to an int32
 //! accumulator. Lanes pair the same byte positions of `a` and `b`, so the sum is the exact dot.
+
+// The named SIMD module where STYLE.md allows `unsafe`: three register-only `asm!` wrappers,
+// each with its SAFETY note; nothing here touches memory through a pointer.
+#![allow(unsafe_code)]
 
 use core::arch::asm;
 

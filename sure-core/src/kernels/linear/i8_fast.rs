@@ -1,0 +1,102 @@
+//! Fast twins of `i8.rs` (bit-exact with them): four weight rows per pass share each load of
+//! the input (on a Cortex-M with the DSP extension, packed 16-bit multiply-accumulates, see
+//! `i8_dsp.rs`). The int32 dots are exact, so only the instruction count changes.
+
+use super::dot_i8;
+use crate::quant::Requant;
+
+/// `<a, b_k>` for four rows `b_k` of at least `a.len()` values (exact int32).
+#[inline(always)]
+pub fn dot4_i8(a: &[i8], b: [&[i8]; 4]) -> [i32; 4] {
+    #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+    if a.len() % 4 == 0 {
+        return super::i8_dsp::dot4_dsp(a, b);
+    }
+    dot4_i8_portable(a, b)
+}
+
+/// [`dot4_i8`] in plain Rust: one load of `a[k]` feeds four multiply-accumulates.
+#[inline(always)]
+pub fn dot4_i8_portable(a: &[i8], b: [&[i8]; 4]) -> [i32; 4] {
+    let d = a.len();
+    let (b0, b1, b2, b3) = (&b[0][..d], &b[1][..d], &b[2][..d], &b[3][..d]);
+    let (mut s0, mut s1, mut s2, mut s3) = (0i32, 0i32, 0i32, 0i32);
+    for k in 0..d {
+        let x = a[k] as i32;
+        s0 += x * b0[k] as i32;
+        s1 += x * b1[k] as i32;
+        s2 += x * b2[k] as i32;
+        s3 += x * b3[k] as i32;
+    }
+    [s0, s1, s2, s3]
+}
+
+/// Calls `f(o, sum_i w[o][i] x[i])` for every `o < n_out`, four rows of `w` per pass.
+#[inline(always)]
+fn for_each_dot(x: &[i8], w: &[i8], n_out: usize, mut f: impl FnMut(usize, i32)) {
+    let n_in = x.len();
+    if n_in == 0 {
+        (0..n_out).for_each(|o| f(o, 0));
+        return;
+    }
+    let w = &w[..n_out * n_in];
+    let mut blocks = w.chunks_exact(4 * n_in);
+    let mut o = 0;
+    for wb in &mut blocks {
+        let (w0, r) = wb.split_at(n_in);
+        let (w1, r) = r.split_at(n_in);
+        let (w2, w3) = r.split_at(n_in);
+        for (k, acc) in dot4_i8(x, [w0, w1, w2, w3]).into_iter().enumerate() {
+            f(o + k, acc);
+        }
+        o += 4;
+    }
+    for wr in blocks.remainder().chunks_exact(n_in) {
+        f(o, dot_i8(wr, x));
+        o += 1;
+    }
+}
+
+/// Fast twin of [`super::linear_i8`].
+pub fn linear_i8_fast(x: &[i8], w: &[i8], bias: Option<&[i32]>, out: &mut [i32]) {
+    let n_out = out.len();
+    for_each_dot(x, w, n_out, |o, acc| {
+        out[o] = match bias {
+            Some(b) => acc + b[o],
+            None => acc,
+        }
+    });
+}
+
+/// Fast twin of [`super::linear_rq_i8`].
+pub fn linear_rq_i8_fast(
+    x: &[i8],
+    w: &[i8],
+    bias: Option<&[i32]>,
+    rq: &[Requant],
+    relu: bool,
+    out: &mut [i8],
+) {
+    let n_out = out.len();
+    for_each_dot(x, w, n_out, |o, mut acc| {
+        if let Some(b) = bias {
+            acc += b[o];
+        }
+        out[o] = rq[o].apply_i8(acc, relu);
+    });
+}
+
+/// Fast twin of [`super::linear_leaky_i8`].
+pub fn linear_leaky_i8_fast(
+    x: &[i8],
+    w: &[i8],
+    rq_pos: &[Requant],
+    rq_neg: &[Requant],
+    out: &mut [i8],
+) {
+    let n_out = out.len();
+    for_each_dot(x, w, n_out, |o, acc| {
+        let r = if acc >= 0 { rq_pos[o] } else { rq_neg[o] };
+        out[o] = r.apply_i8(acc, false);
+    });
+}
