@@ -6,7 +6,7 @@
 use crate::arena::{MATCH_FLOATS, STATS_ARRAYS};
 use crate::config::Config;
 use crate::error::Error;
-use crate::kernels::similarity::{dual_softmax_mnn_i8, DualSoftmaxScratch};
+use crate::kernels::similarity::{dual_softmax_mnn_i8_fast, DualSoftmaxScratch};
 use crate::quantized::Site;
 
 pub struct Int8Matching {
@@ -69,7 +69,7 @@ impl Int8Matching {
             s_row: next(),
             p_row: next(),
         };
-        dual_softmax_mnn_i8(
+        dual_softmax_mnn_i8_fast(
             &xa[..n * self.d],
             &xb[..n * self.d],
             self.d,
