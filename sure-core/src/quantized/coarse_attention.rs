@@ -16,7 +16,9 @@
 use crate::blob::{TensorKey, TensorKind};
 use crate::config::{AttentionMode, LayerType, MAX_LAYERS};
 use crate::error::Error;
-use crate::kernels::linear::{dot_f32, dot_i8, linear_i8, linear_leaky_i8, linear_rq_i8};
+use crate::kernels::linear::{
+    dot_f32, dot_i8, linear_i8_fast, linear_leaky_i8_fast, linear_rq_i8_fast,
+};
 use crate::kernels::norm::layer_norm_i32_i8;
 use crate::kernels::pool::{
     aggregate_dw_i8, bilinear_up_token_f32, bilinear_up_token_i8, max_pool_f32, max_pool_i8,
@@ -551,7 +553,7 @@ impl<'w> Int8Attention<'w> {
                 lw.s_q0,
                 q0,
             );
-            linear_rq_i8(
+            linear_rq_i8_fast(
                 q0,
                 lw.q.w,
                 None,
@@ -574,7 +576,7 @@ impl<'w> Int8Attention<'w> {
                 lw.s_kv0,
                 kv0,
             );
-            linear_rq_i8(
+            linear_rq_i8_fast(
                 kv0,
                 lw.k.w,
                 None,
@@ -582,7 +584,7 @@ impl<'w> Int8Attention<'w> {
                 false,
                 &mut s.k[t * d..(t + 1) * d],
             );
-            linear_rq_i8(
+            linear_rq_i8_fast(
                 kv0,
                 lw.v.w,
                 None,
@@ -617,7 +619,7 @@ impl<'w> Int8Attention<'w> {
                     o[h * dh + ch] = lw.pv_to_o.apply_i8(acc, false);
                 }
             }
-            linear_rq_i8(
+            linear_rq_i8_fast(
                 o,
                 lw.merge.w,
                 None,
@@ -657,8 +659,8 @@ impl<'w> Int8Attention<'w> {
                     *cv = lw.x_to_cat.apply_i8(xv as i32, false);
                 }
                 bilinear_up_token_i8(s.msg, hr, wr, d, agg, r, c, &mut cat[d..]);
-                linear_leaky_i8(cat, lw.mlp0.w, lw.mlp0.rq, lw.mlp0.rqn, hidden);
-                linear_i8(hidden, lw.mlp2.w, None, acc);
+                linear_leaky_i8_fast(cat, lw.mlp0.w, lw.mlp0.rq, lw.mlp0.rqn, hidden);
+                linear_i8_fast(hidden, lw.mlp2.w, None, acc);
                 layer_norm_i32_i8(
                     acc,
                     in_scale,

@@ -9,7 +9,7 @@ use crate::arena::MATCH_FLOATS;
 use crate::blob::{TensorKey, TensorKind};
 use crate::config::{BinLayout, Config, HeadAct, MAX_BINS};
 use crate::error::Error;
-use crate::kernels::linear::{linear_i8, linear_rq_i8};
+use crate::kernels::linear::{linear_i8_fast, linear_rq_i8_fast};
 use crate::kernels::softmax::softmax_f32;
 use crate::math;
 use crate::quantized::{FloatWeight, Observer, QWeight, Resolver, Site};
@@ -206,8 +206,8 @@ impl<'w> Int8Head<'w> {
             v[cf..].copy_from_slice(&fine_b[j * cf..(j + 1) * cf]);
             let mut axes = [(0.0, 0.0, 0.0); 2];
             for (a, (q0, q1)) in self.axes.iter().enumerate() {
-                linear_rq_i8(v, q0.w, q0.b, q0.rq, true, h);
-                linear_i8(h, q1.w, q1.b, &mut acc[..no]);
+                linear_rq_i8_fast(v, q0.w, q0.b, q0.rq, true, h);
+                linear_i8_fast(h, q1.w, q1.b, &mut acc[..no]);
                 for ((ov, &av), &ws) in o.iter_mut().zip(acc.iter()).zip(q1.wscale) {
                     *ov = av as f32 * (ws * self.s_h[a]);
                 }

@@ -6,7 +6,7 @@
 
 use crate::blob::{TensorKey, TensorKind};
 use crate::error::Error;
-use crate::kernels::linear::linear_rq_i8;
+use crate::kernels::linear::linear_rq_i8_fast;
 use crate::quant::sat_i8;
 use crate::quantized::{FloatWeight, Observer, QWeight, Resolver, Site};
 
@@ -166,8 +166,8 @@ impl<'w> Int8Fusion<'w> {
         let [p2w, p4w, p8w, mw, rw] = &self.convs;
         for t in 0..n8 {
             let x2 = &p2[t * c2..(t + 1) * c2];
-            linear_rq_i8(x2, p2w.w, p2w.b, p2w.rq, false, &mut cat[..cf]);
-            linear_rq_i8(
+            linear_rq_i8_fast(x2, p2w.w, p2w.b, p2w.rq, false, &mut cat[..cf]);
+            linear_rq_i8_fast(
                 &p4[t * c4..(t + 1) * c4],
                 p4w.w,
                 p4w.b,
@@ -175,7 +175,7 @@ impl<'w> Int8Fusion<'w> {
                 false,
                 &mut cat[cf..2 * cf],
             );
-            linear_rq_i8(
+            linear_rq_i8_fast(
                 &feat8[t * d..(t + 1) * d],
                 p8w.w,
                 p8w.b,
@@ -183,8 +183,8 @@ impl<'w> Int8Fusion<'w> {
                 false,
                 &mut cat[2 * cf..],
             );
-            linear_rq_i8(cat, mw.w, mw.b, mw.rq, true, fused);
-            linear_rq_i8(x2, rw.w, rw.b, rw.rq, false, res);
+            linear_rq_i8_fast(cat, mw.w, mw.b, mw.rq, true, fused);
+            linear_rq_i8_fast(x2, rw.w, rw.b, rw.rq, false, res);
             let f = &mut fine[t * cf..(t + 1) * cf];
             for ((o, &a), &b) in f.iter_mut().zip(fused.iter()).zip(res.iter()) {
                 *o = sat_i8(a as i32 + b as i32);
