@@ -127,8 +127,8 @@ impl Trace for Recorder {
             }
             TraceData::Token { h, w, c, t, data } => {
                 let r = self.slot(name, &[c, h, w]);
-                for ch in 0..c {
-                    r.values[ch * h * w + t] = data[ch];
+                for (ch, &v) in data[..c].iter().enumerate() {
+                    r.values[ch * h * w + t] = v;
                 }
             }
             TraceData::Hwc { h, w, c, data } => {

@@ -81,7 +81,8 @@ fn table_of_malformed_blobs() {
     let n = good.len();
     type Edit = Box<dyn Fn(&mut Vec<u8>)>;
     // (what, edit, repair the CRC afterwards, the expected error)
-    let cases: Vec<(&str, Edit, bool, fn(&BlobError) -> bool)> = vec![
+    type Case = (&'static str, Edit, bool, fn(&BlobError) -> bool);
+    let cases: Vec<Case> = vec![
         ("empty", Box::new(|b| b.clear()), false, |e| {
             matches!(e, BlobError::TooShort { needed: 64, got: 0 })
         }),
