@@ -357,10 +357,14 @@ fn static_ram(elf: &Path) -> usize {
     ram.unwrap_or_else(|| panic!("no static RAM in {line:?}"))
 }
 
-/// `ram = BYTES` of budgets/firmware.toml.
+/// `ram = BYTES` of budgets/firmware.toml (or of the file `SIZE_BUDGET` names, as for
+/// scripts/size-report.sh).
 fn ram_budget() -> usize {
-    let path = repo_root().join("budgets/firmware.toml");
-    let text = std::fs::read_to_string(&path).expect("read budgets/firmware.toml");
+    let path = std::env::var_os("SIZE_BUDGET")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repo_root().join("budgets/firmware.toml"));
+    let text =
+        std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("read {}: {e}", path.display()));
     text.lines()
         .map(|l| l.split('#').next().unwrap_or("").trim())
         .find_map(|l| {
@@ -403,7 +407,7 @@ fn ram_fits_the_budget(elf: &Path, log: &str) {
     assert!(
         total <= budget,
         "RAM over budget: static {statics} B + stack peak {} B (set-up {setup}, loop {looped}) \
-         = {total} B > {budget} B (budgets/firmware.toml)",
+         = {total} B > {budget} B (`ram` of the budget file)",
         setup.max(looped)
     );
 }
