@@ -102,6 +102,24 @@ fn bench_conv3x3_i8(c: &mut Criterion) {
                 black_box(&out);
             })
         });
+        // The fast twin (what the quantized pipeline calls), same shape and inputs.
+        g.bench_function(BenchmarkId::new("fast", name), |b| {
+            b.iter(|| {
+                conv3x3::conv3x3_row_i8_fast(
+                    [Some(&rows[0]), Some(&rows[1]), Some(&rows[2])],
+                    c_in,
+                    w_in,
+                    stride,
+                    black_box(&weight),
+                    &bias,
+                    &rq,
+                    [0, 0],
+                    true,
+                    &mut out,
+                );
+                black_box(&out);
+            })
+        });
     }
     g.finish();
 }
@@ -121,6 +139,12 @@ fn bench_linear_i8(c: &mut Criterion) {
         g.bench_function(BenchmarkId::from_parameter(name), |b| {
             b.iter(|| {
                 linear::linear_i8(black_box(&x), &w, Some(&bias), &mut out);
+                black_box(&out);
+            })
+        });
+        g.bench_function(BenchmarkId::new("fast", name), |b| {
+            b.iter(|| {
+                linear::linear_i8_fast(black_box(&x), &w, Some(&bias), &mut out);
                 black_box(&out);
             })
         });
@@ -165,6 +189,34 @@ fn bench_similarity(c: &mut Criterion) {
                 let [row_max, row_sum, col_max, col_sum, row_best, row_arg, col_best, col_arg, s_row, p_row] = &mut bufs[..] else { unreachable!() };
                 let mut s = similarity::DualSoftmaxScratch { row_max, row_sum, col_max, col_sum, row_best, row_arg, col_best, col_arg, s_row, p_row };
                 similarity::dual_softmax_mnn_f32(black_box(&a), &bfeat, d, 1.0 / (d as f32 * 0.1), &mut s, |_, _, _| {});
+                black_box(&s.row_best);
+            })
+        });
+    }
+    g.finish();
+}
+
+fn bench_similarity_i8(c: &mut Criterion) {
+    let mut g = c.benchmark_group("dual_softmax_mnn_i8");
+    g.sample_size(10);
+    // Coarse matching at 160x120 (300 x 300 cells, d = 32): the reference twin and the fast one.
+    let (n, d) = (300, 32);
+    let a = values_i8(n * d, 1);
+    let bfeat = values_i8(n * d, 2);
+    let mut bufs: Vec<Vec<f32>> = (0..10).map(|_| vec![0.0; n]).collect();
+    g.throughput(Throughput::Elements((2 * n * n * d) as u64));
+    for fast in [false, true] {
+        let id = BenchmarkId::new(if fast { "fast" } else { "ref" }, "160x120");
+        g.bench_function(id, |bch| {
+            bch.iter(|| {
+                let [row_max, row_sum, col_max, col_sum, row_best, row_arg, col_best, col_arg, s_row, p_row] = &mut bufs[..] else { unreachable!() };
+                let mut s = similarity::DualSoftmaxScratch { row_max, row_sum, col_max, col_sum, row_best, row_arg, col_best, col_arg, s_row, p_row };
+                let scale = 1e-4;
+                if fast {
+                    similarity::dual_softmax_mnn_i8_fast(black_box(&a), &bfeat, d, scale, &mut s, false, |_, _, _| {});
+                } else {
+                    similarity::dual_softmax_mnn_i8(black_box(&a), &bfeat, d, scale, &mut s, false, |_, _, _| {});
+                }
                 black_box(&s.row_best);
             })
         });
@@ -225,6 +277,7 @@ criterion_group!(
     bench_linear,
     bench_linear_i8,
     bench_similarity,
+    bench_similarity_i8,
     bench_small,
     bench_ransac
 );
