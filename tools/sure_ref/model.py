@@ -522,14 +522,18 @@ def nig_from_raw(raw: torch.Tensor, centres: torch.Tensor) -> Dict[str, torch.Te
     psi = sum_k softmax(raw[:N])_k c_k; eta = softplus(raw[N]); kappa = 1 + softplus(raw[N+1]);
     rho = softplus(raw[N+2]); u_a = rho / (kappa - 1); u_e = rho / (eta (kappa - 1)).
     softplus(x) = log(1 + exp(x)), and = x for x > 20 (PyTorch's threshold).
+    `kappa - 1` is taken as `softplus(raw[N+1])` itself, not as `(1 + softplus) - 1`: a trained
+    head drives kappa towards 1, where the subtraction cancels to exactly 0 in f32 and u_a, u_e
+    become inf (seen on tiny-v1 checkpoints), which then breaks the quantile filter.
     """
     n = centres.shape[0]
     psi = (torch.softmax(raw[:, :n], dim=1) * centres[None]).sum(dim=1)
     eta = F.softplus(raw[:, n])
-    kappa = 1.0 + F.softplus(raw[:, n + 1])
+    kappa_m1 = F.softplus(raw[:, n + 1])
+    kappa = 1.0 + kappa_m1
     rho = F.softplus(raw[:, n + 2])
-    u_a = rho / (kappa - 1.0)
-    u_e = rho / (eta * (kappa - 1.0))
+    u_a = rho / kappa_m1
+    u_e = rho / (eta * kappa_m1)
     return {"psi": psi, "eta": eta, "kappa": kappa, "rho": rho, "u_a": u_a, "u_e": u_e}
 
 

@@ -93,6 +93,13 @@ def test_export_round_trip(tmp_path, cfg_fn):
         fin = torch.isfinite(ref[k])
         assert torch.equal(fin, torch.isfinite(got[k])), k
         r, g_ = ref[k][fin], got[k][fin]
+        if k in ("u_a", "u_e"):
+            # Uncertainties span many decades (rho / softplus(raw) with raw << 0 on random
+            # weights): compare them relatively, entry by entry, in the log domain, where a
+            # head-output difference d moves ln u by at most about d.
+            err = (g_.log() - r.log()).abs().max().item()
+            assert err <= 1e-4, (k, err)
+            continue
         err = (g_ - r).abs().max().item()
         assert err <= 1e-5 * max(1.0, r.abs().max().item()), (k, err)
 

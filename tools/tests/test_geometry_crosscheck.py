@@ -151,7 +151,11 @@ def test_eval_dump_rescored_by_opencv(sure_bin, tmp_path):
     if not mini.is_dir():
         pytest.skip("tests/data/hpatches-mini is not in this checkout")
     dump, report = tmp_path / "dump", tmp_path / "r.json"
+    # Pinned to the committed random-weight model, so that the test does not change with
+    # whichever model is shipped in models/.
+    model = ROOT / "tests" / "golden" / "tiny_random.safetensors"
     subprocess.run([str(sure_bin), "eval", "hpatches", str(mini), "--max-sequences", "1", "--short-side", "120",
+                    "--model", str(model),
                     "--dump-matches", str(dump), "--json", str(report)], check=True, capture_output=True)
     dumps = [json.loads(f.read_text()) for f in sorted(dump.glob("*.json"))]
     assert len(dumps) == 5

@@ -291,12 +291,25 @@ def test_nig_from_raw_formulas():
 
         def sp(v):
             return v if v > 20 else math.log1p(math.exp(v))
-        eta, kappa, rho = sp(raw[m, 16].item()), 1 + sp(raw[m, 17].item()), sp(raw[m, 18].item())
+        # kappa - 1 is softplus(raw) exactly; (1 + softplus) - 1 would cancel at raw = -30.
+        eta, kappa_m1, rho = sp(raw[m, 16].item()), sp(raw[m, 17].item()), sp(raw[m, 18].item())
         assert abs(r["psi"][m].item() - psi) < 1e-12
         assert abs(r["eta"][m].item() - eta) < 1e-12 * max(1, eta)
-        assert abs(r["u_a"][m].item() - rho / (kappa - 1)) < 1e-9 * max(1, rho / (kappa - 1))
-        assert abs(r["u_e"][m].item() - rho / (eta * (kappa - 1))) < 1e-9 * max(1, rho / (eta * (kappa - 1)))
+        assert abs(r["kappa"][m].item() - (1 + kappa_m1)) < 1e-12 * (1 + kappa_m1)
+        assert abs(r["u_a"][m].item() - rho / kappa_m1) < 1e-9 * max(1, rho / kappa_m1)
+        assert abs(r["u_e"][m].item() - rho / (eta * kappa_m1)) < 1e-9 * max(1, rho / (eta * kappa_m1))
     assert (r["psi"].abs() <= 0.5).all()
+
+
+def test_nig_uncertainties_stay_finite_when_kappa_rounds_to_one():
+    """A trained head drives kappa to 1 (tiny-v1: 1 + softplus(raw) == 1 in f32 for raw < -17);
+    u_a and u_e must stay finite there, or the quantile filter keeps nothing."""
+    cfg = tiny()
+    raw = torch.zeros(3, cfg.n_bins + 3, dtype=torch.float32)
+    raw[:, cfg.n_bins + 1] = torch.tensor([-18.0, -25.0, -40.0])
+    r = nig_from_raw(raw, bin_centres(cfg))
+    assert torch.isfinite(r["u_a"]).all() and torch.isfinite(r["u_e"]).all()
+    assert (r["kappa"] == 1.0).all()  # the case that used to divide by zero
 
 
 def test_bin_centres_layouts():

@@ -167,10 +167,13 @@ impl<'w> EvidentialHead<'w> {
             .map(|(&p, &c)| p * c)
             .sum::<f32>();
         let eta = math::softplus(eta_raw);
-        let kappa = 1.0 + math::softplus(kappa_raw);
+        // `kappa - 1` is the softplus itself, never `(1 + softplus) - 1`: a trained head drives
+        // kappa towards 1, where that subtraction cancels to 0 and u_a, u_e become inf.
+        let kappa_m1 = math::softplus(kappa_raw);
+        let kappa = 1.0 + kappa_m1;
         let rho = math::softplus(rho_raw);
-        let u_a = rho / (kappa - 1.0);
-        let u_e = rho / (eta * (kappa - 1.0));
+        let u_a = rho / kappa_m1;
+        let u_e = rho / (eta * kappa_m1);
         Nig {
             psi,
             eta,

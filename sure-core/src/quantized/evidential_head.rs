@@ -64,9 +64,10 @@ impl Common {
             .map(|(&p, &c)| p * c)
             .sum::<f32>();
         let eta = math::softplus(eta_raw);
-        let kappa = 1.0 + math::softplus(kappa_raw);
+        // `kappa - 1` is the softplus itself (no cancellation near kappa = 1), as in the f32 path.
+        let kappa_m1 = math::softplus(kappa_raw);
         let rho = math::softplus(rho_raw);
-        (psi, rho / (kappa - 1.0), rho / (eta * (kappa - 1.0)))
+        (psi, rho / kappa_m1, rho / (eta * kappa_m1))
     }
 }
 
