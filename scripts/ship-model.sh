@@ -45,8 +45,11 @@ mkdir -p "$OUT"
 if [ "$STEP" != card ]; then
 say "build the sure binary (release)"
 cargo build --release -q --bin sure
-# Provenance of the binary that quantizes and evaluates (the card quotes it). Note: another
-# build in the same target/ during the run replaces the binary under the script's feet.
+# Work on a private copy: another build in the shared target/ must not swap the binary mid-run.
+SURE=$(mktemp "${TMPDIR:-/tmp}/sure-ship.XXXXXX")
+trap 'rm -f "$SURE"' EXIT
+cp target/release/sure "$SURE" && chmod 755 "$SURE"
+# Provenance of the binary that quantizes and evaluates (the card quotes it).
 { echo "commit $(git rev-parse --short HEAD)"; echo "built $(date -u '+%Y-%m-%d %H:%M:%S') UTC";
   git status --porcelain -- sure-core sure-host tools/sure_ref tools/export.py | sed 's/^/dirty /'
 } > "$OUT/build-info.txt"
@@ -97,7 +100,7 @@ if [ "$CLASSIC" = 1 ] || [ ! -f "$OUT/eval-classic-baselines.json" ]; then
         --json "$OUT/eval-classic-baselines.json" --markdown "$OUT/eval-classic-baselines.md"
 fi
 say "sure int8 and f32 through the same protocol; cross-check with sure eval hpatches at 240"
-"$PY" tools/compare_classic.py "$VAL" --sides "${sides[@]}" --pool "$POOL" --methods \
+"$PY" tools/compare_classic.py "$VAL" --sides "${sides[@]}" --pool "$POOL" --sure-bin "$SURE" --methods \
     --sure "sure-tiny int8=$INT8" --sure "sure-tiny f32=$F32" \
     --include "$OUT/eval-classic-baselines.json" --crosscheck-eval 240 \
     --title "sure-tiny vs classic matchers, HPatches protocol on the val sequences" \
