@@ -291,7 +291,7 @@ cat >> "$OUT/MODEL_CARD.md" <<'EOF'
   far from converged by the paper's standards.
 * **Which AUC.** The table uses OpenCV's plain RANSAC for every method, as the issue's
   protocol asks. `sure eval hpatches` (seeded RANSAC with local optimisation and
-  Levenberg-Marquardt refinement) scores the very same sure matches about 10 AUC@5 points
+  Levenberg-Marquardt refinement) scores the very same sure matches about 12 AUC@5 points
   higher: sure-tiny's matches have a lower inlier ratio than SIFT's, and a better estimator
   recovers more from them. The classic methods were not run through that estimator.
   `tools/train.py`'s own validation (val.csv) reads higher again (43.0 AUC@5 at step 5500)
