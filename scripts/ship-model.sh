@@ -150,7 +150,7 @@ def verdict(c, auc_drop, median=None):
     ok = drop <= auc_drop and (median is None or c["median_px"] <= median)
     word = "met" if ok else "NOT met"
     if ok and abs(drop) > auc_drop:
-        word += " (one-sided: quantized AUC@5 is higher; |diff| is RANSAC noise, see below)"
+        word += " (one-sided: quantized AUC@5 is higher; the difference is RANSAC noise, see below)"
     return drop, word
 
 
