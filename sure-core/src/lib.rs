@@ -24,8 +24,13 @@
 //! let n = matcher.match_pair(&Frame::new(a, 160, 120), &Frame::new(b, 160, 120), &mut out)?;
 //! # let _ = n; Ok(()) }
 //! ```
-#![cfg_attr(not(test), no_std)]
+#![no_std]
 #![deny(unsafe_code)]
+
+// Unit tests run on the host and may use std (vectors, printing); the library never does.
+#[cfg(test)]
+#[macro_use]
+extern crate std;
 
 #[cfg(target_endian = "big")]
 compile_error!("sure-core reads little-endian blobs in place and needs a little-endian target");

@@ -1,3 +1,5 @@
+use std::prelude::rust_2021::*;
+
 use super::*;
 
 #[test]

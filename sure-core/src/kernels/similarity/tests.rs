@@ -1,3 +1,5 @@
+use std::prelude::rust_2021::*;
+
 use super::*;
 
 fn lcg(seed: &mut u64) -> f32 {
