@@ -646,10 +646,13 @@ def uncertainty_filter(u_a: torch.Tensor, u_e: torch.Tensor, b_ids: torch.Tensor
                        qa: float, qe: float) -> torch.Tensor:
     """keep = (u_a <= quantile(u_a, qa)) & (u_e <= quantile(u_e, qe)), quantiles per batch item
     over that item's matches, with linear interpolation (numpy's default): for sorted values
-    v_0..v_{M-1}, pos = q (M - 1), quantile = v_lo + (pos - lo)(v_hi - v_lo), lo = floor(pos)."""
+    v_0..v_{M-1}, pos = q (M - 1), quantile = v_lo + (pos - lo)(v_hi - v_lo), lo = floor(pos).
+    A match with a non-finite u_a or u_e is never kept, and the quantiles are taken over the
+    finite matches only (one inf would otherwise make a threshold inf or NaN)."""
     keep = torch.zeros_like(u_a, dtype=torch.bool)
+    finite = torch.isfinite(u_a) & torch.isfinite(u_e)
     for bi in range(n_batch):
-        sel = b_ids == bi
+        sel = (b_ids == bi) & finite
         if not bool(sel.any()):
             continue
         ta = torch.quantile(u_a[sel].double(), qa)

@@ -380,3 +380,15 @@ def test_mac_counter_counts_what_it_should():
     with count_macs(lin) as c2:
         lin(torch.zeros(6, 7))
     assert c2["linear"] == 6 * 4 * 7
+
+
+def test_uncertainty_filter_drops_non_finite_alone():
+    """inf / NaN uncertainties are dropped on their own; the finite matches keep their quantile."""
+    inf, nan = float("inf"), float("nan")
+    ua = torch.tensor([1.0, inf, 2.0, 3.0, inf, 4.0])
+    ue = torch.tensor([1.0, 2.0, nan, 3.0, inf, 4.0])
+    keep = uncertainty_filter(ua, ue, torch.zeros(6, dtype=torch.long), 1, 1.0, 1.0)
+    assert keep.tolist() == [True, False, False, True, False, True]
+    keep = uncertainty_filter(ua, ue, torch.zeros(6, dtype=torch.long), 1, 0.5, 0.5)
+    # finite matches 1, 3, 4: the median is 3, so 1 and 3 stay.
+    assert keep.tolist() == [True, False, False, True, False, False]

@@ -1,6 +1,10 @@
 //! Uncertainty filter (`uncertainty_filter`): keep a match iff `u_a <= quantile(u_a, q_a)` and
 //! `u_e <= quantile(u_e, q_e)` over the pair's matches (linear interpolation, in f64), in A
 //! cell order. Memory: one `[N8]` scratch for the sorted copy.
+//!
+//! A match whose `u_a` or `u_e` is not finite (inf or NaN: a degenerate head output) is never
+//! kept, and the quantiles are taken over the finite values only, so one such match cannot
+//! turn a threshold into inf or NaN and drop (or keep) the whole set.
 
 use crate::arena::MATCH_FLOATS;
 use crate::error::Error;
@@ -25,11 +29,17 @@ pub fn filter(
         return Err(Error::Internal { code: 50 });
     }
     let rec = |k: usize| &coarse[k * MATCH_FLOATS..(k + 1) * MATCH_FLOATS];
+    let finite = |r: &[f32]| r[5].is_finite() && r[6].is_finite();
     let threshold = |field: usize, q: f64, tmp: &mut [f32]| {
-        for (k, t) in tmp[..n].iter_mut().enumerate() {
-            *t = rec(k)[field];
+        let mut m = 0;
+        for k in 0..n {
+            let r = rec(k);
+            if finite(r) {
+                tmp[m] = r[field];
+                m += 1;
+            }
         }
-        quantile_linear_f64(&mut tmp[..n], q).unwrap_or(f64::INFINITY)
+        quantile_linear_f64(&mut tmp[..m], q).unwrap_or(f64::INFINITY)
     };
     let ta = threshold(5, qa, sort_tmp);
     let te = threshold(6, qe, sort_tmp);
@@ -40,7 +50,7 @@ pub fn filter(
         let a = [8.0 * ((i % w8) as f32 + 0.5), 8.0 * ((i / w8) as f32 + 0.5)];
         let b0 = [8.0 * ((j % w8) as f32 + 0.5), 8.0 * ((j / w8) as f32 + 0.5)];
         let b = [b0[0] + 8.0 * r[3], b0[1] + 8.0 * r[4]];
-        let keep = (r[5] as f64) <= ta && (r[6] as f64) <= te;
+        let keep = finite(r) && (r[5] as f64) <= ta && (r[6] as f64) <= te;
         if tr.wants_tensors() {
             tr.tensor("pts_a", TraceData::MatchRow { k, data: &a });
             tr.tensor("pts_b", TraceData::MatchRow { k, data: &b });
@@ -73,4 +83,60 @@ pub fn filter(
         });
     }
     Ok(kept)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// One match record: cell i, cell j, confidence, psi_x, psi_y, u_a, u_e, rest zero.
+    fn rec(i: usize, u_a: f32, u_e: f32) -> [f32; MATCH_FLOATS] {
+        let mut r = [0.0; MATCH_FLOATS];
+        r[0] = i as f32;
+        r[1] = i as f32;
+        r[2] = 0.5;
+        r[5] = u_a;
+        r[6] = u_e;
+        r
+    }
+
+    fn run(us: &[(f32, f32)], q: f64) -> ([Match; 8], usize) {
+        let mut coarse = [0.0f32; 8 * MATCH_FLOATS];
+        for (k, &(a, e)) in us.iter().enumerate() {
+            coarse[k * MATCH_FLOATS..(k + 1) * MATCH_FLOATS].copy_from_slice(&rec(k, a, e));
+        }
+        let mut tmp = [0.0f32; 8];
+        let mut out = [Match::default(); 8];
+        let n = filter(&coarse, us.len(), 4, q, q, &mut tmp, &mut out, &mut ()).unwrap();
+        (out, n)
+    }
+
+    #[test]
+    fn keeps_up_to_the_quantile() {
+        let (out, n) = run(
+            &[(1.0, 1.0), (2.0, 2.0), (3.0, 3.0), (4.0, 4.0), (5.0, 5.0)],
+            0.75,
+        );
+        assert_eq!(n, 4);
+        assert_eq!(out[3].aleatoric, 4.0);
+    }
+
+    /// A degenerate head output (inf or NaN uncertainty) is dropped alone; before, an inf
+    /// could make a threshold NaN (inf - inf in the interpolation) and empty the whole set.
+    #[test]
+    fn non_finite_uncertainties_are_dropped_alone() {
+        let us = [
+            (1.0, 1.0),
+            (f32::INFINITY, 2.0),
+            (2.0, f32::NAN),
+            (3.0, 3.0),
+            (f32::INFINITY, f32::INFINITY),
+        ];
+        let (out, n) = run(&us, 1.0);
+        assert_eq!(n, 2);
+        assert_eq!((out[0].aleatoric, out[1].aleatoric), (1.0, 3.0));
+        // With only non-finite values nothing is kept, and nothing panics.
+        let (_, n) = run(&[(f32::NAN, 1.0), (f32::INFINITY, 1.0)], 0.95);
+        assert_eq!(n, 0);
+    }
 }
