@@ -25,7 +25,7 @@ use cortex_m_rt::{entry, exception, ExceptionFrame};
 use cortex_m_semihosting::debug;
 use defmt_semihosting as _; // global logger: the defmt stream goes to semihosting stdout
 use firmware_example::qemu_camera::{self, QemuCamera, SpinDelay};
-use firmware_example::{hostfs, icount, ICOUNT_SHIFT, SYSCLK_HZ};
+use firmware_example::{hostfs, icount, stack, ICOUNT_SHIFT, SYSCLK_HZ};
 use sure_camera::dma::{self, Capture};
 use sure_core::blob::Model;
 use sure_core::pipeline::{Frame, Match};
@@ -89,7 +89,7 @@ fn SysTick() {
 
 #[entry]
 fn main() -> ! {
-    let stack = stack::paint();
+    stack::paint();
     let mut core = cortex_m::Peripherals::take().expect("core peripherals are taken once");
     icount::start(&mut core.SYST);
     // SAFETY: `main` runs once and takes each static exactly once; nothing else names them.
@@ -142,7 +142,7 @@ fn main() -> ! {
     let mut slot = None;
     let qm = new_matcher(&model, arena, &mut slot);
     let t_new = icount::ticks() - t0;
-    let setup_stack = stack::peak(&stack);
+    let setup_stack = stack::peak_bytes();
     defmt::info!(
         "matcher: QuantMatcher::new_in {=u64} insns (weights resolved once), {=usize} B matcher state, stack peak so far {=usize} B",
         insns(t_new),
@@ -150,7 +150,7 @@ fn main() -> ! {
         setup_stack
     );
     // Paint again below the live frames: the loop's own peak.
-    let stack = stack::paint();
+    stack::paint();
 
     let mut cpath = [0u8; 256];
     let Some(cpath) = nul_terminated(frames_path, &mut cpath) else {
@@ -202,7 +202,7 @@ fn main() -> ! {
             fail("cannot release a frame", e);
         }
     }
-    let loop_stack = stack::peak(&stack);
+    let loop_stack = stack::peak_bytes();
     defmt::info!(
         "done: {=u32} pairs, {=u32} re-keys, {=u64} insns per pair on average ({=f32} ms at 480 MHz, CPI 1 assumed)",
         pairs,
@@ -466,57 +466,6 @@ fn fnv1a(bytes: &[u8]) -> u32 {
     bytes.iter().fold(0x811c_9dc5u32, |h, &b| {
         (h ^ u32::from(b)).wrapping_mul(0x0100_0193)
     })
-}
-
-/// Stack high-water mark by painting: the free RAM between the end of the statics and the
-/// current stack pointer is filled with a pattern at start-up; at the end the lowest word
-/// that no longer holds it marks the deepest the stack went.
-mod stack {
-    const PAINT: u32 = 0xC0FF_EE5A;
-    /// Words left unpainted just below the stack pointer of `paint` itself.
-    const MARGIN_WORDS: usize = 64;
-
-    extern "C" {
-        static mut __sheap: u32; // cortex-m-rt: end of .bss/.uninit (start of the free RAM)
-        static _stack_start: u32; // cortex-m-rt: initial stack pointer (top of RAM)
-    }
-
-    /// What [`peak`] needs: the painted range.
-    pub struct Painted {
-        bottom: usize,
-        top: usize,
-    }
-
-    #[allow(unsafe_code)]
-    #[inline(never)]
-    pub fn paint() -> Painted {
-        let sp = cortex_m::register::msp::read() as usize;
-        // Only the addresses of the linker symbols; nothing is read through them here.
-        let (bottom, top) = (
-            core::ptr::addr_of_mut!(__sheap) as usize,
-            core::ptr::addr_of!(_stack_start) as usize,
-        );
-        let end = sp - MARGIN_WORDS * 4;
-        let mut p = bottom;
-        while p < end {
-            // SAFETY: [bottom, end) is RAM above every static and below the live stack (the
-            // current frame and its callers are above `sp`); nothing else uses it yet.
-            unsafe { core::ptr::write_volatile(p as *mut u32, PAINT) };
-            p += 4;
-        }
-        Painted { bottom, top }
-    }
-
-    /// Deepest stack use since [`paint`], in bytes below the initial stack pointer.
-    #[allow(unsafe_code)]
-    pub fn peak(p: &Painted) -> usize {
-        let mut a = p.bottom;
-        // SAFETY: reads of the RAM that `paint` wrote (or that the stack has used since).
-        while a < p.top && unsafe { core::ptr::read_volatile(a as *const u32) } == PAINT {
-            a += 4;
-        }
-        p.top - a
-    }
 }
 
 fn fail(what: &str, e: impl defmt::Format) -> ! {
