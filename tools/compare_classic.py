@@ -25,7 +25,9 @@ sure-host/src/hpatches.rs):
    ground truth (original pixels); fewer than 4 matches or no homography is a failure (infinite
    error).
 5. Over all pairs: AUC of the corner error at 3/5/10 px (LoFTR's `error_auc`), mean match count
-   (before RANSAC, after the top-1000 cut), mean time per pair. The time is feature extraction
+   (before RANSAC, after the top-1000 cut), the mean count of those matches that lie within 1 px
+   and within 3 px of the ground truth (end-point error in image 2's original pixels: how
+   precise the matches are, independent of RANSAC), mean time per pair. The time is feature extraction
    of both images plus matching, without file reading, resizing and RANSAC; for `sure` it is
    the matcher time `sure match` prints (same scope), and the wall time of the whole process
    is recorded too. OpenCV runs on --threads threads (default 1; `sure` is single-threaded).
@@ -128,6 +130,19 @@ def score(src_in, dst_in, h_gt, a_size, b_size, in_size, short_side) -> tuple[fl
     sb = np.diag([bw / iw, bh / ih, 1.0])
     h_orig = sb @ h_in @ np.linalg.inv(sa)
     return corner_error(np.asarray(h_gt, float), h_orig, aw, ah), int(mask.sum())
+
+
+def match_residuals(src_in, dst_in, h_gt, a_size, b_size, in_size) -> np.ndarray:
+    """Ground-truth end-point error of every match in original pixels of image 2: the distance
+    of its point in image 2 from the true image of its point in image 1 (both scaled from
+    model-input to original pixels the way `score` scales the homography)."""
+    src = np.asarray(src_in, np.float64).reshape(-1, 2)
+    dst = np.asarray(dst_in, np.float64).reshape(-1, 2)
+    if len(src) == 0:
+        return np.zeros(0)
+    (iw, ih), (aw, ah), (bw, bh) = in_size, a_size, b_size
+    q = warp(np.asarray(h_gt, float), src * [aw / iw, ah / ih])
+    return np.linalg.norm(dst * [bw / iw, bh / ih] - q, axis=1)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -301,6 +316,8 @@ class Result:
     errors: list[float] = field(default_factory=list)
     matches: list[int] = field(default_factory=list)
     inliers: list[int] = field(default_factory=list)
+    within1: list[int] = field(default_factory=list)  # matches within 1 px of the truth
+    within3: list[int] = field(default_factory=list)  # ... within 3 px
     ms: list[float] = field(default_factory=list)
     wall_ms: list[float] = field(default_factory=list)
     pairs: list[str] = field(default_factory=list)
@@ -315,6 +332,8 @@ class Result:
             "median_corner_error": float(np.median(self.errors)) if self.errors else None,
             "matches": float(np.mean(self.matches)) if self.matches else 0.0,
             "inliers": float(np.mean(self.inliers)) if self.inliers else 0.0,
+            "within1px": float(np.mean(self.within1)) if self.within1 else 0.0,
+            "within3px": float(np.mean(self.within3)) if self.within3 else 0.0,
             "ms_per_pair": float(np.mean(self.ms)) if self.ms else 0.0,
         }
         if self.wall_ms:
@@ -346,6 +365,8 @@ def evaluate(seqs, methods, sures, sides, sure_bin, threads, progress=True) -> l
                         e, n_in = score(src, dst, h_gt, (aw, ah), (bw, bh), in_size, s)
                         r = results[(m, s)]
                         r.errors.append(e), r.matches.append(len(src)), r.inliers.append(n_in)
+                        res = match_residuals(src, dst, h_gt, (aw, ah), (bw, bh), in_size)
+                        r.within1.append(int((res <= 1).sum())), r.within3.append(int((res <= 3).sum()))
                         r.ms.append(dt * 1e3), r.pairs.append(f"{seq.name}/1-{k}")
                     for name, model in sures.items():
                         d = run_sure_match(sure_bin, model, seq.reference, bpath, in_size, out)
@@ -353,6 +374,8 @@ def evaluate(seqs, methods, sures, sides, sure_bin, threads, progress=True) -> l
                         e, n_in = score(src, dst, h_gt, (aw, ah), (bw, bh), in_size, s)
                         r = results[(name, s)]
                         r.errors.append(e), r.matches.append(len(src)), r.inliers.append(n_in)
+                        res = match_residuals(src, dst, h_gt, (aw, ah), (bw, bh), in_size)
+                        r.within1.append(int((res <= 1).sum())), r.within3.append(int((res <= 3).sum()))
                         r.ms.append(d["match_ms"]), r.wall_ms.append(d["wall_ms"])
                         r.pairs.append(f"{seq.name}/1-{k}")
             if progress:
@@ -395,10 +418,15 @@ def crosscheck_eval(root: Path, sure_bin: Path, model: Path, side: int, ours: Re
 # Reports
 
 
+def opt(r: dict, key: str) -> str:
+    """A count column that reports written before it existed lack."""
+    return f"{r[key]:.0f}" if key in r else "n/a"
+
+
 def markdown(summaries: list[dict], sides, title: str) -> str:
     lines = [f"### {title}", "",
-             "| method | S | AUC@3 | AUC@5 | AUC@10 | matches | inliers | failed | ms/pair |",
-             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+             "| method | S | AUC@3 | AUC@5 | AUC@10 | matches | ≤1 px | ≤3 px | inliers | failed | ms/pair |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     def rank(r):
         m = r["method"]
         return (CLASSIC.index(m), "") if m in CLASSIC else (len(CLASSIC), m)
@@ -407,7 +435,8 @@ def markdown(summaries: list[dict], sides, title: str) -> str:
         for r in sorted((x for x in summaries if x["short_side"] == s), key=rank):
             name = r["method"].upper() if r["method"] in CLASSIC else r["method"]
             lines.append(f"| {name} | {s} | {r['auc3']:.1f} | {r['auc5']:.1f} | "
-                         f"{r['auc10']:.1f} | {r['matches']:.0f} | {r['inliers']:.0f} | "
+                         f"{r['auc10']:.1f} | {r['matches']:.0f} | {opt(r, 'within1px')} | "
+                         f"{opt(r, 'within3px')} | {r['inliers']:.0f} | "
                          f"{r['failed']}/{r['pairs']} | {r['ms_per_pair']:.1f} |")
     return "\n".join(lines) + "\n"
 

@@ -151,9 +151,10 @@ def _named_targets(model: SureModel) -> Dict[str, torch.nn.Parameter]:
     return t
 
 
-def load_checkpoint(path: str, cfg_name: Optional[str]) -> SureModel:
+def load_checkpoint(path: str, cfg_name: Optional[str], tau_c: Optional[float] = None) -> SureModel:
     """A training checkpoint: a state_dict, or a dict with `model` / `state_dict` and optionally
-    `config` (a SureConfig dict or JSON)."""
+    `config` (a SureConfig dict or JSON). `tau_c` overrides the coarse confidence threshold (an
+    inference-only setting: the weights do not depend on it)."""
     ck = torch.load(path, map_location="cpu", weights_only=False)
     cfg = None
     sd = ck
@@ -173,6 +174,8 @@ def load_checkpoint(path: str, cfg_name: Optional[str]) -> SureModel:
         if cfg_name is None:
             raise ValueError(f"{path} has no config; pass --config")
         cfg = get_config(cfg_name)
+    if tau_c is not None:
+        cfg = cfg.replace(tau_c=tau_c)
     sd = {k[len("module."):] if k.startswith("module.") else k: v for k, v in sd.items()}
     model = build_model(cfg)
     model.load_state_dict(sd, strict=True)
@@ -363,7 +366,7 @@ def cmd_golden(args) -> None:
 
 
 def cmd_weights(args) -> None:
-    model = load_checkpoint(args.checkpoint, args.config)
+    model = load_checkpoint(args.checkpoint, args.config, args.tau_c)
     tensors = save_weights(model, args.out)
     print(f"{args.out}: {len(tensors)} tensors, {sum(v.numel() for v in tensors.values())} parameters")
 
@@ -386,6 +389,8 @@ def main(argv: Optional[List[str]] = None) -> None:
     w.add_argument("--checkpoint", required=True)
     w.add_argument("--config", default=None, help="config name if the checkpoint has none")
     w.add_argument("--out", required=True)
+    w.add_argument("--tau-c", type=float, default=None,
+                   help="override the coarse confidence threshold tau_c (written into the config JSON)")
     args = ap.parse_args(argv)
     args.argv = argv
     if args.cmd == "golden":

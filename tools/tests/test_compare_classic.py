@@ -179,3 +179,19 @@ def test_cli_errors_are_clean(tmp_path, capsys):
     rep = json.loads(out.read_text())
     assert {s["method"] for s in rep["summary"]} == {"sift", "orb"}
     assert os.path.getsize(out) > 0
+
+
+def test_match_residuals_in_original_pixels():
+    # Image 1 640x480, image 2 320x240, model input 320x240: a point of image 1 at input (10, 20)
+    # is (20, 40) in the original; H_gt moves it by (+4, -2) and halves it: true image (12, 19).
+    h_gt = np.array([[0.5, 0, 2], [0, 0.5, -1], [0, 0, 1]], float)
+    src = np.array([[10.0, 20.0], [10.0, 20.0], [10.0, 20.0]])
+    dst = np.array([[12.0, 19.0], [12.6, 19.8], [15.0, 23.0]])  # exact, 1 px off, 5 px off
+    res = cc.match_residuals(src, dst, h_gt, (640, 480), (320, 240), (320, 240))
+    np.testing.assert_allclose(res, [0.0, 1.0, 5.0], atol=1e-12)
+    assert cc.match_residuals(np.zeros((0, 2)), np.zeros((0, 2)), h_gt, (640, 480), (320, 240),
+                              (320, 240)).shape == (0,)
+    # A report without the columns (written before they existed) prints n/a, not an error.
+    row = {"method": "sift", "short_side": 240, "auc3": 1, "auc5": 2, "auc10": 3, "matches": 4,
+           "inliers": 2, "failed": 0, "pairs": 1, "ms_per_pair": 1.0}
+    assert "| n/a | n/a |" in cc.markdown([row], [240], "t")
