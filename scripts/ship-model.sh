@@ -140,6 +140,27 @@ cfg = rj["config"]
 a = rj["args"]
 
 
+def lineage(run_dir: Path):
+    """The run and the runs its weights came from (run.json `args.init`, followed back)."""
+    chain, seen = [], set()
+    d = run_dir
+    while d is not None and (d / "run.json").exists() and d.resolve() not in seen:
+        seen.add(d.resolve())
+        j = json.loads((d / "run.json").read_text())
+        lg = list(csv.DictReader(open(d / "log.csv"))) if (d / "log.csv").exists() else []
+        vl = list(csv.DictReader(open(d / "val.csv"))) if (d / "val.csv").exists() else []
+        chain.append((d, j, lg, vl))
+        init = j["args"].get("init")
+        d = Path(init).parent if init else None
+    return chain[::-1]
+
+
+chain = lineage(run)
+sizes = sorted({tuple(j["args"]["size"]) for _, j, _, _ in chain}, key=lambda t: t[0] * t[1])
+hours = sum(float(lg[-1]["time_s"]) for _, _, lg, _ in chain if lg) / 3600
+steps_total = sum(int(float(lg[-1]["step"])) for _, _, lg, _ in chain if lg)
+
+
 def md_table(rows, head):
     return "\n".join(["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
                      + ["| " + " | ".join(str(x) for x in r) + " |" for r in rows])
@@ -164,6 +185,16 @@ notes = field("note")
 d8, v8 = verdict(c8, 1.0, 0.25)
 d16, v16 = verdict(c16, 0.1)
 L = []
+def _best_auc5(vl):
+    return max((100 * float(r["auc5"]) for r in vl), default=float("nan"))
+
+
+lineage_table = md_table(
+    [(f"`{d}`", f"{j['args']['size'][0]}x{j['args']['size'][1]}", j["args"]["batch"], j.get("peak_lr"),
+      lg[-1]["step"] if lg else "?", f"{float(lg[-1]['time_s']) / 3600:.2f}" if lg else "?",
+      f"`{j['args']['init']}`" if j["args"].get("init") else "random", f"{_best_auc5(vl):.1f}")
+     for d, j, lg, vl in chain],
+    ["run", "crop", "batch", "peak lr", "steps", "hours", "init", "best val AUC@5 (train.py)"])
 L.append(f"""# Model card: sure-tiny
 
 The default model of `sure`: the `tiny` configuration of the SURE matcher (docs/MODEL.md),
@@ -211,6 +242,11 @@ warm-up {rj.get('warmup')} steps, weight decay {a['weight_decay']}, gradient cli
 `{run}/curves.png`.
 
 * Logged: step {last['step']} after {float(last['time_s']) / 3600:.2f} h of training wall time.
+* Weights history ({len(chain)} run(s), each started from the previous one's checkpoint with
+  `--init`; {steps_total} steps and {hours:.2f} h of training in all):
+
+{lineage_table}
+
 * Shipped checkpoint: `{ckpt}`, step {ck.get('step')} (best validation AUC@5 {100 * float(ck.get('best_auc5', 0)):.1f} %
   at 320x240 in train.py's own validation, which uses the torch model).
 * Best validation row in val.csv: step {best['step']}, AUC@3/5/10 {100 * float(best['auc3']):.1f} /
@@ -272,11 +308,23 @@ int8 calibration: {q8['config']['pairs']} pairs from `{os.environ['POOL']}/train
 {q8['config']['input'][0]}x{q8['config']['input'][1]}, criterion chosen on {q8['config']['eval_pairs']} other train pairs
 (`quantize-int8.md`). Per-pair numbers: `compare-int8.md`, `compare-f16.md`.
 """)
-Path(out / "MODEL_CARD.md").write_text("".join(L))
-print(f"wrote {out / 'MODEL_CARD.md'}")
-EOF
-cat >> "$OUT/MODEL_CARD.md" <<'EOF'
-
+rows = {(r["method"], r["short_side"]): r for r in ev["summary"]}
+sift = rows.get(("sift", 240))
+ours = rows.get(("sure-tiny int8", 240))
+py_rust = [(n, c["python"]["auc5"], c["rust"]["auc5"]) for n, c in cross.items()]
+gain = sum(r - p for _, p, r in py_rust) / max(1, len(py_rust))
+trained_at = ", ".join(f"{w}x{h}" for w, h in sizes)
+precision = ""
+if sift and ours and "within1px" in sift and "within1px" in ours:
+    precision = (f" At S = 240 SIFT gives {sift['matches']:.0f} matches per pair, {sift['within1px']:.0f} of them "
+                 f"within 1 px of the truth ({100 * sift['within1px'] / max(1, sift['matches']):.0f} %); "
+                 f"sure-tiny int8 gives {ours['matches']:.0f}, {ours['within1px']:.0f} within 1 px "
+                 f"({100 * ours['within1px'] / max(1, ours['matches']):.0f} %) and {ours['within3px']:.0f} within 3 px. "
+                 "The fine stage, which regresses the offset inside an 8 px cell from one 1/8-resolution "
+                 "fused feature per image, is what keeps the homography from sub-pixel accuracy; the "
+                 "coarse stage finds the right cells (few failed pairs).")
+r480 = rows.get(("sure-tiny int8", 480))
+L.append(f"""
 ## Limits, read before trusting the numbers
 
 * **In-distribution validation.** The val images come from the same Debian packages as the
@@ -286,22 +334,24 @@ cat >> "$OUT/MODEL_CARD.md" <<'EOF'
 * **Synthetic homographies.** The val sequences are single images warped by random
   homographies with photometric changes: no parallax, no real illumination change, no sensor
   noise model. This is HPatches' protocol on generated data, not HPatches.
-* **CPU-starved training.** The run trained on one CPU thread of a shared 2-core machine, at
-  160x120, for a few thousand steps; validation was noisy between checkpoints. The model is
+* **CPU-starved training.** {steps_total} steps ({hours:.2f} h) on one CPU thread of a shared
+  2-core machine, at {trained_at}; the paper trains 30 epochs at 832x832 on 4 GPUs. The model is
   far from converged by the paper's standards.
+* **Match precision.**{precision or " (run compare_classic.py with the within-1-px columns to see it)"}
 * **Which AUC.** The table uses OpenCV's plain RANSAC for every method, as the issue's
   protocol asks. `sure eval hpatches` (seeded RANSAC with local optimisation and
-  Levenberg-Marquardt refinement) scores the very same sure matches about 12 AUC@5 points
-  higher: sure-tiny's matches have a lower inlier ratio than SIFT's, and a better estimator
-  recovers more from them. The classic methods were not run through that estimator.
-  `tools/train.py`'s own validation (val.csv) reads higher again (43.0 AUC@5 at step 5500)
-  because it measures the corner error in 320x240 model-input pixels with a 3 px RANSAC
-  threshold, not in the 640x480 originals.
-* **Resolution.** The model was trained at 160x120 only. At S = 480 (640x480 input) it finds
-  few mutual matches (about 20 per pair) and fails on many pairs: use it at 240 (the firmware's
-  QVGA) until it is trained at larger sizes.
+  Levenberg-Marquardt refinement) scores the very same sure matches {abs(gain):.1f} AUC@5 points
+  {"higher" if gain >= 0 else "lower"} on average: sure-tiny's matches have a lower inlier ratio than SIFT's, and a
+  better estimator recovers more from them. The classic methods were not run through that
+  estimator. `tools/train.py`'s own validation (val.csv) reads higher again, because it
+  measures the corner error in 320x240 model-input pixels with a 3 px RANSAC threshold, not in
+  the 640x480 originals with max(1, 3 S / 480) px.
+* **Resolution.** Trained at {trained_at}.{f" At S = 480 the int8 model gives {r480['matches']:.0f} matches per pair and fails on {r480['failed']}/{r480['pairs']} pairs." if r480 else ""}
 * **Timings** are single-threaded on that shared, loaded machine (the `machine` record in
   `eval-classic*.json` has the load average); compare them within one table only.
+""")
+Path(out / "MODEL_CARD.md").write_text("".join(L))
+print(f"wrote {out / 'MODEL_CARD.md'}")
 EOF
 say "done: $(ls -l "$OUT" | wc -l) files in $OUT"
 ls -l "$OUT"

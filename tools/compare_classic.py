@@ -496,7 +496,8 @@ def main(argv=None) -> int:
         summaries = [r.summary() for r in results]
         details = [{"method": r.method, "short_side": r.short_side, "pairs": r.pairs,
                     "corner_error": [e if math.isfinite(e) else None for e in r.errors],
-                    "matches": r.matches, "ms": r.ms} for r in results]
+                    "matches": r.matches, "within1px": r.within1, "within3px": r.within3,
+                    "ms": r.ms} for r in results]
         for inc in included:
             summaries += [x for x in inc["summary"] if x["short_side"] in args.sides]
             details += [x for x in inc["pairs_detail"] if x["short_side"] in args.sides]
