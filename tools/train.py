@@ -46,7 +46,7 @@ from sure_ref import data as D  # noqa: E402
 from sure_ref.config import SureConfig, get_config  # noqa: E402
 from sure_ref.gt import homography_gt, warp  # noqa: E402
 from sure_ref.losses import LossWeights, sure_loss  # noqa: E402
-from sure_ref.model import build_model, count_parameters  # noqa: E402
+from sure_ref.model import build_model, count_parameters, expand_avg_fusion  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 TRAIN_FIELDS = ["step", "time_s", "lr", "loss", "loss_c", "loss_fx", "loss_fy", "fine_l1",
@@ -187,6 +187,17 @@ def validate(model, pairs, device, batch: int = 8, ransac_px: float = 3.0, max_m
         "auc3": a3, "auc5": a5, "auc10": a10, "matches": n_matches / max(1, len(pairs)),
         "pairs": len(pairs), "val_s": time.time() - t0,
     }
+
+
+def parse_override(kv: str, cfg: SureConfig):
+    """`KEY=VALUE` for --set, VALUE parsed as JSON where it can be (numbers, booleans, lists)."""
+    key, sep, value = kv.partition("=")
+    if not sep or not hasattr(cfg, key):
+        raise SystemExit(f"--set {kv}: expected KEY=VALUE with KEY a config field")
+    try:
+        return key, json.loads(value)
+    except json.JSONDecodeError:
+        return key, value
 
 
 # --------------------------------------------------------------------------------------------
@@ -364,6 +375,9 @@ def build_parser():
     ap.add_argument("--ckpt-minutes", type=float, default=5.0)
     ap.add_argument("--resume", action="store_true", help="continue from --out/latest.pt")
     ap.add_argument("--init", default="", help="start from this checkpoint's weights")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override one config field (repeatable; e.g. fusion_pool=conv); the run's "
+                         "config, with the override, goes into run.json and every checkpoint")
     ap.add_argument("--train-files", nargs="*", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--no-val", action="store_true")
     ap.add_argument("--quiet", action="store_true")
@@ -380,6 +394,8 @@ def train(args) -> Dict[str, list]:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = get_config(args.config)
+    if args.set:
+        cfg = cfg.replace(**dict(parse_override(kv, cfg) for kv in args.set))
     start_step, best = 0, -1.0
     ck = None
     if args.resume:
@@ -394,7 +410,8 @@ def train(args) -> Dict[str, list]:
     if ck is not None:
         model.load_state_dict(ck["model"])
     elif args.init:
-        model.load_state_dict(torch.load(args.init, map_location="cpu", weights_only=False)["model"])
+        init = torch.load(args.init, map_location="cpu", weights_only=False)["model"]
+        model.load_state_dict(expand_avg_fusion(init, cfg))
     n_params = count_parameters(model)
     global_batch = args.batch * world
     peak = args.lr * global_batch / args.ref_batch

@@ -50,6 +50,10 @@ struct PyConfig {
     /// exports written before the field existed.
     #[serde(default = "default_head_type")]
     head_type: String,
+    /// `avg` (paper eq. 4, the only fusion in sure-core) or `conv` (a PyTorch-only
+    /// experiment); absent in exports written before the field existed.
+    #[serde(default = "default_fusion_pool")]
+    fusion_pool: String,
     n_bins: usize,
     bin_layout: String,
     bidirectional: bool,
@@ -59,6 +63,10 @@ struct PyConfig {
 
 fn default_head_type() -> String {
     "mlp".to_string()
+}
+
+fn default_fusion_pool() -> String {
+    "avg".to_string()
 }
 
 fn four(v: &[usize], what: &str) -> Result<[usize; 4]> {
@@ -93,6 +101,12 @@ pub fn config_from_json(json: &str) -> Result<Config> {
         bail!(
             "config head_type = '{}' is not supported (sure-core implements 'mlp')",
             p.head_type
+        );
+    }
+    if p.fusion_pool != "avg" {
+        bail!(
+            "config fusion_pool = '{}' is not supported (sure-core implements 'avg', paper eq. 4)",
+            p.fusion_pool
         );
     }
     let mut layer_types = [LayerType::SelfAttention; MAX_LAYERS];
@@ -254,4 +268,46 @@ pub fn import_safetensors(bytes: &[u8]) -> Result<Vec<u8>> {
     sure_core::Model::from_bytes(check.as_slice())
         .map_err(|e| anyhow!("imported blob does not parse: {e}"))?;
     Ok(blob)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The config JSON of the committed random-weight export (written by tools/export.py).
+    fn committed_config() -> serde_json::Value {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../tests/golden/tiny_random.safetensors"
+        );
+        let bytes = std::fs::read(path).expect("committed export");
+        let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).expect("header");
+        let json = meta.metadata().as_ref().unwrap()["config"].clone();
+        serde_json::from_str(&json).unwrap()
+    }
+
+    #[test]
+    fn fusion_pool_absent_or_avg_is_accepted() {
+        let mut c = committed_config();
+        c.as_object_mut().unwrap().remove("fusion_pool");
+        assert!(config_from_json(&c.to_string()).is_ok());
+        c["fusion_pool"] = "avg".into();
+        assert!(config_from_json(&c.to_string()).is_ok());
+    }
+
+    #[test]
+    fn fusion_pool_conv_is_refused_by_name() {
+        let mut c = committed_config();
+        c["fusion_pool"] = "conv".into();
+        let e = config_from_json(&c.to_string()).unwrap_err().to_string();
+        assert!(e.contains("fusion_pool = 'conv' is not supported"), "{e}");
+    }
+
+    #[test]
+    fn unknown_config_keys_are_refused() {
+        let mut c = committed_config();
+        c["new_switch"] = true.into();
+        let e = format!("{:#}", config_from_json(&c.to_string()).unwrap_err());
+        assert!(e.contains("new_switch"), "{e}");
+    }
 }

@@ -19,6 +19,7 @@ FINE_INPUTS = ("fused", "fused_plus_coarse")
 BIN_LAYOUTS = ("mid", "endpoints")
 HEAD_TYPES = ("mlp", "authors")
 ACTIVATIONS = ("relu", "gelu")
+FUSION_POOLS = ("avg", "conv")
 
 
 @dataclass
@@ -54,6 +55,12 @@ class SureConfig:
     # Fusion and head.
     c_f: int = 32
     residual_bn_relu: bool = False
+    # `avg` (paper eq. 4): F(1/2) and F(1/4) are average-pooled to 1/8 before their 1x1
+    # projections. `conv` (experiment, PyTorch only): the pooling and the projection become one
+    # learned convolution of kernel = stride = 4 (F(1/2)) or 2 (F(1/4)), so the fused feature
+    # keeps where inside the 8 px cell each detail lies. `conv` with every tap equal to the 1x1
+    # weight / taps is exactly `avg` (`expand_avg_fusion` in model.py).
+    fusion_pool: str = "avg"
     fine_input: str = "fused"
     # `mlp`: per axis fc0 -> act -> fc1 on v (the paper's two 1-D convs). `authors`: the
     # authors' FineMatching (query/reference encoders, merge, then the x/y heads).
@@ -98,6 +105,8 @@ class SureConfig:
         need(self.fine_input in FINE_INPUTS, f"fine_input must be one of {FINE_INPUTS}")
         need(self.fine_input == "fused" or self.c_f == self.d_model,
              "fused_plus_coarse needs c_f == d_model")
+        need(self.fusion_pool in FUSION_POOLS, f"fusion_pool must be one of {FUSION_POOLS}")
+        need(self.fusion_pool == "avg" or not self.residual_bn_relu, "fusion_pool conv needs residual_bn_relu off")
         need(self.bin_layout in BIN_LAYOUTS, f"bin_layout must be one of {BIN_LAYOUTS}")
         need(self.head_act in ACTIVATIONS, f"head_act must be one of {ACTIVATIONS}")
         need(self.head_type in HEAD_TYPES, f"head_type must be one of {HEAD_TYPES}")

@@ -441,16 +441,22 @@ class SpatialFusion(nn.Module):
         super().__init__()
         c2, c4, c8, cf = cfg.widths[1], cfg.widths[2], cfg.widths[3], cfg.c_f
         self.residual_bn_relu = cfg.residual_bn_relu
-        self.proj2 = nn.Conv2d(c2, cf, 1)
-        self.proj4 = nn.Conv2d(c4, cf, 1)
+        self.pool = cfg.fusion_pool
+        k2, k4 = (4, 2) if self.pool == "conv" else (1, 1)
+        self.proj2 = nn.Conv2d(c2, cf, k2, stride=k2)
+        self.proj4 = nn.Conv2d(c4, cf, k4, stride=k4)
         self.proj8 = nn.Conv2d(c8, cf, 1)
         self.merge = nn.Conv2d(3 * cf, cf, 1)
         self.merge_bn: nn.Module = nn.BatchNorm2d(cf)
-        self.residual = nn.Conv2d(c2, cf, 1)
+        self.residual = nn.Conv2d(c2, cf, k2, stride=k2)
         self.residual_bn: nn.Module = nn.BatchNorm2d(cf) if cfg.residual_bn_relu else nn.Identity()
 
     def forward(self, f2: torch.Tensor, f4: torch.Tensor, f8: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         h8, w8 = f8.shape[2:]
+        if self.pool == "conv":
+            cat = torch.cat([self.proj2(f2), self.proj4(f4), self.proj8(f8)], dim=1)
+            fused = F.relu(self.merge_bn(self.merge(cat)))
+            return fused, fused + self.residual(f2)
         p2 = F.adaptive_avg_pool2d(f2, (h8, w8))
         p4 = F.adaptive_avg_pool2d(f4, (h8, w8))
         cat = torch.cat([self.proj2(p2), self.proj4(p4), self.proj8(f8)], dim=1)
@@ -475,6 +481,21 @@ class SpatialFusion(nn.Module):
 # ----------------------------------------------------------------------------------------------
 # 5. Evidential head
 # ----------------------------------------------------------------------------------------------
+
+
+def expand_avg_fusion(state: Dict[str, torch.Tensor], cfg: SureConfig) -> Dict[str, torch.Tensor]:
+    """A state dict of an `avg`-fusion model, rewritten for `cfg` with `fusion_pool = conv`: each
+    1x1 projection of a pooled map becomes a k x k stride-k convolution whose taps are all the
+    1x1 weight / k^2, which computes the very same function (average pooling then 1x1 conv)."""
+    if cfg.fusion_pool != "conv":
+        return dict(state)
+    out = dict(state)
+    for name, k in (("proj2", 4), ("proj4", 2), ("residual", 4)):
+        key = f"fusion.{name}.weight"
+        w = state[key]
+        if w.shape[-1] == 1:
+            out[key] = (w / (k * k)).expand(-1, -1, k, k).contiguous()
+    return out
 
 
 class AxisHead(nn.Module):

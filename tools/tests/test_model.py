@@ -392,3 +392,28 @@ def test_uncertainty_filter_drops_non_finite_alone():
     keep = uncertainty_filter(ua, ue, torch.zeros(6, dtype=torch.long), 1, 0.5, 0.5)
     # finite matches 1, 3, 4: the median is 3, so 1 and 3 stay.
     assert keep.tolist() == [True, False, False, True, False, False]
+
+
+def test_conv_fusion_from_avg_checkpoint_is_the_same_function():
+    from sure_ref.model import expand_avg_fusion
+    avg = build_model(tiny(), seed=3).eval()
+    conv = build_model(tiny().replace(fusion_pool="conv"), seed=4).eval()
+    assert conv.fusion.proj2.weight.shape[-2:] == (4, 4) and conv.fusion.proj4.weight.shape[-2:] == (2, 2)
+    conv.load_state_dict(expand_avg_fusion(avg.state_dict(), conv.cfg))
+    g = torch.Generator().manual_seed(0)
+    a = torch.rand(1, 1, 96, 128, generator=g) * 255
+    b = torch.rand(1, 1, 96, 128, generator=g) * 255
+    with torch.no_grad():
+        o1, o2 = avg(a, b), conv(a, b)
+    for k in ("fused_a", "fine_a", "fine_b", "psi", "u_a"):
+        torch.testing.assert_close(o1[k], o2[k], rtol=1e-5, atol=1e-5)
+    # The expanded taps are free parameters: a perturbed one changes the output.
+    with torch.no_grad():
+        conv.fusion.proj2.weight[:, :, 0, 0] += 0.5
+        assert (conv(a, b)["fine_a"] - o1["fine_a"]).abs().max() > 1e-3
+    # avg configs are untouched; conv needs the paper's residual path.
+    assert expand_avg_fusion(avg.state_dict(), tiny()).keys() == avg.state_dict().keys()
+    with pytest.raises(ValueError):
+        tiny().replace(fusion_pool="conv", residual_bn_relu=True)
+    with pytest.raises(ValueError):
+        tiny().replace(fusion_pool="max")

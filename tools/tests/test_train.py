@@ -138,3 +138,17 @@ def test_ddp_gloo_two_processes(workdir):
     assert [int(r["step"]) for r in tr] == [1, 2, 3]
     assert float(tr[0]["pairs_per_s"]) > 0
     assert torch.load(out / "latest.pt", weights_only=False)["args"]["batch"] == 2
+
+
+def test_set_override_and_init_from_avg_fusion(workdir):
+    d, files = workdir
+    T.train(args_for(d, files, d / "avg", 2, ["--no-val"]))
+    out = d / "conv"
+    T.train(args_for(d, files, out, 2, ["--no-val", "--set", "fusion_pool=conv", "--set", "tau_c=0.3",
+                                        "--init", str(d / "avg" / "latest.pt")]))
+    ck = torch.load(out / "latest.pt", weights_only=False)
+    cfg = T.SureConfig.from_json(ck["config"])
+    assert cfg.fusion_pool == "conv" and cfg.tau_c == 0.3
+    assert ck["model"]["fusion.proj2.weight"].shape[-2:] == (4, 4)
+    with pytest.raises(SystemExit):
+        T.train(args_for(d, files, d / "bad", 1, ["--no-val", "--set", "no_such_field=1"]))
