@@ -11,7 +11,8 @@
 # written by `tools/data.py hpatches` from the pool's val split), POOL (data/pool), PAIRS (128
 # calibration pairs, drawn from $POOL/train only), SIDES ("120 240 480"), CLASSIC (0: reuse
 # $OUT/eval-classic-baselines.json when it exists; the classic numbers do not depend on the
-# model), STEP (all; `card` only rewrites MODEL_CARD.md from the reports already in $OUT).
+# model), STEP (all; `card` only rewrites MODEL_CARD.md and README.md's accuracy block from the
+# reports already in $OUT), README_BLOCK (1: with OUT=models, rewrite README.md's accuracy block).
 #
 # Quantization targets (docs/QUANTIZATION.md, issue 8): int8 AUC@5 within 1.0 point of float
 # and median coordinate difference <= 0.25 px; f16 AUC@5 within 0.1 point. A missed target
@@ -353,5 +354,85 @@ L.append(f"""
 Path(out / "MODEL_CARD.md").write_text("".join(L))
 print(f"wrote {out / 'MODEL_CARD.md'}")
 EOF
+if [ "$OUT" = models ] && [ "${README_BLOCK:-1}" = 1 ]; then
+say "README accuracy block (between <!-- accuracy:begin --> and <!-- accuracy:end -->)"
+"$PY" - <<'EOF'
+import json, os, re
+from pathlib import Path
+
+run, out = Path(os.environ["RUN"]), Path(os.environ["OUT"])
+ev = json.loads((out / "eval-classic.json").read_text())
+c8 = json.loads((out / "compare-int8.json").read_text())
+c16 = json.loads((out / "compare-f16.json").read_text())
+rows = {(r["method"], r["short_side"]): r for r in ev["summary"]}
+cross = {c["name"]: c for c in ev.get("crosscheck_eval", [])}
+table = "\n".join(l for l in (out / "eval-classic.md").read_text().splitlines() if l.startswith("|"))
+sift, ours = rows[("sift", 240)], rows[("sure-tiny int8", 240)]
+met = ours["auc5"] > sift["auc5"]
+size = lambda p: (out / p).stat().st_size
+lines = [
+    "## Accuracy of the shipped model", "",
+    f"`sure-tiny` (weights from `{run}`, shipped in `models/`, details and training history in",
+    "`models/MODEL_CARD.md`) against OpenCV's classic matchers, through one HPatches-protocol",
+    f"evaluation on the {ev['pairs']} validation pairs ({ev['sequences']} sequences that `tools/data.py hpatches` generates",
+    "from the pool's val split): resize so the shorter side is S, keep the top 1000 matches,",
+    "`cv2.findHomography` RANSAC at max(1, 3 S / 480) px, mean corner error in original pixels, AUC",
+    "in percent. SIFT and AKAZE use Lowe's ratio test at 0.8, ORB (5000 features) cross-checked",
+    "nearest neighbours. ≤1 px and ≤3 px: how many of the matches lie that close to the ground truth",
+    "(original pixels). Time per pair: feature extraction and matching of both images on one core",
+    "(no file reading, resizing or RANSAC).", "", table, "",
+]
+if met:
+    lines.append(f"**Target met.** sure-tiny int8 at S = 240 reaches AUC@5 {ours['auc5']:.1f} against SIFT's {sift['auc5']:.1f}.")
+else:
+    lines += [
+        f"**Target not met.** sure-tiny int8 at S = 240 reaches AUC@5 {ours['auc5']:.1f} against SIFT's "
+        f"{sift['auc5']:.1f}. It finds the right cells ({ours['failed']}/{ours['pairs']} failed pairs against SIFT's "
+        f"{sift['failed']}/{sift['pairs']}) but not the right pixels: {ours['within1px']:.0f} of its "
+        f"{ours['matches']:.0f} matches per pair lie within 1 px of the truth, against {sift['within1px']:.0f} of "
+        f"SIFT's {sift['matches']:.0f}. The fine stage regresses the offset inside an 8 px cell from one "
+        "1/8-resolution fused feature per image, and at this size and training budget that does not "
+        "reach SIFT's sub-pixel keypoints.",
+    ]
+if "sure-tiny int8" in cross:
+    r = cross["sure-tiny int8"]["rust"]
+    lines += ["", f"`sure eval hpatches`, whose RANSAC adds local optimisation and Levenberg-Marquardt "
+              f"refinement, scores the same int8 matches {r['auc3']:.1f} / {r['auc5']:.1f} / {r['auc10']:.1f} "
+              "(AUC@3/5/10); the classic methods were not run through it."]
+lines += ["", "Quantized against float with `sure compare` (val pairs, 320x240; AUC from sure's RANSAC):", "",
+          "| model | bytes | coarse Jaccard | median px | p95 px | AUC@5 float | AUC@5 quantized | target |",
+          "| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
+          f"| f32 | {size('sure-tiny-f32.sure')} | 1 | 0 | 0 | {c8['auc_float'][1]:.2f} | {c8['auc_float'][1]:.2f} | reference |"]
+for name, c, lim, med in (("f16", c16, 0.1, None), ("int8", c8, 1.0, 0.25)):
+    drop = c["auc_float"][1] - c["auc_quant"][1]
+    ok = drop <= lim and (med is None or c["median_px"] <= med)
+    tgt = f"AUC@5 drop <= {lim}" + (f", median <= {med} px" if med else "")
+    lines.append(f"| {name} | {size('sure-tiny-' + name + '.sure')} | {c['jaccard']:.3f} | {c['median_px']:.3f} | "
+                 f"{c['p95_px']:.3f} | {c['auc_float'][1]:.2f} | {c['auc_quant'][1]:.2f} | {tgt}: "
+                 f"{'met' if ok else 'NOT met'}{' (AUC moved ' + format(abs(drop), '.2f') + ')' if ok and abs(drop) > lim else ''} |")
+lines += ["", f"(A quantized AUC above float is RANSAC noise: with {c8['n_pairs']} pairs one pair moves an AUC by up to",
+          f"{100 / c8['n_pairs']:.2f} points; the coordinate columns measure the quantization error.)", "",
+          "Reproduce (20 to 30 minutes on two cores; it rewrites this section):", "", "```sh",
+          f"RUN={run} scripts/ship-model.sh               # export, import, quantize, compare, evaluate, card, README",
+          f"RUN={run} CLASSIC=1 scripts/ship-model.sh     # also re-run the SIFT/ORB/AKAZE baselines",
+          "PYTHONPATH=data/cache/opencv-contrib tools/.venv/bin/python tools/compare_classic.py data/hpatches-val \\",
+          "    --sure \"sure-tiny int8=models/sure-tiny-int8.sure\" --sides 240 --crosscheck-eval 240", "```", "",
+          "AKAZE is in opencv-contrib's `xfeatures2d` since OpenCV 5; `scripts/ship-model.sh` installs",
+          "`opencv-contrib-python-headless` (same version as the venv's OpenCV) into",
+          "`data/cache/opencv-contrib`, beside the venv. Read the numbers with their limits: the val",
+          "images come from the same Debian packages as the training images, the homographies are",
+          "synthetic, and the timings come from a shared, loaded 2-core machine",
+          "(`models/eval-classic*.json` record the load; the sure rows ran on one private copy of the",
+          "binary)."]
+readme = Path("README.md")
+text = readme.read_text()
+block = "<!-- accuracy:begin -->\n" + "\n".join(lines) + "\n<!-- accuracy:end -->"
+new, n = re.subn(r"<!-- accuracy:begin -->.*?<!-- accuracy:end -->", lambda m: block, text, flags=re.S)
+if n != 1:
+    raise SystemExit("README.md: no accuracy block markers")
+readme.write_text(new)
+print("rewrote the accuracy block of README.md")
+EOF
+fi
 say "done: $(ls -l "$OUT" | wc -l) files in $OUT"
 ls -l "$OUT"
