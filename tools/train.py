@@ -375,6 +375,9 @@ def build_parser():
     ap.add_argument("--ckpt-minutes", type=float, default=5.0)
     ap.add_argument("--resume", action="store_true", help="continue from --out/latest.pt")
     ap.add_argument("--init", default="", help="start from this checkpoint's weights")
+    ap.add_argument("--zeta", type=float, default=1.0,
+                    help="weight of the evidential regulariser L_reg in L_f (paper: 1; Deep Evidential "
+                         "Regression uses 0.01 to 0.1)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override one config field (repeatable; e.g. fusion_pool=conv); the run's "
                          "config, with the override, goes into run.json and every checkpoint")
@@ -444,7 +447,7 @@ def train(args) -> Dict[str, list]:
             "train_images": len(files), "val_pairs": len(val_pairs) if val_pairs else 0,
             "torch": torch.__version__, "device": str(device),
         }, indent=1, default=str) + "\n")
-    weights = LossWeights()
+    weights = LossWeights(zeta=args.zeta)
     history: Dict[str, list] = {"loss": [], "loss_c": [], "fine_l1": []}
     bar = None
     if rank == 0 and not args.quiet:
