@@ -151,10 +151,14 @@ def _named_targets(model: SureModel) -> Dict[str, torch.nn.Parameter]:
     return t
 
 
-def load_checkpoint(path: str, cfg_name: Optional[str], tau_c: Optional[float] = None) -> SureModel:
+INFERENCE_ONLY = ("tau_c", "quantile_a", "quantile_e", "border_rm")
+
+
+def load_checkpoint(path: str, cfg_name: Optional[str], overrides: Optional[dict] = None) -> SureModel:
     """A training checkpoint: a state_dict, or a dict with `model` / `state_dict` and optionally
-    `config` (a SureConfig dict or JSON). `tau_c` overrides the coarse confidence threshold (an
-    inference-only setting: the weights do not depend on it)."""
+    `config` (a SureConfig dict or JSON). `overrides` replaces config fields that only steer
+    inference (`INFERENCE_ONLY`: the coarse threshold, the filter quantiles, the border), which
+    the weights do not depend on."""
     ck = torch.load(path, map_location="cpu", weights_only=False)
     cfg = None
     sd = ck
@@ -174,8 +178,11 @@ def load_checkpoint(path: str, cfg_name: Optional[str], tau_c: Optional[float] =
         if cfg_name is None:
             raise ValueError(f"{path} has no config; pass --config")
         cfg = get_config(cfg_name)
-    if tau_c is not None:
-        cfg = cfg.replace(tau_c=tau_c)
+    if overrides:
+        bad = sorted(set(overrides) - set(INFERENCE_ONLY))
+        if bad:
+            raise ValueError(f"cannot override {bad}: only {INFERENCE_ONLY} leave the weights valid")
+        cfg = cfg.replace(**overrides)
     sd = {k[len("module."):] if k.startswith("module.") else k: v for k, v in sd.items()}
     model = build_model(cfg)
     model.load_state_dict(sd, strict=True)
@@ -366,7 +373,18 @@ def cmd_golden(args) -> None:
 
 
 def cmd_weights(args) -> None:
-    model = load_checkpoint(args.checkpoint, args.config, args.tau_c)
+    over = {}
+    for kv in args.set:
+        k, sep, v = kv.partition("=")
+        if not sep:
+            raise SystemExit(f"--set {kv}: expected KEY=VALUE")
+        over[k] = int(v) if k == "border_rm" else float(v)
+    if args.tau_c is not None:
+        over["tau_c"] = args.tau_c
+    try:
+        model = load_checkpoint(args.checkpoint, args.config, over)
+    except ValueError as e:
+        raise SystemExit(f"error: {e}")
     tensors = save_weights(model, args.out)
     print(f"{args.out}: {len(tensors)} tensors, {sum(v.numel() for v in tensors.values())} parameters")
 
@@ -391,6 +409,8 @@ def main(argv: Optional[List[str]] = None) -> None:
     w.add_argument("--out", required=True)
     w.add_argument("--tau-c", type=float, default=None,
                    help="override the coarse confidence threshold tau_c (written into the config JSON)")
+    w.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override an inference-only config field: tau_c, quantile_a, quantile_e, border_rm")
     args = ap.parse_args(argv)
     args.argv = argv
     if args.cmd == "golden":

@@ -188,3 +188,22 @@ def test_committed_goldens_reproduce(golden_dir, size):
     s = (fa / fa.shape[1] ** 0.5) @ (fb / fb.shape[1] ** 0.5).T / model.cfg.tau
     p = torch.exp(s[mi, mj] - gold["sim_col_lse"][mj]) * torch.exp(s[mi, mj] - gold["sim_row_lse"][mi])
     assert torch.allclose(p, gold["match_conf"], atol=1e-5)
+
+
+def test_weights_inference_only_overrides(tmp_path):
+    import json
+
+    import torch
+    from safetensors import safe_open
+    model = build_model(tiny(), seed=0)
+    ck = tmp_path / "ck.pt"
+    torch.save({"model": model.state_dict(), "config": model.cfg.to_json()}, ck)
+    out = tmp_path / "w.safetensors"
+    export.main(["weights", "--checkpoint", str(ck), "--out", str(out), "--tau-c", "0.3",
+                 "--set", "quantile_a=1", "--set", "border_rm=2"])
+    with safe_open(str(out), "pt") as f:
+        cfg = json.loads(f.metadata()["config"])
+    assert (cfg["tau_c"], cfg["quantile_a"], cfg["quantile_e"], cfg["border_rm"]) == (0.3, 1.0, 0.95, 2)
+    # A field the weights depend on cannot be overridden.
+    with pytest.raises(SystemExit, match="cannot override"):
+        export.main(["weights", "--checkpoint", str(ck), "--out", str(out), "--set", "c_f=16"])
