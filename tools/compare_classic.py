@@ -269,11 +269,12 @@ def match_classic(method: str, det, norm, a: np.ndarray, b: np.ndarray):
 MATCH_TIME = re.compile(r"matches:\s+(\d+) in ([0-9.]+) ms")
 
 
-def run_sure_match(sure_bin: Path, model: Path, a: Path, b: Path, in_size, out: Path) -> dict:
+def run_sure_match(sure_bin: Path, model: Path, a: Path, b: Path, in_size, out: Path,
+                   extra: tuple[str, ...] = ()) -> dict:
     """`sure match --json`; returns the JSON with `match_ms` (the printed matcher time) and
     `wall_ms` (the whole process) added."""
     cmd = [str(sure_bin), "match", str(a), str(b), "--model", str(model),
-           "--size", f"{in_size[0]}x{in_size[1]}", "--json", str(out)]
+           "--size", f"{in_size[0]}x{in_size[1]}", "--json", str(out), *extra]
     t0 = time.perf_counter()
     p = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.perf_counter() - t0
@@ -368,8 +369,8 @@ def evaluate(seqs, methods, sures, sides, sure_bin, threads, progress=True) -> l
                         res = match_residuals(src, dst, h_gt, (aw, ah), (bw, bh), in_size)
                         r.within1.append(int((res <= 1).sum())), r.within3.append(int((res <= 3).sum()))
                         r.ms.append(dt * 1e3), r.pairs.append(f"{seq.name}/1-{k}")
-                    for name, model in sures.items():
-                        d = run_sure_match(sure_bin, model, seq.reference, bpath, in_size, out)
+                    for name, (model, extra) in sures.items():
+                        d = run_sure_match(sure_bin, model, seq.reference, bpath, in_size, out, extra)
                         src, dst = sure_to_input(d, in_size)
                         e, n_in = score(src, dst, h_gt, (aw, ah), (bw, bh), in_size, s)
                         r = results[(name, s)]
@@ -384,12 +385,12 @@ def evaluate(seqs, methods, sures, sides, sure_bin, threads, progress=True) -> l
 
 
 def crosscheck_eval(root: Path, sure_bin: Path, model: Path, side: int, ours: Result,
-                    max_sequences: int | None) -> dict:
+                    max_sequences: int | None, extra: tuple[str, ...] = ()) -> dict:
     """Runs `sure eval hpatches` for one model and side and compares it with our numbers."""
     with tempfile.TemporaryDirectory() as tmp:
         js = Path(tmp) / "eval.json"
         cmd = [str(sure_bin), "eval", "hpatches", str(root), "--short-side", str(side),
-               "--model", str(model), "--json", str(js)]
+               "--model", str(model), "--json", str(js), *extra]
         if max_sequences:
             cmd += ["--max-sequences", str(max_sequences)]
         p = subprocess.run(cmd, capture_output=True, text=True)
@@ -441,14 +442,17 @@ def markdown(summaries: list[dict], sides, title: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def parse_sure(spec: str) -> tuple[str, Path]:
-    name, sep, path = spec.partition("=")
+def parse_sure(spec: str) -> tuple[str, tuple[Path, tuple[str, ...]]]:
+    """`NAME=MODEL` or `NAME=MODEL|ARG|ARG...`: extra arguments for `sure match` (e.g.
+    `|--refine|none` for the network's positions without the sub-pixel refinement)."""
+    name, sep, rest = spec.partition("=")
     if not sep:
-        path, name = spec, Path(spec).stem
+        rest, name = spec, Path(spec.split("|")[0]).stem
+    path, *extra = rest.split("|")
     p = Path(path)
     if not p.is_file():
         raise argparse.ArgumentTypeError(f"--sure {spec}: no model file {p}")
-    return name, p
+    return name, (p, tuple(extra))
 
 
 def main(argv=None) -> int:
@@ -517,10 +521,10 @@ def main(argv=None) -> int:
         rc = 0
         if args.crosscheck_eval is not None:
             cc = []
-            for name, model in sures.items():
+            for name, (model, extra) in sures.items():
                 ours = next(r for r in results if r.method == name and r.short_side == args.crosscheck_eval)
                 c = crosscheck_eval(args.root, args.sure_bin, model, args.crosscheck_eval, ours,
-                                    args.max_sequences)
+                                    args.max_sequences, extra)
                 c["name"] = name
                 cc.append(c)
                 if not c["pair_matches_equal"]:

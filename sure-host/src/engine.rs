@@ -11,6 +11,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use image::GrayImage;
+use sure_core::pipeline::refine::refine_matches;
+pub use sure_core::pipeline::refine::{RefineParams, RefineStats};
+use sure_core::pipeline::{Frame, Match as CoreMatch};
 
 use crate::image_io::{self, GrayInput, InputSize};
 
@@ -189,17 +192,83 @@ pub fn open_matcher(model: &ModelFile, size: InputSize) -> Result<Box<dyn PairMa
 pub struct PairResult {
     /// Matches, `a` in A's original pixels and `b` in B's.
     pub matches: Vec<Match>,
-    /// Time spent in the matcher (both images, excluding resizing).
+    /// Time spent in the matcher (both images, excluding resizing), sub-pixel refinement
+    /// included.
     pub match_time: Duration,
+    /// What the sub-pixel refinement did, when it ran.
+    pub refine: Option<RefineReport>,
 }
 
-/// Resizes both images to the matcher's input size, matches them and maps the coordinates back.
-pub fn run_pair(matcher: &mut dyn PairMatcher, a: &GrayInput, b: &GrayInput) -> Result<PairResult> {
+/// The sub-pixel refinement of one pair (`sure_core::pipeline::refine`, after the matcher, on
+/// the two resized images).
+#[derive(Clone, Copy, Debug)]
+pub struct RefineReport {
+    /// The parameters it ran with.
+    pub params: RefineParams,
+    /// How many matches moved, and why the others kept the network's position.
+    pub stats: RefineStats,
+    /// Median distance the refined points moved, in model-input pixels.
+    pub median_shift: Option<f32>,
+    /// Time of the refinement alone (part of `match_time`).
+    pub time: Duration,
+}
+
+/// Refines `b` of every match (model-input pixels) on the resized images.
+fn refine_in_input(
+    ra: &GrayImage,
+    rb: &GrayImage,
+    matches: &mut [Match],
+    params: &RefineParams,
+) -> Result<RefineReport> {
+    let t0 = Instant::now();
+    let (w, h) = (ra.width() as usize, ra.height() as usize);
+    let fa = Frame::new(ra.as_raw(), w, h);
+    let fb = Frame::new(rb.as_raw(), w, h);
+    let mut core: Vec<CoreMatch> = matches
+        .iter()
+        .map(|m| CoreMatch {
+            a: m.a,
+            b: m.b,
+            confidence: m.confidence,
+            aleatoric: m.aleatoric,
+            epistemic: m.epistemic,
+        })
+        .collect();
+    let stats = refine_matches(&fa, &fb, &mut core, params)
+        .map_err(|e| anyhow::anyhow!("sub-pixel refinement: {e}"))?;
+    let mut shifts: Vec<f32> = Vec::with_capacity(stats.refined);
+    for (m, c) in matches.iter_mut().zip(&core) {
+        if c.b != m.b {
+            shifts.push((c.b[0] - m.b[0]).hypot(c.b[1] - m.b[1]));
+        }
+        m.b = c.b;
+    }
+    shifts.sort_by(f32::total_cmp);
+    Ok(RefineReport {
+        params: *params,
+        stats,
+        median_shift: shifts.get(shifts.len() / 2).copied(),
+        time: t0.elapsed(),
+    })
+}
+
+/// Resizes both images to the matcher's input size, matches them, refines the matches to
+/// sub-pixel positions when `refine` is given, and maps the coordinates back.
+pub fn run_pair(
+    matcher: &mut dyn PairMatcher,
+    a: &GrayInput,
+    b: &GrayInput,
+    refine: Option<&RefineParams>,
+) -> Result<PairResult> {
     let size = matcher.input_size();
     let ra = image_io::resize_to(&a.gray, size);
     let rb = image_io::resize_to(&b.gray, size);
     let t0 = Instant::now();
     let mut matches = matcher.match_frames(&ra, &rb)?;
+    let refine = match refine {
+        Some(p) => Some(refine_in_input(&ra, &rb, &mut matches, p)?),
+        None => None,
+    };
     let match_time = t0.elapsed();
     let (sax, say) = image_io::to_original_scale(a.size(), size);
     let (sbx, sby) = image_io::to_original_scale(b.size(), size);
@@ -216,6 +285,7 @@ pub fn run_pair(matcher: &mut dyn PairMatcher, a: &GrayInput, b: &GrayInput) -> 
     Ok(PairResult {
         matches,
         match_time,
+        refine,
     })
 }
 

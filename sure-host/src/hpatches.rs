@@ -31,7 +31,7 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
 
-use crate::engine::{self, Match, ModelFile, PairMatcher, PairResult};
+use crate::engine::{self, Match, ModelFile, PairMatcher, PairResult, RefineParams};
 use crate::geometry::{self, Mat3, RansacParams};
 use crate::image_io::{self, GrayInput, InputSize};
 
@@ -162,6 +162,7 @@ pub trait PairRunner {
 pub struct ModelRunner<'m> {
     model: &'m ModelFile,
     matchers: HashMap<InputSize, Box<dyn PairMatcher + 'm>>,
+    refine: Option<RefineParams>,
 }
 
 impl<'m> ModelRunner<'m> {
@@ -170,7 +171,14 @@ impl<'m> ModelRunner<'m> {
         Self {
             model,
             matchers: HashMap::new(),
+            refine: None,
         }
+    }
+
+    /// Refines every pair's matches to sub-pixel positions (`None`: the network's output).
+    pub fn with_refine(mut self, refine: Option<RefineParams>) -> Self {
+        self.refine = refine;
+        self
     }
 }
 
@@ -181,7 +189,7 @@ impl PairRunner for ModelRunner<'_> {
             self.matchers.insert(size, m);
         }
         let m = self.matchers.get_mut(&size).context("matcher cache")?;
-        engine::run_pair(m.as_mut(), a, b)
+        engine::run_pair(m.as_mut(), a, b, self.refine.as_ref())
     }
 }
 
@@ -196,6 +204,8 @@ pub struct EvalConfig {
     pub seed: u64,
     /// Evaluate at most this many sequences (all when `None`).
     pub max_sequences: Option<usize>,
+    /// The sub-pixel refinement the runner applies, in words ("none" for the network's output).
+    pub refine: String,
     /// Write each pair's kept matches (model-input pixels), sizes and result as JSON here, for
     /// `tools/crosscheck_geometry.py`.
     #[serde(skip)]
@@ -448,6 +458,7 @@ pub fn evaluate(
             let PairResult {
                 mut matches,
                 match_time,
+                ..
             } = runner
                 .run(&a, &b, input)
                 .with_context(|| format!("pair {}/1-{k}", seq.name))?;
@@ -571,6 +582,7 @@ mod tests {
             Ok(PairResult {
                 matches,
                 match_time: Duration::from_millis(1),
+                refine: None,
             })
         }
     }
@@ -606,6 +618,7 @@ mod tests {
             top_k: TOP_K,
             seed: 1,
             max_sequences: None,
+            refine: "none".into(),
             dump_dir: None,
         };
         let mut calls = 0;
@@ -673,6 +686,7 @@ mod tests {
             top_k: TOP_K,
             seed: 3,
             max_sequences: None,
+            refine: "none".into(),
             dump_dir: None,
         };
         let scored = score_pair(
@@ -725,6 +739,7 @@ mod tests {
             top_k: 3,
             seed: 1,
             max_sequences: None,
+            refine: "none".into(),
             dump_dir: None,
         };
         let report = evaluate(

@@ -205,3 +205,99 @@ fn eval_hpatches_on_a_generated_folder() {
     }
     assert_eq!(std::fs::read_to_string(&md).unwrap().trim(), stdout.trim());
 }
+
+fn read_h(p: &str) -> [[f64; 3]; 3] {
+    let v: Vec<f64> = std::fs::read_to_string(p)
+        .unwrap()
+        .split_whitespace()
+        .map(|t| t.parse().unwrap())
+        .collect();
+    [[v[0], v[1], v[2]], [v[3], v[4], v[5]], [v[6], v[7], v[8]]]
+}
+
+/// Median ground-truth end-point error of a `sure match --json` output (original pixels).
+fn median_epe(v: &serde_json::Value, h: &[[f64; 3]; 3]) -> f64 {
+    let (k0, k1) = (
+        v["keypoints0"].as_array().unwrap(),
+        v["keypoints1"].as_array().unwrap(),
+    );
+    let mut e: Vec<f64> = k0
+        .iter()
+        .zip(k1)
+        .map(|(a, b)| {
+            let (x, y) = (a[0].as_f64().unwrap(), a[1].as_f64().unwrap());
+            let w = h[2][0] * x + h[2][1] * y + h[2][2];
+            let (u, t) = (
+                (h[0][0] * x + h[0][1] * y + h[0][2]) / w,
+                (h[1][0] * x + h[1][1] * y + h[1][2]) / w,
+            );
+            (u - b[0].as_f64().unwrap()).hypot(t - b[1].as_f64().unwrap())
+        })
+        .collect();
+    e.sort_by(f64::total_cmp);
+    e[e.len() / 2]
+}
+
+#[test]
+fn refinement_moves_only_b_and_brings_it_closer_to_the_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let (jr, jn) = (dir.path().join("r.json"), dir.path().join("n.json"));
+    let run = |json: &Path, extra: &[&str]| {
+        let mut args = vec![
+            "match".to_string(),
+            demo("a.png"),
+            demo("b.png"),
+            "--json".into(),
+            json.display().to_string(),
+        ];
+        args.extend(extra.iter().map(|s| s.to_string()));
+        let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+        ok(&sure(&refs))
+    };
+    let out_r = run(&jr, &[]);
+    let out_n = run(&jn, &["--refine", "none"]);
+    assert!(out_r.contains("refine:  LK 15x15:"), "{out_r}");
+    assert!(out_n.contains("refine:  none"), "{out_n}");
+    let (r, n) = (read_json(&jr), read_json(&jn));
+    assert_eq!(r["keypoints0"], n["keypoints0"]);
+    assert_eq!(r["confidence"], n["confidence"]);
+    assert_eq!(n["refine"], "none");
+    assert!(n["refine_stats"].is_null());
+    let st = &r["refine_stats"];
+    let total = r["keypoints0"].as_array().unwrap().len() as u64;
+    let parts: u64 = ["refined", "flat", "outside", "diverged"]
+        .iter()
+        .map(|k| st[*k].as_u64().unwrap())
+        .sum();
+    assert_eq!(parts, total, "{st}");
+    let moved = r["keypoints1"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(n["keypoints1"].as_array().unwrap())
+        .filter(|(a, b)| a != b)
+        .count() as u64;
+    assert!(
+        moved <= st["refined"].as_u64().unwrap() && moved > total / 4,
+        "{moved} of {total}"
+    );
+    let h = read_h(&demo("H_a_b.txt"));
+    let (er, en) = (median_epe(&r, &h), median_epe(&n, &h));
+    assert!(
+        er < 0.8 * en,
+        "median end-point error refined {er:.3} px, network {en:.3} px"
+    );
+}
+
+#[test]
+fn refine_radius_out_of_range_is_a_usage_error() {
+    let out = sure(&[
+        "match",
+        &demo("a.png"),
+        &demo("b.png"),
+        "--refine-radius",
+        "9",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--refine-radius"));
+}

@@ -132,11 +132,12 @@ def test_sure_path_keeps_top_1000_by_confidence(tmp_path):
     # 1000 exact matches outrank 400 garbage ones: the cut must keep exactly the exact ones.
     binary = fake_sure(tmp_path, 1000, 400)
     seqs = cc.discover(tmp_path / "seq")
-    (r,) = cc.evaluate(seqs, [], {"fake": model}, [120], binary, 1, progress=False)
+    (r,) = cc.evaluate(seqs, [], {"fake": (model, ())}, [120], binary, 1, progress=False)
     assert r.matches == [1000]
     assert r.inliers == [1000]
     assert r.errors[0] < 1e-3
     assert r.ms == [12.5]
+    assert r.within1 == [1000] and r.within3 == [1000]  # exact matches, garbage cut
 
 
 def test_sure_path_rejects_wrong_input_size(tmp_path):
@@ -145,7 +146,7 @@ def test_sure_path_rejects_wrong_input_size(tmp_path):
     model.write_bytes(b"x")
     binary = fake_sure(tmp_path, 10, 0, report_size=[320, 240])
     with pytest.raises(RuntimeError, match="sure ran at"):
-        cc.evaluate(cc.discover(tmp_path / "seq"), [], {"fake": model}, [120], binary, 1,
+        cc.evaluate(cc.discover(tmp_path / "seq"), [], {"fake": (model, ())}, [120], binary, 1,
                     progress=False)
 
 
@@ -195,3 +196,13 @@ def test_match_residuals_in_original_pixels():
     row = {"method": "sift", "short_side": 240, "auc3": 1, "auc5": 2, "auc10": 3, "matches": 4,
            "inliers": 2, "failed": 0, "pairs": 1, "ms_per_pair": 1.0}
     assert "| n/a | n/a |" in cc.markdown([row], [240], "t")
+
+
+def test_parse_sure_with_extra_arguments(tmp_path):
+    m = tmp_path / "m.sure"
+    m.write_bytes(b"x")
+    assert cc.parse_sure(f"a b={m}") == ("a b", (m, ()))
+    assert cc.parse_sure(f"net only={m}|--refine|none") == ("net only", (m, ("--refine", "none")))
+    assert cc.parse_sure(str(m)) == ("m", (m, ()))
+    with pytest.raises(Exception, match="no model file"):
+        cc.parse_sure(f"x={tmp_path / 'nope.sure'}|--refine|none")

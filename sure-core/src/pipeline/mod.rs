@@ -8,6 +8,7 @@ pub mod coarse_matching;
 pub mod evidential_head;
 pub mod filter;
 pub mod fusion;
+pub mod refine;
 pub mod trace;
 
 use crate::arena::{carve, cast, ArenaPlan};

@@ -37,6 +37,8 @@ pub struct HpatchesArgs {
     /// Evaluate only the first N sequences (by name).
     #[arg(long, value_name = "N")]
     pub max_sequences: Option<usize>,
+    #[command(flatten)]
+    pub refine: super::RefineArgs,
     /// Write each pair's kept matches and result as JSON into this folder (created), for
     /// tools/crosscheck_geometry.py.
     #[arg(long, value_name = "DIR")]
@@ -76,6 +78,7 @@ pub fn run(b: Benchmark) -> Result<()> {
         top_k: args.top_k,
         seed: args.seed,
         max_sequences: args.max_sequences,
+        refine: args.refine.describe(),
         dump_dir: args.dump_matches.clone(),
     };
     let n_pairs: usize = sequences
@@ -90,7 +93,8 @@ pub fn run(b: Benchmark) -> Result<()> {
         )
         .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
-    let mut runner = ModelRunner::new(&model);
+    eprintln!("refine: {}", args.refine.describe());
+    let mut runner = ModelRunner::new(&model).with_refine(args.refine.params());
     let result = hpatches::evaluate(
         &sequences,
         &mut runner,

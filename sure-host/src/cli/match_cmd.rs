@@ -41,6 +41,8 @@ pub struct Args {
     /// Ground-truth homography A -> B (3x3 text): also report end-point and corner errors.
     #[arg(long, value_name = "H.txt")]
     pub gt: Option<PathBuf>,
+    #[command(flatten)]
+    pub refine: super::RefineArgs,
 }
 
 #[derive(Serialize)]
@@ -56,6 +58,19 @@ struct MatchJson<'a> {
     image1_size: [u32; 2],
     model: String,
     model_input: [u32; 2],
+    /// The sub-pixel refinement that ran ("none": the network's positions).
+    refine: String,
+    /// Matches the refinement moved, and why the others kept the network's position.
+    refine_stats: Option<RefineStatsJson>,
+}
+
+#[derive(Serialize)]
+struct RefineStatsJson {
+    refined: usize,
+    flat: usize,
+    outside: usize,
+    diverged: usize,
+    median_shift_input_px: Option<f32>,
 }
 
 fn percentile(sorted: &[f32], p: f64) -> f32 {
@@ -112,13 +127,26 @@ pub fn run(args: Args) -> Result<()> {
         );
     }
     let mut matcher = engine::open_matcher(&model, size)?;
-    let result = engine::run_pair(matcher.as_mut(), &a, &b)?;
+    let result = engine::run_pair(matcher.as_mut(), &a, &b, args.refine.params().as_ref())?;
     let ms: &[Match] = &result.matches;
     outln!(
         "matches: {} in {:.1} ms",
         ms.len(),
         result.match_time.as_secs_f64() * 1e3
     );
+    match &result.refine {
+        Some(r) => outln!(
+            "refine:  LK {w}x{w}: {} moved (median {} px at the input size), kept: {} flat, {} at a border, {} diverged; {:.1} ms",
+            r.stats.refined,
+            r.median_shift.map_or("n/a".to_string(), |v| format!("{v:.2}")),
+            r.stats.flat,
+            r.stats.outside,
+            r.stats.diverged,
+            r.time.as_secs_f64() * 1e3,
+            w = 2 * r.params.radius + 1
+        ),
+        None => outln!("refine:  none (the network's positions)"),
+    }
     if !ms.is_empty() {
         outln!(
             "         {}",
@@ -193,6 +221,14 @@ pub fn run(args: Args) -> Result<()> {
             image1_size: [b.size().0, b.size().1],
             model: model.path.display().to_string(),
             model_input: [size.width, size.height],
+            refine: args.refine.describe(),
+            refine_stats: result.refine.as_ref().map(|r| RefineStatsJson {
+                refined: r.stats.refined,
+                flat: r.stats.flat,
+                outside: r.stats.outside,
+                diverged: r.stats.diverged,
+                median_shift_input_px: r.median_shift,
+            }),
         };
         let text = serde_json::to_string(&out).context("cannot serialise the matches")?;
         std::fs::write(path, text + "\n")

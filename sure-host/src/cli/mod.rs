@@ -42,6 +42,57 @@ mod import;
 mod match_cmd;
 mod quantize;
 
+/// The sub-pixel refinement after the network (`sure_core::pipeline::refine`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum RefineMode {
+    /// Translation-only Lucas-Kanade on the resized images (sub-pixel B points).
+    Lk,
+    /// The network's positions as they are (the paper's output).
+    None,
+}
+
+/// `--refine` and `--refine-radius`, shared by `sure match` and `sure eval`.
+#[derive(clap::Args, Clone, Copy, Debug)]
+pub struct RefineArgs {
+    /// Sub-pixel refinement of the matches after the network.
+    #[arg(long, value_enum, default_value_t = RefineMode::Lk)]
+    pub refine: RefineMode,
+    /// Window radius of the refinement (window 2r+1 pixels square, 1 to 7).
+    #[arg(long, default_value_t = 7, value_name = "R",
+          value_parser = clap::value_parser!(u8).range(1..=7))]
+    pub refine_radius: u8,
+    /// Smallest eigenvalue of the A patch's structure tensor per pixel (gray levels² / px²)
+    /// below which a match keeps the network's position (textureless patch).
+    #[arg(long, default_value_t = 0.5, value_name = "E")]
+    pub refine_min_eigen: f32,
+}
+
+impl RefineArgs {
+    /// The refinement parameters, or `None` for `--refine none`.
+    pub fn params(&self) -> Option<sure_host::engine::RefineParams> {
+        (self.refine == RefineMode::Lk).then(|| sure_host::engine::RefineParams {
+            radius: usize::from(self.refine_radius),
+            min_eigen: self.refine_min_eigen,
+            ..Default::default()
+        })
+    }
+
+    /// In words, for reports.
+    pub fn describe(&self) -> String {
+        match self.params() {
+            None => "none".to_string(),
+            Some(p) => format!(
+                "lk {0}x{0} window, {1} iterations, eps {2} px, max shift {3} px, min eigenvalue {4}",
+                2 * p.radius + 1,
+                p.max_iters,
+                p.eps,
+                p.max_shift,
+                p.min_eigen
+            ),
+        }
+    }
+}
+
 /// SURE feature matching with uncertainty, for microcontrollers: host tools.
 #[derive(Parser)]
 #[command(name = "sure", version, about, long_about = None, propagate_version = true)]
