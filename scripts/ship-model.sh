@@ -100,9 +100,10 @@ if [ "$CLASSIC" = 1 ] || [ ! -f "$OUT/eval-classic-baselines.json" ]; then
         --title "Classic baselines" \
         --json "$OUT/eval-classic-baselines.json" --markdown "$OUT/eval-classic-baselines.md"
 fi
-say "sure int8 and f32 through the same protocol; cross-check with sure eval hpatches at 240"
+say "sure int8 (with and without the sub-pixel refinement) and f32 through the same protocol; cross-check with sure eval hpatches at 240"
 "$PY" tools/compare_classic.py "$VAL" --sides "${sides[@]}" --pool "$POOL" --sure-bin "$SURE" --methods \
-    --sure "sure-tiny int8=$INT8" --sure "sure-tiny f32=$F32" \
+    --sure "sure-tiny int8=$INT8" --sure "sure-tiny int8, network only=$INT8|--refine|none" \
+    --sure "sure-tiny f32=$F32" \
     --include "$OUT/eval-classic-baselines.json" --crosscheck-eval 240 \
     --title "sure-tiny vs classic matchers, HPatches protocol on the val sequences" \
     --json "$OUT/eval-classic.json" --markdown "$OUT/eval-classic.md"
@@ -324,6 +325,12 @@ if sift and ours and "within1px" in sift and "within1px" in ours:
                  "The fine stage, which regresses the offset inside an 8 px cell from one 1/8-resolution "
                  "fused feature per image, is what keeps the homography from sub-pixel accuracy; the "
                  "coarse stage finds the right cells (few failed pairs).")
+    net = rows.get(("sure-tiny int8, network only", 240))
+    if net and "within1px" in net:
+        precision += (f" Those sure numbers include the sub-pixel Lucas-Kanade refinement that `sure match` "
+                      f"runs after the network (`--refine lk`, not in the paper); the network alone "
+                      f"(`--refine none`) has {net['within1px']:.0f} of {net['matches']:.0f} matches within "
+                      f"1 px and AUC@5 {net['auc5']:.1f}.")
 r480 = rows.get(("sure-tiny int8", 480))
 L.append(f"""
 ## Limits, read before trusting the numbers
@@ -378,7 +385,10 @@ lines = [
     "from the pool's val split): resize so the shorter side is S, keep the top 1000 matches,",
     "`cv2.findHomography` RANSAC at max(1, 3 S / 480) px, mean corner error in original pixels, AUC",
     "in percent. SIFT and AKAZE use Lowe's ratio test at 0.8, ORB (5000 features) cross-checked",
-    "nearest neighbours. ≤1 px and ≤3 px: how many of the matches lie that close to the ground truth",
+    "nearest neighbours. `sure-tiny` rows run `sure match` as shipped: the network, then the",
+    "sub-pixel Lucas-Kanade refinement of the matches (`--refine lk`, 15x15, not part of the paper);",
+    "\"network only\" is `--refine none`, the paper's output.",
+    "≤1 px and ≤3 px: how many of the matches lie that close to the ground truth",
     "(original pixels). Time per pair: feature extraction and matching of both images on one core",
     "(no file reading, resizing or RANSAC).", "", table, "",
 ]
@@ -394,6 +404,10 @@ else:
         "1/8-resolution fused feature per image, and at this size and training budget that does not "
         "reach SIFT's sub-pixel keypoints.",
     ]
+    net = rows.get(("sure-tiny int8, network only", 240))
+    if net:
+        lines += ["", f"The sub-pixel refinement is what brings it this far: the network alone reaches AUC@5 "
+                  f"{net['auc5']:.1f} with {net['within1px']:.0f} of {net['matches']:.0f} matches within 1 px."]
 if "sure-tiny int8" in cross:
     r = cross["sure-tiny int8"]["rust"]
     lines += ["", f"`sure eval hpatches`, whose RANSAC adds local optimisation and Levenberg-Marquardt "
