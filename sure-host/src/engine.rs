@@ -214,7 +214,7 @@ pub struct RefineReport {
 }
 
 /// Refines `b` of every match (model-input pixels) on the resized images.
-fn refine_in_input(
+pub fn refine_in_input(
     ra: &GrayImage,
     rb: &GrayImage,
     matches: &mut [Match],

@@ -19,7 +19,7 @@
 //! Cost per match: `(2r+3)^2` template samples, then per iteration `(2r+1)^2` bilinear samples
 //! of B and two multiply-adds each; at r = 7 and a few iterations about 3,000 multiply-adds,
 //! well under 1 % of a QVGA pair's network MACs for a few hundred matches. Everything lives on
-//! the stack (at most 3 x 17 x 17 f32 = 3.5 KB at `MAX_RADIUS`).
+//! the stack (at most 17 x 17 + 3 x 15 x 15 f32 = 3.9 KB at `MAX_RADIUS`).
 
 use super::{Frame, Match};
 use crate::error::Error;
@@ -138,7 +138,7 @@ fn check_params(p: &RefineParams) -> Result<(), Error> {
 
 /// Bilinear sample at index-space position `(u, v)`; the caller guarantees
 /// `0 <= u <= width - 2`, `0 <= v <= height - 2`.
-#[inline]
+#[cfg(test)]
 fn sample(f: &Frame<'_>, u: f32, v: f32) -> f32 {
     let (x0, y0) = (u as usize, v as usize);
     let (fx, fy) = (u - x0 as f32, v - y0 as f32);
@@ -149,6 +149,29 @@ fn sample(f: &Frame<'_>, u: f32, v: f32) -> f32 {
     let top = p00 + fx * (p01 - p00);
     let bot = p10 + fx * (p11 - p10);
     top + fy * (bot - top)
+}
+
+/// The `n x n` window of bilinear samples whose top-left sample sits at index-space position
+/// `(u, v)` (sample `(i, j)` at `(u + i, v + j)`), into `out[j * n + i]`. A translation keeps
+/// the fractional part, so the four weights are computed once for the window (`sample` is the
+/// plain per-pixel form; the tests hold the two together). The caller guarantees
+/// `0 <= u`, `u + n - 1 <= width - 2` and the same for `v`.
+fn sample_window(f: &Frame<'_>, u: f32, v: f32, n: usize, out: &mut [f32]) {
+    let (x0, y0) = (u as usize, v as usize);
+    let (fx, fy) = (u - x0 as f32, v - y0 as f32);
+    let (w00, w01) = ((1.0 - fx) * (1.0 - fy), fx * (1.0 - fy));
+    let (w10, w11) = ((1.0 - fx) * fy, fx * fy);
+    for j in 0..n {
+        let r0 = &f.data[(y0 + j) * f.stride + x0..][..n + 1];
+        let r1 = &f.data[(y0 + j + 1) * f.stride + x0..][..n + 1];
+        let o = &mut out[j * n..(j + 1) * n];
+        for i in 0..n {
+            o[i] = w00 * f32::from(r0[i])
+                + w01 * f32::from(r0[i + 1])
+                + w10 * f32::from(r1[i])
+                + w11 * f32::from(r1[i + 1]);
+        }
+    }
 }
 
 /// Whether a window of radius `r` around continuous point `p` can be sampled.
@@ -182,13 +205,8 @@ fn refine_point(
     }
     // Template (with a one-pixel rim for the gradient) and its gradient.
     let mut t = [0.0f32; MAX_T * MAX_T];
-    let (ua, va) = (pa[0] - 0.5, pa[1] - 0.5);
-    for j in 0..nt {
-        for i in 0..nt {
-            let o = (i as f32 - (r + 1) as f32, j as f32 - (r + 1) as f32);
-            t[j * nt + i] = sample(a, ua + o.0, va + o.1);
-        }
-    }
+    let rt = (r + 1) as f32;
+    sample_window(a, pa[0] - 0.5 - rt, pa[1] - 0.5 - rt, nt, &mut t);
     let mut gx = [0.0f32; MAX_W * MAX_W];
     let mut gy = [0.0f32; MAX_W * MAX_W];
     let (mut hxx, mut hxy, mut hyy) = (0.0f32, 0.0f32, 0.0f32);
@@ -212,17 +230,23 @@ fn refine_point(
         return (pb, Outcome::Flat);
     }
     let (ixx, ixy, iyy) = (hyy / det, -hxy / det, hxx / det);
+    let mut win = [0.0f32; MAX_W * MAX_W];
     let mut p = pb;
     for _ in 0..params.max_iters {
         if !inside(b, p, r) {
             return (pb, Outcome::Outside);
         }
-        let (ub, vb) = (p[0] - 0.5, p[1] - 0.5);
+        sample_window(
+            b,
+            p[0] - 0.5 - r as f32,
+            p[1] - 0.5 - r as f32,
+            nw,
+            &mut win,
+        );
         let (mut bx, mut by) = (0.0f32, 0.0f32);
         for j in 0..nw {
             for i in 0..nw {
-                let o = (i as f32 - r as f32, j as f32 - r as f32);
-                let e = sample(b, ub + o.0, vb + o.1) - t[(j + 1) * nt + (i + 1)];
+                let e = win[j * nw + i] - t[(j + 1) * nt + (i + 1)];
                 bx += gx[j * nw + i] * e;
                 by += gy[j * nw + i] * e;
             }
@@ -278,6 +302,39 @@ mod tests {
             confidence: 0.5,
             aleatoric: 1.0,
             epistemic: 2.0,
+        }
+    }
+
+    #[test]
+    fn window_sampling_equals_the_plain_bilinear_sample() {
+        let (w, h, stride) = (41, 29, 50);
+        let mut data = vec![0u8; stride * h];
+        for (k, v) in data.iter_mut().enumerate() {
+            *v = ((k * 2_654_435_761) >> 13) as u8;
+        }
+        let f = Frame {
+            data: &data,
+            width: w,
+            height: h,
+            stride,
+        };
+        let mut out = [0.0f32; MAX_T * MAX_T];
+        for &(u, v, n) in &[
+            (0.0, 0.0, 3),
+            (3.25, 7.75, 17),
+            (22.999, 10.5, 17),
+            (39.0 - 4.0, 27.0 - 4.0, 5),
+        ] {
+            sample_window(&f, u, v, n, &mut out);
+            for j in 0..n {
+                for i in 0..n {
+                    let want = sample(&f, u + i as f32, v + j as f32);
+                    assert!(
+                        (out[j * n + i] - want).abs() < 1e-3,
+                        "({u}, {v}) + ({i}, {j})"
+                    );
+                }
+            }
         }
     }
 

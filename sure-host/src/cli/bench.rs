@@ -30,6 +30,8 @@ pub struct Args {
     /// Write the results as JSON.
     #[arg(long, value_name = "OUT.json")]
     pub json: Option<PathBuf>,
+    #[command(flatten)]
+    pub refine: super::RefineArgs,
 }
 
 #[derive(Serialize)]
@@ -109,15 +111,21 @@ pub fn run(args: Args) -> Result<()> {
         let mut n_matches = matcher.match_frames(&a, &b)?.len();
         let mut totals = Vec::with_capacity(args.reps);
         let mut per_stage: Vec<(&'static str, Vec<f64>)> = Vec::new();
+        let refine = args.refine.params();
         for _ in 0..args.reps {
             let t0 = Instant::now();
-            n_matches = matcher.match_frames(&a, &b)?.len();
-            totals.push(t0.elapsed().as_secs_f64() * 1e3);
-            for (name, d) in matcher
+            let mut ms = matcher.match_frames(&a, &b)?;
+            let mut stages = matcher
                 .stage_times()
                 .map(|t| t.stages.clone())
-                .unwrap_or_default()
-            {
+                .unwrap_or_default();
+            if let Some(p) = &refine {
+                let r = engine::refine_in_input(&a, &b, &mut ms, p)?;
+                stages.push(("refine", r.time));
+            }
+            totals.push(t0.elapsed().as_secs_f64() * 1e3);
+            n_matches = ms.len();
+            for (name, d) in stages {
                 match per_stage.iter_mut().find(|(n, _)| *n == name) {
                     Some((_, v)) => v.push(d.as_secs_f64() * 1e3),
                     None => per_stage.push((name, vec![d.as_secs_f64() * 1e3])),
