@@ -194,9 +194,11 @@ def _best_auc5(vl):
 lineage_table = md_table(
     [(f"`{d}`", f"{j['args']['size'][0]}x{j['args']['size'][1]}", j["args"]["batch"], j.get("peak_lr"),
       lg[-1]["step"] if lg else "?", f"{float(lg[-1]['time_s']) / 3600:.2f}" if lg else "?",
+      j["args"].get("zeta", 1.0), ", ".join(j["args"].get("set") or []) or "-",
       f"`{j['args']['init']}`" if j["args"].get("init") else "random", f"{_best_auc5(vl):.1f}")
      for d, j, lg, vl in chain],
-    ["run", "crop", "batch", "peak lr", "steps", "hours", "init", "best val AUC@5 (train.py)"])
+    ["run", "crop", "batch", "peak lr", "steps", "hours", "zeta", "config overrides", "init",
+     "best val AUC@5 (train.py)"])
 L.append(f"""# Model card: sure-tiny
 
 The default model of `sure`: the `tiny` configuration of the SURE matcher (docs/MODEL.md),
