@@ -16,7 +16,10 @@ with psi = gamma, eta = nu, kappa = alpha, rho = beta, Theta = 2 rho (1 + eta)):
   L_evi = 0.5 log(pi / eta) - kappa log(Theta) + (kappa + 0.5) log((y - psi)^2 eta + Theta)
           + log Gamma(kappa) - log Gamma(kappa + 0.5)
   L_reg = |y - psi| (2 eta + kappa)
-  L_f   = mean over matches of (L_evi + zeta L_reg), zeta = 1.
+  L_f   = mean over matches of (L_evi + zeta L_reg), zeta = 1 (the paper's value, the default
+          here; `tools/train.py --zeta`). The shipped tiny model is fine-tuned with zeta = 0.01,
+          Deep Evidential Regression's own range: at zeta = 1 the regulariser drives kappa to 1
+          for every match and u_a, u_e stop ranking the errors (docs/MODEL.md, "Loss").
 """
 
 from __future__ import annotations
