@@ -345,7 +345,7 @@ mod tests {
         let (da, db) = (render(w, h, 0.0, 0.0), render(w, h, dx, dy));
         let (fa, fb) = (Frame::new(&da, w, h), Frame::new(&db, w, h));
         let p = RefineParams::default();
-        let mut ms = Vec::new();
+        let mut ms = Vec::with_capacity(4);
         for &(x, y) in &[(20.0, 20.0), (44.0, 28.0), (68.0, 36.0), (36.0, 44.0)] {
             // The network's guess: off by up to 1.5 px.
             ms.push(m([x, y], [x + dx + 1.2, y + dy - 0.9]));
