@@ -302,6 +302,8 @@ for name, c, d, v, tgt in (("int8", c8, d8, v8, "drop <= 1.0, median <= 0.25 px"
              f"{c['p95_px']:.3f} | {c['spearman_ua']:.3f} | {c['spearman_ue']:.3f} | {f} | {qq} | "
              f"{d:+.2f} | {tgt}: **{v}** |\n")
 L.append(f"""
+The AUCs are the mean over 5 RANSAC seeds (`AUC_SEEDS` in sure-host/src/compare.rs), on the
+network's matches (`sure compare` does not refine).
 AUC@5 drop = float minus quantized (negative: the quantized model scored higher). With
 {c8['n_pairs']} pairs one pair crossing a threshold moves an AUC by up to {100 / c8['n_pairs']:.2f} points, and
 RANSAC on a few hundred matches flips pairs for sub-pixel changes: the f16 model, whose
@@ -415,7 +417,8 @@ if "sure-tiny int8" in cross:
     lines += ["", f"`sure eval hpatches`, whose RANSAC adds local optimisation and Levenberg-Marquardt "
               f"refinement, scores the same int8 matches {r['auc3']:.1f} / {r['auc5']:.1f} / {r['auc10']:.1f} "
               "(AUC@3/5/10); the classic methods were not run through it."]
-lines += ["", "Quantized against float with `sure compare` (val pairs, 320x240; AUC from sure's RANSAC):", "",
+lines += ["", "Quantized against float with `sure compare` (val pairs, 320x240, the network's matches without",
+          "the refinement; AUC from sure's RANSAC, mean over 5 seeds):", "",
           "| model | bytes | coarse Jaccard | median px | p95 px | AUC@5 float | AUC@5 quantized | target |",
           "| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
           f"| f32 | {size('sure-tiny-f32.sure')} | 1 | 0 | 0 | {c8['auc_float'][1]:.2f} | {c8['auc_float'][1]:.2f} | reference |"]

@@ -10,7 +10,10 @@
 //! - Spearman rank correlation of `u_a` and of `u_e` between the models on shared matches;
 //! - with ground truth (`H_1_k` of HPatches folders, `<stem>_H.txt` of plain pairs): the
 //!   homography AUC@3/5/10 px of each model (RANSAC in input pixels as `sure eval hpatches`,
-//!   corner error in original pixels).
+//!   corner error in original pixels), averaged over [`AUC_SEEDS`] RANSAC seeds: with one
+//!   seed, two match sets that differ by a single match draw different samples, and at 150
+//!   pairs one pair crossing a threshold moves an AUC by up to 0.67 points (seen: an f16 model
+//!   0.006 px from float, AUC@5 0.45 points lower with seed 0).
 //!
 //! Tolerances (`--max-…`, `--min-…`) turn the report into a check: violations are listed and the
 //! command exits non-zero.
@@ -205,6 +208,9 @@ fn quantile(v: &[f64], q: f64) -> Option<f64> {
     Some(s[lo] + (pos - lo as f64) * (s[hi] - s[lo]))
 }
 
+/// RANSAC seeds the AUCs are averaged over (seed 0 gives the per-pair corner errors).
+pub const AUC_SEEDS: u64 = 5;
+
 /// Corner error (original pixels) of the RANSAC homography of `matches` (input pixels).
 fn corner_error(
     matches: &[Match],
@@ -212,6 +218,7 @@ fn corner_error(
     a_size: (u32, u32),
     b_size: (u32, u32),
     input: InputSize,
+    seed: u64,
 ) -> Option<f64> {
     let mut m = matches.to_vec();
     m.sort_by(|x, y| y.confidence.total_cmp(&x.confidence));
@@ -226,7 +233,7 @@ fn corner_error(
         .collect();
     let params = RansacParams {
         threshold: (3.0 * f64::from(input.width.min(input.height)) / 480.0).max(1.0),
-        seed: 0,
+        seed,
         ..RansacParams::default()
     };
     let r = geometry::ransac_homography(&src, &dst, &params)?;
@@ -304,7 +311,9 @@ pub fn compare_loaded(
         (Vec::new(), Vec::new()),
         (Vec::new(), Vec::new()),
     );
-    let (mut err_f, mut err_q) = (Vec::new(), Vec::new());
+    // Per seed, the corner error of every pair with ground truth.
+    let seeds = AUC_SEEDS as usize;
+    let (mut err_f, mut err_q) = (vec![Vec::new(); seeds], vec![Vec::new(); seeds]);
     let mut out = Vec::with_capacity(n);
     for k in 0..n {
         let p = load(k)?;
@@ -328,11 +337,16 @@ pub fn compare_loaded(
         }
         let (cf, cq) = match &p.gt {
             Some((h, sa, sb)) => {
-                let cf = corner_error(&mf, h, *sa, *sb, input);
-                let cq = corner_error(&mq, h, *sa, *sb, input);
-                err_f.push(cf.unwrap_or(f64::INFINITY));
-                err_q.push(cq.unwrap_or(f64::INFINITY));
-                (cf, cq)
+                for s in 0..seeds {
+                    let cf = corner_error(&mf, h, *sa, *sb, input, s as u64);
+                    let cq = corner_error(&mq, h, *sa, *sb, input, s as u64);
+                    err_f[s].push(cf.unwrap_or(f64::INFINITY));
+                    err_q[s].push(cq.unwrap_or(f64::INFINITY));
+                }
+                (
+                    err_f[0].last().copied().filter(|e| e.is_finite()),
+                    err_q[0].last().copied().filter(|e| e.is_finite()),
+                )
             }
             None => (None, None),
         };
@@ -353,10 +367,17 @@ pub fn compare_loaded(
         diffs.extend(pd);
         progress(k + 1, n);
     }
-    let auc = |e: &[f64]| {
-        (!e.is_empty()).then(|| {
-            let a = geometry::error_auc(e, &hpatches::AUC_THRESHOLDS);
-            [a[0] * 100.0, a[1] * 100.0, a[2] * 100.0]
+    // Mean over the seeds of each seed's AUC.
+    let auc = |per_seed: &[Vec<f64>]| {
+        (!per_seed[0].is_empty()).then(|| {
+            let mut m = [0.0; 3];
+            for e in per_seed {
+                let a = geometry::error_auc(e, &hpatches::AUC_THRESHOLDS);
+                for (mk, ak) in m.iter_mut().zip(a) {
+                    *mk += ak * 100.0 / per_seed.len() as f64;
+                }
+            }
+            m
         })
     };
     Ok(CompareReport {
@@ -378,7 +399,7 @@ pub fn compare_loaded(
             .fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v)))),
         spearman_ua: geometry::spearman(&ua.0, &ua.1),
         spearman_ue: geometry::spearman(&ue.0, &ue.1),
-        n_gt: err_f.len(),
+        n_gt: err_f[0].len(),
         auc_float: auc(&err_f),
         auc_quant: auc(&err_q),
         tolerances: Tolerances::default(),
