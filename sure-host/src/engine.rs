@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context, Result};
 use image::GrayImage;
 use sure_core::pipeline::refine::refine_matches;
-pub use sure_core::pipeline::refine::{RefineParams, RefineStats};
+pub use sure_core::pipeline::refine::{Motion, RefineParams, RefineStats};
 use sure_core::pipeline::{Frame, Match as CoreMatch};
 
 use crate::image_io::{self, GrayInput, InputSize};

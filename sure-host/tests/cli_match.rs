@@ -242,6 +242,7 @@ fn median_epe(v: &serde_json::Value, h: &[[f64; 3]; 3]) -> f64 {
 fn refinement_moves_only_b_and_brings_it_closer_to_the_truth() {
     let dir = tempfile::tempdir().unwrap();
     let (jr, jn) = (dir.path().join("r.json"), dir.path().join("n.json"));
+    let (jt, jl) = (dir.path().join("t.json"), dir.path().join("l.json"));
     let run = |json: &Path, extra: &[&str]| {
         let mut args = vec![
             "match".to_string(),
@@ -256,9 +257,23 @@ fn refinement_moves_only_b_and_brings_it_closer_to_the_truth() {
     };
     let out_r = run(&jr, &[]);
     let out_n = run(&jn, &["--refine", "none"]);
-    assert!(out_r.contains("refine:  LK 15x15:"), "{out_r}");
+    let out_t = run(&jt, &["--refine", "translation"]);
+    // `lk` (the name before the affine model) is the default, affine.
+    run(&jl, &["--refine", "lk"]);
+    assert!(out_r.contains("refine:  LK affine 15x15:"), "{out_r}");
+    assert!(out_t.contains("refine:  LK translation 15x15:"), "{out_t}");
     assert!(out_n.contains("refine:  none"), "{out_n}");
     let (r, n) = (read_json(&jr), read_json(&jn));
+    let (t, l) = (read_json(&jt), read_json(&jl));
+    assert_eq!(l["keypoints1"], r["keypoints1"]);
+    assert!(
+        r["refine"]
+            .as_str()
+            .unwrap()
+            .starts_with("lk affine gain-bias 15x15"),
+        "{}",
+        r["refine"]
+    );
     assert_eq!(r["keypoints0"], n["keypoints0"]);
     assert_eq!(r["confidence"], n["confidence"]);
     assert_eq!(n["refine"], "none");
@@ -282,10 +297,10 @@ fn refinement_moves_only_b_and_brings_it_closer_to_the_truth() {
         "{moved} of {total}"
     );
     let h = read_h(&demo("H_a_b.txt"));
-    let (er, en) = (median_epe(&r, &h), median_epe(&n, &h));
+    let (er, et, en) = (median_epe(&r, &h), median_epe(&t, &h), median_epe(&n, &h));
     assert!(
-        er < 0.8 * en,
-        "median end-point error refined {er:.3} px, network {en:.3} px"
+        er < 0.5 * en && et < 0.8 * en,
+        "median end-point error affine {er:.3} px, translation {et:.3} px, network {en:.3} px"
     );
 }
 
@@ -300,4 +315,37 @@ fn refine_radius_out_of_range_is_a_usage_error() {
     ]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("--refine-radius"));
+}
+
+#[test]
+fn affine_refinement_with_a_3x3_window_is_refused_before_matching() {
+    let out = sure(&[
+        "match",
+        &demo("a.png"),
+        &demo("b.png"),
+        "--refine-radius",
+        "1",
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--refine translation"), "{err}");
+    assert!(
+        String::from_utf8_lossy(&out.stdout).is_empty(),
+        "nothing ran"
+    );
+    let t = sure(&[
+        "match",
+        &demo("a.png"),
+        &demo("b.png"),
+        "--refine",
+        "translation",
+        "--refine-radius",
+        "1",
+    ]);
+    assert_eq!(
+        t.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&t.stderr)
+    );
 }

@@ -2,24 +2,40 @@
 //! of the paper (which stops at the evidential head and the filter).
 //!
 //! The evidential head regresses B's point inside an 8 px cell from one 1/8-resolution feature
-//! per image; on the val sequences only about one match in ten lands within 1 px of the truth
+//! per image; on the val sequences only about one match in eight lands within 1 px of the truth
 //! (README, accuracy section). This stage moves each B point to where the image patch around
-//! it best agrees with the patch around the A point, by translation-only Lucas-Kanade (the
-//! inverse compositional form: the template gradient and its 2x2 structure tensor are computed
-//! once, from A): with `e(o) = B(p + o) - A(a + o)` over the window offsets `o`,
-//! `p <- p - H^-1 sum g(o) e(o)`, `H = sum g g^T`, `g` the central-difference gradient of the A
-//! patch, until the step is shorter than `eps`. Images are sampled bilinearly at continuous
-//! positions, pixel centres at `i + 0.5` (the convention of [`Match`]).
+//! it best agrees with the patch around the A point, by inverse-compositional Lucas-Kanade
+//! (Baker & Matthews): the template is the A patch, its gradient, steepest-descent images and
+//! Gauss-Newton matrix are computed once, and each iteration warps the B window by the current
+//! estimate `W(o) = p + M o` (window offsets `o`), takes the error `e(o) = B(W(o)) - A(a + o)`,
+//! solves `H d = sum J(o)^T e(o)` and composes `W <- W o W(d)^-1`, until the step moves the
+//! point less than `eps`. Two motion models:
+//!
+//! * [`Motion::Affine`] (the default): `M` is a full 2x2 matrix, six parameters. The pairs a
+//!   drone sees differ by rotation, scale and perspective; a translation-only window is biased
+//!   by them.
+//! * [`Motion::Translation`]: `M` stays the identity, two parameters; each window is sampled
+//!   with one set of bilinear weights (cheaper).
+//!
+//! With `gain_bias` (the default) the B window is brought to the template's mean and standard
+//! deviation before the error is taken, so a change of exposure or contrast between the frames
+//! does not pull the point (HPatches-style illumination changes; on HPatches-format sequences
+//! made from train images it lifts AUC@5 at S = 240 from 51.5 to 86.6 with the affine model,
+//! `docs/MODEL.md`). Images are sampled bilinearly at continuous positions, pixel centres at
+//! `i + 0.5` (the convention of [`Match`]).
 //!
 //! A point keeps its network position (and says why) when the A patch has no texture (the
-//! smaller eigenvalue of `H`, per window pixel, below `min_eigen`), when a window leaves a
-//! frame, or when the point would move farther than `max_shift` from where the network put it.
-//! Confidence and uncertainties are the network's; only `b` moves.
+//! smaller eigenvalue of the translation block of `H`, per window pixel, below `min_eigen`),
+//! when a window leaves a frame, when the B window is flat, or when the estimate is implausible:
+//! the point would move farther than `max_shift` from where the network put it, or `M` scales
+//! area by more than 4x either way. Confidence and uncertainties are the network's; only `b`
+//! moves.
 //!
-//! Cost per match: `(2r+3)^2` template samples, then per iteration `(2r+1)^2` bilinear samples
-//! of B and two multiply-adds each; at r = 7 and a few iterations about 3,000 multiply-adds,
-//! well under 1 % of a QVGA pair's network MACs for a few hundred matches. Everything lives on
-//! the stack (at most 17 x 17 + 3 x 15 x 15 f32 = 3.9 KB at `MAX_RADIUS`).
+//! Cost per match: `(2r+3)^2` template samples and a 6x6 Cholesky factorisation, then per
+//! iteration `(2r+1)^2` bilinear samples of B and about 20 flops each; at r = 7 and a handful
+//! of iterations some 30,000 flops, about 3 % of a QVGA pair's network MACs for 500 matches.
+//! Everything lives on the stack (at most 17 x 17 + 3 x 15 x 15 f32 plus a 6x6 matrix, 4.1 KB
+//! at `MAX_RADIUS`).
 
 use super::{Frame, Match};
 use crate::error::Error;
@@ -29,15 +45,35 @@ use crate::math;
 pub const MAX_RADIUS: usize = 7;
 const MAX_T: usize = 2 * MAX_RADIUS + 3;
 const MAX_W: usize = 2 * MAX_RADIUS + 1;
+/// Parameters of the affine model.
+const NP: usize = 6;
+/// Smallest window radius of the affine model (25 pixels for 6 parameters).
+pub const MIN_AFFINE_RADIUS: usize = 2;
+
+/// How the B window may deform against the A window.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Motion {
+    /// Shift only (2 parameters).
+    Translation,
+    /// Shift and a 2x2 matrix: rotation, scale, shear (6 parameters).
+    Affine,
+}
 
 /// Parameters of [`refine_matches`].
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RefineParams {
-    /// Window radius `r` (window `2 r + 1` pixels square), 1 to [`MAX_RADIUS`].
+    /// Motion model of the window.
+    pub motion: Motion,
+    /// Bring the B window to the template's mean and standard deviation at every iteration
+    /// (needs a window of more than 3x3 pixels to be useful).
+    pub gain_bias: bool,
+    /// Window radius `r` (window `2 r + 1` pixels square), 1 (translation) or
+    /// [`MIN_AFFINE_RADIUS`] (affine) to [`MAX_RADIUS`].
     pub radius: usize,
     /// Most Gauss-Newton steps per match.
     pub max_iters: u32,
-    /// Stop when a step is shorter than this (pixels).
+    /// Stop when a step moves the point less than this (pixels).
     pub eps: f32,
     /// A point that would move farther than this from the network's position keeps that
     /// position (pixels).
@@ -48,12 +84,16 @@ pub struct RefineParams {
 }
 
 impl Default for RefineParams {
-    /// 15 x 15 window, 20 steps, 0.01 px, 4 px (half a cell), eigenvalue 0.5. The radius was
-    /// chosen on HPatches-format sequences made from train images (radius 3/4/5/7: AUC@5
-    /// 39.6/43.6/42.2/45.0 at S = 240 with the int8 model, against 25.9 unrefined); the
-    /// eigenvalue threshold made no difference between 0.1 and 2.
+    /// Affine with gain and bias, 15 x 15 window, 20 steps, 0.01 px, 4 px (half a cell),
+    /// eigenvalue 0.5. Chosen on HPatches-format sequences made from train images at S = 240
+    /// with the int8 model (`docs/MODEL.md`, "Sub-pixel refinement"): AUC@5 29.0 unrefined,
+    /// 43.3 translation, 59.3 translation with gain and bias, 51.5 affine, 86.6 affine with
+    /// gain and bias; radius 5 gave 85.7. The eigenvalue threshold made no difference between
+    /// 0.1 and 2.
     fn default() -> Self {
         RefineParams {
+            motion: Motion::Affine,
+            gain_bias: true,
             radius: 7,
             max_iters: 20,
             eps: 0.01,
@@ -73,7 +113,8 @@ pub enum Outcome {
     Flat,
     /// A window left its frame: `b` kept.
     Outside,
-    /// The refined position is more than `max_shift` away: `b` kept.
+    /// The estimate is implausible (more than `max_shift` away, a degenerate or extreme
+    /// warp, a flat B window): `b` kept.
     Diverged,
 }
 
@@ -120,7 +161,11 @@ pub fn refine_matches(
 }
 
 fn check_params(p: &RefineParams) -> Result<(), Error> {
-    let ok = (1..=MAX_RADIUS).contains(&p.radius)
+    let min_radius = match p.motion {
+        Motion::Translation => 1,
+        Motion::Affine => MIN_AFFINE_RADIUS,
+    };
+    let ok = (min_radius..=MAX_RADIUS).contains(&p.radius)
         && p.eps.is_finite()
         && p.eps > 0.0
         && p.max_shift.is_finite()
@@ -131,14 +176,13 @@ fn check_params(p: &RefineParams) -> Result<(), Error> {
         Ok(())
     } else {
         Err(Error::Unsupported {
-            what: "refine parameters (radius 1..=7, eps > 0, finite thresholds)",
+            what: "refine parameters (radius 1..=7, 2..=7 for affine, eps > 0, finite thresholds)",
         })
     }
 }
 
 /// Bilinear sample at index-space position `(u, v)`; the caller guarantees
 /// `0 <= u <= width - 2`, `0 <= v <= height - 2`.
-#[cfg(test)]
 fn sample(f: &Frame<'_>, u: f32, v: f32) -> f32 {
     let (x0, y0) = (u as usize, v as usize);
     let (fx, fy) = (u - x0 as f32, v - y0 as f32);
@@ -189,6 +233,73 @@ fn inside(f: &Frame<'_>, p: [f32; 2], r: usize) -> bool {
         && v + r <= (f.height - 2) as f32
 }
 
+/// Whether continuous point `p` can be sampled bilinearly (its 2x2 neighbourhood is inside).
+#[inline]
+fn inside_point(f: &Frame<'_>, p: [f32; 2]) -> bool {
+    inside(f, p, 0)
+}
+
+/// Cholesky factorisation of the leading `n x n` block of the symmetric `h` in place (lower
+/// triangle, `L L^T`). `false` when it is not positive definite.
+fn cholesky(h: &mut [[f32; NP]; NP], n: usize) -> bool {
+    for j in 0..n {
+        let d = h[j][j] - h[j][..j].iter().map(|v| v * v).sum::<f32>();
+        if d.is_nan() || d <= 0.0 {
+            return false;
+        }
+        let d = math::sqrt(d);
+        h[j][j] = d;
+        for i in j + 1..n {
+            let s = h[i][j]
+                - h[i][..j]
+                    .iter()
+                    .zip(&h[j][..j])
+                    .map(|(x, y)| x * y)
+                    .sum::<f32>();
+            h[i][j] = s / d;
+        }
+    }
+    true
+}
+
+/// Solves `L L^T x = b` for the factor from [`cholesky`], in place in `b`.
+fn cholesky_solve(l: &[[f32; NP]; NP], n: usize, b: &mut [f32; NP]) {
+    for i in 0..n {
+        let mut s = b[i];
+        for k in 0..i {
+            s -= l[i][k] * b[k];
+        }
+        b[i] = s / l[i][i];
+    }
+    for i in (0..n).rev() {
+        let mut s = b[i];
+        for k in i + 1..n {
+            s -= l[k][i] * b[k];
+        }
+        b[i] = s / l[i][i];
+    }
+}
+
+/// The Jacobian row of window pixel `(x, y)` (offsets from the centre) with template gradient
+/// `(gx, gy)`: `[gx, gy]` for a translation, `[gx x, gx y, gy x, gy y, gx, gy]` for an affine
+/// warp `(1 + d0) x + d1 y + d4, d2 x + (1 + d3) y + d5`.
+#[inline]
+fn jacobian(n: usize, x: f32, y: f32, gx: f32, gy: f32) -> [f32; NP] {
+    if n == 2 {
+        [gx, gy, 0.0, 0.0, 0.0, 0.0]
+    } else {
+        [gx * x, gx * y, gy * x, gy * y, gx, gy]
+    }
+}
+
+/// Mean and standard deviation of `v`.
+fn mean_std(v: &[f32]) -> (f32, f32) {
+    let n = v.len() as f32;
+    let mean = v.iter().sum::<f32>() / n;
+    let var = v.iter().map(|&x| (x - mean) * (x - mean)).sum::<f32>() / n;
+    (mean, math::sqrt(var))
+}
+
 /// One match: the refined (or kept) B position and why. The frames must have passed
 /// `Frame::check` (as [`refine_matches`] does).
 fn refine_point(
@@ -203,58 +314,131 @@ fn refine_point(
     if a.width < nt + 1 || a.height < nt + 1 || !inside(a, pa, r + 1) || !inside(b, pb, r) {
         return (pb, Outcome::Outside);
     }
-    // Template (with a one-pixel rim for the gradient) and its gradient.
+    let np = match params.motion {
+        Motion::Translation => 2,
+        Motion::Affine => NP,
+    };
+    // Template (with a one-pixel rim for the gradient), its gradient and the Gauss-Newton
+    // matrix.
     let mut t = [0.0f32; MAX_T * MAX_T];
     let rt = (r + 1) as f32;
     sample_window(a, pa[0] - 0.5 - rt, pa[1] - 0.5 - rt, nt, &mut t);
+    let mut tw = [0.0f32; MAX_W * MAX_W];
     let mut gx = [0.0f32; MAX_W * MAX_W];
     let mut gy = [0.0f32; MAX_W * MAX_W];
-    let (mut hxx, mut hxy, mut hyy) = (0.0f32, 0.0f32, 0.0f32);
+    let mut h = [[0.0f32; NP]; NP];
+    let c0 = r as f32;
     for j in 0..nw {
         for i in 0..nw {
             let c = (j + 1) * nt + (i + 1);
-            let x = 0.5 * (t[c + 1] - t[c - 1]);
-            let y = 0.5 * (t[c + nt] - t[c - nt]);
-            gx[j * nw + i] = x;
-            gy[j * nw + i] = y;
-            hxx += x * x;
-            hxy += x * y;
-            hyy += y * y;
-        }
-    }
-    let n = (nw * nw) as f32;
-    let half_tr = 0.5 * (hxx + hyy);
-    let disc = math::sqrt(0.25 * (hxx - hyy) * (hxx - hyy) + hxy * hxy);
-    let det = hxx * hyy - hxy * hxy;
-    if (half_tr - disc) / n < params.min_eigen || det <= 0.0 {
-        return (pb, Outcome::Flat);
-    }
-    let (ixx, ixy, iyy) = (hyy / det, -hxy / det, hxx / det);
-    let mut win = [0.0f32; MAX_W * MAX_W];
-    let mut p = pb;
-    for _ in 0..params.max_iters {
-        if !inside(b, p, r) {
-            return (pb, Outcome::Outside);
-        }
-        sample_window(
-            b,
-            p[0] - 0.5 - r as f32,
-            p[1] - 0.5 - r as f32,
-            nw,
-            &mut win,
-        );
-        let (mut bx, mut by) = (0.0f32, 0.0f32);
-        for j in 0..nw {
-            for i in 0..nw {
-                let e = win[j * nw + i] - t[(j + 1) * nt + (i + 1)];
-                bx += gx[j * nw + i] * e;
-                by += gy[j * nw + i] * e;
+            let (x, y) = (0.5 * (t[c + 1] - t[c - 1]), 0.5 * (t[c + nt] - t[c - nt]));
+            let k = j * nw + i;
+            tw[k] = t[c];
+            gx[k] = x;
+            gy[k] = y;
+            let jr = jacobian(np, i as f32 - c0, j as f32 - c0, x, y);
+            for p in 0..np {
+                for q in 0..=p {
+                    h[p][q] += jr[p] * jr[q];
+                }
             }
         }
-        let dx = ixx * bx + ixy * by;
-        let dy = ixy * bx + iyy * by;
-        p = [p[0] - dx, p[1] - dy];
-        if dx * dx + dy * dy < params.eps * params.eps {
+    }
+    let n = nw * nw;
+    let (tw, gx, gy) = (&tw[..n], &gx[..n], &gy[..n]);
+    // Texture test on the translation block (the last two parameters of the affine model).
+    let (hxx, hxy, hyy) = if np == 2 {
+        (h[0][0], h[1][0], h[1][1])
+    } else {
+        (h[4][4], h[5][4], h[5][5])
+    };
+    let half_tr = 0.5 * (hxx + hyy);
+    let disc = math::sqrt(0.25 * (hxx - hyy) * (hxx - hyy) + hxy * hxy);
+    if (half_tr - disc) / (n as f32) < params.min_eigen || hxx * hyy - hxy * hxy <= 0.0 {
+        return (pb, Outcome::Flat);
+    }
+    if !cholesky(&mut h, np) {
+        return (pb, Outcome::Flat);
+    }
+    let (t_mean, t_std) = mean_std(tw);
+    let mut win = [0.0f32; MAX_W * MAX_W];
+    let win = &mut win[..n];
+    let mut p = pb;
+    // Rows of M (identity for a translation).
+    let mut m = [[1.0f32, 0.0], [0.0, 1.0]];
+    for _ in 0..params.max_iters {
+        // Warp the B window.
+        if np == 2 {
+            if !inside(b, p, r) {
+                return (pb, Outcome::Outside);
+            }
+            sample_window(b, p[0] - 0.5 - c0, p[1] - 0.5 - c0, nw, win);
+        } else {
+            let corner = |sx: f32, sy: f32| {
+                [
+                    p[0] + m[0][0] * sx * c0 + m[0][1] * sy * c0,
+                    p[1] + m[1][0] * sx * c0 + m[1][1] * sy * c0,
+                ]
+            };
+            let all_in = [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)]
+                .iter()
+                .all(|&(sx, sy)| inside_point(b, corner(sx, sy)));
+            if !all_in {
+                return (pb, Outcome::Outside);
+            }
+            for j in 0..nw {
+                let y = j as f32 - c0;
+                for i in 0..nw {
+                    let x = i as f32 - c0;
+                    let u = p[0] - 0.5 + m[0][0] * x + m[0][1] * y;
+                    let v = p[1] - 0.5 + m[1][0] * x + m[1][1] * y;
+                    win[j * nw + i] = sample(b, u, v);
+                }
+            }
+        }
+        if params.gain_bias {
+            let (b_mean, b_std) = mean_std(win);
+            if b_std.is_nan() || b_std <= 1e-3 {
+                return (pb, Outcome::Diverged);
+            }
+            let gain = t_std / b_std;
+            for w in win.iter_mut() {
+                *w = (*w - b_mean) * gain + t_mean;
+            }
+        }
+        // d = H^-1 sum J^T e.
+        let mut d = [0.0f32; NP];
+        for j in 0..nw {
+            for i in 0..nw {
+                let k = j * nw + i;
+                let e = win[k] - tw[k];
+                let jr = jacobian(np, i as f32 - c0, j as f32 - c0, gx[k], gy[k]);
+                for q in 0..np {
+                    d[q] += jr[q] * e;
+                }
+            }
+        }
+        cholesky_solve(&h, np, &mut d);
+        // W <- W o W(d)^-1; the point moves by M t_inv.
+        let (step_x, step_y) = if np == 2 {
+            (-d[0], -d[1])
+        } else {
+            let (l00, l01, l10, l11) = (1.0 + d[0], d[1], d[2], 1.0 + d[3]);
+            let det = l00 * l11 - l01 * l10;
+            if det.is_nan() || det.abs() <= 1e-6 {
+                return (pb, Outcome::Diverged);
+            }
+            let (i00, i01, i10, i11) = (l11 / det, -l01 / det, -l10 / det, l00 / det);
+            let (tx, ty) = (-(i00 * d[4] + i01 * d[5]), -(i10 * d[4] + i11 * d[5]));
+            let step = (m[0][0] * tx + m[0][1] * ty, m[1][0] * tx + m[1][1] * ty);
+            m = [
+                [m[0][0] * i00 + m[0][1] * i10, m[0][0] * i01 + m[0][1] * i11],
+                [m[1][0] * i00 + m[1][1] * i10, m[1][0] * i01 + m[1][1] * i11],
+            ];
+            step
+        };
+        p = [p[0] + step_x, p[1] + step_y];
+        if step_x * step_x + step_y * step_y < params.eps * params.eps {
             break;
         }
     }
@@ -262,7 +446,9 @@ fn refine_point(
     let far = (sx * sx + sy * sy)
         .partial_cmp(&(params.max_shift * params.max_shift))
         .is_none_or(|o| o == core::cmp::Ordering::Greater);
-    if far || !inside(b, p, r) {
+    let area = m[0][0] * m[1][1] - m[0][1] * m[1][0];
+    let plausible = area.is_finite() && (0.25..=4.0).contains(&area.abs());
+    if far || !plausible || !inside(b, p, r) {
         return (pb, Outcome::Diverged);
     }
     (p, Outcome::Refined)
@@ -375,19 +561,179 @@ mod tests {
             height: h,
             stride,
         };
-        for radius in 1..=MAX_RADIUS {
-            let p = RefineParams {
-                radius,
-                ..RefineParams::default()
+        for motion in [Motion::Translation, Motion::Affine] {
+            let first = if motion == Motion::Affine {
+                MIN_AFFINE_RADIUS
+            } else {
+                1
             };
-            let (q, o) = refine_point(&fa, &fb, [40.0, 30.0], [40.0, 31.0], &p);
-            assert_eq!(o, Outcome::Refined, "radius {radius}");
-            let tol = if radius == 1 { 0.3 } else { 0.08 };
+            for radius in first..=MAX_RADIUS {
+                // A 3x3 window is too small to estimate a gain and a bias as well.
+                let p = RefineParams {
+                    radius,
+                    motion,
+                    gain_bias: false,
+                    ..RefineParams::default()
+                };
+                let (q, o) = refine_point(&fa, &fb, [40.0, 30.0], [40.0, 31.0], &p);
+                assert_eq!(o, Outcome::Refined, "{motion:?} radius {radius}");
+                let tol = if radius <= 2 { 0.3 } else { 0.08 };
+                assert!(
+                    (q[0] - 39.2).abs() < tol && (q[1] - 30.45).abs() < tol,
+                    "{motion:?} radius {radius}: {q:?}"
+                );
+            }
+        }
+        let affine_r1 = RefineParams {
+            radius: 1,
+            ..RefineParams::default()
+        };
+        let mut one = [m([40.0, 30.0], [40.0, 31.0])];
+        assert!(refine_matches(&fa, &fb, &mut one, &affine_r1).is_err());
+    }
+
+    /// A texture with structure from 4 to 30 px, like a photograph's (the smooth `texture`
+    /// looks like a ramp in a small window, which a gain and bias can mimic).
+    fn rich(x: f32, y: f32) -> f32 {
+        let v = 0.6 * texture(x, y)
+            + 30.0 * libm::sinf(0.9 * x + 0.3 * y) * libm::cosf(0.7 * y - 0.2 * x)
+            + 20.0 * libm::sinf(1.3 * y + 0.5);
+        v.clamp(0.0, 255.0)
+    }
+
+    /// Frame whose content is `rich` seen through `q = c + s (x - c) + t` (c the frame centre),
+    /// then `gain * v + bias`: A's point `x` lies at `q` in this frame.
+    fn render_warped(
+        w: usize,
+        h: usize,
+        s: [[f32; 2]; 2],
+        t: [f32; 2],
+        gain: f32,
+        bias: f32,
+    ) -> Vec<u8> {
+        let (cx, cy) = (w as f32 / 2.0, h as f32 / 2.0);
+        let det = s[0][0] * s[1][1] - s[0][1] * s[1][0];
+        let inv = [
+            [s[1][1] / det, -s[0][1] / det],
+            [-s[1][0] / det, s[0][0] / det],
+        ];
+        let mut v = Vec::with_capacity(w * h);
+        for j in 0..h {
+            for i in 0..w {
+                let (qx, qy) = (i as f32 + 0.5 - cx - t[0], j as f32 + 0.5 - cy - t[1]);
+                let x = cx + inv[0][0] * qx + inv[0][1] * qy;
+                let y = cy + inv[1][0] * qx + inv[1][1] * qy;
+                v.push(libm::roundf((gain * rich(x, y) + bias).clamp(0.0, 255.0)) as u8);
+            }
+        }
+        v
+    }
+
+    /// Mean end-point error of refining guesses `truth + off` on a grid of A points.
+    fn grid_error(
+        w: usize,
+        h: usize,
+        s: [[f32; 2]; 2],
+        t: [f32; 2],
+        gain: f32,
+        bias: f32,
+        p: &RefineParams,
+    ) -> (f32, RefineStats) {
+        let da = render_warped(w, h, [[1.0, 0.0], [0.0, 1.0]], [0.0, 0.0], 1.0, 0.0);
+        let db = render_warped(w, h, s, t, gain, bias);
+        let (fa, fb) = (Frame::new(&da, w, h), Frame::new(&db, w, h));
+        let (cx, cy) = (w as f32 / 2.0, h as f32 / 2.0);
+        let truth = |x: f32, y: f32| {
+            [
+                cx + s[0][0] * (x - cx) + s[0][1] * (y - cy) + t[0],
+                cy + s[1][0] * (x - cx) + s[1][1] * (y - cy) + t[1],
+            ]
+        };
+        let mut ms = Vec::new();
+        for k in 0..9 {
+            let (x, y) = (
+                cx - 16.0 + 16.0 * (k % 3) as f32,
+                cy - 12.0 + 12.0 * (k / 3) as f32,
+            );
+            let q = truth(x, y);
+            ms.push(m([x, y], [q[0] + 0.9, q[1] - 1.1]));
+        }
+        let stats = refine_matches(&fa, &fb, &mut ms, p).unwrap();
+        let mut sum = 0.0;
+        for q in &ms {
+            let g = truth(q.a[0], q.a[1]);
+            sum += ((q.b[0] - g[0]).powi(2) + (q.b[1] - g[1]).powi(2)).sqrt();
+        }
+        (sum / ms.len() as f32, stats)
+    }
+
+    #[test]
+    fn affine_follows_rotation_and_scale_where_translation_is_biased() {
+        let (c, sn) = (1.15 * libm::cosf(0.21), 1.15 * libm::sinf(0.21));
+        let s = [[c, -sn], [sn, c]];
+        let t = [1.3, -0.7];
+        let affine = RefineParams::default();
+        let translation = RefineParams {
+            motion: Motion::Translation,
+            ..affine
+        };
+        let (ea, sa) = grid_error(112, 96, s, t, 1.0, 0.0, &affine);
+        let (et, _) = grid_error(112, 96, s, t, 1.0, 0.0, &translation);
+        assert_eq!(sa.refined, 9, "{sa:?}");
+        assert!(ea < 0.05, "affine: mean error {ea} px");
+        assert!(et > 3.0 * ea, "translation {et} px vs affine {ea} px");
+    }
+
+    #[test]
+    fn gain_and_bias_do_not_move_the_point() {
+        let s = [[1.0, 0.0], [0.0, 1.0]];
+        let t = [1.37, -0.62];
+        let on = RefineParams::default();
+        let off = RefineParams {
+            gain_bias: false,
+            ..on
+        };
+        for motion in [Motion::Translation, Motion::Affine] {
+            let (e_on, st) = grid_error(112, 96, s, t, 0.55, 70.0, &RefineParams { motion, ..on });
+            let (e_off, _) = grid_error(112, 96, s, t, 0.55, 70.0, &RefineParams { motion, ..off });
+            assert_eq!(st.refined, 9, "{motion:?} {st:?}");
+            assert!(e_on < 0.05, "{motion:?} with gain and bias: {e_on} px");
             assert!(
-                (q[0] - 39.2).abs() < tol && (q[1] - 30.45).abs() < tol,
-                "radius {radius}: {q:?}"
+                e_off > 3.0 * e_on,
+                "{motion:?}: {e_off} px without vs {e_on} px with"
             );
         }
+    }
+
+    #[test]
+    fn cholesky_solves_a_symmetric_positive_definite_system() {
+        let mut a = [[0.0f32; NP]; NP];
+        for (i, row) in a.iter_mut().enumerate() {
+            for (j, v) in row.iter_mut().enumerate() {
+                *v = libm::sinf((i * 7 + j * 3) as f32) + if i == j { 3.0 } else { 0.0 };
+            }
+        }
+        // h = a^T a, x = (1..6), b = h x.
+        let mut h = [[0.0f32; NP]; NP];
+        for i in 0..NP {
+            for j in 0..NP {
+                h[i][j] = (0..NP).map(|k| a[k][i] * a[k][j]).sum();
+            }
+        }
+        let x: [f32; NP] = [1.0, -2.0, 3.0, 0.5, -0.25, 4.0];
+        let mut b = [0.0f32; NP];
+        for i in 0..NP {
+            b[i] = (0..NP).map(|k| h[i][k] * x[k]).sum();
+        }
+        let mut l = h;
+        assert!(cholesky(&mut l, NP));
+        cholesky_solve(&l, NP, &mut b);
+        for i in 0..NP {
+            assert!((b[i] - x[i]).abs() < 1e-3, "{b:?}");
+        }
+        let mut singular = [[0.0f32; NP]; NP];
+        singular[0][0] = 1.0;
+        assert!(!cholesky(&mut singular, 2));
     }
 
     #[test]
@@ -400,6 +746,11 @@ mod tests {
         assert_eq!(
             refine_point(&ff, &ft, [32.0, 24.0], [33.0, 24.0], &p),
             ([33.0, 24.0], Outcome::Flat)
+        );
+        // A textured A patch against a flat B window: nothing to normalise.
+        assert_eq!(
+            refine_point(&ft, &ff, [32.0, 24.0], [33.0, 24.0], &p),
+            ([33.0, 24.0], Outcome::Diverged)
         );
         // Too close to a border of A, of B, and non-finite positions.
         assert_eq!(

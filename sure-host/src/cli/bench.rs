@@ -91,6 +91,7 @@ fn median(v: &mut [f64]) -> f64 {
 
 /// Runs `sure bench`.
 pub fn run(args: Args) -> Result<()> {
+    args.refine.check()?;
     let size = InputSize::parse(&args.size)?;
     let (shape, model_name, timing) = if let Some(name) = &args.macs_only {
         let shape = match name.as_str() {

@@ -54,6 +54,7 @@ pub struct HpatchesArgs {
 /// Runs `sure eval`.
 pub fn run(b: Benchmark) -> Result<()> {
     let Benchmark::Hpatches(args) = b;
+    args.refine.check()?;
     if args.short_side < sure_host::image_io::MIN_INPUT_SIDE {
         anyhow::bail!(
             "--short-side {} is below the smallest model input side ({} px)",

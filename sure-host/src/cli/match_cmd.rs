@@ -93,6 +93,7 @@ fn stats(name: &str, mut v: Vec<f32>) -> String {
 
 /// Runs `sure match`.
 pub fn run(args: Args) -> Result<()> {
+    args.refine.check()?;
     let a = image_io::load_gray(&args.a)?;
     let b = image_io::load_gray(&args.b)?;
     let size = match &args.size {
@@ -136,14 +137,18 @@ pub fn run(args: Args) -> Result<()> {
     );
     match &result.refine {
         Some(r) => outln!(
-            "refine:  LK {w}x{w}: {} moved (median {} px at the input size), kept: {} flat, {} at a border, {} diverged; {:.1} ms",
+            "refine:  LK {kind} {w}x{w}: {} moved (median {} px at the input size), kept: {} flat, {} at a border, {} diverged; {:.1} ms",
             r.stats.refined,
             r.median_shift.map_or("n/a".to_string(), |v| format!("{v:.2}")),
             r.stats.flat,
             r.stats.outside,
             r.stats.diverged,
             r.time.as_secs_f64() * 1e3,
-            w = 2 * r.params.radius + 1
+            w = 2 * r.params.radius + 1,
+            kind = match r.params.motion {
+                engine::Motion::Affine => "affine",
+                engine::Motion::Translation => "translation",
+            }
         ),
         None => outln!("refine:  none (the network's positions)"),
     }

@@ -45,8 +45,12 @@ mod quantize;
 /// The sub-pixel refinement after the network (`sure_core::pipeline::refine`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum RefineMode {
-    /// Translation-only Lucas-Kanade on the resized images (sub-pixel B points).
-    Lk,
+    /// Affine Lucas-Kanade with gain and bias on the resized images (sub-pixel B points).
+    #[value(alias = "lk")]
+    Affine,
+    /// Translation-only Lucas-Kanade with gain and bias (cheaper, less precise under rotation
+    /// and scale).
+    Translation,
     /// The network's positions as they are (the paper's output).
     None,
 }
@@ -55,7 +59,7 @@ pub enum RefineMode {
 #[derive(clap::Args, Clone, Copy, Debug)]
 pub struct RefineArgs {
     /// Sub-pixel refinement of the matches after the network.
-    #[arg(long, value_enum, default_value_t = RefineMode::Lk)]
+    #[arg(long, value_enum, default_value_t = RefineMode::Affine)]
     pub refine: RefineMode,
     /// Window radius of the refinement (window 2r+1 pixels square, 1 to 7).
     #[arg(long, default_value_t = 7, value_name = "R",
@@ -68,9 +72,36 @@ pub struct RefineArgs {
 }
 
 impl RefineArgs {
+    /// Refuses combinations the refinement cannot run, before any image is read.
+    pub fn check(&self) -> anyhow::Result<()> {
+        let min = sure_core::pipeline::refine::MIN_AFFINE_RADIUS;
+        if self.refine == RefineMode::Affine && usize::from(self.refine_radius) < min {
+            anyhow::bail!(
+                "--refine-radius {} is too small for --refine affine (6 parameters need at least \
+                 radius {min}, a {w}x{w} window); use --refine translation for a 3x3 window",
+                self.refine_radius,
+                w = 2 * min + 1
+            );
+        }
+        if !self.refine_min_eigen.is_finite() || self.refine_min_eigen < 0.0 {
+            anyhow::bail!(
+                "--refine-min-eigen {} must be a finite number >= 0",
+                self.refine_min_eigen
+            );
+        }
+        Ok(())
+    }
+
     /// The refinement parameters, or `None` for `--refine none`.
     pub fn params(&self) -> Option<sure_host::engine::RefineParams> {
-        (self.refine == RefineMode::Lk).then(|| sure_host::engine::RefineParams {
+        use sure_host::engine::{Motion, RefineParams};
+        let motion = match self.refine {
+            RefineMode::Affine => Motion::Affine,
+            RefineMode::Translation => Motion::Translation,
+            RefineMode::None => return None,
+        };
+        Some(RefineParams {
+            motion,
             radius: usize::from(self.refine_radius),
             min_eigen: self.refine_min_eigen,
             ..Default::default()
@@ -82,12 +113,17 @@ impl RefineArgs {
         match self.params() {
             None => "none".to_string(),
             Some(p) => format!(
-                "lk {0}x{0} window, {1} iterations, eps {2} px, max shift {3} px, min eigenvalue {4}",
+                "lk {5}{6} {0}x{0} window, {1} iterations, eps {2} px, max shift {3} px, min eigenvalue {4}",
                 2 * p.radius + 1,
                 p.max_iters,
                 p.eps,
                 p.max_shift,
-                p.min_eigen
+                p.min_eigen,
+                match p.motion {
+                    sure_host::engine::Motion::Affine => "affine",
+                    sure_host::engine::Motion::Translation => "translation",
+                },
+                if p.gain_bias { " gain-bias" } else { "" },
             ),
         }
     }
