@@ -325,16 +325,15 @@ if sift and ours and "within1px" in sift and "within1px" in ours:
     precision = (f" At S = 240 SIFT gives {sift['matches']:.0f} matches per pair, {sift['within1px']:.0f} of them "
                  f"within 1 px of the truth ({100 * sift['within1px'] / max(1, sift['matches']):.0f} %); "
                  f"sure-tiny int8 gives {ours['matches']:.0f}, {ours['within1px']:.0f} within 1 px "
-                 f"({100 * ours['within1px'] / max(1, ours['matches']):.0f} %) and {ours['within3px']:.0f} within 3 px. "
-                 "The fine stage, which regresses the offset inside an 8 px cell from one 1/8-resolution "
-                 "fused feature per image, is what keeps the homography from sub-pixel accuracy; the "
-                 "coarse stage finds the right cells (few failed pairs).")
+                 f"({100 * ours['within1px'] / max(1, ours['matches']):.0f} %) and {ours['within3px']:.0f} within 3 px.")
     net = rows.get(("sure-tiny int8, network only", 240))
     if net and "within1px" in net:
-        precision += (f" Those sure numbers include the sub-pixel Lucas-Kanade refinement that `sure match` "
-                      f"runs after the network (`--refine lk`, not in the paper); the network alone "
-                      f"(`--refine none`) has {net['within1px']:.0f} of {net['matches']:.0f} matches within "
-                      f"1 px and AUC@5 {net['auc5']:.1f}.")
+        precision += (f" Those sure numbers include the sub-pixel refinement that `sure match` runs after "
+                      f"the network (`--refine affine`: affine Lucas-Kanade with gain and bias, not in the "
+                      f"paper); the network alone (`--refine none`) has {net['within1px']:.0f} of "
+                      f"{net['matches']:.0f} matches within 1 px and AUC@5 {net['auc5']:.1f}. Its fine stage "
+                      "regresses the offset inside an 8 px cell from one 1/8-resolution fused feature per "
+                      "image: it finds the right cells (few failed pairs), the refinement the right pixels.")
 r480 = rows.get(("sure-tiny int8", 480))
 L.append(f"""
 ## Limits, read before trusting the numbers
@@ -390,14 +389,25 @@ lines = [
     "`cv2.findHomography` RANSAC at max(1, 3 S / 480) px, mean corner error in original pixels, AUC",
     "in percent. SIFT and AKAZE use Lowe's ratio test at 0.8, ORB (5000 features) cross-checked",
     "nearest neighbours. `sure-tiny` rows run `sure match` as shipped: the network, then the",
-    "sub-pixel Lucas-Kanade refinement of the matches (`--refine lk`, 15x15, not part of the paper);",
+    "sub-pixel refinement of the matches (`--refine affine`: affine Lucas-Kanade with gain and bias,",
+    "15x15 window, not part of the paper);",
     "\"network only\" is `--refine none`, the paper's output.",
     "≤1 px and ≤3 px: how many of the matches lie that close to the ground truth",
     "(original pixels). Time per pair: feature extraction and matching of both images on one core",
     "(no file reading, resizing or RANSAC).", "", table, "",
 ]
 if met:
-    lines.append(f"**Target met.** sure-tiny int8 at S = 240 reaches AUC@5 {ours['auc5']:.1f} against SIFT's {sift['auc5']:.1f}.")
+    lines.append(f"**Target met.** sure-tiny int8 at S = 240 reaches AUC@5 {ours['auc5']:.1f} against SIFT's {sift['auc5']:.1f}, "
+                 f"with {ours['within1px']:.0f} of its {ours['matches']:.0f} matches per pair within 1 px of the truth "
+                 f"(SIFT: {sift['within1px']:.0f} of {sift['matches']:.0f}) and {ours['failed']}/{ours['pairs']} failed pairs "
+                 f"(SIFT: {sift['failed']}/{sift['pairs']}).")
+    net = rows.get(("sure-tiny int8, network only", 240))
+    if net:
+        lines += ["", f"The sub-pixel refinement after the network is what meets it: the network alone "
+                  f"(`--refine none`, the paper's output) reaches AUC@5 {net['auc5']:.1f} with "
+                  f"{net['within1px']:.0f} of {net['matches']:.0f} matches within 1 px. The refinement runs by "
+                  "default in `sure match` and `sure eval`; the firmware's keyframe mode does not run it "
+                  "(docs/FIRMWARE.md)."]
 else:
     lines += [
         f"**Target not met.** sure-tiny int8 at S = 240 reaches AUC@5 {ours['auc5']:.1f} against SIFT's "
