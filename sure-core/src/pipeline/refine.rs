@@ -34,7 +34,7 @@
 //! Cost per match: `(2r+3)^2` template samples and a 6x6 Cholesky factorisation, then per
 //! iteration `(2r+1)^2` bilinear samples of B and about 20 flops each; at r = 7 and a handful
 //! of iterations some 30,000 flops, about 3 % of a QVGA pair's network MACs for 500 matches.
-//! Everything lives on the stack (at most 17 x 17 + 3 x 15 x 15 f32 plus a 6x6 matrix, 4.1 KB
+//! Everything lives on the stack (at most 17 x 17 + 4 x 15 x 15 f32 plus a 6x6 matrix, 4.9 KB
 //! at `MAX_RADIUS`).
 
 use super::{Frame, Match};
