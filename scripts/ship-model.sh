@@ -276,7 +276,7 @@ original pixels, AUC@3/5/10 px in percent.
 """)
 L.append(Path(out / "eval-classic.md").read_text())
 L.append("""
-`sure eval hpatches` (Rust: seeded RANSAC with local optimisation and LM refinement) at S = 240,
+`sure eval hpatches` (Rust: seeded MSAC-scored RANSAC with local optimisation and LM refinement) at S = 240,
 the same matches (per-pair counts identical to the table's):
 
 | model | AUC@3 | AUC@5 | AUC@10 | matches | failed | ms/pair | Spearman(error, u_a) | Spearman(error, u_e) |
@@ -350,7 +350,7 @@ L.append(f"""
   far from converged by the paper's standards.
 * **Match precision.**{precision or " (run compare_classic.py with the within-1-px columns to see it)"}
 * **Which AUC.** The table uses OpenCV's plain RANSAC for every method, as the issue's
-  protocol asks. `sure eval hpatches` (seeded RANSAC with local optimisation and
+  protocol asks. `sure eval hpatches` (seeded MSAC-scored RANSAC with local optimisation and
   Levenberg-Marquardt refinement) scores the very same sure matches {abs(gain):.1f} AUC@5 points
   {"higher" if gain >= 0 else "lower"} on average: sure-tiny's matches have a lower inlier ratio than SIFT's, and a
   better estimator recovers more from them. The classic methods were not run through that
@@ -424,7 +424,7 @@ else:
                   f"{net['auc5']:.1f} with {net['within1px']:.0f} of {net['matches']:.0f} matches within 1 px."]
 if "sure-tiny int8" in cross:
     r = cross["sure-tiny int8"]["rust"]
-    lines += ["", f"`sure eval hpatches`, whose RANSAC adds local optimisation and Levenberg-Marquardt "
+    lines += ["", f"`sure eval hpatches`, whose RANSAC scores by truncated squared error (MSAC) and adds local optimisation and Levenberg-Marquardt "
               f"refinement, scores the same int8 matches {r['auc3']:.1f} / {r['auc5']:.1f} / {r['auc10']:.1f} "
               "(AUC@3/5/10); the classic methods were not run through it."]
 lines += ["", "Quantized against float with `sure compare` (val pairs, 320x240, the network's matches without",

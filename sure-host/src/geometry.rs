@@ -375,47 +375,55 @@ fn inlier_mask(h: &Mat3, src: &[[f64; 2]], dst: &[[f64; 2]], thr_sq: f64) -> Vec
         .collect()
 }
 
-/// Least-squares refits on the inliers of `h`, kept while each gains inliers (at most 4).
+/// MSAC cost of `h` (Torr & Zisserman): the sum over all correspondences of the squared
+/// reprojection error, truncated at the threshold. Lower is better. Unlike the inlier count it
+/// prefers, of two models with about as many inliers, the one that fits them more closely: a
+/// count can be raised by tilting the model until a few wrong matches near a border slip under
+/// the threshold, which moves the corners of the homography by up to a pixel.
+fn msac_cost(h: &Mat3, src: &[[f64; 2]], dst: &[[f64; 2]], thr_sq: f64) -> f64 {
+    src.iter()
+        .zip(dst)
+        .map(|(s, d)| reprojection_error_sq(h, *s, *d).min(thr_sq))
+        .sum()
+}
+
+/// The correspondences of `mask`.
+fn masked(src: &[[f64; 2]], dst: &[[f64; 2]], mask: &[bool]) -> (Vec<[f64; 2]>, Vec<[f64; 2]>) {
+    src.iter()
+        .zip(dst)
+        .zip(mask)
+        .filter(|(_, &m)| m)
+        .map(|((s, d), _)| (*s, *d))
+        .unzip()
+}
+
+/// Least-squares refits on the inliers of `h`, kept while each lowers the MSAC cost (at most
+/// 4).
 fn local_optimisation(
     mut h: Mat3,
-    mut count: usize,
+    mut cost: f64,
     src: &[[f64; 2]],
     dst: &[[f64; 2]],
     thr_sq: f64,
-) -> (usize, Mat3) {
+) -> (f64, Mat3) {
     for _ in 0..4 {
-        let mask = inlier_mask(&h, src, dst, thr_sq);
-        let s: Vec<[f64; 2]> = src
-            .iter()
-            .zip(&mask)
-            .filter(|(_, &m)| m)
-            .map(|(p, _)| *p)
-            .collect();
-        let d: Vec<[f64; 2]> = dst
-            .iter()
-            .zip(&mask)
-            .filter(|(_, &m)| m)
-            .map(|(p, _)| *p)
-            .collect();
+        let (s, d) = masked(src, dst, &inlier_mask(&h, src, dst, thr_sq));
         let Some(fit) = dlt(&s, &d) else { break };
-        let c = src
-            .iter()
-            .zip(dst)
-            .filter(|(a, b)| reprojection_error_sq(&fit, **a, **b) <= thr_sq)
-            .count();
-        if c <= count {
+        let c = msac_cost(&fit, src, dst, thr_sq);
+        if c >= cost {
             break;
         }
-        count = c;
+        cost = c;
         h = fit;
     }
-    (count, h)
+    (cost, h)
 }
 
-/// Robust homography by RANSAC on minimal samples of four, with an adaptive number of
-/// hypotheses, then a least-squares fit and Levenberg–Marquardt refinement on the inliers of the
-/// best hypothesis. `None` for fewer than four correspondences or when no hypothesis has four
-/// inliers.
+/// Robust homography by RANSAC on minimal samples of four, scored by the MSAC cost (truncated
+/// squared error; [`msac_cost`]), with an adaptive number of hypotheses from the inlier ratio
+/// of the best, local optimisation of every new best, then least-squares fits and
+/// Levenberg–Marquardt refinement on the inliers, kept while they lower the cost. `None` for
+/// fewer than four correspondences or when no hypothesis has four inliers.
 pub fn ransac_homography(
     src: &[[f64; 2]],
     dst: &[[f64; 2]],
@@ -427,7 +435,7 @@ pub fn ransac_homography(
     }
     let thr_sq = params.threshold * params.threshold;
     let mut rng = SplitMix64(params.seed);
-    let mut best: Option<(usize, Mat3)> = None;
+    let mut best: Option<(f64, Mat3)> = None;
     let mut needed = params.max_iterations;
     let mut iterations = 0;
     let mut attempts = 0;
@@ -449,51 +457,45 @@ pub fn ransac_homography(
         }
         iterations += 1;
         let Some(h) = dlt(&s4, &d4) else { continue };
-        let count = src
-            .iter()
-            .zip(dst)
-            .filter(|(s, d)| reprojection_error_sq(&h, **s, **d) <= thr_sq)
-            .count();
-        if count >= 4 && best.as_ref().is_none_or(|(c, _)| count > *c) {
+        let cost = msac_cost(&h, src, dst, thr_sq);
+        if best.as_ref().is_none_or(|(c, _)| cost < *c) {
             // Local optimisation (as in LO-RANSAC): refit on the new best's inliers while that
-            // gains inliers, so one lucky sample is enough.
-            let (count, h) = local_optimisation(h, count, src, dst, thr_sq);
-            best = Some((count, h));
+            // lowers the cost, so one lucky sample is enough.
+            let (cost, h) = local_optimisation(h, cost, src, dst, thr_sq);
+            let count = inlier_mask(&h, src, dst, thr_sq)
+                .iter()
+                .filter(|&&b| b)
+                .count();
+            best = Some((cost, h));
             let ratio = count as f64 / n as f64;
             let p_good = ratio.powi(4);
             needed = if p_good >= 1.0 - 1e-12 {
                 iterations
+            } else if p_good <= 0.0 {
+                params.max_iterations
             } else {
                 let k = (1.0 - params.confidence).ln() / (1.0 - p_good).ln();
                 (k.ceil().max(1.0) as usize).min(params.max_iterations)
             };
         }
     }
-    let (_, h0) = best?;
-    let mut h = h0;
+    let (mut cost, mut h) = best?;
     let mut inliers = inlier_mask(&h, src, dst, thr_sq);
-    // Refit on the inliers twice (the inlier set can grow once the estimate improves).
+    if inliers.iter().filter(|&&b| b).count() < 4 {
+        return None;
+    }
+    // Refit on the inliers twice (the inlier set can change once the estimate improves).
     for _ in 0..2 {
-        let s: Vec<[f64; 2]> = src
-            .iter()
-            .zip(&inliers)
-            .filter(|(_, &m)| m)
-            .map(|(p, _)| *p)
-            .collect();
-        let d: Vec<[f64; 2]> = dst
-            .iter()
-            .zip(&inliers)
-            .filter(|(_, &m)| m)
-            .map(|(p, _)| *p)
-            .collect();
+        let (s, d) = masked(src, dst, &inliers);
         let Some(fit) = dlt(&s, &d) else { break };
         let refined = refine_lm(&fit, &s, &d, 20);
-        let mask = inlier_mask(&refined, src, dst, thr_sq);
-        if mask.iter().filter(|&&b| b).count() < inliers.iter().filter(|&&b| b).count() {
+        let c = msac_cost(&refined, src, dst, thr_sq);
+        if c >= cost {
             break;
         }
         h = refined;
-        inliers = mask;
+        cost = c;
+        inliers = inlier_mask(&h, src, dst, thr_sq);
     }
     Some(RansacResult {
         h: normalize(h),
@@ -668,6 +670,44 @@ mod tests {
         assert_eq!(again.h, r.h);
         assert_eq!(again.iterations, r.iterations);
         assert!(ransac_homography(&src[..3], &dst[..3], &p).is_none());
+    }
+
+    /// Precise matches (0.05 px noise) plus a cluster of wrong ones near the right border,
+    /// just above the threshold: a model tilted towards the cluster has more inliers and
+    /// corners a pixel off. The demo pair with the affine refinement showed this (corner error
+    /// 0.05 to 1.0 px by seed with inlier counting, 0.06 px with OpenCV).
+    #[test]
+    fn ransac_prefers_the_precise_model_over_more_inliers() {
+        let mut rng = SplitMix64(11);
+        let mut unit = move || rng.below(1 << 20) as f64 / f64::from(1 << 20);
+        let (mut src, mut dst) = (Vec::new(), Vec::new());
+        for _ in 0..300 {
+            let p = [unit() * 319.0, unit() * 239.0];
+            let q = apply(&H, p).unwrap();
+            src.push(p);
+            dst.push([q[0] + 0.1 * (unit() - 0.5), q[1] + 0.1 * (unit() - 0.5)]);
+        }
+        for _ in 0..40 {
+            let p = [280.0 + unit() * 39.0, unit() * 239.0];
+            let q = apply(&H, p).unwrap();
+            let (r, a) = (1.6 + 1.4 * unit(), unit() * std::f64::consts::TAU);
+            src.push(p);
+            dst.push([q[0] + r * a.cos(), q[1] + r * a.sin()]);
+        }
+        for seed in 1..=8 {
+            let p = RansacParams {
+                threshold: 1.5,
+                seed,
+                ..RansacParams::default()
+            };
+            let r = ransac_homography(&src, &dst, &p).unwrap();
+            let e = corner_error(&H, &r.h, 320, 240);
+            assert!(
+                e < 0.1,
+                "seed {seed}: corner error {e:.3} px, {} inliers",
+                r.n_inliers()
+            );
+        }
     }
 
     #[test]

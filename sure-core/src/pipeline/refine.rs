@@ -26,7 +26,8 @@
 //!
 //! A point keeps its network position (and says why) when the A patch has no texture (the
 //! smaller eigenvalue of the translation block of `H`, per window pixel, below `min_eigen`),
-//! when a window leaves a frame, when the B window is flat, or when the estimate is implausible:
+//! when a window leaves a frame (for the affine model: the square window around the point; the
+//! warped window's samples beyond the border take the nearest border pixel), when the B window is flat, or when the estimate is implausible:
 //! the point would move farther than `max_shift` from where the network put it, or `M` scales
 //! area by more than 4x either way. Confidence and uncertainties are the network's; only `b`
 //! moves.
@@ -111,10 +112,10 @@ pub enum Outcome {
     Refined,
     /// The A patch has no texture: `b` kept.
     Flat,
-    /// A window left its frame: `b` kept.
+    /// A window around the network's points leaves its frame: `b` kept.
     Outside,
-    /// The estimate is implausible (more than `max_shift` away, a degenerate or extreme
-    /// warp, a flat B window): `b` kept.
+    /// The estimate is implausible (more than `max_shift` away, walked out of the frame, a
+    /// degenerate or extreme warp, a flat B window): `b` kept.
     Diverged,
 }
 
@@ -231,12 +232,6 @@ fn inside(f: &Frame<'_>, p: [f32; 2], r: usize) -> bool {
         && v - r >= 0.0
         && u + r <= (f.width - 2) as f32
         && v + r <= (f.height - 2) as f32
-}
-
-/// Whether continuous point `p` can be sampled bilinearly (its 2x2 neighbourhood is inside).
-#[inline]
-fn inside_point(f: &Frame<'_>, p: [f32; 2]) -> bool {
-    inside(f, p, 0)
 }
 
 /// Cholesky factorisation of the leading `n x n` block of the symmetric `h` in place (lower
@@ -370,29 +365,31 @@ fn refine_point(
         // Warp the B window.
         if np == 2 {
             if !inside(b, p, r) {
-                return (pb, Outcome::Outside);
+                // The start was inside: the estimate walked out.
+                return (pb, Outcome::Diverged);
             }
             sample_window(b, p[0] - 0.5 - c0, p[1] - 0.5 - c0, nw, win);
         } else {
-            let corner = |sx: f32, sy: f32| {
-                [
-                    p[0] + m[0][0] * sx * c0 + m[0][1] * sy * c0,
-                    p[1] + m[1][0] * sx * c0 + m[1][1] * sy * c0,
-                ]
-            };
-            let all_in = [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)]
-                .iter()
-                .all(|&(sx, sy)| inside_point(b, corner(sx, sy)));
-            if !all_in {
-                return (pb, Outcome::Outside);
+            // The point's own square window must be inside; samples of the warped window
+            // that fall outside take the nearest border pixel (a rotated or scaled window near
+            // a border would otherwise refuse most border matches, which steer a homography's
+            // corners the most).
+            let finite = m.iter().flatten().all(|v| v.is_finite());
+            if !finite {
+                return (pb, Outcome::Diverged);
             }
+            if !inside(b, p, r) {
+                // The start was inside: the estimate walked out.
+                return (pb, Outcome::Diverged);
+            }
+            let (umax, vmax) = ((b.width - 2) as f32, (b.height - 2) as f32);
             for j in 0..nw {
                 let y = j as f32 - c0;
                 for i in 0..nw {
                     let x = i as f32 - c0;
                     let u = p[0] - 0.5 + m[0][0] * x + m[0][1] * y;
                     let v = p[1] - 0.5 + m[1][0] * x + m[1][1] * y;
-                    win[j * nw + i] = sample(b, u, v);
+                    win[j * nw + i] = sample(b, u.clamp(0.0, umax), v.clamp(0.0, vmax));
                 }
             }
         }
