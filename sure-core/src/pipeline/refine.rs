@@ -20,7 +20,7 @@
 //! With `gain_bias` (the default) the B window is brought to the template's mean and standard
 //! deviation before the error is taken, so a change of exposure or contrast between the frames
 //! does not pull the point (HPatches-style illumination changes; on HPatches-format sequences
-//! made from train images it lifts AUC@5 at S = 240 from 51.5 to 86.6 with the affine model,
+//! made from train images it lifts AUC@5 at S = 240 from 53.4 to 86.3 with the affine model,
 //! `docs/MODEL.md`). Images are sampled bilinearly at continuous positions, pixel centres at
 //! `i + 0.5` (the convention of [`Match`]).
 //!
@@ -87,10 +87,10 @@ pub struct RefineParams {
 impl Default for RefineParams {
     /// Affine with gain and bias, 15 x 15 window, 20 steps, 0.01 px, 4 px (half a cell),
     /// eigenvalue 0.5. Chosen on HPatches-format sequences made from train images at S = 240
-    /// with the int8 model (`docs/MODEL.md`, "Sub-pixel refinement"): AUC@5 29.0 unrefined,
-    /// 43.3 translation, 59.3 translation with gain and bias, 51.5 affine, 86.6 affine with
-    /// gain and bias; radius 5 gave 85.7. The eigenvalue threshold made no difference between
-    /// 0.1 and 2.
+    /// with the int8 model (`tools/refine_ablation.py`, `docs/MODEL.md`): AUC@5 31.6 unrefined,
+    /// 46.0 translation, 60.9 translation with gain and bias, 53.4 affine, 86.3 affine with gain
+    /// and bias (radius 5: 84.3, radius 3: 77.2). The eigenvalue threshold made no difference
+    /// between 0.1 and 2.
     fn default() -> Self {
         RefineParams {
             motion: Motion::Affine,
