@@ -32,9 +32,12 @@
 //! area by more than 4x either way. Confidence and uncertainties are the network's; only `b`
 //! moves.
 //!
-//! Cost per match: `(2r+3)^2` template samples and a 6x6 Cholesky factorisation, then per
-//! iteration `(2r+1)^2` bilinear samples of B and about 20 flops each; at r = 7 and a handful
-//! of iterations some 30,000 flops, about 3 % of a QVGA pair's network MACs for 500 matches.
+//! Cost per match: `(2r+3)^2` template samples, the Gauss-Newton matrix and a 6x6 Cholesky
+//! factorisation, then per iteration `(2r+1)^2` bilinear samples of B and one fused pass that
+//! gathers the gradient and the window's mean and variance (about 20 flops per pixel; the
+//! plain sample-normalise-accumulate form stays beside it for the tests). On the demo pair
+//! (470 matches) the affine model runs about 9 iterations per match, the translation model 7;
+//! `sure bench` on the host measured 13.4 ms against 2.6 ms (median of 15, one run each).
 //! Everything lives on the stack (at most 17 x 17 + 4 x 15 x 15 f32 plus a 6x6 matrix, 4.9 KB
 //! at `MAX_RADIUS`).
 
@@ -184,6 +187,7 @@ fn check_params(p: &RefineParams) -> Result<(), Error> {
 
 /// Bilinear sample at index-space position `(u, v)`; the caller guarantees
 /// `0 <= u <= width - 2`, `0 <= v <= height - 2`.
+#[cfg(test)]
 fn sample(f: &Frame<'_>, u: f32, v: f32) -> f32 {
     let (x0, y0) = (u as usize, v as usize);
     let (fx, fy) = (u - x0 as f32, v - y0 as f32);
@@ -215,6 +219,33 @@ fn sample_window(f: &Frame<'_>, u: f32, v: f32, n: usize, out: &mut [f32]) {
                 + w01 * f32::from(r0[i + 1])
                 + w10 * f32::from(r1[i])
                 + w11 * f32::from(r1[i + 1]);
+        }
+    }
+}
+
+/// The `n x n` window warped by `p + M o` (offsets `o` from the window centre), bilinear,
+/// into `out[j * n + i]`; a sample beyond the frame takes the nearest border position. The
+/// same as `sample` at each clamped position (the tests hold them together).
+fn sample_warped(f: &Frame<'_>, p: [f32; 2], m: [[f32; 2]; 2], n: usize, out: &mut [f32]) {
+    let c0 = (n / 2) as f32;
+    let (umax, vmax) = ((f.width - 2) as f32, (f.height - 2) as f32);
+    for j in 0..n {
+        let y = j as f32 - c0;
+        let u0 = p[0] - 0.5 - m[0][0] * c0 + m[0][1] * y;
+        let v0 = p[1] - 0.5 - m[1][0] * c0 + m[1][1] * y;
+        for (i, o) in out[j * n..(j + 1) * n].iter_mut().enumerate() {
+            let u = (u0 + m[0][0] * i as f32).max(0.0).min(umax);
+            let v = (v0 + m[1][0] * i as f32).max(0.0).min(vmax);
+            let (x0, y0) = (u as usize, v as usize);
+            let (fx, fy) = (u - x0 as f32, v - y0 as f32);
+            let r0 = y0 * f.stride + x0;
+            let top = &f.data[r0..r0 + 2];
+            let bot = &f.data[r0 + f.stride..r0 + f.stride + 2];
+            let (p00, p01) = (f32::from(top[0]), f32::from(top[1]));
+            let (p10, p11) = (f32::from(bot[0]), f32::from(bot[1]));
+            let t = p00 + fx * (p01 - p00);
+            let b = p10 + fx * (p11 - p10);
+            *o = t + fy * (b - t);
         }
     }
 }
@@ -295,6 +326,181 @@ fn mean_std(v: &[f32]) -> (f32, f32) {
     (mean, math::sqrt(var))
 }
 
+/// The A side of one match, fixed over the iterations: template values and gradient on the
+/// `nw x nw` window, and the sums the fused gradient needs.
+struct Template<'t> {
+    /// Read by the reference form only (the fused one uses `sum_jt`).
+    #[cfg_attr(not(test), allow(dead_code))]
+    tw: &'t [f32],
+    gx: &'t [f32],
+    gy: &'t [f32],
+    nw: usize,
+    np: usize,
+    t_mean: f32,
+    t_std: f32,
+    /// `sum J(o)`.
+    sum_j: [f32; NP],
+    /// `sum J(o) (T(o) - mean T)`.
+    sum_jt: [f32; NP],
+}
+
+impl<'t> Template<'t> {
+    fn new(
+        tw: &'t [f32],
+        gx: &'t [f32],
+        gy: &'t [f32],
+        nw: usize,
+        np: usize,
+        t_mean: f32,
+        t_std: f32,
+    ) -> Self {
+        let c0 = (nw / 2) as f32;
+        let (mut sum_j, mut sum_jt) = ([0.0f32; NP], [0.0f32; NP]);
+        for j in 0..nw {
+            for i in 0..nw {
+                let k = j * nw + i;
+                let jr = jacobian(np, i as f32 - c0, j as f32 - c0, gx[k], gy[k]);
+                let tc = tw[k] - t_mean;
+                for q in 0..np {
+                    sum_j[q] += jr[q];
+                    sum_jt[q] += jr[q] * tc;
+                }
+            }
+        }
+        Template {
+            tw,
+            gx,
+            gy,
+            nw,
+            np,
+            t_mean,
+            t_std,
+            sum_j,
+            sum_jt,
+        }
+    }
+
+    /// `sum J(o)^T e(o)` for the warp `p + M o`, in one pass over the B window: with
+    /// `w' = B(W(o)) - mean T`, the sums `A = sum J w'`, `sum w'`, `sum w'^2` give the
+    /// normalised error's gradient as `g (A - mean(w') sum J) - sum J (T - mean T)`, `g` the
+    /// ratio of the standard deviations (`g = 1`, no mean removed, without `gain_bias`).
+    /// `None` when B's window is flat under `gain_bias`. `win` is scratch of `nw * nw`.
+    /// [`Template::gradient_reference`] is the plain form; the tests hold them together.
+    fn gradient(
+        &self,
+        b: &Frame<'_>,
+        p: [f32; 2],
+        m: [[f32; 2]; 2],
+        gain_bias: bool,
+        win: &mut [f32],
+    ) -> Option<[f32; NP]> {
+        let (nw, np) = (self.nw, self.np);
+        let c0 = (nw / 2) as f32;
+        let (mut sw, mut sww) = (0.0f32, 0.0f32);
+        if np == 2 {
+            sample_window(b, p[0] - 0.5 - c0, p[1] - 0.5 - c0, nw, win);
+        }
+        if np != 2 {
+            sample_warped(b, p, m, nw, win);
+        }
+        // Per row (y fixed): with a = gx w', c = gy w', the affine sums are
+        // sum a x, y sum a, sum c x, y sum c, sum a, sum c.
+        let (mut ax, mut ay, mut cx, mut cy, mut sa, mut sc) = (0.0f32, 0.0, 0.0, 0.0, 0.0, 0.0);
+        for j in 0..nw {
+            let y = j as f32 - c0;
+            let row = j * nw..(j + 1) * nw;
+            let (wr, gxr, gyr) = (&win[row.clone()], &self.gx[row.clone()], &self.gy[row]);
+            let (mut ra, mut rc, mut rax, mut rcx) = (0.0f32, 0.0, 0.0, 0.0);
+            for i in 0..nw {
+                let w = wr[i] - self.t_mean;
+                sw += w;
+                sww += w * w;
+                let (a, c) = (gxr[i] * w, gyr[i] * w);
+                let x = i as f32 - c0;
+                ra += a;
+                rc += c;
+                rax += a * x;
+                rcx += c * x;
+            }
+            ax += rax;
+            ay += y * ra;
+            cx += rcx;
+            cy += y * rc;
+            sa += ra;
+            sc += rc;
+        }
+        let acc = if np == 2 {
+            [sa, sc, 0.0, 0.0, 0.0, 0.0]
+        } else {
+            [ax, ay, cx, cy, sa, sc]
+        };
+        let mut d = [0.0f32; NP];
+        if gain_bias {
+            let n = (nw * nw) as f32;
+            let mean = sw / n;
+            let std = math::sqrt((sww / n - mean * mean).max(0.0));
+            if std.is_nan() || std <= 1e-3 {
+                return None;
+            }
+            let g = self.t_std / std;
+            for q in 0..np {
+                d[q] = g * (acc[q] - mean * self.sum_j[q]) - self.sum_jt[q];
+            }
+        } else {
+            for q in 0..np {
+                d[q] = acc[q] - self.sum_jt[q];
+            }
+        }
+        Some(d)
+    }
+
+    /// The plain form of [`Template::gradient`]: sample the window, normalise it, take the
+    /// error, accumulate.
+    #[cfg(test)]
+    fn gradient_reference(
+        &self,
+        b: &Frame<'_>,
+        p: [f32; 2],
+        m: [[f32; 2]; 2],
+        gain_bias: bool,
+        win: &mut [f32],
+    ) -> Option<[f32; NP]> {
+        let (nw, np) = (self.nw, self.np);
+        let c0 = (nw / 2) as f32;
+        let (umax, vmax) = ((b.width - 2) as f32, (b.height - 2) as f32);
+        for j in 0..nw {
+            for i in 0..nw {
+                let (x, y) = (i as f32 - c0, j as f32 - c0);
+                let u = p[0] - 0.5 + m[0][0] * x + m[0][1] * y;
+                let v = p[1] - 0.5 + m[1][0] * x + m[1][1] * y;
+                win[j * nw + i] = sample(b, u.clamp(0.0, umax), v.clamp(0.0, vmax));
+            }
+        }
+        if gain_bias {
+            let (b_mean, b_std) = mean_std(win);
+            if b_std.is_nan() || b_std <= 1e-3 {
+                return None;
+            }
+            let gain = self.t_std / b_std;
+            for w in win.iter_mut() {
+                *w = (*w - b_mean) * gain + self.t_mean;
+            }
+        }
+        let mut d = [0.0f32; NP];
+        for j in 0..nw {
+            for i in 0..nw {
+                let k = j * nw + i;
+                let e = win[k] - self.tw[k];
+                let jr = jacobian(np, i as f32 - c0, j as f32 - c0, self.gx[k], self.gy[k]);
+                for q in 0..np {
+                    d[q] += jr[q] * e;
+                }
+            }
+        }
+        Some(d)
+    }
+}
+
 /// One match: the refined (or kept) B position and why. The frames must have passed
 /// `Frame::check` (as [`refine_matches`] does).
 fn refine_point(
@@ -356,65 +562,27 @@ fn refine_point(
         return (pb, Outcome::Flat);
     }
     let (t_mean, t_std) = mean_std(tw);
+    let tpl = Template::new(tw, gx, gy, nw, np, t_mean, t_std);
     let mut win = [0.0f32; MAX_W * MAX_W];
     let win = &mut win[..n];
     let mut p = pb;
     // Rows of M (identity for a translation).
     let mut m = [[1.0f32, 0.0], [0.0, 1.0]];
     for _ in 0..params.max_iters {
-        // Warp the B window.
-        if np == 2 {
-            if !inside(b, p, r) {
-                // The start was inside: the estimate walked out.
-                return (pb, Outcome::Diverged);
-            }
-            sample_window(b, p[0] - 0.5 - c0, p[1] - 0.5 - c0, nw, win);
-        } else {
-            // The point's own square window must be inside; samples of the warped window
-            // that fall outside take the nearest border pixel (a rotated or scaled window near
-            // a border would otherwise refuse most border matches, which steer a homography's
-            // corners the most).
-            let finite = m.iter().flatten().all(|v| v.is_finite());
-            if !finite {
-                return (pb, Outcome::Diverged);
-            }
-            if !inside(b, p, r) {
-                // The start was inside: the estimate walked out.
-                return (pb, Outcome::Diverged);
-            }
-            let (umax, vmax) = ((b.width - 2) as f32, (b.height - 2) as f32);
-            for j in 0..nw {
-                let y = j as f32 - c0;
-                for i in 0..nw {
-                    let x = i as f32 - c0;
-                    let u = p[0] - 0.5 + m[0][0] * x + m[0][1] * y;
-                    let v = p[1] - 0.5 + m[1][0] * x + m[1][1] * y;
-                    win[j * nw + i] = sample(b, u.clamp(0.0, umax), v.clamp(0.0, vmax));
-                }
-            }
+        if !m.iter().flatten().all(|v| v.is_finite()) {
+            return (pb, Outcome::Diverged);
         }
-        if params.gain_bias {
-            let (b_mean, b_std) = mean_std(win);
-            if b_std.is_nan() || b_std <= 1e-3 {
-                return (pb, Outcome::Diverged);
-            }
-            let gain = t_std / b_std;
-            for w in win.iter_mut() {
-                *w = (*w - b_mean) * gain + t_mean;
-            }
+        // The point's own square window must be inside (the start was: the estimate walked
+        // out). Samples of a warped window that fall outside take the nearest border pixel (a
+        // rotated or scaled window near a border would otherwise refuse most border matches,
+        // which steer a homography's corners the most).
+        if !inside(b, p, r) {
+            return (pb, Outcome::Diverged);
         }
         // d = H^-1 sum J^T e.
-        let mut d = [0.0f32; NP];
-        for j in 0..nw {
-            for i in 0..nw {
-                let k = j * nw + i;
-                let e = win[k] - tw[k];
-                let jr = jacobian(np, i as f32 - c0, j as f32 - c0, gx[k], gy[k]);
-                for q in 0..np {
-                    d[q] += jr[q] * e;
-                }
-            }
-        }
+        let Some(mut d) = tpl.gradient(b, p, m, params.gain_bias, win) else {
+            return (pb, Outcome::Diverged);
+        };
         cholesky_solve(&h, np, &mut d);
         // W <- W o W(d)^-1; the point moves by M t_inv.
         let (step_x, step_y) = if np == 2 {
@@ -519,6 +687,117 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn warped_sampling_equals_the_plain_bilinear_sample_clamped() {
+        let (w, h, stride) = (41, 29, 50);
+        let mut data = vec![0u8; stride * h];
+        for (k, v) in data.iter_mut().enumerate() {
+            *v = ((k * 2_654_435_761) >> 13) as u8;
+        }
+        let f = Frame {
+            data: &data,
+            width: w,
+            height: h,
+            stride,
+        };
+        let mut out = [0.0f32; MAX_W * MAX_W];
+        let (umax, vmax) = ((w - 2) as f32, (h - 2) as f32);
+        for &(p, m, n) in &[
+            ([20.5, 14.5], [[1.0, 0.0], [0.0, 1.0]], 15),
+            ([12.3, 9.8], [[0.9, -0.3], [0.35, 1.1]], 15),
+            // Reaches past every border: clamped.
+            ([3.0, 2.0], [[1.6, 0.4], [-0.5, 1.4]], 15),
+            ([38.0, 26.0], [[1.2, 0.0], [0.0, 1.2]], 5),
+        ] {
+            sample_warped(&f, p, m, n, &mut out);
+            let c0 = (n / 2) as f32;
+            for j in 0..n {
+                for i in 0..n {
+                    let (x, y) = (i as f32 - c0, j as f32 - c0);
+                    let u = (p[0] - 0.5 + m[0][0] * x + m[0][1] * y).clamp(0.0, umax);
+                    let v = (p[1] - 0.5 + m[1][0] * x + m[1][1] * y).clamp(0.0, vmax);
+                    let want = sample(&f, u, v);
+                    assert!(
+                        (out[j * n + i] - want).abs() < 1e-3,
+                        "{p:?} {m:?} ({i}, {j})"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn fused_gradient_equals_the_reference() {
+        let (w, h) = (112, 96);
+        let s = [[1.1, -0.2], [0.25, 0.95]];
+        let da = render_warped(w, h, [[1.0, 0.0], [0.0, 1.0]], [0.0, 0.0], 1.0, 0.0);
+        let db = render_warped(w, h, s, [1.3, -0.7], 0.7, 40.0);
+        let (fa, fb) = (Frame::new(&da, w, h), Frame::new(&db, w, h));
+        let mut cases = 0;
+        for (motion, np) in [(Motion::Translation, 2), (Motion::Affine, NP)] {
+            for r in [2, 4, MAX_RADIUS] {
+                let (nt, nw) = (2 * r + 3, 2 * r + 1);
+                for &(pa, pb, m) in &[
+                    ([40.0, 30.0], [41.2, 29.4], [[1.0, 0.0], [0.0, 1.0]]),
+                    ([70.3, 55.8], [72.0, 57.1], [[1.1, -0.2], [0.25, 0.95]]),
+                    // Near a border: the warped window is clamped.
+                    (
+                        [12.0, 50.0],
+                        [r as f32 + 1.0, 48.0],
+                        [[1.3, 0.3], [-0.3, 1.3]],
+                    ),
+                ] {
+                    let m = if np == 2 { [[1.0, 0.0], [0.0, 1.0]] } else { m };
+                    let mut t = [0.0f32; MAX_T * MAX_T];
+                    let rt = (r + 1) as f32;
+                    sample_window(&fa, pa[0] - 0.5 - rt, pa[1] - 0.5 - rt, nt, &mut t);
+                    let n = nw * nw;
+                    let (mut tw, mut gx, mut gy) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+                    for j in 0..nw {
+                        for i in 0..nw {
+                            let c = (j + 1) * nt + (i + 1);
+                            tw[j * nw + i] = t[c];
+                            gx[j * nw + i] = 0.5 * (t[c + 1] - t[c - 1]);
+                            gy[j * nw + i] = 0.5 * (t[c + nt] - t[c - nt]);
+                        }
+                    }
+                    let (tm, ts) = mean_std(&tw);
+                    let tpl = Template::new(&tw, &gx, &gy, nw, np, tm, ts);
+                    for gain_bias in [false, true] {
+                        let mut w1 = vec![0.0; n];
+                        let mut w2 = vec![0.0; n];
+                        let fast = tpl.gradient(&fb, pb, m, gain_bias, &mut w1).unwrap();
+                        let slow = tpl
+                            .gradient_reference(&fb, pb, m, gain_bias, &mut w2)
+                            .unwrap();
+                        let scale = slow.iter().fold(1.0f32, |a, v| a.max(v.abs()));
+                        for q in 0..np {
+                            assert!(
+                                (fast[q] - slow[q]).abs() <= 1e-4 * scale,
+                                "{motion:?} r {r} gain_bias {gain_bias}: {fast:?} vs {slow:?}"
+                            );
+                        }
+                        cases += 1;
+                    }
+                }
+            }
+        }
+        assert_eq!(cases, 36);
+        // A flat B window under gain and bias is refused by both.
+        let flat = vec![90u8; w * h];
+        let ff = Frame::new(&flat, w, h);
+        let (tw, gx, gy) = (vec![1.0; 25], vec![1.0; 25], vec![0.5; 25]);
+        let tpl = Template::new(&tw, &gx, &gy, 5, NP, 1.0, 2.0);
+        let mut win = vec![0.0; 25];
+        let id = [[1.0, 0.0], [0.0, 1.0]];
+        assert!(tpl
+            .gradient(&ff, [40.0, 40.0], id, true, &mut win)
+            .is_none());
+        assert!(tpl
+            .gradient_reference(&ff, [40.0, 40.0], id, true, &mut win)
+            .is_none());
     }
 
     #[test]
