@@ -12,7 +12,9 @@
 # calibration pairs, drawn from $POOL/train only), SIDES ("120 240 480"), CLASSIC (0: reuse
 # $OUT/eval-classic-baselines.json when it exists; the classic numbers do not depend on the
 # model), STEP (all; `card` only rewrites MODEL_CARD.md and README.md's accuracy block from the
-# reports already in $OUT), README_BLOCK (1: with OUT=models, rewrite README.md's accuracy block).
+# reports already in $OUT), README_BLOCK (1: with OUT=models, rewrite README.md's accuracy block),
+# TAU_C (empty: the checkpoint's; else the exported coarse confidence threshold, noted in the
+# card with TAU_C_WHY).
 #
 # Quantization targets (docs/QUANTIZATION.md, issue 8): int8 AUC@5 within 1.0 point of float
 # and median coordinate difference <= 0.25 px; f16 AUC@5 within 0.1 point. A missed target
@@ -28,6 +30,8 @@ POOL=${POOL:-data/pool}
 PAIRS=${PAIRS:-128}
 SIDES=${SIDES:-120 240 480}
 CLASSIC=${CLASSIC:-0}
+TAU_C=${TAU_C:-}
+TAU_C_WHY=${TAU_C_WHY:-}
 STEP=${STEP:-all}
 PY=tools/.venv/bin/python
 SURE=target/release/sure
@@ -71,8 +75,11 @@ F32=$OUT/sure-tiny-f32.sure
 F16=$OUT/sure-tiny-f16.sure
 INT8=$OUT/sure-tiny-int8.sure
 
-say "export $CKPT -> $F32_ST"
-"$PY" tools/export.py weights --checkpoint "$CKPT" --out "$F32_ST"
+say "export $CKPT -> $F32_ST${TAU_C:+ (tau_c $TAU_C)}"
+"$PY" tools/export.py weights --checkpoint "$CKPT" --out "$F32_ST" ${TAU_C:+--tau-c "$TAU_C"}
+if [ -n "$TAU_C" ]; then
+  echo "note Exported with tau_c = $TAU_C (the coarse confidence threshold; the training config has $("$PY" -c 'import sys, torch; import json; c = torch.load(sys.argv[1], map_location="cpu", weights_only=False); print(json.loads(c["config"])["tau_c"])' "$CKPT")). ${TAU_C_WHY:-}" >> "$OUT/build-info.txt"
+fi
 say "import -> $F32"
 "$SURE" import "$F32_ST" "$F32"
 
