@@ -119,7 +119,7 @@ fi
 
 say "model card"
 MACS=$(cd tools && .venv/bin/python -m sure_ref.model --report --config tiny --size 160x120 320x240 640x480)
-export RUN CKPT OUT VAL POOL PAIRS MACS
+export RUN CKPT OUT VAL POOL PAIRS MACS TAU_C
 "$PY" - <<'EOF'
 import csv, json, os, subprocess
 from pathlib import Path
@@ -378,6 +378,7 @@ import json, os, re
 from pathlib import Path
 
 run, out = Path(os.environ["RUN"]), Path(os.environ["OUT"])
+tau = f" TAU_C={os.environ['TAU_C']}" if os.environ.get("TAU_C") else ""
 ev = json.loads((out / "eval-classic.json").read_text())
 c8 = json.loads((out / "compare-int8.json").read_text())
 c16 = json.loads((out / "compare-f16.json").read_text())
@@ -449,8 +450,8 @@ for name, c, lim, med in (("f16", c16, 0.1, None), ("int8", c8, 1.0, 0.25)):
 lines += ["", f"(A quantized AUC above float is RANSAC noise: with {c8['n_pairs']} pairs one pair moves an AUC by up to",
           f"{100 / c8['n_pairs']:.2f} points; the coordinate columns measure the quantization error.)", "",
           "Reproduce (20 to 30 minutes on two cores; it rewrites this section):", "", "```sh",
-          f"RUN={run} scripts/ship-model.sh               # export, import, quantize, compare, evaluate, card, README",
-          f"RUN={run} CLASSIC=1 scripts/ship-model.sh     # also re-run the SIFT/ORB/AKAZE baselines",
+          f"RUN={run}{tau} scripts/ship-model.sh               # export, import, quantize, compare, evaluate, card, README",
+          f"RUN={run}{tau} CLASSIC=1 scripts/ship-model.sh     # also re-run the SIFT/ORB/AKAZE baselines",
           "PYTHONPATH=data/cache/opencv-contrib tools/.venv/bin/python tools/compare_classic.py data/hpatches-val \\",
           "    --sure \"sure-tiny int8=models/sure-tiny-int8.sure\" --sides 240 --crosscheck-eval 240", "```", "",
           "AKAZE is in opencv-contrib's `xfeatures2d` since OpenCV 5; `scripts/ship-model.sh` installs",
