@@ -656,13 +656,15 @@ mod tests {
         }
     }
 
+    /// Pseudo-random pixels (a multiplicative hash of the index).
+    fn hashed_pixels(n: usize) -> Vec<u8> {
+        (0..n).map(|k| ((k * 2_654_435_761) >> 13) as u8).collect()
+    }
+
     #[test]
     fn window_sampling_equals_the_plain_bilinear_sample() {
         let (w, h, stride) = (41, 29, 50);
-        let mut data = vec![0u8; stride * h];
-        for (k, v) in data.iter_mut().enumerate() {
-            *v = ((k * 2_654_435_761) >> 13) as u8;
-        }
+        let data = hashed_pixels(stride * h);
         let f = Frame {
             data: &data,
             width: w,
@@ -692,10 +694,7 @@ mod tests {
     #[test]
     fn warped_sampling_equals_the_plain_bilinear_sample_clamped() {
         let (w, h, stride) = (41, 29, 50);
-        let mut data = vec![0u8; stride * h];
-        for (k, v) in data.iter_mut().enumerate() {
-            *v = ((k * 2_654_435_761) >> 13) as u8;
-        }
+        let data = hashed_pixels(stride * h);
         let f = Frame {
             data: &data,
             width: w,
