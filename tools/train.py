@@ -12,7 +12,12 @@ the true batch size against CANONICAL_BS = 64; the SURE paper quotes 2e-3 at its
 decay to 2 % of the peak; gradient-norm clipping 0.5 (LoFTR's default).
 
 Supervision: the head runs on the ground-truth coarse pairs (LoFTR/E-LoFTR train the fine
-level on ground-truth matches); losses in `sure_ref/losses.py`, ground truth in
+level on ground-truth matches) and, with `--own-weight W > 0`, also on the matcher's own coarse
+matches of the step (mutual nearest neighbours above tau_c, as at inference), whose targets
+come from the true homography and lie outside the cell for a wrong match (`gt.match_targets`,
+clipped to `--own-clip` cells): the head then sees the mistakes it will be asked to doubt, and
+the NIG loss raises rho / lowers eta there. That term is `W * lambda_f * L_f(own)` with its own
+regulariser weight `--own-zeta`. Losses in `sure_ref/losses.py`, ground truth in
 `sure_ref/gt.py`. Training pairs are random crops (`--size`) at random scale of a pool image
 and its homography-warped view (`sure_ref/data.py`, `--strength`).
 
@@ -44,15 +49,37 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from sure_ref import data as D  # noqa: E402
 from sure_ref.config import SureConfig, get_config  # noqa: E402
-from sure_ref.gt import homography_gt, warp  # noqa: E402
-from sure_ref.losses import LossWeights, sure_loss  # noqa: E402
+from sure_ref.gt import homography_gt, match_targets, warp  # noqa: E402
+from sure_ref.losses import LossWeights, fine_loss, sure_loss  # noqa: E402
 from sure_ref.model import build_model, count_parameters, expand_avg_fusion  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 TRAIN_FIELDS = ["step", "time_s", "lr", "loss", "loss_c", "loss_fx", "loss_fy", "fine_l1",
-                "n_gt", "step_s", "pairs_per_s"]
+                "loss_own", "n_own", "n_gt", "step_s", "pairs_per_s"]
 VAL_FIELDS = ["step", "time_s", "precision", "recall", "epe_px", "epe_px_filtered", "auc3",
-              "auc5", "auc10", "matches", "pairs", "val_s"]
+              "auc5", "auc10", "matches", "pairs", "sp_ue", "sp_ua", "sp_conf", "sp_ua_ue",
+              "val_s"]
+
+
+def spearman(x: Sequence[float], y: Sequence[float]) -> float:
+    """Spearman's rank correlation (average ranks for ties); NaN for fewer than 3 values."""
+    x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    if len(x) < 3:
+        return float("nan")
+
+    def ranks(v):
+        order = np.argsort(v, kind="stable")
+        r = np.empty(len(v))
+        r[order] = np.arange(len(v), dtype=np.float64)
+        # average ranks of ties
+        _, inv, cnt = np.unique(v, return_inverse=True, return_counts=True)
+        sums = np.bincount(inv, weights=r)
+        return sums[inv] / cnt[inv]
+
+    rx, ry = ranks(x), ranks(y)
+    rx, ry = rx - rx.mean(), ry - ry.mean()
+    den = math.sqrt(float((rx * rx).sum() * (ry * ry).sum()))
+    return float((rx * ry).sum() / den) if den > 0 else float("nan")
 
 
 def parse_size(s: str) -> Tuple[int, int]:
@@ -140,6 +167,12 @@ def validate(model, pairs, device, batch: int = 8, ransac_px: float = 3.0, max_m
     epe_keep: List[float] = []
     errors: List[float] = []
     n_matches = 0
+    # Every predicted match (right or wrong coarse cell): its end-point error against the
+    # truth and its uncertainties, for the Spearman correlations.
+    all_err: List[float] = []
+    all_ua: List[float] = []
+    all_ue: List[float] = []
+    all_conf: List[float] = []
     for s in range(0, len(pairs), batch):
         chunk = pairs[s:s + batch]
         a = torch.from_numpy(np.stack([p[0] for p in chunk]))[:, None].to(device)
@@ -164,6 +197,10 @@ def validate(model, pairs, device, batch: int = 8, ransac_px: float = 3.0, max_m
         err = (pb - q).norm(dim=1)
         keep = out["keep"].cpu()
         epe_all += err[cell_ok].tolist()
+        all_err += err.tolist()
+        all_ua += out["u_a"].cpu().double().tolist()
+        all_ue += out["u_e"].cpu().double().tolist()
+        all_conf += out["pts_conf"].cpu().double().tolist()
         epe_keep += err[cell_ok & keep].tolist()
         for bi in range(len(chunk)):
             sel = (mb == bi) & keep
@@ -185,8 +222,23 @@ def validate(model, pairs, device, batch: int = 8, ransac_px: float = 3.0, max_m
         "epe_px": float(np.mean(epe_all)) if epe_all else float("nan"),
         "epe_px_filtered": float(np.mean(epe_keep)) if epe_keep else float("nan"),
         "auc3": a3, "auc5": a5, "auc10": a10, "matches": n_matches / max(1, len(pairs)),
-        "pairs": len(pairs), "val_s": time.time() - t0,
+        "pairs": len(pairs), "sp_ue": spearman(all_err, all_ue), "sp_ua": spearman(all_err, all_ua),
+        "sp_conf": spearman(all_err, [-c for c in all_conf]), "sp_ua_ue": spearman(all_ua, all_ue),
+        "val_s": time.time() - t0,
     }
+
+
+def apply_freeze(model, only: Sequence[str]) -> None:
+    """With `only` (parameter-name prefixes, e.g. `head.`), trains those parameters alone: the
+    others stop taking gradients and their modules run in eval mode (BatchNorm keeps its
+    running statistics), so the frozen part of the network stays exactly as it was."""
+    if not only:
+        return
+    for name, p in model.named_parameters():
+        p.requires_grad_(any(name.startswith(o) for o in only))
+    for name, m in model.named_modules():
+        if name and not any(name.startswith(o) or o.startswith(name + ".") for o in only):
+            m.eval()
 
 
 def parse_override(kv: str, cfg: SureConfig):
@@ -378,6 +430,16 @@ def build_parser():
     ap.add_argument("--zeta", type=float, default=1.0,
                     help="weight of the evidential regulariser L_reg in L_f (paper: 1; Deep Evidential "
                          "Regression uses 0.01 to 0.1)")
+    ap.add_argument("--own-weight", type=float, default=0.0,
+                    help="weight of the fine loss on the matcher's own coarse matches (0: ground-truth "
+                         "pairs only, as LoFTR)")
+    ap.add_argument("--own-zeta", type=float, default=None,
+                    help="regulariser weight on the own matches (default: --zeta)")
+    ap.add_argument("--train-only", nargs="*", default=[], metavar="PREFIX",
+                    help="train only the parameters under these name prefixes (e.g. head.); the rest "
+                         "is frozen, BatchNorm included")
+    ap.add_argument("--own-clip", type=float, default=4.0,
+                    help="clip of the own matches' targets, in cells per axis")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override one config field (repeatable; e.g. fusion_pool=conv); the run's "
                          "config, with the override, goes into run.json and every checkpoint")
@@ -419,7 +481,9 @@ def train(args) -> Dict[str, list]:
     global_batch = args.batch * world
     peak = args.lr * global_batch / args.ref_batch
     warmup = args.warmup if args.warmup >= 0 else max(1, args.steps // 20)
-    opt = torch.optim.AdamW(model.parameters(), lr=peak, weight_decay=args.weight_decay)
+    if args.train_only:
+        apply_freeze(model, args.train_only)
+    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=peak, weight_decay=args.weight_decay)
     if ck is not None:
         opt.load_state_dict(ck["optimizer"])
     ddp_model = model
@@ -462,6 +526,7 @@ def train(args) -> Dict[str, list]:
     t_log = time.time()
     n_acc = 0
     model.train()
+    apply_freeze(model, args.train_only)
     step = start_step
     while step < args.steps:
         lr = lr_at(step, peak, warmup, args.steps)
@@ -476,6 +541,20 @@ def train(args) -> Dict[str, list]:
         gt_idx = (gt.b.to(device), gt.i.to(device), gt.j.to(device))
         res = ddp_model(ta, tb, pairs=gt_idx)
         losses = sure_loss(res, gt_conf, gt_fine, weights, gt_idx)
+        n_own = 0
+        losses["loss_own"] = torch.zeros(())
+        if args.own_weight > 0:
+            mb, mi, mj = res["match_b"], res["match_i"], res["match_j"]
+            y_own, ok = match_targets(torch.from_numpy(hm), mb.cpu(), mi.cpu(), mj.cpu(), (h, w), (h, w),
+                                      clip=args.own_clip)
+            ok = ok.to(device)
+            if bool(ok.any()):
+                own = model.refine(res, mb[ok], mi[ok], mj[ok])
+                zeta_own = args.zeta if args.own_zeta is None else args.own_zeta
+                lf = fine_loss(y_own.to(device)[ok], own["psi"], own["eta"], own["kappa"], own["rho"], zeta_own)
+                losses["loss_own"] = lf[0] + lf[1]
+                losses["loss"] = losses["loss"] + args.own_weight * weights.lambda_f * losses["loss_own"]
+                n_own = int(ok.sum())
         opt.zero_grad(set_to_none=True)
         losses["loss"].backward()
         gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), args.clip) if args.clip > 0 else None
@@ -483,8 +562,9 @@ def train(args) -> Dict[str, list]:
         if finite:
             opt.step()
         step += 1
-        for k in ("loss", "loss_c", "loss_fx", "loss_fy", "fine_l1"):
+        for k in ("loss", "loss_c", "loss_fx", "loss_fy", "fine_l1", "loss_own"):
             acc[k] = acc.get(k, 0.0) + float(losses[k].detach())
+        acc["n_own"] = acc.get("n_own", 0.0) + n_own / args.batch
         acc["n_gt"] = acc.get("n_gt", 0.0) + gt.b.numel() / args.batch
         n_acc += 1
         for k in history:
@@ -504,6 +584,7 @@ def train(args) -> Dict[str, list]:
             acc, n_acc, t_log = {}, 0, time.time()
         if rank == 0 and val_pairs is not None and (step % args.val_every == 0 or step == args.steps):
             v = validate(model, val_pairs, device)
+            apply_freeze(model, args.train_only)
             v.update(step=step, time_s=time.time() - t_start)
             append_csv(out / "val.csv", VAL_FIELDS, v)
             if not args.quiet:

@@ -126,6 +126,9 @@ pub struct Tolerances {
     pub min_spearman_ue: Option<f64>,
     /// Largest drop of AUC@5 px (in points, float minus quantized).
     pub max_auc5_drop: Option<f64>,
+    /// Largest median `|u_quant / u_float - 1|` over shared matches, for u_a and for u_e (the
+    /// quantized uncertainties must keep the float scale, not only its ranking).
+    pub max_u_ratio_dev: Option<f64>,
 }
 
 /// One pair's comparison.
@@ -156,6 +159,12 @@ pub struct CompareReport {
     pub max_px: Option<f64>,
     pub spearman_ua: Option<f64>,
     pub spearman_ue: Option<f64>,
+    /// Median of `u_quant / u_float` over shared matches, for u_a and u_e.
+    pub median_ratio_ua: Option<f64>,
+    pub median_ratio_ue: Option<f64>,
+    /// Median of `|u_quant / u_float - 1|`, for u_a and u_e.
+    pub median_ratio_dev_ua: Option<f64>,
+    pub median_ratio_dev_ue: Option<f64>,
     /// Pairs with ground truth.
     pub n_gt: usize,
     pub auc_float: Option<[f64; 3]>,
@@ -380,6 +389,11 @@ pub fn compare_loaded(
             m
         })
     };
+    let ratios = |u: &(Vec<f64>, Vec<f64>)| -> Vec<f64> {
+        u.0.iter().zip(&u.1).map(|(f, q)| q / f).collect()
+    };
+    let ratio_ua = crate::uncertainty::ratio_stats(&ratios(&ua));
+    let ratio_ue = crate::uncertainty::ratio_stats(&ratios(&ue));
     Ok(CompareReport {
         float_model: names.0.to_string(),
         quant_model: names.1.to_string(),
@@ -399,6 +413,10 @@ pub fn compare_loaded(
             .fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v)))),
         spearman_ua: geometry::spearman(&ua.0, &ua.1),
         spearman_ue: geometry::spearman(&ue.0, &ue.1),
+        median_ratio_ua: ratio_ua.map(|r| r.0),
+        median_ratio_ue: ratio_ue.map(|r| r.0),
+        median_ratio_dev_ua: ratio_ua.map(|r| r.1),
+        median_ratio_dev_ue: ratio_ue.map(|r| r.1),
         n_gt: err_f[0].len(),
         auc_float: auc(&err_f),
         auc_quant: auc(&err_q),
@@ -437,6 +455,27 @@ pub fn check(r: &mut CompareReport, tol: &Tolerances) {
         v.push("AUC@5 drop is undefined (no pair has a ground-truth homography)".to_string());
     } else {
         max("AUC@5 drop (points)", drop, tol.max_auc5_drop);
+    }
+    {
+        let mut max = |what: &str, got: Option<f64>, limit: Option<f64>| {
+            if let Some(l) = limit {
+                match got {
+                    Some(g) if g <= l => {}
+                    Some(g) => v.push(format!("{what} = {g:.4} is above the limit {l}")),
+                    None => v.push(format!("{what} is undefined, limit {l}")),
+                }
+            }
+        };
+        max(
+            "median |u_a quant / float - 1|",
+            r.median_ratio_dev_ua,
+            tol.max_u_ratio_dev,
+        );
+        max(
+            "median |u_e quant / float - 1|",
+            r.median_ratio_dev_ue,
+            tol.max_u_ratio_dev,
+        );
     }
     let mut min = |what: &str, got: Option<f64>, limit: Option<f64>| {
         if let Some(l) = limit {
@@ -479,6 +518,22 @@ pub fn markdown(r: &CompareReport) -> String {
         vec!["max coord. diff (px)".to_string(), opt(r.max_px, 4)],
         vec!["Spearman u_a".to_string(), opt(r.spearman_ua, 4)],
         vec!["Spearman u_e".to_string(), opt(r.spearman_ue, 4)],
+        vec![
+            "median u_a quant / float (|· − 1|)".to_string(),
+            format!(
+                "{} ({})",
+                opt(r.median_ratio_ua, 4),
+                opt(r.median_ratio_dev_ua, 4)
+            ),
+        ],
+        vec![
+            "median u_e quant / float (|· − 1|)".to_string(),
+            format!(
+                "{} ({})",
+                opt(r.median_ratio_ue, 4),
+                opt(r.median_ratio_dev_ue, 4)
+            ),
+        ],
         vec!["AUC@3/5/10 float".to_string(), auc(r.auc_float)],
         vec!["AUC@3/5/10 quantized".to_string(), auc(r.auc_quant)],
     ];
@@ -536,6 +591,7 @@ mod tests {
             confidence: 0.5,
             aleatoric: 1.0,
             epistemic: 1.0,
+            ..Match::default()
         }
     }
 
@@ -565,6 +621,10 @@ mod tests {
             max_px: Some(0.5),
             spearman_ua: Some(0.99),
             spearman_ue: None,
+            median_ratio_ua: Some(1.02),
+            median_ratio_ue: None,
+            median_ratio_dev_ua: Some(0.05),
+            median_ratio_dev_ue: None,
             n_gt: 1,
             auc_float: Some([10.0, 20.0, 30.0]),
             auc_quant: Some([9.0, 18.5, 30.0]),

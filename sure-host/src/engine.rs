@@ -11,14 +11,21 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use image::GrayImage;
+use sure_core::pipeline::filter::filter_matches;
 use sure_core::pipeline::refine::refine_matches;
 pub use sure_core::pipeline::refine::{Motion, RefineParams, RefineStats};
+pub use sure_core::pipeline::Refinement;
 use sure_core::pipeline::{Frame, Match as CoreMatch};
 
 use crate::image_io::{self, GrayInput, InputSize};
 
 /// One match in pixel coordinates (continuous, pixel centres at `i + 0.5`).
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+///
+/// Uncertainties are variances in **cells²** of the model input's coarse grid (one cell = 8
+/// input pixels), averaged over x and y, as `sure-core` gives them;
+/// [`Match::sigma_input_px`] turns one into a standard deviation in input pixels, and the
+/// JSON of `sure match` reports them in pixels of the original images.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
 pub struct Match {
     /// Position in image A.
     pub a: [f32; 2],
@@ -26,10 +33,66 @@ pub struct Match {
     pub b: [f32; 2],
     /// Coarse confidence (dual-softmax probability).
     pub confidence: f32,
-    /// Aleatoric uncertainty u_a (in cells² of the coarse grid, as the model outputs it).
+    /// Aleatoric uncertainty u_a of the output point (after the refinement, the refined
+    /// point's; see `sure_core::pipeline::refine::point_uncertainty`).
     pub aleatoric: f32,
-    /// Epistemic uncertainty u_e.
+    /// Epistemic uncertainty u_e of the output point.
     pub epistemic: f32,
+    /// The network's own u_a, for its own point (before any refinement).
+    pub net_aleatoric: f32,
+    /// The network's own u_e.
+    pub net_epistemic: f32,
+    /// What the refinement did to this match.
+    pub refine: Refinement,
+}
+
+impl Match {
+    /// A variance in cells² as a standard deviation in model-input pixels: `8 sqrt(u)`.
+    pub fn sigma_input_px(u: f32) -> f32 {
+        8.0 * u.max(0.0).sqrt()
+    }
+
+    /// The host record of a `sure-core` match (the network's u kept beside the output's).
+    pub fn from_core(m: &CoreMatch) -> Self {
+        Match {
+            a: m.a,
+            b: m.b,
+            confidence: m.confidence,
+            aleatoric: m.aleatoric,
+            epistemic: m.epistemic,
+            net_aleatoric: m.aleatoric,
+            net_epistemic: m.epistemic,
+            refine: m.refine,
+        }
+    }
+
+    /// The `sure-core` record (without the network's u).
+    pub fn to_core(self) -> CoreMatch {
+        CoreMatch {
+            a: self.a,
+            b: self.b,
+            confidence: self.confidence,
+            aleatoric: self.aleatoric,
+            epistemic: self.epistemic,
+            refine: self.refine,
+        }
+    }
+}
+
+/// Where the uncertainty filter runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FilterMode {
+    /// After the refinement, on the uncertainties of the points that go out (the model's
+    /// quantiles, the paper's 0.95 by default).
+    #[default]
+    Final,
+    /// Inside the matcher, on the network's own uncertainties, before the refinement (the
+    /// paper's pipeline order).
+    Network,
+    /// No uncertainty filter: every match with finite uncertainties (for measuring what the
+    /// filter does).
+    None,
 }
 
 /// Where the default model is looked for, in order: an int8 blob, a float blob, and the random
@@ -181,6 +244,11 @@ pub trait PairMatcher {
     fn stage_times(&self) -> Option<&StageTimes> {
         None
     }
+    /// The model's filter quantiles `(quantile_a, quantile_e)`.
+    fn model_quantiles(&self) -> (f64, f64);
+    /// Switches the matcher's own uncertainty filter on (the model's quantiles) or off (every
+    /// match with finite uncertainties comes out).
+    fn set_filter(&mut self, on: bool);
 }
 
 /// Opens the matcher of `model` at `size`.
@@ -224,16 +292,7 @@ pub fn refine_in_input(
     let (w, h) = (ra.width() as usize, ra.height() as usize);
     let fa = Frame::new(ra.as_raw(), w, h);
     let fb = Frame::new(rb.as_raw(), w, h);
-    let mut core: Vec<CoreMatch> = matches
-        .iter()
-        .map(|m| CoreMatch {
-            a: m.a,
-            b: m.b,
-            confidence: m.confidence,
-            aleatoric: m.aleatoric,
-            epistemic: m.epistemic,
-        })
-        .collect();
+    let mut core: Vec<CoreMatch> = matches.iter().map(|m| m.to_core()).collect();
     let stats = refine_matches(&fa, &fb, &mut core, params)
         .map_err(|e| anyhow::anyhow!("sub-pixel refinement: {e}"))?;
     let mut shifts: Vec<f32> = Vec::with_capacity(stats.refined);
@@ -242,6 +301,9 @@ pub fn refine_in_input(
             shifts.push((c.b[0] - m.b[0]).hypot(c.b[1] - m.b[1]));
         }
         m.b = c.b;
+        m.aleatoric = c.aleatoric;
+        m.epistemic = c.epistemic;
+        m.refine = c.refine;
     }
     shifts.sort_by(f32::total_cmp);
     Ok(RefineReport {
@@ -254,21 +316,45 @@ pub fn refine_in_input(
 
 /// Resizes both images to the matcher's input size, matches them, refines the matches to
 /// sub-pixel positions when `refine` is given, and maps the coordinates back.
+///
+/// `filter` says where the uncertainty filter runs: [`FilterMode::Final`] switches the
+/// matcher's own filter off and filters after the refinement, on the refined points'
+/// uncertainties; [`FilterMode::Network`] is the paper's order (filter in the matcher, then
+/// refine). Without refinement the two give the same matches.
 pub fn run_pair(
     matcher: &mut dyn PairMatcher,
     a: &GrayInput,
     b: &GrayInput,
     refine: Option<&RefineParams>,
+    filter: FilterMode,
 ) -> Result<PairResult> {
     let size = matcher.input_size();
     let ra = image_io::resize_to(&a.gray, size);
     let rb = image_io::resize_to(&b.gray, size);
     let t0 = Instant::now();
+    matcher.set_filter(filter == FilterMode::Network);
     let mut matches = matcher.match_frames(&ra, &rb)?;
     let refine = match refine {
         Some(p) => Some(refine_in_input(&ra, &rb, &mut matches, p)?),
         None => None,
     };
+    if filter == FilterMode::Final {
+        let (qa, qe) = matcher.model_quantiles();
+        let mut core: Vec<CoreMatch> = matches.iter().map(|m| m.to_core()).collect();
+        let mut scratch = vec![0.0f32; core.len()];
+        let kept = filter_matches(&mut core, qa, qe, &mut scratch)
+            .map_err(|e| anyhow::anyhow!("uncertainty filter: {e}"))?;
+        // `core` holds the kept matches in order: keep the host records that match them.
+        let mut k = 0;
+        matches.retain(|m| {
+            let keep = k < kept && m.to_core() == core[k];
+            if keep {
+                k += 1;
+            }
+            keep
+        });
+        anyhow::ensure!(k == kept, "uncertainty filter: kept records do not line up");
+    }
     let match_time = t0.elapsed();
     let (sax, say) = image_io::to_original_scale(a.size(), size);
     let (sbx, sby) = image_io::to_original_scale(b.size(), size);
@@ -365,6 +451,7 @@ mod backend {
         size: InputSize,
         out: Vec<sure_core::Match>,
         times: StageTimes,
+        filter_on: bool,
     }
 
     /// Records when each stage starts; wants no tensors (so tracing costs nothing).
@@ -410,6 +497,11 @@ mod backend {
             let (w, h) = (self.size.width as usize, self.size.height as usize);
             let mut matcher = Matcher::new(&self.model, self.arena.as_mut_slice(), w, h)
                 .map_err(|e| anyhow::anyhow!("cannot plan the matcher at {}: {e}", self.size))?;
+            if !self.filter_on {
+                matcher
+                    .set_quantiles(1.0, 1.0)
+                    .map_err(|e| anyhow::anyhow!("{e}"))?;
+            }
             let fa = Frame::new(a.as_raw(), a.width() as usize, a.height() as usize);
             let fb = Frame::new(b.as_raw(), b.width() as usize, b.height() as usize);
             self.times = StageTimes::default();
@@ -420,20 +512,20 @@ mod backend {
             let n = matcher
                 .match_pair_traced(&fa, &fb, &mut self.out, &mut timer)
                 .map_err(|e| anyhow::anyhow!("matching failed: {e}"))?;
-            Ok(self.out[..n]
-                .iter()
-                .map(|m| Match {
-                    a: m.a,
-                    b: m.b,
-                    confidence: m.confidence,
-                    aleatoric: m.aleatoric,
-                    epistemic: m.epistemic,
-                })
-                .collect())
+            Ok(self.out[..n].iter().map(Match::from_core).collect())
         }
 
         fn stage_times(&self) -> Option<&StageTimes> {
             Some(&self.times)
+        }
+
+        fn model_quantiles(&self) -> (f64, f64) {
+            let c = self.model.config();
+            (c.quantile_a, c.quantile_e)
+        }
+
+        fn set_filter(&mut self, on: bool) {
+            self.filter_on = on;
         }
     }
 
@@ -443,6 +535,7 @@ mod backend {
         arena: AlignedBytes,
         size: InputSize,
         out: Vec<sure_core::Match>,
+        filter_on: bool,
     }
 
     impl PairMatcher for QuantCore<'_> {
@@ -454,21 +547,26 @@ mod backend {
             let (w, h) = (self.size.width as usize, self.size.height as usize);
             let mut matcher = QuantMatcher::new(&self.model, self.arena.as_mut_slice(), w, h)
                 .map_err(|e| anyhow::anyhow!("cannot plan the matcher at {}: {e}", self.size))?;
+            if !self.filter_on {
+                matcher
+                    .set_quantiles(1.0, 1.0)
+                    .map_err(|e| anyhow::anyhow!("{e}"))?;
+            }
             let fa = Frame::new(a.as_raw(), a.width() as usize, a.height() as usize);
             let fb = Frame::new(b.as_raw(), b.width() as usize, b.height() as usize);
             let n = matcher
                 .match_pair(&fa, &fb, &mut self.out)
                 .map_err(|e| anyhow::anyhow!("matching failed: {e}"))?;
-            Ok(self.out[..n]
-                .iter()
-                .map(|m| Match {
-                    a: m.a,
-                    b: m.b,
-                    confidence: m.confidence,
-                    aleatoric: m.aleatoric,
-                    epistemic: m.epistemic,
-                })
-                .collect())
+            Ok(self.out[..n].iter().map(Match::from_core).collect())
+        }
+
+        fn model_quantiles(&self) -> (f64, f64) {
+            let c = self.model.config();
+            (c.quantile_a, c.quantile_e)
+        }
+
+        fn set_filter(&mut self, on: bool) {
+            self.filter_on = on;
         }
     }
 
@@ -504,6 +602,7 @@ mod backend {
                 arena,
                 size,
                 out: vec![sure_core::Match::default(); max],
+                filter_on: true,
             }));
         }
         // f32 blobs run on the reference pipeline, which reports per-stage times.
@@ -521,6 +620,7 @@ mod backend {
             size,
             out: vec![sure_core::Match::default(); max],
             times: StageTimes::default(),
+            filter_on: true,
         }))
     }
 }

@@ -31,9 +31,10 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
 
-use crate::engine::{self, Match, ModelFile, PairMatcher, PairResult, RefineParams};
+use crate::engine::{self, FilterMode, Match, ModelFile, PairMatcher, PairResult, RefineParams};
 use crate::geometry::{self, Mat3, RansacParams};
 use crate::image_io::{self, GrayInput, InputSize};
+use crate::uncertainty::{median_group_spearman, sparsification, Sparsification};
 
 /// Extensions tried for the images of a sequence, in order.
 pub const IMAGE_EXTENSIONS: [&str; 6] = ["ppm", "png", "pgm", "jpg", "jpeg", "JPG"];
@@ -163,6 +164,7 @@ pub struct ModelRunner<'m> {
     model: &'m ModelFile,
     matchers: HashMap<InputSize, Box<dyn PairMatcher + 'm>>,
     refine: Option<RefineParams>,
+    filter: FilterMode,
 }
 
 impl<'m> ModelRunner<'m> {
@@ -172,7 +174,14 @@ impl<'m> ModelRunner<'m> {
             model,
             matchers: HashMap::new(),
             refine: None,
+            filter: FilterMode::Final,
         }
+    }
+
+    /// Where the uncertainty filter runs (default: after the refinement).
+    pub fn with_filter(mut self, filter: FilterMode) -> Self {
+        self.filter = filter;
+        self
     }
 
     /// Refines every pair's matches to sub-pixel positions (`None`: the network's output).
@@ -189,7 +198,7 @@ impl PairRunner for ModelRunner<'_> {
             self.matchers.insert(size, m);
         }
         let m = self.matchers.get_mut(&size).context("matcher cache")?;
-        engine::run_pair(m.as_mut(), a, b, self.refine.as_ref())
+        engine::run_pair(m.as_mut(), a, b, self.refine.as_ref(), self.filter)
     }
 }
 
@@ -263,17 +272,32 @@ pub struct Summary {
     pub mean_total_ms: f64,
 }
 
-/// The uncertainty analysis over all kept matches.
+/// The uncertainty analysis over all output matches (after the filter; end-point errors in
+/// original pixels).
 #[derive(Clone, Debug, Serialize)]
 pub struct UncertaintyAnalysis {
     /// Matches pooled.
     pub n_matches: usize,
-    /// Spearman correlation of end-point error with u_a.
+    /// Spearman correlation of end-point error with u_a, all pairs' matches pooled.
     pub spearman_epe_aleatoric: Option<f64>,
-    /// Spearman correlation of end-point error with u_e.
+    /// Spearman correlation of end-point error with u_e, pooled.
     pub spearman_epe_epistemic: Option<f64>,
-    /// Spearman correlation of end-point error with the confidence.
+    /// Spearman correlation of end-point error with the confidence, pooled (negative when
+    /// confidence ranks the errors).
     pub spearman_epe_confidence: Option<f64>,
+    /// Spearman correlation of end-point error with `1 - confidence`, pooled.
+    pub spearman_epe_one_minus_confidence: Option<f64>,
+    /// Spearman correlation of u_a with u_e, pooled (1: one is the other times a constant
+    /// order-wise and adds nothing).
+    pub spearman_aleatoric_epistemic: Option<f64>,
+    /// Median over pairs (with at least 10 matches) of the per-pair Spearman correlations.
+    pub median_pair_spearman_epe_aleatoric: Option<f64>,
+    pub median_pair_spearman_epe_epistemic: Option<f64>,
+    pub median_pair_spearman_epe_one_minus_confidence: Option<f64>,
+    /// Sparsification by u_e, u_a, `1 - confidence` (pooled).
+    pub sparsification_epistemic: Option<Sparsification>,
+    pub sparsification_aleatoric: Option<Sparsification>,
+    pub sparsification_confidence: Option<Sparsification>,
     /// Median end-point error, original pixels.
     pub median_epe: Option<f64>,
 }
@@ -317,6 +341,23 @@ struct Pool {
     ua: Vec<f64>,
     ue: Vec<f64>,
     conf: Vec<f64>,
+    /// `1 - confidence`, so that every ranked quantity grows with the expected error.
+    one_minus_conf: Vec<f64>,
+    /// Where each pair's matches start.
+    starts: Vec<usize>,
+}
+
+impl Pool {
+    /// `(epe, u)` per pair for `field`.
+    fn groups(&self, field: &[f64]) -> Vec<(Vec<f64>, Vec<f64>)> {
+        let mut ends: Vec<usize> = self.starts[1..].to_vec();
+        ends.push(self.epe.len());
+        self.starts
+            .iter()
+            .zip(ends)
+            .map(|(&s, e)| (self.epe[s..e].to_vec(), field[s..e].to_vec()))
+            .collect()
+    }
 }
 
 /// Scores one pair's matches (already in original pixels) against the ground truth.
@@ -360,6 +401,7 @@ fn score_pair(
         None => (0, None),
     };
     let mut epes = Vec::with_capacity(matches.len());
+    pool.starts.push(pool.epe.len());
     for m in matches.iter() {
         let gt = geometry::apply(h_gt, [f64::from(m.a[0]), f64::from(m.a[1])]);
         let e = gt.map_or(f64::INFINITY, |g| {
@@ -370,6 +412,7 @@ fn score_pair(
         pool.ua.push(f64::from(m.aleatoric));
         pool.ue.push(f64::from(m.epistemic));
         pool.conf.push(f64::from(m.confidence));
+        pool.one_minus_conf.push(1.0 - f64::from(m.confidence));
     }
     let mut finite: Vec<f64> = epes.into_iter().filter(|e| e.is_finite()).collect();
     Scored {
@@ -521,6 +564,17 @@ pub fn evaluate(
         spearman_epe_aleatoric: geometry::spearman(&pool.epe, &pool.ua),
         spearman_epe_epistemic: geometry::spearman(&pool.epe, &pool.ue),
         spearman_epe_confidence: geometry::spearman(&pool.epe, &pool.conf),
+        spearman_epe_one_minus_confidence: geometry::spearman(&pool.epe, &pool.one_minus_conf),
+        spearman_aleatoric_epistemic: geometry::spearman(&pool.ua, &pool.ue),
+        median_pair_spearman_epe_aleatoric: median_group_spearman(&pool.groups(&pool.ua), 10),
+        median_pair_spearman_epe_epistemic: median_group_spearman(&pool.groups(&pool.ue), 10),
+        median_pair_spearman_epe_one_minus_confidence: median_group_spearman(
+            &pool.groups(&pool.one_minus_conf),
+            10,
+        ),
+        sparsification_epistemic: sparsification(&pool.epe, &pool.ue),
+        sparsification_aleatoric: sparsification(&pool.epe, &pool.ua),
+        sparsification_confidence: sparsification(&pool.epe, &pool.one_minus_conf),
         median_epe: median(&mut finite_epe),
     };
     Ok(EvalReport {
@@ -575,6 +629,7 @@ mod tests {
                         confidence: 1.0 / (1.0 + ua),
                         aleatoric: ua,
                         epistemic: ua * 0.5,
+                        ..Match::default()
                     });
                     i += 1;
                 }
@@ -678,6 +733,7 @@ mod tests {
                     confidence: 0.9,
                     aleatoric: 0.1,
                     epistemic: 0.1,
+                    ..Match::default()
                 }
             })
             .collect();

@@ -10,4 +10,5 @@ pub mod import;
 pub mod macs;
 pub mod quantize;
 pub mod report;
+pub mod uncertainty;
 pub mod viz;

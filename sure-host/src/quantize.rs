@@ -56,6 +56,7 @@ pub struct QuantPairMatcher<'m> {
     arena: AlignedBytes,
     size: InputSize,
     out: Vec<sure_core::Match>,
+    filter_on: bool,
 }
 
 impl<'m> QuantPairMatcher<'m> {
@@ -74,6 +75,7 @@ impl<'m> QuantPairMatcher<'m> {
             arena,
             size,
             out: vec![sure_core::Match::default(); max],
+            filter_on: true,
         })
     }
 
@@ -87,21 +89,15 @@ impl<'m> QuantPairMatcher<'m> {
         let (w, h) = (self.size.width as usize, self.size.height as usize);
         let mut m =
             QuantMatcher::new(&self.model, self.arena.as_mut_slice(), w, h).map_err(core_err)?;
+        if !self.filter_on {
+            m.set_quantiles(1.0, 1.0).map_err(core_err)?;
+        }
         let fa = Frame::new(a.as_raw(), a.width() as usize, a.height() as usize);
         let fb = Frame::new(b.as_raw(), b.width() as usize, b.height() as usize);
         let n = m
             .match_pair_observed(&fa, &fb, &mut self.out, obs)
             .map_err(|e| anyhow!("matching failed: {e}"))?;
-        Ok(self.out[..n]
-            .iter()
-            .map(|m| Match {
-                a: m.a,
-                b: m.b,
-                confidence: m.confidence,
-                aleatoric: m.aleatoric,
-                epistemic: m.epistemic,
-            })
-            .collect())
+        Ok(self.out[..n].iter().map(Match::from_core).collect())
     }
 }
 
@@ -112,6 +108,15 @@ impl PairMatcher for QuantPairMatcher<'_> {
 
     fn match_frames(&mut self, a: &GrayImage, b: &GrayImage) -> Result<Vec<Match>> {
         self.match_observed(a, b, &mut ())
+    }
+
+    fn model_quantiles(&self) -> (f64, f64) {
+        let c = self.model.config();
+        (c.quantile_a, c.quantile_e)
+    }
+
+    fn set_filter(&mut self, on: bool) {
+        self.filter_on = on;
     }
 }
 
@@ -1005,6 +1010,10 @@ mod tests {
             max_px: None,
             spearman_ua: None,
             spearman_ue: None,
+            median_ratio_ua: None,
+            median_ratio_ue: None,
+            median_ratio_dev_ua: None,
+            median_ratio_dev_ue: None,
             n_gt: 1,
             auc_float: Some([0.0, auc_f, 0.0]),
             auc_quant: Some([0.0, auc_q, 0.0]),

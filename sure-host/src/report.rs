@@ -80,19 +80,75 @@ pub fn eval_markdown(r: &EvalReport) -> String {
         u.n_matches
     );
     s.push_str(&table(
+        &["Spearman(EPE, ·)", "u_e", "u_a", "1 − confidence"],
         &[
-            "Spearman(EPE, u_a)",
-            "Spearman(EPE, u_e)",
-            "Spearman(EPE, confidence)",
-            "median EPE px",
+            vec![
+                "pooled".into(),
+                opt(u.spearman_epe_epistemic, 3),
+                opt(u.spearman_epe_aleatoric, 3),
+                opt(u.spearman_epe_one_minus_confidence, 3),
+            ],
+            vec![
+                "median per pair".into(),
+                opt(u.median_pair_spearman_epe_epistemic, 3),
+                opt(u.median_pair_spearman_epe_aleatoric, 3),
+                opt(u.median_pair_spearman_epe_one_minus_confidence, 3),
+            ],
         ],
-        &[vec![
-            opt(u.spearman_epe_aleatoric, 3),
-            opt(u.spearman_epe_epistemic, 3),
-            opt(u.spearman_epe_confidence, 3),
-            opt(u.median_epe, 2),
-        ]],
     ));
+    let _ = writeln!(
+        s,
+        "\nSpearman(u_a, u_e) {}; median EPE {} px (original pixels).\n",
+        opt(u.spearman_aleatoric_epistemic, 3),
+        opt(u.median_epe, 2)
+    );
+    s.push_str(&sparsification_table(u));
+    s
+}
+
+/// Mean / median EPE of the matches kept when dropping the most uncertain 10/25/50 %, by u_e,
+/// u_a and 1 − confidence, beside the oracle (dropping by the true error), and AUSE.
+pub fn sparsification_table(u: &crate::hpatches::UncertaintyAnalysis) -> String {
+    let mut s = String::new();
+    let mut header = vec!["ranked by".to_string(), "all: mean / median".to_string()];
+    for f in crate::uncertainty::TABLE_FRACTIONS {
+        header.push(format!("drop {:.0} %: mean / median", f * 100.0));
+    }
+    header.push("AUSE".to_string());
+    let mut rows = Vec::new();
+    let named = [
+        ("u_e", &u.sparsification_epistemic),
+        ("u_a", &u.sparsification_aleatoric),
+        ("1 − confidence", &u.sparsification_confidence),
+    ];
+    for (name, sp) in named {
+        let Some(sp) = sp else { continue };
+        let mut row = vec![
+            name.to_string(),
+            format!("{:.2} / {:.2}", sp.mean_epe, sp.median_epe),
+        ];
+        for r in &sp.rows {
+            row.push(format!("{:.2} / {:.2}", r.mean_epe, r.median_epe));
+        }
+        row.push(format!("{:.3}", sp.ause));
+        rows.push(row);
+    }
+    if let Some(sp) = &u.sparsification_epistemic {
+        let mut row = vec![
+            "oracle (true error)".to_string(),
+            format!("{:.2} / {:.2}", sp.mean_epe, sp.median_epe),
+        ];
+        for r in &sp.rows {
+            row.push(format!(
+                "{:.2} / {:.2}",
+                r.oracle_mean_epe, r.oracle_median_epe
+            ));
+        }
+        row.push("0".to_string());
+        rows.push(row);
+    }
+    let hdr: Vec<&str> = header.iter().map(String::as_str).collect();
+    s.push_str(&table(&hdr, &rows));
     s
 }
 

@@ -9,7 +9,7 @@ use anyhow::{Context, Result};
 use image::{GrayImage, Rgb, RgbImage};
 use std::path::Path;
 
-use crate::engine::Match;
+use crate::engine::{Match, Refinement};
 
 /// Which per-match value colours the lines.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -165,8 +165,16 @@ pub fn render(scene: &Scene, color_by: ColorBy) -> RgbImage {
         let c = colormap(t_of(values[i]));
         draw_line(&mut canvas, pa, pb, c);
         draw_dot(&mut canvas, pa, c);
-        draw_dot(&mut canvas, pb, c);
+        // B's end shows the refinement's outcome: a dot where the point was refined (or no
+        // refinement ran), an open square where it kept the network's point (flat, border,
+        // diverged).
+        if kept_network_point(m) {
+            draw_square(&mut canvas, pb, c);
+        } else {
+            draw_dot(&mut canvas, pb, c);
+        }
     }
+    let any_kept = scene.matches.iter().any(kept_network_point);
 
     // Legend: a colour bar from low to high uncertainty with three labels under it.
     let ly = title_h + DISPLAY_HEIGHT + 6;
@@ -208,8 +216,18 @@ pub fn render(scene: &Scene, color_by: ColorBy) -> RgbImage {
         },
         if log { ", LOG SCALE" } else { "" }
     );
+    let note = if any_kept {
+        format!("{note}; SQUARE = NOT REFINED")
+    } else {
+        note
+    };
     draw_text(&mut canvas, bar_x, ly + 28, &note, Rgb([60, 60, 60]), 1);
     canvas
+}
+
+/// The refinement ran on `m` and left the network's point (flat, border, diverged).
+fn kept_network_point(m: &Match) -> bool {
+    m.refine != Refinement::NOT_RUN && m.refine != Refinement::REFINED
 }
 
 /// Renders and writes a PNG.
@@ -287,6 +305,21 @@ fn draw_line(img: &mut RgbImage, p0: (f64, f64), p1: (f64, f64), c: Rgb<u8>) {
         }
         y += gradient;
         x += 1;
+    }
+}
+
+/// An open 7x7 square around `p`.
+fn draw_square(img: &mut RgbImage, p: (f64, f64), c: Rgb<u8>) {
+    let (cx, cy) = (p.0.round() as i64, p.1.round() as i64);
+    for d in -3..=3 {
+        for (x, y) in [
+            (cx + d, cy - 3),
+            (cx + d, cy + 3),
+            (cx - 3, cy + d),
+            (cx + 3, cy + d),
+        ] {
+            put(img, x, y, c);
+        }
     }
 }
 
@@ -396,6 +429,7 @@ mod tests {
             confidence: 0.5,
             aleatoric: u,
             epistemic: u,
+            ..Match::default()
         }
     }
 

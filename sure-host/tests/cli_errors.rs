@@ -330,7 +330,7 @@ fn imported_blob_matches_like_the_safetensors() {
     let v2: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&j2).unwrap()).unwrap();
     assert_eq!(v1["keypoints0"], v2["keypoints0"]);
-    assert_eq!(v1["epistemic"], v2["epistemic"]);
+    assert_eq!(v1["epistemic_cells2"], v2["epistemic_cells2"]);
 }
 
 #[test]

@@ -61,9 +61,33 @@ fn match_demo_pair_writes_json_and_picture() {
     );
     let v = read_json(&json);
     let n = v["keypoints0"].as_array().unwrap().len();
-    for key in ["keypoints1", "confidence", "aleatoric", "epistemic"] {
+    for key in [
+        "keypoints1",
+        "confidence",
+        "sigma_aleatoric_px",
+        "sigma_epistemic_px",
+        "sigma_aleatoric_input_px",
+        "sigma_epistemic_input_px",
+        "network_sigma_aleatoric_px",
+        "network_sigma_epistemic_px",
+        "aleatoric_cells2",
+        "epistemic_cells2",
+        "refine_outcome",
+    ] {
         assert_eq!(v[key].as_array().unwrap().len(), n, "{key}");
     }
+    // Sigmas are 8 sqrt(u) input pixels, times B's scale (1 here: the demo is 320x240).
+    for (s, u) in v["sigma_epistemic_input_px"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(v["epistemic_cells2"].as_array().unwrap())
+    {
+        let (s, u) = (s.as_f64().unwrap(), u.as_f64().unwrap());
+        assert!((s - 8.0 * u.sqrt()).abs() <= 1e-4 * s.max(1.0), "{s} {u}");
+    }
+    assert_eq!(v["filter"], "final");
+    assert!(stdout.contains("sigma_e px median"), "{stdout}");
     assert!(stdout.contains(&format!("matches: {n} in")), "{stdout}");
     for kp in v["keypoints0"].as_array().unwrap() {
         let (x, y) = (kp[0].as_f64().unwrap(), kp[1].as_f64().unwrap());
@@ -255,11 +279,12 @@ fn refinement_moves_only_b_and_brings_it_closer_to_the_truth() {
         let refs: Vec<&str> = args.iter().map(String::as_str).collect();
         ok(&sure(&refs))
     };
-    let out_r = run(&jr, &[]);
-    let out_n = run(&jn, &["--refine", "none"]);
-    let out_t = run(&jt, &["--refine", "translation"]);
+    // The filter in the network's order, so that every variant outputs the same matches.
+    let out_r = run(&jr, &["--filter", "network"]);
+    let out_n = run(&jn, &["--refine", "none", "--filter", "network"]);
+    let out_t = run(&jt, &["--refine", "translation", "--filter", "network"]);
     // `lk` (the name before the affine model) is the default, affine.
-    run(&jl, &["--refine", "lk"]);
+    run(&jl, &["--refine", "lk", "--filter", "network"]);
     assert!(out_r.contains("refine:  LK affine 15x15:"), "{out_r}");
     assert!(out_t.contains("refine:  LK translation 15x15:"), "{out_t}");
     assert!(out_n.contains("refine:  none"), "{out_n}");
@@ -348,4 +373,64 @@ fn affine_refinement_with_a_3x3_window_is_refused_before_matching() {
         "{}",
         String::from_utf8_lossy(&t.stderr)
     );
+}
+
+/// Every output match carries its refinement outcome, refined points their own (smaller)
+/// uncertainty, and the default filter runs after the refinement on those uncertainties.
+#[test]
+fn output_matches_carry_their_outcome_and_the_final_filter_drops_the_doubtful() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |name: &str, extra: &[&str]| {
+        let json = dir.path().join(name);
+        let mut args = vec![
+            "match".to_string(),
+            demo("a.png"),
+            demo("b.png"),
+            "--json".into(),
+            json.display().to_string(),
+        ];
+        args.extend(extra.iter().map(|s| s.to_string()));
+        let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+        ok(&sure(&refs));
+        read_json(&json)
+    };
+    let fin = run("final.json", &[]);
+    let none = run("none.json", &["--filter", "none"]);
+    let n_fin = fin["keypoints0"].as_array().unwrap().len();
+    let n_none = none["keypoints0"].as_array().unwrap().len();
+    // Two 0.95 quantiles drop between 5 and 10 % of the matches.
+    assert!(
+        n_fin < n_none && n_fin * 100 >= n_none * 88,
+        "{n_fin} of {n_none}"
+    );
+    let outcomes = none["refine_outcome"].as_array().unwrap();
+    let names = ["refined", "flat", "border", "diverged"];
+    assert!(outcomes
+        .iter()
+        .all(|o| names.contains(&o.as_str().unwrap())));
+    let sig = none["sigma_aleatoric_input_px"].as_array().unwrap();
+    let net = none["network_sigma_aleatoric_px"].as_array().unwrap();
+    let mut refined = 0;
+    for ((o, s), n) in outcomes.iter().zip(sig).zip(net) {
+        let (s, n) = (s.as_f64().unwrap(), n.as_f64().unwrap());
+        if o == "refined" {
+            refined += 1;
+            assert!(s.is_finite() && s >= 0.0);
+        } else {
+            // Not refined: the network's own uncertainty is the output's.
+            assert!((s - n).abs() <= 1e-6 * n.max(1.0), "{o}: {s} vs {n}");
+        }
+    }
+    assert!(
+        refined * 2 > outcomes.len(),
+        "{refined} of {}",
+        outcomes.len()
+    );
+    // The network-only run has no outcome but "none".
+    let raw = run("raw.json", &["--refine", "none"]);
+    assert!(raw["refine_outcome"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|o| o == "none"));
 }

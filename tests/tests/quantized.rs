@@ -58,15 +58,7 @@ fn run_quant(blob: &[u8], a: &[u8], b: &[u8], w: usize, h: usize) -> (Precision,
 }
 
 fn to_host(m: &[Match]) -> Vec<sure_host::engine::Match> {
-    m.iter()
-        .map(|m| sure_host::engine::Match {
-            a: m.a,
-            b: m.b,
-            confidence: m.confidence,
-            aleatoric: m.aleatoric,
-            epistemic: m.epistemic,
-        })
-        .collect()
+    m.iter().map(sure_host::engine::Match::from_core).collect()
 }
 
 /// `(Jaccard, median |b_f - b_q| px)` of two match sets at a 320x240 grid.

@@ -89,3 +89,26 @@ def homography_gt(h_ab: torch.Tensor, size_a: Tuple[int, int], size_b: Tuple[int
     fine = ((q[b_ids, i_ids] - cb[b_ids, i_ids]) / cell).to(torch.float32)
     return GroundTruth(conf, b_ids, i_ids, j_ids, fine, ca[i_ids].to(torch.float32),
                        q[b_ids, i_ids].to(torch.float32))
+
+
+def match_targets(h_ab: torch.Tensor, b: torch.Tensor, i: torch.Tensor, j: torch.Tensor,
+                  size_a: Tuple[int, int], size_b: Tuple[int, int], cell: int = 8,
+                  offset: float = 0.5, clip: float = 4.0) -> Tuple[torch.Tensor, torch.Tensor]:
+    """Fine targets for arbitrary coarse pairs (b, i, j), e.g. the matcher's own matches.
+
+    y = (H(centre of A cell i) - centre of B cell j) / cell per axis (x, y), in cell units,
+    like `homography_gt`'s `fine`, but for a wrong coarse match it lies outside [-0.5, 0.5):
+    a match one cell off has |y| about 1. Each axis is clipped to [-clip, clip] so that a
+    match to the far side of the frame does not dominate a batch. Returns (y `[M, 2]`
+    float32, valid `[M]` bool: False where the A centre maps to or behind infinity)."""
+    (_, wa), (_, wb) = size_a, size_b
+    w8a, w8b = wa // cell, wb // cell
+    if b.numel() == 0:
+        return torch.zeros(0, 2), torch.zeros(0, dtype=torch.bool)
+    ca = cell * torch.stack([(i % w8a).double() + 0.5, torch.div(i, w8a, rounding_mode="floor").double() + 0.5], 1)
+    cb = cell * torch.stack([(j % w8b).double() + 0.5, torch.div(j, w8b, rounding_mode="floor").double() + 0.5], 1)
+    hb = h_ab.to(torch.float64)[b]  # [M, 3, 3]
+    q = warp(hb, ca[:, None], offset)[:, 0]  # [M, 2]
+    valid = torch.isfinite(q).all(dim=1)
+    y = ((torch.nan_to_num(q, nan=0.0) - cb) / cell).clamp(-clip, clip)
+    return y.to(torch.float32), valid

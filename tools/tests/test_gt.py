@@ -108,3 +108,18 @@ def test_bad_sizes_raise():
         homography_gt(translation(0, 0), (30, 32), (32, 32))
     with pytest.raises(ValueError):
         homography_gt(torch.eye(3), (32, 32), (32, 32))
+
+
+def test_match_targets_of_wrong_matches_leave_the_cell():
+    from sure_ref.gt import match_targets
+    # identity homography on a 64x48 pair (grid 8x6): the right match of cell i is cell i
+    hm = torch.eye(3, dtype=torch.float64)[None]
+    b = torch.tensor([0, 0, 0])
+    i = torch.tensor([9, 9, 9])
+    j = torch.tensor([9, 10, 9 + 2 * 8])  # right, one cell right, two cells down
+    y, ok = match_targets(hm, b, i, j, (48, 64), (48, 64))
+    assert ok.all()
+    assert torch.allclose(y, torch.tensor([[0.0, 0.0], [-1.0, 0.0], [0.0, -2.0]]), atol=1e-6)
+    # clipping
+    y, _ = match_targets(hm, b[:1], torch.tensor([0]), torch.tensor([47]), (48, 64), (48, 64), clip=3.0)
+    assert torch.allclose(y, torch.tensor([[-3.0, -3.0]]))

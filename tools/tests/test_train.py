@@ -152,3 +152,41 @@ def test_set_override_and_init_from_avg_fusion(workdir):
     assert ck["model"]["fusion.proj2.weight"].shape[-2:] == (4, 4)
     with pytest.raises(SystemExit):
         T.train(args_for(d, files, d / "bad", 1, ["--no-val", "--set", "no_such_field=1"]))
+
+
+def test_own_matches_term_runs_and_is_logged(workdir):
+    d, files = workdir
+    out = d / "own"
+    hist = T.train(args_for(d, files, out, 10, ["--own-weight", "1.0", "--own-zeta", "0.05",
+                                                "--set", "tau_c=0.0"]))
+    assert np.isfinite(hist["loss"]).all()
+    tr = rows(out / "log.csv")
+    assert all(np.isfinite(float(r["loss_own"])) for r in tr)
+    # tau_c = 0 admits every mutual nearest neighbour, so the head sees own matches.
+    assert sum(float(r["n_own"]) for r in tr) > 0
+    va = rows(out / "val.csv")
+    for r in va:
+        for k in ("sp_ue", "sp_ua", "sp_conf", "sp_ua_ue"):
+            assert k in r
+
+
+def test_spearman():
+    x = [1.0, 2.0, 3.0, 4.0, 5.0]
+    assert T.spearman(x, [10.0, 20.0, 30.0, 40.0, 50.0]) == pytest.approx(1.0)
+    assert T.spearman(x, [5.0, 4.0, 3.0, 2.0, 1.0]) == pytest.approx(-1.0)
+    # monotone but non-linear: still 1
+    assert T.spearman(x, [1.0, 8.0, 27.0, 64.0, 125.0]) == pytest.approx(1.0)
+    assert np.isnan(T.spearman([1.0, 2.0], [1.0, 2.0]))
+
+
+def test_train_only_the_head_leaves_the_rest_bit_identical(workdir):
+    d, files = workdir
+    out = d / "headonly"
+    T.train(args_for(d, files, out, 4, ["--own-weight", "1.0", "--set", "tau_c=0.0", "--no-val"]))
+    before = torch.load(out / "latest.pt", weights_only=False)["model"]
+    out2 = d / "headonly2"
+    T.train(args_for(d, files, out2, 4, ["--init", str(out / "latest.pt"), "--own-weight", "1.0",
+                                         "--set", "tau_c=0.0", "--train-only", "head.", "--no-val"]))
+    after = torch.load(out2 / "latest.pt", weights_only=False)["model"]
+    changed = [k for k in before if not torch.equal(before[k], after[k])]
+    assert changed and all(k.startswith("head.") for k in changed), changed

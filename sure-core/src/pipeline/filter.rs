@@ -10,7 +10,7 @@ use crate::arena::MATCH_FLOATS;
 use crate::error::Error;
 use crate::kernels::quantile::quantile_linear_f64;
 use crate::pipeline::trace::{Trace, TraceData};
-use crate::pipeline::Match;
+use crate::pipeline::{Match, Refinement};
 
 /// Writes the kept matches of the first `n` records of `coarse` to `out` and returns how many.
 /// `w8` is the coarse grid width (cell index -> pixel centre).
@@ -71,6 +71,7 @@ pub fn filter(
                     confidence: r[2],
                     aleatoric: r[5],
                     epistemic: r[6],
+                    refine: Refinement::NOT_RUN,
                 };
             }
             kept += 1;
@@ -81,6 +82,44 @@ pub fn filter(
             needed: kept,
             got: out.len(),
         });
+    }
+    Ok(kept)
+}
+
+/// The same filter on finished matches, in place: keeps (in order) the matches whose
+/// `aleatoric <= quantile(aleatoric, qa)` and `epistemic <= quantile(epistemic, qe)` over the
+/// finite ones, and returns how many. This is the filter on the **final** uncertainty, run
+/// after [`crate::pipeline::refine::refine_matches`] has given the refined points their own
+/// (the matcher's own filter is then switched off with `set_quantiles(1.0, 1.0)`). `scratch`
+/// must hold `matches.len()` values (`Internal` otherwise).
+pub fn filter_matches(
+    matches: &mut [Match],
+    qa: f64,
+    qe: f64,
+    scratch: &mut [f32],
+) -> Result<usize, Error> {
+    let n = matches.len();
+    if scratch.len() < n {
+        return Err(Error::Internal { code: 51 });
+    }
+    let finite = |m: &Match| m.aleatoric.is_finite() && m.epistemic.is_finite();
+    let mut threshold = |get: fn(&Match) -> f32, q: f64| {
+        let mut k = 0;
+        for m in matches.iter().filter(|m| finite(m)) {
+            scratch[k] = get(m);
+            k += 1;
+        }
+        quantile_linear_f64(&mut scratch[..k], q).unwrap_or(f64::INFINITY)
+    };
+    let ta = threshold(|m| m.aleatoric, qa);
+    let te = threshold(|m| m.epistemic, qe);
+    let mut kept = 0;
+    for k in 0..n {
+        let m = matches[k];
+        if finite(&m) && f64::from(m.aleatoric) <= ta && f64::from(m.epistemic) <= te {
+            matches[kept] = m;
+            kept += 1;
+        }
     }
     Ok(kept)
 }
@@ -109,6 +148,39 @@ mod tests {
         let mut out = [Match::default(); 8];
         let n = filter(&coarse, us.len(), 4, q, q, &mut tmp, &mut out, &mut ()).unwrap();
         (out, n)
+    }
+
+    /// The in-place filter on finished matches keeps what the record filter keeps.
+    #[test]
+    fn filter_matches_equals_the_record_filter() {
+        let us = [
+            (1.0, 5.0),
+            (2.0, 4.0),
+            (f32::NAN, 1.0),
+            (3.0, 3.0),
+            (4.0, 2.0),
+            (5.0, 1.0),
+        ];
+        for q in [0.5, 0.75, 0.95, 1.0] {
+            let (out, n) = run(&us, q);
+            let mut ms: [Match; 6] = core::array::from_fn(|k| Match {
+                aleatoric: us[k].0,
+                epistemic: us[k].1,
+                a: [k as f32, 0.0],
+                ..Match::default()
+            });
+            let mut tmp = [0.0f32; 6];
+            let kept = filter_matches(&mut ms, q, q, &mut tmp).unwrap();
+            assert_eq!(kept, n, "q {q}");
+            for k in 0..n {
+                assert_eq!(
+                    (ms[k].aleatoric, ms[k].epistemic),
+                    (out[k].aleatoric, out[k].epistemic)
+                );
+            }
+        }
+        let mut ms = [Match::default(); 3];
+        assert!(filter_matches(&mut ms, 0.9, 0.9, &mut [0.0; 2]).is_err());
     }
 
     #[test]

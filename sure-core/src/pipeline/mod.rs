@@ -74,16 +74,29 @@ impl<'a> Frame<'a> {
 }
 
 /// One match: pixel positions in A and B, the coarse confidence `P[i, j]`, and the aleatoric
-/// (`u_a`) and epistemic (`u_e`) uncertainties.
+/// (`u_a`) and epistemic (`u_e`) uncertainties of the B point.
+///
+/// **Units of `aleatoric` and `epistemic`:** variances in **cells²** of the coarse grid (one
+/// cell = 8 pixels of the frame the matcher saw), averaged over the x and y axes: a standard
+/// deviation in those pixels is `8 * sqrt(u)`. The network's head gives them for its own B
+/// point (paper: `u_a = ρ/(κ−1)`, `u_e = ρ/(η(κ−1))`); after
+/// [`refine::refine_matches`] moved the point, they describe the refined point instead (the
+/// refinement's own covariance, see that module), and `refine` records what it did.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[repr(C)]
 pub struct Match {
     pub a: [f32; 2],
     pub b: [f32; 2],
     pub confidence: f32,
     pub aleatoric: f32,
     pub epistemic: f32,
+    /// What the sub-pixel refinement did to this match ([`Refinement::NOT_RUN`] when it did
+    /// not run).
+    pub refine: Refinement,
 }
+
+pub use refine::Refinement;
 
 /// The matcher: the resolved weights of a [`Model`] (borrowed from the blob, lifetime `'m`)
 /// and a caller-provided arena (lifetime `'a`), planned for one frame size.
@@ -159,6 +172,21 @@ impl<'m, 'a> Matcher<'m, 'a> {
     /// overflows.
     pub fn max_matches(&self) -> usize {
         self.plan.n8
+    }
+
+    /// The uncertainty filter's quantiles (the model's `quantile_a`, `quantile_e` until
+    /// changed). `1.0, 1.0` keeps every match with finite uncertainties: the way to filter
+    /// after the refinement instead ([`crate::pipeline::filter::filter_matches`]).
+    /// `Unsupported` outside `[0, 1]` or NaN.
+    pub fn set_quantiles(&mut self, quantile_a: f64, quantile_e: f64) -> Result<(), Error> {
+        if !((0.0..=1.0).contains(&quantile_a) && (0.0..=1.0).contains(&quantile_e)) {
+            return Err(Error::Unsupported {
+                what: "filter quantiles outside [0, 1]",
+            });
+        }
+        self.quantile_a = quantile_a;
+        self.quantile_e = quantile_e;
+        Ok(())
     }
 
     /// Matches frame `a` to frame `b`; writes the filtered matches to `out` and returns their

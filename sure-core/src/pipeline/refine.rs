@@ -122,6 +122,61 @@ pub enum Outcome {
     Diverged,
 }
 
+/// What the refinement did to one match, as [`Match::refine`] stores it: a plain `u32` code
+/// (match records also live in arenas viewed from bytes, so every bit pattern must be a valid
+/// value; an unknown code reads as [`Refinement::outcome`] `None`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Hash)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[repr(transparent)]
+pub struct Refinement(pub u32);
+
+impl Refinement {
+    /// The refinement did not run: the network's point and uncertainties.
+    pub const NOT_RUN: Refinement = Refinement(0);
+    /// [`Outcome::Refined`].
+    pub const REFINED: Refinement = Refinement(1);
+    /// [`Outcome::Flat`].
+    pub const FLAT: Refinement = Refinement(2);
+    /// [`Outcome::Outside`].
+    pub const OUTSIDE: Refinement = Refinement(3);
+    /// [`Outcome::Diverged`].
+    pub const DIVERGED: Refinement = Refinement(4);
+
+    /// The outcome, `None` for [`Refinement::NOT_RUN`] and unknown codes.
+    pub fn outcome(self) -> Option<Outcome> {
+        match self {
+            Refinement::REFINED => Some(Outcome::Refined),
+            Refinement::FLAT => Some(Outcome::Flat),
+            Refinement::OUTSIDE => Some(Outcome::Outside),
+            Refinement::DIVERGED => Some(Outcome::Diverged),
+            _ => None,
+        }
+    }
+
+    /// A short name: `none`, `refined`, `flat`, `border`, `diverged` (`unknown` otherwise).
+    pub fn name(self) -> &'static str {
+        match self {
+            Refinement::NOT_RUN => "none",
+            Refinement::REFINED => "refined",
+            Refinement::FLAT => "flat",
+            Refinement::OUTSIDE => "border",
+            Refinement::DIVERGED => "diverged",
+            _ => "unknown",
+        }
+    }
+}
+
+impl From<Outcome> for Refinement {
+    fn from(o: Outcome) -> Self {
+        match o {
+            Outcome::Refined => Refinement::REFINED,
+            Outcome::Flat => Refinement::FLAT,
+            Outcome::Outside => Refinement::OUTSIDE,
+            Outcome::Diverged => Refinement::DIVERGED,
+        }
+    }
+}
+
 /// Counts of the outcomes of one [`refine_matches`] call.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
@@ -144,8 +199,10 @@ impl RefineStats {
 }
 
 /// Refines `b` of every match in place (A's points in `a`, B's in `b`, both frames of one
-/// size). `BadDimensions` for a radius out of range or non-finite thresholds, frame errors as
-/// the matchers give them.
+/// size), records each match's [`Outcome`] in [`Match::refine`], and gives every refined
+/// match the uncertainty of its new point ([`point_uncertainty`]); a match that keeps the
+/// network's point keeps the network's `u_a` / `u_e`. `Unsupported` for a radius out of
+/// range or non-finite thresholds, frame errors as the matchers give them.
 pub fn refine_matches(
     a: &Frame<'_>,
     b: &Frame<'_>,
@@ -157,11 +214,40 @@ pub fn refine_matches(
     b.check(a.width, a.height)?;
     let mut stats = RefineStats::default();
     for m in matches.iter_mut() {
-        let (pos, outcome) = refine_point(a, b, m.a, m.b, params);
+        let (pos, outcome, cov) = refine_point(a, b, m.a, m.b, params);
+        if let Some(cov) = cov {
+            let (ua, ue) = point_uncertainty(cov, m.aleatoric, m.epistemic);
+            m.aleatoric = ua;
+            m.epistemic = ue;
+        }
         m.b = pos;
+        m.refine = outcome.into();
         stats.add(outcome);
     }
     Ok(stats)
+}
+
+/// The uncertainties of a refined point, in cells² (the unit of [`Match`]), from the
+/// refinement's covariance of the point `cov = [c_xx, c_xy, c_yy]` (pixels²) and the network's
+/// `u_a`, `u_e` of its own point.
+///
+/// * aleatoric: the refinement's covariance averaged over the axes, `(c_xx + c_yy) / 2 / 64`:
+///   the noise of the B point as the two image windows measure it (Gauss-Newton: residual
+///   variance times the inverse Hessian, see [`refine_matches`]);
+/// * epistemic: that aleatoric part divided by the network's evidence, `u_a' · u_e / u_a`
+///   (Deep Evidential Regression: `u_e = u_a / η`, so `u_e / u_a` is the network's `1/η`, how
+///   little evidence it had for this match). A coarse match the network doubts keeps its doubt
+///   after refinement; where the ratio is not finite (`u_a = 0`, a collapsed head), `u_e' =
+///   u_a' + u_e`.
+pub fn point_uncertainty(cov: [f32; 3], u_a: f32, u_e: f32) -> (f32, f32) {
+    let ua = 0.5 * (cov[0] + cov[2]) / 64.0;
+    let ratio = u_e / u_a;
+    let ue = if ratio.is_finite() && ratio >= 0.0 {
+        ua * ratio
+    } else {
+        ua + u_e
+    };
+    (ua, ue)
 }
 
 fn check_params(p: &RefineParams) -> Result<(), Error> {
@@ -329,8 +415,7 @@ fn mean_std(v: &[f32]) -> (f32, f32) {
 /// The A side of one match, fixed over the iterations: template values and gradient on the
 /// `nw x nw` window, and the sums the fused gradient needs.
 struct Template<'t> {
-    /// Read by the reference form only (the fused one uses `sum_jt`).
-    #[cfg_attr(not(test), allow(dead_code))]
+    /// Read by the residual and the reference form (the fused gradient uses `sum_jt`).
     tw: &'t [f32],
     gx: &'t [f32],
     gy: &'t [f32],
@@ -454,6 +539,42 @@ impl<'t> Template<'t> {
         Some(d)
     }
 
+    /// Sum of squared errors of the window at the warp `p + M o`: `sum (B(W(o)) - T(o))^2`,
+    /// with B's window brought to the template's mean and standard deviation under
+    /// `gain_bias`. `None` when B's window is flat under `gain_bias`.
+    fn residual_ssd(
+        &self,
+        b: &Frame<'_>,
+        p: [f32; 2],
+        m: [[f32; 2]; 2],
+        gain_bias: bool,
+        win: &mut [f32],
+    ) -> Option<f32> {
+        let (nw, np) = (self.nw, self.np);
+        let c0 = (nw / 2) as f32;
+        if np == 2 {
+            sample_window(b, p[0] - 0.5 - c0, p[1] - 0.5 - c0, nw, win);
+        } else {
+            sample_warped(b, p, m, nw, win);
+        }
+        let (g, off) = if gain_bias {
+            let (mean, std) = mean_std(win);
+            if std.is_nan() || std <= 1e-3 {
+                return None;
+            }
+            let g = self.t_std / std;
+            (g, self.t_mean - g * mean)
+        } else {
+            (1.0, 0.0)
+        };
+        let mut ssd = 0.0f32;
+        for (w, t) in win.iter().zip(self.tw) {
+            let e = g * w + off - t;
+            ssd += e * e;
+        }
+        Some(ssd)
+    }
+
     /// The plain form of [`Template::gradient`]: sample the window, normalise it, take the
     /// error, accumulate.
     #[cfg(test)]
@@ -509,11 +630,11 @@ fn refine_point(
     pa: [f32; 2],
     pb: [f32; 2],
     params: &RefineParams,
-) -> ([f32; 2], Outcome) {
+) -> ([f32; 2], Outcome, Option<[f32; 3]>) {
     let r = params.radius.clamp(1, MAX_RADIUS);
     let (nt, nw) = (2 * r + 3, 2 * r + 1);
     if a.width < nt + 1 || a.height < nt + 1 || !inside(a, pa, r + 1) || !inside(b, pb, r) {
-        return (pb, Outcome::Outside);
+        return (pb, Outcome::Outside, None);
     }
     let np = match params.motion {
         Motion::Translation => 2,
@@ -556,10 +677,10 @@ fn refine_point(
     let half_tr = 0.5 * (hxx + hyy);
     let disc = math::sqrt(0.25 * (hxx - hyy) * (hxx - hyy) + hxy * hxy);
     if (half_tr - disc) / (n as f32) < params.min_eigen || hxx * hyy - hxy * hxy <= 0.0 {
-        return (pb, Outcome::Flat);
+        return (pb, Outcome::Flat, None);
     }
     if !cholesky(&mut h, np) {
-        return (pb, Outcome::Flat);
+        return (pb, Outcome::Flat, None);
     }
     let (t_mean, t_std) = mean_std(tw);
     let tpl = Template::new(tw, gx, gy, nw, np, t_mean, t_std);
@@ -570,18 +691,18 @@ fn refine_point(
     let mut m = [[1.0f32, 0.0], [0.0, 1.0]];
     for _ in 0..params.max_iters {
         if !m.iter().flatten().all(|v| v.is_finite()) {
-            return (pb, Outcome::Diverged);
+            return (pb, Outcome::Diverged, None);
         }
         // The point's own square window must be inside (the start was: the estimate walked
         // out). Samples of a warped window that fall outside take the nearest border pixel (a
         // rotated or scaled window near a border would otherwise refuse most border matches,
         // which steer a homography's corners the most).
         if !inside(b, p, r) {
-            return (pb, Outcome::Diverged);
+            return (pb, Outcome::Diverged, None);
         }
         // d = H^-1 sum J^T e.
         let Some(mut d) = tpl.gradient(b, p, m, params.gain_bias, win) else {
-            return (pb, Outcome::Diverged);
+            return (pb, Outcome::Diverged, None);
         };
         cholesky_solve(&h, np, &mut d);
         // W <- W o W(d)^-1; the point moves by M t_inv.
@@ -591,7 +712,7 @@ fn refine_point(
             let (l00, l01, l10, l11) = (1.0 + d[0], d[1], d[2], 1.0 + d[3]);
             let det = l00 * l11 - l01 * l10;
             if det.is_nan() || det.abs() <= 1e-6 {
-                return (pb, Outcome::Diverged);
+                return (pb, Outcome::Diverged, None);
             }
             let (i00, i01, i10, i11) = (l11 / det, -l01 / det, -l10 / det, l00 / det);
             let (tx, ty) = (-(i00 * d[4] + i01 * d[5]), -(i10 * d[4] + i11 * d[5]));
@@ -614,9 +735,37 @@ fn refine_point(
     let area = m[0][0] * m[1][1] - m[0][1] * m[1][0];
     let plausible = area.is_finite() && (0.25..=4.0).contains(&area.abs());
     if far || !plausible || !inside(b, p, r) {
-        return (pb, Outcome::Diverged);
+        return (pb, Outcome::Diverged, None);
     }
-    (p, Outcome::Refined)
+    // Covariance of the point: sigma^2 H^-1 (Gauss-Newton at the converged warp, sigma^2 the
+    // residual variance of the window over its degrees of freedom), its translation block
+    // taken in the template's frame and turned into B's by M.
+    let dof = n as f32 - np as f32 - if params.gain_bias { 2.0 } else { 0.0 };
+    let ssd = tpl.residual_ssd(b, p, m, params.gain_bias, win);
+    let (ix, iy) = if np == 2 { (0, 1) } else { (4, 5) };
+    let mut ex = [0.0f32; NP];
+    let mut ey = [0.0f32; NP];
+    ex[ix] = 1.0;
+    ey[iy] = 1.0;
+    cholesky_solve(&h, np, &mut ex);
+    cholesky_solve(&h, np, &mut ey);
+    let cov = ssd.map(|ssd| {
+        let s2 = ssd / dof.max(1.0);
+        let (cxx, cxy, cyy) = (s2 * ex[ix], s2 * 0.5 * (ex[iy] + ey[ix]), s2 * ey[iy]);
+        // M C M^T.
+        let (a, bm, c, d) = (m[0][0], m[0][1], m[1][0], m[1][1]);
+        let mxx = a * (a * cxx + bm * cxy) + bm * (a * cxy + bm * cyy);
+        let mxy = a * (c * cxx + d * cxy) + bm * (c * cxy + d * cyy);
+        let myy = c * (c * cxx + d * cxy) + d * (c * cxy + d * cyy);
+        [mxx, mxy, myy]
+    });
+    match cov {
+        Some(c) if c.iter().all(|v| v.is_finite()) && c[0] >= 0.0 && c[2] >= 0.0 => {
+            (p, Outcome::Refined, Some(c))
+        }
+        // B's window turned flat at the end, or a degenerate system: not a usable point.
+        _ => (pb, Outcome::Diverged, None),
+    }
 }
 
 #[cfg(test)]
@@ -653,6 +802,7 @@ mod tests {
             confidence: 0.5,
             aleatoric: 1.0,
             epistemic: 2.0,
+            refine: Refinement::NOT_RUN,
         }
     }
 
@@ -816,8 +966,83 @@ mod tests {
         for q in &ms {
             let e = ((q.b[0] - q.a[0] - dx).powi(2) + (q.b[1] - q.a[1] - dy).powi(2)).sqrt();
             assert!(e < 0.05, "refined error {e} px at {:?}", q.a);
-            assert_eq!((q.confidence, q.aleatoric, q.epistemic), (0.5, 1.0, 2.0));
+            assert_eq!(q.confidence, 0.5);
+            assert_eq!(q.refine, Refinement::REFINED);
+            // The refined point's own uncertainty: tiny for a noise-free texture (far below
+            // the network's 1 cell²), and the network's 1/eta = u_e / u_a = 2 carried over.
+            assert!(q.aleatoric > 0.0 && q.aleatoric < 1e-3, "{}", q.aleatoric);
+            assert!((q.epistemic / q.aleatoric - 2.0).abs() < 1e-4);
         }
+    }
+
+    /// Pseudo-random noise in [-1, 1] (a hash of the index and a seed).
+    fn noise(k: usize, seed: usize) -> f32 {
+        let h =
+            (k.wrapping_mul(2_654_435_761) ^ seed.wrapping_mul(40_503)).wrapping_mul(2_246_822_519);
+        ((h >> 8) & 0xffff) as f32 / 32767.5 - 1.0
+    }
+
+    /// The covariance follows the noise: a B frame with 4x the noise amplitude gives about 16x
+    /// the variance of the refined point (sigma^2 H^-1), and points keep their order of
+    /// precision whatever the network said.
+    #[test]
+    fn covariance_grows_with_the_noise_of_the_window() {
+        let (w, h) = (96, 64);
+        let (dx, dy) = (0.8, 0.3);
+        let da = render(w, h, 0.0, 0.0);
+        let clean = render(w, h, dx, dy);
+        let noisy = |amp: f32| -> Vec<u8> {
+            clean
+                .iter()
+                .enumerate()
+                .map(|(k, &v)| libm::roundf((v as f32 + amp * noise(k, 7)).clamp(0.0, 255.0)) as u8)
+                .collect()
+        };
+        let fa = Frame::new(&da, w, h);
+        let mut var = [0.0f32; 2];
+        for (slot, amp) in [(0, 3.0f32), (1, 12.0)] {
+            let db = noisy(amp);
+            let fb = Frame::new(&db, w, h);
+            let mut ms = [m([48.0, 32.0], [48.0 + dx, 32.0 + dy])];
+            refine_matches(&fa, &fb, &mut ms, &RefineParams::default()).unwrap();
+            assert_eq!(ms[0].refine, Refinement::REFINED);
+            var[slot] = ms[0].aleatoric;
+        }
+        let ratio = var[1] / var[0];
+        assert!(
+            (8.0..32.0).contains(&ratio),
+            "variance ratio {ratio} ({var:?})"
+        );
+    }
+
+    #[test]
+    fn point_uncertainty_combines_the_window_and_the_network() {
+        // (c_xx + c_yy) / 2 = 0.64 px^2 = 0.01 cell^2; u_e / u_a = 3.
+        let (ua, ue) = point_uncertainty([0.5, 0.1, 0.78], 0.2, 0.6);
+        assert!(
+            (ua - 0.01).abs() < 1e-7 && (ue - 0.03).abs() < 1e-7,
+            "{ua} {ue}"
+        );
+        // A collapsed head (u_a = 0): the ratio is not finite, the network's u_e is added.
+        let (ua, ue) = point_uncertainty([0.64, 0.0, 0.64], 0.0, 0.5);
+        assert!((ua - 0.01).abs() < 1e-7 && (ue - 0.51).abs() < 1e-6);
+    }
+
+    #[test]
+    fn refinement_codes_name_their_outcomes() {
+        for o in [
+            Outcome::Refined,
+            Outcome::Flat,
+            Outcome::Outside,
+            Outcome::Diverged,
+        ] {
+            assert_eq!(Refinement::from(o).outcome(), Some(o));
+        }
+        assert_eq!(Refinement::NOT_RUN.outcome(), None);
+        assert_eq!(Refinement(77).outcome(), None);
+        assert_eq!(Refinement(77).name(), "unknown");
+        assert_eq!(Refinement::OUTSIDE.name(), "border");
+        assert_eq!(Match::default().refine, Refinement::NOT_RUN);
     }
 
     #[test]
@@ -850,7 +1075,7 @@ mod tests {
                     gain_bias: false,
                     ..RefineParams::default()
                 };
-                let (q, o) = refine_point(&fa, &fb, [40.0, 30.0], [40.0, 31.0], &p);
+                let (q, o, _) = refine_point(&fa, &fb, [40.0, 30.0], [40.0, 31.0], &p);
                 assert_eq!(o, Outcome::Refined, "{motion:?} radius {radius}");
                 let tol = if radius <= 2 { 0.3 } else { 0.08 };
                 assert!(
@@ -1020,12 +1245,12 @@ mod tests {
         let (ff, ft) = (Frame::new(&flat, w, h), Frame::new(&tex, w, h));
         assert_eq!(
             refine_point(&ff, &ft, [32.0, 24.0], [33.0, 24.0], &p),
-            ([33.0, 24.0], Outcome::Flat)
+            ([33.0, 24.0], Outcome::Flat, None)
         );
         // A textured A patch against a flat B window: nothing to normalise.
         assert_eq!(
             refine_point(&ft, &ff, [32.0, 24.0], [33.0, 24.0], &p),
-            ([33.0, 24.0], Outcome::Diverged)
+            ([33.0, 24.0], Outcome::Diverged, None)
         );
         // Too close to a border of A, of B, and non-finite positions.
         assert_eq!(
@@ -1050,9 +1275,10 @@ mod tests {
         };
         assert_eq!(
             refine_point(&ft, &fm, [30.0, 24.0], [31.5, 24.0], &tight),
-            ([31.5, 24.0], Outcome::Diverged)
+            ([31.5, 24.0], Outcome::Diverged, None)
         );
-        let (q, o) = refine_point(&ft, &fm, [30.0, 24.0], [31.5, 24.0], &p);
+        let (q, o, cov) = refine_point(&ft, &fm, [30.0, 24.0], [31.5, 24.0], &p);
+        assert!(cov.is_some());
         assert_eq!(o, Outcome::Refined);
         assert!((q[0] - 33.0).abs() < 0.05, "{q:?}");
     }

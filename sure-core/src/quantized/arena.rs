@@ -11,7 +11,7 @@
 //! | `p2`, `p4` | `[N8][C1]`, `[N8][C2]` act | fusion |
 //! | `tmp` | `[max(3 W, 5 c_f)]` f32 | first conv (f32 pixels), fusion |
 //! | `key_copy` | `[N8][d]` act | keyframe mode: attention → matching (the keyframe's `feat8[A]` stays) |
-//! | `matches` | `[N8]` `Match` (28 B) | keyframe mode: the filtered matches, returned in place |
+//! | `matches` | `[N8]` `Match` (32 B) | keyframe mode: the filtered matches, returned in place |
 //! | **phase: attention** | | |
 //! | `q`, `k`, `v`, `stage`, `msg` | `[Nr][d]` act each | one layer |
 //! | `acc` | `[Nr][d]` i32 | aggregation accumulators |
@@ -32,8 +32,8 @@ use crate::error::Error;
 use crate::pipeline::Match;
 use crate::quant::Requant;
 
-/// Bytes of one [`Match`] (seven f32).
-const MATCH_BYTES: usize = 28;
+/// Bytes of one [`Match`] (seven f32 and the u32 refinement code).
+const MATCH_BYTES: usize = 32;
 const _: () =
     assert!(core::mem::size_of::<Match>() == MATCH_BYTES && core::mem::align_of::<Match>() == 4);
 
@@ -355,9 +355,10 @@ pub mod cast {
     /// `bytes` as mutable [`Match`] records (the length is rounded down), if 4-byte aligned.
     pub fn match_slice_mut(bytes: &mut [u8]) -> Option<&mut [crate::pipeline::Match]> {
         let n = bytes.len() / super::MATCH_BYTES;
-        // SAFETY: `Match` is seven f32 fields (28 bytes, align 4, no padding: asserted at
-        // compile time above), so every bit pattern is a valid value; alignment checked,
-        // `28 n <= len`; the exclusive borrow moves to the result.
+        // SAFETY: `Match` is `repr(C)`: seven f32 fields and a `repr(transparent)` u32 (32
+        // bytes, align 4, no padding: asserted at compile time above), so every bit pattern
+        // is a valid value; alignment checked, `32 n <= len`; the exclusive borrow moves to
+        // the result.
         (bytes.as_ptr() as usize).is_multiple_of(4).then(|| unsafe {
             core::slice::from_raw_parts_mut(bytes.as_mut_ptr().cast::<crate::pipeline::Match>(), n)
         })

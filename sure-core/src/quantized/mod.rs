@@ -531,6 +531,21 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
         self.plan.n8
     }
 
+    /// The uncertainty filter's quantiles (the model's `quantile_a`, `quantile_e` until
+    /// changed). `1.0, 1.0` keeps every match with finite uncertainties: the way to filter
+    /// after the refinement instead ([`crate::pipeline::filter::filter_matches`]).
+    /// `Unsupported` outside `[0, 1]` or NaN.
+    pub fn set_quantiles(&mut self, quantile_a: f64, quantile_e: f64) -> Result<(), Error> {
+        if !((0.0..=1.0).contains(&quantile_a) && (0.0..=1.0).contains(&quantile_e)) {
+            return Err(Error::Unsupported {
+                what: "filter quantiles outside [0, 1]",
+            });
+        }
+        self.quantile_a = quantile_a;
+        self.quantile_e = quantile_e;
+        Ok(())
+    }
+
     /// Matches `a` to `b`; writes the filtered matches to `out` and returns their number.
     /// Reuses the keyframe's storage: call [`QuantMatcher::set_keyframe`] again afterwards.
     pub fn match_pair(

@@ -42,6 +42,9 @@ pub struct Args {
     /// Smallest Spearman correlation of u_e.
     #[arg(long)]
     pub min_spearman_ue: Option<f64>,
+    /// Largest median |u_quant / u_float - 1| on shared matches, for u_a and for u_e.
+    #[arg(long)]
+    pub max_u_ratio_dev: Option<f64>,
     /// Write the report as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -82,6 +85,7 @@ pub fn run(args: Args) -> Result<()> {
         min_spearman_ua: args.min_spearman_ua,
         min_spearman_ue: args.min_spearman_ue,
         max_auc5_drop: args.max_auc5_drop,
+        max_u_ratio_dev: args.max_u_ratio_dev,
     };
     compare::check(&mut r, &tol);
     let md = compare::markdown(&r);

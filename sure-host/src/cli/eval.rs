@@ -95,7 +95,9 @@ pub fn run(b: Benchmark) -> Result<()> {
         .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     eprintln!("refine: {}", args.refine.describe());
-    let mut runner = ModelRunner::new(&model).with_refine(args.refine.params());
+    let mut runner = ModelRunner::new(&model)
+        .with_refine(args.refine.params())
+        .with_filter(args.refine.filter);
     let result = hpatches::evaluate(
         &sequences,
         &mut runner,

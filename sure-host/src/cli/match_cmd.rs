@@ -45,21 +45,41 @@ pub struct Args {
     pub refine: super::RefineArgs,
 }
 
+/// The JSON of `sure match`. Uncertainties are standard deviations of the B point, in pixels
+/// (`*_px`: of the original image B; `*_input_px`: of the model input), from the variances
+/// `u` in cells² that `sure-core` gives (`8 sqrt(u)` input pixels, times B's scale); the raw
+/// variances are there too (`*_cells2`).
 #[derive(Serialize)]
 struct MatchJson<'a> {
     keypoints0: Vec<[f32; 2]>,
     keypoints1: Vec<[f32; 2]>,
     confidence: Vec<f32>,
-    aleatoric: Vec<f32>,
-    epistemic: Vec<f32>,
+    /// Aleatoric standard deviation of each output point, original pixels of B.
+    sigma_aleatoric_px: Vec<f32>,
+    /// Epistemic standard deviation of each output point, original pixels of B.
+    sigma_epistemic_px: Vec<f32>,
+    sigma_aleatoric_input_px: Vec<f32>,
+    sigma_epistemic_input_px: Vec<f32>,
+    /// The network's own standard deviations (of its own point, before refinement).
+    network_sigma_aleatoric_px: Vec<f32>,
+    network_sigma_epistemic_px: Vec<f32>,
+    aleatoric_cells2: Vec<f32>,
+    epistemic_cells2: Vec<f32>,
+    /// What the refinement did to each match: refined, flat, border, diverged (none: it did
+    /// not run).
+    refine_outcome: Vec<&'static str>,
     image0: &'a str,
     image1: &'a str,
     image0_size: [u32; 2],
     image1_size: [u32; 2],
     model: String,
     model_input: [u32; 2],
+    /// Pixels of B's original per model-input pixel (the factor of the `*_px` sigmas).
+    b_scale: f32,
     /// The sub-pixel refinement that ran ("none": the network's positions).
     refine: String,
+    /// Where the uncertainty filter ran: final (after the refinement) or network.
+    filter: engine::FilterMode,
     /// Matches the refinement moved, and why the others kept the network's position.
     refine_stats: Option<RefineStatsJson>,
 }
@@ -128,7 +148,13 @@ pub fn run(args: Args) -> Result<()> {
         );
     }
     let mut matcher = engine::open_matcher(&model, size)?;
-    let result = engine::run_pair(matcher.as_mut(), &a, &b, args.refine.params().as_ref())?;
+    let result = engine::run_pair(
+        matcher.as_mut(),
+        &a,
+        &b,
+        args.refine.params().as_ref(),
+        args.refine.filter,
+    )?;
     let ms: &[Match] = &result.matches;
     outln!(
         "matches: {} in {:.1} ms",
@@ -152,14 +178,37 @@ pub fn run(args: Args) -> Result<()> {
         ),
         None => outln!("refine:  none (the network's positions)"),
     }
+    // Standard deviations in B's original pixels (the matches' coordinates are there too).
+    let (sbx, sby) = image_io::to_original_scale(b.size(), size);
+    let b_scale = (0.5 * (sbx + sby)) as f32;
+    let sigma = |u: f32| Match::sigma_input_px(u) * b_scale;
+    outln!(
+        "filter:  {} (quantiles of u_a / u_e {})",
+        match args.refine.filter {
+            engine::FilterMode::Final =>
+                "on the output points' uncertainties, after the refinement",
+            engine::FilterMode::Network => "on the network's uncertainties, before the refinement",
+            engine::FilterMode::None => "off",
+        },
+        {
+            let (qa, qe) = matcher.model_quantiles();
+            format!("{qa} / {qe}")
+        }
+    );
     if !ms.is_empty() {
         outln!(
             "         {}",
-            stats("u_a", ms.iter().map(|m| m.aleatoric).collect())
+            stats(
+                "sigma_a px",
+                ms.iter().map(|m| sigma(m.aleatoric)).collect()
+            )
         );
         outln!(
             "         {}",
-            stats("u_e", ms.iter().map(|m| m.epistemic).collect())
+            stats(
+                "sigma_e px",
+                ms.iter().map(|m| sigma(m.epistemic)).collect()
+            )
         );
         outln!(
             "         {}",
@@ -218,8 +267,23 @@ pub fn run(args: Args) -> Result<()> {
             keypoints0: ms.iter().map(|m| m.a).collect(),
             keypoints1: ms.iter().map(|m| m.b).collect(),
             confidence: ms.iter().map(|m| m.confidence).collect(),
-            aleatoric: ms.iter().map(|m| m.aleatoric).collect(),
-            epistemic: ms.iter().map(|m| m.epistemic).collect(),
+            sigma_aleatoric_px: ms.iter().map(|m| sigma(m.aleatoric)).collect(),
+            sigma_epistemic_px: ms.iter().map(|m| sigma(m.epistemic)).collect(),
+            sigma_aleatoric_input_px: ms
+                .iter()
+                .map(|m| Match::sigma_input_px(m.aleatoric))
+                .collect(),
+            sigma_epistemic_input_px: ms
+                .iter()
+                .map(|m| Match::sigma_input_px(m.epistemic))
+                .collect(),
+            network_sigma_aleatoric_px: ms.iter().map(|m| sigma(m.net_aleatoric)).collect(),
+            network_sigma_epistemic_px: ms.iter().map(|m| sigma(m.net_epistemic)).collect(),
+            aleatoric_cells2: ms.iter().map(|m| m.aleatoric).collect(),
+            epistemic_cells2: ms.iter().map(|m| m.epistemic).collect(),
+            refine_outcome: ms.iter().map(|m| m.refine.name()).collect(),
+            b_scale,
+            filter: args.refine.filter,
             image0: &a_path,
             image1: &b_path,
             image0_size: [a.size().0, a.size().1],

@@ -69,6 +69,12 @@ pub struct RefineArgs {
     /// below which a match keeps the network's position (textureless patch).
     #[arg(long, default_value_t = 0.5, value_name = "E")]
     pub refine_min_eigen: f32,
+    /// Where the uncertainty filter (the model's quantiles of u_a and u_e, 0.95 by default)
+    /// runs: `final` after the refinement, on the uncertainties of the points that go out;
+    /// `network` inside the matcher on the network's own uncertainties, before the refinement
+    /// (the paper's order).
+    #[arg(long, value_enum, default_value_t = sure_host::engine::FilterMode::Final)]
+    pub filter: sure_host::engine::FilterMode,
 }
 
 impl RefineArgs {
