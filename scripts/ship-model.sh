@@ -91,7 +91,7 @@ say "quantize f16 (rounding, no calibration)"
 
 say "compare int8 and f16 with float on $VAL (320x240)"
 set +e
-"$SURE" compare "$F32" "$INT8" "$VAL" --size 320x240 --max-auc5-drop 1.0 --max-median-px 0.25 \
+"$SURE" compare "$F32" "$INT8" "$VAL" --size 320x240 --max-auc5-drop 1.0 --max-median-px 0.25 --max-u-ratio-dev 0.1 \
     --json "$OUT/compare-int8.json" --markdown "$OUT/compare-int8.md" > "$OUT/compare-int8.txt"
 echo "int8 compare exit status $?" | tee -a "$OUT/compare-int8.txt"
 "$SURE" compare "$F32" "$F16" "$VAL" --size 320x240 --max-auc5-drop 0.1 \
@@ -175,9 +175,12 @@ def md_table(rows, head):
                      + ["| " + " | ".join(str(x) for x in r) + " |" for r in rows])
 
 
-def verdict(c, auc_drop, median=None):
+def verdict(c, auc_drop, median=None, u_ratio=None):
     drop = c["auc_float"][1] - c["auc_quant"][1]
     ok = drop <= auc_drop and (median is None or c["median_px"] <= median)
+    if u_ratio is not None:
+        devs = [c.get("median_ratio_dev_ua"), c.get("median_ratio_dev_ue")]
+        ok = ok and all(d is not None and d <= u_ratio for d in devs)
     word = "met" if ok else "NOT met"
     if ok and abs(drop) > auc_drop:
         word += " (one-sided: quantized AUC@5 is higher; the difference is RANSAC noise, see below)"
@@ -191,7 +194,7 @@ date = (field("built") or ["?"])[0]
 dirty = ("; uncommitted changes in the working tree then: "
          + ", ".join(f"`{l[3:]}`" for l in field("dirty"))) if field("dirty") else ""
 notes = field("note")
-d8, v8 = verdict(c8, 1.0, 0.25)
+d8, v8 = verdict(c8, 1.0, 0.25, 0.1)
 d16, v16 = verdict(c16, 0.1)
 L = []
 def _best_auc5(vl):
@@ -286,27 +289,43 @@ L.append("""
 `sure eval hpatches` (Rust: seeded MSAC-scored RANSAC with local optimisation and LM refinement) at S = 240,
 the same matches (per-pair counts identical to the table's):
 
-| model | AUC@3 | AUC@5 | AUC@10 | matches | failed | ms/pair | Spearman(error, u_a) | Spearman(error, u_e) |
-| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |
+| model | AUC@3 | AUC@5 | AUC@10 | matches | failed | ms/pair | Spearman(error, u_a) | Spearman(error, u_e) | Spearman(error, 1 − conf.) | Spearman(u_a, u_e) | mean error, all → 50 % most certain by u_e (px) |
+| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |
 """)
 fmt = lambda v: "n/a" if v is None else f"{v:.3f}"
+def half(u):
+    sp = u.get("sparsification_epistemic")
+    if not sp:
+        return "n/a"
+    row = [r for r in sp["rows"] if abs(r["dropped"] - 0.5) < 1e-9][0]
+    return f"{sp['mean_epe']:.2f} → {row['mean_epe']:.2f}"
 for name, c in cross.items():
     s, u = c["rust_summary"], c["rust_uncertainty"]
     L.append(f"| {name} | {s['auc'][0]:.1f} | {s['auc'][1]:.1f} | {s['auc'][2]:.1f} | {s['mean_matches']:.0f} | "
              f"{s['n_failed']}/{s['n_pairs']} | {s['mean_match_ms']:.1f} | {fmt(u['spearman_epe_aleatoric'])} | "
-             f"{fmt(u['spearman_epe_epistemic'])} |\n")
+             f"{fmt(u['spearman_epe_epistemic'])} | {fmt(u.get('spearman_epe_one_minus_confidence'))} | "
+             f"{fmt(u.get('spearman_aleatoric_epistemic'))} | {half(u)} |\n")
+L.append("""
+Uncertainties pooled over all output matches (errors in original pixels). With the refinement
+the uncertainty is the output point's (the refinement's covariance, the epistemic part over
+the coarse confidence; `sure-core/src/pipeline/refine.rs`, `point_uncertainty`) and the filter
+runs after the refinement on it; network only, it is the head's own. Per-pair medians,
+sparsification tables and AUSE: `sure eval hpatches` (docs/MODEL.md, "Uncertainty of the
+output point").
+""")
 L.append("""
 ## Quantization (`sure compare` against float, val sequences, 320x240)
 
-| model | bytes | Jaccard | median px | p95 px | Spearman u_a | Spearman u_e | AUC@3/5/10 float | AUC@3/5/10 quantized | AUC@5 drop | target |
-| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- | --- | ---: | --- |
+| model | bytes | Jaccard | median px | p95 px | Spearman u_a | Spearman u_e | median \\|u_q / u_f − 1\\| (u_a / u_e) | AUC@3/5/10 float | AUC@3/5/10 quantized | AUC@5 drop | target |
+| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | --- | ---: | --- |
 """)
-for name, c, d, v, tgt in (("int8", c8, d8, v8, "drop <= 1.0, median <= 0.25 px"),
+for name, c, d, v, tgt in (("int8", c8, d8, v8, "drop <= 1.0, median <= 0.25 px, u ratio <= 0.1"),
                            ("f16", c16, d16, v16, "drop <= 0.1")):
     f = "/".join(f"{x:.2f}" for x in c["auc_float"])
     qq = "/".join(f"{x:.2f}" for x in c["auc_quant"])
     L.append(f"| {name} | {size('sure-tiny-' + name + '.sure')} | {c['jaccard']:.3f} | {c['median_px']:.3f} | "
-             f"{c['p95_px']:.3f} | {c['spearman_ua']:.3f} | {c['spearman_ue']:.3f} | {f} | {qq} | "
+             f"{c['p95_px']:.3f} | {c['spearman_ua']:.3f} | {c['spearman_ue']:.3f} | "
+             f"{fmt(c.get('median_ratio_dev_ua'))} / {fmt(c.get('median_ratio_dev_ue'))} | {f} | {qq} | "
              f"{d:+.2f} | {tgt}: **{v}** |\n")
 L.append(f"""
 The AUCs are the mean over 5 RANSAC seeds (`AUC_SEEDS` in sure-host/src/compare.rs), on the

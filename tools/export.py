@@ -346,14 +346,20 @@ def write_golden(model_fused: SureModel, pair, path: str, meta_extra: dict) -> d
 def cmd_golden(args) -> None:
     torch.set_num_threads(args.threads)
     torch.use_deterministic_algorithms(True)
-    cfg = get_config(args.config)
-    if args.tau_c is not None:
-        cfg = cfg.replace(tau_c=args.tau_c)
-    model = build_model(cfg, seed=args.seed)
-    randomize_bn_stats(model, args.seed + 1)
     sizes = [tuple(int(v) for v in s.split("x")) for s in args.sizes]
     pairs = [synthetic_pair(args.image_seed + k, w, h) for k, (w, h) in enumerate(sizes)]
-    losses = fit_on_pairs(model, pairs, args.fit_steps) if args.fit_steps > 0 else []
+    if args.checkpoint:
+        # Trained weights: the goldens then cover the trained regime (tiny evidence eta, the
+        # quantile filter on real uncertainty spreads), which random weights never reach.
+        model = load_checkpoint(args.checkpoint, None, {"tau_c": args.tau_c} if args.tau_c is not None else None)
+        losses = []
+    else:
+        cfg = get_config(args.config)
+        if args.tau_c is not None:
+            cfg = cfg.replace(tau_c=args.tau_c)
+        model = build_model(cfg, seed=args.seed)
+        randomize_bn_stats(model, args.seed + 1)
+        losses = fit_on_pairs(model, pairs, args.fit_steps) if args.fit_steps > 0 else []
     fused = fused_copy(model)
     os.makedirs(args.out_dir, exist_ok=True)
     wpath = os.path.join(args.out_dir, f"{args.name}.safetensors")
@@ -362,8 +368,10 @@ def cmd_golden(args) -> None:
     extra = {
         "weights_file": os.path.basename(wpath), "weights_sha256": _sha256(wpath), "model_seed": args.seed,
         "fit_steps": args.fit_steps, "fit_final_loss": losses[-1] if losses else "none", "command": command,
-        "generator": "tools/export.py golden (fused model; random init, BN stats randomized with seed + 1, "
-                     "then the short fit of fit_on_pairs)",
+        "generator": (f"tools/export.py golden --checkpoint {args.checkpoint} (fused trained model)"
+                      if args.checkpoint else
+                      "tools/export.py golden (fused model; random init, BN stats randomized with seed + 1, "
+                      "then the short fit of fit_on_pairs)"),
     }
     for pair, (w, h) in zip(pairs, sizes):
         gpath = os.path.join(args.out_dir, f"{args.name}_golden_{w}x{h}.safetensors")
@@ -403,6 +411,8 @@ def main(argv: Optional[List[str]] = None) -> None:
     g.add_argument("--threads", type=int, default=1)
     g.add_argument("--out-dir", default="tests/golden")
     g.add_argument("--name", default="tiny_random")
+    g.add_argument("--checkpoint", default="",
+                   help="trained checkpoint instead of a random model (the fit is skipped)")
     w = sub.add_parser("weights", help="export a training checkpoint")
     w.add_argument("--checkpoint", required=True)
     w.add_argument("--config", default=None, help="config name if the checkpoint has none")

@@ -454,6 +454,14 @@ struct PairDump<'a> {
     src: &'a [[f64; 2]],
     dst: &'a [[f64; 2]],
     corner_error: Option<f64>,
+    /// Per match, in the order of `src` / `dst`: coarse confidence, the output's u_a and u_e
+    /// (cells² of the input grid), the network's own, and the refinement's outcome.
+    confidence: Vec<f32>,
+    aleatoric_cells2: Vec<f32>,
+    epistemic_cells2: Vec<f32>,
+    network_aleatoric_cells2: Vec<f32>,
+    network_epistemic_cells2: Vec<f32>,
+    refine_outcome: Vec<&'static str>,
 }
 
 fn summarise(subset: &str, pairs: &[&PairOutcome]) -> Summary {
@@ -528,6 +536,12 @@ pub fn evaluate(
                     src: &scored.src,
                     dst: &scored.dst,
                     corner_error: scored.corner_error,
+                    confidence: matches.iter().map(|m| m.confidence).collect(),
+                    aleatoric_cells2: matches.iter().map(|m| m.aleatoric).collect(),
+                    epistemic_cells2: matches.iter().map(|m| m.epistemic).collect(),
+                    network_aleatoric_cells2: matches.iter().map(|m| m.net_aleatoric).collect(),
+                    network_epistemic_cells2: matches.iter().map(|m| m.net_epistemic).collect(),
+                    refine_outcome: matches.iter().map(|m| m.refine.name()).collect(),
                 };
                 let path = dir.join(format!("{}_1_{k}.json", seq.name));
                 crate::report::write_json(&dump, &path)?;

@@ -89,8 +89,9 @@ fn frames_path(size: Size) -> PathBuf {
     ))
 }
 
-/// Matches as bit patterns: (a.x, a.y, b.x, b.y, confidence, aleatoric, epistemic).
-type Bits = [u32; 7];
+/// Matches as bit patterns: (a.x, a.y, b.x, b.y, confidence, aleatoric, epistemic) and the
+/// refinement code.
+type Bits = [u32; 8];
 
 fn bits(m: &Match) -> Bits {
     [
@@ -101,6 +102,7 @@ fn bits(m: &Match) -> Bits {
         m.confidence.to_bits(),
         m.aleatoric.to_bits(),
         m.epistemic.to_bits(),
+        m.refine.0,
     ]
 }
 
@@ -325,15 +327,15 @@ fn matcher_elf() -> PathBuf {
 fn read_results(path: &Path) -> Pair {
     let b = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     assert!(
-        b.len() >= 20 && &b[..8] == b"SUREFWM1",
+        b.len() >= 20 && &b[..8] == b"SUREFWM2",
         "{}: bad header",
         path.display()
     );
     let word = |o: usize| u32::from_le_bytes(b[o..o + 4].try_into().expect("4 bytes"));
     let (key, frame, n) = (word(8), word(12), word(16) as usize);
-    assert_eq!(b.len(), 20 + 28 * n, "{}: length", path.display());
+    assert_eq!(b.len(), 20 + 32 * n, "{}: length", path.display());
     let matches = (0..n)
-        .map(|k| std::array::from_fn(|f| word(20 + 28 * k + 4 * f)))
+        .map(|k| std::array::from_fn(|f| word(20 + 32 * k + 4 * f)))
         .collect();
     (key, frame, matches)
 }

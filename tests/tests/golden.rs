@@ -7,8 +7,16 @@ use sure_host::engine::AlignedBytes;
 use sure_tests::{compare, Golden, Recorder};
 
 fn weights_blob() -> AlignedBytes {
-    let st = std::fs::read(sure_tests::root().join("tests/golden/tiny_random.safetensors"))
-        .expect("golden weights");
+    weights_blob_of("tiny_random")
+}
+
+fn weights_blob_of(name: &str) -> AlignedBytes {
+    let st = std::fs::read(
+        sure_tests::root()
+            .join("tests/golden")
+            .join(format!("{name}.safetensors")),
+    )
+    .expect("golden weights");
     let blob = sure_host::import::import_safetensors(&st).expect("import");
     AlignedBytes::copy_from(&blob)
 }
@@ -28,7 +36,10 @@ struct Run {
 }
 
 fn run_golden(golden: &Golden) -> Run {
-    let blob = weights_blob();
+    run_golden_with(golden, &weights_blob())
+}
+
+fn run_golden_with(golden: &Golden, blob: &AlignedBytes) -> Run {
     let model = Model::from_bytes(blob.as_slice()).expect("blob parses");
     let (fa, w, h) = golden.frame("frame_a").unwrap();
     let (fb, _, _) = golden.frame("frame_b").unwrap();
@@ -162,6 +173,35 @@ fn golden_160x120_every_stage() {
     let report = check_stages(&golden, &run);
     assert!(report.len() >= 38, "only {} stages compared", report.len());
     check_final(&golden, &run.matches, 20);
+}
+
+/// The trained model (`runs/tiny-v2-z001/best.pt`, exported by `tools/export.py golden
+/// --checkpoint`): the regime the random weights never reach (evidence eta around 1e-3, u_a
+/// around 1e-4 cells², a real spread of uncertainties for the quantile filter). Besides the
+/// stage tolerances, each final match's u_a and u_e agree with PyTorch *relatively*: the
+/// absolute tolerance of `check_final` is larger than such small values.
+#[test]
+fn golden_trained_160x120_every_stage() {
+    let golden = Golden::load("tiny_trained_golden_160x120.safetensors").unwrap();
+    let run = run_golden_with(&golden, &weights_blob_of("tiny_trained"));
+    let report = check_stages(&golden, &run);
+    assert!(report.len() >= 38, "only {} stages compared", report.len());
+    check_final(&golden, &run.matches, 20);
+    let ua = &golden.get("final_u_a").unwrap().values;
+    let ue = &golden.get("final_u_e").unwrap().values;
+    assert!(ua.iter().all(|&v| v > 0.0 && v < 0.01), "trained regime");
+    let mut worst = 0.0f64;
+    for (k, m) in run.matches.iter().enumerate() {
+        for (got, want) in [(m.aleatoric, ua[k]), (m.epistemic, ue[k])] {
+            let rel = (f64::from(got) - want).abs() / want.abs();
+            worst = worst.max(rel);
+        }
+    }
+    println!("trained golden: worst relative u difference {worst:.3e}");
+    assert!(
+        worst <= 1e-3,
+        "u differs from PyTorch by {worst:.3e} (relative)"
+    );
 }
 
 #[test]

@@ -65,9 +65,12 @@ const DEFAULT_MIN_MATCHES: usize = N8 / 4;
 const FRAME_TIMEOUT_US: u32 = 100_000;
 /// Clock of the product MCU for the time estimate (STM32H7-class Cortex-M7).
 const TARGET_HZ: u64 = 480_000_000;
-/// Results file: magic, then u32 LE key_seq, frame_seq, count, then count x 7 u32 LE bit
-/// patterns (a.x, a.y, b.x, b.y, confidence, aleatoric, epistemic).
-const RESULT_MAGIC: &[u8; 8] = b"SUREFWM1";
+/// Results file: magic, then u32 LE key_seq, frame_seq, count, then count x 8 u32 LE: the
+/// bit patterns of a.x, a.y, b.x, b.y, confidence, aleatoric, epistemic (cells²), and the
+/// refinement code (`sure_core::pipeline::Refinement`, 0 = not run).
+const RESULT_MAGIC: &[u8; 8] = b"SUREFWM2";
+/// Bytes of one match record in the results file.
+const RESULT_RECORD: usize = 32;
 
 /// 16-byte aligned storage (the blob's tensors and the arena's regions need it).
 #[repr(C, align(16))]
@@ -385,24 +388,25 @@ fn write_results(dir: &str, key: u32, seq: u32, matches: &[Match]) {
     head[12..16].copy_from_slice(&seq.to_le_bytes());
     head[16..20].copy_from_slice(&(matches.len() as u32).to_le_bytes());
     let mut r = f.write_all(&head);
-    // Records in chunks of 64 matches (1,792 B on the stack).
-    for chunk in matches.chunks(64) {
-        let mut buf = [0u8; 64 * 28];
-        for (m, out) in chunk.iter().zip(buf.chunks_exact_mut(28)) {
+    // Records in chunks of 32 matches (1,024 B on the stack).
+    for chunk in matches.chunks(32) {
+        let mut buf = [0u8; 32 * RESULT_RECORD];
+        for (m, out) in chunk.iter().zip(buf.chunks_exact_mut(RESULT_RECORD)) {
             let v = [
-                m.a[0],
-                m.a[1],
-                m.b[0],
-                m.b[1],
-                m.confidence,
-                m.aleatoric,
-                m.epistemic,
+                m.a[0].to_bits(),
+                m.a[1].to_bits(),
+                m.b[0].to_bits(),
+                m.b[1].to_bits(),
+                m.confidence.to_bits(),
+                m.aleatoric.to_bits(),
+                m.epistemic.to_bits(),
+                m.refine.0,
             ];
             for (x, o) in v.iter().zip(out.chunks_exact_mut(4)) {
-                o.copy_from_slice(&x.to_bits().to_le_bytes());
+                o.copy_from_slice(&x.to_le_bytes());
             }
         }
-        r = r.and(f.write_all(&buf[..chunk.len() * 28]));
+        r = r.and(f.write_all(&buf[..chunk.len() * RESULT_RECORD]));
     }
     if let Err(e) = r {
         fail("cannot write a results file", e);

@@ -199,9 +199,10 @@ impl RefineStats {
 }
 
 /// Refines `b` of every match in place (A's points in `a`, B's in `b`, both frames of one
-/// size), records each match's [`Outcome`] in [`Match::refine`], and gives every refined
-/// match the uncertainty of its new point ([`point_uncertainty`]); a match that keeps the
-/// network's point keeps the network's `u_a` / `u_e`. `Unsupported` for a radius out of
+/// size), records each match's [`Outcome`] in [`Match::refine`], and gives every match the
+/// uncertainty of the point it now has ([`point_uncertainty`]: the refinement's covariance
+/// for a refined point, the network's for one it left, the epistemic part divided by the
+/// coarse confidence). `Unsupported` for a radius out of
 /// range or non-finite thresholds, frame errors as the matchers give them.
 pub fn refine_matches(
     a: &Frame<'_>,
@@ -215,11 +216,9 @@ pub fn refine_matches(
     let mut stats = RefineStats::default();
     for m in matches.iter_mut() {
         let (pos, outcome, cov) = refine_point(a, b, m.a, m.b, params);
-        if let Some(cov) = cov {
-            let (ua, ue) = point_uncertainty(cov, m.aleatoric, m.epistemic);
-            m.aleatoric = ua;
-            m.epistemic = ue;
-        }
+        let (ua, ue) = point_uncertainty(cov, m.aleatoric, m.epistemic, m.confidence);
+        m.aleatoric = ua;
+        m.epistemic = ue;
         m.b = pos;
         m.refine = outcome.into();
         stats.add(outcome);
@@ -227,27 +226,35 @@ pub fn refine_matches(
     Ok(stats)
 }
 
-/// The uncertainties of a refined point, in cells² (the unit of [`Match`]), from the
-/// refinement's covariance of the point `cov = [c_xx, c_xy, c_yy]` (pixels²) and the network's
-/// `u_a`, `u_e` of its own point.
+/// The uncertainties of a match after the refinement, in cells² (the unit of [`Match`]).
 ///
-/// * aleatoric: the refinement's covariance averaged over the axes, `(c_xx + c_yy) / 2 / 64`:
-///   the noise of the B point as the two image windows measure it (Gauss-Newton: residual
-///   variance times the inverse Hessian, see [`refine_matches`]);
-/// * epistemic: that aleatoric part divided by the network's evidence, `u_a' · u_e / u_a`
-///   (Deep Evidential Regression: `u_e = u_a / η`, so `u_e / u_a` is the network's `1/η`, how
-///   little evidence it had for this match). A coarse match the network doubts keeps its doubt
-///   after refinement; where the ratio is not finite (`u_a = 0`, a collapsed head), `u_e' =
-///   u_a' + u_e`.
-pub fn point_uncertainty(cov: [f32; 3], u_a: f32, u_e: f32) -> (f32, f32) {
-    let ua = 0.5 * (cov[0] + cov[2]) / 64.0;
-    let ratio = u_e / u_a;
-    let ue = if ratio.is_finite() && ratio >= 0.0 {
-        ua * ratio
+/// `cov = [c_xx, c_xy, c_yy]` is the refinement's covariance of a refined point (pixels²;
+/// `None` for a match that kept the network's point), `u_a`, `u_e` the network's own, and
+/// `confidence` the coarse match probability `P` (dual softmax).
+///
+/// * aleatoric: for a refined point, the refinement's covariance averaged over the axes,
+///   `(c_xx + c_yy) / 2 / 64`: the noise of the B point as the two image windows measure it
+///   (Gauss-Newton: residual variance times the inverse Hessian); otherwise the network's u_a;
+/// * epistemic: that point's variance (the refinement's for a refined point, the network's
+///   u_e otherwise) divided by `P`, the evidence that the coarse match is the right cell at
+///   all: a match the matcher gives even odds counts as half an observation (`u_e = u / P`,
+///   as Deep Evidential Regression's `u_e = u_a / η` with the evidence `η = P`). A refined
+///   point that sits on the wrong cell is as precise as a right one; only `P` tells them
+///   apart. Measured on the val split (docs/MODEL.md, "Uncertainty of the output point"): `P`
+///   separates the wrong coarse matches (AUROC 0.76), the head's own `η` does not (0.53).
+pub fn point_uncertainty(cov: Option<[f32; 3]>, u_a: f32, u_e: f32, confidence: f32) -> (f32, f32) {
+    let p = if confidence.is_finite() {
+        confidence.clamp(1e-6, 1.0)
     } else {
-        ua + u_e
+        1e-6
     };
-    (ua, ue)
+    match cov {
+        Some(c) => {
+            let ua = 0.5 * (c[0] + c[2]) / 64.0;
+            (ua, ua / p)
+        }
+        None => (u_a, u_e / p),
+    }
 }
 
 fn check_params(p: &RefineParams) -> Result<(), Error> {
@@ -969,7 +976,7 @@ mod tests {
             assert_eq!(q.confidence, 0.5);
             assert_eq!(q.refine, Refinement::REFINED);
             // The refined point's own uncertainty: tiny for a noise-free texture (far below
-            // the network's 1 cell²), and the network's 1/eta = u_e / u_a = 2 carried over.
+            // the network's 1 cell²), the epistemic part divided by the confidence 0.5.
             assert!(q.aleatoric > 0.0 && q.aleatoric < 1e-3, "{}", q.aleatoric);
             assert!((q.epistemic / q.aleatoric - 2.0).abs() < 1e-4);
         }
@@ -1016,16 +1023,20 @@ mod tests {
     }
 
     #[test]
-    fn point_uncertainty_combines_the_window_and_the_network() {
-        // (c_xx + c_yy) / 2 = 0.64 px^2 = 0.01 cell^2; u_e / u_a = 3.
-        let (ua, ue) = point_uncertainty([0.5, 0.1, 0.78], 0.2, 0.6);
+    fn point_uncertainty_combines_the_window_and_the_confidence() {
+        // (c_xx + c_yy) / 2 = 0.64 px^2 = 0.01 cell^2; P = 0.25.
+        let (ua, ue) = point_uncertainty(Some([0.5, 0.1, 0.78]), 0.2, 0.6, 0.25);
         assert!(
-            (ua - 0.01).abs() < 1e-7 && (ue - 0.03).abs() < 1e-7,
+            (ua - 0.01).abs() < 1e-7 && (ue - 0.04).abs() < 1e-7,
             "{ua} {ue}"
         );
-        // A collapsed head (u_a = 0): the ratio is not finite, the network's u_e is added.
-        let (ua, ue) = point_uncertainty([0.64, 0.0, 0.64], 0.0, 0.5);
-        assert!((ua - 0.01).abs() < 1e-7 && (ue - 0.51).abs() < 1e-6);
+        // A point the refinement left: the network's u_a, its u_e over P.
+        assert_eq!(point_uncertainty(None, 0.2, 0.6, 0.5), (0.2, 1.2));
+        // A degenerate confidence does not divide by zero.
+        let (_, ue) = point_uncertainty(None, 0.2, 0.6, 0.0);
+        assert!(ue.is_finite() && ue > 1e5);
+        let (_, ue) = point_uncertainty(None, 0.2, 0.6, f32::NAN);
+        assert!(ue.is_finite());
     }
 
     #[test]
