@@ -203,7 +203,7 @@ impl fmt::Display for TensorKey {
 }
 
 /// A tensor name formatted without allocation.
-#[derive(Clone, Copy)]
+#[derive(Clone, Copy, PartialEq, Eq)]
 pub struct NameBuf {
     buf: [u8; NAME_LEN],
     len: usize,
@@ -223,6 +223,42 @@ impl NameBuf {
 
     pub fn as_str(&self) -> &str {
         core::str::from_utf8(self.as_bytes()).unwrap_or("")
+    }
+}
+
+impl NameBuf {
+    /// `s` truncated to [`NAME_LEN`] bytes (at a character boundary).
+    pub fn from_str_lossy(s: &str) -> Self {
+        let mut n = NameBuf::new();
+        for ch in s.chars() {
+            let mut tmp = [0u8; 4];
+            let b = ch.encode_utf8(&mut tmp).as_bytes();
+            if n.len + b.len() > NAME_LEN {
+                break;
+            }
+            n.buf[n.len..n.len + b.len()].copy_from_slice(b);
+            n.len += b.len();
+        }
+        n
+    }
+}
+
+impl fmt::Debug for NameBuf {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{:?}", self.as_str())
+    }
+}
+
+impl fmt::Display for NameBuf {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+#[cfg(feature = "defmt")]
+impl defmt::Format for NameBuf {
+    fn format(&self, f: defmt::Formatter<'_>) {
+        defmt::write!(f, "{=str}", self.as_str())
     }
 }
 
@@ -619,14 +655,17 @@ fn parse_entry<'a>(table: &'a [u8], data: &'a [u8], index: usize) -> Result<Tens
     if !offset.is_multiple_of(DATA_ALIGN) {
         return Err(BlobError::TensorMisaligned { index, offset });
     }
-    let end = offset + nbytes; // both < 2^32, no overflow on 32/64-bit
-    if end > data.len() {
+    // Both come from u32 fields, but their sum does not fit a 32-bit usize (a tensor at
+    // offset 0xFFFF_FFF0 wrapped to a small `end` on the Cortex-M7): add in u64.
+    let end = offset as u64 + nbytes as u64;
+    if end > data.len() as u64 {
         return Err(BlobError::TensorOutOfBounds {
             index,
-            end,
+            end: usize::try_from(end).unwrap_or(usize::MAX),
             data_len: data.len(),
         });
     }
+    let end = end as usize; // <= data.len()
     let scale = f32_at(e, 76);
     let zero_point = u32_at(e, 80) as i32;
     let quant_ok = match dtype {

@@ -142,6 +142,14 @@ pub enum Error {
         width: usize,
         height: usize,
     },
+    /// An int8 layer whose int32 accumulator some input could overflow: for output channel
+    /// `channel` of `tensor` (the bias), `|bias| + 255 * sum |w|` exceeds `i32::MAX`.
+    AccumulatorOverflow {
+        tensor: crate::blob::NameBuf,
+        channel: usize,
+    },
+    /// A frame has a zero width or height.
+    FrameEmpty { width: usize, height: usize },
     /// A frame's stride is smaller than its width.
     FrameStride { width: usize, stride: usize },
     /// A frame's data is shorter than `stride * (height - 1) + width`.
@@ -190,6 +198,12 @@ impl fmt::Display for Error {
             } => write!(
                 f,
                 "frame is {width}x{height}, matcher was made for {expected_width}x{expected_height}"
+            ),
+            FrameEmpty { width, height } => write!(f, "frame is {width}x{height}: empty"),
+            AccumulatorOverflow { tensor, channel } => write!(
+                f,
+                "int8 layer {tensor} channel {channel}: |bias| + 255 * sum |weight| exceeds \
+                 the int32 accumulator, some input would overflow it"
             ),
             FrameStride { width, stride } => {
                 write!(f, "frame stride {stride} is smaller than its width {width}")

@@ -373,3 +373,103 @@ fn failures_reach_the_exit_status() {
         run.log
     );
 }
+
+/// The malformed-blob suite on the emulated Cortex-M7, whose `usize` is 32 bits: every blob
+/// gives on the target the same verdict (ok, or the same error variant) as `Model::from_bytes`
+/// on the 64-bit host, and none panics. Before the u64 bound, a tensor offset near 2^32
+/// wrapped `offset + nbytes` and the parser panicked on the target while the host said
+/// `TensorOutOfBounds`.
+#[test]
+#[ignore = "SKIPPED: needs qemu-system-arm, defmt-print and the cross toolchain; run scripts/test.sh"]
+fn malformed_blobs_are_errors_on_the_32_bit_target() {
+    use sure_core::config::{LayerType, MAX_LAYERS};
+    use sure_core::{Config, Model};
+    use sure_host::blob_writer::{fix_crc, random_blob};
+    use sure_host::engine::AlignedBytes;
+    let mut layer_types = [LayerType::SelfAttention; MAX_LAYERS];
+    layer_types[1] = LayerType::Cross;
+    let micro = Config {
+        widths: [4, 4, 4, 8],
+        blocks: [1, 1, 1, 1],
+        d_model: 8,
+        nhead: 2,
+        n_layers: 2,
+        layer_types,
+        c_f: 8,
+        head_hidden: 8,
+        n_bins: 4,
+        ..Config::TINY
+    };
+    let good = random_blob(&micro, 5).expect("micro blob");
+    let table = sure_core::blob::HEADER_LEN + sure_core::blob::CONFIG_LEN;
+    let entry = |k: usize| table + k * sure_core::blob::ENTRY_LEN;
+    let mut blobs: Vec<Vec<u8>> = vec![good.clone()];
+    // Offsets (and byte counts) whose sum passes 2^32.
+    for (k, field, value) in [
+        (0, 68, 0xFFFF_FFF0u32),
+        (3, 68, 0xFFFF_FF00),
+        (7, 68, 0x8000_0000),
+    ] {
+        let mut b = good.clone();
+        b[entry(k) + field..entry(k) + field + 4].copy_from_slice(&value.to_le_bytes());
+        fix_crc(&mut b);
+        blobs.push(b);
+    }
+    // Seeded byte flips with the checksum repaired, and truncations.
+    let mut state = 0x9E37_79B9_7F4A_7C15u64;
+    for _ in 0..24 {
+        let mut b = good.clone();
+        for _ in 0..3 {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let at = (state >> 33) as usize % b.len();
+            b[at] ^= (state >> 24) as u8 | 1;
+        }
+        fix_crc(&mut b);
+        blobs.push(b);
+    }
+    for cut in [0, 17, 63, table + 5, good.len() - 1] {
+        blobs.push(good[..cut].to_vec());
+    }
+    let dir = std::env::temp_dir().join(format!("sure-blobs-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut list = String::new();
+    let mut want = Vec::new();
+    for (k, b) in blobs.iter().enumerate() {
+        let p = dir.join(format!("{k}.sure"));
+        std::fs::write(&p, b).unwrap();
+        list.push_str(&format!("{}\n", p.display()));
+        let aligned = AlignedBytes::copy_from(b);
+        want.push(match Model::from_bytes(aligned.as_slice()) {
+            Ok(_) => "ok".to_string(),
+            Err(e) => {
+                let d = format!("{e:?}");
+                format!("error {}", d.split([' ', '(', '{']).next().unwrap_or(""))
+            }
+        });
+    }
+    let list_path = dir.join("list.txt");
+    std::fs::write(&list_path, &list).unwrap();
+    let run = run_boot(&["blobs", list_path.to_str().unwrap()]);
+    let _ = std::fs::remove_dir_all(&dir);
+    assert_eq!(run.code, Some(0), "the firmware failed:\n{}", run.log);
+    for (k, w) in want.iter().enumerate() {
+        let tag = format!("blob {k}: ");
+        let line = run
+            .log
+            .lines()
+            .find(|l| l.contains(&tag))
+            .unwrap_or_else(|| panic!("no {tag:?} in:\n{}", run.log));
+        let got = &line[line.find(&tag).unwrap() + tag.len()..];
+        let got_kind = if got.starts_with("ok") {
+            "ok".to_string()
+        } else {
+            let e = got.trim_start_matches("error ");
+            format!("error {}", e.split([' ', '(', '{']).next().unwrap_or(""))
+        };
+        assert_eq!(&got_kind, w, "blob {k}: target {got:?}");
+    }
+    assert!(want[1].contains("TensorOutOfBounds"), "{:?}", want[1]);
+    assert!(run.log.contains(&format!("blobs: {} parsed", blobs.len())));
+}

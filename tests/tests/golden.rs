@@ -398,3 +398,49 @@ fn time_per_pair() {
         }
     }
 }
+
+/// Strides whose products overflow, and empty frames, are errors on every matcher and on the
+/// refinement (they panicked before: "attempt to multiply with overflow" with overflow checks,
+/// a slice index past the data without).
+#[test]
+fn overflowing_strides_and_empty_frames_are_errors() {
+    use sure_core::pipeline::refine::{refine_matches, RefineParams};
+    use sure_core::quantized::{quant_arena_bytes, QuantMatcher};
+    let blob = weights_blob();
+    let model = Model::from_bytes(blob.as_slice()).unwrap();
+    let (w, h) = (64, 48);
+    let px = vec![0u8; w * h];
+    let ok = Frame::new(&px, w, h);
+    let mut out = vec![Match::default(); 64];
+    let mut arena = AlignedBytes::zeroed(arena_bytes(model.config(), w, h));
+    let mut m = Matcher::new(&model, arena.as_mut_slice(), w, h).unwrap();
+    let mut qarena = AlignedBytes::zeroed(quant_arena_bytes(model.config(), w, h, false));
+    let mut q = QuantMatcher::new(&model, qarena.as_mut_slice(), w, h).unwrap();
+    for stride in [usize::MAX, 1 << 60, usize::MAX / 47 + 1] {
+        let bad = Frame { stride, ..ok };
+        let want = Err(Error::FrameData {
+            needed: usize::MAX,
+            got: w * h,
+        });
+        assert_eq!(m.match_pair(&ok, &bad, &mut out), want, "stride {stride}");
+        assert_eq!(q.match_pair(&bad, &ok, &mut out), want, "stride {stride}");
+        assert_eq!(
+            refine_matches(&ok, &bad, &mut out, &RefineParams::default()).err(),
+            want.err(),
+            "stride {stride}"
+        );
+    }
+    for (fw, fh) in [(64, 0), (0, 48), (0, 0)] {
+        let empty = Frame::new(&[], fw, fh);
+        let want = Error::FrameEmpty {
+            width: fw,
+            height: fh,
+        };
+        assert_eq!(m.match_pair(&ok, &empty, &mut out), Err(want));
+        assert_eq!(q.match_pair(&empty, &ok, &mut out), Err(want));
+        assert_eq!(
+            refine_matches(&empty, &empty, &mut out, &RefineParams::default()).err(),
+            Some(want)
+        );
+    }
+}

@@ -370,6 +370,16 @@ fn table_of_malformed_blobs() {
             |e| matches!(e, BlobError::TensorOutOfBounds { index: 5, .. }),
         ),
         (
+            // offset + nbytes wrapped to a small end in a 32-bit usize (a panic on the M7).
+            "tensor offset near 2^32",
+            Box::new(|b| put_u32(b, entry(0) + 68, 0xFFFF_FFF0)),
+            true,
+            |e| {
+                matches!(e, BlobError::TensorOutOfBounds { index: 0, end, .. }
+                    if *end as u64 > 0xFFFF_FFF0)
+            },
+        ),
+        (
             "overlapping tensors",
             Box::new(|b| {
                 let v = get_u32(b, entry(2) + 68);

@@ -365,3 +365,58 @@ fn int8_sensitivity_by_site_group() {
         "fake-quantizing every site changes some matches"
     );
 }
+
+/// An int8 bias at the ends of i32 passed `from_bytes` and `new_in` and then overflowed the
+/// conv / linear accumulators (a panic with overflow checks, plausible wrong matches without).
+/// The load-time bound refuses it, naming the tensor; the shipped blobs pass it.
+#[test]
+fn int8_biases_that_could_overflow_the_accumulator_are_refused_at_load() {
+    use sure_core::quantized::check_accumulators;
+    use sure_core::Error;
+    for name in ["tiny_random_int8.sure"] {
+        let good = regression(name);
+        let model = Model::from_bytes(good.as_slice()).expect("parse");
+        assert_eq!(check_accumulators(&model), Ok(()), "{name}");
+    }
+    let shipped =
+        AlignedBytes::copy_from(&std::fs::read(root().join("models/sure-tiny-int8.sure")).unwrap());
+    assert_eq!(
+        check_accumulators(&Model::from_bytes(shipped.as_slice()).unwrap()),
+        Ok(())
+    );
+    let base = regression("tiny_random_int8.sure");
+    let (w, h) = (64, 48);
+    for (tensor, channel, value) in [
+        ("backbone.stage0.0.bias", 0usize, i32::MAX),
+        ("backbone.stage2.1.bias", 3, i32::MIN),
+        ("fusion.merge.bias", 1, i32::MAX - 1000),
+        ("head.x.1.bias", 2, i32::MIN + 7),
+    ] {
+        let mut bytes = base.as_slice().to_vec();
+        let off = {
+            let m = Model::from_bytes(base.as_slice()).unwrap();
+            let t = m.tensor(tensor).unwrap_or_else(|| panic!("{tensor}"));
+            t.data.as_ptr() as usize - base.as_slice().as_ptr() as usize + 4 * channel
+        };
+        bytes[off..off + 4].copy_from_slice(&value.to_le_bytes());
+        sure_host::blob_writer::fix_crc(&mut bytes);
+        let blob = AlignedBytes::copy_from(&bytes);
+        let model = Model::from_bytes(blob.as_slice()).expect("the blob itself is well formed");
+        let mut arena = AlignedBytes::zeroed(quant_arena_bytes(model.config(), w, h, true));
+        match QuantMatcher::new(&model, arena.as_mut_slice(), w, h) {
+            Err(Error::AccumulatorOverflow {
+                tensor: t,
+                channel: c,
+            }) => {
+                assert_eq!((t.as_str(), c), (tensor, channel));
+                let msg = Error::AccumulatorOverflow {
+                    tensor: t,
+                    channel: c,
+                }
+                .to_string();
+                assert!(msg.contains(tensor), "{msg}");
+            }
+            other => panic!("{tensor}: {:?}", other.err()),
+        }
+    }
+}

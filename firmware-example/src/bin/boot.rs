@@ -54,7 +54,10 @@ fn main() -> ! {
         cortex_m::singleton!(FRAME_A: [u8; FRAME_BYTES] = [0; FRAME_BYTES]).expect("taken once");
     let b =
         cortex_m::singleton!(FRAME_B: [u8; FRAME_BYTES] = [0; FRAME_BYTES]).expect("taken once");
-    if arg.is_empty() {
+    if arg == "blobs" {
+        let list = args.split(' ').nth(2).unwrap_or("");
+        parse_blobs(list, a);
+    } else if arg.is_empty() {
         fill_synthetic(a);
         defmt::info!("frame: {=usize}x{=usize} synthetic", WIDTH, HEIGHT);
         measure_frame(0, a);
@@ -189,6 +192,69 @@ fn stream(path: &str, bufs: [&'static mut [u8; FRAME_BYTES]; 2]) {
         }
     }
     defmt::info!("stream: {=u32} frames", frames);
+}
+
+/// `boot blobs LIST`: parses every `.sure` blob named in the host file LIST (one path per
+/// line) on the Cortex-M7's 32-bit `usize`, the way the matcher's start-up does
+/// (`Model::from_bytes`, then for int8 blobs the accumulator bound), and logs
+/// `blob K: ok` or `blob K: error ERR` per blob: the malformed-blob suite on the real word
+/// width, where an offset near 2^32 wraps. `buf` (a frame buffer) holds one blob at a time.
+fn parse_blobs(list: &str, buf: &mut [u8; FRAME_BYTES]) {
+    use sure_core::quantized::{check_accumulators, Precision};
+    let mut cpath = [0u8; 200];
+    let Some(clist) = nul_terminated(list, &mut cpath) else {
+        fail("blob list path too long", list.len())
+    };
+    let mut names = [0u8; 8192];
+    let n = match hostfs::open(clist, hostfs::mode::R_BINARY) {
+        Ok(mut f) => {
+            if f.len() > names.len() {
+                fail("blob list too long", f.len())
+            }
+            f.read(&mut names)
+        }
+        Err(e) => fail("cannot open the blob list", e),
+    };
+    let Ok(text) = core::str::from_utf8(&names[..n]) else {
+        fail("blob list is not UTF-8", n)
+    };
+    // The model needs 16-byte alignment: start at the first aligned byte of the buffer.
+    let skip = (16 - buf.as_ptr() as usize % 16) % 16;
+    let space = &mut buf[skip..];
+    let mut count = 0u32;
+    for (k, path) in text.lines().filter(|l| !l.is_empty()).enumerate() {
+        let mut cp = [0u8; 200];
+        let Some(cp) = nul_terminated(path, &mut cp) else {
+            fail("blob path too long", path.len())
+        };
+        let len = match hostfs::open(cp, hostfs::mode::R_BINARY) {
+            Ok(mut f) => {
+                let len = f.len();
+                if len > space.len() {
+                    defmt::info!("blob {=usize}: skipped ({=usize} B is too large)", k, len);
+                    continue;
+                }
+                f.read(&mut space[..len])
+            }
+            Err(e) => fail("cannot open a blob", e),
+        };
+        match sure_core::Model::from_bytes(&space[..len]) {
+            Ok(model) => {
+                let int8 = Precision::of(&model) == Ok(Precision::I8);
+                match if int8 {
+                    check_accumulators(&model)
+                } else {
+                    Ok(())
+                } {
+                    Ok(()) => defmt::info!("blob {=usize}: ok", k),
+                    Err(e) => defmt::info!("blob {=usize}: error {}", k, defmt::Debug2Format(&e)),
+                }
+            }
+            Err(e) => defmt::info!("blob {=usize}: error {}", k, defmt::Debug2Format(&e)),
+        }
+        count += 1;
+    }
+    defmt::info!("blobs: {=u32} parsed", count);
 }
 
 fn nul_terminated<'a>(s: &str, buf: &'a mut [u8]) -> Option<&'a str> {

@@ -47,7 +47,17 @@ impl<'a> Frame<'a> {
         &self.data[y * self.stride..y * self.stride + self.width]
     }
 
-    fn check(&self, width: usize, height: usize) -> Result<(), Error> {
+    /// Checks the frame against the expected size and its own `data`: a zero side, a stride
+    /// below the width and `data` shorter than `stride * (height - 1) + width` are errors,
+    /// with every product and sum checked (a `stride` near `usize::MAX` must not wrap around
+    /// to a small `needed` and let a row index past `data`).
+    pub(crate) fn check(&self, width: usize, height: usize) -> Result<(), Error> {
+        if self.width == 0 || self.height == 0 {
+            return Err(Error::FrameEmpty {
+                width: self.width,
+                height: self.height,
+            });
+        }
         if self.width != width || self.height != height {
             return Err(Error::FrameSize {
                 expected_width: width,
@@ -62,14 +72,17 @@ impl<'a> Frame<'a> {
                 stride: self.stride,
             });
         }
-        let needed = self.stride * (self.height - 1) + self.width;
-        if self.data.len() < needed {
-            return Err(Error::FrameData {
-                needed,
+        let needed = self
+            .stride
+            .checked_mul(self.height - 1)
+            .and_then(|v| v.checked_add(self.width));
+        match needed {
+            Some(needed) if self.data.len() >= needed => Ok(()),
+            _ => Err(Error::FrameData {
+                needed: needed.unwrap_or(usize::MAX),
                 got: self.data.len(),
-            });
+            }),
         }
-        Ok(())
     }
 }
 

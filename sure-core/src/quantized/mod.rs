@@ -618,6 +618,9 @@ fn check_setup(
     if precision == Precision::I8 && cfg.head_act != HeadAct::Relu {
         return unsupported("int8 head with GELU");
     }
+    if precision == Precision::I8 {
+        check_accumulators(model)?;
+    }
     let plan = QuantPlan::new(cfg, width, height, precision.act_bytes())?;
     if precision == Precision::I8 && plan.nr > crate::quant::MAX_KEYS {
         return unsupported("int8 attention over more than 516 keys (frame too large)");
@@ -635,29 +638,60 @@ fn check_setup(
     Ok((plan, precision))
 }
 
-fn check_frame(f: &Frame<'_>, p: &QuantPlan) -> Result<(), Error> {
-    if f.width != p.width || f.height != p.height {
-        return Err(Error::FrameSize {
-            expected_width: p.width,
-            expected_height: p.height,
-            width: f.width,
-            height: f.height,
+/// Proves from the blob alone that no int8 layer's int32 accumulator can overflow, for any
+/// input: the int8 kernels sum `x * w` over `i8` or `u8` inputs (`|x| <= 255`) onto the i32
+/// bias, so for each output channel `o` of every layer with an i32 `*.bias` and an i8
+/// `*.weight`, `|bias[o]| + 255 * sum_i |w[o][i]| <= i32::MAX` is required (in i64). The
+/// kernels then need no per-element check. A blob that fails gives
+/// [`Error::AccumulatorOverflow`] naming the bias tensor and the channel.
+pub fn check_accumulators(model: &Model<'_>) -> Result<(), Error> {
+    use crate::blob::{DType, NameBuf};
+    let n = model.n_tensors();
+    for bi in 0..n {
+        let Some(b) = model.tensor_at(bi) else {
+            continue;
+        };
+        if b.dtype != DType::I32 {
+            continue;
+        }
+        let Some(stem) = b.name.strip_suffix(".bias") else {
+            continue;
+        };
+        let weight = (0..n).filter_map(|k| model.tensor_at(k)).find(|w| {
+            w.dtype == DType::I8
+                && w.name.len() == stem.len() + ".weight".len()
+                && w.name.starts_with(stem)
+                && w.name.ends_with(".weight")
         });
-    }
-    if f.stride < f.width {
-        return Err(Error::FrameStride {
-            width: f.width,
-            stride: f.stride,
-        });
-    }
-    let needed = f.stride * (f.height - 1) + f.width;
-    if f.data.len() < needed {
-        return Err(Error::FrameData {
-            needed,
-            got: f.data.len(),
-        });
+        let Some(w) = weight else {
+            continue;
+        };
+        let n_out = b.numel();
+        if n_out == 0 || w.numel() % n_out != 0 {
+            continue; // the resolver refuses the shapes
+        }
+        let per = w.numel() / n_out;
+        for (o, (bias, row)) in b
+            .data
+            .chunks_exact(4)
+            .zip(w.data.chunks_exact(per))
+            .enumerate()
+        {
+            let bias = i32::from_le_bytes([bias[0], bias[1], bias[2], bias[3]]) as i64;
+            let sum: i64 = row.iter().map(|&v| (v as i8 as i64).abs()).sum();
+            if bias.abs() + 255 * sum > i32::MAX as i64 {
+                return Err(Error::AccumulatorOverflow {
+                    tensor: NameBuf::from_str_lossy(b.name),
+                    channel: o,
+                });
+            }
+        }
     }
     Ok(())
+}
+
+fn check_frame(f: &Frame<'_>, p: &QuantPlan) -> Result<(), Error> {
+    f.check(p.width, p.height)
 }
 
 fn f32_view(b: &mut [u8]) -> Result<&mut [f32], Error> {
