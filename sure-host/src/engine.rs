@@ -194,8 +194,16 @@ pub fn load_model(path: Option<&Path>) -> Result<ModelFile> {
         })?,
     };
     let shown = path.display();
-    if !path.is_file() {
-        bail!("model '{shown}' does not exist");
+    match std::fs::metadata(&path) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            bail!("model '{shown}' does not exist")
+        }
+        Err(e) => bail!("cannot read model '{shown}': {e}"),
+        Ok(m) if m.is_dir() => bail!("model '{shown}' is a directory, not a model file"),
+        Ok(m) if !m.is_file() => {
+            bail!("model '{shown}' is not a regular file (a .sure blob or .safetensors export is)")
+        }
+        Ok(_) => {}
     }
     let bytes = std::fs::read(&path).with_context(|| format!("cannot read model '{shown}'"))?;
     let untrained = path

@@ -129,10 +129,34 @@ pub fn discover(root: &Path) -> Result<Vec<Sequence>> {
     Ok(seqs)
 }
 
-/// Reads a 3x3 homography written as nine whitespace-separated numbers.
+/// Largest homography file read, in bytes: nine numbers in text are far below it, and a wrong
+/// path (`/dev/zero`, a video) is refused without reading more than this.
+pub const MAX_HOMOGRAPHY_BYTES: u64 = 64 * 1024;
+
+/// Reads at most `limit` bytes of the small text file `path` (`what` names it in errors), and
+/// refuses a larger file without reading the rest.
+pub fn read_small_text(path: &Path, what: &str, limit: u64) -> Result<String> {
+    use std::io::Read as _;
+    let shown = path.display();
+    let file =
+        std::fs::File::open(path).with_context(|| format!("cannot read {what} '{shown}'"))?;
+    let mut bytes = Vec::new();
+    file.take(limit + 1)
+        .read_to_end(&mut bytes)
+        .with_context(|| format!("cannot read {what} '{shown}'"))?;
+    if bytes.len() as u64 > limit {
+        bail!(
+            "{what} '{shown}' is larger than {} KiB; it should be a small text file",
+            limit / 1024
+        );
+    }
+    String::from_utf8(bytes).map_err(|_| anyhow::anyhow!("{what} '{shown}' is not a text file"))
+}
+
+/// Reads a 3x3 homography written as nine whitespace-separated numbers (a file of at most
+/// [`MAX_HOMOGRAPHY_BYTES`]).
 pub fn read_homography(path: &Path) -> Result<Mat3> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read homography '{}'", path.display()))?;
+    let text = read_small_text(path, "homography", MAX_HOMOGRAPHY_BYTES)?;
     let v: Vec<f64> = text
         .split_whitespace()
         .map(|t| t.parse::<f64>())

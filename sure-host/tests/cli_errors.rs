@@ -349,3 +349,195 @@ fn closed_stdout_is_not_a_panic() {
     assert!(!stderr.contains("panicked"), "{stderr}");
     assert!(out.status.success(), "{stderr}");
 }
+
+fn model(name: &str) -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../models")
+        .join(name)
+        .display()
+        .to_string()
+}
+
+#[test]
+fn max_side_below_the_smallest_input_is_refused() {
+    // It used to become 24 px silently (and 0 matches).
+    for v in ["0", "23"] {
+        let out = sure(&["match", &demo("a.png"), &demo("b.png"), "--max-side", v]);
+        assert_clean_error(
+            &out,
+            &format!("--max-side {v} is below the smallest model input side (24 px)"),
+        );
+    }
+    let out = sure(&["eval", "hpatches", "no/such/hpatches", "--short-side", "0"]);
+    assert_clean_error(
+        &out,
+        "--short-side 0 is below the smallest model input side (24 px)",
+    );
+}
+
+#[test]
+fn oversized_homography_file_is_refused_unread() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = tmp_file(&dir, "H_big.txt");
+    std::fs::write(&p, "0 ".repeat(512 * 1024)).unwrap();
+    let out = sure(&["match", &demo("a.png"), &demo("b.png"), "--gt", s(&p)]);
+    assert_clean_error(
+        &out,
+        &format!("homography '{}' is larger than 64 KiB", s(&p)),
+    );
+    // An endless file: refused after 64 KiB, not read to the end of memory.
+    if Path::new("/dev/zero").exists() {
+        let t0 = std::time::Instant::now();
+        let out = sure(&["match", &demo("a.png"), &demo("b.png"), "--gt", "/dev/zero"]);
+        assert_clean_error(&out, "homography '/dev/zero' is larger than 64 KiB");
+        assert!(t0.elapsed().as_secs() < 10, "took {:?}", t0.elapsed());
+    }
+    // The same reader serves `sure eval`.
+    let seq = dir.path().join("v_big");
+    std::fs::create_dir(&seq).unwrap();
+    std::fs::copy(demo("a.png"), seq.join("1.png")).unwrap();
+    std::fs::copy(demo("b.png"), seq.join("2.png")).unwrap();
+    std::fs::copy(&p, seq.join("H_1_2")).unwrap();
+    let out = sure(&["eval", "hpatches", s(dir.path())]);
+    assert_clean_error(&out, "is larger than 64 KiB");
+}
+
+#[test]
+fn compare_refuses_models_of_the_wrong_precision() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::copy(demo("a.png"), tmp_file(&dir, "a.png")).unwrap();
+    std::fs::copy(demo("b.png"), tmp_file(&dir, "b.png")).unwrap();
+    let pairs = s(dir.path());
+    let (f32_blob, i8_blob, f16_blob) = (
+        model("sure-tiny-f32.sure"),
+        model("sure-tiny-int8.sure"),
+        model("sure-tiny-f16.sure"),
+    );
+    for (first, got) in [(&i8_blob, "int8"), (&f16_blob, "f16")] {
+        let out = sure(&["compare", first, &f32_blob, pairs, "--size", "160x120"]);
+        assert_clean_error(
+            &out,
+            &format!(
+                "the first model must be an f32 model (.sure f32 blob or .safetensors export); \
+                 '{first}' is {got}"
+            ),
+        );
+    }
+    let st = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/golden/tiny_random.safetensors");
+    let out = sure(&["compare", s(&st), &f32_blob, pairs, "--size", "160x120"]);
+    assert_clean_error(
+        &out,
+        &format!("the second model must be a quantized model (int8 or f16 .sure, from sure quantize); '{f32_blob}' is f32"),
+    );
+}
+
+#[test]
+fn output_paths_are_checked_before_any_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("no/such");
+    let j = missing.join("m.json");
+    let no_dir = format!(
+        "cannot write '{}': directory '{}' does not exist",
+        s(&j),
+        s(&missing)
+    );
+    let file = tmp_file(&dir, "notes.txt");
+    std::fs::write(&file, "x").unwrap();
+    let under_file = file.join("m.json");
+    let st = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/golden/tiny_random.safetensors");
+    let st = s(&st);
+
+    // match: refused before the images are read (image A is missing here).
+    let out = sure(&["match", "no/such/a.png", &demo("b.png"), "--json", s(&j)]);
+    assert_clean_error(&out, &no_dir);
+    let out = sure(&[
+        "match",
+        &demo("a.png"),
+        &demo("b.png"),
+        "--viz",
+        s(dir.path()),
+    ]);
+    assert_clean_error(
+        &out,
+        &format!("cannot write '{}': it is a directory", s(dir.path())),
+    );
+    let out = sure(&[
+        "match",
+        &demo("a.png"),
+        &demo("b.png"),
+        "--json",
+        s(&under_file),
+    ]);
+    assert_clean_error(
+        &out,
+        &format!(
+            "cannot write '{}': '{}' is not a directory",
+            s(&under_file),
+            s(&file)
+        ),
+    );
+    // eval: before the folder is even looked at.
+    let out = sure(&["eval", "hpatches", "no/such/hpatches", "--json", s(&j)]);
+    assert_clean_error(&out, &no_dir);
+    let out = sure(&["eval", "hpatches", "no/such/hpatches", "--markdown", s(&j)]);
+    assert_clean_error(&out, &no_dir);
+    // bench.
+    let out = sure(&["bench", "--macs-only", "tiny", "--json", s(&j)]);
+    assert_clean_error(&out, &no_dir);
+    // compare: before the models are read (they do not exist here).
+    for flag in ["--json", "--markdown"] {
+        let out = sure(&["compare", "no/f.sure", "no/q.sure", "no/pairs", flag, s(&j)]);
+        assert_clean_error(&out, &no_dir);
+    }
+    // import and quantize: their output blob.
+    let out = sure(&["import", st, s(&j)]);
+    assert_clean_error(&out, &no_dir);
+    let out = sure(&["import", st, s(dir.path())]);
+    assert_clean_error(&out, "it is a directory");
+    let out = sure(&["quantize", st, "--dtype", "f16", "--out", s(&j)]);
+    assert_clean_error(&out, &no_dir);
+    let out = sure(&[
+        "quantize",
+        st,
+        "--dtype",
+        "f16",
+        "--out",
+        "x.sure",
+        "--json",
+        s(&j),
+    ]);
+    assert_clean_error(&out, &no_dir);
+}
+
+#[test]
+fn model_that_is_a_directory_or_a_device() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = sure(&[
+        "match",
+        &demo("a.png"),
+        &demo("b.png"),
+        "--model",
+        s(dir.path()),
+    ]);
+    assert_clean_error(
+        &out,
+        &format!("model '{}' is a directory, not a model file", s(dir.path())),
+    );
+    if Path::new("/dev/null").exists() {
+        let out = sure(&[
+            "match",
+            &demo("a.png"),
+            &demo("b.png"),
+            "--model",
+            "/dev/null",
+        ]);
+        assert_clean_error(&out, "model '/dev/null' is not a regular file");
+        let out = sure(&["import", "/dev/null", s(&tmp_file(&dir, "x.sure"))]);
+        assert_clean_error(&out, "'/dev/null' is not a regular file");
+    }
+    let out = sure(&["import", s(dir.path()), s(&tmp_file(&dir, "x.sure"))]);
+    assert_clean_error(
+        &out,
+        &format!("'{}' is a directory, not a safetensors file", s(dir.path())),
+    );
+}

@@ -93,6 +93,7 @@ fn median(v: &mut [f64]) -> f64 {
 pub fn run(args: Args) -> Result<()> {
     args.refine.check()?;
     let size = InputSize::parse(&args.size)?;
+    super::check_output_paths([args.json.as_ref()])?;
     let (shape, model_name, timing) = if let Some(name) = &args.macs_only {
         let shape = match name.as_str() {
             "tiny" => NetShape::tiny(),

@@ -15,9 +15,9 @@ use sure_host::report;
 /// Arguments of `sure compare`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// The float model (.sure or .safetensors).
+    /// The float model: an f32 .sure blob or a .safetensors export.
     pub float: PathBuf,
-    /// The quantized model (int8 or f16 .sure).
+    /// The quantized model (int8 or f16 .sure); an f32 model is refused.
     pub quant: PathBuf,
     /// Image pairs: HPatches-format sequences, or NAME_a.png + NAME_b.png [+ NAME_H.txt].
     pub dir: PathBuf,
@@ -56,9 +56,25 @@ pub struct Args {
 /// Runs `sure compare`.
 pub fn run(args: Args) -> Result<()> {
     let input = InputSize::parse(&args.size)?;
-    let pairs = compare::discover_pairs(&args.dir)?;
+    super::check_output_paths([args.json.as_ref(), args.markdown.as_ref()])?;
     let float = engine::load_model(Some(&args.float))?;
+    if float.precision != "f32" {
+        bail!(
+            "the first model must be an f32 model (.sure f32 blob or .safetensors export); \
+             '{}' is {}",
+            args.float.display(),
+            float.precision
+        );
+    }
     let quant = engine::load_model(Some(&args.quant))?;
+    if quant.precision == "f32" {
+        bail!(
+            "the second model must be a quantized model (int8 or f16 .sure, from sure quantize); \
+             '{}' is f32, and comparing a float model with a float model is no quantization check",
+            args.quant.display()
+        );
+    }
+    let pairs = compare::discover_pairs(&args.dir)?;
     let mut fm = quantize::open_any(&float, input)?;
     let mut qm = quantize::open_any(&quant, input)?;
     let bar = ProgressBar::new(pairs.len() as u64);

@@ -68,6 +68,7 @@ pub fn run(b: Benchmark) -> Result<()> {
             args.top_k
         );
     }
+    super::check_output_paths([args.json.as_ref(), args.markdown.as_ref()])?;
     let sequences = hpatches::discover(&args.root)?;
     if let Some(d) = &args.dump_matches {
         std::fs::create_dir_all(d).with_context(|| format!("cannot create '{}'", d.display()))?;

@@ -15,9 +15,21 @@ pub struct Args {
 
 /// Runs `sure import`.
 pub fn run(args: Args) -> Result<()> {
-    if !args.input.is_file() {
-        anyhow::bail!("'{}' does not exist", args.input.display());
+    match std::fs::metadata(&args.input) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            anyhow::bail!("'{}' does not exist", args.input.display())
+        }
+        Err(e) => anyhow::bail!("cannot read '{}': {e}", args.input.display()),
+        Ok(m) if m.is_dir() => anyhow::bail!(
+            "'{}' is a directory, not a safetensors file",
+            args.input.display()
+        ),
+        Ok(m) if !m.is_file() => {
+            anyhow::bail!("'{}' is not a regular file", args.input.display())
+        }
+        Ok(_) => {}
     }
+    super::check_output_path(&args.output)?;
     let bytes = std::fs::read(&args.input)
         .with_context(|| format!("cannot read '{}'", args.input.display()))?;
     let blob = sure_host::engine::import_safetensors(&bytes)

@@ -114,15 +114,22 @@ fn stats(name: &str, mut v: Vec<f32>) -> String {
 /// Runs `sure match`.
 pub fn run(args: Args) -> Result<()> {
     args.refine.check()?;
+    if args.max_side < image_io::MIN_INPUT_SIDE {
+        anyhow::bail!(
+            "--max-side {} is below the smallest model input side ({} px)",
+            args.max_side,
+            image_io::MIN_INPUT_SIDE
+        );
+    }
+    let explicit_size = args.size.as_deref().map(InputSize::parse).transpose()?;
+    super::check_output_paths([args.json.as_ref(), args.viz.as_ref()])?;
+    // Read the ground truth now, so that a bad file stops the run before any matching.
+    let gt = args.gt.as_deref().map(read_homography).transpose()?;
     let a = image_io::load_gray(&args.a)?;
     let b = image_io::load_gray(&args.b)?;
-    let size = match &args.size {
-        Some(s) => InputSize::parse(s)?,
-        None => InputSize::fit_longer(
-            a.size().0,
-            a.size().1,
-            args.max_side.max(image_io::MIN_INPUT_SIDE),
-        )?,
+    let size = match explicit_size {
+        Some(s) => s,
+        None => InputSize::fit_longer(a.size().0, a.size().1, args.max_side)?,
     };
     let model = engine::load_model(args.model.as_deref())?;
     outln!("model:   {}", model.describe());
@@ -215,8 +222,7 @@ pub fn run(args: Args) -> Result<()> {
             stats("confidence", ms.iter().map(|m| m.confidence).collect())
         );
     }
-    if let Some(gt) = &args.gt {
-        let h = read_homography(gt)?;
+    if let Some(h) = gt {
         let epe: Vec<f32> = ms
             .iter()
             .map(|m| {

@@ -20,9 +20,13 @@
 //!   (scaled), each with a note. Refused with a one-line error: a side under 8 px (one coarse
 //!   cell), a side over 16384 px or more than 64 megapixels (checked on the header, before
 //!   decoding), truncated or non-image files.
+//! - Output files (`--json`, `--viz`, `--markdown`, the blob of `import` / `quantize`): their
+//!   folder must exist and the path must not be a folder, checked before any work.
 //! - Errors: one line `error: …` on stderr, exit status 1; usage errors exit with 2.
 
-use anyhow::Result;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Result};
 use clap::{Parser, Subcommand};
 
 /// `println!` that returns an error instead of panicking when stdout is closed
@@ -41,6 +45,40 @@ mod eval;
 mod import;
 mod match_cmd;
 mod quantize;
+
+/// Refuses an output path that cannot be written, before any work: its folder must exist and
+/// be a folder, and the path must not be an existing folder. (Permissions and a full disk are
+/// still only found on writing.)
+pub fn check_output_path(p: &Path) -> Result<()> {
+    let shown = p.display();
+    if p.is_dir() {
+        bail!("cannot write '{shown}': it is a directory; give a file name");
+    }
+    let parent = match p.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    match std::fs::metadata(parent) {
+        Ok(m) if m.is_dir() => Ok(()),
+        Ok(_) => bail!(
+            "cannot write '{shown}': '{}' is not a directory",
+            parent.display()
+        ),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => bail!(
+            "cannot write '{shown}': directory '{}' does not exist",
+            parent.display()
+        ),
+        Err(e) => bail!("cannot write '{shown}': '{}': {e}", parent.display()),
+    }
+}
+
+/// [`check_output_path`] for each optional output.
+pub fn check_output_paths<'a>(paths: impl IntoIterator<Item = Option<&'a PathBuf>>) -> Result<()> {
+    paths
+        .into_iter()
+        .flatten()
+        .try_for_each(|p| check_output_path(p))
+}
 
 /// The sub-pixel refinement after the network (`sure_core::pipeline::refine`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]

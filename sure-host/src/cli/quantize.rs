@@ -83,6 +83,7 @@ fn opt(v: Option<f64>) -> String {
 
 /// Runs `sure quantize`.
 pub fn run(args: Args) -> Result<()> {
+    super::check_output_paths([Some(&args.out), args.json.as_ref(), args.markdown.as_ref()])?;
     let float = engine::load_model(Some(&args.float))?;
     if quantize::precision(float.blob.as_slice())? != Precision::F32 {
         bail!(
