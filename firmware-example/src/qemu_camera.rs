@@ -5,9 +5,21 @@
 //! A capture completes at the first [`poll`](CameraDma::poll) after
 //! [`start`](CameraDma::start), since the semihosting read is synchronous; the rest of the
 //! double-buffering sequence is the same as on hardware.
+//!
+//! [`Camera`] is the camera the matcher firmware runs: a [`QemuCamera`] inside a
+//! [`FaultyCamera`], which spoils captures on the [`FaultPlan`] of the command line's
+//! `faults=` argument ([`parse_fault_plan`]; none without it). [`outcome`] sorts a capture
+//! error into the end of the stream, a fault of one capture, or a state the loop cannot go on
+//! from.
 
 use crate::hostfs;
-use sure_camera::dma::{CameraDma, FrameBuf};
+use sure_camera::dma::{self, CameraDma, Fault, FaultError, FaultPlan, FaultyCamera, FrameBuf};
+
+/// The matcher's camera: frames from a host file, spoiled on a [`FaultPlan`].
+pub type Camera = FaultyCamera<QemuCamera>;
+
+/// A capture error of [`Camera`] through [`dma::Capture`].
+pub type CaptureError = dma::Error<FaultError<Error>>;
 
 /// What the QEMU camera can report.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, defmt::Format)]
@@ -44,6 +56,62 @@ impl QemuCamera {
     /// Number of whole frames in the file.
     pub fn frames_in_file(&self) -> usize {
         self.file.len() / self.frame_len
+    }
+
+    /// This camera, spoiling captures on `plan`.
+    pub fn with_faults(self, plan: FaultPlan) -> Camera {
+        FaultyCamera::new(self, plan)
+    }
+}
+
+/// The fault schedule of a `faults=` command-line argument, `None` if `arg` is not one:
+///
+/// * `faults=N`: a fault on every `N`-th capture (captures `N-1`, `2N-1`, ... counted from 0),
+///   cycling through timeout, short, torn, dma, abort ([`FaultPlan::Every`]); `faults=0` is no
+///   fault;
+/// * `faults=N:KIND`: the one class `KIND` ([`Fault::name`]) on every `N`-th capture.
+pub fn parse_fault_plan(arg: &str) -> Option<FaultPlan> {
+    let spec = arg.strip_prefix("faults=")?;
+    let (period, kind) = match spec.split_once(':') {
+        Some((p, k)) => (p, Some(Fault::from_name(k)?)),
+        None => (spec, None),
+    };
+    let period = period.parse::<u32>().ok()?;
+    Some(match (period, kind) {
+        (0, _) => FaultPlan::Never,
+        (period, None) => FaultPlan::Every { period },
+        (period, Some(fault)) => FaultPlan::EveryWith { period, fault },
+    })
+}
+
+/// What the match loop makes of a capture error.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Outcome {
+    /// The file has no more frames: the loop ends.
+    EndOfStream,
+    /// One capture went wrong (injected or not), in this class: drop the frame, go on.
+    Fault(Fault),
+    /// No later capture can succeed (every buffer lent out, a foreign frame, a wrong buffer
+    /// size).
+    Fatal,
+}
+
+/// Sorts a capture error (see [`Outcome`]). The file's incomplete last frame counts as a short
+/// frame (the next capture meets the end of the file); a refused start as an interface error.
+pub fn outcome(e: &CaptureError) -> Outcome {
+    use dma::Error as E;
+    match e {
+        E::Dma(FaultError::Camera(Error::EndOfStream)) => Outcome::EndOfStream,
+        E::Timeout { .. } => Outcome::Fault(Fault::Timeout),
+        E::ShortFrame { .. } | E::Dma(FaultError::Camera(Error::ShortFrame { .. })) => {
+            Outcome::Fault(Fault::ShortFrame)
+        }
+        E::TornFrame => Outcome::Fault(Fault::TornFrame),
+        E::Dma(FaultError::Injected(f)) => Outcome::Fault(*f),
+        E::Dma(FaultError::Camera(Error::Busy) | FaultError::Busy) => {
+            Outcome::Fault(Fault::DmaError)
+        }
+        E::NoFreeBuffer | E::ForeignFrame | E::BufferLength { .. } => Outcome::Fatal,
     }
 }
 

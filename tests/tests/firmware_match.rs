@@ -20,6 +20,11 @@
 //! regression blob), and the host loads the same file; the test checks by FNV-1a hash that both
 //! use the same bytes. `SURE_FIRMWARE_MATCHER_ELF=path` runs an already built ELF instead.
 //!
+//! `firmware_survives_capture_faults` runs the same image on a 20-frame stream (the committed
+//! frames, repeated with small shifts) with an injected capture fault on every 3rd capture
+//! (`faults=3`): the firmware must exit 0, log and count each fault, and write for every good
+//! frame the bits that the host gives when it drops the same frames (see `host_loop_with_faults`).
+//!
 //! The host-only test (`keyframe_mode_equals_match_pair`, on the 160x120 stream) always runs:
 //! keyframe mode of the int8 matcher gives the bits of `match_pair(keyframe, frame)`.
 
@@ -44,6 +49,18 @@ struct Size {
 
 /// A healthy run takes about 30 s (10 G instructions on QEMU); slow CI machines get 10x.
 const RUN_TIMEOUT_S: u32 = 300;
+/// The 20-frame run with faults: 13 pairs and 8 keyframes, about 4x the instructions.
+const FAULT_RUN_TIMEOUT_S: u32 = 1_200;
+
+/// Frames of the fault test's stream and its fault period (`faults=3` on the command line).
+const FAULT_STREAM_FRAMES: usize = 20;
+const FAULT_PERIOD: usize = 3;
+/// The firmware's fault classes in the order it cycles through them (`sure_camera::dma::Fault::ALL`
+/// and its `name`s).
+const FAULT_CLASSES: [&str; 5] = ["timeout", "short", "torn", "dma", "abort"];
+/// The firmware drops its keyframe after this many capture faults in a row (`REKEY_AFTER_FAULTS`
+/// in matcher.rs).
+const REKEY_AFTER_FAULTS: usize = 3;
 
 const SKIP: &str = "SKIPPED: needs qemu-system-arm, defmt-print and the thumbv7em cross \
                     toolchain; run scripts/test.sh or `cargo test -p sure-tests --test \
@@ -153,43 +170,70 @@ type Pair = (u32, u32, Vec<Bits>);
 /// frame)`, the reference that the firmware's keyframe mode must equal), and a frame with
 /// fewer matches than the threshold becomes the keyframe.
 fn host_loop(host: &Host, size: Size, frames: &[Vec<u8>]) -> (usize, Vec<Pair>) {
+    host_loop_with_faults(host, size, frames, |_| false)
+}
+
+/// [`host_loop`] on a stream in which the frames that `dropped` names never reach the matcher,
+/// as the firmware drops a frame whose capture failed. The threshold comes from frames 0..=3
+/// as in [`host_loop`] (they must be the committed stream's). Then, as the firmware: a dropped
+/// frame is skipped (after [`REKEY_AFTER_FAULTS`] in a row the keyframe is dropped); while there
+/// is no keyframe the next good frame becomes it; otherwise the frame is matched to the
+/// keyframe and becomes the keyframe when it gives fewer matches than the threshold. Frames
+/// keep their stream index.
+fn host_loop_with_faults(
+    host: &Host,
+    size: Size,
+    frames: &[Vec<u8>],
+    dropped: impl Fn(usize) -> bool,
+) -> (usize, Vec<Pair>) {
     host.with_matcher(size, |m| {
         let mut out = vec![Match::default(); m.max_matches()];
+        let mut memo = std::collections::HashMap::new();
         let mut pair = |k: usize, i: usize| -> Vec<Bits> {
-            let n = m
-                .match_pair(
-                    &Frame::new(&frames[k], size.w, size.h),
-                    &Frame::new(&frames[i], size.w, size.h),
-                    &mut out,
-                )
-                .expect("host match_pair");
-            out[..n].iter().map(bits).collect()
+            memo.entry((k, i))
+                .or_insert_with(|| {
+                    let n = m
+                        .match_pair(
+                            &Frame::new(&frames[k], size.w, size.h),
+                            &Frame::new(&frames[i], size.w, size.h),
+                            &mut out,
+                        )
+                        .expect("host match_pair");
+                    out[..n].iter().map(bits).collect::<Vec<_>>()
+                })
+                .clone()
         };
-        let first: Vec<Vec<Bits>> = (1..=3).map(|i| pair(0, i)).collect();
-        let same = first[0].len().min(first[1].len());
-        let other = first[2].len();
+        let first: Vec<usize> = (1..=3).map(|i| pair(0, i).len()).collect();
+        let same = first[0].min(first[1]);
+        let other = first[2];
         assert!(
             other + 2 <= same,
             "the other scene (frame 3) must give fewer matches than the same scene: {} {} {other}",
-            first[0].len(),
-            first[1].len()
+            first[0],
+            first[1]
         );
         let threshold = other + 1 + (same - other - 1) / 2;
-        let mut key = 0;
+        let mut key: Option<usize> = None;
+        let mut in_a_row = 0;
         let mut pairs = Vec::new();
-        for (i, matches) in (1..).zip(first) {
-            let short = matches.len() < threshold;
-            pairs.push((key as u32, i as u32, matches));
-            if short {
-                key = i;
+        for i in 0..frames.len() {
+            if dropped(i) {
+                in_a_row += 1;
+                if in_a_row >= REKEY_AFTER_FAULTS {
+                    key = None;
+                }
+                continue;
             }
-        }
-        for i in 4..frames.len() {
-            let matches = pair(key, i);
+            in_a_row = 0;
+            let Some(k) = key else {
+                key = Some(i);
+                continue;
+            };
+            let matches = pair(k, i);
             let short = matches.len() < threshold;
-            pairs.push((key as u32, i as u32, matches));
+            pairs.push((k as u32, i as u32, matches));
             if short {
-                key = i;
+                key = Some(i);
             }
         }
         (threshold, pairs)
@@ -552,4 +596,211 @@ fn firmware_matches_are_bit_identical_to_the_host() {
         total > 100_000_000,
         "implausibly few instructions for a QVGA pair: {total}"
     );
+}
+
+/// `f` (a `size` frame) moved by `(dx, dy)` pixels, the border replicated: a camera drifting,
+/// as the committed stream's warps (an integer shift needs no interpolation).
+fn shifted(f: &[u8], size: Size, dx: isize, dy: isize) -> Vec<u8> {
+    let clamp = |v: isize, n: usize| v.clamp(0, n as isize - 1) as usize;
+    let mut out = Vec::with_capacity(f.len());
+    for y in 0..size.h as isize {
+        let sy = clamp(y - dy, size.h);
+        for x in 0..size.w as isize {
+            out.push(f[sy * size.w + clamp(x - dx, size.w)]);
+        }
+    }
+    out
+}
+
+/// The fault test's stream: the committed frames, then the same frames again shifted by
+/// 1, 2, 3 pixels right and down, until [`FAULT_STREAM_FRAMES`] frames. The first frames are
+/// the committed ones, so the re-key threshold is the one of [`host_loop`].
+fn fault_stream(committed: &[Vec<u8>], size: Size) -> Vec<Vec<u8>> {
+    (0..FAULT_STREAM_FRAMES)
+        .map(|i| {
+            let (round, f) = (i / committed.len(), &committed[i % committed.len()]);
+            match round {
+                0 => f.clone(),
+                r => shifted(f, size, r as isize, r as isize),
+            }
+        })
+        .collect()
+}
+
+/// The fault class of capture `i` under `faults=FAULT_PERIOD` (`FaultPlan::Every`), if any.
+fn fault_of(i: usize) -> Option<&'static str> {
+    (i + 1)
+        .is_multiple_of(FAULT_PERIOD)
+        .then(|| FAULT_CLASSES[(i / FAULT_PERIOD) % FAULT_CLASSES.len()])
+}
+
+#[test]
+#[ignore = "SKIPPED: needs qemu-system-arm, defmt-print and the cross toolchain; run scripts/test.sh"]
+fn firmware_survives_capture_faults() {
+    let elf = matcher_elf();
+    let root = repo_root();
+    let host = Host::load();
+    let stream = fault_stream(&frames(QVGA), QVGA);
+    let dropped: Vec<usize> = (0..stream.len())
+        .filter(|&i| fault_of(i).is_some())
+        .collect();
+    assert_eq!(dropped, [2, 5, 8, 11, 14, 17]);
+    let (threshold, expected) =
+        host_loop_with_faults(&host, QVGA, &stream, |i| fault_of(i).is_some());
+    let host_rekeys = expected.windows(2).filter(|w| w[0].0 != w[1].0).count();
+    println!(
+        "host: frames {} dropped {dropped:?}, pairs {:?}, match counts {:?}, threshold {threshold}, \
+         {host_rekeys} re-keys",
+        stream.len(),
+        expected.iter().map(|p| (p.0, p.1)).collect::<Vec<_>>(),
+        counts(&expected)
+    );
+
+    let work = std::env::temp_dir().join(format!("sure-firmware-faults-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&work);
+    let out_dir = work.join("out");
+    std::fs::create_dir_all(&out_dir).expect("create the results directory");
+    let frames_path = work.join("frames_320x240_x20.raw");
+    std::fs::write(&frames_path, stream.concat()).expect("write the 20-frame stream");
+    let t0 = std::time::Instant::now();
+    let out = Command::new("timeout")
+        .arg("--kill-after=5")
+        .arg(FAULT_RUN_TIMEOUT_S.to_string())
+        .arg(root.join("firmware-example/qemu-run.sh"))
+        .arg(&elf)
+        .arg(&frames_path)
+        .arg(&out_dir)
+        .arg(threshold.to_string())
+        .arg(format!("faults={FAULT_PERIOD}"))
+        .current_dir(root.join("firmware-example"))
+        .output()
+        .expect("run timeout + firmware-example/qemu-run.sh");
+    let log = String::from_utf8_lossy(&out.stdout).into_owned();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    println!(
+        "--- qemu-run.sh matcher faults={FAULT_PERIOD} ({:.1} s): {}\n{log}{stderr}",
+        t0.elapsed().as_secs_f64(),
+        out.status
+    );
+    assert_ne!(
+        out.status.code(),
+        Some(124),
+        "QEMU ran past {FAULT_RUN_TIMEOUT_S} s"
+    );
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "capture faults must not make the firmware fail"
+    );
+    assert_eq!(
+        field(&log, "matcher: model", "fnv"),
+        format!("{:#010x}", fnv1a(host.bytes())),
+        "the firmware embeds another blob than {}",
+        model_path().display()
+    );
+    assert_eq!(
+        field(&log, "matcher: model", "min_matches"),
+        threshold.to_string()
+    );
+    assert!(
+        log.contains("frame 320x240"),
+        "the firmware was built for another SURE_FRAME"
+    );
+    assert!(
+        log.contains(&format!("camera: {} whole frames", stream.len())),
+        "the firmware read another stream"
+    );
+
+    // Each injected fault is logged once, with its frame and class, and no other.
+    let fault_lines: Vec<&str> = log
+        .lines()
+        .filter(|l| l.contains("fault: frame="))
+        .collect();
+    assert_eq!(fault_lines.len(), dropped.len(), "{fault_lines:#?}");
+    for &i in &dropped {
+        let kind = fault_of(i).expect("a dropped frame");
+        assert_eq!(
+            field(&log, &format!("fault: frame={i} "), "kind"),
+            kind,
+            "the fault of capture {i}"
+        );
+    }
+    let count = |key: &str| -> u32 {
+        field(&log, "faults: total=", key)
+            .parse()
+            .unwrap_or_else(|_| panic!("faults: {key}= is not a number"))
+    };
+    assert_eq!(count("total"), dropped.len() as u32);
+    assert_eq!(count("injected"), dropped.len() as u32);
+    for kind in FAULT_CLASSES {
+        let n = dropped
+            .iter()
+            .filter(|&&i| fault_of(i) == Some(kind))
+            .count();
+        assert_eq!(count(kind), n as u32, "faults of class {kind}");
+    }
+    assert_eq!(
+        count("keys_dropped"),
+        0,
+        "no {REKEY_AFTER_FAULTS} faults in a row"
+    );
+
+    // Every good frame's results file holds the host's bits, and a dropped frame has none.
+    let mut written: Vec<String> = std::fs::read_dir(&out_dir)
+        .expect("read the results directory")
+        .map(|e| {
+            e.expect("a directory entry")
+                .file_name()
+                .to_string_lossy()
+                .into_owned()
+        })
+        .collect();
+    written.sort();
+    let want: Vec<String> = expected
+        .iter()
+        .map(|p| format!("frame_{:03}.bin", p.1))
+        .collect();
+    assert_eq!(written, want, "results files");
+    for e in &expected {
+        let g = read_results(&out_dir.join(format!("frame_{:03}.bin", e.1)));
+        assert_eq!((g.0, g.1), (e.0, e.1), "keyframe of frame {}", e.1);
+        assert!(!e.2.is_empty(), "frame {}: the host found no matches", e.1);
+        assert_eq!(g.2.len(), e.2.len(), "frame {}: match count", e.1);
+        let differ = g.2.iter().zip(&e.2).filter(|(a, b)| a != b).count();
+        assert_eq!(
+            differ, 0,
+            "frame {}: {differ} matches differ in their bits",
+            e.1
+        );
+        let marker = format!("pair key={} frame={}:", e.0, e.1);
+        assert_eq!(field(&log, &marker, "matches"), e.2.len().to_string());
+    }
+    let _ = std::fs::remove_dir_all(&work);
+
+    // The totals: pairs and re-keys as on the host, faults and captures as planned.
+    let done = log
+        .lines()
+        .find(|l| l.contains("done: "))
+        .unwrap_or_else(|| panic!("no done: line in:\n{log}"));
+    let head = format!(
+        "done: {} pairs, {host_rekeys} re-keys, {} faults in {} captures,",
+        expected.len(),
+        dropped.len(),
+        stream.len()
+    );
+    assert!(done.contains(&head), "{done:?} should contain {head:?}");
+    assert!(
+        host_rekeys >= 2,
+        "the stream re-keys: {:?}",
+        counts(&expected)
+    );
+    println!(
+        "faults: {} dropped of {} captures, {} pairs, {host_rekeys} re-keys, QEMU {:.1} s",
+        dropped.len(),
+        stream.len(),
+        expected.len(),
+        t0.elapsed().as_secs_f64()
+    );
+
+    ram_fits_the_budget(&elf, &log);
 }

@@ -6,16 +6,27 @@
 //! 480 MHz; it writes each pair's matches to a host file (bit patterns, so the host test can
 //! demand bit identity). See docs/FIRMWARE.md.
 //!
+//! A capture fault (timeout, short or torn frame, interface error) does not stop the loop: the
+//! frame is dropped, the fault is logged (`fault: frame=N kind=K`) and counted by class, and
+//! the next capture goes on. The keyframe is dropped (the next good frame becomes the keyframe)
+//! after [`REKEY_AFTER_FAULTS`] faults in a row, or when setting it failed. Frames are numbered
+//! by capture, dropped ones included (`Capture::captures`), so the frame numbers of the
+//! `pair` lines and results files have a gap where a frame was dropped. Only a state no later
+//! capture can mend (no buffer left) ends the firmware with failure.
+//!
 //! Command line (semihosting; `cargo run --release --bin matcher -- ARGS`):
 //!
 //! ```text
-//! matcher FRAMES [OUT_DIR [MIN_MATCHES]]
+//! matcher FRAMES [OUT_DIR [MIN_MATCHES]] [faults=N[:KIND]]
 //! ```
 //! * `FRAMES`: host file of `W x H` 8-bit gray frames back to back (`SURE_FRAME`, default
 //!   320x240);
 //! * `OUT_DIR`: existing host directory for `frame_NNN.bin` (one per matched frame); without
 //!   it nothing is written;
-//! * `MIN_MATCHES`: re-key threshold (default [`DEFAULT_MIN_MATCHES`]).
+//! * `MIN_MATCHES`: re-key threshold (default [`DEFAULT_MIN_MATCHES`]);
+//! * `faults=N`: inject a fault on every `N`-th capture, cycling through the classes
+//!   (`faults=N:KIND` for one class: timeout, short, torn, dma, abort); see
+//!   `qemu_camera::parse_fault_plan`.
 //!
 //! The embedded model is chosen at build time (`SURE_MODEL`, see build.rs).
 #![no_std]
@@ -24,9 +35,9 @@
 use cortex_m_rt::{entry, exception, ExceptionFrame};
 use cortex_m_semihosting::debug;
 use defmt_semihosting as _; // global logger: the defmt stream goes to semihosting stdout
-use firmware_example::qemu_camera::{self, QemuCamera, SpinDelay};
+use firmware_example::qemu_camera::{self, Outcome, QemuCamera, SpinDelay};
 use firmware_example::{hostfs, icount, stack, ICOUNT_SHIFT, SYSCLK_HZ};
-use sure_camera::dma::{self, Capture};
+use sure_camera::dma::{Capture, Fault, FaultPlan};
 use sure_core::blob::Model;
 use sure_core::pipeline::{Frame, Match};
 use sure_core::quantized::{quant_arena_bytes, Precision, QuantMatcher, Stage, StageHook};
@@ -63,6 +74,9 @@ const _: () = assert!(
 const DEFAULT_MIN_MATCHES: usize = N8 / 4;
 /// Longest wait for one frame from the camera.
 const FRAME_TIMEOUT_US: u32 = 100_000;
+/// After this many capture faults in a row the keyframe is dropped: the scene may have moved
+/// on, and the next good frame becomes the keyframe.
+const REKEY_AFTER_FAULTS: u32 = 3;
 /// Clock of the product MCU for the time estimate (STM32H7-class Cortex-M7).
 const TARGET_HZ: u64 = 480_000_000;
 /// Results file: magic, then u32 LE key_seq, frame_seq, count, then count x 8 u32 LE: the
@@ -107,15 +121,29 @@ fn main() -> ! {
 
     let mut args_buf = [0u8; 512];
     let args = hostfs::cmdline(&mut args_buf).unwrap_or("");
-    let mut it = args.split(' ').skip(1).filter(|a| !a.is_empty());
+    let words = || args.split(' ').skip(1).filter(|a| !a.is_empty());
+    let mut it = words().filter(|a| !a.starts_with("faults="));
     let Some(frames_path) = it.next() else {
-        fail("usage", "matcher FRAMES [OUT_DIR [MIN_MATCHES]]")
+        fail(
+            "usage",
+            "matcher FRAMES [OUT_DIR [MIN_MATCHES]] [faults=N[:KIND]]",
+        )
     };
     let out_dir = it.next();
     let min_matches = match it.next().map(str::parse::<usize>) {
         None => DEFAULT_MIN_MATCHES,
         Some(Ok(v)) => v,
         Some(Err(_)) => fail("MIN_MATCHES is not a number", ()),
+    };
+    let plan = match words().find(|a| a.starts_with("faults=")) {
+        None => FaultPlan::Never,
+        Some(a) => match qemu_camera::parse_fault_plan(a) {
+            Some(p) => p,
+            None => fail(
+                "faults= wants N or N:KIND (timeout, short, torn, dma, abort)",
+                a,
+            ),
+        },
     };
 
     let blob = &MODEL.0;
@@ -168,50 +196,106 @@ fn main() -> ! {
         camera.frames_in_file(),
         frames_path
     );
+    if plan != FaultPlan::Never {
+        defmt::info!("camera: fault plan {}", plan);
+    }
     let bufs: [&'static mut [u8]; 2] = [&mut frame_a[..], &mut frame_b[..]];
-    let mut capture: Capture<QemuCamera, 2> = match Capture::new(camera, bufs) {
-        Ok(c) => c,
-        Err(e) => fail("cannot start the capture", e),
-    };
+    let mut capture: Capture<qemu_camera::Camera, 2> =
+        match Capture::new(camera.with_faults(plan), bufs) {
+            Ok(c) => c,
+            Err(e) => fail("cannot start the capture", e),
+        };
 
     let mut delay = SpinDelay;
     let mut key_seq: Option<u32> = None;
+    // Why the next good frame becomes the keyframe while there is none.
+    let mut key_why = "first frame";
+    let mut keyed = false;
     let (mut pairs, mut rekeys, mut total_pair_insns) = (0u32, 0u32, 0u64);
+    let mut faults = [0u32; Fault::ALL.len()];
+    let (mut in_a_row, mut keys_dropped) = (0u32, 0u32);
     loop {
-        let frame = match capture.next_frame(&mut delay, FRAME_TIMEOUT_US) {
+        let got = capture.next_frame(&mut delay, FRAME_TIMEOUT_US);
+        // The capture this call ended, counted from 0 with the dropped frames.
+        let index = capture.captures().wrapping_sub(1);
+        let frame = match got {
             Ok(f) => f,
-            Err(dma::Error::Dma(qemu_camera::Error::EndOfStream)) if key_seq.is_some() => break,
-            Err(e) => fail("capture failed", e),
-        };
-        let seq = frame.seq();
-        let image = Frame::new(frame.pixels(), WIDTH, HEIGHT);
-        match key_seq {
-            None => {
-                set_keyframe(qm, &image, seq, "first frame");
-                key_seq = Some(seq);
-            }
-            Some(key) => {
-                let (n, total) = match_frame(qm, &image, key, seq, out_dir);
-                total_pair_insns += total;
-                pairs += 1;
-                if n < min_matches {
-                    set_keyframe(qm, &image, seq, "match count below threshold");
-                    key_seq = Some(seq);
-                    rekeys += 1;
+            Err(e) => match qemu_camera::outcome(&e) {
+                Outcome::EndOfStream if index > 0 => break,
+                Outcome::EndOfStream => fail("no frame in the stream", e),
+                Outcome::Fault(kind) => {
+                    faults[kind.index()] += 1;
+                    in_a_row += 1;
+                    defmt::warn!(
+                        "fault: frame={=u32} kind={=str} in_a_row={=u32}: {}; frame dropped",
+                        index,
+                        kind.name(),
+                        in_a_row,
+                        e
+                    );
+                    if in_a_row == REKEY_AFTER_FAULTS && key_seq.take().is_some() {
+                        key_why = "faults in a row";
+                        keys_dropped += 1;
+                        defmt::warn!(
+                            "keyframe: dropped after {=u32} faults in a row; the next good frame is the keyframe",
+                            in_a_row
+                        );
+                    }
+                    continue;
                 }
+                Outcome::Fatal => fail("capture failed", e),
+            },
+        };
+        in_a_row = 0;
+        let image = Frame::new(frame.pixels(), WIDTH, HEIGHT);
+        let new_key = match key_seq {
+            None => Some(key_why),
+            Some(key) => match match_frame(qm, &image, key, index, out_dir) {
+                Some((n, total)) => {
+                    total_pair_insns += total;
+                    pairs += 1;
+                    (n < min_matches).then_some("match count below threshold")
+                }
+                None => Some("the match failed"),
+            },
+        };
+        if let Some(why) = new_key {
+            if set_keyframe(qm, &image, index, why) {
+                rekeys += u32::from(keyed);
+                keyed = true;
+                key_seq = Some(index);
+            } else {
+                key_seq = None;
+                key_why = "the last keyframe could not be set";
             }
         }
         if let Err(e) = capture.release(frame) {
             fail("cannot release a frame", e);
         }
     }
+    let captures = capture.captures().wrapping_sub(1); // the last one met the end of the file
+    let injected = capture.stop().injected();
     let loop_stack = stack::peak_bytes();
+    let n_faults: u32 = faults.iter().sum();
     defmt::info!(
-        "done: {=u32} pairs, {=u32} re-keys, {=u64} insns per pair on average ({=f32} ms at 480 MHz, CPI 1 assumed)",
+        "done: {=u32} pairs, {=u32} re-keys, {=u32} faults in {=u32} captures, {=u64} insns per pair on average ({=f32} ms at 480 MHz, CPI 1 assumed)",
         pairs,
         rekeys,
+        n_faults,
+        captures,
         total_pair_insns / u64::from(pairs.max(1)),
         est_ms(total_pair_insns / u64::from(pairs.max(1)))
+    );
+    defmt::info!(
+        "faults: total={=u32} timeout={=u32} short={=u32} torn={=u32} dma={=u32} abort={=u32} injected={=u32} keys_dropped={=u32}",
+        n_faults,
+        faults[Fault::Timeout.index()],
+        faults[Fault::ShortFrame.index()],
+        faults[Fault::TornFrame.index()],
+        faults[Fault::DmaError.index()],
+        faults[Fault::Aborted.index()],
+        injected,
+        keys_dropped
     );
     defmt::info!(
         "ram: arena={=usize} frames={=usize} stack_peak_setup={=usize} stack_peak_loop={=usize} B",
@@ -238,7 +322,8 @@ fn new_matcher<'s, 'm, 'a>(
 }
 
 /// Matches `image` (frame `seq`) to keyframe `key`, logs the pair, writes its results file
-/// when `out_dir` is given; returns the match count and the instructions of the match.
+/// when `out_dir` is given; returns the match count and the instructions of the match, or
+/// `None` (logged) if the matcher refused the frame.
 #[inline(never)]
 fn match_frame(
     qm: &mut QuantMatcher<'_, '_>,
@@ -246,11 +331,19 @@ fn match_frame(
     key: u32,
     seq: u32,
     out_dir: Option<&str>,
-) -> (usize, u64) {
+) -> Option<(usize, u64)> {
     let mut timer = StageTimer::new();
     let matches = match qm.match_to_keyframe_in_arena(image, &mut timer) {
         Ok(m) => m,
-        Err(e) => fail("match_to_keyframe failed", defmt::Debug2Format(&e)),
+        Err(e) => {
+            defmt::warn!(
+                "match: frame={=u32} key={=u32} failed: {}; re-key",
+                seq,
+                key,
+                defmt::Debug2Format(&e)
+            );
+            return None;
+        }
     };
     let total = timer.log(seq, "match");
     let t_med = icount::ticks();
@@ -270,15 +363,22 @@ fn match_frame(
     if let Some(dir) = out_dir {
         write_results(dir, key, seq, matches);
     }
-    (matches.len(), total)
+    Some((matches.len(), total))
 }
 
-/// Makes `image` the keyframe and logs its cost.
+/// Makes `image` the keyframe and logs its cost; `false` (logged) if the matcher refused it,
+/// which leaves no keyframe.
 #[inline(never)]
-fn set_keyframe(qm: &mut QuantMatcher<'_, '_>, image: &Frame<'_>, seq: u32, why: &str) {
+fn set_keyframe(qm: &mut QuantMatcher<'_, '_>, image: &Frame<'_>, seq: u32, why: &str) -> bool {
     let mut timer = StageTimer::new();
     if let Err(e) = qm.set_keyframe_staged(image, &mut timer) {
-        fail("set_keyframe failed", defmt::Debug2Format(&e));
+        defmt::warn!(
+            "keyframe: frame={=u32} ({=str}) could not be set: {}; the next good frame is the keyframe",
+            seq,
+            why,
+            defmt::Debug2Format(&e)
+        );
+        return false;
     }
     let total = timer.log(seq, "keyframe");
     defmt::info!(
@@ -288,6 +388,7 @@ fn set_keyframe(qm: &mut QuantMatcher<'_, '_>, image: &Frame<'_>, seq: u32, why:
         total,
         est_ms(total)
     );
+    true
 }
 
 /// Records the SysTick reading at each stage boundary.
