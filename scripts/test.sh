@@ -13,6 +13,7 @@
 #   cross      scripts/cross-build.sh: sure-core alone and firmware-example for thumbv7em-none-eabihf
 #   qemu       the firmware under qemu-system-arm -machine mps2-an500 (tests/tests/firmware_*.rs)
 #   size       scripts/size-report.sh against budgets/firmware.toml
+#   fuzz       scripts/fuzz.sh: every cargo-fuzz target of fuzz/ for SURE_FUZZ_SECONDS (20) s
 #
 # Nothing is skipped: a missing tool is a failure with the command that installs it (.ci/run
 # installs everything). The QEMU tests are #[ignore]d in a plain `cargo test`, so that they show
@@ -29,6 +30,7 @@ need cargo "https://rustup.rs (rustup stable with rustfmt and clippy)"
 need qemu-system-arm "apt-get install -y --no-install-recommends qemu-system-arm"
 need arm-none-eabi-readelf "apt-get install -y --no-install-recommends binutils-arm-none-eabi"
 need defmt-print "cargo install defmt-print --version 1.2.0 --locked"
+need cargo-fuzz "cargo install cargo-fuzz --locked (and rustup toolchain install nightly)"
 if [[ -d tools/tests ]]; then
   [[ -x tools/.venv/bin/python ]] ||
     missing+=("  tools/.venv: python3 -m venv tools/.venv && tools/.venv/bin/pip install -r tools/requirements.txt")
@@ -91,6 +93,7 @@ for f in tests/tests/firmware_*.rs; do
 done
 step qemu cargo test -p sure-tests "${fw_tests[@]}" -- --ignored --nocapture --test-threads 1
 step size scripts/size-report.sh
+step fuzz scripts/fuzz.sh "${SURE_FUZZ_SECONDS:-20}"
 
 echo
 printf '%s\n' "${summary[@]}"

@@ -38,9 +38,16 @@ fuzz_target!(|data: &[u8]| {
     let (w, h) = SIZES[c.below(SIZES.len() as u64) as usize];
     let a = pixels(data, w, h, 0);
     let b = pixels(data, w, h, 13);
-    let stride = if c.below(8) == 0 { [w, w + 3, usize::MAX, 1 << 40][c.below(4) as usize] } else { w };
+    let stride = if c.below(8) == 0 {
+        [w, w + 3, usize::MAX, 1 << 40][c.below(4) as usize]
+    } else {
+        w
+    };
     let fa = Frame::new(&a, w, h);
-    let fb = Frame { stride, ..Frame::new(&b, w, h) };
+    let fb = Frame {
+        stride,
+        ..Frame::new(&b, w, h)
+    };
     let mut out = vec![Match::default(); (w / 8) * (h / 8)];
     let Ok(p) = Precision::of(&model) else {
         return;
@@ -56,7 +63,8 @@ fuzz_target!(|data: &[u8]| {
         }
         n
     } else {
-        let mut arena = AlignedBytes::zeroed(quant_arena_bytes(model.config(), w, h, p == Precision::I8));
+        let mut arena =
+            AlignedBytes::zeroed(quant_arena_bytes(model.config(), w, h, p == Precision::I8));
         let mut slot = None;
         let Ok(m) = QuantMatcher::new_in(&mut slot, &model, arena.as_mut_slice(), w, h) else {
             return;
@@ -69,6 +77,11 @@ fuzz_target!(|data: &[u8]| {
     };
     if let Ok(n) = n {
         let n = n.min(out.len());
-        let _ = refine_matches(&fa, &Frame::new(&b, w, h), &mut out[..n], &RefineParams::default());
+        let _ = refine_matches(
+            &fa,
+            &Frame::new(&b, w, h),
+            &mut out[..n],
+            &RefineParams::default(),
+        );
     }
 });

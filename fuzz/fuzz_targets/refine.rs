@@ -37,11 +37,17 @@ fuzz_target!(|data: &[u8]| {
     let b = pixels(data, w, h, 5);
     let stride = if c.below(10) == 0 { usize::MAX } else { w };
     let fa = Frame::new(&a, w, h);
-    let fb = Frame { stride, ..Frame::new(&b, w, h) };
+    let fb = Frame {
+        stride,
+        ..Frame::new(&b, w, h)
+    };
     let mut ms: Vec<Match> = (0..c.below(12) as usize)
         .map(|k| Match {
             a: [f32_of(&mut c, data, 4 * k), f32_of(&mut c, data, 4 * k + 1)],
-            b: [f32_of(&mut c, data, 4 * k + 2), f32_of(&mut c, data, 4 * k + 3)],
+            b: [
+                f32_of(&mut c, data, 4 * k + 2),
+                f32_of(&mut c, data, 4 * k + 3),
+            ],
             confidence: f32_of(&mut c, data, k + 50),
             aleatoric: f32_of(&mut c, data, k + 60),
             epistemic: f32_of(&mut c, data, k + 70),
@@ -49,7 +55,11 @@ fuzz_target!(|data: &[u8]| {
         })
         .collect();
     let params = RefineParams {
-        motion: if c.below(2) == 0 { Motion::Affine } else { Motion::Translation },
+        motion: if c.below(2) == 0 {
+            Motion::Affine
+        } else {
+            Motion::Translation
+        },
         radius: c.below(9) as usize,
         gain_bias: c.below(2) == 0,
         max_iters: c.below(30) as u32,

@@ -27,7 +27,9 @@ pub fn micro() -> Config {
 }
 
 fn repo_file(rel: &str) -> Vec<u8> {
-    let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel);
+    let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join(rel);
     std::fs::read(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
 }
 
@@ -42,13 +44,17 @@ pub fn micro_f32() -> &'static AlignedBytes {
 /// The committed int8 regression blob (`tiny`, random weights quantized by `sure quantize`).
 pub fn tiny_int8() -> &'static AlignedBytes {
     static B: OnceLock<AlignedBytes> = OnceLock::new();
-    B.get_or_init(|| AlignedBytes::copy_from(&repo_file("tests/data/regression/tiny_random_int8.sure")))
+    B.get_or_init(|| {
+        AlignedBytes::copy_from(&repo_file("tests/data/regression/tiny_random_int8.sure"))
+    })
 }
 
 /// The committed f16 regression blob.
 pub fn tiny_f16() -> &'static AlignedBytes {
     static B: OnceLock<AlignedBytes> = OnceLock::new();
-    B.get_or_init(|| AlignedBytes::copy_from(&repo_file("tests/data/regression/tiny_random_f16.sure")))
+    B.get_or_init(|| {
+        AlignedBytes::copy_from(&repo_file("tests/data/regression/tiny_random_f16.sure"))
+    })
 }
 
 /// libFuzzer's own mutation, then the blob CRC repaired unless `seed % 10 == 0` (about 90 %
@@ -91,5 +97,7 @@ pub fn pixels(data: &[u8], w: usize, h: usize, phase: usize) -> Vec<u8> {
     if data.is_empty() {
         return vec![0; w * h];
     }
-    (0..w * h).map(|k| data[(k * 7 + phase) % data.len()]).collect()
+    (0..w * h)
+        .map(|k| data[(k * 7 + phase) % data.len()])
+        .collect()
 }
