@@ -197,10 +197,11 @@ def validate(model, pairs, device, batch: int = 8, ransac_px: float = 3.0, max_m
         err = (pb - q).norm(dim=1)
         keep = out["keep"].cpu()
         epe_all += err[cell_ok].tolist()
-        all_err += err.tolist()
-        all_ua += out["u_a"].cpu().double().tolist()
-        all_ue += out["u_e"].cpu().double().tolist()
-        all_conf += out["pts_conf"].cpu().double().tolist()
+        if "u_a" in out and "u_e" in out:  # (a stand-in model may give no uncertainties)
+            all_err += err.tolist()
+            all_ua += out["u_a"].cpu().double().tolist()
+            all_ue += out["u_e"].cpu().double().tolist()
+            all_conf += out["pts_conf"].cpu().double().tolist()
         epe_keep += err[cell_ok & keep].tolist()
         for bi in range(len(chunk)):
             sel = (mb == bi) & keep

@@ -101,3 +101,172 @@ pub fn pixels(data: &[u8], w: usize, h: usize, phase: usize) -> Vec<u8> {
         .map(|k| data[(k * 7 + phase) % data.len()])
         .collect()
 }
+
+/// One run of the `blob_parse` target: parse, then every tensor view and, for int8, the
+/// accumulator bound.
+pub fn blob_case(data: &[u8]) {
+    use sure_core::quantized::{check_accumulators, Precision};
+
+    let blob = AlignedBytes::copy_from(data);
+    if let Ok(model) = sure_core::Model::from_bytes(blob.as_slice()) {
+        for k in 0..model.n_tensors() {
+            if let Some(t) = model.tensor_at(k) {
+                let _ = t.as_f32();
+                let _ = t.numel();
+            }
+        }
+        if let Ok(p) = Precision::of(&model) {
+            if p == Precision::I8 {
+                let _ = check_accumulators(&model);
+            }
+        }
+    }
+}
+
+/// One run of the `matcher` target.
+pub fn matcher_case(data: &[u8]) {
+    use sure_core::pipeline::refine::{refine_matches, RefineParams};
+    use sure_core::quantized::{quant_arena_bytes, Precision, QuantMatcher};
+    use sure_core::{arena_bytes, Frame, Match, Matcher, Model};
+    const SIZES: [(usize, usize); 4] = [(24, 24), (32, 24), (48, 32), (64, 48)];
+
+    let mut c = Choices::new(data);
+    // Mostly the micro model (cheap: about 100k runs in minutes), the `tiny` int8 and f16
+    // regression models on the smallest frames.
+    let pick = c.below(10);
+    let base = match pick {
+        0..=5 => micro_f32(),
+        6..=8 => tiny_int8(),
+        _ => tiny_f16(),
+    };
+    let mut bytes = base.as_slice().to_vec();
+    if c.below(4) == 0 && data.len() > 8 {
+        // Overwrite a few weight bytes (past the table) with input bytes.
+        for chunk in data.chunks(4).take(4) {
+            let at = 4096 + c.below((bytes.len() - 4096) as u64) as usize;
+            let n = chunk.len().min(bytes.len() - at);
+            bytes[at..at + n].copy_from_slice(&chunk[..n]);
+        }
+        sure_host::blob_writer::fix_crc(&mut bytes);
+    }
+    let blob = AlignedBytes::copy_from(&bytes);
+    let Ok(model) = Model::from_bytes(blob.as_slice()) else {
+        return;
+    };
+    let n_sizes = if pick <= 5 { SIZES.len() } else { 2 };
+    let (w, h) = SIZES[c.below(n_sizes as u64) as usize];
+    let a = pixels(data, w, h, 0);
+    let b = pixels(data, w, h, 13);
+    let stride = if c.below(8) == 0 {
+        [w, w + 3, usize::MAX, 1 << 40][c.below(4) as usize]
+    } else {
+        w
+    };
+    let fa = Frame::new(&a, w, h);
+    let fb = Frame {
+        stride,
+        ..Frame::new(&b, w, h)
+    };
+    let mut out = vec![Match::default(); (w / 8) * (h / 8)];
+    let Ok(p) = Precision::of(&model) else {
+        return;
+    };
+    let n = if p == Precision::F32 && c.below(2) == 0 {
+        let mut arena = AlignedBytes::zeroed(arena_bytes(model.config(), w, h));
+        let Ok(mut m) = Matcher::new(&model, arena.as_mut_slice(), w, h) else {
+            return;
+        };
+        let n = m.match_pair(&fa, &fb, &mut out);
+        if m.set_keyframe(&fa).is_ok() {
+            let _ = m.match_to_keyframe(&fb, &mut out);
+        }
+        n
+    } else {
+        let mut arena =
+            AlignedBytes::zeroed(quant_arena_bytes(model.config(), w, h, p == Precision::I8));
+        let mut slot = None;
+        let Ok(m) = QuantMatcher::new_in(&mut slot, &model, arena.as_mut_slice(), w, h) else {
+            return;
+        };
+        let n = m.match_pair(&fa, &fb, &mut out);
+        if m.set_keyframe(&fa).is_ok() {
+            let _ = m.match_to_keyframe(&fb, &mut out);
+        }
+        n
+    };
+    if let Ok(n) = n {
+        let n = n.min(out.len());
+        let _ = refine_matches(
+            &fa,
+            &Frame::new(&b, w, h),
+            &mut out[..n],
+            &RefineParams::default(),
+        );
+    }
+}
+
+fn f32_of(c: &mut Choices, data: &[u8], k: usize) -> f32 {
+    match c.below(6) {
+        0 => f32::NAN,
+        1 => f32::INFINITY,
+        2 => -1.0e9,
+        _ => {
+            let i = (k * 4) % data.len().max(1);
+            let mut b = [0u8; 4];
+            for (j, v) in b.iter_mut().enumerate() {
+                *v = data.get(i + j).copied().unwrap_or(0);
+            }
+            // Mostly plausible coordinates, sometimes raw bit patterns.
+            if c.below(3) == 0 {
+                f32::from_le_bytes(b)
+            } else {
+                (u16::from_le_bytes([b[0], b[1]]) % 80) as f32 + b[2] as f32 / 256.0
+            }
+        }
+    }
+}
+
+/// One run of the `refine` target.
+pub fn refine_case(data: &[u8]) {
+    use sure_core::pipeline::refine::{refine_matches, Motion, RefineParams};
+    use sure_core::{Frame, Match};
+
+    let mut c = Choices::new(data);
+    let w = c.below(80) as usize;
+    let h = c.below(64) as usize;
+    let a = pixels(data, w, h, 0);
+    let b = pixels(data, w, h, 5);
+    let stride = if c.below(10) == 0 { usize::MAX } else { w };
+    let fa = Frame::new(&a, w, h);
+    let fb = Frame {
+        stride,
+        ..Frame::new(&b, w, h)
+    };
+    let mut ms: Vec<Match> = (0..c.below(12) as usize)
+        .map(|k| Match {
+            a: [f32_of(&mut c, data, 4 * k), f32_of(&mut c, data, 4 * k + 1)],
+            b: [
+                f32_of(&mut c, data, 4 * k + 2),
+                f32_of(&mut c, data, 4 * k + 3),
+            ],
+            confidence: f32_of(&mut c, data, k + 50),
+            aleatoric: f32_of(&mut c, data, k + 60),
+            epistemic: f32_of(&mut c, data, k + 70),
+            ..Match::default()
+        })
+        .collect();
+    let params = RefineParams {
+        motion: if c.below(2) == 0 {
+            Motion::Affine
+        } else {
+            Motion::Translation
+        },
+        radius: c.below(9) as usize,
+        gain_bias: c.below(2) == 0,
+        max_iters: c.below(30) as u32,
+        eps: f32_of(&mut c, data, 90),
+        max_shift: f32_of(&mut c, data, 91),
+        min_eigen: f32_of(&mut c, data, 92),
+    };
+    let _ = refine_matches(&fa, &fb, &mut ms, &params);
+}

@@ -44,8 +44,11 @@ use crate::error::Error;
 pub const MATCH_FLOATS: usize = 7;
 /// Arrays of `[N8]` in the matching statistics (see `kernels::similarity`).
 pub const STATS_ARRAYS: usize = 10;
-/// Largest frame side accepted (keeps every product far from overflow).
-pub const MAX_SIDE: usize = 8192;
+/// Largest frame side accepted (keeps every product far from overflow): 8192 px with a
+/// 64-bit `usize`, 2048 px with a 32-bit one (a Cortex-M7), where an 8192 x 8192 plan of the
+/// paper's widths (about 1.6 G floats) would wrap `usize`; at 2048 x 2048 every region is
+/// below 2^28 floats for any config the blob parser accepts.
+pub const MAX_SIDE: usize = if usize::BITS >= 64 { 8192 } else { 2048 };
 
 /// A span of the arena in f32 elements.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -135,7 +138,7 @@ const fn max(a: usize, b: usize) -> usize {
 }
 
 impl ArenaPlan {
-    /// The plan, or `BadDimensions` unless width and height are multiples of 8 in 24..=8192.
+    /// The plan, or `BadDimensions` unless width and height are multiples of 8 in 24..=[`MAX_SIDE`].
     pub const fn new(cfg: &Config, width: usize, height: usize) -> Result<ArenaPlan, Error> {
         if !width.is_multiple_of(8)
             || !height.is_multiple_of(8)

@@ -472,4 +472,32 @@ fn malformed_blobs_are_errors_on_the_32_bit_target() {
     }
     assert!(want[1].contains("TensorOutOfBounds"), "{:?}", want[1]);
     assert!(run.log.contains(&format!("blobs: {} parsed", blobs.len())));
+    // Arena plans: at 2048 px the same bytes as on the host; above, refused on the target
+    // (MAX_SIDE is 2048 with a 32-bit usize) where the host (8192) plans them.
+    let wide = Config {
+        widths: [64, 64, 128, 256],
+        d_model: 256,
+        c_f: 256,
+        head_hidden: 512,
+        ..Config::TINY
+    };
+    for (name, cfg) in [("tiny", &Config::TINY), ("wide", &wide)] {
+        for (w, h) in [(2048usize, 2048usize), (8192, 8192), (2048, 8192)] {
+            let tag = format!("plan {name} {w}x{h}: ");
+            let line = run
+                .log
+                .lines()
+                .find(|l| l.contains(&tag))
+                .unwrap_or_else(|| panic!("no {tag:?} in:\n{}", run.log));
+            if w.max(h) <= 2048 {
+                let host = sure_core::ArenaPlan::new(cfg, w, h).unwrap().bytes();
+                assert!(
+                    line.ends_with(&format!("bytes={host}")),
+                    "{line} (host {host})"
+                );
+            } else {
+                assert!(line.contains("error BadDimensions"), "{line}");
+            }
+        }
+    }
 }

@@ -373,11 +373,9 @@ fn int8_sensitivity_by_site_group() {
 fn int8_biases_that_could_overflow_the_accumulator_are_refused_at_load() {
     use sure_core::quantized::check_accumulators;
     use sure_core::Error;
-    for name in ["tiny_random_int8.sure"] {
-        let good = regression(name);
-        let model = Model::from_bytes(good.as_slice()).expect("parse");
-        assert_eq!(check_accumulators(&model), Ok(()), "{name}");
-    }
+    let good = regression("tiny_random_int8.sure");
+    let model = Model::from_bytes(good.as_slice()).expect("parse");
+    assert_eq!(check_accumulators(&model), Ok(()));
     let shipped =
         AlignedBytes::copy_from(&std::fs::read(root().join("models/sure-tiny-int8.sure")).unwrap());
     assert_eq!(

@@ -255,6 +255,35 @@ fn parse_blobs(list: &str, buf: &mut [u8; FRAME_BYTES]) {
         count += 1;
     }
     defmt::info!("blobs: {=u32} parsed", count);
+    // Arena plans at the largest sides, for `tiny` and for the paper's widths: on the 32-bit
+    // target a side above `MAX_SIDE` (2048 here) is refused instead of wrapping `usize`.
+    let wide = Config {
+        widths: [64, 64, 128, 256],
+        d_model: 256,
+        c_f: 256,
+        head_hidden: 512,
+        ..Config::TINY
+    };
+    for (name, cfg) in [("tiny", &Config::TINY), ("wide", &wide)] {
+        for (w, h) in [(2048, 2048), (8192, 8192), (2048, 8192)] {
+            match sure_core::ArenaPlan::new(cfg, w, h) {
+                Ok(p) => defmt::info!(
+                    "plan {=str} {=usize}x{=usize}: bytes={=usize}",
+                    name,
+                    w,
+                    h,
+                    p.bytes()
+                ),
+                Err(e) => defmt::info!(
+                    "plan {=str} {=usize}x{=usize}: error {}",
+                    name,
+                    w,
+                    h,
+                    defmt::Debug2Format(&e)
+                ),
+            }
+        }
+    }
 }
 
 fn nul_terminated<'a>(s: &str, buf: &'a mut [u8]) -> Option<&'a str> {
