@@ -4,26 +4,12 @@
 
 use std::sync::OnceLock;
 
-use sure_core::config::{LayerType, MAX_LAYERS};
 use sure_core::Config;
 use sure_host::engine::AlignedBytes;
 
-/// A small config (every code path of `tiny`, few bytes).
+/// The small config of the malformed-blob suite (`blob_writer::micro_config`).
 pub fn micro() -> Config {
-    let mut layer_types = [LayerType::SelfAttention; MAX_LAYERS];
-    layer_types[1] = LayerType::Cross;
-    Config {
-        widths: [4, 4, 4, 8],
-        blocks: [1, 1, 1, 1],
-        d_model: 8,
-        nhead: 2,
-        n_layers: 2,
-        layer_types,
-        c_f: 8,
-        head_hidden: 8,
-        n_bins: 4,
-        ..Config::TINY
-    }
+    sure_host::blob_writer::micro_config()
 }
 
 fn repo_file(rel: &str) -> Vec<u8> {

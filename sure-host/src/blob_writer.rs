@@ -137,6 +137,26 @@ pub fn fix_crc(blob: &mut [u8]) {
     }
 }
 
+/// A small config that takes every code path of `tiny` in few bytes (widths 4/4/4/8, d 8, two
+/// layers, 4 bins): for exhaustive corruption loops, fuzzing and the malformed-blob suite.
+pub fn micro_config() -> Config {
+    use sure_core::config::{LayerType, MAX_LAYERS};
+    let mut layer_types = [LayerType::SelfAttention; MAX_LAYERS];
+    layer_types[1] = LayerType::Cross;
+    Config {
+        widths: [4, 4, 4, 8],
+        blocks: [1, 1, 1, 1],
+        d_model: 8,
+        nhead: 2,
+        n_layers: 2,
+        layer_types,
+        c_f: 8,
+        head_hidden: 8,
+        n_bins: 4,
+        ..Config::TINY
+    }
+}
+
 /// A blob with every tensor `cfg` requires, filled with deterministic pseudo-random values
 /// (for tests and size checks; not a trained model).
 pub fn random_blob(cfg: &Config, seed: u64) -> Result<Vec<u8>> {

@@ -382,24 +382,10 @@ fn failures_reach_the_exit_status() {
 #[test]
 #[ignore = "SKIPPED: needs qemu-system-arm, defmt-print and the cross toolchain; run scripts/test.sh"]
 fn malformed_blobs_are_errors_on_the_32_bit_target() {
-    use sure_core::config::{LayerType, MAX_LAYERS};
     use sure_core::{Config, Model};
-    use sure_host::blob_writer::{fix_crc, random_blob};
+    use sure_host::blob_writer::{fix_crc, micro_config, random_blob};
     use sure_host::engine::AlignedBytes;
-    let mut layer_types = [LayerType::SelfAttention; MAX_LAYERS];
-    layer_types[1] = LayerType::Cross;
-    let micro = Config {
-        widths: [4, 4, 4, 8],
-        blocks: [1, 1, 1, 1],
-        d_model: 8,
-        nhead: 2,
-        n_layers: 2,
-        layer_types,
-        c_f: 8,
-        head_hidden: 8,
-        n_bins: 4,
-        ..Config::TINY
-    };
+    let micro = micro_config();
     let good = random_blob(&micro, 5).expect("micro blob");
     let table = sure_core::blob::HEADER_LEN + sure_core::blob::CONFIG_LEN;
     let entry = |k: usize| table + k * sure_core::blob::ENTRY_LEN;

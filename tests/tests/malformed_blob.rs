@@ -4,27 +4,13 @@
 //! weights were flipped.
 
 use sure_core::blob::{TensorKey, TensorKind, CONFIG_LEN, ENTRY_LEN, HEADER_LEN};
-use sure_core::config::{LayerType, MAX_LAYERS};
 use sure_core::{arena_bytes, BlobError, Config, Frame, Match, Matcher, Model};
 use sure_host::blob_writer::{fix_crc, random_blob, BlobWriter, TensorSpec};
 use sure_host::engine::AlignedBytes;
 
 /// A small config (every code path of tiny, few bytes) for exhaustive corruption loops.
 fn micro() -> Config {
-    let mut layer_types = [LayerType::SelfAttention; MAX_LAYERS];
-    layer_types[1] = LayerType::Cross;
-    Config {
-        widths: [4, 4, 4, 8],
-        blocks: [1, 1, 1, 1],
-        d_model: 8,
-        nhead: 2,
-        n_layers: 2,
-        layer_types,
-        c_f: 8,
-        head_hidden: 8,
-        n_bins: 4,
-        ..Config::TINY
-    }
+    sure_host::blob_writer::micro_config()
 }
 
 const TABLE: usize = HEADER_LEN + CONFIG_LEN;
