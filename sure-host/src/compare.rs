@@ -447,6 +447,16 @@ pub fn check(r: &mut CompareReport, tol: &Tolerances) {
         tol.max_median_px,
     );
     max("p95 coordinate difference (px)", r.p95_px, tol.max_p95_px);
+    max(
+        "median |u_a quant / float - 1|",
+        r.median_ratio_dev_ua,
+        tol.max_u_ratio_dev,
+    );
+    max(
+        "median |u_e quant / float - 1|",
+        r.median_ratio_dev_ue,
+        tol.max_u_ratio_dev,
+    );
     let drop = match (r.auc_float, r.auc_quant) {
         (Some(f), Some(q)) => Some(f[1] - q[1]),
         _ => None,
@@ -455,27 +465,6 @@ pub fn check(r: &mut CompareReport, tol: &Tolerances) {
         v.push("AUC@5 drop is undefined (no pair has a ground-truth homography)".to_string());
     } else {
         max("AUC@5 drop (points)", drop, tol.max_auc5_drop);
-    }
-    {
-        let mut max = |what: &str, got: Option<f64>, limit: Option<f64>| {
-            if let Some(l) = limit {
-                match got {
-                    Some(g) if g <= l => {}
-                    Some(g) => v.push(format!("{what} = {g:.4} is above the limit {l}")),
-                    None => v.push(format!("{what} is undefined, limit {l}")),
-                }
-            }
-        };
-        max(
-            "median |u_a quant / float - 1|",
-            r.median_ratio_dev_ua,
-            tol.max_u_ratio_dev,
-        );
-        max(
-            "median |u_e quant / float - 1|",
-            r.median_ratio_dev_ue,
-            tol.max_u_ratio_dev,
-        );
     }
     let mut min = |what: &str, got: Option<f64>, limit: Option<f64>| {
         if let Some(l) = limit {

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use image::GrayImage;
-use sure_core::pipeline::filter::filter_matches;
+use sure_core::pipeline::filter;
 use sure_core::pipeline::refine::refine_matches;
 pub use sure_core::pipeline::refine::{Motion, RefineParams, RefineStats};
 pub use sure_core::pipeline::Refinement;
@@ -348,20 +348,11 @@ pub fn run_pair(
     };
     if filter == FilterMode::Final {
         let (qa, qe) = matcher.model_quantiles();
-        let mut core: Vec<CoreMatch> = matches.iter().map(|m| m.to_core()).collect();
+        let core: Vec<CoreMatch> = matches.iter().map(|m| m.to_core()).collect();
         let mut scratch = vec![0.0f32; core.len()];
-        let kept = filter_matches(&mut core, qa, qe, &mut scratch)
+        let t = filter::thresholds(&core, qa, qe, &mut scratch)
             .map_err(|e| anyhow::anyhow!("uncertainty filter: {e}"))?;
-        // `core` holds the kept matches in order: keep the host records that match them.
-        let mut k = 0;
-        matches.retain(|m| {
-            let keep = k < kept && m.to_core() == core[k];
-            if keep {
-                k += 1;
-            }
-            keep
-        });
-        anyhow::ensure!(k == kept, "uncertainty filter: kept records do not line up");
+        matches.retain(|m| filter::passes(&m.to_core(), t));
     }
     let match_time = t0.elapsed();
     let (sax, say) = image_io::to_original_scale(a.size(), size);

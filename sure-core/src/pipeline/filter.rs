@@ -86,6 +86,41 @@ pub fn filter(
     Ok(kept)
 }
 
+/// The thresholds of the filter on finished matches: `(quantile(aleatoric, qa),
+/// quantile(epistemic, qe))` over the matches with finite uncertainties (infinite when there
+/// are none). `scratch` must hold `matches.len()` values (`Internal` otherwise).
+pub fn thresholds(
+    matches: &[Match],
+    qa: f64,
+    qe: f64,
+    scratch: &mut [f32],
+) -> Result<(f64, f64), Error> {
+    if scratch.len() < matches.len() {
+        return Err(Error::Internal { code: 51 });
+    }
+    let mut threshold = |get: fn(&Match) -> f32, q: f64| {
+        let mut k = 0;
+        for m in matches.iter().filter(|m| finite(m)) {
+            scratch[k] = get(m);
+            k += 1;
+        }
+        quantile_linear_f64(&mut scratch[..k], q).unwrap_or(f64::INFINITY)
+    };
+    Ok((
+        threshold(|m| m.aleatoric, qa),
+        threshold(|m| m.epistemic, qe),
+    ))
+}
+
+/// Whether `m` passes the thresholds of [`thresholds`] (a non-finite uncertainty never does).
+pub fn passes(m: &Match, (ta, te): (f64, f64)) -> bool {
+    finite(m) && f64::from(m.aleatoric) <= ta && f64::from(m.epistemic) <= te
+}
+
+fn finite(m: &Match) -> bool {
+    m.aleatoric.is_finite() && m.epistemic.is_finite()
+}
+
 /// The same filter on finished matches, in place: keeps (in order) the matches whose
 /// `aleatoric <= quantile(aleatoric, qa)` and `epistemic <= quantile(epistemic, qe)` over the
 /// finite ones, and returns how many. This is the filter on the **final** uncertainty, run
@@ -98,30 +133,28 @@ pub fn filter_matches(
     qe: f64,
     scratch: &mut [f32],
 ) -> Result<usize, Error> {
-    let n = matches.len();
-    if scratch.len() < n {
-        return Err(Error::Internal { code: 51 });
-    }
-    let finite = |m: &Match| m.aleatoric.is_finite() && m.epistemic.is_finite();
-    let mut threshold = |get: fn(&Match) -> f32, q: f64| {
-        let mut k = 0;
-        for m in matches.iter().filter(|m| finite(m)) {
-            scratch[k] = get(m);
-            k += 1;
-        }
-        quantile_linear_f64(&mut scratch[..k], q).unwrap_or(f64::INFINITY)
-    };
-    let ta = threshold(|m| m.aleatoric, qa);
-    let te = threshold(|m| m.epistemic, qe);
+    let t = thresholds(matches, qa, qe, scratch)?;
     let mut kept = 0;
-    for k in 0..n {
+    for k in 0..matches.len() {
         let m = matches[k];
-        if finite(&m) && f64::from(m.aleatoric) <= ta && f64::from(m.epistemic) <= te {
+        if passes(&m, t) {
             matches[kept] = m;
             kept += 1;
         }
     }
     Ok(kept)
+}
+
+/// `Unsupported` unless both filter quantiles lie in `[0, 1]` (the check of the matchers'
+/// `set_quantiles`).
+pub fn check_quantiles(qa: f64, qe: f64) -> Result<(), Error> {
+    if (0.0..=1.0).contains(&qa) && (0.0..=1.0).contains(&qe) {
+        Ok(())
+    } else {
+        Err(Error::Unsupported {
+            what: "filter quantiles outside [0, 1]",
+        })
+    }
 }
 
 #[cfg(test)]

@@ -489,12 +489,7 @@ impl<'t> Template<'t> {
         let (nw, np) = (self.nw, self.np);
         let c0 = (nw / 2) as f32;
         let (mut sw, mut sww) = (0.0f32, 0.0f32);
-        if np == 2 {
-            sample_window(b, p[0] - 0.5 - c0, p[1] - 0.5 - c0, nw, win);
-        }
-        if np != 2 {
-            sample_warped(b, p, m, nw, win);
-        }
+        self.sample_b(b, p, m, win);
         // Per row (y fixed): with a = gx w', c = gy w', the affine sums are
         // sum a x, y sum a, sum c x, y sum c, sum a, sum c.
         let (mut ax, mut ay, mut cx, mut cy, mut sa, mut sc) = (0.0f32, 0.0, 0.0, 0.0, 0.0, 0.0);
@@ -546,6 +541,18 @@ impl<'t> Template<'t> {
         Some(d)
     }
 
+    /// B's window at the warp `p + M o` into `win` (`nw * nw`): one set of bilinear weights
+    /// for the translation model, per-pixel samples for the affine one.
+    fn sample_b(&self, b: &Frame<'_>, p: [f32; 2], m: [[f32; 2]; 2], win: &mut [f32]) {
+        let nw = self.nw;
+        let c0 = (nw / 2) as f32;
+        if self.np == 2 {
+            sample_window(b, p[0] - 0.5 - c0, p[1] - 0.5 - c0, nw, win);
+        } else {
+            sample_warped(b, p, m, nw, win);
+        }
+    }
+
     /// Sum of squared errors of the window at the warp `p + M o`: `sum (B(W(o)) - T(o))^2`,
     /// with B's window brought to the template's mean and standard deviation under
     /// `gain_bias`. `None` when B's window is flat under `gain_bias`.
@@ -557,13 +564,7 @@ impl<'t> Template<'t> {
         gain_bias: bool,
         win: &mut [f32],
     ) -> Option<f32> {
-        let (nw, np) = (self.nw, self.np);
-        let c0 = (nw / 2) as f32;
-        if np == 2 {
-            sample_window(b, p[0] - 0.5 - c0, p[1] - 0.5 - c0, nw, win);
-        } else {
-            sample_warped(b, p, m, nw, win);
-        }
+        self.sample_b(b, p, m, win);
         let (g, off) = if gain_bias {
             let (mean, std) = mean_std(win);
             if std.is_nan() || std <= 1e-3 {

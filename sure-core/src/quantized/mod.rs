@@ -536,11 +536,7 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
     /// after the refinement instead ([`crate::pipeline::filter::filter_matches`]).
     /// `Unsupported` outside `[0, 1]` or NaN.
     pub fn set_quantiles(&mut self, quantile_a: f64, quantile_e: f64) -> Result<(), Error> {
-        if !((0.0..=1.0).contains(&quantile_a) && (0.0..=1.0).contains(&quantile_e)) {
-            return Err(Error::Unsupported {
-                what: "filter quantiles outside [0, 1]",
-            });
-        }
+        crate::pipeline::filter::check_quantiles(quantile_a, quantile_e)?;
         self.quantile_a = quantile_a;
         self.quantile_e = quantile_e;
         Ok(())
