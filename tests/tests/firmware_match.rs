@@ -31,6 +31,8 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use sure_core::pipeline::filter::filter_matches;
+use sure_core::pipeline::refine::{refine_matches, RefineParams};
 use sure_core::quantized::{quant_arena_bytes, QuantMatcher, Stage};
 use sure_core::{Frame, Match, Model};
 use sure_host::engine::AlignedBytes;
@@ -71,12 +73,12 @@ fn repo_root() -> PathBuf {
 }
 
 /// The blob the firmware embeds: `SURE_MODEL` (relative to firmware-example/, as build.rs
-/// reads it) or the committed regression blob.
+/// reads it) or the shipped model.
 fn model_path() -> PathBuf {
     let fw = repo_root().join("firmware-example");
     match std::env::var_os("SURE_MODEL") {
         Some(p) => fw.join(p),
-        None => fw.join("../tests/data/regression/tiny_random_int8.sure"),
+        None => fw.join("../models/sure-tiny-int8.sure"),
     }
 }
 
@@ -192,14 +194,14 @@ fn host_loop_with_faults(
         let mut pair = |k: usize, i: usize| -> Vec<Bits> {
             memo.entry((k, i))
                 .or_insert_with(|| {
-                    let n = m
-                        .match_pair(
-                            &Frame::new(&frames[k], size.w, size.h),
-                            &Frame::new(&frames[i], size.w, size.h),
-                            &mut out,
-                        )
-                        .expect("host match_pair");
-                    out[..n].iter().map(bits).collect::<Vec<_>>()
+                    let (a, b) = (
+                        Frame::new(&frames[k], size.w, size.h),
+                        Frame::new(&frames[i], size.w, size.h),
+                    );
+                    host_refined(m, &a, &b, &mut out)
+                        .iter()
+                        .map(bits)
+                        .collect::<Vec<_>>()
                 })
                 .clone()
         };
@@ -240,24 +242,57 @@ fn host_loop_with_faults(
     })
 }
 
+/// What `sure match` does to one pair at the matcher's size (refinement on, `--filter
+/// final`), in sure-core's pieces: `match_pair` with the network's filter off, the default
+/// refinement on the two frames, the filter on the final uncertainties with the model's
+/// quantiles. The firmware's refined keyframe mode must give these bits.
+fn host_refined<'o>(
+    m: &mut QuantMatcher<'_, '_>,
+    a: &Frame<'_>,
+    b: &Frame<'_>,
+    out: &'o mut [Match],
+) -> &'o [Match] {
+    let (qa, qe) = model_quantiles(m);
+    m.set_quantiles(1.0, 1.0).expect("quantiles");
+    let n = m.match_pair(a, b, out).expect("host match_pair");
+    m.set_quantiles(qa, qe).expect("quantiles");
+    refine_matches(a, b, &mut out[..n], &RefineParams::default()).expect("refine");
+    let mut scratch = vec![0.0f32; n];
+    let kept = filter_matches(&mut out[..n], qa, qe, &mut scratch).expect("filter");
+    &out[..kept]
+}
+
+/// The quantiles the matcher filters with (the model's: the tests never change them).
+fn model_quantiles(m: &QuantMatcher<'_, '_>) -> (f64, f64) {
+    m.quantiles()
+}
+
 #[test]
 fn keyframe_mode_equals_match_pair() {
     let host = Host::load();
     let size = QQVGA;
     let frames = frames(size);
     let (threshold, reference) = host_loop(&host, size, &frames);
+    let params = RefineParams::default();
     let keyed = host.with_matcher(size, |m| {
         let mut out = vec![Match::default(); m.max_matches()];
+        let mut plain = vec![Match::default(); m.max_matches()];
         let frame = |i: usize| Frame::new(&frames[i], size.w, size.h);
         // Before any keyframe: a clear error, not a panic.
         assert_eq!(
             m.match_to_keyframe(&frame(1), &mut out),
             Err(sure_core::Error::NoKeyframe)
         );
+        assert_eq!(
+            m.match_to_keyframe_refined_in_arena(&frame(1), &params, &mut ())
+                .map(|r| r.0.len()),
+            Err(sure_core::Error::NoKeyframe)
+        );
         m.set_keyframe(&frame(0)).expect("set_keyframe");
         let mut key = 0;
         let mut pairs = Vec::new();
         for i in 1..frames.len() {
+            // The network's own matches (the paper's filter): match_pair's bits.
             let mut stages = Vec::new();
             let got: Vec<Bits> = m
                 .match_to_keyframe_in_arena(&frame(i), &mut |s: Stage| stages.push(s))
@@ -277,6 +312,15 @@ fn keyframe_mode_equals_match_pair() {
                     Stage::End
                 ]
             );
+            let n = m
+                .match_pair(&frame(key as usize), &frame(i), &mut plain)
+                .expect("match_pair");
+            assert!(
+                plain[..n].iter().map(bits).collect::<Vec<_>>() == got,
+                "frame {i}: keyframe mode differs from match_pair"
+            );
+            // match_pair reused the keyframe's storage.
+            m.set_keyframe(&frame(key as usize)).expect("set_keyframe");
             if i == 1 {
                 // The copying variant gives the same matches (once: debug builds are slow).
                 let n = m
@@ -284,8 +328,30 @@ fn keyframe_mode_equals_match_pair() {
                     .expect("match_to_keyframe");
                 assert_eq!(out[..n].iter().map(bits).collect::<Vec<_>>(), got);
             }
-            let short = got.len() < threshold;
-            pairs.push((key, i as u32, got));
+            // The refined output, what the firmware writes.
+            let mut stages = Vec::new();
+            let (refined, stats) = m
+                .match_to_keyframe_refined_in_arena(&frame(i), &params, &mut |s: Stage| {
+                    stages.push(s)
+                })
+                .expect("refined keyframe mode");
+            let refined: Vec<Bits> = refined.iter().map(bits).collect();
+            assert_eq!(
+                stages,
+                [
+                    Stage::Backbone,
+                    Stage::Fusion,
+                    Stage::Attention,
+                    Stage::Matching,
+                    Stage::Head,
+                    Stage::Refine,
+                    Stage::Filter,
+                    Stage::End
+                ]
+            );
+            assert!(stats.refined > 0, "frame {i}: nothing refined: {stats:?}");
+            let short = refined.len() < threshold;
+            pairs.push((key, i as u32, refined));
             if short {
                 m.set_keyframe(&frame(i)).expect("re-key");
                 key = i as u32;
@@ -305,13 +371,56 @@ fn keyframe_mode_equals_match_pair() {
         assert_eq!((k.0, k.1), (r.0, r.1), "keyframe sequence");
         assert!(
             k.2 == r.2,
-            "frame {}: keyframe mode differs from match_pair",
+            "frame {}: refined keyframe mode differs from match_pair + refine + filter",
             k.1
         );
     }
     // The committed stream exercises the re-key: frame 3 is another scene.
     let keys: Vec<u32> = reference.iter().map(|p| p.0).collect();
     assert_eq!(keys, [0, 0, 0, 3], "match counts: {:?}", counts(&reference));
+}
+
+/// The bridge to the command line: `sure match`'s engine (`run_pair`, default refinement,
+/// `--filter final`) on two frames of the stream at their own size gives the bits of
+/// [`host_refined`], the reference of the firmware.
+#[test]
+fn host_reference_is_what_sure_match_outputs() {
+    use sure_host::engine::{self, FilterMode};
+    use sure_host::image_io::{GrayInput, InputSize};
+    let size = QQVGA;
+    let frames = frames(size);
+    let host = Host::load();
+    let reference: Vec<Bits> = host.with_matcher(size, |m| {
+        let mut out = vec![Match::default(); m.max_matches()];
+        let (a, b) = (
+            Frame::new(&frames[0], size.w, size.h),
+            Frame::new(&frames[1], size.w, size.h),
+        );
+        host_refined(m, &a, &b, &mut out).iter().map(bits).collect()
+    });
+    let model = engine::load_model(Some(&model_path())).expect("load the model");
+    let input = InputSize {
+        width: size.w as u32,
+        height: size.h as u32,
+    };
+    let mut matcher = engine::open_matcher(&model, input).expect("open the matcher");
+    let gray = |i: usize| GrayInput {
+        path: format!("frame{i}").into(),
+        gray: image::GrayImage::from_raw(size.w as u32, size.h as u32, frames[i].clone())
+            .expect("frame"),
+        notes: Vec::new(),
+    };
+    let r = engine::run_pair(
+        &mut *matcher,
+        &gray(0),
+        &gray(1),
+        Some(&RefineParams::default()),
+        FilterMode::Final,
+    )
+    .expect("run_pair");
+    let got: Vec<Bits> = r.matches.iter().map(|m| bits(&m.to_core())).collect();
+    assert!(!got.is_empty());
+    assert!(got == reference, "sure match's engine differs from the firmware's reference");
 }
 
 fn counts(pairs: &[Pair]) -> Vec<usize> {

@@ -43,7 +43,7 @@ impl<'a> Frame<'a> {
     }
 
     /// Row `y` (`width` pixels); only called after [`Frame::check`].
-    fn row(&self, y: usize) -> &'a [u8] {
+    pub(crate) fn row(&self, y: usize) -> &'a [u8] {
         &self.data[y * self.stride..y * self.stride + self.width]
     }
 

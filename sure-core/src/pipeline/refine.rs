@@ -257,7 +257,7 @@ pub fn point_uncertainty(cov: Option<[f32; 3]>, u_a: f32, u_e: f32, confidence: 
     }
 }
 
-fn check_params(p: &RefineParams) -> Result<(), Error> {
+pub(crate) fn check_params(p: &RefineParams) -> Result<(), Error> {
     let min_radius = match p.motion {
         Motion::Translation => 1,
         Motion::Affine => MIN_AFFINE_RADIUS,

@@ -5,29 +5,33 @@
 //! | --- | --- | --- |
 //! | `feat8[A]`, `feat8[B]` | `[N8][d]` act | backbone → matching (attended in place) |
 //! | `fine[A]`, `fine[B]` | `[N8][c_f]` act | fusion → head |
+//! | `key_pixels` | `[H][W]` u8 | keyframe mode: the keyframe's pixels, for the refinement |
 //! | **phase: backbone + fusion** (one image at a time) | | |
-//! | `map[0]`, `map[1]` | `[h][c][w]` act, the largest block output | backbone (ping-pong) |
-//! | `p2acc`, `p4acc` | `[N8][C1]`, `[N8][C2]` i32/f32 | pooled F(1/2), F(1/4) sums |
-//! | `p2`, `p4` | `[N8][C1]`, `[N8][C2]` act | fusion |
+//! | `rings` | every block but the first: `[3][c_in][w_in]` act | backbone (streamed rows) |
+//! | `last_row` | `[d][W8]` act | backbone: one row of F(1/8) |
+//! | `p2acc`, `p4acc` | `[W8][C1]`, `[W8][C2]` i32 | int8: pooling sums of one 1/8 band |
+//! | `p2`, `p4` | `[N8][C1]`, `[N8][C2]` act | pooled F(1/2), F(1/4) → fusion |
 //! | `tmp` | `[max(3 W, 5 c_f)]` f32 | first conv (f32 pixels), fusion |
 //! | `key_copy` | `[N8][d]` act | keyframe mode: attention → matching (the keyframe's `feat8[A]` stays) |
-//! | `matches` | `[N8]` `Match` (32 B) | keyframe mode: the filtered matches, returned in place |
 //! | **phase: attention** | | |
 //! | `q`, `k`, `v`, `stage`, `msg` | `[Nr][d]` act each | one layer |
 //! | `acc` | `[Nr][d]` i32 | aggregation accumulators |
 //! | `scores` | `[Nr]` i32/f32, `probs` `[Nr]` u16 (Q15) | one query and head |
 //! | `tok` | `[7 d]` act + `[2 d]` i32 + `[2 d]` f32 | one cell |
-//! | **phase: matching + head + filter** | | |
+//! | **phase: matching + head + filter + refinement** | | |
 //! | `stats` | 10 x `[N8]` f32 | matching |
+//! | `matches` | `[N8]` `Match` (32 B), over `stats` | filter → the caller (keyframe mode: returned in place) |
 //! | `coarse` | `[N8][7]` f32 | matching → filter |
 //! | `head_tmp` | `[2 c_f + hidden + N + 3]` act + as many f32 | head |
-//! | `sort_tmp` | `[N8]` f32 | filter |
+//! | `sort_tmp` | `[N8]` f32 | filters |
 //!
-//! The backbone stores whole block outputs (simpler than the f32 reference's row rings; at
-//! QVGA two int8 maps are 2 x 153,600 B). Every region starts on a 16-byte boundary.
+//! The backbone streams rows through per-block rings (as the f32 reference): no whole block
+//! output is stored. `matches` lies over `stats`, which the dual softmax leaves dead (a `Match`
+//! is 32 B, the statistics 40 B per cell). Every region starts on a 16-byte boundary.
 
 use crate::arena::{MATCH_FLOATS, STATS_ARRAYS};
-use crate::config::{Config, N_STAGES};
+use crate::quantized::backbone::ring_elems;
+use crate::config::Config;
 use crate::error::Error;
 use crate::pipeline::Match;
 use crate::quant::Requant;
@@ -36,6 +40,8 @@ use crate::quant::Requant;
 const MATCH_BYTES: usize = 32;
 const _: () =
     assert!(core::mem::size_of::<Match>() == MATCH_BYTES && core::mem::align_of::<Match>() == 4);
+// `matches` lies over `stats`.
+const _: () = assert!(MATCH_BYTES <= STATS_ARRAYS * 4);
 
 /// A byte span of the arena.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -88,7 +94,12 @@ pub struct QuantPlan {
     pub act: usize,
     pub feat8: [Span; 2],
     pub fine: [Span; 2],
-    pub map: [Span; 2],
+    /// Keyframe mode: the keyframe's pixels (`[H][W]`), which the refinement reads.
+    pub key_pixels: Span,
+    /// The backbone's row rings.
+    pub rings: Span,
+    /// One row of F(1/8), the last block's output.
+    pub last_row: Span,
     pub p2acc: Span,
     pub p4acc: Span,
     pub p2: Span,
@@ -115,24 +126,6 @@ pub struct QuantPlan {
     /// Keyframe mode: the filtered matches.
     pub matches: Span,
     pub total: usize,
-}
-
-/// Largest block output `c_out * h_out * w_out` (elements).
-const fn max_map(cfg: &Config, width: usize, height: usize) -> usize {
-    let (mut w, mut h, mut m) = (width, height, 0);
-    let mut s = 0;
-    while s < N_STAGES {
-        let mut b = 0;
-        while b < cfg.blocks[s] {
-            let (_, c_out, stride) = cfg.block_io(s, b);
-            w = (w - 1) / stride + 1;
-            h = (h - 1) / stride + 1;
-            m = max(m, c_out * w * h);
-            b += 1;
-        }
-        s += 1;
-    }
-    m
 }
 
 impl QuantPlan {
@@ -162,13 +155,13 @@ impl QuantPlan {
         let fine_a = b.take(n8 * cf * act);
         let feat8_b = b.take(n8 * d * act);
         let fine_b = b.take(n8 * cf * act);
+        let key_pixels = b.take(width * height);
         let base = b.0;
         // Backbone + fusion.
-        let mm = max_map(cfg, width, height);
-        let map0 = b.take(mm * act);
-        let map1 = b.take(mm * act);
-        let p2acc = b.take(n8 * cfg.widths[1] * 4);
-        let p4acc = b.take(n8 * cfg.widths[2] * 4);
+        let rings = b.take(ring_elems(cfg, width) * act);
+        let last_row = b.take(d * w8 * act);
+        let p2acc = b.take(w8 * cfg.widths[1] * 4);
+        let p4acc = b.take(w8 * cfg.widths[2] * 4);
         let p2 = b.take(n8 * cfg.widths[1] * act);
         let p4 = b.take(n8 * cfg.widths[2] * act);
         let tmp = b.take(max(3 * width, 5 * cf) * 4);
@@ -202,7 +195,10 @@ impl QuantPlan {
         let head_tmp = b.take(head_len * act);
         let head_f32 = b.take(head_len * 4);
         let sort_tmp = b.take(n8 * 4);
-        let matches = b.take(n8 * MATCH_BYTES);
+        let matches = Span {
+            off: stats.off,
+            len: n8 * MATCH_BYTES,
+        };
         let total = max(end_backbone, max(end_attention, b.0));
         Ok(QuantPlan {
             width,
@@ -216,7 +212,9 @@ impl QuantPlan {
             act,
             feat8: [feat8_a, feat8_b],
             fine: [fine_a, fine_b],
-            map: [map0, map1],
+            key_pixels,
+            rings,
+            last_row,
             p2acc,
             p4acc,
             p2,
@@ -391,20 +389,32 @@ mod tests {
 
     #[test]
     fn documented_sizes() {
-        // int8 at QVGA: persistent 4 x 38,400 B; backbone phase 2 x 153,600 (maps) + 38,400 +
-        // 76,800 (pool sums) + 9,600 + 19,200 (pooled) + 3,840 (tmp) = 455,040 B.
+        // int8 at QVGA: persistent 4 x 38,400 B + 76,800 (keyframe pixels); the largest
+        // phase is matching: key_copy 38,400 + stats 48,000 (the matches lie over them) +
+        // coarse 33,600 + head 160 + 592 + sort 4,800. The backbone phase is rings 5 x 3,840
+        // + last row 1,280 + band sums 1,280 + 2,560 + pooled 9,600 + 19,200 + tmp 3,840 =
+        // 56,960 B.
+        let persistent = 4 * 38_400 + 76_800;
         assert_eq!(
             quant_arena_bytes(&Config::TINY, 320, 240, true),
-            153_600 + 455_040
+            persistent + 38_400 + 48_000 + 33_600 + 160 + 592 + 4_800
         );
+        let p = QuantPlan::new(&Config::TINY, 320, 240, 1).unwrap();
+        assert_eq!(p.last_row.off + p.last_row.len - p.rings.off, 19_200 + 1_280);
+        assert_eq!(p.tmp.off + p.tmp.len - p.rings.off, 56_960);
+        assert_eq!(
+            (p.matches.off, p.matches.len, p.stats.len),
+            (p.stats.off, 38_400, 48_000)
+        );
+        // 160 x 120: a quarter of the cells.
         assert_eq!(
             quant_arena_bytes(&Config::TINY, 160, 120, true),
-            38_400 + 76_800 + 9_600 + 19_200 + 2_400 + 4_800 + 1_920
+            4 * 9_600 + 19_200 + 9_600 + 12_000 + 8_400 + 160 + 592 + 1_200
         );
         // f16/f32 activations: four times the activation regions.
         assert_eq!(
             quant_arena_bytes(&Config::TINY, 320, 240, false),
-            614_400 + 2 * 614_400 + 38_400 + 76_800 + 38_400 + 76_800 + 3_840
+            4 * 153_600 + 76_800 + 153_600 + 48_000 + 33_600 + 592 + 592 + 4_800
         );
         assert_eq!(quant_arena_bytes(&Config::TINY, 321, 240, true), 0);
     }

@@ -1,6 +1,13 @@
-//! RepVGG backbone (fused 3x3 conv + bias + ReLU per block) of the quantized matcher: whole
-//! block outputs `[h][c][w]` ping-pong between two arena maps; the taps pool F(1/2) by 4 and
-//! F(1/4) by 2 to 1/8 and write F(1/8) as tokens `[N8][d]`.
+//! RepVGG backbone (fused 3x3 conv + bias + ReLU per block) of the quantized matcher,
+//! streamed row by row as the f32 reference's (`pipeline::backbone`): every block after the
+//! first owns a ring of its last three input rows `[3][c_in][w_in]`, and a row travels depth
+//! first through the blocks as soon as the next block has what one of its output rows needs,
+//! so no whole block output is ever stored (at QVGA the rings are 19,200 activations where the
+//! two whole maps were 307,200). The taps pool F(1/2) by 4 and F(1/4) by 2 to 1/8 and write
+//! F(1/8) as tokens `[N8][d]`; the int8 pooling sums are kept for one band of 1/8 rows only.
+//!
+//! `drive_whole` (tests only) is the former whole-map driver, kept as the reference the
+//! streamed one is tested against bit for bit.
 
 use crate::blob::{TensorKey, TensorKind};
 use crate::config::{Config, MAX_BLOCKS_PER_STAGE, N_STAGES};
@@ -25,6 +32,9 @@ pub struct BlockGeom {
     pub h_in: usize,
     /// `Some(s)` for the last block of stage `s`.
     pub ends_stage: Option<usize>,
+    /// Offset (elements) of this block's input ring in the rings region (0 for the first
+    /// block, which reads the frame).
+    pub ring_off: usize,
 }
 
 impl BlockGeom {
@@ -36,6 +46,7 @@ impl BlockGeom {
         w_in: 0,
         h_in: 0,
         ends_stage: None,
+        ring_off: 0,
     };
 
     pub fn w_out(&self) -> usize {
@@ -43,6 +54,14 @@ impl BlockGeom {
     }
     pub fn h_out(&self) -> usize {
         (self.h_in - 1) / self.stride + 1
+    }
+    /// Elements of this block's input ring (none for the first block).
+    fn ring_len(&self, first: bool) -> usize {
+        if first {
+            0
+        } else {
+            3 * self.c_in * self.w_in
+        }
     }
 }
 
@@ -66,6 +85,14 @@ impl Geometry {
         d: 0,
     };
 
+    /// End (elements) of the last block's ring: what `drive` needs of the rings region.
+    pub fn rings_end(&self) -> usize {
+        match self.n.checked_sub(1) {
+            Some(l) => self.blocks[l].ring_off + self.blocks[l].ring_len(l == 0),
+            None => 0,
+        }
+    }
+
     pub fn new(cfg: &Config, width: usize, height: usize) -> Self {
         let mut g = Geometry::EMPTY;
         g.fill(cfg, width, height);
@@ -76,7 +103,7 @@ impl Geometry {
     /// the block table, which matters on a small stack).
     pub fn fill(&mut self, cfg: &Config, width: usize, height: usize) {
         self.blocks.fill(BlockGeom::EMPTY);
-        let (mut n, mut w, mut h) = (0, width, height);
+        let (mut n, mut w, mut h, mut ring_off) = (0, width, height, 0);
         for s in 0..N_STAGES {
             for b in 0..cfg.blocks[s] {
                 let (c_in, c_out, stride) = cfg.block_io(s, b);
@@ -87,7 +114,9 @@ impl Geometry {
                     w_in: w,
                     h_in: h,
                     ends_stage: (b + 1 == cfg.blocks[s]).then_some(s),
+                    ring_off,
                 };
+                ring_off += g.ring_len(n == 0);
                 w = g.w_out();
                 h = g.h_out();
                 self.blocks[n] = g;
@@ -107,9 +136,107 @@ enum Rows<'r, T> {
     Map([Option<&'r [T]>; 3]),
 }
 
-/// Runs every block over the frame: `conv(l, rows, out_row)` computes output row `y` of block
-/// `l`, then `tap(l, y, out_row)` sees it.
+/// Elements of the streamed backbone's rings: three input rows `[c_in][w_in]` of every block
+/// but the first (the arena plan's `rings` region, in activations).
+pub const fn ring_elems(cfg: &Config, width: usize) -> usize {
+    let (mut total, mut w, mut first) = (0, width, true);
+    let mut s = 0;
+    while s < N_STAGES {
+        let mut b = 0;
+        while b < cfg.blocks[s] {
+            let (c_in, _, stride) = cfg.block_io(s, b);
+            if !first {
+                total += 3 * c_in * w;
+            }
+            first = false;
+            w = (w - 1) / stride + 1;
+            b += 1;
+        }
+        s += 1;
+    }
+    total
+}
+
+/// The three input rows `c - 1, c, c + 1` (`c = y * stride`) of output row `y` of block `b`
+/// (`None` outside the image: zero padding), taken by `get`.
+fn pick<'r, R>(b: &BlockGeom, y: usize, get: impl Fn(usize) -> &'r R) -> [Option<&'r R>; 3]
+where
+    R: ?Sized + 'r,
+{
+    let c = (y * b.stride) as isize;
+    [c - 1, c, c + 1].map(|r| (r >= 0 && (r as usize) < b.h_in).then(|| get(r as usize)))
+}
+
+/// Runs every block over the frame, streamed: `conv(l, rows, out_row)` computes output row `y`
+/// of block `l` into the next block's ring (or `last` for the last block), then
+/// `tap(l, y, out_row)` sees it. `rings` holds [`ring_elems`] activations, `last` one output
+/// row of the last block. A block runs as soon as its next output row's inputs are in its ring
+/// (depth first), and a ring slot is overwritten only when no later output row of its block
+/// needs it: with three slots, row `r` lives in slot `r % 3`, and output row `y` needs rows
+/// `y s - 1 ..= y s + 1`, all received before row `y s + 2` arrives.
 fn drive<T: Copy>(
+    geo: &Geometry,
+    frame: &Frame<'_>,
+    rings: &mut [T],
+    last: &mut [T],
+    mut conv: impl FnMut(usize, Rows<'_, T>, &mut [T]),
+    mut tap: impl FnMut(usize, usize, &mut [T]),
+) -> Result<(), Error> {
+    let n = geo.n;
+    if n == 0 || rings.len() < geo.rings_end() {
+        return Err(Error::Internal { code: 12 });
+    }
+    let mut received = [0usize; MAX_BLOCKS];
+    let mut emitted = [0usize; MAX_BLOCKS];
+    received[0] = frame.height; // the frame is random access
+    let mut l = 0;
+    loop {
+        let b = geo.blocks[l];
+        let y = emitted[l];
+        let need = (y * b.stride + 1).min(b.h_in - 1);
+        if y < b.h_out() && received[l] > need {
+            let row_out = b.c_out * b.w_out();
+            let split = if l + 1 < n {
+                geo.blocks[l + 1].ring_off
+            } else {
+                rings.len()
+            };
+            let (mine, next) = rings.split_at_mut(split);
+            let out: &mut [T] = if l + 1 < n {
+                &mut next[(y % 3) * row_out..(y % 3 + 1) * row_out]
+            } else {
+                &mut last[..row_out]
+            };
+            let rows = if l == 0 {
+                Rows::Frame(pick(&b, y, |r| frame.row(r)))
+            } else {
+                let row_in = b.c_in * b.w_in;
+                let ring = &mine[b.ring_off..b.ring_off + 3 * row_in];
+                Rows::Map(pick(&b, y, |r| &ring[(r % 3) * row_in..(r % 3 + 1) * row_in]))
+            };
+            conv(l, rows, out);
+            tap(l, y, out);
+            emitted[l] += 1;
+            if l + 1 < n {
+                received[l + 1] += 1;
+                l += 1;
+            }
+        } else if l == 0 {
+            break;
+        } else {
+            l -= 1;
+        }
+    }
+    if emitted[n - 1] != geo.blocks[n - 1].h_out() {
+        return Err(Error::Internal { code: 11 });
+    }
+    Ok(())
+}
+
+/// The former whole-map driver: every block's whole output `[h][c][w]` ping-pongs between two
+/// maps. The reference that [`drive`] is tested against.
+#[cfg(test)]
+fn drive_whole<T: Copy>(
     geo: &Geometry,
     frame: &Frame<'_>,
     maps: [&mut [T]; 2],
@@ -126,22 +253,11 @@ fn drive<T: Copy>(
         };
         let (row_in, row_out) = (b.c_in * b.w_in, b.c_out * b.w_out());
         for y in 0..b.h_out() {
-            let c = (y * b.stride) as isize;
-            let ok = |r: isize| r >= 0 && (r as usize) < b.h_in;
-            let pick = [c - 1, c, c + 1];
-            let rows =
-                if l == 0 {
-                    Rows::Frame(pick.map(|r| {
-                        ok(r).then(|| {
-                            &frame.data
-                                [r as usize * frame.stride..r as usize * frame.stride + frame.width]
-                        })
-                    }))
-                } else {
-                    Rows::Map(pick.map(|r| {
-                        ok(r).then(|| &src[r as usize * row_in..(r as usize + 1) * row_in])
-                    }))
-                };
+            let rows = if l == 0 {
+                Rows::Frame(pick(&b, y, |r| frame.row(r)))
+            } else {
+                Rows::Map(pick(&b, y, |r| &src[r * row_in..(r + 1) * row_in]))
+            };
             let out = &mut dst[y * row_out..(y + 1) * row_out];
             conv(l, rows, out);
             tap(l, y, out);
@@ -195,18 +311,20 @@ impl<'w, W: FloatWeight> FloatBackbone<'w, W> {
     }
 
     /// F(1/8) tokens into `feat8`, pooled F(1/2), F(1/4) into `p2`, `p4` (`[N8][C]`);
-    /// `tmp` holds `3 W` f32.
+    /// `rings` holds [`ring_elems`] f32, `last` one row of F(1/8) (`[d][W8]`), `tmp` `3 W`
+    /// f32.
     #[allow(clippy::too_many_arguments)]
     pub fn run(
         &self,
         frame: &Frame<'_>,
-        maps: [&mut [f32]; 2],
+        rings: &mut [f32],
+        last: &mut [f32],
         tmp: &mut [f32],
         feat8: &mut [f32],
         p2: &mut [f32],
         p4: &mut [f32],
         obs: &mut impl Observer,
-    ) {
+    ) -> Result<(), Error> {
         let geo = &self.geo;
         p2.fill(0.0);
         p4.fill(0.0);
@@ -231,34 +349,52 @@ impl<'w, W: FloatWeight> FloatBackbone<'w, W> {
             if obs.wants() {
                 obs.observe(Site::Block(l), row);
             }
-            let row = &*row;
-            let w = b.w_out();
-            match b.ends_stage {
-                Some(1) => avg_pool_accumulate_row_f32(
-                    row,
-                    geo.c2,
-                    w,
-                    4,
-                    &mut p2[(y / 4) * (w / 4) * geo.c2..][..(w / 4) * geo.c2],
-                ),
-                Some(2) => avg_pool_accumulate_row_f32(
-                    row,
-                    geo.c4,
-                    w,
-                    2,
-                    &mut p4[(y / 2) * (w / 2) * geo.c4..][..(w / 2) * geo.c4],
-                ),
-                Some(3) => tokens(row, geo.d, w, y, feat8),
-                _ => {}
-            }
+            float_tap(geo, b, y, row, feat8, p2, p4);
         };
-        drive(geo, frame, maps, conv, tap);
-        for v in p2.iter_mut() {
-            *v *= 1.0 / 16.0;
-        }
-        for v in p4.iter_mut() {
-            *v *= 1.0 / 4.0;
-        }
+        drive(geo, frame, rings, last, conv, tap)?;
+        scale_pools(p2, p4);
+        Ok(())
+    }
+}
+
+/// The float backbone's tap: pooling sums into `p2`, `p4`, tokens into `feat8`.
+fn float_tap(
+    geo: &Geometry,
+    b: &BlockGeom,
+    y: usize,
+    row: &[f32],
+    feat8: &mut [f32],
+    p2: &mut [f32],
+    p4: &mut [f32],
+) {
+    let w = b.w_out();
+    match b.ends_stage {
+        Some(1) => avg_pool_accumulate_row_f32(
+            row,
+            geo.c2,
+            w,
+            4,
+            &mut p2[(y / 4) * (w / 4) * geo.c2..][..(w / 4) * geo.c2],
+        ),
+        Some(2) => avg_pool_accumulate_row_f32(
+            row,
+            geo.c4,
+            w,
+            2,
+            &mut p4[(y / 2) * (w / 2) * geo.c4..][..(w / 2) * geo.c4],
+        ),
+        Some(3) => tokens(row, geo.d, w, y, feat8),
+        _ => {}
+    }
+}
+
+/// The pooling sums to means.
+fn scale_pools(p2: &mut [f32], p4: &mut [f32]) {
+    for v in p2.iter_mut() {
+        *v *= 1.0 / 16.0;
+    }
+    for v in p4.iter_mut() {
+        *v *= 1.0 / 4.0;
     }
 }
 
@@ -307,72 +443,228 @@ impl<'w> Int8Backbone<'w> {
         Ok(())
     }
 
-    /// As the float backbone, in int8: `p2acc`, `p4acc` are the int32 pooling sums, `p2`, `p4`
-    /// their rounded means (the scales and zero points of the stage outputs: the mean of
-    /// `q` is the `q` of the mean).
+    /// As the float backbone, in int8: `rings` holds [`ring_elems`] int8, `last` one row of
+    /// F(1/8); `p2acc`, `p4acc` are the int32 pooling sums of one band of 1/8 rows
+    /// (`[W8][C]`), `p2`, `p4` their rounded means, written band by band (the scales and zero
+    /// points of the stage outputs: the mean of `q` is the `q` of the mean).
     #[allow(clippy::too_many_arguments)]
     pub fn run(
         &self,
         frame: &Frame<'_>,
-        maps: [&mut [i8]; 2],
+        rings: &mut [i8],
+        last: &mut [i8],
         feat8: &mut [i8],
         p2acc: &mut [i32],
         p4acc: &mut [i32],
         p2: &mut [i8],
         p4: &mut [i8],
-    ) {
+    ) -> Result<(), Error> {
         let geo = &self.geo;
+        let w8 = frame.width / 8;
+        if p2acc.len() < w8 * geo.c2 || p4acc.len() < w8 * geo.c4 {
+            return Err(Error::Internal { code: 13 });
+        }
+        let (p2acc, p4acc) = (&mut p2acc[..w8 * geo.c2], &mut p4acc[..w8 * geo.c4]);
         p2acc.fill(0);
         p4acc.fill(0);
-        let conv = |l: usize, rows: Rows<'_, i8>, out: &mut [i8]| {
-            let (b, q) = (&geo.blocks[l], &self.blocks[l]);
-            let bias = q.b.unwrap_or_default();
-            match rows {
-                Rows::Frame(r) => conv3x3_row_u8_i8_fast(
-                    r,
-                    b.w_in,
-                    b.stride,
-                    q.w,
-                    bias,
-                    q.rq,
-                    self.zp[l][1],
-                    true,
-                    out,
-                ),
-                Rows::Map(r) => conv3x3_row_i8_fast(
-                    r, b.c_in, b.w_in, b.stride, q.w, bias, q.rq, self.zp[l], true, out,
-                ),
-            }
-        };
+        let conv = |l: usize, rows: Rows<'_, i8>, out: &mut [i8]| self.conv(l, rows, out);
         let tap = |l: usize, y: usize, row: &mut [i8]| {
-            let row = &*row;
             let b = &geo.blocks[l];
             let w = b.w_out();
             match b.ends_stage {
-                Some(1) => avg_pool_accumulate_row_i8(
-                    row,
-                    geo.c2,
-                    w,
-                    4,
-                    &mut p2acc[(y / 4) * (w / 4) * geo.c2..][..(w / 4) * geo.c2],
-                ),
-                Some(2) => avg_pool_accumulate_row_i8(
-                    row,
-                    geo.c4,
-                    w,
-                    2,
-                    &mut p4acc[(y / 2) * (w / 2) * geo.c4..][..(w / 2) * geo.c4],
-                ),
+                Some(1) => pool_band(row, geo.c2, w, y, 4, p2acc, p2),
+                Some(2) => pool_band(row, geo.c4, w, y, 2, p4acc, p4),
                 Some(3) => tokens(row, geo.d, w, y, feat8),
                 _ => {}
             }
         };
-        drive(geo, frame, maps, conv, tap);
-        for (q, &s) in p2.iter_mut().zip(p2acc.iter()) {
-            *q = div_round(s, 16) as i8;
+        drive(geo, frame, rings, last, conv, tap)
+    }
+
+    /// Output row of block `l` from its input `rows`.
+    fn conv(&self, l: usize, rows: Rows<'_, i8>, out: &mut [i8]) {
+        let (b, q) = (&self.geo.blocks[l], &self.blocks[l]);
+        let bias = q.b.unwrap_or_default();
+        match rows {
+            Rows::Frame(r) => conv3x3_row_u8_i8_fast(
+                r,
+                b.w_in,
+                b.stride,
+                q.w,
+                bias,
+                q.rq,
+                self.zp[l][1],
+                true,
+                out,
+            ),
+            Rows::Map(r) => conv3x3_row_i8_fast(
+                r, b.c_in, b.w_in, b.stride, q.w, bias, q.rq, self.zp[l], true, out,
+            ),
         }
-        for (q, &s) in p4.iter_mut().zip(p4acc.iter()) {
-            *q = div_round(s, 4) as i8;
+    }
+}
+
+/// Adds row `y` (`[c][w]`) to the band sums `acc` (`[w / f][c]`) of the `f x f` pool; after
+/// the band's last row, writes the rounded means to band `y / f` of `p` (`[H8][W8][c]`) and
+/// clears `acc`.
+fn pool_band(row: &[i8], c: usize, w: usize, y: usize, f: usize, acc: &mut [i32], p: &mut [i8]) {
+    let w8 = w / f;
+    let acc = &mut acc[..w8 * c];
+    avg_pool_accumulate_row_i8(row, c, w, f, acc);
+    if y % f == f - 1 {
+        let band = &mut p[(y / f) * w8 * c..(y / f + 1) * w8 * c];
+        let n = (f * f) as i32;
+        for (q, s) in band.iter_mut().zip(acc.iter_mut()) {
+            *q = div_round(*s, n) as i8;
+            *s = 0;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::quant::Requant;
+
+    /// A random int8 block stack at `cfg`'s widths for `w x h` frames, run by both drivers
+    /// with the same conv: every block's rows, the pooled taps and the tokens agree bit for
+    /// bit.
+    fn streamed_equals_whole(cfg: &Config, w: usize, h: usize, seed: u64) {
+        let geo = Geometry::new(cfg, w, h);
+        let mut rng = seed;
+        let mut next = move || {
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            rng
+        };
+        let mut weights = std::vec::Vec::new();
+        let mut biases = std::vec::Vec::new();
+        let mut rqs = std::vec::Vec::new();
+        for l in 0..geo.n {
+            let b = geo.blocks[l];
+            weights.push(
+                (0..b.c_out * b.c_in * 9)
+                    .map(|_| (next() % 255) as i32 as i8)
+                    .collect::<std::vec::Vec<i8>>(),
+            );
+            biases.push(
+                (0..b.c_out)
+                    .map(|_| (next() % 20_001) as i32 - 10_000)
+                    .collect::<std::vec::Vec<i32>>(),
+            );
+            rqs.push(
+                (0..b.c_out)
+                    .map(|_| Requant::from_real(0.001 + (next() % 1000) as f64 * 1e-5).unwrap())
+                    .collect::<std::vec::Vec<Requant>>(),
+            );
+        }
+        let mut bb = Int8Backbone::EMPTY;
+        bb.geo = geo;
+        for l in 0..geo.n {
+            bb.blocks[l] = QWeight {
+                w: &weights[l],
+                b: Some(&biases[l]),
+                rq: &rqs[l],
+                ..QWeight::EMPTY
+            };
+            bb.zp[l] = [if l == 0 { 0 } else { -128 }, -128];
+        }
+        let pixels: std::vec::Vec<u8> = (0..w * h).map(|_| next() as u8).collect();
+        let frame = Frame::new(&pixels, w, h);
+        let (n8, w8, d) = ((w / 8) * (h / 8), w / 8, cfg.d_model);
+        let (c2, c4) = (cfg.widths[1], cfg.widths[2]);
+
+        // Streamed, through `run`.
+        let mut rings = std::vec![0i8; ring_elems(cfg, w)];
+        let mut last = std::vec![0i8; d * w8];
+        let (mut feat8, mut p2, mut p4) =
+            (std::vec![0i8; n8 * d], std::vec![0i8; n8 * c2], std::vec![0i8; n8 * c4]);
+        let (mut p2acc, mut p4acc) = (std::vec![0i32; w8 * c2], std::vec![0i32; w8 * c4]);
+        bb.run(
+            &frame, &mut rings, &mut last, &mut feat8, &mut p2acc, &mut p4acc, &mut p2, &mut p4,
+        )
+        .unwrap();
+
+        // Every row of every block, streamed and whole.
+        let mut rows_s = std::vec::Vec::new();
+        let mut rings2 = std::vec![0i8; ring_elems(cfg, w)];
+        drive(
+            &geo,
+            &frame,
+            &mut rings2,
+            &mut last,
+            |l, r, o| bb.conv(l, r, o),
+            |l, y, o| rows_s.push((l, y, o.to_vec())),
+        )
+        .unwrap();
+        let mm = (0..geo.n)
+            .map(|l| geo.blocks[l].c_out * geo.blocks[l].w_out() * geo.blocks[l].h_out())
+            .max()
+            .unwrap();
+        let (mut m0, mut m1) = (std::vec![0i8; mm], std::vec![0i8; mm]);
+        let mut rows_w = std::vec::Vec::new();
+        // Whole maps with whole-frame pooling sums, as the former backbone.
+        let (mut feat8_w, mut s2, mut s4) =
+            (std::vec![0i8; n8 * d], std::vec![0i32; n8 * c2], std::vec![0i32; n8 * c4]);
+        drive_whole(
+            &geo,
+            &frame,
+            [&mut m0, &mut m1],
+            |l, r, o| bb.conv(l, r, o),
+            |l, y, o| {
+                rows_w.push((l, y, o.to_vec()));
+                let b = &geo.blocks[l];
+                let wo = b.w_out();
+                match b.ends_stage {
+                    Some(1) => avg_pool_accumulate_row_i8(
+                        o,
+                        c2,
+                        wo,
+                        4,
+                        &mut s2[(y / 4) * (wo / 4) * c2..][..(wo / 4) * c2],
+                    ),
+                    Some(2) => avg_pool_accumulate_row_i8(
+                        o,
+                        c4,
+                        wo,
+                        2,
+                        &mut s4[(y / 2) * (wo / 2) * c4..][..(wo / 2) * c4],
+                    ),
+                    Some(3) => tokens(o, d, wo, y, &mut feat8_w),
+                    _ => {}
+                }
+            },
+        );
+        rows_s.sort_by_key(|(l, y, _)| (*l, *y));
+        assert_eq!(rows_s.len(), rows_w.len());
+        assert!(rows_s == rows_w, "a block row differs");
+        assert_eq!(feat8, feat8_w);
+        let p2_w: std::vec::Vec<i8> = s2.iter().map(|&s| div_round(s, 16) as i8).collect();
+        let p4_w: std::vec::Vec<i8> = s4.iter().map(|&s| div_round(s, 4) as i8).collect();
+        assert_eq!(p2, p2_w);
+        assert_eq!(p4, p4_w);
+        assert!(feat8.iter().any(|&v| v != feat8[0]), "degenerate test input");
+    }
+
+    #[test]
+    fn streamed_backbone_is_bit_identical_to_whole_maps() {
+        streamed_equals_whole(&Config::TINY, 320, 240, 1);
+        streamed_equals_whole(&Config::TINY, 160, 120, 2);
+        streamed_equals_whole(&Config::TINY, 24, 40, 3);
+        let mut deep = Config::TINY;
+        deep.blocks = [2, 3, 3, 2];
+        streamed_equals_whole(&deep, 64, 48, 4);
+    }
+
+    #[test]
+    fn too_small_rings_are_an_error() {
+        let geo = Geometry::new(&Config::TINY, 64, 48);
+        let pixels = [0u8; 64 * 48];
+        let frame = Frame::new(&pixels, 64, 48);
+        let mut rings = std::vec![0i8; ring_elems(&Config::TINY, 64) - 1];
+        let mut last = [0i8; 32 * 8];
+        let r = drive(&geo, &frame, &mut rings, &mut last, |_, _, _| {}, |_, _, _| {});
+        assert_eq!(r, Err(Error::Internal { code: 12 }));
     }
 }

@@ -1,8 +1,12 @@
 //! Keyframe mode of the int8 matcher: the keyframe's backbone and fusion run once
 //! ([`QuantMatcher::set_keyframe`]); each later frame then costs one backbone and fusion plus
-//! attention, matching, head and filter ([`QuantMatcher::match_to_keyframe`]).
+//! attention, matching, head and filter ([`QuantMatcher::match_to_keyframe`]), and, in
+//! [`QuantMatcher::match_to_keyframe_refined_in_arena`], the sub-pixel refinement and the
+//! filter on the final uncertainties: the output of `sure match` (refinement on, `--filter
+//! final`), bit for bit.
 //!
-//! The keyframe's features stay in `feat8[A]` and `fine[A]`. Attention rewrites its inputs in
+//! The keyframe's features stay in `feat8[A]` and `fine[A]`, its pixels in `key_pixels` (the
+//! refinement's template windows come from them). Attention rewrites its inputs in
 //! place, so each match first copies `feat8[A]` to the arena's `key_copy` region (which lies
 //! in the attention and matching phases: at the tiny config it adds nothing to the arena).
 //! The results are bit-identical to [`QuantMatcher::match_pair`]`(keyframe, frame)`: the same
@@ -13,7 +17,9 @@
 
 use super::{carve_bytes, int8_rest, int8_side, Error, Net, QuantMatcher};
 use crate::arena::cast as fcast;
-use crate::pipeline::{filter::filter, Frame, Match};
+use crate::pipeline::filter::{filter, filter_matches};
+use crate::pipeline::refine::{self, refine_matches, RefineParams, RefineStats};
+use crate::pipeline::{Frame, Match};
 use crate::quantized::arena::cast;
 
 /// The stages of the quantized matcher, in the order they run.
@@ -28,8 +34,11 @@ pub enum Stage {
     Attention,
     /// Coarse matching (dual softmax, mutual nearest neighbours).
     Matching,
-    /// Evidential head (refinement, u_a, u_e).
+    /// Evidential head (sub-cell offset, u_a, u_e).
     Head,
+    /// Sub-pixel refinement of the B points against the keyframe's pixels
+    /// (`pipeline::refine`; only in the refined keyframe mode).
+    Refine,
     /// Uncertainty filter.
     Filter,
     /// Everything is done (the call returns next).
@@ -38,7 +47,7 @@ pub enum Stage {
 
 impl Stage {
     /// Number of stages, [`Stage::End`] included.
-    pub const COUNT: usize = 7;
+    pub const COUNT: usize = 8;
 
     /// Position in [`Stage`]'s order (0..[`Stage::COUNT`]).
     pub const fn index(self) -> usize {
@@ -53,6 +62,7 @@ impl Stage {
             Stage::Attention => "attention",
             Stage::Matching => "matching",
             Stage::Head => "head",
+            Stage::Refine => "refine",
             Stage::Filter => "filter",
             Stage::End => "end",
         }
@@ -96,6 +106,11 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
         };
         self.has_keyframe = false;
         int8_side(net, &self.plan, self.arena, 0, k, hook)?;
+        let [pixels] = carve_bytes(self.arena, [self.plan.key_pixels])?;
+        let w = k.width;
+        for (y, dst) in pixels.chunks_exact_mut(w).enumerate() {
+            dst.copy_from_slice(k.row(y));
+        }
         hook.at(Stage::End);
         self.has_keyframe = true;
         Ok(())
@@ -123,6 +138,59 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
         f: &Frame<'_>,
         hook: &mut impl StageHook,
     ) -> Result<&[Match], Error> {
+        let n = self.keyframe_network(f, hook)?;
+        hook.at(Stage::Filter);
+        let n = self.collect(n, self.quantile_a, self.quantile_e)?;
+        hook.at(Stage::End);
+        self.arena_matches(n)
+    }
+
+    /// What a robot gets: the keyframe (as A) matched to `f` (as B), every match refined to
+    /// sub-pixel agreement of the two frames' windows (`refine_matches` with `params`, against
+    /// the keyframe's pixels kept by [`QuantMatcher::set_keyframe`]), then filtered on the
+    /// uncertainties of the refined points with the matcher's quantiles
+    /// (`filter::filter_matches`). The network's own filter is off for this call (quantiles
+    /// 1, 1: every match with finite uncertainties goes on to the refinement), so the result
+    /// is the bits of `sure match` with `--refine` and `--filter final` on the same blob and
+    /// frames: `match_pair` with quantiles (1, 1), `refine_matches`, `filter_matches`.
+    /// Returns the matches in the arena (valid until the next call) and what the refinement
+    /// did; `hook` hears [`Stage::Refine`] and then [`Stage::Filter`] after the head.
+    pub fn match_to_keyframe_refined_in_arena(
+        &mut self,
+        f: &Frame<'_>,
+        params: &RefineParams,
+        hook: &mut impl StageHook,
+    ) -> Result<(&[Match], RefineStats), Error> {
+        refine::check_params(params)?;
+        let n = self.keyframe_network(f, hook)?;
+        let n = self.collect(n, 1.0, 1.0)?;
+        hook.at(Stage::Refine);
+        let p = self.plan;
+        let [pixels, sort_tmp, matches] =
+            carve_bytes(self.arena, [p.key_pixels, p.sort_tmp, p.matches])?;
+        let key = Frame::new(pixels, p.width, p.height);
+        let matches = cast::match_slice_mut(matches).ok_or(Error::Internal { code: 106 })?;
+        let matches = matches.get_mut(..n).ok_or(Error::Internal { code: 109 })?;
+        let stats = refine_matches(&key, f, matches, params)?;
+        hook.at(Stage::Filter);
+        let sort_tmp = fcast::f32_slice_mut(sort_tmp).ok_or(Error::Internal { code: 102 })?;
+        let kept = filter_matches(matches, self.quantile_a, self.quantile_e, sort_tmp)?;
+        hook.at(Stage::End);
+        Ok((self.arena_matches(kept)?, stats))
+    }
+
+    /// The first `n` matches of the arena's `matches` region.
+    fn arena_matches(&mut self, n: usize) -> Result<&[Match], Error> {
+        let [matches] = carve_bytes(self.arena, [self.plan.matches])?;
+        let matches = cast::match_slice_mut(matches).ok_or(Error::Internal { code: 106 })?;
+        matches
+            .get(..n)
+            .ok_or(Error::Internal { code: 109 })
+    }
+
+    /// The network on `f` against the keyframe; returns the number of coarse matches (head
+    /// outputs in the arena's `coarse` records).
+    fn keyframe_network(&mut self, f: &Frame<'_>, hook: &mut impl StageHook) -> Result<usize, Error> {
         super::check_frame(f, &self.plan)?;
         if !self.has_keyframe {
             return Err(Error::NoKeyframe);
@@ -138,24 +206,18 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
             let [key, copy] = carve_bytes(self.arena, [p.feat8[0], p.key_copy])?;
             copy.copy_from_slice(key);
         }
-        let n = int8_rest(net, &p, self.arena, p.key_copy, hook)?;
-        hook.at(Stage::Filter);
+        int8_rest(net, &p, self.arena, p.key_copy, hook)
+    }
+
+    /// The first `n` coarse records filtered with quantiles `qa`, `qe` into the arena's
+    /// `matches` region; returns how many were kept.
+    fn collect(&mut self, n: usize, qa: f64, qe: f64) -> Result<usize, Error> {
+        let p = self.plan;
         let [coarse, sort_tmp, matches] =
             carve_bytes(self.arena, [p.coarse, p.sort_tmp, p.matches])?;
         let coarse = fcast::f32_slice_mut(coarse).ok_or(Error::Internal { code: 102 })?;
         let sort_tmp = fcast::f32_slice_mut(sort_tmp).ok_or(Error::Internal { code: 102 })?;
         let matches = cast::match_slice_mut(matches).ok_or(Error::Internal { code: 106 })?;
-        let kept = filter(
-            coarse,
-            n,
-            p.w8,
-            self.quantile_a,
-            self.quantile_e,
-            sort_tmp,
-            matches,
-            &mut (),
-        )?;
-        hook.at(Stage::End);
-        Ok(&matches[..kept])
+        filter(coarse, n, p.w8, qa, qe, sort_tmp, matches, &mut ())
     }
 }

@@ -542,6 +542,11 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
         Ok(())
     }
 
+    /// The uncertainty filter's quantiles `(quantile_a, quantile_e)`.
+    pub fn quantiles(&self) -> (f64, f64) {
+        (self.quantile_a, self.quantile_e)
+    }
+
     /// Matches `a` to `b`; writes the filtered matches to `out` and returns their number.
     /// Reuses the keyframe's storage: call [`QuantMatcher::set_keyframe`] again afterwards.
     pub fn match_pair(
@@ -710,15 +715,15 @@ fn run_float<W: FloatWeight>(
     obs: &mut impl Observer,
 ) -> Result<usize, Error> {
     for (side, frame) in [(0, a), (1, b)] {
-        let [feat8, fine, m0, m1, p2, p4, tmp] = carve_bytes(
+        let [feat8, fine, rings, last, p2, p4, tmp] = carve_bytes(
             arena,
             [
                 p.feat8[side],
                 p.fine[side],
-                p.map[0],
-                p.map[1],
-                p.p2acc,
-                p.p4acc,
+                p.rings,
+                p.last_row,
+                p.p2,
+                p.p4,
                 p.tmp,
             ],
         )?;
@@ -731,13 +736,14 @@ fn run_float<W: FloatWeight>(
         );
         net.backbone.run(
             frame,
-            [f32_view(m0)?, f32_view(m1)?],
+            f32_view(rings)?,
+            f32_view(last)?,
             tmp,
             feat8,
             p2,
             p4,
             obs,
-        );
+        )?;
         net.fusion.run(p2, p4, feat8, fine, tmp, p.n8, obs);
     }
     {
@@ -808,13 +814,13 @@ fn int8_side(
     frame: &Frame<'_>,
     hook: &mut impl StageHook,
 ) -> Result<(), Error> {
-    let [feat8, fine, m0, m1, p2acc, p4acc, p2, p4, tmp] = carve_bytes(
+    let [feat8, fine, rings, last, p2acc, p4acc, p2, p4, tmp] = carve_bytes(
         arena,
         [
             p.feat8[side],
             p.fine[side],
-            p.map[0],
-            p.map[1],
+            p.rings,
+            p.last_row,
             p.p2acc,
             p.p4acc,
             p.p2,
@@ -827,17 +833,17 @@ fn int8_side(
         cast::i8_slice_mut(p2),
         cast::i8_slice_mut(p4),
     );
-    let maps = [cast::i8_slice_mut(m0), cast::i8_slice_mut(m1)];
     hook.at(Stage::Backbone);
     net.backbone.run(
         frame,
-        maps,
+        cast::i8_slice_mut(rings),
+        cast::i8_slice_mut(last),
         feat8,
         i32_view(p2acc)?,
         i32_view(p4acc)?,
         p2,
         p4,
-    );
+    )?;
     hook.at(Stage::Fusion);
     net.fusion.run(
         p2,
