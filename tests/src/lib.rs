@@ -1,5 +1,6 @@
 //! Shared helpers for the integration tests: reading golden vectors, recording the matcher's
-//! traced tensors in PyTorch layout, and comparing them with a stated tolerance.
+//! traced tensors in PyTorch layout, and comparing them with a stated tolerance; [`firmware`]
+//! holds what the firmware (QEMU) tests share.
 
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -7,6 +8,8 @@ use std::path::PathBuf;
 use anyhow::{anyhow, bail, Context, Result};
 use safetensors::{Dtype, SafeTensors};
 use sure_core::{Trace, TraceData};
+
+pub mod firmware;
 
 /// The workspace root (parent of `tests/`).
 pub fn root() -> PathBuf {

@@ -578,7 +578,11 @@ fn field<'l>(log: &'l str, marker: &str, key: &str) -> &'l str {
         .unwrap_or_else(|| panic!("no {key}= in {line:?}"))
         + key.len()
         + 1;
-    line[start..].split_whitespace().next().unwrap_or("")
+    line[start..]
+        .split_whitespace()
+        .next()
+        .unwrap_or("")
+        .trim_end_matches(',')
 }
 
 #[test]
@@ -688,6 +692,7 @@ fn firmware_matches_are_bit_identical_to_the_host() {
         "attention",
         "matching",
         "head",
+        "refine",
         "filter",
     ]
     .iter()

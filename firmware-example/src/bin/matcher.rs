@@ -1,10 +1,12 @@
 //! The match loop: frames from the camera (on QEMU: a host file read over semihosting into the
 //! two DMA buffers), the first frame becomes the keyframe, each next frame is matched to it by
-//! sure-core's int8 `QuantMatcher` in keyframe mode, and a frame whose match count falls below
-//! the threshold becomes the next keyframe. Per frame it logs (defmt) the match count, the
-//! median u_a and u_e, the instructions per stage and in total, and the estimated time at
-//! 480 MHz; it writes each pair's matches to a host file (bit patterns, so the host test can
-//! demand bit identity). See docs/FIRMWARE.md.
+//! sure-core's int8 `QuantMatcher` in refined keyframe mode (the network, then the sub-pixel
+//! refinement against the keyframe's pixels, then the filter on the final uncertainties: the
+//! output of `sure match`, bit for bit), and a frame whose match count falls below the
+//! threshold becomes the next keyframe. Per frame it logs (defmt) the match count, what the
+//! refinement did, the median u_a and u_e, the instructions per stage (`refine` is its own
+//! stage) and in total, and the estimated time at 480 MHz; it writes each pair's matches to a
+//! host file (bit patterns, so the host test can demand bit identity). See docs/FIRMWARE.md.
 //!
 //! A capture fault (timeout, short or torn frame, interface error) does not stop the loop: the
 //! frame is dropped, the fault is logged (`fault: frame=N kind=K`) and counted by class, and
@@ -17,7 +19,7 @@
 //! Command line (semihosting; `cargo run --release --bin matcher -- ARGS`):
 //!
 //! ```text
-//! matcher FRAMES [OUT_DIR [MIN_MATCHES]] [faults=N[:KIND]]
+//! matcher FRAMES [OUT_DIR [MIN_MATCHES]] [faults=N[:KIND]] [refine=off]
 //! ```
 //! * `FRAMES`: host file of `W x H` 8-bit gray frames back to back (`SURE_FRAME`, default
 //!   320x240);
@@ -26,7 +28,9 @@
 //! * `MIN_MATCHES`: re-key threshold (default [`DEFAULT_MIN_MATCHES`]);
 //! * `faults=N`: inject a fault on every `N`-th capture, cycling through the classes
 //!   (`faults=N:KIND` for one class: timeout, short, torn, dma, abort); see
-//!   `qemu_camera::parse_fault_plan`.
+//!   `qemu_camera::parse_fault_plan`;
+//! * `refine=off`: the network's own matches and filter (the paper's pipeline; for measuring
+//!   what the refinement adds).
 //!
 //! The embedded model is chosen at build time (`SURE_MODEL`, see build.rs).
 #![no_std]
@@ -39,6 +43,7 @@ use firmware_example::qemu_camera::{self, Outcome, QemuCamera, SpinDelay};
 use firmware_example::{hostfs, icount, stack, ICOUNT_SHIFT, SYSCLK_HZ};
 use sure_camera::dma::{Capture, Fault, FaultPlan};
 use sure_core::blob::Model;
+use sure_core::pipeline::refine::{RefineParams, RefineStats};
 use sure_core::pipeline::{Frame, Match};
 use sure_core::quantized::{quant_arena_bytes, Precision, QuantMatcher, Stage, StageHook};
 use sure_core::Config;
@@ -122,12 +127,17 @@ fn main() -> ! {
     let mut args_buf = [0u8; 512];
     let args = hostfs::cmdline(&mut args_buf).unwrap_or("");
     let words = || args.split(' ').skip(1).filter(|a| !a.is_empty());
-    let mut it = words().filter(|a| !a.starts_with("faults="));
+    let mut it = words().filter(|a| !a.starts_with("faults=") && !a.starts_with("refine="));
     let Some(frames_path) = it.next() else {
         fail(
             "usage",
-            "matcher FRAMES [OUT_DIR [MIN_MATCHES]] [faults=N[:KIND]]",
+            "matcher FRAMES [OUT_DIR [MIN_MATCHES]] [faults=N[:KIND]] [refine=off]",
         )
+    };
+    let refine = match words().find(|a| a.starts_with("refine=")) {
+        None | Some("refine=on") => Some(RefineParams::default()),
+        Some("refine=off") => None,
+        Some(a) => fail("refine= wants on or off", a),
     };
     let out_dir = it.next();
     let min_matches = match it.next().map(str::parse::<usize>) {
@@ -159,13 +169,14 @@ fn main() -> ! {
         fail("the embedded model is not int8", precision);
     }
     defmt::info!(
-        "matcher: model {=usize} B fnv={=u32:#010x} int8, frame {=usize}x{=usize}, arena {=usize} B, min_matches={=usize}",
+        "matcher: model {=usize} B fnv={=u32:#010x} int8, frame {=usize}x{=usize}, arena {=usize} B, min_matches={=usize}, refine={=bool}",
         blob.len(),
         fnv1a(blob),
         WIDTH,
         HEIGHT,
         ARENA_BYTES,
-        min_matches
+        min_matches,
+        refine.is_some()
     );
     let t0 = icount::ticks();
     // The matcher lives in `main`'s frame and is built there in place (`new_in`): its
@@ -250,7 +261,7 @@ fn main() -> ! {
         let image = Frame::new(frame.pixels(), WIDTH, HEIGHT);
         let new_key = match key_seq {
             None => Some(key_why),
-            Some(key) => match match_frame(qm, &image, key, index, out_dir) {
+            Some(key) => match match_frame(qm, &image, key, index, out_dir, refine.as_ref()) {
                 Some((n, total)) => {
                     total_pair_insns += total;
                     pairs += 1;
@@ -321,9 +332,10 @@ fn new_matcher<'s, 'm, 'a>(
     }
 }
 
-/// Matches `image` (frame `seq`) to keyframe `key`, logs the pair, writes its results file
-/// when `out_dir` is given; returns the match count and the instructions of the match, or
-/// `None` (logged) if the matcher refused the frame.
+/// Matches `image` (frame `seq`) to keyframe `key` (refined with `refine`, or the network's
+/// own matches), logs the pair, writes its results file when `out_dir` is given; returns the
+/// match count and the instructions of the match, or `None` (logged) if the matcher refused
+/// the frame.
 #[inline(never)]
 fn match_frame(
     qm: &mut QuantMatcher<'_, '_>,
@@ -331,9 +343,16 @@ fn match_frame(
     key: u32,
     seq: u32,
     out_dir: Option<&str>,
+    refine: Option<&RefineParams>,
 ) -> Option<(usize, u64)> {
     let mut timer = StageTimer::new();
-    let matches = match qm.match_to_keyframe_in_arena(image, &mut timer) {
+    let got = match refine {
+        Some(params) => qm.match_to_keyframe_refined_in_arena(image, params, &mut timer),
+        None => qm
+            .match_to_keyframe_in_arena(image, &mut timer)
+            .map(|m| (m, RefineStats::default())),
+    };
+    let (matches, rs) = match got {
         Ok(m) => m,
         Err(e) => {
             defmt::warn!(
@@ -346,6 +365,16 @@ fn match_frame(
         }
     };
     let total = timer.log(seq, "match");
+    if refine.is_some() {
+        defmt::info!(
+            "refine frame={=u32}: refined={=usize} flat={=usize} border={=usize} diverged={=usize}",
+            seq,
+            rs.refined,
+            rs.flat,
+            rs.outside,
+            rs.diverged
+        );
+    }
     let t_med = icount::ticks();
     let (med_a, med_e) = medians(matches);
     let med_insns = insns(icount::ticks() - t_med);
@@ -393,7 +422,7 @@ fn set_keyframe(qm: &mut QuantMatcher<'_, '_>, image: &Frame<'_>, seq: u32, why:
 
 /// Records the SysTick reading at each stage boundary.
 struct StageTimer {
-    events: [(Stage, u64); 8],
+    events: [(Stage, u64); Stage::COUNT + 2],
     n: usize,
     begin: u64,
 }
@@ -401,7 +430,7 @@ struct StageTimer {
 impl StageTimer {
     fn new() -> Self {
         StageTimer {
-            events: [(Stage::End, 0); 8],
+            events: [(Stage::End, 0); Stage::COUNT + 2],
             n: 0,
             begin: icount::ticks(),
         }

@@ -21,13 +21,14 @@
 //! | **phase: matching + head + filter + refinement** | | |
 //! | `stats` | 10 x `[N8]` f32 | matching |
 //! | `matches` | `[N8]` `Match` (32 B), over `stats` | filter → the caller (keyframe mode: returned in place) |
-//! | `coarse` | `[N8][7]` f32 | matching → filter |
+//! | `coarse` | `[N8][7]` f32, over `key_copy` when `28 <= d act` | matching → filter |
 //! | `head_tmp` | `[2 c_f + hidden + N + 3]` act + as many f32 | head |
 //! | `sort_tmp` | `[N8]` f32 | filters |
 //!
 //! The backbone streams rows through per-block rings (as the f32 reference): no whole block
 //! output is stored. `matches` lies over `stats`, which the dual softmax leaves dead (a `Match`
-//! is 32 B, the statistics 40 B per cell). Every region starts on a 16-byte boundary.
+//! is 32 B, the statistics 40 B per cell), and `coarse` over `key_copy`, which the dual
+//! softmax reads last. Every region starts on a 16-byte boundary.
 
 use crate::arena::{MATCH_FLOATS, STATS_ARRAYS};
 use crate::quantized::backbone::ring_elems;
@@ -190,7 +191,17 @@ impl QuantPlan {
         // Matching, head, filter (and the keyframe mode's in-arena matches).
         let mut b = Bump(after_key);
         let stats = b.take(STATS_ARRAYS * n8 * 4);
-        let coarse = b.take(MATCH_FLOATS * n8 * 4);
+        // The coarse records lie over `key_copy` when they fit: the matching's scores read the
+        // features before the records are written (`Int8Matching::scores`, then `select`), and
+        // only the keyframe mode uses `key_copy` at all.
+        let coarse = if MATCH_FLOATS * 4 <= d * act {
+            Span {
+                off: key_copy.off,
+                len: MATCH_FLOATS * n8 * 4,
+            }
+        } else {
+            b.take(MATCH_FLOATS * n8 * 4)
+        };
         let head_len = cfg.fine_dim() + cfg.head_hidden + cfg.head_out();
         let head_tmp = b.take(head_len * act);
         let head_f32 = b.take(head_len * 4);
@@ -390,14 +401,14 @@ mod tests {
     #[test]
     fn documented_sizes() {
         // int8 at QVGA: persistent 4 x 38,400 B + 76,800 (keyframe pixels); the largest
-        // phase is matching: key_copy 38,400 + stats 48,000 (the matches lie over them) +
-        // coarse 33,600 + head 160 + 592 + sort 4,800. The backbone phase is rings 5 x 3,840
+        // phase is matching: key_copy 38,400 (the coarse records lie over it) + stats 48,000
+        // (the matches lie over them) + head 160 + 592 + sort 4,800. The backbone phase is rings 5 x 3,840
         // + last row 1,280 + band sums 1,280 + 2,560 + pooled 9,600 + 19,200 + tmp 3,840 =
         // 56,960 B.
         let persistent = 4 * 38_400 + 76_800;
         assert_eq!(
             quant_arena_bytes(&Config::TINY, 320, 240, true),
-            persistent + 38_400 + 48_000 + 33_600 + 160 + 592 + 4_800
+            persistent + 38_400 + 48_000 + 160 + 592 + 4_800
         );
         let p = QuantPlan::new(&Config::TINY, 320, 240, 1).unwrap();
         assert_eq!(p.last_row.off + p.last_row.len - p.rings.off, 19_200 + 1_280);
@@ -406,15 +417,17 @@ mod tests {
             (p.matches.off, p.matches.len, p.stats.len),
             (p.stats.off, 38_400, 48_000)
         );
+        assert_eq!((p.coarse.off, p.coarse.len), (p.key_copy.off, 33_600));
         // 160 x 120: a quarter of the cells.
         assert_eq!(
             quant_arena_bytes(&Config::TINY, 160, 120, true),
-            4 * 9_600 + 19_200 + 9_600 + 12_000 + 8_400 + 160 + 592 + 1_200
+            4 * 9_600 + 19_200 + 9_600 + 12_000 + 160 + 592 + 1_200
         );
-        // f16/f32 activations: four times the activation regions.
+        // f16/f32 activations: four times the activation regions; the attention phase is
+        // the largest (q, k, v, stage, msg 5 x 10,240 + acc 10,240 + scores, probs, tok).
         assert_eq!(
             quant_arena_bytes(&Config::TINY, 320, 240, false),
-            4 * 153_600 + 76_800 + 153_600 + 48_000 + 33_600 + 592 + 592 + 4_800
+            4 * 153_600 + 76_800 + 153_600 + 51_200 + 10_240 + 320 + 160 + 896 + 256 + 256
         );
         assert_eq!(quant_arena_bytes(&Config::TINY, 321, 240, true), 0);
     }

@@ -41,7 +41,8 @@ impl Int8Matching {
     }
 
     /// Writes `(i, j, P)` of each coarse match into the records `coarse` and returns their
-    /// number; `stats` is `STATS_ARRAYS * N8` f32.
+    /// number; `stats` is `STATS_ARRAYS * N8` f32. [`Int8Matching::scores`] then
+    /// [`Int8Matching::select`].
     pub fn run(
         &self,
         xa: &[i8],
@@ -51,24 +52,18 @@ impl Int8Matching {
         stats: &mut [f32],
         coarse: &mut [f32],
     ) -> Result<usize, Error> {
-        let n = h8 * w8;
-        if stats.len() < STATS_ARRAYS * n || coarse.len() < MATCH_FLOATS * n {
+        self.scores(xa, xb, h8 * w8, stats)?;
+        self.select(h8, w8, stats, coarse)
+    }
+
+    /// The dual softmax of the `n` cells' features: row and column maxima and their arguments
+    /// into `stats` (`STATS_ARRAYS * n` f32). Reads the features only here, so that the
+    /// coarse records may lie over them afterwards.
+    pub fn scores(&self, xa: &[i8], xb: &[i8], n: usize, stats: &mut [f32]) -> Result<(), Error> {
+        if stats.len() < STATS_ARRAYS * n || xa.len() < n * self.d || xb.len() < n * self.d {
             return Err(Error::Internal { code: 130 });
         }
-        let mut parts = stats.chunks_exact_mut(n);
-        let mut next = || parts.next().unwrap_or_default();
-        let mut s = DualSoftmaxScratch {
-            row_max: next(),
-            row_sum: next(),
-            col_max: next(),
-            col_sum: next(),
-            row_best: next(),
-            row_arg: next(),
-            col_best: next(),
-            col_arg: next(),
-            s_row: next(),
-            p_row: next(),
-        };
+        let mut s = scratch(stats, n);
         dual_softmax_mnn_i8_fast(
             &xa[..n * self.d],
             &xb[..n * self.d],
@@ -78,6 +73,23 @@ impl Int8Matching {
             false,
             |_, _, _| {},
         );
+        Ok(())
+    }
+
+    /// Mutual nearest neighbours with `P > tau_c` off the border, from the statistics of
+    /// [`Int8Matching::scores`], as `(i, j, P)` records into `coarse`; returns their number.
+    pub fn select(
+        &self,
+        h8: usize,
+        w8: usize,
+        stats: &mut [f32],
+        coarse: &mut [f32],
+    ) -> Result<usize, Error> {
+        let n = h8 * w8;
+        if stats.len() < STATS_ARRAYS * n || coarse.len() < MATCH_FLOATS * n {
+            return Err(Error::Internal { code: 130 });
+        }
+        let s = scratch(stats, n);
         let inside = |cell: usize| {
             let (r, c) = (cell / w8, cell % w8);
             r >= self.border && r + self.border < h8 && c >= self.border && c + self.border < w8
@@ -95,5 +107,23 @@ impl Int8Matching {
             }
         }
         Ok(n_matches)
+    }
+}
+
+/// The dual softmax's arrays in `stats` (`STATS_ARRAYS` of `n`).
+fn scratch(stats: &mut [f32], n: usize) -> DualSoftmaxScratch<'_> {
+    let mut parts = stats.chunks_exact_mut(n);
+    let mut next = || parts.next().unwrap_or_default();
+    DualSoftmaxScratch {
+        row_max: next(),
+        row_sum: next(),
+        col_max: next(),
+        col_sum: next(),
+        row_best: next(),
+        row_arg: next(),
+        col_best: next(),
+        col_arg: next(),
+        s_row: next(),
+        p_row: next(),
     }
 }

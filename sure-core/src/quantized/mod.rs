@@ -907,22 +907,21 @@ fn int8_rest(
             &mut s,
         );
     }
-    let [xa, xb, fa, fb, stats, coarse, head, head_f] = carve_bytes(
+    hook.at(Stage::Matching);
+    {
+        let [xa, xb, stats] = carve_bytes(arena, [xa, p.feat8[1], p.stats])?;
+        net.matching
+            .scores(cast::i8_slice(xa), cast::i8_slice(xb), p.n8, f32_view(stats)?)?;
+    }
+    // The coarse records may lie over the keyframe copy, which the scores were the last to read.
+    let [fa, fb, stats, coarse, head, head_f] = carve_bytes(
         arena,
         [
-            xa, p.feat8[1], p.fine[0], p.fine[1], p.stats, p.coarse, p.head_tmp, p.head_f32,
+            p.fine[0], p.fine[1], p.stats, p.coarse, p.head_tmp, p.head_f32,
         ],
     )?;
     let coarse = f32_view(coarse)?;
-    hook.at(Stage::Matching);
-    let n = net.matching.run(
-        cast::i8_slice(xa),
-        cast::i8_slice(xb),
-        p.h8,
-        p.w8,
-        f32_view(stats)?,
-        coarse,
-    )?;
+    let n = net.matching.select(p.h8, p.w8, f32_view(stats)?, coarse)?;
     hook.at(Stage::Head);
     net.head.run(
         cast::i8_slice(fa),
