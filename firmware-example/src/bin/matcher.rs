@@ -159,11 +159,11 @@ fn main() -> ! {
     let blob = &MODEL.0;
     let model = match Model::from_bytes(blob) {
         Ok(m) => m,
-        Err(e) => fail("cannot parse the embedded model", defmt::Debug2Format(&e)),
+        Err(e) => fail("cannot parse the embedded model", e),
     };
     let precision = match Precision::of(&model) {
         Ok(p) => p,
-        Err(e) => fail("cannot read the model's precision", defmt::Debug2Format(&e)),
+        Err(e) => fail("cannot read the model's precision", e),
     };
     if precision != Precision::I8 {
         fail("the embedded model is not int8", precision);
@@ -328,7 +328,7 @@ fn new_matcher<'s, 'm, 'a>(
 ) -> &'s mut QuantMatcher<'m, 'a> {
     match QuantMatcher::new_in(slot, model, arena, WIDTH, HEIGHT) {
         Ok(m) => m,
-        Err(e) => fail("cannot build the int8 matcher", defmt::Debug2Format(&e)),
+        Err(e) => fail("cannot build the int8 matcher", e),
     }
 }
 
@@ -359,7 +359,7 @@ fn match_frame(
                 "match: frame={=u32} key={=u32} failed: {}; re-key",
                 seq,
                 key,
-                defmt::Debug2Format(&e)
+                e
             );
             return None;
         }
@@ -405,7 +405,7 @@ fn set_keyframe(qm: &mut QuantMatcher<'_, '_>, image: &Frame<'_>, seq: u32, why:
             "keyframe: frame={=u32} ({=str}) could not be set: {}; the next good frame is the keyframe",
             seq,
             why,
-            defmt::Debug2Format(&e)
+            e
         );
         return false;
     }

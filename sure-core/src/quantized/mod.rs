@@ -12,6 +12,14 @@
 //! `F32`), checks and resolves every weight and quantization tensor once; `match_pair` then
 //! checks only the frames. Nothing allocates: the caller passes an arena of
 //! [`quant_arena_bytes`] bytes.
+//!
+//! Cargo features `f32` and `f16` (default on) build the float paths into the dispatcher; the
+//! firmware turns them off and links the int8 path alone. Without them the float stages'
+//! code is still compiled (and type-checked) but never instantiated, hence the `allow` below.
+#![cfg_attr(
+    not(any(feature = "f32", feature = "f16")),
+    allow(dead_code, unused_variables, unused_imports)
+)]
 
 pub mod arena;
 pub mod backbone;
@@ -252,6 +260,13 @@ impl QWeight<'_> {
     };
 }
 
+/// An f32 or f16 blob in a sure-core built without that feature (the firmware links the int8
+/// path alone).
+#[cfg(not(all(feature = "f32", feature = "f16")))]
+const NOT_BUILT: Error = Error::Unsupported {
+    what: "f32/f16 blob: this sure-core is built without the `f32`/`f16` feature (int8 only)",
+};
+
 const BAD_QUANT: Error = Error::Unsupported {
     what: "int8 blob: missing or malformed quantization tensor (.wscale, .rq, .rqn, quant.*)",
 };
@@ -362,11 +377,14 @@ impl<'m> Resolver<'_, 'm> {
 enum Net<'m> {
     /// Not resolved (only while [`QuantMatcher::new_in`] runs).
     Unresolved,
+    #[cfg(feature = "f32")]
     F32(FloatNet<'m, f32>),
+    #[cfg(feature = "f16")]
     F16(FloatNet<'m, f16>),
     I8(Int8Net<'m>),
 }
 
+#[cfg(any(feature = "f32", feature = "f16"))]
 struct FloatNet<'m, W: FloatWeight> {
     backbone: backbone::FloatBackbone<'m, W>,
     fusion: fusion::FloatFusion<'m, W>,
@@ -403,6 +421,11 @@ impl<'m> Net<'m> {
         height: usize,
     ) -> Result<(), Error> {
         match precision {
+            #[cfg(not(feature = "f32"))]
+            Precision::F32 => return Err(NOT_BUILT),
+            #[cfg(not(feature = "f16"))]
+            Precision::F16 => return Err(NOT_BUILT),
+            #[cfg(feature = "f32")]
             Precision::F32 => {
                 *self = Net::F32(FloatNet::EMPTY);
                 match self {
@@ -410,6 +433,7 @@ impl<'m> Net<'m> {
                     _ => return Err(Error::Internal { code: 107 }),
                 }
             }
+            #[cfg(feature = "f16")]
             Precision::F16 => {
                 *self = Net::F16(FloatNet::EMPTY);
                 match self {
@@ -435,6 +459,7 @@ impl<'m> Net<'m> {
     }
 }
 
+#[cfg(any(feature = "f32", feature = "f16"))]
 impl<'m, W: FloatWeight> FloatNet<'m, W> {
     const EMPTY: FloatNet<'m, W> = FloatNet {
         backbone: backbone::FloatBackbone::EMPTY,
@@ -572,7 +597,9 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
         self.has_keyframe = false;
         let n = match &self.net {
             Net::Unresolved => return Err(Error::Internal { code: 107 }),
+            #[cfg(feature = "f32")]
             Net::F32(net) => run_float(net, &self.plan, self.arena, &self.matching, a, b, obs)?,
+            #[cfg(feature = "f16")]
             Net::F16(net) => run_float(net, &self.plan, self.arena, &self.matching, a, b, obs)?,
             Net::I8(net) => run_int8(net, &self.plan, self.arena, a, b)?,
         };
@@ -705,6 +732,7 @@ fn i32_view(b: &mut [u8]) -> Result<&mut [i32], Error> {
 
 /// Backbone, fusion, attention and matching of a float model; returns the coarse matches (in
 /// the `coarse` records, head outputs filled).
+#[cfg(any(feature = "f32", feature = "f16"))]
 fn run_float<W: FloatWeight>(
     net: &FloatNet<'_, W>,
     p: &QuantPlan,
