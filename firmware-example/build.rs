@@ -17,8 +17,7 @@ fn main() {
 /// (`SURE_MODEL`, a path relative to firmware-example/ or absolute; default the shipped
 /// model, `models/sure-tiny-int8.sure`) and the frame size (`SURE_FRAME=WxH`, default 320x240).
 fn matcher_inputs() {
-    let model = env::var("SURE_MODEL")
-        .unwrap_or_else(|_| "../models/sure-tiny-int8.sure".into());
+    let model = env::var("SURE_MODEL").unwrap_or_else(|_| "../models/sure-tiny-int8.sure".into());
     let dir = PathBuf::from(env::var_os("CARGO_MANIFEST_DIR").expect("cargo sets it"));
     let path = dir.join(&model);
     assert!(

@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
 # Size report of the firmware images against the committed budget.
 #
-#   scripts/size-report.sh [ELF...]
+#   scripts/size-report.sh [ELF[:BUDGET_NAME]...]
 #
 # With no ELF, reports every image of firmware-example's release build (build it first with
 # scripts/cross-build.sh). Prints flash (vector table + text + rodata + data initialisers) and
-# static RAM (data + bss + uninit) per image and exits 1 when either exceeds the budget in
-# budgets/firmware.toml (another file: SIZE_BUDGET=path/to/budget.toml). Below each image it
+# static RAM (data + bss + uninit) per image and exits 1 when either exceeds the image's budget
+# in budgets/firmware.toml (another file: SIZE_BUDGET=path/to/budget.toml): the [NAME] section
+# of the image (its file name, or BUDGET_NAME), else the top-level keys. Below each image it
 # lists the largest static-RAM symbols (SIZE_TOP_SYMBOLS=N of them, default 5).
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
@@ -17,18 +18,20 @@ if ! command -v "$readelf" >/dev/null; then
   exit 2
 fi
 
-budget() { # budget KEY -> the number after `KEY =` in the budget file
+budget() { # budget KEY IMAGE -> the number after `KEY =` in [IMAGE], else at the top level
   local v
-  v=$(awk -v key="$1" '{ sub(/#.*/, "") } $1 == key && $2 == "=" { print $3; exit }' "$budget_file")
+  v=$(awk -v key="$1" -v sect="$2" '
+    { sub(/#.*/, "") }
+    /^[ \t]*\[/ { s = $0; gsub(/[][ \t]/, "", s); cur = s; next }
+    $1 == key && $2 == "=" { if (cur == sect) { own = $3 } else if (cur == "") { top = $3 } }
+    END { print (own != "" ? own : top) }' "$budget_file")
   if [[ ! $v =~ ^[0-9]+$ ]]; then
-    echo "size-report: no integer '$1 = BYTES' in $budget_file" >&2
+    echo "size-report: no integer '$1 = BYTES' for $2 in $budget_file" >&2
     exit 2
   fi
   echo "$v"
 }
 [[ -f $budget_file ]] || { echo "size-report: budget file $budget_file not found" >&2; exit 2; }
-flash_budget=$(budget flash)
-ram_budget=$(budget ram)
 
 elves=("$@")
 if [[ ${#elves[@]} -eq 0 ]]; then
@@ -39,10 +42,14 @@ if [[ ${#elves[@]} -eq 0 ]]; then
   done
 fi
 
-printf 'budget %s: flash %d B (%d KiB), RAM %d B (%d KiB)\n' "${budget_file#"$root"/}" \
-  "$flash_budget" $((flash_budget / 1024)) "$ram_budget" $((ram_budget / 1024))
+echo "budgets: ${budget_file#"$root"/}"
 rc=0
-for elf in "${elves[@]}"; do
+for arg in "${elves[@]}"; do
+  elf="${arg%%:*}"
+  name="$(basename "$elf")"
+  [[ $arg == *:* ]] && name="${arg#*:}"
+  flash_budget=$(budget flash "$name")
+  ram_budget=$(budget ram "$name")
   if [[ ! -f $elf ]]; then
     echo "size-report: $elf not found; build it with scripts/cross-build.sh" >&2
     exit 2
@@ -62,9 +69,9 @@ for elf in "${elves[@]}"; do
     }
     { flash += size; d = d " " name "=" size }
     END { print flash + 0, ram + 0, d }')
-  printf '%s: flash %d B (%.1f%% of budget), RAM %d B (%.1f%% of budget) [%s ]\n' "$(basename "$elf")" \
-    "$flash" "$(awk -v a="$flash" -v b="$flash_budget" 'BEGIN { print 100 * a / b }')" \
-    "$ram" "$(awk -v a="$ram" -v b="$ram_budget" 'BEGIN { print 100 * a / b }')" "$detail"
+  printf '%s: flash %d B (%.1f%% of %d), RAM %d B (%.1f%% of %d) [%s ]\n' "$name" \
+    "$flash" "$(awk -v a="$flash" -v b="$flash_budget" 'BEGIN { print 100 * a / b }')" "$flash_budget" \
+    "$ram" "$(awk -v a="$ram" -v b="$ram_budget" 'BEGIN { print 100 * a / b }')" "$ram_budget" "$detail"
   # Where the static RAM goes: the largest RAM symbols (frame buffers, arena, ...).
   syms=$(arm-none-eabi-nm -S --size-sort -C "$elf" 2>/dev/null || true)
   awk '$3 ~ /^[bBdD]$/ { size = 0; h = tolower($2)
@@ -72,11 +79,11 @@ for elf in "${elves[@]}"; do
          $1 = $2 = $3 = ""; sub(/^ +/, ""); printf "    RAM %8d B  %s\n", size, $0 }' <<<"$syms" |
     sort -k2,2nr | head -n "${SIZE_TOP_SYMBOLS:-5}"
   if ((flash > flash_budget)); then
-    echo "FAIL $(basename "$elf"): flash $flash B > budget $flash_budget B"
+    echo "FAIL $name: flash $flash B > budget $flash_budget B"
     rc=1
   fi
   if ((ram > ram_budget)); then
-    echo "FAIL $(basename "$elf"): RAM $ram B > budget $ram_budget B"
+    echo "FAIL $name: RAM $ram B > budget $ram_budget B"
     rc=1
   fi
 done

@@ -13,6 +13,8 @@
 #   cross      scripts/cross-build.sh: sure-core alone and firmware-example for thumbv7em-none-eabihf
 #   qemu       the firmware under qemu-system-arm -machine mps2-an500 (tests/tests/firmware_*.rs)
 #   size       scripts/size-report.sh against budgets/firmware.toml
+#   size-qqvga the matcher built for the 160x120 fallback (SURE_FRAME=160x120, its own target
+#              folder) against its own budget ([matcher_160x120])
 #   fuzz       scripts/fuzz.sh: every cargo-fuzz target of fuzz/ for SURE_FUZZ_SECONDS (20) s
 #
 # Nothing is skipped: a missing tool is a failure with the command that installs it (.ci/run
@@ -93,6 +95,9 @@ for f in tests/tests/firmware_*.rs; do
 done
 step qemu cargo test -p sure-tests "${fw_tests[@]}" -- --ignored --nocapture --test-threads 1
 step size scripts/size-report.sh
+qqvga="$root/firmware-example/target/qqvga"
+step size-qqvga bash -c "SURE_FRAME=160x120 CARGO_TARGET_DIR='$qqvga' scripts/cross-build.sh --firmware-only &&
+  scripts/size-report.sh '$qqvga/thumbv7em-none-eabihf/release/matcher:matcher_160x120'"
 step fuzz scripts/fuzz.sh "${SURE_FUZZ_SECONDS:-20}"
 
 echo

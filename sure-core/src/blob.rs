@@ -156,49 +156,60 @@ impl TensorKey {
         }
     }
 
-    /// The tensor's name in a small stack buffer.
+    /// The tensor's name in a small stack buffer (built piece by piece: no `core::fmt` on the
+    /// target, where it cost 4 KB of flash).
     pub fn name(&self) -> NameBuf {
+        use TensorKind::*;
+        let (i, j) = (usize::from(self.i), usize::from(self.j));
+        let axis = if i == 0 { "x" } else { "y" };
+        const L: &str = "coarse.layers.";
+        // (prefix, first index, middle, second index, suffix)
+        let (p, a, m, b, t): (&str, Option<usize>, &str, Option<usize>, &str) = match self.kind {
+            BackboneWeight => ("backbone.stage", Some(i), ".", Some(j), ".weight"),
+            BackboneBias => ("backbone.stage", Some(i), ".", Some(j), ".bias"),
+            Aggregate => (L, Some(i), ".aggregate.weight", None, ""),
+            QProj => (L, Some(i), ".q_proj.weight", None, ""),
+            KProj => (L, Some(i), ".k_proj.weight", None, ""),
+            VProj => (L, Some(i), ".v_proj.weight", None, ""),
+            Merge => (L, Some(i), ".merge.weight", None, ""),
+            Mlp0 => (L, Some(i), ".mlp.0.weight", None, ""),
+            Mlp2 => (L, Some(i), ".mlp.2.weight", None, ""),
+            Norm1Weight => (L, Some(i), ".norm1.weight", None, ""),
+            Norm1Bias => (L, Some(i), ".norm1.bias", None, ""),
+            Norm2Weight => (L, Some(i), ".norm2.weight", None, ""),
+            Norm2Bias => (L, Some(i), ".norm2.bias", None, ""),
+            Proj2Weight => ("fusion.proj2.weight", None, "", None, ""),
+            Proj2Bias => ("fusion.proj2.bias", None, "", None, ""),
+            Proj4Weight => ("fusion.proj4.weight", None, "", None, ""),
+            Proj4Bias => ("fusion.proj4.bias", None, "", None, ""),
+            Proj8Weight => ("fusion.proj8.weight", None, "", None, ""),
+            Proj8Bias => ("fusion.proj8.bias", None, "", None, ""),
+            FusionMergeWeight => ("fusion.merge.weight", None, "", None, ""),
+            FusionMergeBias => ("fusion.merge.bias", None, "", None, ""),
+            ResidualWeight => ("fusion.residual.weight", None, "", None, ""),
+            ResidualBias => ("fusion.residual.bias", None, "", None, ""),
+            Head0Weight => ("head.", None, axis, None, ".0.weight"),
+            Head0Bias => ("head.", None, axis, None, ".0.bias"),
+            Head1Weight => ("head.", None, axis, None, ".1.weight"),
+            Head1Bias => ("head.", None, axis, None, ".1.bias"),
+        };
         let mut n = NameBuf::new();
-        // NameBuf reports overflow as fmt::Error; every name here is shorter than NAME_LEN.
-        let _ = fmt::write(&mut n, format_args!("{self}"));
+        n.push(p);
+        if let Some(a) = a {
+            n.push_num(a);
+        }
+        n.push(m);
+        if let Some(b) = b {
+            n.push_num(b);
+        }
+        n.push(t);
         n
     }
 }
 
 impl fmt::Display for TensorKey {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        use TensorKind::*;
-        let (i, j) = (self.i, self.j);
-        let axis = if i == 0 { "x" } else { "y" };
-        match self.kind {
-            BackboneWeight => write!(f, "backbone.stage{i}.{j}.weight"),
-            BackboneBias => write!(f, "backbone.stage{i}.{j}.bias"),
-            Aggregate => write!(f, "coarse.layers.{i}.aggregate.weight"),
-            QProj => write!(f, "coarse.layers.{i}.q_proj.weight"),
-            KProj => write!(f, "coarse.layers.{i}.k_proj.weight"),
-            VProj => write!(f, "coarse.layers.{i}.v_proj.weight"),
-            Merge => write!(f, "coarse.layers.{i}.merge.weight"),
-            Mlp0 => write!(f, "coarse.layers.{i}.mlp.0.weight"),
-            Mlp2 => write!(f, "coarse.layers.{i}.mlp.2.weight"),
-            Norm1Weight => write!(f, "coarse.layers.{i}.norm1.weight"),
-            Norm1Bias => write!(f, "coarse.layers.{i}.norm1.bias"),
-            Norm2Weight => write!(f, "coarse.layers.{i}.norm2.weight"),
-            Norm2Bias => write!(f, "coarse.layers.{i}.norm2.bias"),
-            Proj2Weight => write!(f, "fusion.proj2.weight"),
-            Proj2Bias => write!(f, "fusion.proj2.bias"),
-            Proj4Weight => write!(f, "fusion.proj4.weight"),
-            Proj4Bias => write!(f, "fusion.proj4.bias"),
-            Proj8Weight => write!(f, "fusion.proj8.weight"),
-            Proj8Bias => write!(f, "fusion.proj8.bias"),
-            FusionMergeWeight => write!(f, "fusion.merge.weight"),
-            FusionMergeBias => write!(f, "fusion.merge.bias"),
-            ResidualWeight => write!(f, "fusion.residual.weight"),
-            ResidualBias => write!(f, "fusion.residual.bias"),
-            Head0Weight => write!(f, "head.{axis}.0.weight"),
-            Head0Bias => write!(f, "head.{axis}.0.bias"),
-            Head1Weight => write!(f, "head.{axis}.1.weight"),
-            Head1Bias => write!(f, "head.{axis}.1.bias"),
-        }
+        f.write_str(self.name().as_str())
     }
 }
 
@@ -227,6 +238,32 @@ impl NameBuf {
 }
 
 impl NameBuf {
+    /// Appends `s` if it fits (else leaves the name as it is; every name sure-core builds is
+    /// shorter than [`NAME_LEN`]).
+    pub fn push(&mut self, s: &str) {
+        let end = self.len + s.len();
+        if end < NAME_LEN {
+            self.buf[self.len..end].copy_from_slice(s.as_bytes());
+            self.len = end;
+        }
+    }
+
+    /// Appends `v` in decimal.
+    pub fn push_num(&mut self, mut v: usize) {
+        let mut digits = [0u8; 20];
+        let mut k = digits.len();
+        loop {
+            k -= 1;
+            digits[k] = b'0' + (v % 10) as u8;
+            v /= 10;
+            if v == 0 {
+                break;
+            }
+        }
+        // ASCII digits are UTF-8.
+        self.push(core::str::from_utf8(&digits[k..]).unwrap_or(""));
+    }
+
     /// `s` truncated to [`NAME_LEN`] bytes (at a character boundary).
     pub fn from_str_lossy(s: &str) -> Self {
         let mut n = NameBuf::new();

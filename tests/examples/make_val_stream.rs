@@ -235,7 +235,12 @@ fn survey(data: &Path, matcher: &mut dyn PairMatcher) -> Result<()> {
             .collect();
         let motion: Vec<String> = hs
             .iter()
-            .map(|h| format!("{:.0}", geometry::corner_error(h, &geometry::IDENTITY, QVGA.0, QVGA.1)))
+            .map(|h| {
+                format!(
+                    "{:.0}",
+                    geometry::corner_error(h, &geometry::IDENTITY, QVGA.0, QVGA.1)
+                )
+            })
             .collect();
         let col = |f: &dyn Fn(&Figures) -> String| -> String {
             figs.iter().map(f).collect::<Vec<_>>().join(" ")

@@ -222,8 +222,8 @@ pub fn run_qemu<S: AsRef<OsStr>>(elf: &Path, args: &[S], timeout_s: u32) -> Qemu
     }
 }
 
-/// The word after `key=` on the first log line containing `marker`; panics with the log when
-/// there is no such line or key.
+/// The value after `key=` (up to the next space or comma) on the first log line containing
+/// `marker`; panics with the log when there is no such line or key.
 pub fn field<'l>(log: &'l str, marker: &str, key: &str) -> &'l str {
     let line = log
         .lines()
@@ -234,7 +234,10 @@ pub fn field<'l>(log: &'l str, marker: &str, key: &str) -> &'l str {
         .unwrap_or_else(|| panic!("no {key}= in {line:?}"))
         + key.len()
         + 1;
-    line[start..].split_whitespace().next().unwrap_or("")
+    line[start..]
+        .split(|c: char| c.is_whitespace() || c == ',')
+        .next()
+        .unwrap_or("")
 }
 
 /// Reads a homographies file: `#` comments, and one line `frame K: h00 h01 h02 h10 ... h22`
@@ -259,7 +262,10 @@ pub fn read_homographies(path: &Path) -> Vec<(usize, Mat3)> {
             if v.len() != 9 {
                 bad();
             }
-            (k, [[v[0], v[1], v[2]], [v[3], v[4], v[5]], [v[6], v[7], v[8]]])
+            (
+                k,
+                [[v[0], v[1], v[2]], [v[3], v[4], v[5]], [v[6], v[7], v[8]]],
+            )
         })
         .collect()
 }
@@ -429,7 +435,10 @@ pub fn read_expected(path: &Path) -> Vec<ExpectedLine> {
             if w.len() != 7 {
                 bad();
             }
-            let mode = MODES.iter().position(|&m| m == w[0]).unwrap_or_else(|| bad());
+            let mode = MODES
+                .iter()
+                .position(|&m| m == w[0])
+                .unwrap_or_else(|| bad());
             let int = |s: &str| -> usize { s.parse().unwrap_or_else(|_| bad()) };
             let num = |s: &str| -> f64 { s.parse().unwrap_or_else(|_| bad()) };
             ExpectedLine {

@@ -420,7 +420,10 @@ fn host_reference_is_what_sure_match_outputs() {
     .expect("run_pair");
     let got: Vec<Bits> = r.matches.iter().map(|m| bits(&m.to_core())).collect();
     assert!(!got.is_empty());
-    assert!(got == reference, "sure match's engine differs from the firmware's reference");
+    assert!(
+        got == reference,
+        "sure match's engine differs from the firmware's reference"
+    );
 }
 
 fn counts(pairs: &[Pair]) -> Vec<usize> {
@@ -520,13 +523,24 @@ fn ram_budget() -> usize {
         .unwrap_or_else(|| repo_root().join("budgets/firmware.toml"));
     let text =
         std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("read {}: {e}", path.display()));
+    // `ram` of the [matcher] section (as scripts/size-report.sh reads it).
+    let mut section = String::new();
     text.lines()
         .map(|l| l.split('#').next().unwrap_or("").trim())
         .find_map(|l| {
+            if let Some(name) = l.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+                section = name.trim().to_string();
+                return None;
+            }
             let (k, v) = l.split_once('=')?;
-            (k.trim() == "ram").then(|| v.trim().parse().ok())?
+            (section == "matcher" && k.trim() == "ram").then(|| v.trim().parse().ok())?
         })
-        .unwrap_or_else(|| panic!("no integer `ram = BYTES` in {}", path.display()))
+        .unwrap_or_else(|| {
+            panic!(
+                "no integer `ram = BYTES` in [matcher] of {}",
+                path.display()
+            )
+        })
 }
 
 /// The whole RAM the firmware used fits the budget: static RAM (from the ELF) plus the deeper

@@ -31,11 +31,11 @@
 //! softmax reads last. Every region starts on a 16-byte boundary.
 
 use crate::arena::{MATCH_FLOATS, STATS_ARRAYS};
-use crate::quantized::backbone::ring_elems;
 use crate::config::Config;
 use crate::error::Error;
 use crate::pipeline::Match;
 use crate::quant::Requant;
+use crate::quantized::backbone::ring_elems;
 
 /// Bytes of one [`Match`] (seven f32 and the u32 refinement code).
 const MATCH_BYTES: usize = 32;
@@ -411,7 +411,10 @@ mod tests {
             persistent + 38_400 + 48_000 + 160 + 592 + 4_800
         );
         let p = QuantPlan::new(&Config::TINY, 320, 240, 1).unwrap();
-        assert_eq!(p.last_row.off + p.last_row.len - p.rings.off, 19_200 + 1_280);
+        assert_eq!(
+            p.last_row.off + p.last_row.len - p.rings.off,
+            19_200 + 1_280
+        );
         assert_eq!(p.tmp.off + p.tmp.len - p.rings.off, 56_960);
         assert_eq!(
             (p.matches.off, p.matches.len, p.stats.len),

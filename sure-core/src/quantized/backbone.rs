@@ -212,7 +212,9 @@ fn drive<T: Copy>(
             } else {
                 let row_in = b.c_in * b.w_in;
                 let ring = &mine[b.ring_off..b.ring_off + 3 * row_in];
-                Rows::Map(pick(&b, y, |r| &ring[(r % 3) * row_in..(r % 3 + 1) * row_in]))
+                Rows::Map(pick(&b, y, |r| {
+                    &ring[(r % 3) * row_in..(r % 3 + 1) * row_in]
+                }))
             };
             conv(l, rows, out);
             tap(l, y, out);
@@ -407,12 +409,24 @@ pub struct Int8Backbone<'w> {
 }
 
 impl<'w> Int8Backbone<'w> {
-    /// Nothing resolved yet (the start of [`Int8Backbone::init`]).
-    pub(crate) const EMPTY: Int8Backbone<'w> = Int8Backbone {
-        geo: Geometry::EMPTY,
-        blocks: [QWeight::EMPTY; MAX_BLOCKS],
-        zp: [[0; 2]; MAX_BLOCKS],
-    };
+    /// Nothing resolved yet (the start of [`Int8Backbone::init`]), built at run time: the
+    /// tables are filled by loops instead of being copied from a constant image of the empty
+    /// network in flash (`black_box` keeps the compiler from folding them back into one).
+    #[inline(always)]
+    pub(crate) fn empty() -> Int8Backbone<'w> {
+        let (g, q) = core::hint::black_box((BlockGeom::EMPTY, QWeight::EMPTY));
+        Int8Backbone {
+            geo: Geometry {
+                blocks: [g; MAX_BLOCKS],
+                n: 0,
+                c2: 0,
+                c4: 0,
+                d: 0,
+            },
+            blocks: [q; MAX_BLOCKS],
+            zp: [[0; 2]; MAX_BLOCKS],
+        }
+    }
 
     /// Resolves every block's weights for `width x height` frames into `self`, in place: the
     /// backbone is the largest part of the int8 network (4.9 KB on a 32-bit target), and
@@ -427,7 +441,7 @@ impl<'w> Int8Backbone<'w> {
         self.geo.fill(cfg, width, height);
         self.blocks.fill(QWeight::EMPTY);
         self.zp.fill([0; 2]);
-        let mut n = 0;
+        let mut n: usize = 0;
         for s in 0..N_STAGES {
             for b in 0..cfg.blocks[s] {
                 let key = TensorKey::new(TensorKind::BackboneWeight, s, b);
@@ -559,15 +573,16 @@ mod tests {
                     .collect::<std::vec::Vec<Requant>>(),
             );
         }
-        let mut bb = Int8Backbone::EMPTY;
+        let mut bb = Int8Backbone::empty();
         bb.geo = geo;
         for l in 0..geo.n {
-            bb.blocks[l] = QWeight {
+            let q = QWeight {
                 w: &weights[l],
                 b: Some(&biases[l]),
                 rq: &rqs[l],
                 ..QWeight::EMPTY
             };
+            bb.blocks[l] = q;
             bb.zp[l] = [if l == 0 { 0 } else { -128 }, -128];
         }
         let pixels: std::vec::Vec<u8> = (0..w * h).map(|_| next() as u8).collect();
@@ -578,8 +593,11 @@ mod tests {
         // Streamed, through `run`.
         let mut rings = std::vec![0i8; ring_elems(cfg, w)];
         let mut last = std::vec![0i8; d * w8];
-        let (mut feat8, mut p2, mut p4) =
-            (std::vec![0i8; n8 * d], std::vec![0i8; n8 * c2], std::vec![0i8; n8 * c4]);
+        let (mut feat8, mut p2, mut p4) = (
+            std::vec![0i8; n8 * d],
+            std::vec![0i8; n8 * c2],
+            std::vec![0i8; n8 * c4],
+        );
         let (mut p2acc, mut p4acc) = (std::vec![0i32; w8 * c2], std::vec![0i32; w8 * c4]);
         bb.run(
             &frame, &mut rings, &mut last, &mut feat8, &mut p2acc, &mut p4acc, &mut p2, &mut p4,
@@ -605,8 +623,11 @@ mod tests {
         let (mut m0, mut m1) = (std::vec![0i8; mm], std::vec![0i8; mm]);
         let mut rows_w = std::vec::Vec::new();
         // Whole maps with whole-frame pooling sums, as the former backbone.
-        let (mut feat8_w, mut s2, mut s4) =
-            (std::vec![0i8; n8 * d], std::vec![0i32; n8 * c2], std::vec![0i32; n8 * c4]);
+        let (mut feat8_w, mut s2, mut s4) = (
+            std::vec![0i8; n8 * d],
+            std::vec![0i32; n8 * c2],
+            std::vec![0i32; n8 * c4],
+        );
         drive_whole(
             &geo,
             &frame,
@@ -644,7 +665,10 @@ mod tests {
         let p4_w: std::vec::Vec<i8> = s4.iter().map(|&s| div_round(s, 4) as i8).collect();
         assert_eq!(p2, p2_w);
         assert_eq!(p4, p4_w);
-        assert!(feat8.iter().any(|&v| v != feat8[0]), "degenerate test input");
+        assert!(
+            feat8.iter().any(|&v| v != feat8[0]),
+            "degenerate test input"
+        );
     }
 
     #[test]
@@ -664,7 +688,14 @@ mod tests {
         let frame = Frame::new(&pixels, 64, 48);
         let mut rings = std::vec![0i8; ring_elems(&Config::TINY, 64) - 1];
         let mut last = [0i8; 32 * 8];
-        let r = drive(&geo, &frame, &mut rings, &mut last, |_, _, _| {}, |_, _, _| {});
+        let r = drive(
+            &geo,
+            &frame,
+            &mut rings,
+            &mut last,
+            |_, _, _| {},
+            |_, _, _| {},
+        );
         assert_eq!(r, Err(Error::Internal { code: 12 }));
     }
 }

@@ -447,11 +447,17 @@ pub struct Int8Attention<'w> {
 }
 
 impl<'w> Int8Attention<'w> {
-    /// Nothing resolved yet (the start of [`Int8Attention::init`]).
-    pub(crate) const EMPTY: Int8Attention<'w> = Int8Attention {
-        layers: [Int8Layer::EMPTY; MAX_LAYERS],
-        c: Common::EMPTY,
-    };
+    /// Nothing resolved yet (the start of [`Int8Attention::init`]), built at run time (the
+    /// layer table by a loop, not copied from a constant image in flash; see
+    /// `Int8Backbone::empty`).
+    #[inline(always)]
+    pub(crate) fn empty() -> Int8Attention<'w> {
+        let l = core::hint::black_box(Int8Layer::EMPTY);
+        Int8Attention {
+            layers: [l; MAX_LAYERS],
+            c: Common::EMPTY,
+        }
+    }
 
     /// Resolves every layer's weights and scales into `self`, in place (the layer table is
     /// 5.8 KB on a 32-bit target; by value it was copied on the stack at every move).

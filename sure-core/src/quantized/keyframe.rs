@@ -183,14 +183,16 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
     fn arena_matches(&mut self, n: usize) -> Result<&[Match], Error> {
         let [matches] = carve_bytes(self.arena, [self.plan.matches])?;
         let matches = cast::match_slice_mut(matches).ok_or(Error::Internal { code: 106 })?;
-        matches
-            .get(..n)
-            .ok_or(Error::Internal { code: 109 })
+        matches.get(..n).ok_or(Error::Internal { code: 109 })
     }
 
     /// The network on `f` against the keyframe; returns the number of coarse matches (head
     /// outputs in the arena's `coarse` records).
-    fn keyframe_network(&mut self, f: &Frame<'_>, hook: &mut impl StageHook) -> Result<usize, Error> {
+    fn keyframe_network(
+        &mut self,
+        f: &Frame<'_>,
+        hook: &mut impl StageHook,
+    ) -> Result<usize, Error> {
         super::check_frame(f, &self.plan)?;
         if !self.has_keyframe {
             return Err(Error::NoKeyframe);

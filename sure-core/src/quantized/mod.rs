@@ -401,13 +401,18 @@ struct Int8Net<'m> {
 }
 
 impl<'m> Int8Net<'m> {
-    const EMPTY: Int8Net<'m> = Int8Net {
-        backbone: backbone::Int8Backbone::EMPTY,
-        fusion: fusion::Int8Fusion::EMPTY,
-        attention: coarse_attention::Int8Attention::EMPTY,
-        matching: coarse_matching::Int8Matching::EMPTY,
-        head: evidential_head::Int8Head::EMPTY,
-    };
+    /// Nothing resolved yet. Built at run time (the tables by loops), not from a constant:
+    /// as a `const` the 11.6 KB empty network was an image in flash.
+    #[inline(always)]
+    fn empty() -> Int8Net<'m> {
+        Int8Net {
+            backbone: backbone::Int8Backbone::empty(),
+            fusion: fusion::Int8Fusion::EMPTY,
+            attention: coarse_attention::Int8Attention::empty(),
+            matching: coarse_matching::Int8Matching::EMPTY,
+            head: evidential_head::Int8Head::EMPTY,
+        }
+    }
 }
 
 impl<'m> Net<'m> {
@@ -444,7 +449,7 @@ impl<'m> Net<'m> {
             Precision::I8 => {
                 let cfg = r.model.config();
                 let scales = r.act_scales()?;
-                *self = Net::I8(Int8Net::EMPTY);
+                *self = Net::I8(Int8Net::empty());
                 let Net::I8(net) = self else {
                     return Err(Error::Internal { code: 107 });
                 };
@@ -938,8 +943,12 @@ fn int8_rest(
     hook.at(Stage::Matching);
     {
         let [xa, xb, stats] = carve_bytes(arena, [xa, p.feat8[1], p.stats])?;
-        net.matching
-            .scores(cast::i8_slice(xa), cast::i8_slice(xb), p.n8, f32_view(stats)?)?;
+        net.matching.scores(
+            cast::i8_slice(xa),
+            cast::i8_slice(xb),
+            p.n8,
+            f32_view(stats)?,
+        )?;
     }
     // The coarse records may lie over the keyframe copy, which the scores were the last to read.
     let [fa, fb, stats, coarse, head, head_f] = carve_bytes(

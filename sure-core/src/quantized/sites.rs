@@ -180,7 +180,9 @@ pub fn aux_name(key: TensorKey, suffix: &str) -> NameBuf {
         .strip_suffix(".weight")
         .unwrap_or(full.as_str());
     let mut n = NameBuf::new();
-    let _ = write!(n, "{base}.{suffix}");
+    n.push(base);
+    n.push(".");
+    n.push(suffix);
     n
 }
 
