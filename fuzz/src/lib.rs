@@ -177,6 +177,9 @@ pub fn matcher_case(data: &[u8]) {
         let n = m.match_pair(&fa, &fb, &mut out);
         if m.set_keyframe(&fa).is_ok() {
             let _ = m.match_to_keyframe(&fb, &mut out);
+            // The firmware's call: network, refinement against the kept keyframe pixels,
+            // final filter.
+            let _ = m.match_to_keyframe_refined_in_arena(&fb, &RefineParams::default(), &mut ());
         }
         n
     };
