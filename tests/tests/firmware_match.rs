@@ -724,6 +724,72 @@ fn firmware_matches_are_bit_identical_to_the_host() {
         total > 100_000_000,
         "implausibly few instructions for a QVGA pair: {total}"
     );
+    instructions_within_bounds(&log, host.bytes());
+}
+
+/// The committed upper bounds of `budgets/instructions.toml` (`key = value` lines; `model_fnv`
+/// names the blob they were measured with).
+fn instruction_bounds() -> (u32, Vec<(String, u64)>) {
+    let path = repo_root().join("budgets/instructions.toml");
+    let text =
+        std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("read {}: {e}", path.display()));
+    let mut fnv = None;
+    let mut bounds = Vec::new();
+    for l in text
+        .lines()
+        .map(|l| l.split('#').next().unwrap_or("").trim())
+    {
+        let Some((k, v)) = l.split_once('=') else {
+            continue;
+        };
+        let (k, v) = (k.trim(), v.trim());
+        if k == "model_fnv" {
+            let hex = v.trim_start_matches("0x");
+            fnv = Some(u32::from_str_radix(hex, 16).expect("model_fnv is hex"));
+        } else {
+            bounds.push((k.to_string(), v.parse().expect("a bound is an integer")));
+        }
+    }
+    (fnv.expect("model_fnv in budgets/instructions.toml"), bounds)
+}
+
+/// Frame 1's stages and pair cost no more than the committed bounds (when the firmware embeds
+/// the model they were measured with).
+fn instructions_within_bounds(log: &str, blob: &[u8]) {
+    let (fnv, bounds) = instruction_bounds();
+    assert!(
+        bounds.len() >= 8,
+        "budgets/instructions.toml: every stage and the pair"
+    );
+    if fnv1a(blob) != fnv {
+        println!(
+            "instruction bounds not applied: they were measured with the blob {fnv:#010x}, this \
+             run embeds {:#010x}",
+            fnv1a(blob)
+        );
+        return;
+    }
+    let mut over = Vec::new();
+    for (stage, bound) in &bounds {
+        let got: u64 = if stage == "pair" {
+            field(log, "pair key=0 frame=1:", "insns")
+                .parse()
+                .expect("insns")
+        } else {
+            field(log, &format!("stage match frame=1 {stage}:"), "insns")
+                .parse()
+                .expect("stage insns")
+        };
+        println!("instructions frame 1 {stage}: {got} (bound {bound})");
+        if got > *bound {
+            over.push(format!("{stage}: {got} > {bound}"));
+        }
+    }
+    assert!(
+        over.is_empty(),
+        "slower than budgets/instructions.toml allows: {}",
+        over.join(", ")
+    );
 }
 
 /// `f` (a `size` frame) moved by `(dx, dy)` pixels, the border replicated: a camera drifting,
