@@ -152,20 +152,20 @@ impl QuantPlan {
         let nr = hr * wr;
         let (d, cf) = (cfg.d_model, cfg.c_f);
         let mut b = Bump(0);
-        let feat8_a = b.take(n8 * d * act);
-        let fine_a = b.take(n8 * cf * act);
-        let feat8_b = b.take(n8 * d * act);
-        let fine_b = b.take(n8 * cf * act);
-        let key_pixels = b.take(width * height);
+        let feat8_a = b.take(n8 * d * act); // [N8][d] act
+        let fine_a = b.take(n8 * cf * act); // [N8][c_f] act
+        let feat8_b = b.take(n8 * d * act); // [N8][d] act
+        let fine_b = b.take(n8 * cf * act); // [N8][c_f] act
+        let key_pixels = b.take(width * height); // [H][W] u8
         let base = b.0;
         // Backbone + fusion.
-        let rings = b.take(ring_elems(cfg, width) * act);
-        let last_row = b.take(d * w8 * act);
-        let p2acc = b.take(w8 * cfg.widths[1] * 4);
-        let p4acc = b.take(w8 * cfg.widths[2] * 4);
-        let p2 = b.take(n8 * cfg.widths[1] * act);
-        let p4 = b.take(n8 * cfg.widths[2] * act);
-        let tmp = b.take(max(3 * width, 5 * cf) * 4);
+        let rings = b.take(ring_elems(cfg, width) * act); // per block > 0: [3][c_in][w_in] act
+        let last_row = b.take(d * w8 * act); // [d][W8] act
+        let p2acc = b.take(w8 * cfg.widths[1] * 4); // [W8][C1] i32
+        let p4acc = b.take(w8 * cfg.widths[2] * 4); // [W8][C2] i32
+        let p2 = b.take(n8 * cfg.widths[1] * act); // [N8][C1] act
+        let p4 = b.take(n8 * cfg.widths[2] * act); // [N8][C2] act
+        let tmp = b.take(max(3 * width, 5 * cf) * 4); // [max(3 W, 5 c_f)] f32
         let end_backbone = b.0;
         // Keyframe mode: the copy of the keyframe's coarse features that attention and matching
         // work on, at the start of both phases.
@@ -176,24 +176,25 @@ impl QuantPlan {
         let after_key = align16(key_copy.end());
         // Attention.
         let mut b = Bump(after_key);
-        let q = b.take(nr * d * act);
+        let q = b.take(nr * d * act); // [Nr][d] act, as k, v, stage, msg
         let k = b.take(nr * d * act);
         let v = b.take(nr * d * act);
         let stage = b.take(nr * d * act);
         let msg = b.take(nr * d * act);
-        let acc = b.take(nr * d * 4);
-        let scores = b.take(nr * 4);
-        let probs = b.take(2 * nr);
-        let tok = b.take(7 * d * act);
-        let tok_acc = b.take(2 * d * 4);
-        let tok_scale = b.take(2 * d * 4);
+        let acc = b.take(nr * d * 4); // [Nr][d] i32
+        let scores = b.take(nr * 4); // [Nr] i32 / f32
+        let probs = b.take(2 * nr); // [Nr] u16 (Q15)
+        let tok = b.take(7 * d * act); // [7 d] act
+        let tok_acc = b.take(2 * d * 4); // [2 d] i32
+        let tok_scale = b.take(2 * d * 4); // [2 d] f32
         let end_attention = b.0;
         // Matching, head, filter (and the keyframe mode's in-arena matches).
         let mut b = Bump(after_key);
-        let stats = b.take(STATS_ARRAYS * n8 * 4);
-        // The coarse records lie over `key_copy` when they fit: the matching's scores read the
-        // features before the records are written (`Int8Matching::scores`, then `select`), and
-        // only the keyframe mode uses `key_copy` at all.
+        let stats = b.take(STATS_ARRAYS * n8 * 4); // 10 x [N8] f32
+                                                   // The coarse records lie over `key_copy` when they fit: the matching's scores read the
+                                                   // features before the records are written (`Int8Matching::scores`, then `select`), and
+                                                   // only the keyframe mode uses `key_copy` at all.
+                                                   // [N8][7] f32.
         let coarse = if MATCH_FLOATS * 4 <= d * act {
             Span {
                 off: key_copy.off,
@@ -203,9 +204,10 @@ impl QuantPlan {
             b.take(MATCH_FLOATS * n8 * 4)
         };
         let head_len = cfg.fine_dim() + cfg.head_hidden + cfg.head_out();
-        let head_tmp = b.take(head_len * act);
-        let head_f32 = b.take(head_len * 4);
-        let sort_tmp = b.take(n8 * 4);
+        let head_tmp = b.take(head_len * act); // [2 c_f + hidden + N + 3] act
+        let head_f32 = b.take(head_len * 4); // as many f32
+        let sort_tmp = b.take(n8 * 4); // [N8] f32
+                                       // [N8] Match (32 B), over `stats`.
         let matches = Span {
             off: stats.off,
             len: n8 * MATCH_BYTES,
