@@ -9,6 +9,7 @@
 //! | **phase: backbone + fusion** (one image at a time) | | |
 //! | `rings` | every block but the first: `[3][c_in][w_in]` act | backbone (streamed rows) |
 //! | `last_row` | `[d][W8]` act | backbone: one row of F(1/8) |
+//! | `cols` | `[w_out][9 c_in]` int8, the largest block after the first | int8 backbone: one output row's im2col patches |
 //! | `p2acc`, `p4acc` | `[W8][C1]`, `[W8][C2]` i32 | int8: pooling sums of one 1/8 band |
 //! | `p2`, `p4` | `[N8][C1]`, `[N8][C2]` act | pooled F(1/2), F(1/4) → fusion |
 //! | `tmp` | `[max(3 W, 5 c_f)]` f32 | first conv (f32 pixels), fusion |
@@ -35,7 +36,7 @@ use crate::config::Config;
 use crate::error::Error;
 use crate::pipeline::Match;
 use crate::quant::Requant;
-use crate::quantized::backbone::ring_elems;
+use crate::quantized::backbone::{im2col_elems, ring_elems};
 
 /// Bytes of one [`Match`] (seven f32 and the u32 refinement code).
 const MATCH_BYTES: usize = 32;
@@ -101,6 +102,8 @@ pub struct QuantPlan {
     pub rings: Span,
     /// One row of F(1/8), the last block's output.
     pub last_row: Span,
+    /// The int8 backbone's im2col scratch (one output row's patches).
+    pub cols: Span,
     pub p2acc: Span,
     pub p4acc: Span,
     pub p2: Span,
@@ -161,6 +164,7 @@ impl QuantPlan {
         // Backbone + fusion.
         let rings = b.take(ring_elems(cfg, width) * act); // per block > 0: [3][c_in][w_in] act
         let last_row = b.take(d * w8 * act); // [d][W8] act
+        let cols = b.take(im2col_elems(cfg, width)); // [w_out][9 c_in] int8, the largest block
         let p2acc = b.take(w8 * cfg.widths[1] * 4); // [W8][C1] i32
         let p4acc = b.take(w8 * cfg.widths[2] * 4); // [W8][C2] i32
         let p2 = b.take(n8 * cfg.widths[1] * act); // [N8][C1] act
@@ -228,6 +232,7 @@ impl QuantPlan {
             key_pixels,
             rings,
             last_row,
+            cols,
             p2acc,
             p4acc,
             p2,
@@ -404,9 +409,9 @@ mod tests {
     fn documented_sizes() {
         // int8 at QVGA: persistent 4 x 38,400 B + 76,800 (keyframe pixels); the largest
         // phase is matching: key_copy 38,400 (the coarse records lie over it) + stats 48,000
-        // (the matches lie over them) + head 160 + 592 + sort 4,800. The backbone phase is rings 5 x 3,840
-        // + last row 1,280 + band sums 1,280 + 2,560 + pooled 9,600 + 19,200 + tmp 3,840 =
-        // 56,960 B.
+        // (the matches lie over them) + head 160 + 592 + sort 4,800. The backbone phase is
+        // rings 5 x 3,840 + last row 1,280 + im2col 11,520 + band sums 1,280 + 2,560 + pooled
+        // 9,600 + 19,200 + tmp 3,840 = 68,480 B.
         let persistent = 4 * 38_400 + 76_800;
         assert_eq!(
             quant_arena_bytes(&Config::TINY, 320, 240, true),
@@ -417,16 +422,19 @@ mod tests {
             p.last_row.off + p.last_row.len - p.rings.off,
             19_200 + 1_280
         );
-        assert_eq!(p.tmp.off + p.tmp.len - p.rings.off, 56_960);
+        assert_eq!(p.cols.len, 11_520);
+        assert_eq!(p.tmp.off + p.tmp.len - p.rings.off, 68_480);
         assert_eq!(
             (p.matches.off, p.matches.len, p.stats.len),
             (p.stats.off, 38_400, 48_000)
         );
         assert_eq!((p.coarse.off, p.coarse.len), (p.key_copy.off, 33_600));
-        // 160 x 120: a quarter of the cells.
+        // 160 x 120: a quarter of the cells; the backbone phase is the largest there (rings
+        // 5 x 1,920, last row 640, im2col 5,760, band sums 640 + 1,280, pooled 2,400 + 4,800,
+        // tmp 1,920).
         assert_eq!(
             quant_arena_bytes(&Config::TINY, 160, 120, true),
-            4 * 9_600 + 19_200 + 9_600 + 12_000 + 160 + 592 + 1_200
+            4 * 9_600 + 19_200 + 9_600 + 640 + 5_760 + 640 + 1_280 + 2_400 + 4_800 + 1_920
         );
         // f16/f32 activations: four times the activation regions; the attention phase is
         // the largest (q, k, v, stage, msg 5 x 10,240 + acc 10,240 + scores, probs, tok).

@@ -12,7 +12,7 @@
 use crate::blob::{TensorKey, TensorKind};
 use crate::config::{Config, MAX_BLOCKS_PER_STAGE, N_STAGES};
 use crate::error::Error;
-use crate::kernels::conv3x3::{conv3x3_row_i8_fast, conv3x3_row_u8_i8_fast};
+use crate::kernels::conv3x3::{conv3x3_row_i8_gemm, conv3x3_row_u8_i8_fast, im2col_len};
 use crate::kernels::pool::{avg_pool_accumulate_row_f32, avg_pool_accumulate_row_i8};
 use crate::pipeline::Frame;
 use crate::quant::div_round;
@@ -155,6 +155,28 @@ pub const fn ring_elems(cfg: &Config, width: usize) -> usize {
         s += 1;
     }
     total
+}
+
+/// Bytes of the int8 backbone's im2col scratch: the largest patch row `9 c_in w_out` of the
+/// blocks after the first (`kernels::conv3x3::im2col_len`).
+pub const fn im2col_elems(cfg: &Config, width: usize) -> usize {
+    let (mut most, mut w, mut first) = (0, width, true);
+    let mut s = 0;
+    while s < N_STAGES {
+        let mut b = 0;
+        while b < cfg.blocks[s] {
+            let (c_in, _, stride) = cfg.block_io(s, b);
+            let n = im2col_len(c_in, w, stride);
+            if !first && n > most {
+                most = n;
+            }
+            first = false;
+            w = (w - 1) / stride + 1;
+            b += 1;
+        }
+        s += 1;
+    }
+    most
 }
 
 /// The three input rows `c - 1, c, c + 1` (`c = y * stride`) of output row `y` of block `b`
@@ -458,15 +480,17 @@ impl<'w> Int8Backbone<'w> {
     }
 
     /// As the float backbone, in int8: `rings` holds [`ring_elems`] int8, `last` one row of
-    /// F(1/8); `p2acc`, `p4acc` are the int32 pooling sums of one band of 1/8 rows
-    /// (`[W8][C]`), `p2`, `p4` their rounded means, written band by band (the scales and zero
-    /// points of the stage outputs: the mean of `q` is the `q` of the mean).
+    /// F(1/8), `cols` the im2col scratch ([`im2col_elems`]); `p2acc`, `p4acc` are the int32
+    /// pooling sums of one band of 1/8 rows (`[W8][C]`), `p2`, `p4` their rounded means,
+    /// written band by band (the scales and zero points of the stage outputs: the mean of `q`
+    /// is the `q` of the mean).
     #[allow(clippy::too_many_arguments)]
     pub fn run(
         &self,
         frame: &Frame<'_>,
         rings: &mut [i8],
         last: &mut [i8],
+        cols: &mut [i8],
         feat8: &mut [i8],
         p2acc: &mut [i32],
         p4acc: &mut [i32],
@@ -481,7 +505,10 @@ impl<'w> Int8Backbone<'w> {
         let (p2acc, p4acc) = (&mut p2acc[..w8 * geo.c2], &mut p4acc[..w8 * geo.c4]);
         p2acc.fill(0);
         p4acc.fill(0);
-        let conv = |l: usize, rows: Rows<'_, i8>, out: &mut [i8]| self.conv(l, rows, out);
+        if cols.len() < self.cols_needed() {
+            return Err(Error::Internal { code: 15 });
+        }
+        let conv = |l: usize, rows: Rows<'_, i8>, out: &mut [i8]| self.conv(l, rows, cols, out);
         let tap = |l: usize, y: usize, row: &mut [i8]| {
             let b = &geo.blocks[l];
             let w = b.w_out();
@@ -495,8 +522,17 @@ impl<'w> Int8Backbone<'w> {
         drive(geo, frame, rings, last, conv, tap)
     }
 
-    /// Output row of block `l` from its input `rows`.
-    fn conv(&self, l: usize, rows: Rows<'_, i8>, out: &mut [i8]) {
+    /// The im2col scratch the blocks after the first need.
+    fn cols_needed(&self) -> usize {
+        let g = &self.geo;
+        (1..g.n)
+            .map(|l| im2col_len(g.blocks[l].c_in, g.blocks[l].w_in, g.blocks[l].stride))
+            .max()
+            .unwrap_or(0)
+    }
+
+    /// Output row of block `l` from its input `rows` (`cols`: the im2col scratch).
+    fn conv(&self, l: usize, rows: Rows<'_, i8>, cols: &mut [i8], out: &mut [i8]) {
         let (b, q) = (&self.geo.blocks[l], &self.blocks[l]);
         let bias = q.b.unwrap_or_default();
         match rows {
@@ -511,8 +547,8 @@ impl<'w> Int8Backbone<'w> {
                 true,
                 out,
             ),
-            Rows::Map(r) => conv3x3_row_i8_fast(
-                r, b.c_in, b.w_in, b.stride, q.w, bias, q.rq, self.zp[l], true, out,
+            Rows::Map(r) => conv3x3_row_i8_gemm(
+                r, b.c_in, b.w_in, b.stride, q.w, bias, q.rq, self.zp[l], true, cols, out,
             ),
         }
     }
@@ -599,8 +635,10 @@ mod tests {
             std::vec![0i8; n8 * c4],
         );
         let (mut p2acc, mut p4acc) = (std::vec![0i32; w8 * c2], std::vec![0i32; w8 * c4]);
+        let mut cols = std::vec![0i8; im2col_elems(cfg, w)];
         bb.run(
-            &frame, &mut rings, &mut last, &mut feat8, &mut p2acc, &mut p4acc, &mut p2, &mut p4,
+            &frame, &mut rings, &mut last, &mut cols, &mut feat8, &mut p2acc, &mut p4acc, &mut p2,
+            &mut p4,
         )
         .unwrap();
 
@@ -612,7 +650,7 @@ mod tests {
             &frame,
             &mut rings2,
             &mut last,
-            |l, r, o| bb.conv(l, r, o),
+            |l, r, o| bb.conv(l, r, &mut cols, o),
             |l, y, o| rows_s.push((l, y, o.to_vec())),
         )
         .unwrap();
@@ -632,7 +670,7 @@ mod tests {
             &geo,
             &frame,
             [&mut m0, &mut m1],
-            |l, r, o| bb.conv(l, r, o),
+            |l, r, o| bb.conv(l, r, &mut cols, o),
             |l, y, o| {
                 rows_w.push((l, y, o.to_vec()));
                 let b = &geo.blocks[l];

@@ -847,13 +847,14 @@ fn int8_side(
     frame: &Frame<'_>,
     hook: &mut impl StageHook,
 ) -> Result<(), Error> {
-    let [feat8, fine, rings, last, p2acc, p4acc, p2, p4, tmp] = carve_bytes(
+    let [feat8, fine, rings, last, cols, p2acc, p4acc, p2, p4, tmp] = carve_bytes(
         arena,
         [
             p.feat8[side],
             p.fine[side],
             p.rings,
             p.last_row,
+            p.cols,
             p.p2acc,
             p.p4acc,
             p.p2,
@@ -871,6 +872,7 @@ fn int8_side(
         frame,
         cast::i8_slice_mut(rings),
         cast::i8_slice_mut(last),
+        cast::i8_slice_mut(cols),
         feat8,
         i32_view(p2acc)?,
         i32_view(p4acc)?,

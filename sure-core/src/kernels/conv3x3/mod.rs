@@ -13,5 +13,7 @@ pub use self::f16::{conv3x3_row_f16, conv3x3_row_u8_f16};
 pub use self::i8::{conv3x3_row_i8, conv3x3_row_u8_i8};
 mod i8_fast;
 pub use self::i8_fast::{conv3x3_row_i8_fast, conv3x3_row_u8_i8_fast};
+mod i8_gemm;
+pub use self::i8_gemm::{conv3x3_row_i8_gemm, im2col_len};
 #[cfg(test)]
 mod tests_i8;

@@ -4,8 +4,8 @@ use std::vec;
 use std::vec::Vec;
 
 use super::{
-    conv3x3_row_f16, conv3x3_row_f32, conv3x3_row_i8, conv3x3_row_i8_fast, conv3x3_row_u8_i8,
-    conv3x3_row_u8_i8_fast,
+    conv3x3_row_f16, conv3x3_row_f32, conv3x3_row_i8, conv3x3_row_i8_fast, conv3x3_row_i8_gemm,
+    conv3x3_row_u8_i8, conv3x3_row_u8_i8_fast, im2col_len,
 };
 use crate::quant::testing::{
     kernel_suite, quantize_rows, quantize_sym, requant_exact, rq, KernelCase, Tolerance, XorShift,
@@ -117,6 +117,12 @@ impl ConvCase {
     /// Runs the row kernel (the reference twin, or the fast one) over every output row;
     /// `[c_out][ho][wo]`.
     fn run_kernel(&self, fast: bool) -> Vec<i8> {
+        self.run_kernel_with(fast, false)
+    }
+
+    /// [`ConvCase::run_kernel`]; `gemm` runs the im2col twin on int8 inputs (pixel inputs keep
+    /// the `fast` choice: the im2col twin is for int8 rows).
+    fn run_kernel_with(&self, fast: bool, gemm: bool) -> Vec<i8> {
         let (k, ku8) = if fast {
             (
                 conv3x3_row_i8_fast as ConvI8,
@@ -159,18 +165,35 @@ impl ConvCase {
             } else {
                 let pick = |r: isize| ok(r).then(|| rows_i8[r as usize].as_slice());
                 let rows = [pick(c - 1), pick(c), pick(c + 1)];
-                k(
-                    rows,
-                    c_in,
-                    w,
-                    self.stride,
-                    &self.wq,
-                    &self.bq,
-                    &self.rq,
-                    [self.x_zp, self.y_zp],
-                    self.relu,
-                    &mut row_out,
-                );
+                if gemm {
+                    let mut cols = vec![0i8; im2col_len(c_in, w, self.stride)];
+                    conv3x3_row_i8_gemm(
+                        rows,
+                        c_in,
+                        w,
+                        self.stride,
+                        &self.wq,
+                        &self.bq,
+                        &self.rq,
+                        [self.x_zp, self.y_zp],
+                        self.relu,
+                        &mut cols,
+                        &mut row_out,
+                    );
+                } else {
+                    k(
+                        rows,
+                        c_in,
+                        w,
+                        self.stride,
+                        &self.wq,
+                        &self.bq,
+                        &self.rq,
+                        [self.x_zp, self.y_zp],
+                        self.relu,
+                        &mut row_out,
+                    );
+                }
             }
             for co in 0..self.c_out {
                 out[(co * ho + oy) * wo..(co * ho + oy + 1) * wo]
@@ -386,6 +409,36 @@ impl KernelCase for ConvCaseFast {
 }
 
 kernel_suite!(conv3x3_row_i8_fast_suite, ConvCaseFast, 0xC0_4F);
+
+/// The im2col twin on the fast twin's cases (int8 rows; pixel cases run the fast u8 twin),
+/// against the same integer reference and bit for bit against the reference twin.
+#[derive(Debug)]
+struct ConvCaseGemm(ConvCase);
+
+impl KernelCase for ConvCaseGemm {
+    fn random(rng: &mut XorShift) -> Self {
+        let w_max = if rng.range_usize(0, 1) == 1 { 40 } else { 9 };
+        ConvCaseGemm(ConvCase::random_up_to_width(rng, w_max))
+    }
+
+    fn kernel_and_integer_reference(&self) -> (Vec<i64>, Vec<i64>) {
+        let (_, want) = self.0.kernel_and_integer_reference_impl();
+        let slow = self.0.run_kernel(false);
+        let gemm = self.0.run_kernel_with(true, true);
+        assert_eq!(
+            gemm, slow,
+            "im2col twin differs from the reference twin: {:?}",
+            self.0
+        );
+        (gemm.iter().map(|&v| v as i64).collect(), want)
+    }
+
+    fn dequantized_and_float(&self) -> (Vec<f64>, Vec<f64>, Tolerance) {
+        self.0.dequantized_and_float_impl()
+    }
+}
+
+kernel_suite!(conv3x3_row_i8_gemm_suite, ConvCaseGemm, 0xC0_50);
 
 #[test]
 fn conv3x3_row_f16_equals_f32_on_rounded_weights_and_is_within_f16_error() {

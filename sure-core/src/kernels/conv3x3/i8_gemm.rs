@@ -1,0 +1,99 @@
+//! im2col twin of `i8.rs` for int8 inputs (bit-exact with it; the property suite compares
+//! both with the same integer reference).
+//!
+//! Each output column's `3 x 3 x c_in` patch is gathered once into `cols` (`[w_out][9 c_in]`,
+//! in the weights' `[ci][ky][kx]` order), and every output channel is then one dot product of
+//! its weight row with the patch: [`crate::kernels::linear::dot4_i8`], four output channels
+//! per pass, which on a DSP Cortex-M is the register-blocked `SMLAD` kernel (two
+//! multiply-accumulates per instruction) where the per-tap loops of `i8_fast.rs` compile to
+//! one `SMLABB` per multiply-accumulate. Taps outside the image (missing rows, the border
+//! columns) hold the input zero point, so `sum k (x - x_zp)` over the nine taps is
+//! `sum k x - x_zp sum k` with every weight in the sum: no border case remains.
+
+use crate::kernels::linear::{dot4_i8, dot_i8};
+use crate::quant::Requant;
+
+/// Bytes of `cols` that [`conv3x3_row_i8_gemm`] needs for one output row.
+pub const fn im2col_len(c_in: usize, w_in: usize, stride: usize) -> usize {
+    9 * c_in * ((w_in - 1) / stride + 1)
+}
+
+/// im2col twin of [`super::conv3x3_row_i8`] (same arguments, bit-identical output) with the
+/// patch scratch `cols` ([`im2col_len`] bytes).
+#[allow(clippy::too_many_arguments)]
+pub fn conv3x3_row_i8_gemm(
+    rows: [Option<&[i8]>; 3],
+    c_in: usize,
+    w_in: usize,
+    stride: usize,
+    weight: &[i8],
+    bias: &[i32],
+    rq: &[Requant],
+    zp: [i32; 2],
+    relu: bool,
+    cols: &mut [i8],
+    out: &mut [i8],
+) {
+    let w_out = (w_in - 1) / stride + 1;
+    let kk = 9 * c_in;
+    let [x_zp, y_zp] = zp;
+    let lo = if relu { y_zp } else { -127 };
+    // The zero point of an int8 grid is an int8 value (-128 or 0 here).
+    let pad = x_zp.clamp(-128, 127) as i8;
+    let cols = &mut cols[..kk * w_out];
+    let rows = rows.map(|r| r.map(|r| &r[..c_in * w_in]));
+    for (x, patch) in cols.chunks_exact_mut(kk).enumerate() {
+        let c = x * stride;
+        for (ci, taps) in patch.chunks_exact_mut(9).enumerate() {
+            for (ky, dst) in taps.chunks_exact_mut(3).enumerate() {
+                match rows[ky] {
+                    None => dst.fill(pad),
+                    Some(r) => {
+                        let row = &r[ci * w_in..(ci + 1) * w_in];
+                        dst[0] = if c == 0 { pad } else { row[c - 1] };
+                        dst[1] = row[c];
+                        dst[2] = if c + 1 < w_in { row[c + 1] } else { pad };
+                    }
+                }
+            }
+        }
+    }
+    let c_out = bias.len();
+    let weight = &weight[..c_out * kk];
+    let rq_out = |acc: i32, r: Requant| (r.apply(acc) + y_zp).clamp(lo, 127) as i8;
+    let bias_int = |co: usize| {
+        let ksum: i32 = weight[co * kk..(co + 1) * kk]
+            .iter()
+            .map(|&k| i32::from(k))
+            .sum();
+        bias[co] - x_zp * ksum
+    };
+    let mut co = 0;
+    while co + 4 <= c_out {
+        let b = [
+            bias_int(co),
+            bias_int(co + 1),
+            bias_int(co + 2),
+            bias_int(co + 3),
+        ];
+        let w4 = &weight[co * kk..(co + 4) * kk];
+        let (w0, r) = w4.split_at(kk);
+        let (w1, r) = r.split_at(kk);
+        let (w2, w3) = r.split_at(kk);
+        for (x, patch) in cols.chunks_exact(kk).enumerate() {
+            let acc = dot4_i8(patch, [w0, w1, w2, w3]);
+            for j in 0..4 {
+                out[(co + j) * w_out + x] = rq_out(b[j] + acc[j], rq[co + j]);
+            }
+        }
+        co += 4;
+    }
+    while co < c_out {
+        let b = bias_int(co);
+        let wr = &weight[co * kk..(co + 1) * kk];
+        for (x, patch) in cols.chunks_exact(kk).enumerate() {
+            out[co * w_out + x] = rq_out(b + dot_i8(wr, patch), rq[co]);
+        }
+        co += 1;
+    }
+}
