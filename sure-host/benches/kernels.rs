@@ -213,7 +213,7 @@ fn bench_similarity_i8(c: &mut Criterion) {
                 let mut s = similarity::DualSoftmaxScratch { row_max, row_sum, col_max, col_sum, row_best, row_arg, col_best, col_arg, s_row, p_row };
                 let scale = 1e-4;
                 if fast {
-                    similarity::dual_softmax_mnn_i8_fast(black_box(&a), &bfeat, d, scale, &mut s, false, |_, _, _| {});
+                    similarity::dual_softmax_mnn_i8_fast(black_box(&a), &bfeat, d, scale, 0.2, &mut s);
                 } else {
                     similarity::dual_softmax_mnn_i8(black_box(&a), &bfeat, d, scale, &mut s, false, |_, _, _| {});
                 }

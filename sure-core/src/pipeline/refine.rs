@@ -319,16 +319,59 @@ fn sample_window(f: &Frame<'_>, u: f32, v: f32, n: usize, out: &mut [f32]) {
 /// The `n x n` window warped by `p + M o` (offsets `o` from the window centre), bilinear,
 /// into `out[j * n + i]`; a sample beyond the frame takes the nearest border position. The
 /// same as `sample` at each clamped position (the tests hold them together).
+///
+/// The positions are `u = fl(u0_j + fl(M00 i))`, monotone in `i` and (through `u0_j`) in `j`
+/// because every rounding is, so their extremes lie at the four corners: when the corners are
+/// inside the frame no sample is clamped, and the window is taken without the clamps (about a
+/// quarter of the refinement's instructions on the M7, which has no `VMAXNM`), with the same
+/// bits.
 fn sample_warped(f: &Frame<'_>, p: [f32; 2], m: [[f32; 2]; 2], n: usize, out: &mut [f32]) {
     let c0 = (n / 2) as f32;
     let (umax, vmax) = ((f.width - 2) as f32, (f.height - 2) as f32);
+    let row0 = |y: f32| warped_row0(p, m, c0, y);
+    let last = n.saturating_sub(1) as f32;
+    let inside = [0.0, last].iter().all(|&j| {
+        let (u0, v0) = row0(j - c0);
+        [0.0, last].iter().all(|&i| {
+            let (u, v) = (u0 + m[0][0] * i, v0 + m[1][0] * i);
+            (0.0..=umax).contains(&u) && (0.0..=vmax).contains(&v)
+        })
+    });
+    if inside {
+        warped_rows::<false>(f, row0, m, n, umax, vmax, out);
+    } else {
+        warped_rows::<true>(f, row0, m, n, umax, vmax, out);
+    }
+}
+
+/// Position of the first sample of the window row at offset `y` (`c0` the centre index).
+#[inline]
+fn warped_row0(p: [f32; 2], m: [[f32; 2]; 2], c0: f32, y: f32) -> (f32, f32) {
+    (
+        p[0] - 0.5 - m[0][0] * c0 + m[0][1] * y,
+        p[1] - 0.5 - m[1][0] * c0 + m[1][1] * y,
+    )
+}
+
+/// The rows of [`sample_warped`], with or without the clamps.
+fn warped_rows<const CLAMP: bool>(
+    f: &Frame<'_>,
+    row0: impl Fn(f32) -> (f32, f32),
+    m: [[f32; 2]; 2],
+    n: usize,
+    umax: f32,
+    vmax: f32,
+    out: &mut [f32],
+) {
+    let c0 = (n / 2) as f32;
     for j in 0..n {
-        let y = j as f32 - c0;
-        let u0 = p[0] - 0.5 - m[0][0] * c0 + m[0][1] * y;
-        let v0 = p[1] - 0.5 - m[1][0] * c0 + m[1][1] * y;
+        let (u0, v0) = row0(j as f32 - c0);
         for (i, o) in out[j * n..(j + 1) * n].iter_mut().enumerate() {
-            let u = (u0 + m[0][0] * i as f32).max(0.0).min(umax);
-            let v = (v0 + m[1][0] * i as f32).max(0.0).min(vmax);
+            let (mut u, mut v) = (u0 + m[0][0] * i as f32, v0 + m[1][0] * i as f32);
+            if CLAMP {
+                u = u.max(0.0).min(umax);
+                v = v.max(0.0).min(vmax);
+            }
             let (x0, y0) = (u as usize, v as usize);
             let (fx, fy) = (u - x0 as f32, v - y0 as f32);
             let r0 = y0 * f.stride + x0;
@@ -883,6 +926,57 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The unclamped rows, which `sample_warped` takes when the corners are inside, are the
+    /// clamped ones bit for bit; and `sample_warped` is always the clamped form.
+    #[test]
+    fn warped_sampling_without_clamps_is_bit_identical_inside() {
+        let (w, h) = (64, 48);
+        let data = hashed_pixels(w * h);
+        let f = Frame {
+            data: &data,
+            width: w,
+            height: h,
+            stride: w,
+        };
+        let (umax, vmax) = ((w - 2) as f32, (h - 2) as f32);
+        let (mut a, mut b, mut c) = (
+            [0.0f32; MAX_W * MAX_W],
+            [0.0f32; MAX_W * MAX_W],
+            [0.0f32; MAX_W * MAX_W],
+        );
+        let mut inside_windows = 0;
+        for k in 0..3000 {
+            let r = |s: usize| noise(k, s);
+            let n = 3 + 2 * (k % 7);
+            let p = [w as f32 * (0.5 + 0.6 * r(1)), h as f32 * (0.5 + 0.6 * r(2))];
+            let (sc, th) = (1.0 + 0.5 * r(3), 0.6 * r(4));
+            let m = [
+                [sc * libm::cosf(th) + 0.1 * r(5), -sc * libm::sinf(th)],
+                [sc * libm::sinf(th), sc * libm::cosf(th) + 0.1 * r(6)],
+            ];
+            let c0 = (n / 2) as f32;
+            let row0 = |y: f32| warped_row0(p, m, c0, y);
+            warped_rows::<true>(&f, row0, m, n, umax, vmax, &mut a);
+            sample_warped(&f, p, m, n, &mut c);
+            let bits = |v: &[f32]| v[..n * n].iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&a), bits(&c), "window {k}");
+            let all_in = (0..n * n).all(|q| {
+                let (u0, v0) = row0((q / n) as f32 - c0);
+                let (u, v) = (u0 + m[0][0] * (q % n) as f32, v0 + m[1][0] * (q % n) as f32);
+                (0.0..=umax).contains(&u) && (0.0..=vmax).contains(&v)
+            });
+            if all_in {
+                inside_windows += 1;
+                warped_rows::<false>(&f, row0, m, n, umax, vmax, &mut b);
+                assert_eq!(bits(&a), bits(&b), "window {k}");
+            }
+        }
+        assert!(
+            (500..2900).contains(&inside_windows),
+            "{inside_windows} windows inside"
+        );
     }
 
     #[test]

@@ -76,7 +76,9 @@ impl Common {
         }
     }
 
-    /// `(cos, sin)` of RoPE pair `p` at reduced cell `(r, c)`, as the reference computes them.
+    /// `(cos, sin)` of RoPE pair `p` at reduced cell `(r, c)`, as the reference computes them
+    /// but with `math::sin_cos_f32` (within 2e-7 of libm's `cosf`/`sinf`, without their
+    /// huge-argument reduction in flash).
     fn rope_cs(&self, p: usize, r: usize, c: usize) -> (f32, f32) {
         let omega = math::exp((p / 2) as f32 * self.rope_step);
         let ang = if p.is_multiple_of(2) {
@@ -84,7 +86,8 @@ impl Common {
         } else {
             (c + 1) as f32 * omega
         };
-        let (mut cs, mut sn) = (math::cos(ang), math::sin(ang));
+        let (sn, cs) = math::sin_cos_f32(ang);
+        let (mut cs, mut sn) = (cs, sn);
         if self.rope_fp16 {
             cs = half::f16::from_f32(cs).to_f32();
             sn = half::f16::from_f32(sn).to_f32();

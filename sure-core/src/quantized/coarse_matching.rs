@@ -56,8 +56,9 @@ impl Int8Matching {
         self.select(h8, w8, stats, coarse)
     }
 
-    /// The dual softmax of the `n` cells' features: row and column maxima and their arguments
-    /// into `stats` (`STATS_ARRAYS * n` f32). Reads the features only here, so that the
+    /// The dual softmax of the `n` cells' features: row and column maxima of P and their
+    /// arguments into `stats` (`STATS_ARRAYS * n` f32), exact wherever they exceed `tau_c`
+    /// (`kernels::similarity`'s int8 island evaluates P only at the candidates). Reads the features only here, so that the
     /// coarse records may lie over them afterwards.
     pub fn scores(&self, xa: &[i8], xb: &[i8], n: usize, stats: &mut [f32]) -> Result<(), Error> {
         if stats.len() < STATS_ARRAYS * n || xa.len() < n * self.d || xb.len() < n * self.d {
@@ -69,9 +70,8 @@ impl Int8Matching {
             &xb[..n * self.d],
             self.d,
             self.scale,
+            self.tau_c,
             &mut s,
-            false,
-            |_, _, _| {},
         );
         Ok(())
     }

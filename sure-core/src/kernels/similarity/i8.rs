@@ -1,13 +1,51 @@
-//! int8 twin of `reference.rs`: the similarity `S[i, j] = <a_i, b_j> * scale` from int8
-//! features by exact int32 dot products (converted to f32 exactly below 2^24); the dual softmax
-//! is an f32 island (see `crate::quant`) with the reference's two passes, line for line.
+//! The int8 path's coarse matching island: `S[i, j] = <a_i, b_j> * scale` from int8 features
+//! by exact int32 dot products (converted to f32 exactly below 2^24), the dual softmax
+//! `P = softmax_over_i(S) * softmax_over_j(S)` in f32, and the row and column maxima of P that
+//! mutual-nearest-neighbour selection with `P > tau_c` needs. Two twins share pass 1 bit for
+//! bit and give the same selection:
+//!
+//! - [`dual_softmax_mnn_i8`], the reference: plain rows of S, and a second pass that forms P at
+//!   every entry (and can hand every row to a tracer);
+//! - [`super::dual_softmax_mnn_i8_fast`]: blocked rows of S, and no second pass over S at all.
+//!
+//! **Pass 1** streams the rows of S once. Row `i` gives its maximum and `sum_j e^(S - max)`
+//! (its log-sum-exp `lse_r`). The columns accumulate `sum_i e^(S[i, j] - G)` against `G`, the
+//! largest row maximum so far (rescaled when it grows: a multiply per column, a few times per
+//! pair), with `e^(S - G) = e^(S - rmax_i) e^(rmax_i - G)`: one exponential per entry, shared
+//! by the row and the column sums, where an online softmax per column needs a second one (the
+//! float reference, `reference.rs`, keeps that form). A column whose sum underflows the f32
+//! range that way (all of its S more than about 40 below G; `2^-60` is the test) is recomputed
+//! exactly with its own running maximum, so the result never depends on the spread of S. The
+//! exponentials are [`math::exp_f32`] (single precision only, within 4e-7 of `e^x`).
+//!
+//! **Candidates.** `P[i, j] <= e^(S[i, j] - lse_r_i)` (the column factor is at most 1), and a
+//! row's softmax sums to 1, so an entry with `P > tau_c` has a row factor above `tau_c` and each
+//! row has at most `1 / tau_c` such entries. The fast twin lists, while each row is still in its
+//! buffer, the entries with `S - lse_r > ln tau_c - 1e-3` (the margin covers every rounding of
+//! the P formula several hundred times over) and evaluates P only at them, once the column sums
+//! are complete. Wherever the maximum of a row or a column of P exceeds `tau_c`, that maximum
+//! and its first argument are among the candidates, so both twins give the same bits there;
+//! elsewhere the fast twin reports the largest candidate (or 0), which selection rejects either
+//! way. The list lives in `p_row` (`M` entries); when a pair has more candidates, the rows from
+//! the one that overflowed are streamed once more after pass 1, so the result is the same.
+//!
+//! Results: `row_best[i]` / `row_arg[i]` the maximum over j of P and its first j (as above for
+//! the fast twin), `col_best[j]` / `col_arg[j]` over i; `row_max[i]` the log-sum-exp of row i
+//! and `col_max[j]` of column j. `row_sum`, `col_sum`, `s_row`, `p_row` are scratch.
 
 use super::DualSoftmaxScratch;
 use crate::kernels::linear::dot_i8;
-use crate::math;
+use crate::math::{self, exp_f32, exp_f32_call};
 
-/// [`super::dual_softmax_mnn_traced_f32`] on int8 features `a` `[N][d]`, `b` `[M][d]` (with
-/// `want_rows`, every row passed to `on_row`); `scale` folds in both activation scales (`s_a s_b / (d tau)`).
+/// Column sums below this (`2^-60`) are recomputed with the column's own maximum.
+const COL_SUM_FLOOR: f32 = 8.673_617e-19;
+
+/// Slack of the candidate test in nats (see the module doc).
+const CANDIDATE_MARGIN: f32 = 1e-3;
+
+/// The reference twin: pass 1, then P at every entry; with `want_rows`, `on_row(i, S[i, ..],
+/// P[i, ..])` for every row. `scale` folds in both activation scales (`s_a s_b / (d tau)`).
+#[allow(clippy::too_many_arguments)]
 pub fn dual_softmax_mnn_i8(
     a: &[i8],
     b: &[i8],
@@ -15,9 +53,89 @@ pub fn dual_softmax_mnn_i8(
     scale: f32,
     s: &mut DualSoftmaxScratch<'_>,
     want_rows: bool,
-    on_row: impl FnMut(usize, &[f32], &[f32]),
+    mut on_row: impl FnMut(usize, &[f32], &[f32]),
 ) {
-    dual_softmax_mnn_i8_by(a, b, d, scale, s, want_rows, on_row, sim_row_i8);
+    let (n, m) = (a.len() / d.max(1), b.len() / d.max(1));
+    let rows = Rows { a, b, d, scale };
+    let row_fn = |i: usize, out: &mut [f32]| rows.row(i, out, sim_row_i8);
+    pass1(&rows, n, m, s, row_fn, |_, _, _| true);
+    let mut best = Best::new(s, n, m);
+    for i in 0..n {
+        let row = &mut best.s_row[..m];
+        row_fn(i, row);
+        let (lse_row, lse_col) = (best.lse_row, best.lse_col);
+        for (j, (&v, p)) in row.iter().zip(best.p_row.iter_mut()).enumerate() {
+            *p = p_at(lse_row, lse_col, i, j, v);
+        }
+        for j in 0..m {
+            let p = best.p_row[j];
+            best.offer(i, j, p);
+        }
+        if want_rows {
+            on_row(i, &best.s_row[..m], &best.p_row[..m]);
+        }
+    }
+}
+
+/// The fast twin's algorithm with the rows of S from `row_fn` (the contract of
+/// [`sim_row_i8`], which it must equal bit for bit); `tau_c` the selection threshold.
+pub(super) fn dual_softmax_mnn_i8_candidates(
+    a: &[i8],
+    b: &[i8],
+    d: usize,
+    scale: f32,
+    tau_c: f32,
+    s: &mut DualSoftmaxScratch<'_>,
+    row_fn: fn(&[i8], &[i8], f32, &mut [f32]),
+) {
+    let (n, m) = (a.len() / d.max(1), b.len() / d.max(1));
+    let rows = Rows { a, b, d, scale };
+    let row_of = |i: usize, out: &mut [f32]| rows.row(i, out, row_fn);
+    // Every entry passes a threshold at or below 0 (and NaN): no list, all rows after pass 1.
+    let listing = tau_c > 0.0;
+    let floor = if listing {
+        math::ln(tau_c) - CANDIDATE_MARGIN
+    } else {
+        f32::NEG_INFINITY
+    };
+    // Pass 1, listing each row's candidates in `p_row` (as `i m + j` bits) while it is in its
+    // buffer; `resume` is the first row whose candidates did not fit.
+    let cap = s.p_row.len().min(m);
+    let mut list = List {
+        cand: core::mem::take(&mut s.p_row),
+        len: 0,
+        cap,
+    };
+    let mut resume = (!listing).then_some(0);
+    pass1(&rows, n, m, s, row_of, |i, row, lse_r| {
+        if resume.is_none() && !list.push_row(i, m, row, lse_r + floor) {
+            resume = Some(i);
+        }
+        true
+    });
+    s.p_row = list.cand;
+    let mut best = Best::new(s, n, m);
+    for k in 0..list.len {
+        let key = best.p_row[k].to_bits() as usize;
+        let (i, j) = (key / m, key % m);
+        let p = best.p(i, j, rows.sim(i, j));
+        best.offer(i, j, p);
+    }
+    if let Some(from) = resume {
+        // The list overflowed at row `from`: the column sums are complete now, so the rows
+        // from it are streamed once more and their candidates taken as they come.
+        for i in from..n {
+            let t = best.lse_row[i] + floor;
+            row_of(i, &mut best.s_row[..m]);
+            for j in 0..m {
+                let v = best.s_row[j];
+                if v > t {
+                    let p = best.p(i, j, v);
+                    best.offer(i, j, p);
+                }
+            }
+        }
+    }
 }
 
 /// One row of S: `out[j] = <ai, b_j> * scale` for the `out.len()` rows `b_j` of `b` `[M][d]`,
@@ -29,111 +147,163 @@ pub fn sim_row_i8(ai: &[i8], b: &[i8], scale: f32, out: &mut [f32]) {
     }
 }
 
-/// [`dual_softmax_mnn_i8`] with the rows of S from `row` (same contract as [`sim_row_i8`],
-/// which it must equal bit for bit).
-#[allow(clippy::too_many_arguments)]
-pub(super) fn dual_softmax_mnn_i8_by(
-    a: &[i8],
-    b: &[i8],
+/// The features and the scale of S.
+struct Rows<'f> {
+    a: &'f [i8],
+    b: &'f [i8],
     d: usize,
     scale: f32,
+}
+
+impl Rows<'_> {
+    /// `S[i, j]`, bit-identical with the rows (the integer dot is exact).
+    fn sim(&self, i: usize, j: usize) -> f32 {
+        let d = self.d;
+        dot_i8(&self.a[i * d..(i + 1) * d], &self.b[j * d..(j + 1) * d]) as f32 * self.scale
+    }
+
+    fn row(&self, i: usize, out: &mut [f32], f: fn(&[i8], &[i8], f32, &mut [f32])) {
+        let d = self.d;
+        f(&self.a[i * d..(i + 1) * d], self.b, self.scale, out);
+    }
+}
+
+/// Pass 1 (module doc): `row_max[i]` becomes the log-sum-exp of row `i`, `col_max[j]` of
+/// column `j`; `after_row(i, S[i, ..], lse_r)` sees each row while it is in `s_row`.
+fn pass1(
+    rows: &Rows<'_>,
+    n: usize,
+    m: usize,
     s: &mut DualSoftmaxScratch<'_>,
-    want_rows: bool,
-    mut on_row: impl FnMut(usize, &[f32], &[f32]),
-    row: fn(&[i8], &[i8], f32, &mut [f32]),
+    row_of: impl Fn(usize, &mut [f32]),
+    mut after_row: impl FnMut(usize, &[f32], f32) -> bool,
 ) {
-    let n = a.len() / d;
-    let m = b.len() / d;
-    let sim =
-        |i: usize, j: usize| dot_i8(&a[i * d..(i + 1) * d], &b[j * d..(j + 1) * d]) as f32 * scale;
-    let sim_row = |i: usize, out: &mut [f32]| row(&a[i * d..(i + 1) * d], b, scale, out);
-    let (col_max, col_sum) = (&mut s.col_max[..m], &mut s.col_sum[..m]);
-    col_max.fill(f32::NEG_INFINITY);
+    let col_sum = &mut s.col_sum[..m];
     col_sum.fill(0.0);
-    // Pass 1: row statistics, and column statistics as an online softmax.
+    let mut g = f32::NEG_INFINITY;
     for i in 0..n {
         let row = &mut s.s_row[..m];
-        sim_row(i, row);
+        row_of(i, row);
         let rmax = row.iter().fold(f32::NEG_INFINITY, |x, &y| x.max(y));
+        if rmax > g {
+            if g > f32::NEG_INFINITY {
+                let f = exp_f32_call(g - rmax);
+                col_sum.iter_mut().for_each(|c| *c *= f);
+            }
+            g = rmax;
+        }
+        let w = exp_f32_call(rmax - g);
         let mut rsum = 0.0;
-        for ((&v, cm), cs) in row.iter().zip(col_max.iter_mut()).zip(col_sum.iter_mut()) {
-            rsum += math::exp(v - rmax);
-            if v > *cm {
-                *cs = *cs * math::exp(*cm - v) + 1.0;
-                *cm = v;
-            } else {
-                *cs += math::exp(v - *cm);
-            }
+        for (&v, cs) in row.iter().zip(col_sum.iter_mut()) {
+            let e = exp_f32(v - rmax);
+            rsum += e;
+            *cs += e * w;
         }
-        s.row_max[i] = rmax;
+        let lse_r = rmax + math::ln(rsum);
+        s.row_max[i] = lse_r;
         s.row_sum[i] = rsum;
+        after_row(i, row, lse_r);
     }
-    let (col_max, col_sum) = (&*col_max, &*col_sum);
-    let p_at = |v: f32, i: usize, j: usize, row_max: &[f32], row_sum: &[f32]| {
-        (math::exp(v - col_max[j]) / col_sum[j]) * (math::exp(v - row_max[i]) / row_sum[i])
-    };
-    s.col_best[..m].fill(f32::NEG_INFINITY);
-    s.col_arg[..m].fill(0.0);
-    if want_rows {
-        // Pass 2, every P: row and column argmax of P (first index on ties).
-        for i in 0..n {
-            let row = &mut s.s_row[..m];
-            sim_row(i, row);
-            let mut best = f32::NEG_INFINITY;
-            let mut arg = 0usize;
-            for (j, &v) in row.iter().enumerate() {
-                let p = p_at(v, i, j, s.row_max, s.row_sum);
-                s.p_row[j] = p;
-                if p > best {
-                    best = p;
-                    arg = j;
-                }
-                if p > s.col_best[j] {
-                    s.col_best[j] = p;
-                    s.col_arg[j] = i as f32;
+    for (j, (lse, &cs)) in s.col_max[..m].iter_mut().zip(col_sum.iter()).enumerate() {
+        *lse = if cs >= COL_SUM_FLOOR {
+            g + math::ln(cs)
+        } else {
+            // Underflowed against G: the column with its own running maximum.
+            let (mut cm, mut acc) = (f32::NEG_INFINITY, 0.0f32);
+            for i in 0..n {
+                let v = rows.sim(i, j);
+                if v > cm {
+                    acc = acc * exp_f32_call(cm - v) + 1.0;
+                    cm = v;
+                } else {
+                    acc += exp_f32_call(v - cm);
                 }
             }
-            s.row_best[i] = best;
-            s.row_arg[i] = arg as f32;
-            on_row(i, &s.s_row[..m], &s.p_row[..m]);
+            cm + math::ln(acc)
+        };
+    }
+}
+
+/// The candidate list: `i m + j` as the bits of an f32 (`cand` is `p_row`; the bits are only
+/// stored and loaded, never computed with).
+struct List<'s> {
+    cand: &'s mut [f32],
+    len: usize,
+    cap: usize,
+}
+
+impl List<'_> {
+    /// Lists the entries of row `i` above `t`; false (and none of the row listed) when they do
+    /// not fit.
+    fn push_row(&mut self, i: usize, m: usize, row: &[f32], t: f32) -> bool {
+        if row.iter().all(|&v| v <= t) {
+            return true;
         }
-        return;
-    }
-    // Pass 2 in the log domain: `p_row` holds the column log-sum-exps, `col_best` the running
-    // column maximum of `2 S - lse_row`.
-    let lse_col = &mut s.p_row[..m];
-    for (l, (&cm, &cs)) in lse_col.iter_mut().zip(col_max.iter().zip(col_sum.iter())) {
-        *l = cm + math::ln(cs);
-    }
-    let lse_col = &*lse_col;
-    for i in 0..n {
-        let row = &mut s.s_row[..m];
-        sim_row(i, row);
-        let lse_row = s.row_max[i] + math::ln(s.row_sum[i]);
-        let mut best = f32::NEG_INFINITY;
-        let mut arg = 0usize;
-        for (j, ((&v, &lc), cb)) in row
-            .iter()
-            .zip(lse_col.iter())
-            .zip(s.col_best.iter_mut())
-            .enumerate()
-        {
-            let t = 2.0 * v - lc;
-            if t > best {
-                best = t;
-                arg = j;
-            }
-            let u = 2.0 * v - lse_row;
-            if u > *cb {
-                *cb = u;
-                s.col_arg[j] = i as f32;
+        let start = self.len;
+        for (j, &v) in row.iter().enumerate() {
+            if v > t {
+                if self.len == self.cap {
+                    self.len = start;
+                    return false;
+                }
+                self.cand[self.len] = f32::from_bits((i * m + j) as u32);
+                self.len += 1;
             }
         }
-        s.row_best[i] = p_at(row[arg], i, arg, s.row_max, s.row_sum);
-        s.row_arg[i] = arg as f32;
+        true
     }
-    for j in 0..m {
-        let i = s.col_arg[j] as usize;
-        s.col_best[j] = p_at(sim(i, j), i, j, s.row_max, s.row_sum);
+}
+
+/// `P[i, j]` from `v = S[i, j]` and the log-sum-exps (the one formula of both twins).
+fn p_at(lse_row: &[f32], lse_col: &[f32], i: usize, j: usize, v: f32) -> f32 {
+    exp_f32_call(v - lse_row[i]) * exp_f32_call(v - lse_col[j])
+}
+
+/// The result arrays and the log-sum-exps, split out of the scratch.
+struct Best<'s> {
+    lse_row: &'s [f32],
+    lse_col: &'s [f32],
+    row_best: &'s mut [f32],
+    row_arg: &'s mut [f32],
+    col_best: &'s mut [f32],
+    col_arg: &'s mut [f32],
+    s_row: &'s mut [f32],
+    p_row: &'s mut [f32],
+}
+
+impl<'s> Best<'s> {
+    fn new(s: &'s mut DualSoftmaxScratch<'_>, n: usize, m: usize) -> Self {
+        let b = Best {
+            lse_row: &s.row_max[..n],
+            lse_col: &s.col_max[..m],
+            row_best: &mut s.row_best[..n],
+            row_arg: &mut s.row_arg[..n],
+            col_best: &mut s.col_best[..m],
+            col_arg: &mut s.col_arg[..m],
+            s_row: &mut *s.s_row,
+            p_row: &mut *s.p_row,
+        };
+        b.row_best.fill(0.0);
+        b.row_arg.fill(0.0);
+        b.col_best.fill(0.0);
+        b.col_arg.fill(0.0);
+        b
+    }
+
+    fn p(&self, i: usize, j: usize, v: f32) -> f32 {
+        p_at(self.lse_row, self.lse_col, i, j, v)
+    }
+
+    /// Takes `P[i, j] = p` into the row and column maxima (strictly greater: offered in
+    /// increasing j within a row and increasing i within a column, the first index wins ties).
+    fn offer(&mut self, i: usize, j: usize, p: f32) {
+        if p > self.row_best[i] {
+            self.row_best[i] = p;
+            self.row_arg[i] = j as f32;
+        }
+        if p > self.col_best[j] {
+            self.col_best[j] = p;
+            self.col_arg[j] = i as f32;
+        }
     }
 }

@@ -1,9 +1,9 @@
-//! Fast twin of `i8.rs`: the same f32 island, with the rows of S from a blocked dot product
+//! Fast twin of `i8.rs`'s rows of S: a blocked dot product
 //! (four rows of `b` per pass, sharing each load of `a_i`; on a Cortex-M with the DSP
 //! extension, packed 16-bit multiply-accumulates: `kernels::linear::dot4_i8`). The integer dots are exact,
 //! so S, and everything after it, is bit-identical with the reference twin.
 
-use super::i8::dual_softmax_mnn_i8_by;
+use super::i8::dual_softmax_mnn_i8_candidates;
 use super::DualSoftmaxScratch;
 use crate::kernels::linear::{dot4_i8, dot_i8};
 
@@ -37,15 +37,15 @@ pub fn sim_row_i8_fast(ai: &[i8], b: &[i8], scale: f32, out: &mut [f32]) {
     }
 }
 
-/// Fast twin of [`super::dual_softmax_mnn_i8`] (same arguments, bit-identical results).
+/// Fast twin of [`super::dual_softmax_mnn_i8`]: the blocked rows of S, and P only at the
+/// candidates above `tau_c` (`i8.rs`'s module doc); the same selection with `P > tau_c`.
 pub fn dual_softmax_mnn_i8_fast(
     a: &[i8],
     b: &[i8],
     d: usize,
     scale: f32,
+    tau_c: f32,
     s: &mut DualSoftmaxScratch<'_>,
-    want_rows: bool,
-    on_row: impl FnMut(usize, &[f32], &[f32]),
 ) {
-    dual_softmax_mnn_i8_by(a, b, d, scale, s, want_rows, on_row, sim_row_i8_fast);
+    dual_softmax_mnn_i8_candidates(a, b, d, scale, tau_c, s, sim_row_i8_fast);
 }

@@ -77,12 +77,29 @@ fn dual_softmax_i8_equals_f32_on_dequantized_features() {
         let f = run(n, m, |s| {
             dual_softmax_mnn_f32(&af, &bf, d, scale, s, |_, _, _| {})
         });
+        // DUAL_SOFTMAX_I8_VS_F32: the same S; P differs by the f32 rounding of S and the
+        // log-sum-exps (a few ulp of the largest |S|: `P = e^(2 S - lse_r - lse_c)`), exp_f32's
+        // 4e-7, and the summation (column sums against G here, per column there).
+        let smax = (0..n * m)
+            .map(|k| {
+                let (i, j) = (k / m, k % m);
+                let dot: i32 = (0..d)
+                    .map(|t| a[i * d + t] as i32 * b[j * d + t] as i32)
+                    .sum();
+                (dot as f32 * scale).abs()
+            })
+            .fold(0.0f32, f32::max);
+        let tol = 1e-5 + 5e-7 * smax;
         for i in 0..n {
-            // DUAL_SOFTMAX_I8_VS_F32: the same S up to f32 summation order in the reference.
-            assert!((q.0[i] - f.0[i]).abs() <= 1e-5, "{} vs {}", q.0[i], f.0[i]);
+            assert!(
+                (q.0[i] - f.0[i]).abs() <= tol,
+                "{} vs {} (tol {tol})",
+                q.0[i],
+                f.0[i]
+            );
         }
         for j in 0..m {
-            assert!((q.2[j] - f.2[j]).abs() <= 1e-5);
+            assert!((q.2[j] - f.2[j]).abs() <= tol);
         }
     }
 }
@@ -171,39 +188,222 @@ impl KernelCase for SimRowCase {
 
 kernel_suite!(sim_row_i8_fast_suite, SimRowCase, 0x51_3F);
 
+/// The outputs of one dual softmax: row_best, row_arg, col_best, col_arg, and the row and
+/// column log-sum-exps.
+type Out = (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>);
+
+/// Runs the reference twin (`fast == None`) or the fast one with `tau_c` and a candidate list
+/// of `cap` entries (`p_row`'s length; `M` and more make one round).
+fn run_twin(a: &[i8], b: &[i8], d: usize, scale: f32, fast: Option<(f32, usize)>) -> Out {
+    let (n, m) = (a.len() / d, b.len() / d);
+    let mut r = vec![vec![0.0f32; n]; 4];
+    let mut c = vec![vec![0.0f32; m]; 5];
+    let mut p_row = vec![0.0f32; fast.map_or(m, |f| f.1)];
+    let [r0, r1, r2, r3] = r.as_mut_slice() else {
+        unreachable!()
+    };
+    let [c0, c1, c2, c3, c4] = c.as_mut_slice() else {
+        unreachable!()
+    };
+    let mut s = DualSoftmaxScratch {
+        row_max: r0,
+        row_sum: r1,
+        row_best: r2,
+        row_arg: r3,
+        col_max: c0,
+        col_sum: c1,
+        col_best: c2,
+        col_arg: c3,
+        s_row: c4,
+        p_row: &mut p_row,
+    };
+    match fast {
+        None => dual_softmax_mnn_i8(a, b, d, scale, &mut s, false, |_, _, _| {}),
+        Some((tau_c, _)) => dual_softmax_mnn_i8_fast(a, b, d, scale, tau_c, &mut s),
+    }
+    (
+        s.row_best.to_vec(),
+        s.row_arg.to_vec(),
+        s.col_best.to_vec(),
+        s.col_arg.to_vec(),
+        s.row_max.to_vec(),
+        s.col_max.to_vec(),
+    )
+}
+
+/// Mutual nearest neighbours with `P > tau_c`, as `quantized::coarse_matching` selects them.
+fn selection(o: &Out, tau_c: f32) -> Vec<(usize, usize, u32)> {
+    (0..o.0.len())
+        .filter_map(|i| {
+            let (p, j) = (o.0[i], o.1[i] as usize);
+            (j < o.3.len() && o.3[j] as usize == i && p > tau_c).then_some((i, j, p.to_bits()))
+        })
+        .collect()
+}
+
+/// Random features with a few planted near-duplicates, so that rows have peaked, tied and
+/// flat softmaxes.
+fn planted(rng: &mut XorShift, n: usize, m: usize, d: usize) -> (Vec<i8>, Vec<i8>) {
+    let a: Vec<i8> = (0..n * d).map(|_| rng.range_i32(-127, 127) as i8).collect();
+    let mut b: Vec<i8> = (0..m * d).map(|_| rng.range_i32(-127, 127) as i8).collect();
+    for _ in 0..n.min(m) / 2 + 1 {
+        let (i, j) = (rng.range_usize(0, n - 1), rng.range_usize(0, m - 1));
+        for k in 0..d {
+            let v = a[i * d + k] as i32 + rng.range_i32(-6, 6);
+            b[j * d + k] = v.clamp(-127, 127) as i8;
+        }
+    }
+    (a, b)
+}
+
 #[test]
-fn dual_softmax_i8_fast_is_bit_identical_with_the_reference_twin() {
+fn dual_softmax_i8_fast_selects_what_the_reference_twin_selects() {
     let mut rng = XorShift::new(43);
-    for _ in 0..100 {
+    let mut selected = 0;
+    let mut rounds = 0;
+    for case in 0..300 {
+        let (n, m, d) = (
+            rng.range_usize(1, 40),
+            rng.range_usize(1, 40),
+            rng.range_usize(1, 30),
+        );
+        let (a, b) = planted(&mut rng, n, m, d);
+        // From flat softmaxes (many candidates per row) to peaked ones.
+        let scale = [1e-5, 1e-4, 5e-4, 2e-3, 0.05][case % 5] * rng.range_f32(0.5, 2.0);
+        let tau_c = [0.0, 0.01, 0.1, 0.2, 0.5, 0.9][rng.range_usize(0, 5)];
+        // A short candidate list forces further rounds over the rows.
+        let cap = if case % 3 == 0 {
+            rng.range_usize(1, m)
+        } else {
+            m
+        };
+        let r = run_twin(&a, &b, d, scale, None);
+        let f = run_twin(&a, &b, d, scale, Some((tau_c, cap)));
+        let bits = |v: &Vec<f32>| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        // Pass 1 is shared: the log-sum-exps are the same bits.
+        assert_eq!(bits(&r.4), bits(&f.4), "case {case}");
+        assert_eq!(bits(&r.5), bits(&f.5), "case {case}");
+        // Above tau_c the maxima and their arguments are the same bits.
+        for i in 0..n {
+            if r.0[i] > tau_c {
+                assert_eq!(
+                    (r.0[i].to_bits(), r.1[i]),
+                    (f.0[i].to_bits(), f.1[i]),
+                    "case {case} row {i}"
+                );
+            } else {
+                assert!(f.0[i] <= r.0[i], "case {case} row {i}");
+            }
+        }
+        for j in 0..m {
+            if r.2[j] > tau_c {
+                assert_eq!(
+                    (r.2[j].to_bits(), r.3[j]),
+                    (f.2[j].to_bits(), f.3[j]),
+                    "case {case} col {j}"
+                );
+            } else {
+                assert!(f.2[j] <= r.2[j], "case {case} col {j}");
+            }
+        }
+        let sel = selection(&r, tau_c);
+        assert_eq!(sel, selection(&f, tau_c), "case {case}");
+        selected += sel.len();
+        rounds += usize::from(cap < m);
+    }
+    // The cases exercise what they claim to.
+    assert!(
+        selected > 300 && rounds > 50,
+        "{selected} selected, {rounds} short lists"
+    );
+}
+
+/// Against f64 on the dequantized features: the log-sum-exps, P at the selected matches, and
+/// the selection away from ties; with scales up to 1, so that S spans thousands of nats and
+/// most columns underflow against the largest row maximum (the exact recomputation).
+#[test]
+#[allow(clippy::needless_range_loop)] // i and j index several matrices at once
+fn dual_softmax_i8_fast_equals_f64_at_every_spread() {
+    let mut rng = XorShift::new(47);
+    for case in 0..200 {
         let (n, m, d) = (
             rng.range_usize(1, 30),
             rng.range_usize(1, 30),
-            rng.range_usize(1, 40),
+            rng.range_usize(1, 24),
         );
-        let a: Vec<i8> = (0..n * d).map(|_| rng.range_i32(-127, 127) as i8).collect();
-        let b: Vec<i8> = (0..m * d).map(|_| rng.range_i32(-127, 127) as i8).collect();
-        let scale = rng.range_f32(1e-5, 0.05);
-        for want_rows in [false, true] {
-            let (mut rows_ref, mut rows_fast) = (Vec::new(), Vec::new());
-            let r = run(n, m, |s| {
-                dual_softmax_mnn_i8(&a, &b, d, scale, s, want_rows, |_, sr, pr| {
-                    rows_ref.push((sr.to_vec(), pr.to_vec()))
-                })
-            });
-            let f = run(n, m, |s| {
-                dual_softmax_mnn_i8_fast(&a, &b, d, scale, s, want_rows, |_, sr, pr| {
-                    rows_fast.push((sr.to_vec(), pr.to_vec()))
-                })
-            });
-            let bits = |v: &Vec<f32>| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-            assert_eq!(bits(&r.0), bits(&f.0));
-            assert_eq!(bits(&r.1), bits(&f.1));
-            assert_eq!(bits(&r.2), bits(&f.2));
-            assert_eq!(bits(&r.3), bits(&f.3));
-            assert_eq!(rows_ref.len(), rows_fast.len());
-            for (x, y) in rows_ref.iter().zip(&rows_fast) {
-                assert_eq!(bits(&x.0), bits(&y.0));
-                assert_eq!(bits(&x.1), bits(&y.1));
+        let (a, b) = planted(&mut rng, n, m, d);
+        let scale = [1e-4, 1e-3, 1e-2, 0.1, 1.0][case % 5];
+        let tau_c = 0.2;
+        let f = run_twin(&a, &b, d, scale, Some((tau_c, m)));
+        let sim = |i: usize, j: usize| {
+            (0..d)
+                .map(|k| a[i * d + k] as f64 * b[j * d + k] as f64)
+                .sum::<f64>()
+                * scale as f64
+        };
+        let lse = |v: &mut dyn Iterator<Item = f64>| {
+            let v: Vec<f64> = v.collect();
+            let mx = v.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+            mx + v.iter().map(|x| (x - mx).exp()).sum::<f64>().ln()
+        };
+        let lr: Vec<f64> = (0..n)
+            .map(|i| lse(&mut (0..m).map(|j| sim(i, j))))
+            .collect();
+        let lc: Vec<f64> = (0..m)
+            .map(|j| lse(&mut (0..n).map(|i| sim(i, j))))
+            .collect();
+        for i in 0..n {
+            assert!(
+                (f.4[i] as f64 - lr[i]).abs() <= 1e-5 * lr[i].abs().max(1.0),
+                "case {case} row {i}: {} vs {}",
+                f.4[i],
+                lr[i]
+            );
+        }
+        for j in 0..m {
+            assert!(
+                (f.5[j] as f64 - lc[j]).abs() <= 1e-5 * lc[j].abs().max(1.0),
+                "case {case} col {j}: {} vs {}",
+                f.5[j],
+                lc[j]
+            );
+        }
+        let p = |i: usize, j: usize| (2.0 * sim(i, j) - lr[i] - lc[j]).exp();
+        // The f64 selection, keeping only the decisions that are clear of ties and of tau_c.
+        for i in 0..n {
+            let (j, pj) =
+                (0..m)
+                    .map(|j| (j, p(i, j)))
+                    .fold((0, -1.0), |b, x| if x.1 > b.1 { x } else { b });
+            let (ic, _) =
+                (0..n)
+                    .map(|k| (k, p(k, j)))
+                    .fold((0, -1.0), |b, x| if x.1 > b.1 { x } else { b });
+            let second_row = (0..m)
+                .filter(|&k| k != j)
+                .map(|k| p(i, k))
+                .fold(0.0, f64::max);
+            let second_col = (0..n)
+                .filter(|&k| k != i)
+                .map(|k| p(k, j))
+                .fold(0.0, f64::max);
+            let clear = (pj - tau_c as f64).abs() > 1e-4
+                && pj - second_row > 1e-4
+                && pj - second_col > 1e-4;
+            if !clear {
+                continue;
+            }
+            let want = ic == i && pj > tau_c as f64;
+            let got = f.0[i] > tau_c && f.1[i] as usize == j && f.3[j] as usize == i;
+            assert_eq!(got, want, "case {case} row {i}");
+            if got {
+                // f32 rounding of S and of the log-sum-exps (a few ulp of their magnitude).
+                let tol = 1e-5 + 5e-7 * (2.0 * sim(i, j).abs() + lr[i].abs() + lc[j].abs());
+                assert!(
+                    (f.0[i] as f64 - pj).abs() <= tol,
+                    "case {case} row {i}: {} vs {pj}",
+                    f.0[i]
+                );
             }
         }
     }
