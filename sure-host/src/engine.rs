@@ -393,7 +393,9 @@ impl StageTimes {
 /// The `sure-core` side (kept in one place so that API changes touch only this module).
 mod backend {
     use super::*;
-    use sure_core::quantized::{Precision, QuantMatcher, QuantPlan};
+    use sure_core::quantized::{
+        Precision, QuantMatcher, QuantPlan, Stage as QuantStage, StageHook,
+    };
     use sure_core::{Frame, Matcher, Model, Stage, Trace};
 
     pub(super) fn import(safetensors: &[u8]) -> Result<Vec<u8>> {
@@ -528,13 +530,49 @@ mod backend {
         }
     }
 
-    /// The quantized matcher (int8 or f16 blobs): no stage tracing, only the whole pair.
+    /// The quantized matcher (int8 or f16 blobs); int8 reports its stages (both frames'
+    /// backbone and fusion summed), f16 only the filter.
     struct QuantCore<'m> {
         model: Model<'m>,
         arena: AlignedBytes,
         size: InputSize,
         out: Vec<sure_core::Match>,
+        times: StageTimes,
         filter_on: bool,
+    }
+
+    /// Times the quantized matcher's stages from their starts ([`QuantStage::End`] closes the
+    /// last one).
+    struct QuantTimer<'t> {
+        last: Option<(QuantStage, Instant)>,
+        times: &'t mut StageTimes,
+    }
+
+    /// The quantized stages under the reference pipeline's names, so that `sure bench` lines
+    /// up both precisions.
+    fn quant_stage_name(s: QuantStage) -> &'static str {
+        match s {
+            QuantStage::Backbone => "backbone",
+            QuantStage::Fusion => "fusion",
+            QuantStage::Attention => "coarse_attention",
+            QuantStage::Matching => "coarse_matching",
+            QuantStage::Head => "evidential_head",
+            QuantStage::Refine => "refine",
+            QuantStage::Filter => "filter",
+            QuantStage::End => "done",
+        }
+    }
+
+    impl StageHook for QuantTimer<'_> {
+        fn at(&mut self, stage: QuantStage) {
+            let now = Instant::now();
+            if let Some((s, t0)) = self.last.take() {
+                self.times.add(quant_stage_name(s), now - t0);
+            }
+            if stage != QuantStage::End {
+                self.last = Some((stage, now));
+            }
+        }
     }
 
     impl PairMatcher for QuantCore<'_> {
@@ -553,10 +591,19 @@ mod backend {
             }
             let fa = Frame::new(a.as_raw(), a.width() as usize, a.height() as usize);
             let fb = Frame::new(b.as_raw(), b.width() as usize, b.height() as usize);
+            self.times = StageTimes::default();
+            let mut timer = QuantTimer {
+                last: None,
+                times: &mut self.times,
+            };
             let n = matcher
-                .match_pair(&fa, &fb, &mut self.out)
+                .match_pair_staged(&fa, &fb, &mut self.out, &mut timer)
                 .map_err(|e| anyhow::anyhow!("matching failed: {e}"))?;
             Ok(self.out[..n].iter().map(Match::from_core).collect())
+        }
+
+        fn stage_times(&self) -> Option<&StageTimes> {
+            Some(&self.times)
         }
 
         fn model_quantiles(&self) -> (f64, f64) {
@@ -601,6 +648,7 @@ mod backend {
                 arena,
                 size,
                 out: vec![sure_core::Match::default(); max],
+                times: StageTimes::default(),
                 filter_on: true,
             }));
         }

@@ -434,3 +434,44 @@ fn output_matches_carry_their_outcome_and_the_final_filter_drops_the_doubtful() 
         .iter()
         .all(|o| o == "none"));
 }
+
+/// `sure bench` on the shipped int8 model reports a time for every stage of the int8 path
+/// (backbone to filter, and the refinement), not only the whole pair.
+#[test]
+fn bench_reports_the_int8_stages() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("bench.json");
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/sure-tiny-int8.sure");
+    let out = sure(&[
+        "bench",
+        "--model",
+        model.to_str().unwrap(),
+        "--reps",
+        "1",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    let text = ok(&out);
+    let v = read_json(&json);
+    let stages = v["timing"]["stage_median_ms"]
+        .as_array()
+        .expect("stage times");
+    let names: Vec<&str> = stages.iter().map(|s| s[0].as_str().unwrap()).collect();
+    for want in [
+        "backbone",
+        "fusion",
+        "coarse_attention",
+        "coarse_matching",
+        "evidential_head",
+        "filter",
+        "refine",
+    ] {
+        assert!(names.contains(&want), "no {want} in {names:?}\n{text}");
+    }
+    let sum: f64 = stages.iter().map(|s| s[1].as_f64().unwrap()).sum();
+    let whole = v["timing"]["median_ms"].as_f64().unwrap();
+    assert!(
+        stages.iter().all(|s| s[1].as_f64().unwrap() >= 0.0) && sum > 0.0 && sum <= whole * 1.01,
+        "stage times {stages:?} against the pair's {whole} ms"
+    );
+}

@@ -23,8 +23,9 @@
 //! softplus. They are deterministic across the host (x86-64, SSE2) and the Cortex-M7 because
 //! they use only IEEE-754 operations that are correctly rounded on both (`+ - * /`, `sqrt`,
 //! conversions), evaluated in program order (Rust never contracts `a * b + c` into a fused
-//! multiply-add), plus `libm`'s `expf`/`log1pf`, which is the same pure-Rust code on both
-//! targets (built from its own integer and basic-float operations, never a platform `libm`).
+//! multiply-add), plus `libm`'s `expf`/`logf`/`log1pf` and sure-core's `math::exp_f32` (both
+//! softmaxes) and `math::sin_cos_f32` (RoPE's rotations), which are the same pure-Rust code on
+//! both targets (built from integer and basic-float operations, never a platform `libm`).
 //! The M7 FPU is used with flush-to-zero off (the reset value of FPSCR), so subnormals behave
 //! as on x86. Everything else (convolutions, linear layers, pooling, bilinear upsampling, the
 //! int8 attention products, RoPE) is integer arithmetic.
@@ -119,10 +120,34 @@ impl Requant {
     }
 
     /// `round(acc * M)` (half up), saturated to i32.
+    ///
+    /// With `p = acc * mult` (`|p| < 2^62`) and `t = 31 + shift`, the result is
+    /// `floor((p + 2^(t-1)) / 2^t)`, which equals `q - floor(q / 2)` for
+    /// `q = floor(p / 2^(t-1))`. For `t >= 32` (every multiplier below 1, the usual case) `q`
+    /// fits an i32 and comes from the high word of the 64-bit product by one 32-bit shift, so
+    /// neither the 64-bit variable shifts nor the saturation are needed: about 7 instructions
+    /// on a Cortex-M7 instead of 25 (`apply_equals_the_64_bit_form_everywhere` holds it to the
+    /// plain 64-bit form on every shift and the extreme inputs).
     #[inline]
     pub fn apply(self, acc: i32) -> i32 {
         let total = 31 + self.shift; // 0..=61 for a valid multiplier
         let p = acc as i64 * self.mult.to_bits() as i64;
+        if total >= 32 {
+            let (hi, lo) = ((p >> 32) as i32, p as u32);
+            let s1 = total - 1; // 31..=60
+            let q = if s1 >= 32 {
+                hi >> (s1 - 32)
+            } else {
+                hi.wrapping_shl(1) | (lo >> 31) as i32
+            };
+            return (q >> 1) + (q & 1);
+        }
+        Self::apply_wide(p, total)
+    }
+
+    /// The 64-bit form of [`Requant::apply`] for `t = 31 + shift`.
+    #[inline]
+    fn apply_wide(p: i64, total: i32) -> i32 {
         let r = if total <= 0 {
             p
         } else {
@@ -214,6 +239,45 @@ mod tests {
         assert!(Requant::from_real(f64::NAN).is_none());
         assert!(Requant::from_words([5, 0]).is_none());
         assert!(Requant::from_words([1 << 30, 40]).is_none());
+    }
+
+    /// The 32-bit fast path of `apply` against the plain 64-bit form, on every shift of the
+    /// range, the extreme multipliers and accumulators, and random ones.
+    #[test]
+    fn apply_equals_the_64_bit_form_everywhere() {
+        let mut rng = testing::XorShift::new(13);
+        let mut accs = std::vec![
+            0,
+            1,
+            -1,
+            2,
+            -2,
+            i32::MAX,
+            i32::MIN,
+            i32::MIN + 1,
+            1 << 30,
+            -(1 << 30)
+        ];
+        accs.extend((0..400).map(|_| rng.range_i32(i32::MIN, i32::MAX)));
+        accs.extend((0..400).map(|_| rng.range_i32(-(1 << 16), 1 << 16)));
+        for shift in SHIFT_RANGE.0..=SHIFT_RANGE.1 {
+            let mut mults = std::vec![0, 1 << 30, (1 << 30) + 1, i32::MAX];
+            mults.extend((0..20).map(|_| rng.range_i32(1 << 30, i32::MAX)));
+            for &m in &mults {
+                let r = Requant {
+                    mult: I1F31::from_bits(m),
+                    shift,
+                };
+                for &acc in &accs {
+                    let p = acc as i64 * m as i64;
+                    assert_eq!(
+                        r.apply(acc),
+                        Requant::apply_wide(p, 31 + shift),
+                        "{m} {shift} {acc}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]

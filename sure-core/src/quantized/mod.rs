@@ -597,6 +597,31 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
         out: &mut [Match],
         obs: &mut impl Observer,
     ) -> Result<usize, Error> {
+        self.match_pair_inner(a, b, out, obs, &mut ())
+    }
+
+    /// [`QuantMatcher::match_pair`] telling `hook` when each stage begins (`sure bench`'s
+    /// per-stage times): backbone and fusion of A, then of B, attention, matching, head,
+    /// filter, [`Stage::End`]. The f32 and f16 networks report only the filter and the end
+    /// (their stages run in one call of the float driver).
+    pub fn match_pair_staged(
+        &mut self,
+        a: &Frame<'_>,
+        b: &Frame<'_>,
+        out: &mut [Match],
+        hook: &mut impl StageHook,
+    ) -> Result<usize, Error> {
+        self.match_pair_inner(a, b, out, &mut (), hook)
+    }
+
+    fn match_pair_inner(
+        &mut self,
+        a: &Frame<'_>,
+        b: &Frame<'_>,
+        out: &mut [Match],
+        obs: &mut impl Observer,
+        hook: &mut impl StageHook,
+    ) -> Result<usize, Error> {
         check_frame(a, &self.plan)?;
         check_frame(b, &self.plan)?;
         self.has_keyframe = false;
@@ -606,13 +631,14 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
             Net::F32(net) => run_float(net, &self.plan, self.arena, &self.matching, a, b, obs)?,
             #[cfg(feature = "f16")]
             Net::F16(net) => run_float(net, &self.plan, self.arena, &self.matching, a, b, obs)?,
-            Net::I8(net) => run_int8(net, &self.plan, self.arena, a, b)?,
+            Net::I8(net) => run_int8(net, &self.plan, self.arena, a, b, hook)?,
         };
+        hook.at(Stage::Filter);
         let p = self.plan;
         let [coarse, sort_tmp] = carve_bytes(self.arena, [p.coarse, p.sort_tmp])?;
         let coarse = fcast::f32_slice_mut(coarse).ok_or(Error::Internal { code: 102 })?;
         let sort_tmp = fcast::f32_slice_mut(sort_tmp).ok_or(Error::Internal { code: 102 })?;
-        filter(
+        let kept = filter(
             coarse,
             n,
             p.w8,
@@ -621,7 +647,9 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
             sort_tmp,
             out,
             &mut (),
-        )
+        );
+        hook.at(Stage::End);
+        kept
     }
 }
 
@@ -832,10 +860,11 @@ fn run_int8(
     arena: &mut [u8],
     a: &Frame<'_>,
     b: &Frame<'_>,
+    hook: &mut impl StageHook,
 ) -> Result<usize, Error> {
-    int8_side(net, p, arena, 0, a, &mut ())?;
-    int8_side(net, p, arena, 1, b, &mut ())?;
-    int8_rest(net, p, arena, p.feat8[0], &mut ())
+    int8_side(net, p, arena, 0, a, hook)?;
+    int8_side(net, p, arena, 1, b, hook)?;
+    int8_rest(net, p, arena, p.feat8[0], hook)
 }
 
 /// Backbone and fusion of one frame into `feat8[side]` and `fine[side]`.

@@ -19,7 +19,7 @@ fn softmax_island_is_its_f32_expression_and_within_half_a_step_of_f64() {
         let m = *acc.iter().max().unwrap();
         let e: Vec<f32> = acc
             .iter()
-            .map(|&v| libm::expf((v - m) as f32 * scale))
+            .map(|&v| crate::math::exp_f32((v - m) as f32 * scale))
             .collect();
         let mut sum = 0.0f32;
         for &x in &e {
