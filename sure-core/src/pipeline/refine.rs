@@ -364,21 +364,25 @@ fn warped_rows<const CLAMP: bool>(
     out: &mut [f32],
 ) {
     let c0 = (n / 2) as f32;
+    let st = f.stride;
     for j in 0..n {
         let (u0, v0) = row0(j as f32 - c0);
-        for (i, o) in out[j * n..(j + 1) * n].iter_mut().enumerate() {
-            let (mut u, mut v) = (u0 + m[0][0] * i as f32, v0 + m[1][0] * i as f32);
+        // `fi` is `i as f32` (exact: n <= MAX_W), counted instead of converted.
+        let mut fi = 0.0f32;
+        for o in out[j * n..(j + 1) * n].iter_mut() {
+            let (mut u, mut v) = (u0 + m[0][0] * fi, v0 + m[1][0] * fi);
+            fi += 1.0;
             if CLAMP {
                 u = u.max(0.0).min(umax);
                 v = v.max(0.0).min(vmax);
             }
             let (x0, y0) = (u as usize, v as usize);
             let (fx, fy) = (u - x0 as f32, v - y0 as f32);
-            let r0 = y0 * f.stride + x0;
-            let top = &f.data[r0..r0 + 2];
-            let bot = &f.data[r0 + f.stride..r0 + f.stride + 2];
-            let (p00, p01) = (f32::from(top[0]), f32::from(top[1]));
-            let (p10, p11) = (f32::from(bot[0]), f32::from(bot[1]));
+            let r0 = y0 * st + x0;
+            // One bounds check for the four taps: `q` spans both rows.
+            let q = &f.data[r0..r0 + st + 2];
+            let (p00, p01) = (f32::from(q[0]), f32::from(q[1]));
+            let (p10, p11) = (f32::from(q[st]), f32::from(q[st + 1]));
             let t = p00 + fx * (p01 - p00);
             let b = p10 + fx * (p11 - p10);
             *o = t + fy * (b - t);
@@ -496,7 +500,9 @@ impl<'t> Template<'t> {
                 let k = j * nw + i;
                 let jr = jacobian(np, i as f32 - c0, j as f32 - c0, gx[k], gy[k]);
                 let tc = tw[k] - t_mean;
-                for q in 0..np {
+                // The translation's unused entries of `jr` are 0 and stay 0 in the sums, so the
+                // constant bound gives the same values (unrolled, no index checks).
+                for q in 0..NP {
                     sum_j[q] += jr[q];
                     sum_jt[q] += jr[q] * tc;
                 }
@@ -710,9 +716,18 @@ fn refine_point(
             gx[k] = x;
             gy[k] = y;
             let jr = jacobian(np, i as f32 - c0, j as f32 - c0, x, y);
-            for p in 0..np {
-                for q in 0..=p {
-                    h[p][q] += jr[p] * jr[q];
+            if np == NP {
+                // The same sums with constant bounds (unrolled, no index checks).
+                for p in 0..NP {
+                    for q in 0..=p {
+                        h[p][q] += jr[p] * jr[q];
+                    }
+                }
+            } else {
+                for p in 0..np {
+                    for q in 0..=p {
+                        h[p][q] += jr[p] * jr[q];
+                    }
                 }
             }
         }
