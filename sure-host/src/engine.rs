@@ -455,10 +455,22 @@ mod backend {
         filter_on: bool,
     }
 
-    /// Records when each stage starts; wants no tensors (so tracing costs nothing).
+    /// Records when each stage starts (the reference pipeline's `Trace` and the quantized
+    /// matcher's `StageHook`); wants no tensors (so tracing costs nothing).
     struct Timer<'t> {
-        last: Option<(Stage, Instant)>,
+        last: Option<(&'static str, Instant)>,
         times: &'t mut StageTimes,
+    }
+
+    impl Timer<'_> {
+        /// Stage `name` begins now (`None`: the call ends), closing the one before.
+        fn begin(&mut self, name: Option<&'static str>) {
+            let now = Instant::now();
+            if let Some((s, t0)) = self.last.take() {
+                self.times.add(s, now - t0);
+            }
+            self.last = name.map(|n| (n, now));
+        }
     }
 
     fn stage_name(s: Stage) -> &'static str {
@@ -475,13 +487,7 @@ mod backend {
 
     impl Trace for Timer<'_> {
         fn stage(&mut self, stage: Stage) {
-            let now = Instant::now();
-            if let Some((s, t0)) = self.last.take() {
-                self.times.add(stage_name(s), now - t0);
-            }
-            if stage != Stage::Done {
-                self.last = Some((stage, now));
-            }
+            self.begin((stage != Stage::Done).then(|| stage_name(stage)));
         }
 
         fn wants_tensors(&self) -> bool {
@@ -541,13 +547,6 @@ mod backend {
         filter_on: bool,
     }
 
-    /// Times the quantized matcher's stages from their starts ([`QuantStage::End`] closes the
-    /// last one).
-    struct QuantTimer<'t> {
-        last: Option<(QuantStage, Instant)>,
-        times: &'t mut StageTimes,
-    }
-
     /// The quantized stages under the reference pipeline's names, so that `sure bench` lines
     /// up both precisions.
     fn quant_stage_name(s: QuantStage) -> &'static str {
@@ -563,15 +562,9 @@ mod backend {
         }
     }
 
-    impl StageHook for QuantTimer<'_> {
+    impl StageHook for Timer<'_> {
         fn at(&mut self, stage: QuantStage) {
-            let now = Instant::now();
-            if let Some((s, t0)) = self.last.take() {
-                self.times.add(quant_stage_name(s), now - t0);
-            }
-            if stage != QuantStage::End {
-                self.last = Some((stage, now));
-            }
+            self.begin((stage != QuantStage::End).then(|| quant_stage_name(stage)));
         }
     }
 
@@ -592,7 +585,7 @@ mod backend {
             let fa = Frame::new(a.as_raw(), a.width() as usize, a.height() as usize);
             let fb = Frame::new(b.as_raw(), b.width() as usize, b.height() as usize);
             self.times = StageTimes::default();
-            let mut timer = QuantTimer {
+            let mut timer = Timer {
                 last: None,
                 times: &mut self.times,
             };

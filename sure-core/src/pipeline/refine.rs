@@ -458,6 +458,16 @@ fn jacobian(n: usize, x: f32, y: f32, gx: f32, gy: f32) -> [f32; NP] {
     }
 }
 
+/// `h += jr jr^T` on the lower triangle.
+#[inline(always)]
+fn add_outer(h: &mut [[f32; NP]; NP], jr: &[f32; NP]) {
+    for p in 0..NP {
+        for q in 0..=p {
+            h[p][q] += jr[p] * jr[q];
+        }
+    }
+}
+
 /// Mean and standard deviation of `v`.
 fn mean_std(v: &[f32]) -> (f32, f32) {
     let n = v.len() as f32;
@@ -716,20 +726,9 @@ fn refine_point(
             gx[k] = x;
             gy[k] = y;
             let jr = jacobian(np, i as f32 - c0, j as f32 - c0, x, y);
-            if np == NP {
-                // The same sums with constant bounds (unrolled, no index checks).
-                for p in 0..NP {
-                    for q in 0..=p {
-                        h[p][q] += jr[p] * jr[q];
-                    }
-                }
-            } else {
-                for p in 0..np {
-                    for q in 0..=p {
-                        h[p][q] += jr[p] * jr[q];
-                    }
-                }
-            }
+            // With the constant bound (unrolled, no index checks); for a translation the
+            // entries past 2 are zeros and only the leading 2 x 2 block is read.
+            add_outer(&mut h, &jr);
         }
     }
     let n = nw * nw;

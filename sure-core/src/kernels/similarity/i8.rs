@@ -58,7 +58,7 @@ pub fn dual_softmax_mnn_i8(
     let (n, m) = (a.len() / d.max(1), b.len() / d.max(1));
     let rows = Rows { a, b, d, scale };
     let row_fn = |i: usize, out: &mut [f32]| rows.row(i, out, sim_row_i8);
-    pass1(&rows, n, m, s, row_fn, |_, _, _| true);
+    pass1(&rows, n, m, s, row_fn, |_, _, _| {});
     let mut best = Best::new(s, n, m);
     for i in 0..n {
         let row = &mut best.s_row[..m];
@@ -111,7 +111,6 @@ pub(super) fn dual_softmax_mnn_i8_candidates(
         if resume.is_none() && !list.push_row(i, m, row, lse_r + floor) {
             resume = Some(i);
         }
-        true
     });
     s.p_row = list.cand;
     let mut best = Best::new(s, n, m);
@@ -176,7 +175,7 @@ fn pass1(
     m: usize,
     s: &mut DualSoftmaxScratch<'_>,
     row_of: impl Fn(usize, &mut [f32]),
-    mut after_row: impl FnMut(usize, &[f32], f32) -> bool,
+    mut after_row: impl FnMut(usize, &[f32], f32),
 ) {
     let col_sum = &mut s.col_sum[..m];
     col_sum.fill(0.0);

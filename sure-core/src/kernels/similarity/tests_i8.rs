@@ -10,17 +10,19 @@ use super::{
 };
 use crate::quant::testing::{kernel_suite, KernelCase, Tolerance, XorShift};
 
-fn run<F: FnMut(&mut DualSoftmaxScratch<'_>)>(
-    n: usize,
-    m: usize,
-    mut f: F,
-) -> (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) {
+/// The outputs of one dual softmax: row_best, row_arg, col_best, col_arg, and the row and
+/// column log-sum-exps (`row_max`, `col_max` after an int8 call).
+type Out = (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>);
+
+/// Calls `f` on fresh scratch for `n` rows and `m` columns, `p_row` of `p_len` entries.
+fn run<F: FnMut(&mut DualSoftmaxScratch<'_>)>(n: usize, m: usize, p_len: usize, mut f: F) -> Out {
     let mut r = vec![vec![0.0f32; n]; 4];
-    let mut c = vec![vec![0.0f32; m]; 6];
+    let mut c = vec![vec![0.0f32; m]; 5];
+    let mut p_row = vec![0.0f32; p_len];
     let [r0, r1, r2, r3] = r.as_mut_slice() else {
         unreachable!()
     };
-    let [c0, c1, c2, c3, c4, c5] = c.as_mut_slice() else {
+    let [c0, c1, c2, c3, c4] = c.as_mut_slice() else {
         unreachable!()
     };
     let mut s = DualSoftmaxScratch {
@@ -33,7 +35,7 @@ fn run<F: FnMut(&mut DualSoftmaxScratch<'_>)>(
         col_best: c2,
         col_arg: c3,
         s_row: c4,
-        p_row: c5,
+        p_row: &mut p_row,
     };
     f(&mut s);
     (
@@ -41,6 +43,8 @@ fn run<F: FnMut(&mut DualSoftmaxScratch<'_>)>(
         s.row_arg.to_vec(),
         s.col_best.to_vec(),
         s.col_arg.to_vec(),
+        s.row_max.to_vec(),
+        s.col_max.to_vec(),
     )
 }
 
@@ -58,7 +62,7 @@ fn dual_softmax_i8_equals_f32_on_dequantized_features() {
         let s_x = rng.range_f32(0.001, 0.05);
         let scale = s_x * s_x * rng.range_f32(1.0, 30.0);
         let mut rows = Vec::new();
-        let q = run(n, m, |s| {
+        let q = run(n, m, m, |s| {
             dual_softmax_mnn_i8(&a, &b, d, scale, s, true, |i, srow, _| {
                 // Bit-exact: each S[i, j] is the exact integer dot times the scale.
                 for (j, &v) in srow.iter().enumerate() {
@@ -74,7 +78,7 @@ fn dual_softmax_i8_equals_f32_on_dequantized_features() {
         // The f32 reference on features that carry the integers (scale applied in S only).
         let af: Vec<f32> = a.iter().map(|&v| v as f32).collect();
         let bf: Vec<f32> = b.iter().map(|&v| v as f32).collect();
-        let f = run(n, m, |s| {
+        let f = run(n, m, m, |s| {
             dual_softmax_mnn_f32(&af, &bf, d, scale, s, |_, _, _| {})
         });
         // DUAL_SOFTMAX_I8_VS_F32: the same S; P differs by the f32 rounding of S and the
@@ -188,47 +192,14 @@ impl KernelCase for SimRowCase {
 
 kernel_suite!(sim_row_i8_fast_suite, SimRowCase, 0x51_3F);
 
-/// The outputs of one dual softmax: row_best, row_arg, col_best, col_arg, and the row and
-/// column log-sum-exps.
-type Out = (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>);
-
 /// Runs the reference twin (`fast == None`) or the fast one with `tau_c` and a candidate list
 /// of `cap` entries (`p_row`'s length; `M` and more make one round).
 fn run_twin(a: &[i8], b: &[i8], d: usize, scale: f32, fast: Option<(f32, usize)>) -> Out {
     let (n, m) = (a.len() / d, b.len() / d);
-    let mut r = vec![vec![0.0f32; n]; 4];
-    let mut c = vec![vec![0.0f32; m]; 5];
-    let mut p_row = vec![0.0f32; fast.map_or(m, |f| f.1)];
-    let [r0, r1, r2, r3] = r.as_mut_slice() else {
-        unreachable!()
-    };
-    let [c0, c1, c2, c3, c4] = c.as_mut_slice() else {
-        unreachable!()
-    };
-    let mut s = DualSoftmaxScratch {
-        row_max: r0,
-        row_sum: r1,
-        row_best: r2,
-        row_arg: r3,
-        col_max: c0,
-        col_sum: c1,
-        col_best: c2,
-        col_arg: c3,
-        s_row: c4,
-        p_row: &mut p_row,
-    };
-    match fast {
-        None => dual_softmax_mnn_i8(a, b, d, scale, &mut s, false, |_, _, _| {}),
-        Some((tau_c, _)) => dual_softmax_mnn_i8_fast(a, b, d, scale, tau_c, &mut s),
-    }
-    (
-        s.row_best.to_vec(),
-        s.row_arg.to_vec(),
-        s.col_best.to_vec(),
-        s.col_arg.to_vec(),
-        s.row_max.to_vec(),
-        s.col_max.to_vec(),
-    )
+    run(n, m, fast.map_or(m, |f| f.1), |s| match fast {
+        None => dual_softmax_mnn_i8(a, b, d, scale, s, false, |_, _, _| {}),
+        Some((tau_c, _)) => dual_softmax_mnn_i8_fast(a, b, d, scale, tau_c, s),
+    })
 }
 
 /// Mutual nearest neighbours with `P > tau_c`, as `quantized::coarse_matching` selects them.
