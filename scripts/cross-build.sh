@@ -2,11 +2,13 @@
 # Cross-build for the Cortex-M7 (thumbv7em-none-eabihf):
 #   1. sure-core alone (cargo check), which proves it is no_std without alloc (the Debian route
 #      builds only `core` from source, so any use of `alloc` or `std` fails to compile);
-#   2. the firmware-example images (release), whose link has no global allocator either.
+#   2. the firmware-example images (release), whose link has no global allocator either;
+#   3. the STM32H743 board image, firmware-example/stm32h7 (release; its own workspace).
 #
-#   scripts/cross-build.sh [--core-only | --firmware-only | --clippy]
+#   scripts/cross-build.sh [--core-only | --firmware-only | --stm32h7 | --clippy]
 #
-# --clippy runs clippy on firmware-example instead of building (warnings are errors). The
+# --firmware-only builds the QEMU images alone, --stm32h7 the board image alone.
+# --clippy runs clippy on firmware-example and stm32h7 instead of building (warnings are errors). The
 # root's `cargo clippy --workspace` cannot reach the firmware (own workspace, thumb only), and
 # rustup's clippy cannot check code for a build-std target, so the Debian route uses Debian's
 # clippy-driver (package rust-web-clippy) as the workspace wrapper of Debian's rustc.
@@ -25,8 +27,8 @@ root="$(cd "$(dirname "$0")/.." && pwd)"
 triple=thumbv7em-none-eabihf
 what="${1:-all}"
 case "$what" in
-  all | --core-only | --firmware-only | --clippy) ;;
-  *) echo "usage: $0 [--core-only | --firmware-only | --clippy]" >&2; exit 2 ;;
+  all | --core-only | --firmware-only | --stm32h7 | --clippy) ;;
+  *) echo "usage: $0 [--core-only | --firmware-only | --stm32h7 | --clippy]" >&2; exit 2 ;;
 esac
 
 log() { echo "cross-build: $*" >&2; }
@@ -89,19 +91,23 @@ esac
 log "route: $route ($("$rustc" --version))"
 
 if [[ $what == --clippy ]]; then
-  log "clippy on firmware-example (warnings are errors)"
-  cd "$root/firmware-example"
-  if [[ $route == debian ]]; then
-    out=$(RUSTC_WORKSPACE_WRAPPER=/usr/bin/clippy-driver cargo check --release --bins --config "build.rustc=\"$rustc\"" 2>&1) || {
-      echo "$out"
-      exit 1
-    }
-  else
-    out=$(cargo clippy --release --bins --config "build.rustc=\"$rustc\"" 2>&1) || {
-      echo "$out"
-      exit 1
-    }
-  fi
+  out=""
+  for dir in firmware-example firmware-example/stm32h7; do
+    log "clippy on $dir (warnings are errors)"
+    cd "$root/$dir"
+    if [[ $route == debian ]]; then
+      out+=$(RUSTC_WORKSPACE_WRAPPER=/usr/bin/clippy-driver cargo check --release --bins --config "build.rustc=\"$rustc\"" 2>&1) || {
+        echo "$out"
+        exit 1
+      }
+    else
+      out+=$(cargo clippy --release --bins --config "build.rustc=\"$rustc\"" 2>&1) || {
+        echo "$out"
+        exit 1
+      }
+    fi
+    out+=$'\n'
+  done
   echo "$out"
   # Cargo replays cached diagnostics, so a warning shows up on every run until it is fixed.
   if grep -q '^warning' <<<"$out"; then
@@ -111,7 +117,7 @@ if [[ $what == --clippy ]]; then
   exit 0
 fi
 
-if [[ $what != --firmware-only ]]; then
+if [[ $what == all || $what == --core-only ]]; then
   log "sure-core alone for $triple (no_std, no alloc)"
   # A separate target dir: a different compiler must not evict the host builds in target/.
   # `check` type-checks every item as `build` does (a use of alloc or std fails the same way)
@@ -120,9 +126,16 @@ if [[ $what != --firmware-only ]]; then
     --target-dir target/cross "${std_args[@]}")
 fi
 
-if [[ $what != --core-only ]]; then
+if [[ $what == all || $what == --firmware-only ]]; then
   log "firmware-example images for $triple"
   # firmware-example/.cargo/config.toml is only read with the CWD inside firmware-example/.
   (cd "$root/firmware-example" && cargo build --release --bins --config "build.rustc=\"$rustc\"")
   log "ELF: firmware-example/target/$triple/release/boot"
+fi
+
+if [[ $what == all || $what == --stm32h7 ]]; then
+  log "STM32H743 board image (firmware-example/stm32h7) for $triple"
+  # Its .cargo/config.toml adds only the runner; the rest comes from firmware-example's.
+  (cd "$root/firmware-example/stm32h7" && cargo build --release --bins --config "build.rustc=\"$rustc\"")
+  log "ELF: firmware-example/stm32h7/target/$triple/release/sure-stm32h7"
 fi

@@ -6,13 +6,15 @@
 #   scripts/test.sh --keep-going # run every step, report all failures at the end (CI)
 #
 # Steps:
-#   fmt        cargo fmt --check (root workspace and firmware-example)
+#   fmt        cargo fmt --check (root workspace, firmware-example and firmware-example/stm32h7)
 #   clippy     cargo clippy --workspace --all-targets -- -D warnings, and clippy on the firmware
 #   host tests cargo test --workspace --no-fail-fast
 #   python     tools/.venv/bin/python -m pytest tools/tests -q   (when tools/tests exists)
-#   cross      scripts/cross-build.sh: sure-core alone and firmware-example for thumbv7em-none-eabihf
+#   cross      scripts/cross-build.sh: sure-core alone, firmware-example (QEMU images) and the
+#              STM32H743 board image (firmware-example/stm32h7) for thumbv7em-none-eabihf
 #   qemu       the firmware under qemu-system-arm -machine mps2-an500 (tests/tests/firmware_*.rs)
 #   size       scripts/size-report.sh against budgets/firmware.toml
+#   size-h7    scripts/size-report-h7.sh: the board image's sections in the STM32H743's banks
 #   size-qqvga the matcher built for the 160x120 fallback (SURE_FRAME=160x120, its own target
 #              folder) against its own budget ([matcher_160x120])
 #   fuzz       scripts/fuzz.sh: every cargo-fuzz target of fuzz/ for SURE_FUZZ_SECONDS (20) s
@@ -77,7 +79,7 @@ step() { # step NAME COMMAND...
 }
 
 step fmt cargo fmt --all --check
-step fmt-fw bash -c 'cd firmware-example && cargo fmt --check'
+step fmt-fw bash -c 'cd firmware-example && cargo fmt --check && cd stm32h7 && cargo fmt --check'
 step clippy cargo clippy --workspace --all-targets -- -D warnings
 step host-tests cargo test --workspace --no-fail-fast
 if [[ -d tools/tests ]]; then
@@ -95,6 +97,7 @@ for f in tests/tests/firmware_*.rs; do
 done
 step qemu cargo test -p sure-tests "${fw_tests[@]}" -- --ignored --nocapture --test-threads 1
 step size scripts/size-report.sh
+step size-h7 scripts/size-report-h7.sh
 qqvga="$root/firmware-example/target/qqvga"
 step size-qqvga bash -c "SURE_FRAME=160x120 CARGO_TARGET_DIR='$qqvga' scripts/cross-build.sh --firmware-only &&
   scripts/size-report.sh '$qqvga/thumbv7em-none-eabihf/release/matcher:matcher_160x120'"

@@ -7,16 +7,19 @@
 //!   the way frames and results travel between the emulator and the host tests.
 //! * [`qemu_camera`]: a `sure_camera::dma::CameraDma` that reads frames from a host file, so
 //!   the firmware runs the same double-buffered capture loop as on a real camera.
-//! * [`stack`]: peak stack use by painting, the runtime half of the RAM budget.
+//! * `stack` (re-exported from `sure_match_loop`): peak stack use by painting, the runtime
+//!   half of the RAM budget.
 //!
-//! The binaries in `src/bin/` are the firmware images; `boot` is the one the tests run.
+//! The binaries in `src/bin/` are the firmware images; `boot` is the one the tests run. The
+//! match loop itself is the crate `sure_match_loop` (`match-loop/`), shared with the
+//! STM32H743 image (`stm32h7/`).
 #![no_std]
 #![deny(unsafe_code)]
 
 pub mod hostfs;
 pub mod icount;
 pub mod qemu_camera;
-pub mod stack;
+pub use sure_match_loop::stack;
 
 /// SysTick core clock of mps2-an500 under QEMU, in Hz.
 pub const SYSCLK_HZ: u64 = 25_000_000;

@@ -14,6 +14,7 @@
 
 use crate::hostfs;
 use sure_camera::dma::{self, CameraDma, Fault, FaultError, FaultPlan, FaultyCamera, FrameBuf};
+pub use sure_match_loop::Outcome;
 
 /// The matcher's camera: frames from a host file, spoiled on a [`FaultPlan`].
 pub type Camera = FaultyCamera<QemuCamera>;
@@ -82,18 +83,6 @@ pub fn parse_fault_plan(arg: &str) -> Option<FaultPlan> {
         (period, None) => FaultPlan::Every { period },
         (period, Some(fault)) => FaultPlan::EveryWith { period, fault },
     })
-}
-
-/// What the match loop makes of a capture error.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Outcome {
-    /// The file has no more frames: the loop ends.
-    EndOfStream,
-    /// One capture went wrong (injected or not), in this class: drop the frame, go on.
-    Fault(Fault),
-    /// No later capture can succeed (every buffer lent out, a foreign frame, a wrong buffer
-    /// size).
-    Fatal,
 }
 
 /// Sorts a capture error (see [`Outcome`]). The file's incomplete last frame counts as a short

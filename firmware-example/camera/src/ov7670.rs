@@ -1,9 +1,7 @@
 //! OmniVision OV7670 set-up for QVGA (320x240) YUV 4:2:2 over embedded-hal 1.0 I2C.
 //!
-//! The OV7670 is the cheapest common parallel-bus VGA sensor. Its control port is SCCB, which
-//! an I2C master drives at up to 400 kHz, with one quirk: SCCB has no repeated start, so a
-//! register read is a write of the register address, a stop, then a one-byte read
-//! ([`Ov7670::read_register`] does exactly that, never `write_read`).
+//! The OV7670 is the cheapest common parallel-bus VGA sensor. Its control port is SCCB
+//! ([`crate::sccb`]); [`new`] gives the driver, [`MODEL`] is its set-up sequence.
 //!
 //! [`QVGA_YUV`] sets the sensor's VGA array to a 640x480 window and lets the DCW block
 //! downsample it by 2 in both directions (the method of OmniVision's implementation guide),
@@ -17,7 +15,7 @@
 //! (`COM10` = 0). The register values and their decoding are tested here against
 //! embedded-hal-mock; they have not yet been run on a physical sensor from this crate.
 
-use embedded_hal::delay::DelayNs;
+use crate::sccb::{table_value, Sensor, SensorModel};
 use embedded_hal::i2c::I2c;
 
 /// 7-bit bus address (SCCB write address 0x42, read address 0x43).
@@ -113,118 +111,29 @@ pub const QVGA_YUV: &[(u8, u8)] = &[
     (reg::COM8, 0xE7), // fast AEC, unlimited AEC step, banding filter, AGC, AWB, AEC
 ];
 
-/// Registers read back after [`Ov7670::init_qvga_yuv`] to catch a bus that acknowledges but
-/// does not store (the format, DCW and downsampling settings that the frame size depends on).
+/// Registers read back after the table (the format, DCW and downsampling settings that the
+/// frame size depends on).
 pub const VERIFY: &[u8] = &[reg::COM7, reg::COM3, reg::SCALING_DCWCTR];
 
-/// What can go wrong setting up the sensor.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
-pub enum Error<E> {
-    /// The bus failed.
-    I2c(E),
-    /// The device at the address is not an OV7670.
-    WrongSensor {
-        /// What [`reg::PID`] read.
-        pid: u8,
-        /// What [`reg::VER`] read.
-        ver: u8,
-    },
-    /// A register read back differently than written.
-    Verify {
-        /// The register.
-        reg: u8,
-        /// The value written.
-        wrote: u8,
-        /// The value read back.
-        read: u8,
-    },
-}
+/// The OV7670's set-up for [`crate::sccb::Sensor::init`]: afterwards the sensor streams
+/// [`FRAME_BYTES`]-byte YUYV frames.
+pub static MODEL: SensorModel = SensorModel {
+    name: "OV7670",
+    address: ADDRESS,
+    id_registers: (reg::PID, reg::VER),
+    id: (PID_OV7670, VER_OV7670),
+    reset: (reg::COM7, COM7_RESET),
+    reset_settle_us: RESET_SETTLE_US,
+    table: QVGA_YUV,
+    verify: VERIFY,
+};
 
 /// An OV7670 on an I2C bus.
-pub struct Ov7670<I2C> {
-    i2c: I2C,
-    address: u8,
-}
+pub type Ov7670<I2C> = Sensor<I2C>;
 
-impl<I2C: I2c> Ov7670<I2C> {
-    /// The sensor at [`ADDRESS`].
-    pub fn new(i2c: I2C) -> Self {
-        Self::with_address(i2c, ADDRESS)
-    }
-
-    /// The sensor at another 7-bit address (behind an address translator, for example).
-    pub fn with_address(i2c: I2C, address: u8) -> Self {
-        Self { i2c, address }
-    }
-
-    /// Gives the bus back.
-    pub fn release(self) -> I2C {
-        self.i2c
-    }
-
-    /// Reads one register the SCCB way: address write, stop, one-byte read.
-    pub fn read_register(&mut self, reg: u8) -> Result<u8, Error<I2C::Error>> {
-        let mut value = [0u8];
-        self.i2c.write(self.address, &[reg]).map_err(Error::I2c)?;
-        self.i2c
-            .read(self.address, &mut value)
-            .map_err(Error::I2c)?;
-        Ok(value[0])
-    }
-
-    /// Writes one register.
-    pub fn write_register(&mut self, reg: u8, value: u8) -> Result<(), Error<I2C::Error>> {
-        self.i2c
-            .write(self.address, &[reg, value])
-            .map_err(Error::I2c)
-    }
-
-    /// Checks the product ID.
-    pub fn probe(&mut self) -> Result<(), Error<I2C::Error>> {
-        let pid = self.read_register(reg::PID)?;
-        let ver = self.read_register(reg::VER)?;
-        if (pid, ver) == (PID_OV7670, VER_OV7670) {
-            Ok(())
-        } else {
-            Err(Error::WrongSensor { pid, ver })
-        }
-    }
-
-    /// Resets every register to its default and waits for the sensor to settle.
-    pub fn reset(&mut self, delay: &mut impl DelayNs) -> Result<(), Error<I2C::Error>> {
-        self.write_register(reg::COM7, COM7_RESET)?;
-        delay.delay_us(RESET_SETTLE_US);
-        Ok(())
-    }
-
-    /// Writes `table` in order.
-    pub fn write_table(&mut self, table: &[(u8, u8)]) -> Result<(), Error<I2C::Error>> {
-        table
-            .iter()
-            .try_for_each(|&(reg, value)| self.write_register(reg, value))
-    }
-
-    /// Probe, reset, [`QVGA_YUV`], then read back [`VERIFY`]. Afterwards the sensor streams
-    /// [`FRAME_BYTES`]-byte YUYV frames.
-    pub fn init_qvga_yuv(&mut self, delay: &mut impl DelayNs) -> Result<(), Error<I2C::Error>> {
-        self.probe()?;
-        self.reset(delay)?;
-        self.write_table(QVGA_YUV)?;
-        for &reg in VERIFY {
-            let wrote = table_value(QVGA_YUV, reg).unwrap_or_default();
-            let read = self.read_register(reg)?;
-            if read != wrote {
-                return Err(Error::Verify { reg, wrote, read });
-            }
-        }
-        Ok(())
-    }
-}
-
-/// The value that `table` writes to `reg` last, if any.
-pub fn table_value(table: &[(u8, u8)], reg: u8) -> Option<u8> {
-    table.iter().rev().find(|(r, _)| *r == reg).map(|&(_, v)| v)
+/// The OV7670 at [`ADDRESS`] on `i2c`.
+pub fn new<I2C: I2c>(i2c: I2C) -> Ov7670<I2C> {
+    Sensor::new(i2c, &MODEL)
 }
 
 /// The output window that a register table selects, decoded as the datasheet defines it:
@@ -248,18 +157,12 @@ pub fn decode_window(table: &[(u8, u8)]) -> Option<((u16, u16), (u16, u16))> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::sccb::{expect, Error};
     use embedded_hal_mock::eh1::delay::NoopDelay;
     use embedded_hal_mock::eh1::i2c::{Mock, Transaction};
 
     fn read(reg: u8, value: u8) -> [Transaction; 2] {
-        [
-            Transaction::write(ADDRESS, vec![reg]),
-            Transaction::read(ADDRESS, vec![value]),
-        ]
-    }
-
-    fn probe_ok() -> Vec<Transaction> {
-        [read(reg::PID, 0x76), read(reg::VER, 0x73)].concat()
+        expect::read(ADDRESS, reg, value)
     }
 
     #[test]
@@ -274,37 +177,21 @@ mod tests {
         // No test pattern.
         assert_eq!(table_value(QVGA_YUV, reg::SCALING_XSC).unwrap() & 0x80, 0);
         assert_eq!(table_value(QVGA_YUV, reg::SCALING_YSC).unwrap() & 0x80, 0);
-        assert!(!QVGA_YUV
-            .iter()
-            .any(|&(r, v)| r == reg::COM7 && v & COM7_RESET != 0));
         assert_eq!(FRAME_BYTES, 153_600);
     }
 
     #[test]
-    fn no_register_is_written_twice() {
-        for (i, (r, _)) in QVGA_YUV.iter().enumerate() {
-            assert!(
-                !QVGA_YUV[..i].iter().any(|(q, _)| q == r),
-                "register {r:#04x} written twice"
-            );
-        }
+    fn no_register_is_written_twice_and_the_table_does_not_reset() {
+        expect::table_is_clean(&MODEL);
     }
 
     #[test]
     fn init_probes_resets_writes_the_table_and_verifies() {
-        let mut expected = probe_ok();
-        expected.push(Transaction::write(ADDRESS, vec![reg::COM7, 0x80]));
-        expected.extend(
-            QVGA_YUV
-                .iter()
-                .map(|&(r, v)| Transaction::write(ADDRESS, vec![r, v])),
-        );
-        expected.extend(read(reg::COM7, 0x00));
-        expected.extend(read(reg::COM3, 0x04));
-        expected.extend(read(reg::SCALING_DCWCTR, 0x11));
+        let expected = expect::init(&MODEL);
+        // The sequence spelled out once for this sensor: ID, reset, table, three read-backs.
+        assert_eq!(expected.len(), 4 + 1 + QVGA_YUV.len() + 2 * 3);
         let mut i2c = Mock::new(&expected);
-        let mut cam = Ov7670::new(i2c.clone());
-        cam.init_qvga_yuv(&mut NoopDelay::new()).unwrap();
+        new(i2c.clone()).init(&mut NoopDelay::new()).unwrap();
         i2c.done();
     }
 
@@ -312,9 +199,8 @@ mod tests {
     fn another_chip_is_refused_before_any_write() {
         let expected = [read(reg::PID, 0x26), read(reg::VER, 0x42)].concat();
         let mut i2c = Mock::new(&expected);
-        let mut cam = Ov7670::new(i2c.clone());
         assert_eq!(
-            cam.init_qvga_yuv(&mut NoopDelay::new()),
+            new(i2c.clone()).init(&mut NoopDelay::new()),
             Err(Error::WrongSensor {
                 pid: 0x26,
                 ver: 0x42
@@ -325,7 +211,7 @@ mod tests {
 
     #[test]
     fn a_register_that_does_not_stick_is_reported() {
-        let mut expected = probe_ok();
+        let mut expected = [read(reg::PID, 0x76), read(reg::VER, 0x73)].concat();
         expected.push(Transaction::write(ADDRESS, vec![reg::COM7, 0x80]));
         expected.extend(
             QVGA_YUV
@@ -335,9 +221,8 @@ mod tests {
         expected.extend(read(reg::COM7, 0x00));
         expected.extend(read(reg::COM3, 0x00));
         let mut i2c = Mock::new(&expected);
-        let mut cam = Ov7670::new(i2c.clone());
         assert_eq!(
-            cam.init_qvga_yuv(&mut NoopDelay::new()),
+            new(i2c.clone()).init(&mut NoopDelay::new()),
             Err(Error::Verify {
                 reg: reg::COM3,
                 wrote: 0x04,
@@ -355,9 +240,8 @@ mod tests {
             Transaction::read(ADDRESS, vec![0]).with_error(ErrorKind::Other),
         ];
         let mut i2c = Mock::new(&expected);
-        let mut cam = Ov7670::new(i2c.clone());
         assert_eq!(
-            cam.init_qvga_yuv(&mut NoopDelay::new()),
+            new(i2c.clone()).init(&mut NoopDelay::new()),
             Err(Error::I2c(ErrorKind::Other))
         );
         i2c.done();
@@ -367,7 +251,7 @@ mod tests {
     fn reads_use_a_stop_not_a_repeated_start() {
         // SCCB: a write of the address, then a separate read (no write_read transaction).
         let mut i2c = Mock::new(&read(reg::PID, 0x76));
-        let mut cam = Ov7670::with_address(i2c.clone(), ADDRESS);
+        let mut cam = Sensor::with_address(i2c.clone(), &MODEL, ADDRESS);
         assert_eq!(cam.read_register(reg::PID), Ok(0x76));
         i2c.done();
     }
