@@ -1,6 +1,6 @@
 //! Fast twins of `i8.rs` (bit-exact with them): four weight rows per pass share each load of
 //! the input (on a Cortex-M with the DSP extension, packed 16-bit multiply-accumulates, see
-//! `i8_dsp.rs`). The int32 dots are exact, so only the instruction count changes.
+//! `i8_dsp.rs`; on an x86-64 host, SSE2's `PMADDWD`, see `i8_sse2.rs`). The int32 dots are exact, so only the instruction count changes.
 
 use super::dot_i8;
 use crate::quant::Requant;
@@ -12,6 +12,12 @@ pub fn dot4_i8(a: &[i8], b: [&[i8]; 4]) -> [i32; 4] {
     if a.len() % 4 == 0 {
         return super::i8_dsp::dot4_dsp(a, b);
     }
+    #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
+    // SAFETY: the build enables SSE2 (the cfg above; it is part of x86-64's baseline), which is
+    // the one precondition of the `#[target_feature]` function.
+    #[allow(unsafe_code)]
+    return unsafe { super::i8_sse2::dot4_sse2(a, b) };
+    #[allow(unreachable_code)]
     dot4_i8_portable(a, b)
 }
 

@@ -16,5 +16,7 @@ pub use self::i8_fast::{
 };
 #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
 mod i8_dsp;
+#[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
+mod i8_sse2;
 #[cfg(test)]
 mod tests_i8;

@@ -248,3 +248,32 @@ fn linear_f16_is_within_half_precision_of_f32() {
         .assert_all("f16", &g, &o);
     }
 }
+
+/// The dispatching `dot4_i8` (SSE2 on an x86-64 host, SMLAD on the M7, else the portable loop)
+/// equals four plain `dot_i8` on every length up to 300 (every 16 / 8 / 1-byte remainder) with
+/// random and extreme values, rows longer than `a` included.
+#[test]
+fn dot4_equals_four_plain_dots_at_every_length() {
+    use super::{dot4_i8, dot4_i8_portable, dot_i8};
+    let mut rng = XorShift::new(0xD074);
+    for d in 0..=300 {
+        for trial in 0..4 {
+            let extra = rng.range_usize(0, 20);
+            let mut v = |n: usize| -> Vec<i8> {
+                (0..n)
+                    .map(|_| match trial {
+                        0 => -128,
+                        1 => 127,
+                        _ => rng.range_usize(0, 256) as i32 as u8 as i8,
+                    })
+                    .collect()
+            };
+            let a = v(d);
+            let rows: Vec<Vec<i8>> = (0..4).map(|_| v(d + extra)).collect();
+            let b = [&rows[0][..], &rows[1][..], &rows[2][..], &rows[3][..]];
+            let want = b.map(|r| dot_i8(&a, &r[..d]));
+            assert_eq!(dot4_i8(&a, b), want, "d = {d}, trial {trial}");
+            assert_eq!(dot4_i8_portable(&a, b), want, "d = {d}, trial {trial}");
+        }
+    }
+}

@@ -192,12 +192,7 @@ fn pass1(
             g = rmax;
         }
         let w = exp_f32_call(rmax - g);
-        let mut rsum = 0.0;
-        for (&v, cs) in row.iter().zip(col_sum.iter_mut()) {
-            let e = exp_f32(v - rmax);
-            rsum += e;
-            *cs += e * w;
-        }
+        let rsum = exp_sums(row, col_sum, rmax, w);
         let lse_r = rmax + math::ln(rsum);
         s.row_max[i] = lse_r;
         s.row_sum[i] = rsum;
@@ -221,6 +216,35 @@ fn pass1(
             cm + math::ln(acc)
         };
     }
+}
+
+/// `sum_j e^(row_j - rmax)`, in order from `j = 0`, and `col_sum[j] += e^(row_j - rmax) w`:
+/// one exponential per entry. On an x86-64 host the exponentials are taken four at a time
+/// (`math_sse2::exp4_sub`, the same bits), the sums stay sequential, so the result is the
+/// scalar loop's.
+#[inline(always)]
+fn exp_sums(row: &[f32], col_sum: &mut [f32], rmax: f32, w: f32) -> f32 {
+    let mut rsum = 0.0;
+    let col_sum = &mut col_sum[..row.len()];
+    #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
+    let (row, col_sum) = {
+        let mut cs4 = col_sum.chunks_exact_mut(4);
+        let mut r4 = row.chunks_exact(4);
+        for (v, cs) in (&mut r4).zip(&mut cs4) {
+            let e = crate::math_sse2::exp4_sub(v.try_into().expect("chunks of 4"), rmax);
+            for (&e, cs) in e.iter().zip(cs) {
+                rsum += e;
+                *cs += e * w;
+            }
+        }
+        (r4.remainder(), cs4.into_remainder())
+    };
+    for (&v, cs) in row.iter().zip(col_sum.iter_mut()) {
+        let e = exp_f32(v - rmax);
+        rsum += e;
+        *cs += e * w;
+    }
+    rsum
 }
 
 /// The candidate list: `i m + j` as the bits of an f32 (`cand` is `p_row`; the bits are only
