@@ -1,298 +1,33 @@
-//! Planar geometry for evaluation: homography estimation (normalised DLT, Levenberg–Marquardt
-//! refinement, seeded RANSAC), the HPatches corner error, the AUC of an error curve and the
-//! Spearman rank correlation.
+//! Planar geometry for evaluation: the homography of `sure-geometry` (normalised DLT,
+//! Levenberg–Marquardt refinement, seeded MSAC RANSAC with local optimisation; the same code the
+//! firmware runs, here in f64) behind the host's `Vec`-returning API, and the evaluation
+//! measures: the HPatches corner error, the AUC of an error curve, the Spearman rank
+//! correlation.
 //!
-//! Everything runs in `f64`. RANSAC is deterministic: the same matches and seed give the same
-//! homography on every run and machine. `tools/tests/test_geometry_crosscheck.py` compares this
-//! module with OpenCV's `cv2.findHomography` on the same matches.
+//! RANSAC is deterministic: the same matches and seed give the same homography on every run and
+//! machine. `tools/tests/test_geometry_crosscheck.py` compares it with OpenCV's
+//! `cv2.findHomography` on the same matches.
+
+use sure_geometry::homography as hg;
 
 /// A 3x3 homography, row-major, mapping `[x, y, 1]` of the source image to the destination.
-pub type Mat3 = [[f64; 3]; 3];
+pub type Mat3 = sure_geometry::Mat3<f64>;
 
 /// The identity homography.
 pub const IDENTITY: Mat3 = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
 
-/// Applies `h` to the point `p`; `None` where the point maps to infinity.
-pub fn apply(h: &Mat3, p: [f64; 2]) -> Option<[f64; 2]> {
-    let w = h[2][0] * p[0] + h[2][1] * p[1] + h[2][2];
-    if w.abs() < 1e-12 || !w.is_finite() {
-        return None;
-    }
-    let x = (h[0][0] * p[0] + h[0][1] * p[1] + h[0][2]) / w;
-    let y = (h[1][0] * p[0] + h[1][1] * p[1] + h[1][2]) / w;
-    Some([x, y])
-}
+pub use hg::{apply, invert, mul, normalize, reprojection_error_sq, scaling};
 
-/// Matrix product `a * b`.
-pub fn mul(a: &Mat3, b: &Mat3) -> Mat3 {
-    let mut out = [[0.0; 3]; 3];
-    for (i, row) in out.iter_mut().enumerate() {
-        for (j, v) in row.iter_mut().enumerate() {
-            *v = (0..3).map(|k| a[i][k] * b[k][j]).sum();
-        }
-    }
-    out
-}
-
-/// Inverse of `m`; `None` when it is singular.
-pub fn invert(m: &Mat3) -> Option<Mat3> {
-    let c =
-        |r0: usize, c0: usize, r1: usize, c1: usize| m[r0][c0] * m[r1][c1] - m[r0][c1] * m[r1][c0];
-    let cof = [
-        [c(1, 1, 2, 2), -c(1, 0, 2, 2), c(1, 0, 2, 1)],
-        [-c(0, 1, 2, 2), c(0, 0, 2, 2), -c(0, 0, 2, 1)],
-        [c(0, 1, 1, 2), -c(0, 0, 1, 2), c(0, 0, 1, 1)],
-    ];
-    let det = m[0][0] * cof[0][0] + m[0][1] * cof[0][1] + m[0][2] * cof[0][2];
-    if det.abs() < 1e-300 || !det.is_finite() {
-        return None;
-    }
-    let mut inv = [[0.0; 3]; 3];
-    for (i, row) in inv.iter_mut().enumerate() {
-        for (j, v) in row.iter_mut().enumerate() {
-            *v = cof[j][i] / det;
-        }
-    }
-    Some(inv)
-}
-
-/// The diagonal scaling `diag(sx, sy, 1)`.
-pub fn scaling(sx: f64, sy: f64) -> Mat3 {
-    [[sx, 0.0, 0.0], [0.0, sy, 0.0], [0.0, 0.0, 1.0]]
-}
-
-/// Scales `h` so that `h[2][2] == 1` (when it is not near zero).
-pub fn normalize(mut h: Mat3) -> Mat3 {
-    let s = h[2][2];
-    if s.abs() > 1e-12 {
-        for row in h.iter_mut() {
-            for v in row.iter_mut() {
-                *v /= s;
-            }
-        }
-    }
-    h
-}
-
-/// Hartley normalisation: a similarity moving the centroid to the origin and the mean distance
-/// to it to sqrt(2). `None` for fewer than one point or when all points coincide.
-fn hartley(points: &[[f64; 2]]) -> Option<Mat3> {
-    let n = points.len() as f64;
-    if points.is_empty() {
-        return None;
-    }
-    let cx = points.iter().map(|p| p[0]).sum::<f64>() / n;
-    let cy = points.iter().map(|p| p[1]).sum::<f64>() / n;
-    let mean_d = points
-        .iter()
-        .map(|p| ((p[0] - cx).powi(2) + (p[1] - cy).powi(2)).sqrt())
-        .sum::<f64>()
-        / n;
-    if mean_d < 1e-12 || !mean_d.is_finite() {
-        return None;
-    }
-    let s = std::f64::consts::SQRT_2 / mean_d;
-    Some([[s, 0.0, -s * cx], [0.0, s, -s * cy], [0.0, 0.0, 1.0]])
-}
-
-/// Eigen-decomposition of a symmetric 9x9 matrix by cyclic Jacobi rotations; returns the
-/// eigenvector of the smallest eigenvalue.
-#[allow(clippy::needless_range_loop)] // Index form mirrors the rotation formulas.
-fn smallest_eigenvector(mut a: [[f64; 9]; 9]) -> [f64; 9] {
-    let mut v = [[0.0; 9]; 9];
-    for (i, row) in v.iter_mut().enumerate() {
-        row[i] = 1.0;
-    }
-    for _sweep in 0..100 {
-        let off: f64 = (0..9)
-            .flat_map(|i| (0..9).filter(move |&j| j != i).map(move |j| (i, j)))
-            .map(|(i, j)| a[i][j] * a[i][j])
-            .sum();
-        let diag: f64 = (0..9).map(|i| a[i][i] * a[i][i]).sum();
-        if off <= 1e-30 * diag.max(1e-300) {
-            break;
-        }
-        for p in 0..9 {
-            for q in (p + 1)..9 {
-                if a[p][q].abs() < 1e-300 {
-                    continue;
-                }
-                let theta = (a[q][q] - a[p][p]) / (2.0 * a[p][q]);
-                let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
-                let t = if theta == 0.0 { 1.0 } else { t };
-                let c = 1.0 / (t * t + 1.0).sqrt();
-                let s = t * c;
-                for k in 0..9 {
-                    let akp = a[k][p];
-                    let akq = a[k][q];
-                    a[k][p] = c * akp - s * akq;
-                    a[k][q] = s * akp + c * akq;
-                }
-                for k in 0..9 {
-                    let apk = a[p][k];
-                    let aqk = a[q][k];
-                    a[p][k] = c * apk - s * aqk;
-                    a[q][k] = s * apk + c * aqk;
-                }
-                for row in v.iter_mut() {
-                    let vkp = row[p];
-                    let vkq = row[q];
-                    row[p] = c * vkp - s * vkq;
-                    row[q] = s * vkp + c * vkq;
-                }
-            }
-        }
-    }
-    let min = (0..9)
-        .min_by(|&i, &j| a[i][i].total_cmp(&a[j][j]))
-        .unwrap_or(8);
-    let mut out = [0.0; 9];
-    for (k, o) in out.iter_mut().enumerate() {
-        *o = v[k][min];
-    }
-    out
-}
-
-/// Least-squares homography from `n >= 4` correspondences by the normalised direct linear
-/// transform (smallest eigenvector of `AᵀA` on Hartley-normalised points).
-/// `None` for fewer than four points or a degenerate configuration.
+/// Least-squares homography from `n >= 4` correspondences by the normalised DLT. `None` for
+/// fewer than four points, a non-finite value or a degenerate configuration.
 pub fn dlt(src: &[[f64; 2]], dst: &[[f64; 2]]) -> Option<Mat3> {
-    if src.len() < 4 || src.len() != dst.len() {
-        return None;
-    }
-    let ts = hartley(src)?;
-    let td = hartley(dst)?;
-    let mut ata = [[0.0f64; 9]; 9];
-    for (s, d) in src.iter().zip(dst) {
-        let p = apply(&ts, *s)?;
-        let q = apply(&td, *d)?;
-        let (x, y, u, v) = (p[0], p[1], q[0], q[1]);
-        let r1 = [-x, -y, -1.0, 0.0, 0.0, 0.0, u * x, u * y, u];
-        let r2 = [0.0, 0.0, 0.0, -x, -y, -1.0, v * x, v * y, v];
-        for r in [r1, r2] {
-            for i in 0..9 {
-                for j in 0..9 {
-                    ata[i][j] += r[i] * r[j];
-                }
-            }
-        }
-    }
-    let e = smallest_eigenvector(ata);
-    let hn = [[e[0], e[1], e[2]], [e[3], e[4], e[5]], [e[6], e[7], e[8]]];
-    let h = mul(&invert(&td)?, &mul(&hn, &ts));
-    let h = normalize(h);
-    if h.iter().flatten().all(|v| v.is_finite()) && h[2][2].abs() > 1e-12 {
-        Some(h)
-    } else {
-        None
-    }
+    hg::dlt(src, dst, None).ok()
 }
 
-/// Squared forward reprojection error `|dst - H src|²` (infinite for points sent to infinity).
-pub fn reprojection_error_sq(h: &Mat3, s: [f64; 2], d: [f64; 2]) -> f64 {
-    match apply(h, s) {
-        Some(p) => (p[0] - d[0]).powi(2) + (p[1] - d[1]).powi(2),
-        None => f64::INFINITY,
-    }
-}
-
-/// Solves the symmetric positive (semi-)definite system `m x = b` by Gaussian elimination with
-/// partial pivoting; `None` when it is singular.
-#[allow(clippy::needless_range_loop)] // Index form mirrors the elimination.
-fn solve8(mut m: [[f64; 8]; 8], mut b: [f64; 8]) -> Option<[f64; 8]> {
-    for col in 0..8 {
-        let piv = (col..8).max_by(|&i, &j| m[i][col].abs().total_cmp(&m[j][col].abs()))?;
-        if m[piv][col].abs() < 1e-300 {
-            return None;
-        }
-        m.swap(col, piv);
-        b.swap(col, piv);
-        for row in (col + 1)..8 {
-            let f = m[row][col] / m[col][col];
-            for k in col..8 {
-                m[row][k] -= f * m[col][k];
-            }
-            b[row] -= f * b[col];
-        }
-    }
-    let mut x = [0.0; 8];
-    for row in (0..8).rev() {
-        let s: f64 = ((row + 1)..8).map(|k| m[row][k] * x[k]).sum();
-        x[row] = (b[row] - s) / m[row][row];
-    }
-    x.iter().all(|v| v.is_finite()).then_some(x)
-}
-
-/// Refines `h` (with `h[2][2] = 1`) by Levenberg–Marquardt on the sum of squared forward
-/// reprojection errors over the given correspondences, as OpenCV does after its estimate.
+/// Refines `h` by Levenberg–Marquardt on the sum of squared forward reprojection errors, as
+/// OpenCV does after its estimate (`h` unchanged on invalid input).
 pub fn refine_lm(h: &Mat3, src: &[[f64; 2]], dst: &[[f64; 2]], iterations: usize) -> Mat3 {
-    let to_params = |h: &Mat3| {
-        [
-            h[0][0], h[0][1], h[0][2], h[1][0], h[1][1], h[1][2], h[2][0], h[2][1],
-        ]
-    };
-    let to_mat = |p: &[f64; 8]| [[p[0], p[1], p[2]], [p[3], p[4], p[5]], [p[6], p[7], 1.0]];
-    let cost = |h: &Mat3| -> f64 {
-        src.iter()
-            .zip(dst)
-            .map(|(s, d)| reprojection_error_sq(h, *s, *d))
-            .sum()
-    };
-    let mut params = to_params(&normalize(*h));
-    let mut current = cost(&to_mat(&params));
-    let mut lambda = 1e-3;
-    for _ in 0..iterations {
-        let hm = to_mat(&params);
-        let mut jtj = [[0.0f64; 8]; 8];
-        let mut jtr = [0.0f64; 8];
-        for (s, d) in src.iter().zip(dst) {
-            let (x, y) = (s[0], s[1]);
-            let w = hm[2][0] * x + hm[2][1] * y + 1.0;
-            if w.abs() < 1e-12 {
-                continue;
-            }
-            let u = (hm[0][0] * x + hm[0][1] * y + hm[0][2]) / w;
-            let v = (hm[1][0] * x + hm[1][1] * y + hm[1][2]) / w;
-            let ju = [x / w, y / w, 1.0 / w, 0.0, 0.0, 0.0, -x * u / w, -y * u / w];
-            let jv = [0.0, 0.0, 0.0, x / w, y / w, 1.0 / w, -x * v / w, -y * v / w];
-            let (ru, rv) = (u - d[0], v - d[1]);
-            for i in 0..8 {
-                jtr[i] += ju[i] * ru + jv[i] * rv;
-                for j in 0..8 {
-                    jtj[i][j] += ju[i] * ju[j] + jv[i] * jv[j];
-                }
-            }
-        }
-        let mut improved = false;
-        for _ in 0..10 {
-            let mut m = jtj;
-            for (i, row) in m.iter_mut().enumerate() {
-                row[i] += lambda * (1.0 + jtj[i][i]);
-            }
-            let Some(step) = solve8(m, jtr) else {
-                lambda *= 10.0;
-                continue;
-            };
-            let mut trial = params;
-            for i in 0..8 {
-                trial[i] -= step[i];
-            }
-            let c = cost(&to_mat(&trial));
-            if c < current {
-                let rel = (current - c) / current.max(1e-300);
-                params = trial;
-                current = c;
-                lambda = (lambda / 10.0).max(1e-12);
-                improved = rel > 1e-12;
-                break;
-            }
-            lambda *= 10.0;
-        }
-        if !improved {
-            break;
-        }
-    }
-    to_mat(&params)
+    hg::refine_lm(h, src, dst, None, iterations).map_or(*h, |r| r.h)
 }
 
 /// Parameters of [`ransac_homography`].
@@ -310,11 +45,12 @@ pub struct RansacParams {
 
 impl Default for RansacParams {
     fn default() -> Self {
+        let d = hg::RansacParams::<f64>::default();
         Self {
-            threshold: 3.0,
-            max_iterations: 2000,
-            confidence: 0.995,
-            seed: 0x5eed_5a3e,
+            threshold: d.threshold,
+            max_iterations: d.max_iterations,
+            confidence: d.confidence,
+            seed: d.seed,
         }
     }
 }
@@ -328,6 +64,8 @@ pub struct RansacResult {
     pub inliers: Vec<bool>,
     /// How many hypotheses were scored.
     pub iterations: usize,
+    /// Covariance of the eight free entries of `h` (`sure_geometry::homography::Ransac`).
+    pub covariance: Option<[[f64; 8]; 8]>,
 }
 
 impl RansacResult {
@@ -337,170 +75,38 @@ impl RansacResult {
     }
 }
 
-/// SplitMix64: a tiny, well-mixed, seedable generator (enough for sampling).
-struct SplitMix64(u64);
-
-impl SplitMix64 {
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-
-    fn below(&mut self, n: usize) -> usize {
-        (((self.next_u64() >> 11) as u128 * n as u128) >> 53) as usize
-    }
-}
-
-/// Whether three points are (nearly) collinear.
-fn collinear(a: [f64; 2], b: [f64; 2], c: [f64; 2]) -> bool {
-    let cross = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
-    let scale = ((b[0] - a[0]).hypot(b[1] - a[1])) * ((c[0] - a[0]).hypot(c[1] - a[1]));
-    cross.abs() <= 1e-6 * scale.max(1e-12)
-}
-
-fn sample_degenerate(pts: &[[f64; 2]; 4]) -> bool {
-    (0..4).any(|skip| {
-        let t: Vec<[f64; 2]> = (0..4).filter(|&i| i != skip).map(|i| pts[i]).collect();
-        collinear(t[0], t[1], t[2])
-    })
-}
-
-fn inlier_mask(h: &Mat3, src: &[[f64; 2]], dst: &[[f64; 2]], thr_sq: f64) -> Vec<bool> {
-    src.iter()
-        .zip(dst)
-        .map(|(s, d)| reprojection_error_sq(h, *s, *d) <= thr_sq)
-        .collect()
-}
-
-/// MSAC cost of `h` (Torr & Zisserman): the sum over all correspondences of the squared
-/// reprojection error, truncated at the threshold. Lower is better. Unlike the inlier count it
-/// prefers, of two models with about as many inliers, the one that fits them more closely: a
-/// count can be raised by tilting the model until a few wrong matches near a border slip under
-/// the threshold, which moves the corners of the homography by up to a pixel.
-fn msac_cost(h: &Mat3, src: &[[f64; 2]], dst: &[[f64; 2]], thr_sq: f64) -> f64 {
-    src.iter()
-        .zip(dst)
-        .map(|(s, d)| reprojection_error_sq(h, *s, *d).min(thr_sq))
-        .sum()
-}
-
-/// The correspondences of `mask`.
-fn masked(src: &[[f64; 2]], dst: &[[f64; 2]], mask: &[bool]) -> (Vec<[f64; 2]>, Vec<[f64; 2]>) {
-    src.iter()
-        .zip(dst)
-        .zip(mask)
-        .filter(|(_, &m)| m)
-        .map(|((s, d), _)| (*s, *d))
-        .unzip()
-}
-
-/// Least-squares refits on the inliers of `h`, kept while each lowers the MSAC cost (at most
-/// 4).
-fn local_optimisation(
-    mut h: Mat3,
-    mut cost: f64,
-    src: &[[f64; 2]],
-    dst: &[[f64; 2]],
-    thr_sq: f64,
-) -> (f64, Mat3) {
-    for _ in 0..4 {
-        let (s, d) = masked(src, dst, &inlier_mask(&h, src, dst, thr_sq));
-        let Some(fit) = dlt(&s, &d) else { break };
-        let c = msac_cost(&fit, src, dst, thr_sq);
-        if c >= cost {
-            break;
-        }
-        cost = c;
-        h = fit;
-    }
-    (cost, h)
-}
-
-/// Robust homography by RANSAC on minimal samples of four, scored by the MSAC cost (truncated
-/// squared error; [`msac_cost`]), with an adaptive number of hypotheses from the inlier ratio
-/// of the best, local optimisation of every new best, then least-squares fits and
-/// Levenberg–Marquardt refinement on the inliers, kept while they lower the cost. `None` for
-/// fewer than four correspondences or when no hypothesis has four inliers.
+/// Robust homography (`sure_geometry::homography::ransac`), unweighted. `None` for fewer than
+/// four correspondences, a non-finite value, or when no hypothesis has four inliers.
 pub fn ransac_homography(
     src: &[[f64; 2]],
     dst: &[[f64; 2]],
     params: &RansacParams,
 ) -> Option<RansacResult> {
-    let n = src.len();
-    if n < 4 || n != dst.len() {
-        return None;
-    }
-    let thr_sq = params.threshold * params.threshold;
-    let mut rng = SplitMix64(params.seed);
-    let mut best: Option<(f64, Mat3)> = None;
-    let mut needed = params.max_iterations;
-    let mut iterations = 0;
-    let mut attempts = 0;
-    while iterations < needed && attempts < params.max_iterations * 10 {
-        attempts += 1;
-        let mut idx = [0usize; 4];
-        let mut k = 0;
-        while k < 4 {
-            let i = rng.below(n);
-            if !idx[..k].contains(&i) {
-                idx[k] = i;
-                k += 1;
-            }
-        }
-        let s4 = idx.map(|i| src[i]);
-        let d4 = idx.map(|i| dst[i]);
-        if sample_degenerate(&s4) || sample_degenerate(&d4) {
-            continue;
-        }
-        iterations += 1;
-        let Some(h) = dlt(&s4, &d4) else { continue };
-        let cost = msac_cost(&h, src, dst, thr_sq);
-        if best.as_ref().is_none_or(|(c, _)| cost < *c) {
-            // Local optimisation (as in LO-RANSAC): refit on the new best's inliers while that
-            // lowers the cost, so one lucky sample is enough.
-            let (cost, h) = local_optimisation(h, cost, src, dst, thr_sq);
-            let count = inlier_mask(&h, src, dst, thr_sq)
-                .iter()
-                .filter(|&&b| b)
-                .count();
-            best = Some((cost, h));
-            let ratio = count as f64 / n as f64;
-            let p_good = ratio.powi(4);
-            needed = if p_good >= 1.0 - 1e-12 {
-                iterations
-            } else if p_good <= 0.0 {
-                params.max_iterations
-            } else {
-                let k = (1.0 - params.confidence).ln() / (1.0 - p_good).ln();
-                (k.ceil().max(1.0) as usize).min(params.max_iterations)
-            };
-        }
-    }
-    let (mut cost, mut h) = best?;
-    let mut inliers = inlier_mask(&h, src, dst, thr_sq);
-    if inliers.iter().filter(|&&b| b).count() < 4 {
-        return None;
-    }
-    // Refit on the inliers twice (the inlier set can change once the estimate improves).
-    for _ in 0..2 {
-        let (s, d) = masked(src, dst, &inliers);
-        let Some(fit) = dlt(&s, &d) else { break };
-        let refined = refine_lm(&fit, &s, &d, 20);
-        let c = msac_cost(&refined, src, dst, thr_sq);
-        if c >= cost {
-            break;
-        }
-        h = refined;
-        cost = c;
-        inliers = inlier_mask(&h, src, dst, thr_sq);
-    }
+    ransac_homography_weighted(src, dst, None, params)
+}
+
+/// [`ransac_homography`] with per-correspondence weights in the least-squares steps
+/// (inverse-variance weights from the matches' uncertainties).
+pub fn ransac_homography_weighted(
+    src: &[[f64; 2]],
+    dst: &[[f64; 2]],
+    weights: Option<&[f64]>,
+    params: &RansacParams,
+) -> Option<RansacResult> {
+    let p = hg::RansacParams {
+        threshold: params.threshold,
+        max_iterations: params.max_iterations,
+        confidence: params.confidence,
+        seed: params.seed,
+        ..hg::RansacParams::default()
+    };
+    let mut inliers = vec![false; src.len()];
+    let r = hg::ransac(src, dst, weights, &p, &mut inliers).ok()?;
     Some(RansacResult {
-        h: normalize(h),
+        h: r.h,
         inliers,
-        iterations,
+        iterations: r.iterations,
+        covariance: r.covariance,
     })
 }
 
@@ -607,6 +213,7 @@ pub fn spearman(x: &[f64], y: &[f64]) -> Option<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use sure_geometry::SplitMix64;
 
     const H: Mat3 = [[0.9, 0.05, 12.0], [-0.04, 1.1, -7.0], [1e-4, -2e-4, 1.0]];
 

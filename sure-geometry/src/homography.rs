@@ -1,0 +1,588 @@
+//! Robust homography between two frames.
+//!
+//! [`ransac`] is what the firmware and the host call: minimal samples of four drawn by the
+//! seeded [`SplitMix64`], each fitted by the normalised DLT ([`dlt`]) and scored by MSAC (the
+//! squared forward reprojection error truncated at the threshold, Torr and Zisserman); every
+//! new best is locally optimised (least-squares refits on its inliers while they lower the
+//! cost, as in LO-RANSAC); the number of hypotheses adapts to the best's inlier ratio; the
+//! winner is refitted on its inliers and refined by Levenberg-Marquardt ([`refine_lm`]), kept
+//! while that lowers the cost. OpenCV's `findHomography(RANSAC)` runs the same steps
+//! without MSAC and LO; `tools/tests/test_geometry_crosscheck.py` compares the two.
+//!
+//! **Weights.** With `weights`, correspondence `i` counts `w_i` times in every least-squares
+//! step (the DLT refits and Levenberg-Marquardt): inverse-variance weights, `w_i = 1 / var_i`
+//! with `var_i` the match's positional variance, give the maximum-likelihood fit under
+//! Gaussian errors of unequal size. Sampling and scoring are unweighted: the threshold
+//! decides inliers, the weights only how much each inlier pulls.
+//!
+//! **Covariance.** [`Ransac::covariance`] is the covariance of the eight free entries of `H`
+//! (`h33 = 1`, row-major) from the final Levenberg-Marquardt step, `s^2 (J^T W J)^-1` with the
+//! a-posteriori variance factor `s^2 = sum_i w_i |r_i|^2 / (2 n - 8)`: it scales with how well
+//! the inliers actually agree, whatever the scale of the weights.
+//!
+//! Everything works in the caller's memory: the inlier mask is the caller's slice; the
+//! least-squares steps run over the selected correspondences in place (no copy of the inliers).
+
+use crate::{Error, Mat3, Point, Real, SplitMix64};
+use nalgebra::{SMatrix, SVector, SymmetricEigen};
+
+/// Correspondences a homography needs.
+pub const MIN_POINTS: usize = 4;
+
+/// The identity.
+pub fn identity<T: Real>() -> Mat3<T> {
+    let (o, z) = (T::one(), T::zero());
+    [[o, z, z], [z, o, z], [z, z, o]]
+}
+
+/// Applies `h` to `p`; `None` where the point maps to infinity.
+pub fn apply<T: Real>(h: &Mat3<T>, p: Point<T>) -> Option<Point<T>> {
+    let w = h[2][0] * p[0] + h[2][1] * p[1] + h[2][2];
+    if w.abs() < T::c(1e-12) || !w.finite() {
+        return None;
+    }
+    let x = (h[0][0] * p[0] + h[0][1] * p[1] + h[0][2]) / w;
+    let y = (h[1][0] * p[0] + h[1][1] * p[1] + h[1][2]) / w;
+    Some([x, y])
+}
+
+/// `a * b`.
+pub fn mul<T: Real>(a: &Mat3<T>, b: &Mat3<T>) -> Mat3<T> {
+    let mut out = [[T::zero(); 3]; 3];
+    for (i, row) in out.iter_mut().enumerate() {
+        for (j, v) in row.iter_mut().enumerate() {
+            *v = a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j];
+        }
+    }
+    out
+}
+
+/// The inverse of `m`; `None` when it is singular.
+pub fn invert<T: Real>(m: &Mat3<T>) -> Option<Mat3<T>> {
+    let c =
+        |r0: usize, c0: usize, r1: usize, c1: usize| m[r0][c0] * m[r1][c1] - m[r0][c1] * m[r1][c0];
+    let cof = [
+        [c(1, 1, 2, 2), -c(1, 0, 2, 2), c(1, 0, 2, 1)],
+        [-c(0, 1, 2, 2), c(0, 0, 2, 2), -c(0, 0, 2, 1)],
+        [c(0, 1, 1, 2), -c(0, 0, 1, 2), c(0, 0, 1, 1)],
+    ];
+    let det = m[0][0] * cof[0][0] + m[0][1] * cof[0][1] + m[0][2] * cof[0][2];
+    if det.abs() < T::tiny() || !det.finite() {
+        return None;
+    }
+    let mut inv = [[T::zero(); 3]; 3];
+    for (i, row) in inv.iter_mut().enumerate() {
+        for (j, v) in row.iter_mut().enumerate() {
+            *v = cof[j][i] / det;
+        }
+    }
+    Some(inv)
+}
+
+/// `diag(sx, sy, 1)`.
+pub fn scaling<T: Real>(sx: T, sy: T) -> Mat3<T> {
+    let (o, z) = (T::one(), T::zero());
+    [[sx, z, z], [z, sy, z], [z, z, o]]
+}
+
+/// `h / h33` (unchanged when `h33` is near zero).
+pub fn normalize<T: Real>(mut h: Mat3<T>) -> Mat3<T> {
+    let s = h[2][2];
+    if s.abs() > T::c(1e-12) {
+        for v in h.iter_mut().flatten() {
+            *v /= s;
+        }
+    }
+    h
+}
+
+/// `|dst - H src|^2`, infinite for a point sent to infinity.
+pub fn reprojection_error_sq<T: Real>(h: &Mat3<T>, s: Point<T>, d: Point<T>) -> T {
+    match apply(h, s) {
+        Some(p) => (p[0] - d[0]) * (p[0] - d[0]) + (p[1] - d[1]) * (p[1] - d[1]),
+        None => T::max_value().unwrap_or_else(T::one),
+    }
+}
+
+/// Checks the slices (one entry per correspondence, finite coordinates, finite non-negative
+/// weights).
+fn check<T: Real>(src: &[Point<T>], dst: &[Point<T>], weights: Option<&[T]>) -> Result<(), Error> {
+    let n = src.len();
+    if dst.len() != n {
+        return Err(Error::LengthMismatch {
+            src: n,
+            other: dst.len(),
+        });
+    }
+    if let Some(w) = weights {
+        if w.len() != n {
+            return Err(Error::LengthMismatch {
+                src: n,
+                other: w.len(),
+            });
+        }
+    }
+    for i in 0..n {
+        let ok_w = weights.is_none_or(|w| w[i].finite() && w[i] >= T::zero());
+        let ok_p = src[i][0].finite() && src[i][1].finite() && dst[i][0].finite();
+        if !(ok_p && dst[i][1].finite() && ok_w) {
+            return Err(Error::NonFinite { index: i });
+        }
+    }
+    Ok(())
+}
+
+/// Hartley normalisation of the points `p(i)` for the `count` indices `sel` picks: a
+/// similarity moving their centroid to the origin and their mean distance to it to sqrt(2).
+fn hartley<T: Real>(
+    n: usize,
+    sel: &impl Fn(usize) -> Option<T>,
+    p: impl Fn(usize) -> Point<T>,
+    count: usize,
+) -> Result<Mat3<T>, Error> {
+    let cnt = T::c(count as f64);
+    let (mut cx, mut cy) = (T::zero(), T::zero());
+    for i in (0..n).filter(|&i| sel(i).is_some()) {
+        cx += p(i)[0];
+        cy += p(i)[1];
+    }
+    let (cx, cy) = (cx / cnt, cy / cnt);
+    let mut mean_d = T::zero();
+    for i in (0..n).filter(|&i| sel(i).is_some()) {
+        let (dx, dy) = (p(i)[0] - cx, p(i)[1] - cy);
+        mean_d += (dx * dx + dy * dy).sqrt();
+    }
+    let mean_d = mean_d / cnt;
+    if mean_d < T::c(1e-12) || !mean_d.finite() {
+        return Err(Error::Degenerate);
+    }
+    let s = T::c(core::f64::consts::SQRT_2) / mean_d;
+    let (o, z) = (T::one(), T::zero());
+    Ok([[s, z, -s * cx], [z, s, -s * cy], [z, z, o]])
+}
+
+/// The normalised DLT on the correspondences `sel` picks, `sel(i) = Some(weight)`: the
+/// eigenvector of the smallest eigenvalue of `A^T W A` on Hartley-normalised points, mapped
+/// back and scaled to `h33 = 1`. The inputs must be finite ([`check`] does that for the public
+/// entry points).
+fn dlt_selected<T: Real>(
+    src: &[Point<T>],
+    dst: &[Point<T>],
+    sel: impl Fn(usize) -> Option<T>,
+) -> Result<Mat3<T>, Error> {
+    let n = src.len();
+    let count = (0..n).filter(|&i| sel(i).is_some()).count();
+    if count < MIN_POINTS {
+        return Err(Error::TooFew {
+            got: count,
+            needed: MIN_POINTS,
+        });
+    }
+    let ts = hartley(n, &sel, |i| src[i], count)?;
+    let td = hartley(n, &sel, |i| dst[i], count)?;
+    let mut ata = SMatrix::<T, 9, 9>::zeros();
+    let (o, z) = (T::one(), T::zero());
+    for i in 0..n {
+        let Some(w) = sel(i) else { continue };
+        let (Some(p), Some(q)) = (apply(&ts, src[i]), apply(&td, dst[i])) else {
+            return Err(Error::Degenerate);
+        };
+        let (x, y, u, v) = (p[0], p[1], q[0], q[1]);
+        let r1 = [-x, -y, -o, z, z, z, u * x, u * y, u];
+        let r2 = [z, z, z, -x, -y, -o, v * x, v * y, v];
+        for r in [r1, r2] {
+            for a in 0..9 {
+                let ra = r[a] * w;
+                for b in a..9 {
+                    ata[(a, b)] += ra * r[b];
+                }
+            }
+        }
+    }
+    for a in 0..9 {
+        for b in 0..a {
+            ata[(a, b)] = ata[(b, a)];
+        }
+    }
+    // A bounded number of QR sweeps: a matrix that does not converge is refused, never a hang.
+    let eig = SymmetricEigen::try_new(ata, T::default_epsilon(), 1000).ok_or(Error::Degenerate)?;
+    let mut k = 0;
+    for j in 1..9 {
+        if eig.eigenvalues[j] < eig.eigenvalues[k] {
+            k = j;
+        }
+    }
+    let e = eig.eigenvectors.column(k);
+    let hn = [[e[0], e[1], e[2]], [e[3], e[4], e[5]], [e[6], e[7], e[8]]];
+    let h = normalize(mul(&invert(&td).ok_or(Error::Degenerate)?, &mul(&hn, &ts)));
+    if h.iter().flatten().all(|v| v.finite()) && h[2][2].abs() > T::c(1e-12) {
+        Ok(h)
+    } else {
+        Err(Error::Degenerate)
+    }
+}
+
+/// Least-squares homography from all `n >= 4` correspondences by the normalised DLT, each
+/// weighted by `weights[i]` when given.
+pub fn dlt<T: Real>(
+    src: &[Point<T>],
+    dst: &[Point<T>],
+    weights: Option<&[T]>,
+) -> Result<Mat3<T>, Error> {
+    check(src, dst, weights)?;
+    dlt_selected(src, dst, |i| Some(weights.map_or(T::one(), |w| w[i])))
+}
+
+/// A Levenberg-Marquardt result.
+#[derive(Clone, Copy, Debug)]
+pub struct Lm<T> {
+    /// The refined homography, `h33 = 1`.
+    pub h: Mat3<T>,
+    /// `sum_i w_i |r_i|^2` at `h`.
+    pub cost: T,
+    /// Covariance of the eight free entries of `h` (row-major, `h33` fixed), `s^2 (J^T W
+    /// J)^-1` with `s^2 = cost / (2 n - 8)`; `None` with no redundancy (`n <= 4`) or a
+    /// singular system.
+    pub covariance: Option<[[T; 8]; 8]>,
+}
+
+/// `J^T W J` and `J^T W r` of the forward reprojection residuals at `h` over the selected
+/// correspondences, and the selected count.
+fn normal_equations<T: Real>(
+    h: &Mat3<T>,
+    src: &[Point<T>],
+    dst: &[Point<T>],
+    sel: &impl Fn(usize) -> Option<T>,
+) -> (SMatrix<T, 8, 8>, SVector<T, 8>, usize) {
+    let mut jtj = SMatrix::<T, 8, 8>::zeros();
+    let mut jtr = SVector::<T, 8>::zeros();
+    let mut count = 0;
+    let z = T::zero();
+    for i in 0..src.len() {
+        let Some(wt) = sel(i) else { continue };
+        count += 1;
+        let (x, y) = (src[i][0], src[i][1]);
+        let w = h[2][0] * x + h[2][1] * y + T::one();
+        if w.abs() < T::c(1e-12) {
+            continue;
+        }
+        let u = (h[0][0] * x + h[0][1] * y + h[0][2]) / w;
+        let v = (h[1][0] * x + h[1][1] * y + h[1][2]) / w;
+        let ju = [x / w, y / w, T::one() / w, z, z, z, -x * u / w, -y * u / w];
+        let jv = [z, z, z, x / w, y / w, T::one() / w, -x * v / w, -y * v / w];
+        let (ru, rv) = (u - dst[i][0], v - dst[i][1]);
+        for a in 0..8 {
+            jtr[a] += wt * (ju[a] * ru + jv[a] * rv);
+            for b in a..8 {
+                jtj[(a, b)] += wt * (ju[a] * ju[b] + jv[a] * jv[b]);
+            }
+        }
+    }
+    for a in 0..8 {
+        for b in 0..a {
+            jtj[(a, b)] = jtj[(b, a)];
+        }
+    }
+    (jtj, jtr, count)
+}
+
+fn lm_cost<T: Real>(
+    h: &Mat3<T>,
+    src: &[Point<T>],
+    dst: &[Point<T>],
+    sel: &impl Fn(usize) -> Option<T>,
+) -> T {
+    let mut c = T::zero();
+    for i in 0..src.len() {
+        if let Some(w) = sel(i) {
+            c += w * reprojection_error_sq(h, src[i], dst[i]);
+        }
+    }
+    c
+}
+
+fn to_params<T: Real>(h: &Mat3<T>) -> [T; 8] {
+    [
+        h[0][0], h[0][1], h[0][2], h[1][0], h[1][1], h[1][2], h[2][0], h[2][1],
+    ]
+}
+
+fn to_mat<T: Real>(p: &[T; 8]) -> Mat3<T> {
+    [
+        [p[0], p[1], p[2]],
+        [p[3], p[4], p[5]],
+        [p[6], p[7], T::one()],
+    ]
+}
+
+/// Levenberg-Marquardt on `sum_i w_i |dst_i - H src_i|^2` over the selected correspondences,
+/// from `h` (damping `lambda (1 + diag)`, as OpenCV refines its estimate).
+fn refine_lm_selected<T: Real>(
+    h: &Mat3<T>,
+    src: &[Point<T>],
+    dst: &[Point<T>],
+    sel: impl Fn(usize) -> Option<T>,
+    iterations: usize,
+) -> Lm<T> {
+    let mut params = to_params(&normalize(*h));
+    let mut current = lm_cost(&to_mat(&params), src, dst, &sel);
+    let mut lambda = T::c(1e-3);
+    for _ in 0..iterations {
+        let (jtj, jtr, _) = normal_equations(&to_mat(&params), src, dst, &sel);
+        let mut improved = false;
+        for _ in 0..10 {
+            let mut m = jtj;
+            for a in 0..8 {
+                m[(a, a)] += lambda * (T::one() + jtj[(a, a)]);
+            }
+            let Some(step) = m.cholesky().map(|c| c.solve(&jtr)) else {
+                lambda *= T::c(10.0);
+                continue;
+            };
+            let mut trial = params;
+            for (t, s) in trial.iter_mut().zip(step.iter()) {
+                *t -= *s;
+            }
+            let c = lm_cost(&to_mat(&trial), src, dst, &sel);
+            if c < current {
+                let rel = (current - c) / current.max(T::tiny());
+                params = trial;
+                current = c;
+                lambda = (lambda / T::c(10.0)).max(T::c(1e-12));
+                improved = rel > T::c(1e-12);
+                break;
+            }
+            lambda *= T::c(10.0);
+        }
+        if !improved {
+            break;
+        }
+    }
+    let h = to_mat(&params);
+    let (jtj, _, count) = normal_equations(&h, src, dst, &sel);
+    let covariance = (count > MIN_POINTS)
+        .then(|| jtj.cholesky())
+        .flatten()
+        .map(|c| {
+            let s2 = current / T::c((2 * count - 8) as f64);
+            let inv = c.inverse() * s2;
+            core::array::from_fn(|a| core::array::from_fn(|b| inv[(a, b)]))
+        });
+    Lm {
+        h,
+        cost: current,
+        covariance,
+    }
+}
+
+/// Refines `h` by Levenberg-Marquardt over all correspondences (weighted by `weights` when
+/// given), at most `iterations` steps.
+pub fn refine_lm<T: Real>(
+    h: &Mat3<T>,
+    src: &[Point<T>],
+    dst: &[Point<T>],
+    weights: Option<&[T]>,
+    iterations: usize,
+) -> Result<Lm<T>, Error> {
+    check(src, dst, weights)?;
+    Ok(refine_lm_selected(
+        h,
+        src,
+        dst,
+        |i| Some(weights.map_or(T::one(), |w| w[i])),
+        iterations,
+    ))
+}
+
+/// Parameters of [`ransac`].
+#[derive(Clone, Copy, Debug)]
+pub struct RansacParams<T> {
+    /// Inlier threshold on the forward reprojection error, in pixels of the destination.
+    pub threshold: T,
+    /// Most hypotheses scored (OpenCV's default is 2000).
+    pub max_iterations: usize,
+    /// Confidence of the adaptive stop (OpenCV's default is 0.995).
+    pub confidence: T,
+    /// Seed of the sampler.
+    pub seed: u64,
+    /// Levenberg-Marquardt steps of each final refit.
+    pub lm_iterations: usize,
+}
+
+impl<T: Real> Default for RansacParams<T> {
+    fn default() -> Self {
+        Self {
+            threshold: T::c(3.0),
+            max_iterations: 2000,
+            confidence: T::c(0.995),
+            seed: 0x5eed_5a3e,
+            lm_iterations: 20,
+        }
+    }
+}
+
+/// A robust homography.
+#[derive(Clone, Copy, Debug)]
+pub struct Ransac<T> {
+    /// The estimate, `h33 = 1`.
+    pub h: Mat3<T>,
+    /// Correspondences within the threshold of `h` (the `true` entries of the mask).
+    pub n_inliers: usize,
+    /// Hypotheses scored.
+    pub iterations: usize,
+    /// The MSAC cost of `h` (sum of squared errors truncated at the threshold, px^2).
+    pub cost: T,
+    /// Covariance of the eight free entries of `h` from the last Levenberg-Marquardt refit on
+    /// the inliers (see the module doc); `None` when no refit was kept or it had no redundancy.
+    pub covariance: Option<[[T; 8]; 8]>,
+}
+
+/// Whether three points are (nearly) collinear.
+fn collinear<T: Real>(a: Point<T>, b: Point<T>, c: Point<T>) -> bool {
+    let (bx, by, cx, cy) = (b[0] - a[0], b[1] - a[1], c[0] - a[0], c[1] - a[1]);
+    let cross = bx * cy - by * cx;
+    let scale = (bx * bx + by * by).sqrt() * (cx * cx + cy * cy).sqrt();
+    cross.abs() <= T::c(1e-6) * scale.max(T::c(1e-12))
+}
+
+/// Whether any three of the four points are collinear.
+fn sample_degenerate<T: Real>(p: &[Point<T>; 4]) -> bool {
+    collinear(p[1], p[2], p[3])
+        || collinear(p[0], p[2], p[3])
+        || collinear(p[0], p[1], p[3])
+        || collinear(p[0], p[1], p[2])
+}
+
+/// MSAC cost: `sum_i min(|r_i|^2, thr^2)`; lower is better. Unlike an inlier count it
+/// prefers, of two models with about as many inliers, the one that fits them more closely.
+fn msac_cost<T: Real>(h: &Mat3<T>, src: &[Point<T>], dst: &[Point<T>], thr_sq: T) -> T {
+    let mut c = T::zero();
+    for (s, d) in src.iter().zip(dst) {
+        c += reprojection_error_sq(h, *s, *d).min(thr_sq);
+    }
+    c
+}
+
+fn count_inliers<T: Real>(h: &Mat3<T>, src: &[Point<T>], dst: &[Point<T>], thr_sq: T) -> usize {
+    src.iter()
+        .zip(dst)
+        .filter(|(s, d)| reprojection_error_sq(h, **s, **d) <= thr_sq)
+        .count()
+}
+
+/// Robust homography (module doc). `weights` (one per correspondence, finite, `>= 0`) weight
+/// the least-squares steps; `inliers` (one per correspondence) receives the final inlier mask.
+/// Errors: mismatched lengths, a NaN or infinite value, fewer than four correspondences, or no
+/// hypothesis with four inliers.
+pub fn ransac<T: Real>(
+    src: &[Point<T>],
+    dst: &[Point<T>],
+    weights: Option<&[T]>,
+    params: &RansacParams<T>,
+    inliers: &mut [bool],
+) -> Result<Ransac<T>, Error> {
+    check(src, dst, weights)?;
+    let n = src.len();
+    if inliers.len() != n {
+        return Err(Error::LengthMismatch {
+            src: n,
+            other: inliers.len(),
+        });
+    }
+    if n < MIN_POINTS {
+        return Err(Error::TooFew {
+            got: n,
+            needed: MIN_POINTS,
+        });
+    }
+    let thr_sq = params.threshold * params.threshold;
+    let weight = |i: usize| weights.map_or(T::one(), |w| w[i]);
+    let inliers_of = |h: Mat3<T>| {
+        move |i: usize| (reprojection_error_sq(&h, src[i], dst[i]) <= thr_sq).then(|| weight(i))
+    };
+    let mut rng = SplitMix64(params.seed);
+    let mut best: Option<(T, Mat3<T>)> = None;
+    let mut needed = params.max_iterations;
+    let (mut iterations, mut attempts) = (0usize, 0usize);
+    while iterations < needed && attempts < params.max_iterations * 10 {
+        attempts += 1;
+        let mut idx = [0usize; 4];
+        let mut k = 0;
+        while k < 4 {
+            let i = rng.below(n);
+            if !idx[..k].contains(&i) {
+                idx[k] = i;
+                k += 1;
+            }
+        }
+        let s4 = idx.map(|i| src[i]);
+        let d4 = idx.map(|i| dst[i]);
+        if sample_degenerate(&s4) || sample_degenerate(&d4) {
+            continue;
+        }
+        iterations += 1;
+        let Ok(h) = dlt_selected(&s4, &d4, |_| Some(T::one())) else {
+            continue;
+        };
+        let cost = msac_cost(&h, src, dst, thr_sq);
+        if best.as_ref().is_none_or(|(c, _)| cost < *c) {
+            // Local optimisation: weighted least-squares refits on the new best's inliers
+            // while they lower the cost (at most 4), so one lucky sample is enough.
+            let (mut cost, mut h) = (cost, h);
+            for _ in 0..4 {
+                let Ok(fit) = dlt_selected(src, dst, inliers_of(h)) else {
+                    break;
+                };
+                let c = msac_cost(&fit, src, dst, thr_sq);
+                if c >= cost {
+                    break;
+                }
+                (cost, h) = (c, fit);
+            }
+            let count = count_inliers(&h, src, dst, thr_sq);
+            best = Some((cost, h));
+            let ratio = T::c(count as f64 / n as f64);
+            let p_good = ratio * ratio * ratio * ratio;
+            needed = if p_good >= T::one() - T::c(1e-12) {
+                iterations
+            } else if p_good <= T::zero() {
+                params.max_iterations
+            } else {
+                let k = (T::one() - params.confidence).ln() / (T::one() - p_good).ln();
+                (k.ceil().max(T::one()).as_f64() as usize).min(params.max_iterations)
+            };
+        }
+    }
+    let (mut cost, mut h) = best.ok_or(Error::NoModel)?;
+    if count_inliers(&h, src, dst, thr_sq) < MIN_POINTS {
+        return Err(Error::NoModel);
+    }
+    // Refit on the inliers twice (the inlier set can change once the estimate improves).
+    let mut covariance = None;
+    for _ in 0..2 {
+        let Ok(fit) = dlt_selected(src, dst, inliers_of(h)) else {
+            break;
+        };
+        let lm = refine_lm_selected(&fit, src, dst, inliers_of(h), params.lm_iterations);
+        let c = msac_cost(&lm.h, src, dst, thr_sq);
+        if c >= cost {
+            break;
+        }
+        (h, cost, covariance) = (lm.h, c, lm.covariance);
+    }
+    let mut n_inliers = 0;
+    for (i, m) in inliers.iter_mut().enumerate() {
+        *m = reprojection_error_sq(&h, src[i], dst[i]) <= thr_sq;
+        n_inliers += usize::from(*m);
+    }
+    Ok(Ransac {
+        h: normalize(h),
+        n_inliers,
+        iterations,
+        cost,
+        covariance,
+    })
+}
+
+#[cfg(test)]
+mod tests;
