@@ -29,6 +29,17 @@ use nalgebra::{SMatrix, SVector, SymmetricEigen};
 /// Correspondences a homography needs.
 pub const MIN_POINTS: usize = 4;
 
+/// The weight of a match with positional variance `variance` (any unit): `1 / variance`,
+/// with the variance floored at `floor` so that no weight is infinite, and 0 for a NaN or
+/// infinite variance (the match then only votes in RANSAC's scoring).
+pub fn inverse_variance_weight<T: Real>(variance: T, floor: T) -> T {
+    if variance.finite() {
+        T::one() / variance.max(floor)
+    } else {
+        T::zero()
+    }
+}
+
 /// The identity.
 pub fn identity<T: Real>() -> Mat3<T> {
     let (o, z) = (T::one(), T::zero());

@@ -243,6 +243,46 @@ pub struct EvalConfig {
     /// `tools/crosscheck_geometry.py`.
     #[serde(skip)]
     pub dump_dir: Option<PathBuf>,
+    /// How RANSAC's least-squares steps weight the matches.
+    pub weights: Weighting,
+}
+
+/// How the homography fit weights each match in its least-squares steps (the local
+/// optimisation's DLT refits and Levenberg-Marquardt; sampling and scoring stay unweighted).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Weighting {
+    /// Every match counts once (OpenCV's and the paper's protocol).
+    #[default]
+    None,
+    /// `1 / (u_a + u_e)`: the inverse of the match's total variance (aleatoric plus
+    /// epistemic, cells^2), floored at [`VARIANCE_FLOOR`] so that no weight is infinite; the
+    /// firmware weights its on-target fit the same way.
+    InverseVariance,
+}
+
+/// The variance floor of [`Weighting::InverseVariance`], cells^2 of the model-input grid:
+/// (0.008 px)^2, below every refined match's variance seen (3.5e-6 cells^2 on the demo pair).
+pub const VARIANCE_FLOOR: f32 = 1e-6;
+
+impl Weighting {
+    /// The weights of `matches` (`None` for [`Weighting::None`]).
+    pub fn of(self, matches: &[Match]) -> Option<Vec<f64>> {
+        match self {
+            Weighting::None => None,
+            Weighting::InverseVariance => Some(
+                matches
+                    .iter()
+                    .map(|m| {
+                        f64::from(sure_geometry::homography::inverse_variance_weight(
+                            m.aleatoric + m.epistemic,
+                            VARIANCE_FLOOR,
+                        ))
+                    })
+                    .collect(),
+            ),
+        }
+    }
 }
 
 impl EvalConfig {
@@ -412,18 +452,20 @@ fn score_pair(
         ..RansacParams::default()
     };
     let mut h_input = None;
-    let (n_inliers, err) = match geometry::ransac_homography(&src, &dst, &params) {
-        Some(r) => {
-            h_input = Some(r.h);
-            let h_orig = geometry::mul(
-                &geometry::scaling(sbx, sby),
-                &geometry::mul(&r.h, &geometry::scaling(1.0 / sax, 1.0 / say)),
-            );
-            let e = geometry::corner_error(h_gt, &h_orig, a_size.0 as usize, a_size.1 as usize);
-            (r.n_inliers(), e.is_finite().then_some(e))
-        }
-        None => (0, None),
-    };
+    let weights = cfg.weights.of(matches);
+    let (n_inliers, err) =
+        match geometry::ransac_homography_weighted(&src, &dst, weights.as_deref(), &params) {
+            Some(r) => {
+                h_input = Some(r.h);
+                let h_orig = geometry::mul(
+                    &geometry::scaling(sbx, sby),
+                    &geometry::mul(&r.h, &geometry::scaling(1.0 / sax, 1.0 / say)),
+                );
+                let e = geometry::corner_error(h_gt, &h_orig, a_size.0 as usize, a_size.1 as usize);
+                (r.n_inliers(), e.is_finite().then_some(e))
+            }
+            None => (0, None),
+        };
     let mut epes = Vec::with_capacity(matches.len());
     pool.starts.push(pool.epe.len());
     for m in matches.iter() {
@@ -713,6 +755,7 @@ mod tests {
             max_sequences: None,
             refine: "none".into(),
             dump_dir: None,
+            weights: Weighting::None,
         };
         let mut calls = 0;
         let report = evaluate(
@@ -782,6 +825,7 @@ mod tests {
             max_sequences: None,
             refine: "none".into(),
             dump_dir: None,
+            weights: Weighting::None,
         };
         let scored = score_pair(
             &mut matches,
@@ -835,6 +879,7 @@ mod tests {
             max_sequences: None,
             refine: "none".into(),
             dump_dir: None,
+            weights: Weighting::None,
         };
         let report = evaluate(
             &seqs,

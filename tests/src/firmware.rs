@@ -290,6 +290,7 @@ pub fn eval_config() -> EvalConfig {
         max_sequences: None,
         refine: "affine".to_string(),
         dump_dir: None,
+        weights: sure_host::hpatches::Weighting::None,
     }
 }
 

@@ -39,6 +39,9 @@ pub struct HpatchesArgs {
     pub max_sequences: Option<usize>,
     #[command(flatten)]
     pub refine: super::RefineArgs,
+    /// How the homography fit weights the matches in its least-squares steps.
+    #[arg(long, value_enum, default_value_t = sure_host::hpatches::Weighting::None)]
+    pub weights: sure_host::hpatches::Weighting,
     /// Write each pair's kept matches and result as JSON into this folder (created), for
     /// tools/crosscheck_geometry.py.
     #[arg(long, value_name = "DIR")]
@@ -82,6 +85,7 @@ pub fn run(b: Benchmark) -> Result<()> {
         max_sequences: args.max_sequences,
         refine: args.refine.describe(),
         dump_dir: args.dump_matches.clone(),
+        weights: args.weights,
     };
     let n_pairs: usize = sequences
         .iter()
