@@ -24,10 +24,16 @@
 //! least-squares steps run over the selected correspondences in place (no copy of the inliers).
 
 use crate::{Error, Mat3, Point, Real, SplitMix64};
-use nalgebra::{SMatrix, SVector, SymmetricEigen};
+use nalgebra::{SMatrix, SVector};
 
 /// Correspondences a homography needs.
 pub const MIN_POINTS: usize = 4;
+
+/// The variance floor for the `sure` matcher's match variances (`u_a + u_e`, cells^2 of the
+/// model-input grid): (0.008 px)^2, below every refined match's variance seen (3.5e-6 cells^2
+/// on the demo pair). The firmware's fit and `sure eval hpatches --weights inverse-variance`
+/// both use it.
+pub const MATCH_VARIANCE_FLOOR: f32 = 1e-6;
 
 /// The weight of a match with positional variance `variance` (any unit): `1 / variance`,
 /// with the variance floored at `floor` so that no weight is infinite, and 0 for a NaN or
@@ -37,6 +43,67 @@ pub fn inverse_variance_weight<T: Real>(variance: T, floor: T) -> T {
         T::one() / variance.max(floor)
     } else {
         T::zero()
+    }
+}
+
+/// The correspondences a fit reads, by index: slices ([`Slices`]) on the host, the match
+/// records themselves in the firmware (no copy of 1,200 points into another buffer).
+pub trait Correspondences<T> {
+    /// Number of correspondences.
+    fn len(&self) -> usize;
+    /// Whether there are none.
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// Point `i` in the source image.
+    fn src(&self, i: usize) -> Point<T>;
+    /// Point `i` in the destination image.
+    fn dst(&self, i: usize) -> Point<T>;
+    /// Weight of correspondence `i` in the least-squares steps (finite, `>= 0`; 1 unweighted).
+    fn weight(&self, i: usize) -> T;
+}
+
+/// Correspondences in slices, optionally weighted.
+#[derive(Clone, Copy, Debug)]
+pub struct Slices<'a, T> {
+    src: &'a [Point<T>],
+    dst: &'a [Point<T>],
+    weights: Option<&'a [T]>,
+}
+
+impl<'a, T: Real> Slices<'a, T> {
+    /// `src[i] <-> dst[i]`, weighted by `weights[i]` when given; an error unless every slice
+    /// has one entry per correspondence.
+    pub fn new(
+        src: &'a [Point<T>],
+        dst: &'a [Point<T>],
+        weights: Option<&'a [T]>,
+    ) -> Result<Self, Error> {
+        let n = src.len();
+        let other = if dst.len() != n {
+            Some(dst.len())
+        } else {
+            weights.map(<[T]>::len).filter(|&l| l != n)
+        };
+        match other {
+            Some(other) => Err(Error::LengthMismatch { src: n, other }),
+            None => Ok(Slices { src, dst, weights }),
+        }
+    }
+}
+
+impl<T: Real> Correspondences<T> for Slices<'_, T> {
+    fn len(&self) -> usize {
+        self.src.len()
+    }
+    fn src(&self, i: usize) -> Point<T> {
+        self.src[i]
+    }
+    fn dst(&self, i: usize) -> Point<T> {
+        self.dst[i]
+    }
+    fn weight(&self, i: usize) -> T {
+        self.weights.map_or(T::one(), |w| w[i])
     }
 }
 
@@ -115,28 +182,12 @@ pub fn reprojection_error_sq<T: Real>(h: &Mat3<T>, s: Point<T>, d: Point<T>) -> 
     }
 }
 
-/// Checks the slices (one entry per correspondence, finite coordinates, finite non-negative
-/// weights).
-fn check<T: Real>(src: &[Point<T>], dst: &[Point<T>], weights: Option<&[T]>) -> Result<(), Error> {
-    let n = src.len();
-    if dst.len() != n {
-        return Err(Error::LengthMismatch {
-            src: n,
-            other: dst.len(),
-        });
-    }
-    if let Some(w) = weights {
-        if w.len() != n {
-            return Err(Error::LengthMismatch {
-                src: n,
-                other: w.len(),
-            });
-        }
-    }
-    for i in 0..n {
-        let ok_w = weights.is_none_or(|w| w[i].finite() && w[i] >= T::zero());
-        let ok_p = src[i][0].finite() && src[i][1].finite() && dst[i][0].finite();
-        if !(ok_p && dst[i][1].finite() && ok_w) {
+/// Checks the values: finite coordinates, finite non-negative weights.
+fn check<T: Real>(c: &dyn Correspondences<T>) -> Result<(), Error> {
+    for i in 0..c.len() {
+        let (p, q, w) = (c.src(i), c.dst(i), c.weight(i));
+        let ok = p[0].finite() && p[1].finite() && q[0].finite() && q[1].finite();
+        if !(ok && w.finite() && w >= T::zero()) {
             return Err(Error::NonFinite { index: i });
         }
     }
@@ -147,8 +198,8 @@ fn check<T: Real>(src: &[Point<T>], dst: &[Point<T>], weights: Option<&[T]>) -> 
 /// similarity moving their centroid to the origin and their mean distance to it to sqrt(2).
 fn hartley<T: Real>(
     n: usize,
-    sel: &impl Fn(usize) -> Option<T>,
-    p: impl Fn(usize) -> Point<T>,
+    sel: &dyn Fn(usize) -> Option<T>,
+    p: &dyn Fn(usize) -> Point<T>,
     count: usize,
 ) -> Result<Mat3<T>, Error> {
     let cnt = T::c(count as f64);
@@ -172,16 +223,21 @@ fn hartley<T: Real>(
     Ok([[s, z, -s * cx], [z, s, -s * cy], [z, z, o]])
 }
 
-/// The normalised DLT on the correspondences `sel` picks, `sel(i) = Some(weight)`: the
-/// eigenvector of the smallest eigenvalue of `A^T W A` on Hartley-normalised points, mapped
-/// back and scaled to `h33 = 1`. The inputs must be finite ([`check`] does that for the public
-/// entry points).
+/// The normalised DLT on the correspondences `sel` picks, `sel(i) = Some(weight)`: on
+/// Hartley-normalised points, the weighted least-squares solution of the linear equations
+/// `h11 x + h12 y + h13 - (h31 x + h32 y) u = u` (and the same for `v`) with `h33 = 1`, by
+/// Cholesky on the 8x8 normal equations (exact for a minimal sample of four), mapped back and
+/// scaled to `h33 = 1`. Fixing `h33` is safe after the normalisation: there `h33` is the
+/// image of the source centroid, which a homography between two views of points in front of
+/// both cameras keeps finite. One 8x8 Cholesky serves this and Levenberg-Marquardt (the
+/// firmware's flash holds one), instead of a 9x9 eigen-decomposition. The inputs must be
+/// finite ([`check`] does that for the public entry points).
+#[inline(never)]
 fn dlt_selected<T: Real>(
-    src: &[Point<T>],
-    dst: &[Point<T>],
-    sel: impl Fn(usize) -> Option<T>,
+    c: &dyn Correspondences<T>,
+    sel: &dyn Fn(usize) -> Option<T>,
 ) -> Result<Mat3<T>, Error> {
-    let n = src.len();
+    let n = c.len();
     let count = (0..n).filter(|&i| sel(i).is_some()).count();
     if count < MIN_POINTS {
         return Err(Error::TooFew {
@@ -189,48 +245,52 @@ fn dlt_selected<T: Real>(
             needed: MIN_POINTS,
         });
     }
-    let ts = hartley(n, &sel, |i| src[i], count)?;
-    let td = hartley(n, &sel, |i| dst[i], count)?;
-    let mut ata = SMatrix::<T, 9, 9>::zeros();
+    let ts = hartley(n, sel, &|i| c.src(i), count)?;
+    let td = hartley(n, sel, &|i| c.dst(i), count)?;
+    let mut m = SMatrix::<T, 8, 8>::zeros();
+    let mut r = SVector::<T, 8>::zeros();
     let (o, z) = (T::one(), T::zero());
     for i in 0..n {
         let Some(w) = sel(i) else { continue };
-        let (Some(p), Some(q)) = (apply(&ts, src[i]), apply(&td, dst[i])) else {
+        let (Some(p), Some(q)) = (apply(&ts, c.src(i)), apply(&td, c.dst(i))) else {
             return Err(Error::Degenerate);
         };
         let (x, y, u, v) = (p[0], p[1], q[0], q[1]);
-        let r1 = [-x, -y, -o, z, z, z, u * x, u * y, u];
-        let r2 = [z, z, z, -x, -y, -o, v * x, v * y, v];
-        for r in [r1, r2] {
-            for a in 0..9 {
-                let ra = r[a] * w;
-                for b in a..9 {
-                    ata[(a, b)] += ra * r[b];
+        let a1 = [x, y, o, z, z, z, -x * u, -y * u];
+        let a2 = [z, z, z, x, y, o, -x * v, -y * v];
+        for (a, b) in [(a1, u), (a2, v)] {
+            for j in 0..8 {
+                let aj = a[j] * w;
+                r[j] += aj * b;
+                for k in j..8 {
+                    m[(j, k)] += aj * a[k];
                 }
             }
         }
     }
-    for a in 0..9 {
-        for b in 0..a {
-            ata[(a, b)] = ata[(b, a)];
-        }
-    }
-    // A bounded number of QR sweeps: a matrix that does not converge is refused, never a hang.
-    let eig = SymmetricEigen::try_new(ata, T::default_epsilon(), 1000).ok_or(Error::Degenerate)?;
-    let mut k = 0;
-    for j in 1..9 {
-        if eig.eigenvalues[j] < eig.eigenvalues[k] {
-            k = j;
-        }
-    }
-    let e = eig.eigenvectors.column(k);
-    let hn = [[e[0], e[1], e[2]], [e[3], e[4], e[5]], [e[6], e[7], e[8]]];
+    let e = solve8(&m, &r).ok_or(Error::Degenerate)?;
+    let hn = [[e[0], e[1], e[2]], [e[3], e[4], e[5]], [e[6], e[7], o]];
     let h = normalize(mul(&invert(&td).ok_or(Error::Degenerate)?, &mul(&hn, &ts)));
     if h.iter().flatten().all(|v| v.finite()) && h[2][2].abs() > T::c(1e-12) {
         Ok(h)
     } else {
         Err(Error::Degenerate)
     }
+}
+
+/// Solves `m x = b` for a symmetric positive-definite `m` of which only the upper triangle is
+/// read, by Cholesky; `None` when `m` is not positive definite (a degenerate system) or the
+/// solution is not finite.
+#[inline(never)]
+fn solve8<T: Real>(m: &SMatrix<T, 8, 8>, b: &SVector<T, 8>) -> Option<SVector<T, 8>> {
+    let mut full = *m;
+    for j in 0..8 {
+        for k in 0..j {
+            full[(j, k)] = full[(k, j)];
+        }
+    }
+    let x = full.cholesky()?.solve(b);
+    x.iter().all(|v| v.finite()).then_some(x)
 }
 
 /// Least-squares homography from all `n >= 4` correspondences by the normalised DLT, each
@@ -240,8 +300,9 @@ pub fn dlt<T: Real>(
     dst: &[Point<T>],
     weights: Option<&[T]>,
 ) -> Result<Mat3<T>, Error> {
-    check(src, dst, weights)?;
-    dlt_selected(src, dst, |i| Some(weights.map_or(T::one(), |w| w[i])))
+    let c = Slices::new(src, dst, weights)?;
+    check(&c)?;
+    dlt_selected(&c, &|i| Some(c.weight(i)))
 }
 
 /// A Levenberg-Marquardt result.
@@ -259,20 +320,21 @@ pub struct Lm<T> {
 
 /// `J^T W J` and `J^T W r` of the forward reprojection residuals at `h` over the selected
 /// correspondences, and the selected count.
+#[inline(never)]
 fn normal_equations<T: Real>(
     h: &Mat3<T>,
-    src: &[Point<T>],
-    dst: &[Point<T>],
-    sel: &impl Fn(usize) -> Option<T>,
+    c: &dyn Correspondences<T>,
+    sel: &dyn Fn(usize) -> Option<T>,
 ) -> (SMatrix<T, 8, 8>, SVector<T, 8>, usize) {
     let mut jtj = SMatrix::<T, 8, 8>::zeros();
     let mut jtr = SVector::<T, 8>::zeros();
     let mut count = 0;
     let z = T::zero();
-    for i in 0..src.len() {
+    for i in 0..c.len() {
         let Some(wt) = sel(i) else { continue };
         count += 1;
-        let (x, y) = (src[i][0], src[i][1]);
+        let [x, y] = c.src(i);
+        let d = c.dst(i);
         let w = h[2][0] * x + h[2][1] * y + T::one();
         if w.abs() < T::c(1e-12) {
             continue;
@@ -281,7 +343,7 @@ fn normal_equations<T: Real>(
         let v = (h[1][0] * x + h[1][1] * y + h[1][2]) / w;
         let ju = [x / w, y / w, T::one() / w, z, z, z, -x * u / w, -y * u / w];
         let jv = [z, z, z, x / w, y / w, T::one() / w, -x * v / w, -y * v / w];
-        let (ru, rv) = (u - dst[i][0], v - dst[i][1]);
+        let (ru, rv) = (u - d[0], v - d[1]);
         for a in 0..8 {
             jtr[a] += wt * (ju[a] * ru + jv[a] * rv);
             for b in a..8 {
@@ -299,17 +361,16 @@ fn normal_equations<T: Real>(
 
 fn lm_cost<T: Real>(
     h: &Mat3<T>,
-    src: &[Point<T>],
-    dst: &[Point<T>],
-    sel: &impl Fn(usize) -> Option<T>,
+    c: &dyn Correspondences<T>,
+    sel: &dyn Fn(usize) -> Option<T>,
 ) -> T {
-    let mut c = T::zero();
-    for i in 0..src.len() {
+    let mut cost = T::zero();
+    for i in 0..c.len() {
         if let Some(w) = sel(i) {
-            c += w * reprojection_error_sq(h, src[i], dst[i]);
+            cost += w * reprojection_error_sq(h, c.src(i), c.dst(i));
         }
     }
-    c
+    cost
 }
 
 fn to_params<T: Real>(h: &Mat3<T>) -> [T; 8] {
@@ -328,25 +389,25 @@ fn to_mat<T: Real>(p: &[T; 8]) -> Mat3<T> {
 
 /// Levenberg-Marquardt on `sum_i w_i |dst_i - H src_i|^2` over the selected correspondences,
 /// from `h` (damping `lambda (1 + diag)`, as OpenCV refines its estimate).
+#[inline(never)]
 fn refine_lm_selected<T: Real>(
     h: &Mat3<T>,
-    src: &[Point<T>],
-    dst: &[Point<T>],
-    sel: impl Fn(usize) -> Option<T>,
+    c: &dyn Correspondences<T>,
+    sel: &dyn Fn(usize) -> Option<T>,
     iterations: usize,
 ) -> Lm<T> {
     let mut params = to_params(&normalize(*h));
-    let mut current = lm_cost(&to_mat(&params), src, dst, &sel);
+    let mut current = lm_cost(&to_mat(&params), c, sel);
     let mut lambda = T::c(1e-3);
     for _ in 0..iterations {
-        let (jtj, jtr, _) = normal_equations(&to_mat(&params), src, dst, &sel);
+        let (jtj, jtr, _) = normal_equations(&to_mat(&params), c, sel);
         let mut improved = false;
         for _ in 0..10 {
             let mut m = jtj;
             for a in 0..8 {
                 m[(a, a)] += lambda * (T::one() + jtj[(a, a)]);
             }
-            let Some(step) = m.cholesky().map(|c| c.solve(&jtr)) else {
+            let Some(step) = solve8(&m, &jtr) else {
                 lambda *= T::c(10.0);
                 continue;
             };
@@ -354,13 +415,15 @@ fn refine_lm_selected<T: Real>(
             for (t, s) in trial.iter_mut().zip(step.iter()) {
                 *t -= *s;
             }
-            let c = lm_cost(&to_mat(&trial), src, dst, &sel);
-            if c < current {
-                let rel = (current - c) / current.max(T::tiny());
+            let cost = lm_cost(&to_mat(&trial), c, sel);
+            if cost < current {
+                let rel = (current - cost) / current.max(T::tiny());
                 params = trial;
-                current = c;
+                current = cost;
                 lambda = (lambda / T::c(10.0)).max(T::c(1e-12));
-                improved = rel > T::c(1e-12);
+                // Converged once a step gains less than the float type can tell apart (1e-12
+                // in f64; f32's epsilon, 1.2e-7, in f32).
+                improved = rel > T::c(1e-12).max(T::default_epsilon());
                 break;
             }
             lambda *= T::c(10.0);
@@ -370,15 +433,24 @@ fn refine_lm_selected<T: Real>(
         }
     }
     let h = to_mat(&params);
-    let (jtj, _, count) = normal_equations(&h, src, dst, &sel);
-    let covariance = (count > MIN_POINTS)
-        .then(|| jtj.cholesky())
-        .flatten()
-        .map(|c| {
-            let s2 = current / T::c((2 * count - 8) as f64);
-            let inv = c.inverse() * s2;
-            core::array::from_fn(|a| core::array::from_fn(|b| inv[(a, b)]))
-        });
+    let (jtj, _, count) = normal_equations(&h, c, sel);
+    // (J^T W J)^-1 column by column through the same solver.
+    let covariance = if count > MIN_POINTS {
+        let s2 = current / T::c((2 * count - 8) as f64);
+        let mut cov = [[T::zero(); 8]; 8];
+        let mut ok = true;
+        for k in 0..8 {
+            let mut e = SVector::<T, 8>::zeros();
+            e[k] = T::one();
+            match solve8(&jtj, &e) {
+                Some(col) => (0..8).for_each(|a| cov[a][k] = col[a] * s2),
+                None => ok = false,
+            }
+        }
+        ok.then_some(cov)
+    } else {
+        None
+    };
     Lm {
         h,
         cost: current,
@@ -395,12 +467,12 @@ pub fn refine_lm<T: Real>(
     weights: Option<&[T]>,
     iterations: usize,
 ) -> Result<Lm<T>, Error> {
-    check(src, dst, weights)?;
+    let c = Slices::new(src, dst, weights)?;
+    check(&c)?;
     Ok(refine_lm_selected(
         h,
-        src,
-        dst,
-        |i| Some(weights.map_or(T::one(), |w| w[i])),
+        &c,
+        &|i| Some(c.weight(i)),
         iterations,
     ))
 }
@@ -466,40 +538,66 @@ fn sample_degenerate<T: Real>(p: &[Point<T>; 4]) -> bool {
 
 /// MSAC cost: `sum_i min(|r_i|^2, thr^2)`; lower is better. Unlike an inlier count it
 /// prefers, of two models with about as many inliers, the one that fits them more closely.
-fn msac_cost<T: Real>(h: &Mat3<T>, src: &[Point<T>], dst: &[Point<T>], thr_sq: T) -> T {
-    let mut c = T::zero();
-    for (s, d) in src.iter().zip(dst) {
-        c += reprojection_error_sq(h, *s, *d).min(thr_sq);
-    }
-    c
+#[inline(never)]
+fn msac_cost<T: Real>(h: &Mat3<T>, c: &dyn Correspondences<T>, thr_sq: T) -> T {
+    msac_cost_below(h, c, thr_sq, None)
 }
 
-fn count_inliers<T: Real>(h: &Mat3<T>, src: &[Point<T>], dst: &[Point<T>], thr_sq: T) -> usize {
-    src.iter()
-        .zip(dst)
-        .filter(|(s, d)| reprojection_error_sq(h, **s, **d) <= thr_sq)
+/// [`msac_cost`], stopping as soon as the partial sum reaches `bound` (a hypothesis that
+/// cannot beat the best so far; the terms are non-negative, so the comparison with the best
+/// comes out the same).
+#[inline(never)]
+fn msac_cost_below<T: Real>(
+    h: &Mat3<T>,
+    c: &dyn Correspondences<T>,
+    thr_sq: T,
+    bound: Option<T>,
+) -> T {
+    let mut cost = T::zero();
+    for i in 0..c.len() {
+        cost += reprojection_error_sq(h, c.src(i), c.dst(i)).min(thr_sq);
+        if bound.is_some_and(|b| cost >= b) {
+            return cost;
+        }
+    }
+    cost
+}
+
+fn count_inliers<T: Real>(h: &Mat3<T>, c: &dyn Correspondences<T>, thr_sq: T) -> usize {
+    (0..c.len())
+        .filter(|&i| reprojection_error_sq(h, c.src(i), c.dst(i)) <= thr_sq)
         .count()
 }
 
-/// Robust homography (module doc). `weights` (one per correspondence, finite, `>= 0`) weight
-/// the least-squares steps; `inliers` (one per correspondence) receives the final inlier mask.
-/// Errors: mismatched lengths, a NaN or infinite value, fewer than four correspondences, or no
-/// hypothesis with four inliers.
+/// Robust homography (module doc) of the correspondences `c` (their weights weight the
+/// least-squares steps); `inliers`, when given (one entry per correspondence), receives the
+/// final inlier mask. Errors: a mask of another length, a NaN or infinite value, fewer than
+/// four correspondences, or no hypothesis with four inliers.
 pub fn ransac<T: Real>(
-    src: &[Point<T>],
-    dst: &[Point<T>],
-    weights: Option<&[T]>,
+    c: &impl Correspondences<T>,
     params: &RansacParams<T>,
-    inliers: &mut [bool],
+    inliers: Option<&mut [bool]>,
 ) -> Result<Ransac<T>, Error> {
-    check(src, dst, weights)?;
-    let n = src.len();
-    if inliers.len() != n {
-        return Err(Error::LengthMismatch {
-            src: n,
-            other: inliers.len(),
-        });
+    ransac_dyn(c, params, inliers)
+}
+
+/// [`ransac`] through one instance per float type (the firmware's flash holds one copy).
+#[inline(never)]
+fn ransac_dyn<T: Real>(
+    c: &dyn Correspondences<T>,
+    params: &RansacParams<T>,
+    inliers: Option<&mut [bool]>,
+) -> Result<Ransac<T>, Error> {
+    let n = c.len();
+    if let Some(m) = inliers.as_deref() {
+        if m.len() != n {
+            return Err(Error::LengthMismatch {
+                src: n,
+                other: m.len(),
+            });
+        }
     }
+    check(c)?;
     if n < MIN_POINTS {
         return Err(Error::TooFew {
             got: n,
@@ -507,9 +605,10 @@ pub fn ransac<T: Real>(
         });
     }
     let thr_sq = params.threshold * params.threshold;
-    let weight = |i: usize| weights.map_or(T::one(), |w| w[i]);
     let inliers_of = |h: Mat3<T>| {
-        move |i: usize| (reprojection_error_sq(&h, src[i], dst[i]) <= thr_sq).then(|| weight(i))
+        move |i: usize| {
+            (reprojection_error_sq(&h, c.src(i), c.dst(i)) <= thr_sq).then(|| c.weight(i))
+        }
     };
     let mut rng = SplitMix64(params.seed);
     let mut best: Option<(T, Mat3<T>)> = None;
@@ -526,31 +625,36 @@ pub fn ransac<T: Real>(
                 k += 1;
             }
         }
-        let s4 = idx.map(|i| src[i]);
-        let d4 = idx.map(|i| dst[i]);
+        let s4 = idx.map(|i| c.src(i));
+        let d4 = idx.map(|i| c.dst(i));
         if sample_degenerate(&s4) || sample_degenerate(&d4) {
             continue;
         }
         iterations += 1;
-        let Ok(h) = dlt_selected(&s4, &d4, |_| Some(T::one())) else {
+        let sample = Slices {
+            src: &s4,
+            dst: &d4,
+            weights: None,
+        };
+        let Ok(h) = dlt_selected(&sample, &|_| Some(T::one())) else {
             continue;
         };
-        let cost = msac_cost(&h, src, dst, thr_sq);
-        if best.as_ref().is_none_or(|(c, _)| cost < *c) {
+        let cost = msac_cost_below(&h, c, thr_sq, best.as_ref().map(|(b, _)| *b));
+        if best.as_ref().is_none_or(|(b, _)| cost < *b) {
             // Local optimisation: weighted least-squares refits on the new best's inliers
             // while they lower the cost (at most 4), so one lucky sample is enough.
             let (mut cost, mut h) = (cost, h);
             for _ in 0..4 {
-                let Ok(fit) = dlt_selected(src, dst, inliers_of(h)) else {
+                let Ok(fit) = dlt_selected(c, &inliers_of(h)) else {
                     break;
                 };
-                let c = msac_cost(&fit, src, dst, thr_sq);
-                if c >= cost {
+                let f = msac_cost(&fit, c, thr_sq);
+                if f >= cost {
                     break;
                 }
-                (cost, h) = (c, fit);
+                (cost, h) = (f, fit);
             }
-            let count = count_inliers(&h, src, dst, thr_sq);
+            let count = count_inliers(&h, c, thr_sq);
             best = Some((cost, h));
             let ratio = T::c(count as f64 / n as f64);
             let p_good = ratio * ratio * ratio * ratio;
@@ -565,26 +669,30 @@ pub fn ransac<T: Real>(
         }
     }
     let (mut cost, mut h) = best.ok_or(Error::NoModel)?;
-    if count_inliers(&h, src, dst, thr_sq) < MIN_POINTS {
+    if count_inliers(&h, c, thr_sq) < MIN_POINTS {
         return Err(Error::NoModel);
     }
     // Refit on the inliers twice (the inlier set can change once the estimate improves).
     let mut covariance = None;
     for _ in 0..2 {
-        let Ok(fit) = dlt_selected(src, dst, inliers_of(h)) else {
+        let Ok(fit) = dlt_selected(c, &inliers_of(h)) else {
             break;
         };
-        let lm = refine_lm_selected(&fit, src, dst, inliers_of(h), params.lm_iterations);
-        let c = msac_cost(&lm.h, src, dst, thr_sq);
-        if c >= cost {
+        let lm = refine_lm_selected(&fit, c, &inliers_of(h), params.lm_iterations);
+        let f = msac_cost(&lm.h, c, thr_sq);
+        if f >= cost {
             break;
         }
-        (h, cost, covariance) = (lm.h, c, lm.covariance);
+        (h, cost, covariance) = (lm.h, f, lm.covariance);
     }
     let mut n_inliers = 0;
-    for (i, m) in inliers.iter_mut().enumerate() {
-        *m = reprojection_error_sq(&h, src[i], dst[i]) <= thr_sq;
-        n_inliers += usize::from(*m);
+    let mut mask = inliers;
+    for i in 0..n {
+        let inlier = reprojection_error_sq(&h, c.src(i), c.dst(i)) <= thr_sq;
+        n_inliers += usize::from(inlier);
+        if let Some(m) = mask.as_deref_mut() {
+            m[i] = inlier;
+        }
     }
     Ok(Ransac {
         h: normalize(h),

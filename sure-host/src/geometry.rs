@@ -101,7 +101,8 @@ pub fn ransac_homography_weighted(
         ..hg::RansacParams::default()
     };
     let mut inliers = vec![false; src.len()];
-    let r = hg::ransac(src, dst, weights, &p, &mut inliers).ok()?;
+    let c = hg::Slices::new(src, dst, weights).ok()?;
+    let r = hg::ransac(&c, &p, Some(&mut inliers)).ok()?;
     Some(RansacResult {
         h: r.h,
         inliers,

@@ -261,9 +261,9 @@ pub enum Weighting {
     InverseVariance,
 }
 
-/// The variance floor of [`Weighting::InverseVariance`], cells^2 of the model-input grid:
-/// (0.008 px)^2, below every refined match's variance seen (3.5e-6 cells^2 on the demo pair).
-pub const VARIANCE_FLOOR: f32 = 1e-6;
+/// The variance floor of [`Weighting::InverseVariance`], cells^2 of the model-input grid
+/// (`sure_geometry::homography::MATCH_VARIANCE_FLOOR`, the firmware's).
+pub const VARIANCE_FLOOR: f32 = sure_geometry::homography::MATCH_VARIANCE_FLOOR;
 
 impl Weighting {
     /// The weights of `matches` (`None` for [`Weighting::None`]).

@@ -91,27 +91,103 @@ pub struct Results {
     pub frame: u32,
     /// The matches, in the firmware's order.
     pub matches: Vec<Bits>,
+    /// The homography block: status (0 fitted, 1 not run, 2 + error variant), inliers,
+    /// iterations, the bits of H row-major.
+    pub homography: [u32; 12],
 }
 
-/// Reads a results file: magic `SUREFWM2`, u32 LE key, frame and count, then `count` x 8 u32
-/// LE ([`Bits`]). Panics with the path on a malformed file.
+/// The matches as the firmware's homography fit reads them (`sure_match_loop::MatchPoints`):
+/// A points to B points, weighted by `1 / (u_a + u_e)` when `weighted`.
+struct MatchPoints<'m> {
+    matches: &'m [Match],
+    weighted: bool,
+}
+
+impl sure_geometry::homography::Correspondences<f32> for MatchPoints<'_> {
+    fn len(&self) -> usize {
+        self.matches.len()
+    }
+    fn src(&self, i: usize) -> [f32; 2] {
+        self.matches[i].a
+    }
+    fn dst(&self, i: usize) -> [f32; 2] {
+        self.matches[i].b
+    }
+    fn weight(&self, i: usize) -> f32 {
+        use sure_geometry::homography as hg;
+        if self.weighted {
+            let m = &self.matches[i];
+            hg::inverse_variance_weight(m.aleatoric + m.epistemic, hg::MATCH_VARIANCE_FLOOR)
+        } else {
+            1.0
+        }
+    }
+}
+
+/// The homography block the firmware writes for `matches` of a `width x height` frame pair,
+/// computed here in f32 with the firmware's settings (`sure_match_loop::HomographyConfig::new`:
+/// threshold `max(1, 3 S / 480)` px, seed 0, at most 500 hypotheses, the crate's defaults
+/// otherwise).
+pub fn host_homography_block(
+    matches: &[Match],
+    weighted: bool,
+    width: usize,
+    height: usize,
+) -> [u32; 12] {
+    use sure_geometry::homography as hg;
+    let s = width.min(height) as f32;
+    let params = hg::RansacParams {
+        threshold: (3.0 * s / 480.0).max(1.0),
+        seed: 0,
+        max_iterations: 500,
+        ..hg::RansacParams::default()
+    };
+    let c = MatchPoints { matches, weighted };
+    let mut block = [0u32; 12];
+    match hg::ransac(&c, &params, None) {
+        Ok(fit) => {
+            block[1] = fit.n_inliers as u32;
+            block[2] = fit.iterations as u32;
+            for (o, v) in block[3..].iter_mut().zip(fit.h.iter().flatten()) {
+                *o = v.to_bits();
+            }
+        }
+        Err(e) => {
+            use sure_geometry::Error as G;
+            block[0] = 2 + match e {
+                G::TooFew { .. } => 0,
+                G::LengthMismatch { .. } => 1,
+                G::NonFinite { .. } => 2,
+                G::Degenerate => 3,
+                G::NoModel => 4,
+            };
+        }
+    }
+    block
+}
+
+/// Reads a results file: magic `SUREFWM3`, u32 LE key, frame and count, then `count` x 8 u32
+/// LE ([`Bits`]), then the 12 u32 LE of the homography block. Panics with the path on a
+/// malformed file.
 pub fn read_results(path: &Path) -> Results {
     let b = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     assert!(
-        b.len() >= 20 && &b[..8] == b"SUREFWM2",
+        b.len() >= 20 && &b[..8] == b"SUREFWM3",
         "{}: bad header",
         path.display()
     );
     let word = |o: usize| u32::from_le_bytes(b[o..o + 4].try_into().expect("4 bytes"));
     let (key, frame, n) = (word(8), word(12), word(16) as usize);
-    assert_eq!(b.len(), 20 + 32 * n, "{}: length", path.display());
+    assert_eq!(b.len(), 20 + 32 * n + 48, "{}: length", path.display());
     let matches = (0..n)
         .map(|k| std::array::from_fn(|f| word(20 + 32 * k + 4 * f)))
         .collect();
+    let homography = std::array::from_fn(|f| word(20 + 32 * n + 4 * f));
     Results {
         key,
         frame,
         matches,
+        homography,
     }
 }
 

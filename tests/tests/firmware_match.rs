@@ -479,21 +479,11 @@ fn matcher_elf() -> PathBuf {
     root.join("firmware-example/target/thumbv7em-none-eabihf/release/matcher")
 }
 
-/// One results file of the firmware: (key, frame, matches).
+/// One results file of the firmware: (key, frame, matches), through the shared reader
+/// (`sure_tests::firmware::read_results`, which also checks the homography block's length).
 fn read_results(path: &Path) -> Pair {
-    let b = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    assert!(
-        b.len() >= 20 && &b[..8] == b"SUREFWM2",
-        "{}: bad header",
-        path.display()
-    );
-    let word = |o: usize| u32::from_le_bytes(b[o..o + 4].try_into().expect("4 bytes"));
-    let (key, frame, n) = (word(8), word(12), word(16) as usize);
-    assert_eq!(b.len(), 20 + 32 * n, "{}: length", path.display());
-    let matches = (0..n)
-        .map(|k| std::array::from_fn(|f| word(20 + 32 * k + 4 * f)))
-        .collect();
-    (key, frame, matches)
+    let r = sure_tests::firmware::read_results(path);
+    (r.key, r.frame, r.matches)
 }
 
 /// Static RAM of `elf` as `scripts/size-report.sh` counts it (`.data` + `.bss` + `.uninit`).
@@ -667,7 +657,6 @@ fn firmware_matches_are_bit_identical_to_the_host() {
     for i in 1..frames.len() {
         got.push(read_results(&out_dir.join(format!("frame_{i:03}.bin"))));
     }
-    let _ = std::fs::remove_dir_all(&out_dir);
     assert_eq!(got.len(), expected.len());
     for (g, e) in got.iter().zip(&expected) {
         assert_eq!((g.0, g.1), (e.0, e.1), "keyframe of frame {}", e.1);
@@ -682,7 +671,27 @@ fn firmware_matches_are_bit_identical_to_the_host() {
         // The log agrees with the file.
         let marker = format!("pair key={} frame={}:", e.0, e.1);
         assert_eq!(field(&log, &marker, "matches"), e.2.len().to_string());
+        // The on-target homography (weighted f32 RANSAC on the output matches) is the host's
+        // f32 fit of the same matches, bit for bit.
+        let path = out_dir.join(format!("frame_{:03}.bin", e.1));
+        let block = sure_tests::firmware::read_results(&path).homography;
+        let ms: Vec<Match> = e.2.iter().map(sure_tests::firmware::from_bits).collect();
+        let want = sure_tests::firmware::host_homography_block(&ms, true, 320, 240);
+        assert_eq!(
+            block[0], 0,
+            "frame {}: the firmware fitted no homography",
+            e.1
+        );
+        assert_eq!(
+            block, want,
+            "frame {}: homography block (status, inliers, iterations, H bits)",
+            e.1
+        );
+        let hmark = format!("homography frame={} key={}:", e.1, e.0);
+        assert_eq!(field(&log, &hmark, "inliers"), block[1].to_string());
+        assert_eq!(field(&log, &hmark, "iterations"), block[2].to_string());
     }
+    let _ = std::fs::remove_dir_all(&out_dir);
     assert_eq!(
         got.iter().map(|p| p.0).collect::<Vec<_>>(),
         [0, 0, 0, 3],
@@ -758,8 +767,8 @@ fn instruction_bounds() -> (u32, Vec<(String, u64)>) {
 fn instructions_within_bounds(log: &str, blob: &[u8]) {
     let (fnv, bounds) = instruction_bounds();
     assert!(
-        bounds.len() >= 8,
-        "budgets/instructions.toml: every stage and the pair"
+        bounds.len() >= 9,
+        "budgets/instructions.toml: every stage, the pair and the homography fit"
     );
     if fnv1a(blob) != fnv {
         println!(
@@ -775,6 +784,10 @@ fn instructions_within_bounds(log: &str, blob: &[u8]) {
             field(log, "pair key=0 frame=1:", "insns")
                 .parse()
                 .expect("insns")
+        } else if stage == "homography" {
+            field(log, "homography frame=1 key=0:", "insns")
+                .parse()
+                .expect("homography insns")
         } else {
             field(log, &format!("stage match frame=1 {stage}:"), "insns")
                 .parse()

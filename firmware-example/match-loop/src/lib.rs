@@ -30,6 +30,7 @@ use sure_core::blob::Model;
 use sure_core::pipeline::refine::{RefineParams, RefineStats};
 use sure_core::pipeline::{Frame, Match};
 use sure_core::quantized::{Precision, QuantMatcher, Stage, StageHook};
+use sure_geometry::homography::{self as hg, Correspondences, Ransac, RansacParams};
 
 /// Clock of the product MCU (STM32H7-class Cortex-M7) for the time estimate.
 pub const TARGET_HZ: u64 = 480_000_000;
@@ -44,17 +45,93 @@ pub trait Clock {
     fn counts(&self, ticks: u64) -> u64;
 }
 
+/// What the loop fitted to a pair's matches: `None` with the fit switched off.
+pub type HomographyFit = Option<Result<Ransac<f32>, sure_geometry::Error>>;
+
 /// Where each pair's matches go (a host file under QEMU; nowhere on a board without storage).
 pub trait ResultSink {
-    /// Takes the matches of frame `seq` against keyframe `key`.
-    fn write(&mut self, key: u32, seq: u32, matches: &[Match]);
+    /// Takes the matches of frame `seq` against keyframe `key` and the homography fitted to
+    /// them.
+    fn write(&mut self, key: u32, seq: u32, matches: &[Match], homography: &HomographyFit);
 }
 
 /// A [`ResultSink`] that keeps nothing: the log alone reports the pairs.
 pub struct NoResults;
 
 impl ResultSink for NoResults {
-    fn write(&mut self, _key: u32, _seq: u32, _matches: &[Match]) {}
+    fn write(&mut self, _key: u32, _seq: u32, _matches: &[Match], _h: &HomographyFit) {}
+}
+
+/// RANSAC's cap on the target: enough for an inlier ratio down to about 0.32 at 0.995
+/// confidence (the adaptive stop needs fewer above it; the loop's refined, filtered matches are
+/// mostly above 0.9), and a bound on the cost of a pair that failed (about 21 k instructions
+/// per hypothesis on 264 matches, measured).
+pub const MAX_HYPOTHESES: usize = 500;
+
+/// The homography fit of each pair (keyframe to frame), on the matches the loop outputs.
+#[derive(Clone, Copy, Debug)]
+pub struct HomographyConfig {
+    /// RANSAC's settings (threshold in pixels of the frame).
+    pub params: RansacParams<f32>,
+    /// Weight the least-squares steps by the matches' inverse variances
+    /// (`1 / (u_a + u_e)`, [`hg::MATCH_VARIANCE_FLOOR`]): on the val split at S = 240 it
+    /// raised the homography AUC@5 from 86.6 to 89.5 (docs/FIRMWARE.md).
+    pub weighted: bool,
+}
+
+impl HomographyConfig {
+    /// The evaluation protocol's threshold for a `width x height` frame (`max(1, 3 S / 480)`
+    /// px, S the short side: 1.5 px at QVGA), seed 0, weights on, at most
+    /// [`MAX_HYPOTHESES`] hypotheses.
+    pub fn new(width: usize, height: usize) -> Self {
+        let s = width.min(height) as f32;
+        HomographyConfig {
+            params: RansacParams {
+                threshold: (3.0 * s / 480.0).max(1.0),
+                seed: 0,
+                max_iterations: MAX_HYPOTHESES,
+                ..RansacParams::default()
+            },
+            weighted: true,
+        }
+    }
+
+    /// Fits the homography that maps the A points of `matches` to their B points.
+    pub fn fit(&self, matches: &[Match]) -> Result<Ransac<f32>, sure_geometry::Error> {
+        let c = MatchPoints {
+            matches,
+            weighted: self.weighted,
+        };
+        hg::ransac(&c, &self.params, None)
+    }
+}
+
+/// The matches as correspondences, read in place (no copy).
+pub struct MatchPoints<'m> {
+    /// The matches.
+    pub matches: &'m [Match],
+    /// Inverse-variance weights (else every match weighs 1).
+    pub weighted: bool,
+}
+
+impl Correspondences<f32> for MatchPoints<'_> {
+    fn len(&self) -> usize {
+        self.matches.len()
+    }
+    fn src(&self, i: usize) -> [f32; 2] {
+        self.matches[i].a
+    }
+    fn dst(&self, i: usize) -> [f32; 2] {
+        self.matches[i].b
+    }
+    fn weight(&self, i: usize) -> f32 {
+        if self.weighted {
+            let m = &self.matches[i];
+            hg::inverse_variance_weight(m.aleatoric + m.epistemic, hg::MATCH_VARIANCE_FLOOR)
+        } else {
+            1.0
+        }
+    }
 }
 
 /// What the loop makes of a capture error; the board's camera decides
@@ -85,11 +162,14 @@ pub struct LoopConfig {
     /// After this many capture faults in a row the keyframe is dropped: the scene may have
     /// moved on, and the next good frame becomes the keyframe.
     pub rekey_after_faults: u32,
+    /// The homography fit of each pair (`None`: matches only).
+    pub homography: Option<HomographyConfig>,
 }
 
 impl LoopConfig {
     /// The defaults for a `width` x `height` frame: re-key below a quarter of the coarse cells,
-    /// refinement on, 100 ms frame timeout, keyframe dropped after 3 faults in a row.
+    /// refinement on, 100 ms frame timeout, keyframe dropped after 3 faults in a row, the
+    /// weighted homography fit on ([`HomographyConfig::new`]).
     pub fn new(width: usize, height: usize) -> Self {
         LoopConfig {
             width,
@@ -98,6 +178,7 @@ impl LoopConfig {
             refine: Some(RefineParams::default()),
             frame_timeout_us: 100_000,
             rekey_after_faults: 3,
+            homography: Some(HomographyConfig::new(width, height)),
         }
     }
 }
@@ -358,8 +439,59 @@ fn match_frame<K: Clock, S: ResultSink>(
         med,
         K::UNIT
     );
-    sink.write(key, seq, matches);
+    let fit = cfg.homography.map(|hc| {
+        let t0 = clock.now();
+        let fit = hc.fit(matches);
+        let cost = clock.counts(clock.now() - t0);
+        log_homography(seq, key, matches.len(), &fit, cost, K::UNIT);
+        fit
+    });
+    sink.write(key, seq, matches, &fit);
     Some((matches.len(), total))
+}
+
+/// Logs a pair's homography fit and its cost.
+fn log_homography(
+    seq: u32,
+    key: u32,
+    n: usize,
+    fit: &Result<Ransac<f32>, sure_geometry::Error>,
+    cost: u64,
+    unit: &str,
+) {
+    match fit {
+        Ok(r) => {
+            let h = r.h;
+            defmt::info!(
+                "homography frame={=u32} key={=u32}: inliers={=usize} of {=usize} iterations={=usize} {=str}={=u64} h=[{=f32} {=f32} {=f32}; {=f32} {=f32} {=f32}; {=f32} {=f32} {=f32}]",
+                seq,
+                key,
+                r.n_inliers,
+                n,
+                r.iterations,
+                unit,
+                cost,
+                h[0][0],
+                h[0][1],
+                h[0][2],
+                h[1][0],
+                h[1][1],
+                h[1][2],
+                h[2][0],
+                h[2][1],
+                h[2][2]
+            );
+        }
+        Err(e) => defmt::warn!(
+            "homography frame={=u32} key={=u32}: no fit from {=usize} matches: {}; {=str}={=u64}",
+            seq,
+            key,
+            n,
+            e,
+            unit,
+            cost
+        ),
+    }
 }
 
 /// Makes `image` the keyframe and logs its cost; `false` (logged) if the matcher refused it,

@@ -7,7 +7,7 @@
 //! Command line (semihosting; `cargo run --release --bin matcher -- ARGS`):
 //!
 //! ```text
-//! matcher FRAMES [OUT_DIR [MIN_MATCHES]] [faults=N[:KIND]] [refine=off]
+//! matcher FRAMES [OUT_DIR [MIN_MATCHES]] [faults=N[:KIND]] [refine=off] [homography=off|unweighted]
 //! ```
 //! * `FRAMES`: host file of `W x H` 8-bit gray frames back to back (`SURE_FRAME`, default
 //!   320x240);
@@ -20,6 +20,8 @@
 //!   `qemu_camera::parse_fault_plan`;
 //! * `refine=off`: the network's own matches and filter (the paper's pipeline; for measuring
 //!   what the refinement adds).
+//! * `homography=off`: no homography fit; `homography=unweighted`: the fit without the
+//!   inverse-variance weights (default: weighted, `sure_match_loop::HomographyConfig`).
 //!
 //! The embedded model is chosen at build time (`SURE_MODEL`, see build.rs).
 #![no_std]
@@ -35,7 +37,7 @@ use sure_core::pipeline::refine::RefineParams;
 use sure_core::pipeline::Match;
 use sure_core::quantized::quant_arena_bytes;
 use sure_core::Config;
-use sure_match_loop::{self as app, stack, Clock, LoopConfig, ResultSink};
+use sure_match_loop::{self as app, stack, Clock, HomographyFit, LoopConfig, ResultSink};
 
 const fn parse_usize(s: &str) -> usize {
     let b = s.as_bytes();
@@ -63,8 +65,11 @@ const _: () = assert!(
 
 /// Results file: magic, then u32 LE key_seq, frame_seq, count, then count x 8 u32 LE: the
 /// bit patterns of a.x, a.y, b.x, b.y, confidence, aleatoric, epistemic (cells²), and the
-/// refinement code (`sure_core::pipeline::Refinement`, 0 = not run).
-const RESULT_MAGIC: &[u8; 8] = b"SUREFWM2";
+/// refinement code (`sure_core::pipeline::Refinement`, 0 = not run); then the homography
+/// block, 12 u32 LE: status (0 fitted, 1 not run, 2 + the `sure_geometry::Error` variant's
+/// index otherwise), inliers, iterations, and the bits of the nine entries of H, row-major
+/// (zero unless fitted).
+const RESULT_MAGIC: &[u8; 8] = b"SUREFWM3";
 /// Bytes of one match record in the results file.
 const RESULT_RECORD: usize = 32;
 
@@ -104,11 +109,13 @@ fn main() -> ! {
     let mut args_buf = [0u8; 512];
     let args = hostfs::cmdline(&mut args_buf).unwrap_or("");
     let words = || args.split(' ').skip(1).filter(|a| !a.is_empty());
-    let mut it = words().filter(|a| !a.starts_with("faults=") && !a.starts_with("refine="));
+    let mut it = words().filter(|a| {
+        !a.starts_with("faults=") && !a.starts_with("refine=") && !a.starts_with("homography=")
+    });
     let Some(frames_path) = it.next() else {
         fail(
             "usage",
-            "matcher FRAMES [OUT_DIR [MIN_MATCHES]] [faults=N[:KIND]] [refine=off]",
+            "matcher FRAMES [OUT_DIR [MIN_MATCHES]] [faults=N[:KIND]] [refine=off] [homography=off|unweighted]",
         )
     };
     let mut cfg = LoopConfig::new(WIDTH, HEIGHT);
@@ -116,6 +123,16 @@ fn main() -> ! {
         None | Some("refine=on") => cfg.refine = Some(RefineParams::default()),
         Some("refine=off") => cfg.refine = None,
         Some(a) => fail("refine= wants on or off", a),
+    }
+    match words().find(|a| a.starts_with("homography=")) {
+        None | Some("homography=on") => {}
+        Some("homography=off") => cfg.homography = None,
+        Some("homography=unweighted") => {
+            if let Some(h) = cfg.homography.as_mut() {
+                h.weighted = false;
+            }
+        }
+        Some(a) => fail("homography= wants on, off or unweighted", a),
     }
     let out_dir = it.next();
     match it.next().map(str::parse::<usize>) {
@@ -237,16 +254,16 @@ struct HostFiles<'a> {
 }
 
 impl ResultSink for HostFiles<'_> {
-    fn write(&mut self, key: u32, seq: u32, matches: &[Match]) {
+    fn write(&mut self, key: u32, seq: u32, matches: &[Match], homography: &HomographyFit) {
         if let Some(dir) = self.dir {
-            write_results(dir, key, seq, matches);
+            write_results(dir, key, seq, matches, homography);
         }
     }
 }
 
 /// Writes `OUT_DIR/frame_NNN.bin` (format: [`RESULT_MAGIC`]).
 #[inline(never)]
-fn write_results(dir: &str, key: u32, seq: u32, matches: &[Match]) {
+fn write_results(dir: &str, key: u32, seq: u32, matches: &[Match], homography: &HomographyFit) {
     let mut path = PathBuf::new();
     let ok = path.push(dir) && path.push("/frame_") && path.push_num(seq, 3) && path.push(".bin");
     let Some(cpath) = ok.then(|| path.as_cstr()).flatten() else {
@@ -282,6 +299,32 @@ fn write_results(dir: &str, key: u32, seq: u32, matches: &[Match]) {
         }
         r = r.and(f.write_all(&buf[..chunk.len() * RESULT_RECORD]));
     }
+    let mut block = [0u32; 12];
+    match homography {
+        None => block[0] = 1,
+        Some(Err(e)) => {
+            use sure_geometry::Error as G;
+            block[0] = 2 + match e {
+                G::TooFew { .. } => 0,
+                G::LengthMismatch { .. } => 1,
+                G::NonFinite { .. } => 2,
+                G::Degenerate => 3,
+                G::NoModel => 4,
+            };
+        }
+        Some(Ok(fit)) => {
+            block[1] = fit.n_inliers as u32;
+            block[2] = fit.iterations as u32;
+            for (o, v) in block[3..].iter_mut().zip(fit.h.iter().flatten()) {
+                *o = v.to_bits();
+            }
+        }
+    }
+    let mut buf = [0u8; 48];
+    for (x, o) in block.iter().zip(buf.chunks_exact_mut(4)) {
+        o.copy_from_slice(&x.to_le_bytes());
+    }
+    r = r.and(f.write_all(&buf));
     if let Err(e) = r {
         fail("cannot write a results file", e);
     }

@@ -78,18 +78,23 @@ fn bad_input_is_an_error_never_a_panic() {
     let mut mask = std::vec![false; src.len()];
     let p = RansacParams::default();
     assert_eq!(
-        ransac(&src, &dst, None, &p, &mut mask).err(),
+        ransac(&Slices::new(&src, &dst, None).unwrap(), &p, Some(&mut mask)).err(),
         Some(Error::NonFinite { index: 7 })
     );
     assert_eq!(
-        ransac(&src, &src[1..], None, &p, &mut mask).err(),
+        Slices::new(&src, &src[1..], None).err(),
         Some(Error::LengthMismatch {
             src: src.len(),
             other: src.len() - 1
         })
     );
     assert_eq!(
-        ransac(&src, &src, None, &p, &mut mask[1..]).err(),
+        ransac(
+            &Slices::new(&src, &src, None).unwrap(),
+            &p,
+            Some(&mut mask[1..])
+        )
+        .err(),
         Some(Error::LengthMismatch {
             src: src.len(),
             other: src.len() - 1
@@ -97,17 +102,27 @@ fn bad_input_is_an_error_never_a_panic() {
     );
     let w = std::vec![-1.0; src.len()];
     assert_eq!(
-        ransac(&src, &src, Some(&w), &p, &mut mask).err(),
+        ransac(
+            &Slices::new(&src, &src, Some(&w)).unwrap(),
+            &p,
+            Some(&mut mask)
+        )
+        .err(),
         Some(Error::NonFinite { index: 0 })
     );
     assert_eq!(
-        ransac(&src[..3], &src[..3], None, &p, &mut mask[..3]).err(),
+        ransac(
+            &Slices::new(&src[..3], &src[..3], None).unwrap(),
+            &p,
+            Some(&mut mask[..3])
+        )
+        .err(),
         Some(Error::TooFew { got: 3, needed: 4 })
     );
     // Every point on one line: no sample is usable.
     let mut m = std::vec![false; line.len()];
     assert_eq!(
-        ransac(&line, &line, None, &p, &mut m).err(),
+        ransac(&Slices::new(&line, &line, None).unwrap(), &p, Some(&mut m)).err(),
         Some(Error::NoModel)
     );
 }
@@ -136,13 +151,18 @@ fn ransac_ignores_outliers<T: Real>(tol: f64) {
     let (src, dst, n_out) = outlier_set::<T>();
     let p = RansacParams::default();
     let mut mask = std::vec![false; src.len()];
-    let r = ransac(&src, &dst, None, &p, &mut mask).unwrap();
+    let r = ransac(&Slices::new(&src, &dst, None).unwrap(), &p, Some(&mut mask)).unwrap();
     assert_eq!(r.n_inliers, src.len() - n_out);
     assert!(mask[..n_out].iter().all(|&b| !b));
     assert!(mask[n_out..].iter().all(|&b| b));
     assert!(corner_error(&r.h) < tol, "{}", corner_error(&r.h));
     let mut again_mask = std::vec![false; src.len()];
-    let again = ransac(&src, &dst, None, &p, &mut again_mask).unwrap();
+    let again = ransac(
+        &Slices::new(&src, &dst, None).unwrap(),
+        &p,
+        Some(&mut again_mask),
+    )
+    .unwrap();
     assert_eq!(again.h, r.h);
     assert_eq!(again.iterations, r.iterations);
     assert_eq!(again_mask, mask);
@@ -187,7 +207,7 @@ fn ransac_prefers_the_precise_model_over_more_inliers() {
             seed,
             ..RansacParams::default()
         };
-        let r = ransac(&src, &dst, None, &p, &mut mask).unwrap();
+        let r = ransac(&Slices::new(&src, &dst, None).unwrap(), &p, Some(&mut mask)).unwrap();
         let e = corner_error(&r.h);
         assert!(
             e < 0.1,
@@ -268,8 +288,13 @@ fn inverse_variance_weights_beat_equal_weights_on_mixed_noise() {
         let w: Vec<f64> = (0..src.len()).map(|i| 1.0 / (amp(i) * amp(i))).collect();
         let p = RansacParams::default();
         let mut m = std::vec![false; src.len()];
-        let plain = ransac(&src, &dst, None, &p, &mut m).unwrap();
-        let weighted = ransac(&src, &dst, Some(&w), &p, &mut m).unwrap();
+        let plain = ransac(&Slices::new(&src, &dst, None).unwrap(), &p, Some(&mut m)).unwrap();
+        let weighted = ransac(
+            &Slices::new(&src, &dst, Some(&w)).unwrap(),
+            &p,
+            Some(&mut m),
+        )
+        .unwrap();
         wins += usize::from(corner_error(&weighted.h) < corner_error(&plain.h));
     }
     assert!(wins >= 8, "weighted closer on {wins} of 10 seeds");
@@ -280,10 +305,20 @@ fn inverse_variance_weights_beat_equal_weights_on_mixed_noise() {
 fn f32_and_f64_fits_agree_to_f32_precision() {
     let (src, dst) = noisy(|_| 1.0, 5);
     let mut m = std::vec![false; src.len()];
-    let r64 = ransac(&src, &dst, None, &RansacParams::default(), &mut m).unwrap();
+    let r64 = ransac(
+        &Slices::new(&src, &dst, None).unwrap(),
+        &RansacParams::default(),
+        Some(&mut m),
+    )
+    .unwrap();
     let s32: Vec<Point<f32>> = src.iter().map(|p| p.map(|v| v as f32)).collect();
     let d32: Vec<Point<f32>> = dst.iter().map(|p| p.map(|v| v as f32)).collect();
-    let r32 = ransac(&s32, &d32, None, &RansacParams::default(), &mut m).unwrap();
+    let r32 = ransac(
+        &Slices::new(&s32, &d32, None).unwrap(),
+        &RansacParams::default(),
+        None,
+    )
+    .unwrap();
     let h64 = r64.h;
     let d = corner_error(&r32.h) - corner_error(&h64);
     assert!(d.abs() < 0.01, "corner errors differ by {d}");
