@@ -8,10 +8,11 @@
 //!   weighted per match (inverse-variance weights from the matches' uncertainties), and the
 //!   covariance of the result.
 //!
-//! Linear algebra is nalgebra's (without std or alloc): the symmetric eigen-decomposition of
-//! the DLT's normal matrix and the Cholesky solves of Levenberg-Marquardt. The float
-//! functions come from libm on every target, and Rust never fuses a multiply and an add, so an
-//! f32 fit gives the same bits on the host as on the M7.
+//! Linear algebra is nalgebra's (without std or alloc): one 8x8 Cholesky solve serves the DLT
+//! (h33 = 1 on Hartley-normalised points) and Levenberg-Marquardt, and the covariance. The
+//! float functions come from libm on every target, and Rust never fuses a multiply and an add,
+//! so an f32 fit gives the same bits on the host as on the M7 (`tests/tests/firmware_match.rs`
+//! checks that on every pair of the committed stream).
 //!
 //! Determinism: RANSAC draws its samples from [`SplitMix64`] seeded by the caller; the same
 //! matches and seed give the same model on every run and machine.
