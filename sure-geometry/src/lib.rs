@@ -63,3 +63,17 @@ pub enum Error {
     /// No hypothesis had the model's minimum of inliers.
     NoModel,
 }
+
+impl Error {
+    /// A small number per variant (0 too few, 1 length mismatch, 2 non-finite, 3 degenerate,
+    /// 4 no model), for results files and other binary records.
+    pub fn code(&self) -> u32 {
+        match self {
+            Error::TooFew { .. } => 0,
+            Error::LengthMismatch { .. } => 1,
+            Error::NonFinite { .. } => 2,
+            Error::Degenerate => 3,
+            Error::NoModel => 4,
+        }
+    }
+}

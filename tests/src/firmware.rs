@@ -97,7 +97,10 @@ pub struct Results {
 }
 
 /// The matches as the firmware's homography fit reads them (`sure_match_loop::MatchPoints`):
-/// A points to B points, weighted by `1 / (u_a + u_e)` when `weighted`.
+/// A points to B points, weighted by `1 / (u_a + u_e)` when `weighted`. Restated here on
+/// purpose, not shared: the loop crate links only into firmware (its logs need a defmt
+/// logger), and this is the host's independent statement of the contract that
+/// `firmware_match` holds the firmware to, bit for bit.
 struct MatchPoints<'m> {
     matches: &'m [Match],
     weighted: bool,
@@ -152,16 +155,7 @@ pub fn host_homography_block(
                 *o = v.to_bits();
             }
         }
-        Err(e) => {
-            use sure_geometry::Error as G;
-            block[0] = 2 + match e {
-                G::TooFew { .. } => 0,
-                G::LengthMismatch { .. } => 1,
-                G::NonFinite { .. } => 2,
-                G::Degenerate => 3,
-                G::NoModel => 4,
-            };
-        }
+        Err(e) => block[0] = 2 + e.code(),
     }
     block
 }

@@ -270,6 +270,22 @@ pub fn int8_model(blob: &[u8]) -> Result<Model<'_>, Stop> {
     }
 }
 
+/// Logs the image's start line: the blob (size, FNV-1a hash, which the host tests compare with
+/// their file), the frame size, the arena and the loop's settings.
+pub fn log_start(blob: &[u8], arena_bytes: usize, cfg: &LoopConfig) {
+    defmt::info!(
+        "matcher: model {=usize} B fnv={=u32:#010x} int8, frame {=usize}x{=usize}, arena {=usize} B, min_matches={=usize}, refine={=bool}, homography={=bool}",
+        blob.len(),
+        fnv1a(blob),
+        cfg.width,
+        cfg.height,
+        arena_bytes,
+        cfg.min_matches,
+        cfg.refine.is_some(),
+        cfg.homography.is_some()
+    );
+}
+
 /// Builds the matcher for `width` x `height` frames in `slot` (in place, and out of line: its
 /// construction's temporaries stay out of the caller's frame); logs a refusal.
 #[inline(never)]
@@ -607,7 +623,7 @@ fn lower_median(m: &[Match], f: fn(&Match) -> f32) -> f32 {
 }
 
 /// FNV-1a, to name the embedded blob in the log (the host test compares it with its file).
-pub fn fnv1a(bytes: &[u8]) -> u32 {
+fn fnv1a(bytes: &[u8]) -> u32 {
     bytes.iter().fold(0x811c_9dc5u32, |h, &b| {
         (h ^ u32::from(b)).wrapping_mul(0x0100_0193)
     })

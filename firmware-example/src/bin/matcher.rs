@@ -66,8 +66,8 @@ const _: () = assert!(
 /// Results file: magic, then u32 LE key_seq, frame_seq, count, then count x 8 u32 LE: the
 /// bit patterns of a.x, a.y, b.x, b.y, confidence, aleatoric, epistemic (cells²), and the
 /// refinement code (`sure_core::pipeline::Refinement`, 0 = not run); then the homography
-/// block, 12 u32 LE: status (0 fitted, 1 not run, 2 + the `sure_geometry::Error` variant's
-/// index otherwise), inliers, iterations, and the bits of the nine entries of H, row-major
+/// block, 12 u32 LE: status (0 fitted, 1 not run, 2 + `sure_geometry::Error::code`
+/// otherwise), inliers, iterations, and the bits of the nine entries of H, row-major
 /// (zero unless fitted).
 const RESULT_MAGIC: &[u8; 8] = b"SUREFWM3";
 /// Bytes of one match record in the results file.
@@ -155,16 +155,7 @@ fn main() -> ! {
     let Ok(model) = app::int8_model(blob) else {
         exit(false)
     };
-    defmt::info!(
-        "matcher: model {=usize} B fnv={=u32:#010x} int8, frame {=usize}x{=usize}, arena {=usize} B, min_matches={=usize}, refine={=bool}",
-        blob.len(),
-        app::fnv1a(blob),
-        WIDTH,
-        HEIGHT,
-        ARENA_BYTES,
-        cfg.min_matches,
-        cfg.refine.is_some()
-    );
+    app::log_start(blob, ARENA_BYTES, &cfg);
     let clock = Icount;
     let t0 = clock.now();
     // The matcher lives in `main`'s frame and is built there in place (`new_in`): its
@@ -302,16 +293,7 @@ fn write_results(dir: &str, key: u32, seq: u32, matches: &[Match], homography: &
     let mut block = [0u32; 12];
     match homography {
         None => block[0] = 1,
-        Some(Err(e)) => {
-            use sure_geometry::Error as G;
-            block[0] = 2 + match e {
-                G::TooFew { .. } => 0,
-                G::LengthMismatch { .. } => 1,
-                G::NonFinite { .. } => 2,
-                G::Degenerate => 3,
-                G::NoModel => 4,
-            };
-        }
+        Some(Err(e)) => block[0] = 2 + e.code(),
         Some(Ok(fit)) => {
             block[1] = fit.n_inliers as u32;
             block[2] = fit.iterations as u32;

@@ -97,17 +97,8 @@ fn main() -> ! {
         fail("no int8 model")
     };
     let cfg = LoopConfig::new(WIDTH, HEIGHT);
-    defmt::info!(
-        "matcher: model {=usize} B fnv={=u32:#010x} int8, frame {=usize}x{=usize}, arena {=usize} B, min_matches={=usize}, refine={=bool}, core {=u32} Hz",
-        blob.len(),
-        app::fnv1a(blob),
-        WIDTH,
-        HEIGHT,
-        ARENA_BYTES,
-        cfg.min_matches,
-        cfg.refine.is_some(),
-        SYSCLK_HZ
-    );
+    app::log_start(blob, ARENA_BYTES, &cfg);
+    defmt::info!("board: STM32H743, core {=u32} Hz", SYSCLK_HZ);
     let t0 = clock.now();
     let mut slot = None;
     let Ok(qm) = app::new_matcher(&model, &mut bufs.arena[..], &mut slot, WIDTH, HEIGHT) else {
