@@ -92,6 +92,17 @@ impl<'a, T: Real> Slices<'a, T> {
     }
 }
 
+impl<'a, T> Slices<'a, T> {
+    /// Unweighted, without the length check (the caller's arrays have equal lengths).
+    pub(crate) fn pair(src: &'a [Point<T>], dst: &'a [Point<T>]) -> Self {
+        Slices {
+            src,
+            dst,
+            weights: None,
+        }
+    }
+}
+
 impl<T: Real> Correspondences<T> for Slices<'_, T> {
     fn len(&self) -> usize {
         self.src.len()
@@ -183,7 +194,7 @@ pub fn reprojection_error_sq<T: Real>(h: &Mat3<T>, s: Point<T>, d: Point<T>) -> 
 }
 
 /// Checks the values: finite coordinates, finite non-negative weights.
-fn check<T: Real>(c: &dyn Correspondences<T>) -> Result<(), Error> {
+pub(crate) fn check<T: Real>(c: &dyn Correspondences<T>) -> Result<(), Error> {
     for i in 0..c.len() {
         let (p, q, w) = (c.src(i), c.dst(i), c.weight(i));
         let ok = p[0].finite() && p[1].finite() && q[0].finite() && q[1].finite();
@@ -196,7 +207,7 @@ fn check<T: Real>(c: &dyn Correspondences<T>) -> Result<(), Error> {
 
 /// Hartley normalisation of the points `p(i)` for the `count` indices `sel` picks: a
 /// similarity moving their centroid to the origin and their mean distance to it to sqrt(2).
-fn hartley<T: Real>(
+pub(crate) fn hartley<T: Real>(
     n: usize,
     sel: &dyn Fn(usize) -> Option<T>,
     p: &dyn Fn(usize) -> Point<T>,
@@ -520,6 +531,23 @@ pub struct Ransac<T> {
     pub covariance: Option<[[T; 8]; 8]>,
 }
 
+/// Hypotheses needed to draw one all-inlier sample with probability `confidence` when a
+/// sample is all inliers with probability `p_good`, at most `max`: `log(1 - confidence) /
+/// log(1 - p_good)`. `ln_1p` keeps a tiny `p_good` from rounding `1 - p_good` to 1 (in f32
+/// below 6e-8, an inlier ratio under 1.6 % for four points), which would give an infinite
+/// quotient and, rounded, a stop after one hypothesis.
+pub(crate) fn adaptive_iterations<T: Real>(p_good: T, confidence: T, max: usize) -> usize {
+    let denom = (-p_good).ln_1p();
+    if !(p_good > T::zero()) || !(denom < T::zero()) {
+        return max;
+    }
+    let k = (T::one() - confidence).ln() / denom;
+    if !k.finite() {
+        return max;
+    }
+    (k.ceil().max(T::one()).as_f64() as usize).min(max)
+}
+
 /// Whether three points are (nearly) collinear.
 fn collinear<T: Real>(a: Point<T>, b: Point<T>, c: Point<T>) -> bool {
     let (bx, by, cx, cy) = (b[0] - a[0], b[1] - a[1], c[0] - a[0], c[1] - a[1]);
@@ -660,11 +688,8 @@ fn ransac_dyn<T: Real>(
             let p_good = ratio * ratio * ratio * ratio;
             needed = if p_good >= T::one() - T::c(1e-12) {
                 iterations
-            } else if p_good <= T::zero() {
-                params.max_iterations
             } else {
-                let k = (T::one() - params.confidence).ln() / (T::one() - p_good).ln();
-                (k.ceil().max(T::one()).as_f64() as usize).min(params.max_iterations)
+                adaptive_iterations(p_good, params.confidence, params.max_iterations)
             };
         }
     }

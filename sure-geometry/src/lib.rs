@@ -8,6 +8,11 @@
 //!   weighted per match (inverse-variance weights from the matches' uncertainties), and the
 //!   covariance of the result.
 //!
+//! * [`pose`]: the general model for calibrated cameras: the essential matrix by the
+//!   normalised eight-point algorithm in the same seeded MSAC RANSAC with local optimisation,
+//!   its decomposition with the cheirality check, Levenberg-Marquardt on the Sampson
+//!   distances over rotation and translation direction, weighted, with the covariance.
+//!
 //! Linear algebra is nalgebra's (without std or alloc): one 8x8 Cholesky solve serves the DLT
 //! (h33 = 1 on Hartley-normalised points) and Levenberg-Marquardt, and the covariance. The
 //! float functions come from libm on every target, and Rust never fuses a multiply and an add,
@@ -19,8 +24,12 @@
 #![no_std]
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
+// `!(x > bound)` is meant: it is true for NaN as well, which is how the solvers reject a
+// non-finite pivot, determinant or residual in one comparison.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod homography;
+pub mod pose;
 mod real;
 mod sampler;
 
@@ -60,13 +69,17 @@ pub enum Error {
     /// The points do not determine the model (all on a line, coincident, or a singular
     /// system).
     Degenerate,
-    /// No hypothesis had the model's minimum of inliers.
+    /// No hypothesis had the model's minimum of inliers (for a pose: in front of both
+    /// cameras).
     NoModel,
+    /// Camera intrinsics that are not finite, a focal length that is not positive, or a
+    /// camera matrix with skew or a bottom row other than `[0, 0, 1]`.
+    InvalidIntrinsics,
 }
 
 impl Error {
     /// A small number per variant (0 too few, 1 length mismatch, 2 non-finite, 3 degenerate,
-    /// 4 no model), for results files and other binary records.
+    /// 4 no model, 5 invalid intrinsics), for results files and other binary records.
     pub fn code(&self) -> u32 {
         match self {
             Error::TooFew { .. } => 0,
@@ -74,6 +87,7 @@ impl Error {
             Error::NonFinite { .. } => 2,
             Error::Degenerate => 3,
             Error::NoModel => 4,
+            Error::InvalidIntrinsics => 5,
         }
     }
 }
