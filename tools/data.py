@@ -5,6 +5,8 @@
     python tools/data.py hpatches               # val sequences -> data/hpatches-val (640x480)
     python tools/data.py hpatches --n 4 --size 320x240 --out tests/data/hpatches-mini
     python tools/data.py preview --out /tmp/pairs.png   # a sheet of sampled training pairs
+    python tools/data.py pose                   # rendered non-planar pairs -> data/pose-val (640x480)
+    python tools/data.py pose --n 6 --out tests/data/pose-mini --seed 77
 
 Everything is cached: the .deb files in data/cache, the unpacked images in
 data/cache/unpacked/<package>; rerunning `build` only re-screens. See `sure_ref/data.py`.
@@ -61,6 +63,15 @@ def cmd_hpatches(args) -> None:
     print(f"wrote {len(seqs)} sequences at {w}x{h} to {args.out}")
 
 
+def cmd_pose(args) -> None:
+    from sure_ref import render
+
+    w, h = parse_size(args.size)
+    files = D.pool_files(Path(args.root), args.split)
+    n = render.write_pose_set(files, Path(args.out), args.n, w, h, seed=args.seed)
+    print(f"wrote {n} rendered pairs at {w}x{h} (textures: {len(files)} {args.split} images) to {args.out}")
+
+
 def cmd_preview(args) -> None:
     import cv2
     import numpy as np
@@ -101,6 +112,14 @@ def main(argv=None) -> None:
     hp.add_argument("--size", default="640x480")
     hp.add_argument("--seed", type=int, default=1234)
     hp.set_defaults(fn=cmd_hpatches)
+    po = sub.add_parser("pose", help="render non-planar scenes with exact relative poses "
+                        "(glue-factory's MegaDepth-1500 layout) from a pool split's textures")
+    po.add_argument("--out", default=str(ROOT / "data" / "pose-val"))
+    po.add_argument("--split", default="val")
+    po.add_argument("--n", type=int, default=60)
+    po.add_argument("--size", default="640x480")
+    po.add_argument("--seed", type=int, default=4321)
+    po.set_defaults(fn=cmd_pose)
     pv = sub.add_parser("preview", help="a PNG sheet of sampled pairs with warped points")
     pv.add_argument("--out", default="/tmp/sure-pairs.png")
     pv.add_argument("--split", default="train")

@@ -611,7 +611,7 @@ pub fn ransac<T: Real>(
 
 /// [`ransac`] through one instance per float type (the firmware's flash holds one copy).
 #[inline(never)]
-fn ransac_dyn<T: Real>(
+pub(crate) fn ransac_dyn<T: Real>(
     c: &dyn Correspondences<T>,
     params: &RansacParams<T>,
     inliers: Option<&mut [bool]>,

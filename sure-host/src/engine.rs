@@ -66,6 +66,21 @@ impl Match {
         }
     }
 
+    /// A match from another method (`sure eval pose --matches`): no confidence to rank by (1),
+    /// no uncertainty (NaN), not refined.
+    pub fn external(a: [f32; 2], b: [f32; 2]) -> Self {
+        Match {
+            a,
+            b,
+            confidence: 1.0,
+            aleatoric: f32::NAN,
+            epistemic: f32::NAN,
+            net_aleatoric: f32::NAN,
+            net_epistemic: f32::NAN,
+            refine: Refinement::NOT_RUN,
+        }
+    }
+
     /// The `sure-core` record (without the network's u).
     pub fn to_core(self) -> CoreMatch {
         CoreMatch {

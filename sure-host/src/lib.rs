@@ -8,6 +8,7 @@ pub mod hpatches;
 pub mod image_io;
 pub mod import;
 pub mod macs;
+pub mod pose_eval;
 pub mod quantize;
 pub mod report;
 pub mod uncertainty;

@@ -354,3 +354,103 @@ fn a_first_hypothesis_with_few_inliers_does_not_stop_the_search() {
     assert_eq!(adaptive_iterations(0.8f64.powi(8), 0.999, 1000), 38);
     assert_eq!(adaptive_iterations(0.8f32.powi(8), 0.999, 1000), 38);
 }
+
+fn ground_scene(
+    off_every: usize,
+    noise: f64,
+) -> (Vec<Point<f64>>, Vec<Point<f64>>, Mat3<f64>, [f64; 3]) {
+    let r = rot([0.2, 1.0, 0.0], 6.0);
+    let t = [0.5, -0.1, 0.3];
+    let (rm, tv) = (from_mat3(&r), Vector3::from(t));
+    let k = k();
+    let mut rng = SplitMix64(31);
+    let (mut src, mut dst) = (Vec::new(), Vec::new());
+    while src.len() < 300 {
+        let on_plane = off_every == 0 || src.len() % off_every != 0;
+        let (x, y, z) = if on_plane {
+            // The plane y = 1.5 (camera 1.5 above the ground), depths 3 to 12.
+            let z = 3.0 + 9.0 * unit(&mut rng);
+            ((unit(&mut rng) - 0.5) * z, 1.5, z)
+        } else {
+            let z = 5.0 + unit(&mut rng);
+            ((unit(&mut rng) - 0.5) * 2.0, 0.5 + unit(&mut rng), z)
+        };
+        let p = Vector3::new(x, y, z);
+        let q = rm * p + tv;
+        let a = [k.fx * x / z + k.cx, k.fy * y / z + k.cy];
+        let b = [k.fx * q[0] / q[2] + k.cx, k.fy * q[1] / q[2] + k.cy];
+        if !(0.0..640.0).contains(&a[0]) || !(0.0..480.0).contains(&a[1]) {
+            continue;
+        }
+        let n = |rng: &mut SplitMix64| (unit(rng) - 0.5) * noise;
+        src.push(a);
+        dst.push([b[0] + n(&mut rng), b[1] + n(&mut rng)]);
+    }
+    (src, dst, r, t)
+}
+
+#[test]
+fn a_planar_scene_takes_the_homography_start() {
+    // Every point on the ground (a drone's view), exact: no eight-point sample gives an
+    // essential matrix; the homography's decomposition gives the pose. Two views of one plane
+    // allow two motions that put every point in front of both cameras (the classic two-fold
+    // ambiguity); either is a correct answer to the data, and the true one must be among them.
+    let (src, dst, r, t) = ground_scene(0, 0.0);
+    let k = k();
+    let px = Slices::new(&src, &dst, None).unwrap();
+    let c = Calibrated::new(&px, k, k);
+    assert_eq!(eight_point(&c).unwrap_err(), Error::Degenerate);
+    let params = PoseParams {
+        threshold: threshold_from_pixels(1.0, &k, &k),
+        ..PoseParams::default()
+    };
+    let p = ransac(&c, &params, None).unwrap();
+    assert_eq!((p.n_inliers, p.n_in_front), (300, 300));
+    assert!(p.cost < 1e-16, "{}", p.cost);
+    let (rm, tv) = (from_mat3(&r), Vector3::from(t));
+    let h = rm + tv * Vector3::new(0.0, 1.0, 0.0).transpose() / 1.5;
+    let valid: Vec<(Mat3<f64>, [f64; 3])> = homography_poses(&h)
+        .into_iter()
+        .flatten()
+        .filter(|(hr, ht)| (0..c.len()).all(|i| in_front(hr, ht, c.src(i), c.dst(i))))
+        .map(|(hr, ht)| (to_mat3(&hr), [ht[0], ht[1], ht[2]]))
+        .collect();
+    let near = |a: &(Mat3<f64>, [f64; 3]), r: &Mat3<f64>, t: &[f64; 3]| {
+        rotation_error_deg(&a.0, r) < 0.01 && translation_error_deg(&a.1, t) < 0.1
+    };
+    assert!(
+        valid.iter().any(|v| near(v, &r, &t)),
+        "truth not among {valid:?}"
+    );
+    assert!(
+        valid.iter().any(|v| near(v, &p.r, &p.t)),
+        "{p:?} not among {valid:?}"
+    );
+    // Mostly planar with noise (4 % on a box): recovered as well.
+    let (src, dst, r, t) = ground_scene(25, 0.6);
+    let px = Slices::new(&src, &dst, None).unwrap();
+    let p = ransac(&Calibrated::new(&px, k, k), &params, None).unwrap();
+    let (er, et) = pose_errors(&p, &r, &t);
+    assert!(er < 0.5 && et < 3.0, "R {er} deg, t {et} deg");
+}
+
+#[test]
+fn homography_decomposition_contains_the_true_motion() {
+    let (_, _, r, t) = ground_scene(0, 0.0);
+    let tv = Vector3::from(t);
+    let rm = from_mat3(&r);
+    let tn = tv.normalize();
+    let n = Vector3::new(0.0, 1.0, 0.0);
+    let h = rm + tv * n.transpose() / 1.5;
+    let best = homography_poses(&h)
+        .into_iter()
+        .flatten()
+        .map(|(hr, ht)| {
+            rotation_error_deg(&to_mat3(&hr), &r).max(translation_error_deg(
+                &[ht[0], ht[1], ht[2]],
+                &[tn[0], tn[1], tn[2]],
+            ))
+        })
+        .fold(f64::INFINITY, f64::min);
+    assert!(best < 1e-6, "{best}");
+}

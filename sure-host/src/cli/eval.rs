@@ -1,4 +1,5 @@
-//! `sure eval hpatches ROOT`: the HPatches homography protocol (see `sure_host::hpatches`).
+//! `sure eval hpatches ROOT`: the HPatches homography protocol (see `sure_host::hpatches`);
+//! `sure eval pose ROOT`: relative pose from calibrated pairs (see `sure_host::pose_eval`).
 
 use std::path::PathBuf;
 
@@ -14,6 +15,144 @@ use sure_host::report;
 pub enum Benchmark {
     /// HPatches: homography AUC@3/5/10 px and the uncertainty/error correlation.
     Hpatches(HpatchesArgs),
+    /// Relative pose (MegaDepth-1500 / ScanNet-1500 layouts, the rendered set of
+    /// `tools/data.py pose`): pose AUC@5/10/20 degrees.
+    Pose(PoseArgs),
+}
+
+/// Arguments of `sure eval pose`.
+#[derive(clap::Args)]
+pub struct PoseArgs {
+    /// Data folder: a pairs file (`pairs_calibrated.txt`: name0 name1 K0 K1 R t, or SuperGlue's
+    /// name0 name1 rot0 rot1 K0 K1 T_0to1) and the images (in `images/` or beside it).
+    pub root: PathBuf,
+    /// The pairs file, when it is not one of the default names in ROOT.
+    #[arg(long, value_name = "FILE")]
+    pub pairs: Option<PathBuf>,
+    /// Shorter side of the model input, in pixels.
+    #[arg(long, default_value_t = 240)]
+    pub short_side: u32,
+    /// Model file (.sure or .safetensors); default as for `sure match`.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Take the matches from files in DIR instead of the model (one `x0 y0 x1 y1` line per
+    /// match, original pixels, centres at i + 0.5; `tools/compare_pose.py` writes SIFT's).
+    #[arg(long, value_name = "DIR", conflicts_with = "model")]
+    pub matches: Option<PathBuf>,
+    /// RANSAC threshold in pixels of the original images (the paper's 0.5).
+    #[arg(long, default_value_t = sure_host::pose_eval::THRESHOLD_PX)]
+    pub threshold_px: f64,
+    /// RANSAC seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Most RANSAC hypotheses (eight-point samples; the adaptive stop usually ends sooner).
+    #[arg(long, default_value_t = sure_host::pose_eval::MAX_ITERATIONS)]
+    pub max_iterations: usize,
+    /// Evaluate only the first N pairs.
+    #[arg(long, value_name = "N")]
+    pub max_pairs: Option<usize>,
+    #[command(flatten)]
+    pub refine: super::RefineArgs,
+    /// How the pose fit weights the matches in its least-squares steps.
+    #[arg(long, value_enum, default_value_t = sure_host::hpatches::Weighting::None)]
+    pub weights: sure_host::hpatches::Weighting,
+    /// Write the full report as JSON.
+    #[arg(long, value_name = "OUT.json")]
+    pub json: Option<PathBuf>,
+    /// Write the markdown summary (also printed) to a file.
+    #[arg(long, value_name = "OUT.md")]
+    pub markdown: Option<PathBuf>,
+}
+
+fn run_pose(args: PoseArgs) -> Result<()> {
+    use sure_host::pose_eval::{self, MatchSource, PoseConfig};
+    args.refine.check()?;
+    if args.short_side < sure_host::image_io::MIN_INPUT_SIDE {
+        anyhow::bail!(
+            "--short-side {} is below the smallest model input side ({} px)",
+            args.short_side,
+            sure_host::image_io::MIN_INPUT_SIDE
+        );
+    }
+    if !(args.threshold_px > 0.0 && args.threshold_px.is_finite()) {
+        anyhow::bail!(
+            "--threshold-px {} must be a positive number",
+            args.threshold_px
+        );
+    }
+    if args.matches.is_some() && args.weights != sure_host::hpatches::Weighting::None {
+        anyhow::bail!("--weights needs the model's uncertainties; match files have none");
+    }
+    super::check_output_paths([args.json.as_ref(), args.markdown.as_ref()])?;
+    let pairs = pose_eval::read_pairs(&args.root, args.pairs.as_deref())?;
+    let cfg = PoseConfig {
+        short_side: args.short_side,
+        threshold_px: args.threshold_px,
+        seed: args.seed,
+        max_iterations: args.max_iterations.max(1),
+        weights: args.weights,
+        max_pairs: args.max_pairs,
+        matches: match &args.matches {
+            Some(d) => format!("files in {}", d.display()),
+            None => format!("model, refine {}", args.refine.describe()),
+        },
+    };
+    let n = args.max_pairs.unwrap_or(pairs.len()).min(pairs.len());
+    let bar = ProgressBar::new(n as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} pairs {elapsed_precise} eta {eta} {msg}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let mut tick = |_: usize, _: usize, p: &pose_eval::PoseOutcome| {
+        bar.inc(1);
+        let e = p.error();
+        let e = if e.is_finite() {
+            format!("{e:.2} deg")
+        } else {
+            "fail".to_string()
+        };
+        bar.set_message(format!("{}: {} matches, {e}", p.name0, p.n_matches));
+    };
+    let report = match &args.matches {
+        Some(dir) => {
+            if !dir.is_dir() {
+                anyhow::bail!("--matches '{}' is not a folder", dir.display());
+            }
+            let mut src = MatchSource::Files(dir.clone());
+            pose_eval::evaluate(&pairs, &mut src, &cfg, &cfg.matches, &args.root, &mut tick)
+        }
+        None => {
+            let model = engine::load_model(args.model.as_deref())?;
+            eprintln!("model: {}", model.describe());
+            let mut runner = ModelRunner::new(&model)
+                .with_refine(args.refine.params())
+                .with_filter(args.refine.filter);
+            let mut src = MatchSource::Model(&mut runner);
+            pose_eval::evaluate(
+                &pairs,
+                &mut src,
+                &cfg,
+                &model.describe(),
+                &args.root,
+                &mut tick,
+            )
+        }
+    };
+    bar.finish_and_clear();
+    let r = report?;
+    let md = pose_eval::markdown(&r);
+    outln!("{md}");
+    if let Some(p) = &args.markdown {
+        report::write_text(&md, p)?;
+        eprintln!("wrote {}", p.display());
+    }
+    if let Some(p) = &args.json {
+        report::write_json(&r, p)?;
+        eprintln!("wrote {}", p.display());
+    }
+    Ok(())
 }
 
 /// Arguments of `sure eval hpatches`.
@@ -56,7 +195,10 @@ pub struct HpatchesArgs {
 
 /// Runs `sure eval`.
 pub fn run(b: Benchmark) -> Result<()> {
-    let Benchmark::Hpatches(args) = b;
+    let args = match b {
+        Benchmark::Hpatches(args) => args,
+        Benchmark::Pose(args) => return run_pose(args),
+    };
     args.refine.check()?;
     if args.short_side < sure_host::image_io::MIN_INPUT_SIDE {
         anyhow::bail!(
