@@ -355,10 +355,10 @@ fn a_first_hypothesis_with_few_inliers_does_not_stop_the_search() {
     assert_eq!(adaptive_iterations(0.8f32.powi(8), 0.999, 1000), 38);
 }
 
-fn ground_scene(
-    off_every: usize,
-    noise: f64,
-) -> (Vec<Point<f64>>, Vec<Point<f64>>, Mat3<f64>, [f64; 3]) {
+/// Source and destination pixels, and the true `(R, t)`.
+type Scene = (Vec<Point<f64>>, Vec<Point<f64>>, Mat3<f64>, [f64; 3]);
+
+fn ground_scene(off_every: usize, noise: f64) -> Scene {
     let r = rot([0.2, 1.0, 0.0], 6.0);
     let t = [0.5, -0.1, 0.3];
     let (rm, tv) = (from_mat3(&r), Vector3::from(t));
