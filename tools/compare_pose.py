@@ -90,7 +90,10 @@ def opencv_pose(src: np.ndarray, dst: np.ndarray, k0, k1, thr_px: float) -> floa
     a = (src - 0.5 - k0[[0, 1], [2, 2]]) / k0[[0, 1], [0, 1]]
     b = (dst - 0.5 - k1[[0, 1], [2, 2]]) / k1[[0, 1], [0, 1]]
     thr = thr_px / np.mean([k0[0, 0], k1[1, 1], k0[0, 0], k1[1, 1]])
-    e, mask = cv2.findEssentialMat(a, b, np.eye(3), threshold=thr, prob=0.99999, method=cv2.RANSAC)
+    try:
+        e, mask = cv2.findEssentialMat(a, b, np.eye(3), threshold=thr, prob=0.99999, method=cv2.RANSAC)
+    except cv2.error:
+        return math.inf  # OpenCV's five-point solver refuses a degenerate sample set
     if e is None:
         return math.inf
     best = None

@@ -609,6 +609,17 @@ pub fn ransac<T: Real>(
     ransac_dyn(c, params, inliers)
 }
 
+/// [`ransac`] for f32, compiled in this crate (the firmware builds it for size, and its flash
+/// holds one copy).
+#[inline(never)]
+pub fn ransac_f32(
+    c: &dyn Correspondences<f32>,
+    params: &RansacParams<f32>,
+    inliers: Option<&mut [bool]>,
+) -> Result<Ransac<f32>, Error> {
+    ransac_dyn(c, params, inliers)
+}
+
 /// [`ransac`] through one instance per float type (the firmware's flash holds one copy).
 #[inline(never)]
 pub(crate) fn ransac_dyn<T: Real>(

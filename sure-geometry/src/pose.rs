@@ -263,6 +263,84 @@ fn eight_point_selected<T: Real>(
     nearest_essential(&(td.transpose() * fn_ * ts))
 }
 
+/// The eight-point algorithm on a minimal sample: the null vector of the 8x9 system on
+/// Hartley-normalised points by Gaussian elimination with full pivoting (a few hundred
+/// operations, where the 9x9 eigen-decomposition of [`eight_point_selected`] costs tens of
+/// thousands of instructions on the M7), projected to the nearest essential matrix. The same
+/// solution as the least-squares one for eight points (an exact null vector), up to rounding.
+/// Degenerate when the system's rank is below eight (the last pivot below `1e-6` of the
+/// first, about f32's resolution of a rank drop).
+#[inline(never)]
+fn eight_point_minimal<T: Real>(
+    src: &[Point<T>; MIN_POINTS],
+    dst: &[Point<T>; MIN_POINTS],
+) -> Result<Matrix3<T>, Error> {
+    let c = Slices::pair(src, dst);
+    let one = |_: usize| Some(T::one());
+    let ts = from_mat3(&hartley(MIN_POINTS, &one, &|i| c.src(i), MIN_POINTS)?);
+    let td = from_mat3(&hartley(MIN_POINTS, &one, &|i| c.dst(i), MIN_POINTS)?);
+    let mut a = [[T::zero(); 9]; MIN_POINTS];
+    for (row, (p, q)) in a.iter_mut().zip(src.iter().zip(dst)) {
+        let x = ts[(0, 0)] * p[0] + ts[(0, 2)];
+        let y = ts[(1, 1)] * p[1] + ts[(1, 2)];
+        let u = td[(0, 0)] * q[0] + td[(0, 2)];
+        let v = td[(1, 1)] * q[1] + td[(1, 2)];
+        *row = [u * x, u * y, u, v * x, v * y, v, x, y, T::one()];
+    }
+    // Full pivoting: `col[k]` is the unknown eliminated at step k; the one left over is free.
+    let mut col = [0usize, 1, 2, 3, 4, 5, 6, 7, 8];
+    let mut first = T::zero();
+    for k in 0..MIN_POINTS {
+        let (mut pr, mut pc, mut best) = (k, k, T::zero());
+        for (r, row) in a.iter().enumerate().skip(k) {
+            for (cc, v) in row.iter().enumerate().skip(k) {
+                if v.abs() > best {
+                    (pr, pc, best) = (r, cc, v.abs());
+                }
+            }
+        }
+        if k == 0 {
+            first = best;
+        }
+        if !(best > T::c(1e-6) * first) || !(best > T::tiny()) {
+            return Err(Error::Degenerate);
+        }
+        a.swap(k, pr);
+        for row in a.iter_mut() {
+            row.swap(k, pc);
+        }
+        col.swap(k, pc);
+        let pivot_row = a[k];
+        for row in a.iter_mut().skip(k + 1) {
+            let f = row[k] / pivot_row[k];
+            if f != T::zero() {
+                for (x, p) in row[k..].iter_mut().zip(&pivot_row[k..]) {
+                    *x -= f * *p;
+                }
+            }
+        }
+    }
+    // Back-substitution with the free unknown (column 8 after the swaps) set to 1.
+    let mut z = [T::zero(); 9];
+    z[8] = T::one();
+    for k in (0..MIN_POINTS).rev() {
+        let mut s = a[k][8];
+        for j in k + 1..MIN_POINTS {
+            s += a[k][j] * z[j];
+        }
+        z[k] = -s / a[k][k];
+    }
+    let mut f = [T::zero(); 9];
+    for (k, &cidx) in col.iter().enumerate() {
+        f[cidx] = z[k];
+    }
+    if !f.iter().all(|v| v.finite()) {
+        return Err(Error::Degenerate);
+    }
+    let fn_ = Matrix3::new(f[0], f[1], f[2], f[3], f[4], f[5], f[6], f[7], f[8]);
+    nearest_essential(&(td.transpose() * fn_ * ts))
+}
+
 /// The essential matrix of all `n >= 8` correspondences (normalised image coordinates) by the
 /// normalised eight-point algorithm, each weighted by `weights[i]` when given.
 pub fn eight_point<T: Real>(c: &impl Correspondences<T>) -> Result<Mat3<T>, Error> {
@@ -620,6 +698,10 @@ pub struct PoseParams<T> {
     pub seed: u64,
     /// Levenberg-Marquardt steps of each final refit.
     pub lm_iterations: usize,
+    /// Most hypotheses of the homography behind the planar start (0: no planar start). On a
+    /// planar scene the homography's inlier ratio is high and its adaptive stop comes early;
+    /// elsewhere this cap is what the start costs.
+    pub planar_iterations: usize,
 }
 
 impl<T: Real> Default for PoseParams<T> {
@@ -630,6 +712,7 @@ impl<T: Real> Default for PoseParams<T> {
             confidence: T::c(0.999),
             seed: 0x5eed_5a3e,
             lm_iterations: 20,
+            planar_iterations: 2000,
         }
     }
 }
@@ -665,6 +748,17 @@ pub fn ransac<T: Real>(
     params: &PoseParams<T>,
     inliers: Option<&mut [bool]>,
 ) -> Result<Pose<T>, Error> {
+    ransac_dyn(c, params, inliers)
+}
+
+/// [`ransac`] for f32, compiled in this crate (the firmware builds it for size, and its flash
+/// holds one copy).
+#[inline(never)]
+pub fn ransac_f32(
+    c: &dyn Correspondences<f32>,
+    params: &PoseParams<f32>,
+    inliers: Option<&mut [bool]>,
+) -> Result<Pose<f32>, Error> {
     ransac_dyn(c, params, inliers)
 }
 
@@ -714,7 +808,7 @@ fn ransac_dyn<T: Real>(
         }
         iterations += 1;
         let (s8, d8) = (idx.map(|i| c.src(i)), idx.map(|i| c.dst(i)));
-        let Ok(e) = eight_point_selected(&Slices::pair(&s8, &d8), &|_| Some(T::one())) else {
+        let Ok(e) = eight_point_minimal(&s8, &d8) else {
             continue;
         };
         let cost = msac_cost_below(&e, c, thr_sq, best.as_ref().map(|(b, _)| *b));
@@ -756,9 +850,22 @@ fn ransac_dyn<T: Real>(
             decompose(&e, c, &|i| sel_e(i).is_some()).ok()
         })
         .map(|(r, t, _)| (r, t));
-    let from_h = planar_start(c, params, thr_sq);
+    let from_h = if params.planar_iterations > 0 {
+        planar_start(c, params, thr_sq)
+    } else {
+        None
+    };
     let mut won: Option<Refit<T>> = None;
     for (r0, t0) in [from_e, from_h].into_iter().flatten() {
+        // A second start that begins above the first's refined cost is not refined: on a
+        // non-planar scene the plane's motion leaves the other surfaces' matches out, and
+        // refining it would only cost time (Levenberg-Marquardt lowers a cost, rarely past a
+        // start that much better).
+        if let Some(w) = &won {
+            if msac_cost_below(&(cross_matrix(&t0) * r0), c, thr_sq, Some(w.2)) >= w.2 {
+                continue;
+            }
+        }
         let fit = polish(&r0, &t0, c, params, thr_sq);
         if won.as_ref().is_none_or(|w| fit.2 < w.2) {
             won = Some(fit);
@@ -828,7 +935,7 @@ fn planar_start<T: Real>(
 ) -> Option<(Matrix3<T>, Vector3<T>)> {
     let hp = crate::homography::RansacParams {
         threshold: params.threshold,
-        max_iterations: params.max_iterations.min(2000),
+        max_iterations: params.planar_iterations,
         confidence: params.confidence,
         seed: params.seed ^ 0x9e37_79b9,
         lm_iterations: 10,

@@ -9,7 +9,8 @@
 //!
 //! Floors sit below what was measured (2026-12-17): SIFT AUC@5/10/20 92.0 / 96.0 / 98.0 with
 //! no failure (62.6 at AUC@5 without the homography start, 44 with 1,000 hypotheses for the
-//! model's matches); sure int8 76.4 / 79.8 / 81.6, no failure.
+//! model's matches); sure int8 81.1 / 82.2 / 82.8 with the default inverse-variance weights
+//! (76.4 / 79.8 / 81.6 unweighted), no failure.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -94,6 +94,9 @@ pub struct Results {
     /// The homography block: status (0 fitted, 1 not run, 2 + error variant), inliers,
     /// iterations, the bits of H row-major.
     pub homography: [u32; 12],
+    /// The pose block: status (0 fitted, 1 not run, 2 + error code), inliers, in front,
+    /// iterations, the bits of R (row-major) and t.
+    pub pose: [u32; 16],
 }
 
 /// The matches as the firmware's homography fit reads them (`sure_match_loop::MatchPoints`):
@@ -160,28 +163,82 @@ pub fn host_homography_block(
     block
 }
 
-/// Reads a results file: magic `SUREFWM3`, u32 LE key, frame and count, then `count` x 8 u32
-/// LE ([`Bits`]), then the 12 u32 LE of the homography block. Panics with the path on a
-/// malformed file.
+/// The pose block the firmware writes for `matches` with the camera `k` (`[fx, fy, cx, cy]`,
+/// centres at integers), computed here in f32 with the firmware's settings
+/// (`sure_match_loop::PoseConfig::new`: 0.5 px over the focal length, seed 0, at most 300
+/// hypotheses, 100 for the planar start's homography, 10 LM steps, the matches' coordinates
+/// shifted by half a pixel to the camera's convention):
+/// status (0 fitted, 2 + error code), inliers, in front, iterations, R bits, t bits.
+pub fn host_pose_block(matches: &[Match], weighted: bool, k: [f32; 4]) -> [u32; 16] {
+    use sure_geometry::pose;
+    let ki = pose::Intrinsics::new(k[0], k[1], k[2], k[3]).expect("valid intrinsics");
+    let params = pose::PoseParams {
+        threshold: pose::threshold_from_pixels(0.5, &ki, &ki),
+        seed: 0,
+        max_iterations: 300,
+        planar_iterations: 100,
+        lm_iterations: 10,
+        ..pose::PoseParams::default()
+    };
+    let shifted = pose::Intrinsics {
+        cx: ki.cx + 0.5,
+        cy: ki.cy + 0.5,
+        ..ki
+    };
+    let c = MatchPoints { matches, weighted };
+    let mut block = [0u32; 16];
+    match pose::ransac(&pose::Calibrated::new(&c, shifted, shifted), &params, None) {
+        Ok(p) => {
+            block[1] = p.n_inliers as u32;
+            block[2] = p.n_in_front as u32;
+            block[3] = p.iterations as u32;
+            for (o, v) in block[4..]
+                .iter_mut()
+                .zip(p.r.iter().flatten().chain(p.t.iter()))
+            {
+                *o = v.to_bits();
+            }
+        }
+        Err(e) => block[0] = 2 + e.code(),
+    }
+    block
+}
+
+/// The rotation and translation of a fitted pose block (`None` unless its status is 0).
+pub fn pose_of_block(b: &[u32; 16]) -> Option<([[f32; 3]; 3], [f32; 3])> {
+    (b[0] == 0).then(|| {
+        let f = |i: usize| f32::from_bits(b[4 + i]);
+        (
+            [[f(0), f(1), f(2)], [f(3), f(4), f(5)], [f(6), f(7), f(8)]],
+            [f(9), f(10), f(11)],
+        )
+    })
+}
+
+/// Reads a results file: magic `SUREFWM4`, u32 LE key, frame and count, then `count` x 8 u32
+/// LE ([`Bits`]), then the 12 u32 LE of the homography block and the 16 of the pose block.
+/// Panics with the path on a malformed file.
 pub fn read_results(path: &Path) -> Results {
     let b = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     assert!(
-        b.len() >= 20 && &b[..8] == b"SUREFWM3",
+        b.len() >= 20 && &b[..8] == b"SUREFWM4",
         "{}: bad header",
         path.display()
     );
     let word = |o: usize| u32::from_le_bytes(b[o..o + 4].try_into().expect("4 bytes"));
     let (key, frame, n) = (word(8), word(12), word(16) as usize);
-    assert_eq!(b.len(), 20 + 32 * n + 48, "{}: length", path.display());
+    assert_eq!(b.len(), 20 + 32 * n + 48 + 64, "{}: length", path.display());
     let matches = (0..n)
         .map(|k| std::array::from_fn(|f| word(20 + 32 * k + 4 * f)))
         .collect();
     let homography = std::array::from_fn(|f| word(20 + 32 * n + 4 * f));
+    let pose = std::array::from_fn(|f| word(20 + 32 * n + 48 + 4 * f));
     Results {
         key,
         frame,
         matches,
         homography,
+        pose,
     }
 }
 

@@ -780,6 +780,9 @@ fn instructions_within_bounds(log: &str, blob: &[u8]) {
     }
     let mut over = Vec::new();
     for (stage, bound) in &bounds {
+        if stage == "pose" {
+            continue; // needs intrinsics: firmware_pose checks it on the rendered pose stream
+        }
         let got: u64 = if stage == "pair" {
             field(log, "pair key=0 frame=1:", "insns")
                 .parse()

@@ -31,6 +31,7 @@ use sure_core::pipeline::refine::{RefineParams, RefineStats};
 use sure_core::pipeline::{Frame, Match};
 use sure_core::quantized::{Precision, QuantMatcher, Stage, StageHook};
 use sure_geometry::homography::{self as hg, Correspondences, Ransac, RansacParams};
+use sure_geometry::pose::{self, Calibrated, Intrinsics, Pose, PoseParams};
 
 /// Clock of the product MCU (STM32H7-class Cortex-M7) for the time estimate.
 pub const TARGET_HZ: u64 = 480_000_000;
@@ -48,18 +49,30 @@ pub trait Clock {
 /// What the loop fitted to a pair's matches: `None` with the fit switched off.
 pub type HomographyFit = Option<Result<Ransac<f32>, sure_geometry::Error>>;
 
+/// The relative pose the loop fitted to a pair's matches: `None` without intrinsics.
+pub type PoseFit = Option<Result<Pose<f32>, sure_geometry::Error>>;
+
+/// What the loop fitted to one pair.
+#[derive(Clone, Copy, Debug)]
+pub struct Geometry {
+    /// The homography (planar scenes, downward-looking drones).
+    pub homography: HomographyFit,
+    /// The relative pose (calibrated cameras).
+    pub pose: PoseFit,
+}
+
 /// Where each pair's matches go (a host file under QEMU; nowhere on a board without storage).
 pub trait ResultSink {
-    /// Takes the matches of frame `seq` against keyframe `key` and the homography fitted to
+    /// Takes the matches of frame `seq` against keyframe `key` and the geometry fitted to
     /// them.
-    fn write(&mut self, key: u32, seq: u32, matches: &[Match], homography: &HomographyFit);
+    fn write(&mut self, key: u32, seq: u32, matches: &[Match], geometry: &Geometry);
 }
 
 /// A [`ResultSink`] that keeps nothing: the log alone reports the pairs.
 pub struct NoResults;
 
 impl ResultSink for NoResults {
-    fn write(&mut self, _key: u32, _seq: u32, _matches: &[Match], _h: &HomographyFit) {}
+    fn write(&mut self, _key: u32, _seq: u32, _matches: &[Match], _g: &Geometry) {}
 }
 
 /// RANSAC's cap on the target: enough for an inlier ratio down to about 0.32 at 0.995
@@ -102,7 +115,68 @@ impl HomographyConfig {
             matches,
             weighted: self.weighted,
         };
-        hg::ransac(&c, &self.params, None)
+        hg::ransac_f32(&c, &self.params, None)
+    }
+}
+
+/// RANSAC's cap for the relative pose on the target. Eight-point samples need more
+/// hypotheses than the homography's four at the same inlier ratio (38 at 0.8, 408 at 0.6 for
+/// 0.999 confidence); the cap bounds a failed pair's cost.
+pub const MAX_POSE_HYPOTHESES: usize = 300;
+/// The planar start's homography hypotheses on the target (`PoseParams::planar_iterations`):
+/// 32 suffice at an inlier ratio of 0.6 (0.999 confidence), a planar scene's ratio is higher.
+pub const PLANAR_HYPOTHESES: usize = 100;
+/// Levenberg-Marquardt steps of each refit on the target (the host's 20 rarely run past 10).
+pub const POSE_LM_STEPS: usize = 10;
+
+/// The relative-pose fit of each pair, for a calibrated camera (`intrinsics=` on the QEMU
+/// command line): sure-geometry's essential-matrix RANSAC (eight-point, LO, the homography
+/// start for planar scenes, Sampson LM) in f32 on the matches the loop outputs.
+#[derive(Clone, Copy, Debug)]
+pub struct PoseConfig {
+    /// RANSAC's settings (threshold in normalised image units).
+    pub params: PoseParams<f32>,
+    /// The camera, pixel centres at integer coordinates (OpenCV's convention).
+    pub intrinsics: Intrinsics<f32>,
+    /// Weight the least-squares steps by the matches' inverse variances (as the homography).
+    pub weighted: bool,
+}
+
+impl PoseConfig {
+    /// The evaluation protocol's settings (`sure eval pose`: 0.5 px over the focal length),
+    /// seed 0, at most [`MAX_POSE_HYPOTHESES`] (and [`PLANAR_HYPOTHESES`], [`POSE_LM_STEPS`]),
+    /// unweighted (on the rendered pose set the
+    /// weights did not help, docs/FIRMWARE.md).
+    pub fn new(intrinsics: Intrinsics<f32>) -> Self {
+        PoseConfig {
+            params: PoseParams {
+                threshold: pose::threshold_from_pixels(0.5, &intrinsics, &intrinsics),
+                seed: 0,
+                max_iterations: MAX_POSE_HYPOTHESES,
+                planar_iterations: PLANAR_HYPOTHESES,
+                lm_iterations: POSE_LM_STEPS,
+                ..PoseParams::default()
+            },
+            intrinsics,
+            weighted: true,
+        }
+    }
+
+    /// Fits the relative pose of the frame to the keyframe (`X_frame = R X_key + t`): the A
+    /// points of `matches` are the keyframe's, the B points the frame's.
+    pub fn fit(&self, matches: &[Match]) -> Result<Pose<f32>, sure_geometry::Error> {
+        let c = MatchPoints {
+            matches,
+            weighted: self.weighted,
+        };
+        // The matches put pixel centres at i + 0.5, the intrinsics at i.
+        let k = self.intrinsics;
+        let k = Intrinsics {
+            cx: k.cx + 0.5,
+            cy: k.cy + 0.5,
+            ..k
+        };
+        pose::ransac_f32(&Calibrated::new(&c, k, k), &self.params, None)
     }
 }
 
@@ -164,6 +238,8 @@ pub struct LoopConfig {
     pub rekey_after_faults: u32,
     /// The homography fit of each pair (`None`: matches only).
     pub homography: Option<HomographyConfig>,
+    /// The relative-pose fit of each pair (`None`: no intrinsics given).
+    pub pose: Option<PoseConfig>,
 }
 
 impl LoopConfig {
@@ -179,6 +255,7 @@ impl LoopConfig {
             frame_timeout_us: 100_000,
             rekey_after_faults: 3,
             homography: Some(HomographyConfig::new(width, height)),
+            pose: None,
         }
     }
 }
@@ -274,7 +351,7 @@ pub fn int8_model(blob: &[u8]) -> Result<Model<'_>, Stop> {
 /// their file), the frame size, the arena and the loop's settings.
 pub fn log_start(blob: &[u8], arena_bytes: usize, cfg: &LoopConfig) {
     defmt::info!(
-        "matcher: model {=usize} B fnv={=u32:#010x} int8, frame {=usize}x{=usize}, arena {=usize} B, min_matches={=usize}, refine={=bool}, homography={=bool}",
+        "matcher: model {=usize} B fnv={=u32:#010x} int8, frame {=usize}x{=usize}, arena {=usize} B, min_matches={=usize}, refine={=bool}, homography={=bool}, pose={=bool}",
         blob.len(),
         fnv1a(blob),
         cfg.width,
@@ -282,7 +359,8 @@ pub fn log_start(blob: &[u8], arena_bytes: usize, cfg: &LoopConfig) {
         arena_bytes,
         cfg.min_matches,
         cfg.refine.is_some(),
-        cfg.homography.is_some()
+        cfg.homography.is_some(),
+        cfg.pose.is_some()
     );
 }
 
@@ -462,8 +540,67 @@ fn match_frame<K: Clock, S: ResultSink>(
         log_homography(seq, key, matches.len(), &fit, cost, K::UNIT);
         fit
     });
-    sink.write(key, seq, matches, &fit);
+    let pose_fit = cfg.pose.map(|pc| {
+        let t0 = clock.now();
+        let fit = pc.fit(matches);
+        let cost = clock.counts(clock.now() - t0);
+        log_pose(seq, key, matches.len(), &fit, cost, K::UNIT);
+        fit
+    });
+    let geometry = Geometry {
+        homography: fit,
+        pose: pose_fit,
+    };
+    sink.write(key, seq, matches, &geometry);
     Some((matches.len(), total))
+}
+
+/// Logs a pair's relative pose and its cost.
+fn log_pose(
+    seq: u32,
+    key: u32,
+    n: usize,
+    fit: &Result<Pose<f32>, sure_geometry::Error>,
+    cost: u64,
+    unit: &str,
+) {
+    match fit {
+        Ok(p) => {
+            let (r, t) = (p.r, p.t);
+            defmt::info!(
+                "pose frame={=u32} key={=u32}: inliers={=usize} of {=usize} in_front={=usize} iterations={=usize} {=str}={=u64} R=[{=f32} {=f32} {=f32}; {=f32} {=f32} {=f32}; {=f32} {=f32} {=f32}] t=[{=f32} {=f32} {=f32}]",
+                seq,
+                key,
+                p.n_inliers,
+                n,
+                p.n_in_front,
+                p.iterations,
+                unit,
+                cost,
+                r[0][0],
+                r[0][1],
+                r[0][2],
+                r[1][0],
+                r[1][1],
+                r[1][2],
+                r[2][0],
+                r[2][1],
+                r[2][2],
+                t[0],
+                t[1],
+                t[2]
+            );
+        }
+        Err(e) => defmt::warn!(
+            "pose frame={=u32} key={=u32}: no pose from {=usize} matches: {}; {=str}={=u64}",
+            seq,
+            key,
+            n,
+            e,
+            unit,
+            cost
+        ),
+    }
 }
 
 /// Logs a pair's homography fit and its cost.

@@ -8,6 +8,7 @@
 //!
 //! ```text
 //! matcher FRAMES [OUT_DIR [MIN_MATCHES]] [faults=N[:KIND]] [refine=off] [homography=off|unweighted]
+//!         [intrinsics=FX,FY,CX,CY] [pose=unweighted]
 //! ```
 //! * `FRAMES`: host file of `W x H` 8-bit gray frames back to back (`SURE_FRAME`, default
 //!   320x240);
@@ -22,6 +23,9 @@
 //!   what the refinement adds).
 //! * `homography=off`: no homography fit; `homography=unweighted`: the fit without the
 //!   inverse-variance weights (default: weighted, `sure_match_loop::HomographyConfig`).
+//! * `intrinsics=FX,FY,CX,CY`: the camera (pixels, centres at integer coordinates, OpenCV's
+//!   convention): the loop also fits each pair's relative pose (`sure_match_loop::PoseConfig`,
+//!   weighted by the inverse variances); `pose=unweighted` fits it without the weights.
 //!
 //! The embedded model is chosen at build time (`SURE_MODEL`, see build.rs).
 #![no_std]
@@ -37,7 +41,8 @@ use sure_core::pipeline::refine::RefineParams;
 use sure_core::pipeline::Match;
 use sure_core::quantized::quant_arena_bytes;
 use sure_core::Config;
-use sure_match_loop::{self as app, stack, Clock, HomographyFit, LoopConfig, ResultSink};
+use sure_geometry::pose::Intrinsics;
+use sure_match_loop::{self as app, stack, Clock, Geometry, LoopConfig, PoseConfig, ResultSink};
 
 const fn parse_usize(s: &str) -> usize {
     let b = s.as_bytes();
@@ -68,8 +73,10 @@ const _: () = assert!(
 /// refinement code (`sure_core::pipeline::Refinement`, 0 = not run); then the homography
 /// block, 12 u32 LE: status (0 fitted, 1 not run, 2 + `sure_geometry::Error::code`
 /// otherwise), inliers, iterations, and the bits of the nine entries of H, row-major
-/// (zero unless fitted).
-const RESULT_MAGIC: &[u8; 8] = b"SUREFWM3";
+/// (zero unless fitted); then the pose block, 16 u32 LE: status (as the homography's),
+/// inliers, inliers in front of both cameras, iterations, the bits of R (row-major) and of the
+/// unit t (zero unless fitted).
+const RESULT_MAGIC: &[u8; 8] = b"SUREFWM4";
 /// Bytes of one match record in the results file.
 const RESULT_RECORD: usize = 32;
 
@@ -110,12 +117,16 @@ fn main() -> ! {
     let args = hostfs::cmdline(&mut args_buf).unwrap_or("");
     let words = || args.split(' ').skip(1).filter(|a| !a.is_empty());
     let mut it = words().filter(|a| {
-        !a.starts_with("faults=") && !a.starts_with("refine=") && !a.starts_with("homography=")
+        !a.starts_with("faults=")
+            && !a.starts_with("refine=")
+            && !a.starts_with("homography=")
+            && !a.starts_with("intrinsics=")
+            && !a.starts_with("pose=")
     });
     let Some(frames_path) = it.next() else {
         fail(
             "usage",
-            "matcher FRAMES [OUT_DIR [MIN_MATCHES]] [faults=N[:KIND]] [refine=off] [homography=off|unweighted]",
+            "matcher FRAMES [OUT_DIR [MIN_MATCHES]] [faults=N[:KIND]] [refine=off] [homography=off|unweighted] [intrinsics=FX,FY,CX,CY] [pose=unweighted]",
         )
     };
     let mut cfg = LoopConfig::new(WIDTH, HEIGHT);
@@ -133,6 +144,31 @@ fn main() -> ! {
             }
         }
         Some(a) => fail("homography= wants on, off or unweighted", a),
+    }
+    if let Some(a) = words().find(|a| a.starts_with("intrinsics=")) {
+        let mut v = [0f32; 4];
+        let mut parts = a["intrinsics=".len()..].split(',');
+        for x in v.iter_mut() {
+            match parts.next().and_then(parse_decimal) {
+                Some(f) => *x = f,
+                None => fail("intrinsics= wants FX,FY,CX,CY (four numbers)", a),
+            }
+        }
+        if parts.next().is_some() {
+            fail("intrinsics= wants FX,FY,CX,CY (four numbers)", a);
+        }
+        match Intrinsics::new(v[0], v[1], v[2], v[3]) {
+            Ok(k) => cfg.pose = Some(PoseConfig::new(k)),
+            Err(_) => fail("intrinsics= wants finite numbers and positive focal lengths", a),
+        }
+    }
+    match words().find(|a| a.starts_with("pose=")) {
+        None | Some("pose=weighted") => {}
+        Some("pose=unweighted") => match cfg.pose.as_mut() {
+            Some(p) => p.weighted = false,
+            None => fail("pose=unweighted needs intrinsics=FX,FY,CX,CY", "pose=unweighted"),
+        },
+        Some(a) => fail("pose= wants weighted or unweighted", a),
     }
     let out_dir = it.next();
     match it.next().map(str::parse::<usize>) {
@@ -239,22 +275,48 @@ impl Clock for Icount {
     }
 }
 
+/// A decimal number `[-]digits[.digits]` (at most 15 significant digits), the nearest f32
+/// through f64. Not `str::parse::<f32>`: core's parser brings a 10 KiB table of powers of five
+/// into flash for the four numbers of one command-line argument.
+fn parse_decimal(s: &str) -> Option<f32> {
+    let (neg, body) = match s.strip_prefix('-') {
+        Some(b) => (true, b),
+        None => (false, s),
+    };
+    let (int, frac) = body.split_once('.').unwrap_or((body, ""));
+    if int.len() + frac.len() == 0 || int.len() + frac.len() > 15 {
+        return None;
+    }
+    let mut m: u64 = 0;
+    for c in int.bytes().chain(frac.bytes()) {
+        if !c.is_ascii_digit() {
+            return None;
+        }
+        m = m * 10 + u64::from(c - b'0');
+    }
+    let mut v = m as f64;
+    for _ in 0..frac.len() {
+        v /= 10.0;
+    }
+    Some(if neg { -v as f32 } else { v as f32 })
+}
+
 /// The results files in `OUT_DIR` (none without it).
 struct HostFiles<'a> {
     dir: Option<&'a str>,
 }
 
 impl ResultSink for HostFiles<'_> {
-    fn write(&mut self, key: u32, seq: u32, matches: &[Match], homography: &HomographyFit) {
+    fn write(&mut self, key: u32, seq: u32, matches: &[Match], geometry: &Geometry) {
         if let Some(dir) = self.dir {
-            write_results(dir, key, seq, matches, homography);
+            write_results(dir, key, seq, matches, geometry);
         }
     }
 }
 
 /// Writes `OUT_DIR/frame_NNN.bin` (format: [`RESULT_MAGIC`]).
 #[inline(never)]
-fn write_results(dir: &str, key: u32, seq: u32, matches: &[Match], homography: &HomographyFit) {
+fn write_results(dir: &str, key: u32, seq: u32, matches: &[Match], geometry: &Geometry) {
     let mut path = PathBuf::new();
     let ok = path.push(dir) && path.push("/frame_") && path.push_num(seq, 3) && path.push(".bin");
     let Some(cpath) = ok.then(|| path.as_cstr()).flatten() else {
@@ -291,7 +353,7 @@ fn write_results(dir: &str, key: u32, seq: u32, matches: &[Match], homography: &
         r = r.and(f.write_all(&buf[..chunk.len() * RESULT_RECORD]));
     }
     let mut block = [0u32; 12];
-    match homography {
+    match &geometry.homography {
         None => block[0] = 1,
         Some(Err(e)) => block[0] = 2 + e.code(),
         Some(Ok(fit)) => {
@@ -302,8 +364,21 @@ fn write_results(dir: &str, key: u32, seq: u32, matches: &[Match], homography: &
             }
         }
     }
-    let mut buf = [0u8; 48];
-    for (x, o) in block.iter().zip(buf.chunks_exact_mut(4)) {
+    let mut pose = [0u32; 16];
+    match &geometry.pose {
+        None => pose[0] = 1,
+        Some(Err(e)) => pose[0] = 2 + e.code(),
+        Some(Ok(p)) => {
+            pose[1] = p.n_inliers as u32;
+            pose[2] = p.n_in_front as u32;
+            pose[3] = p.iterations as u32;
+            for (o, v) in pose[4..].iter_mut().zip(p.r.iter().flatten().chain(p.t.iter())) {
+                *o = v.to_bits();
+            }
+        }
+    }
+    let mut buf = [0u8; 48 + 64];
+    for (x, o) in block.iter().chain(pose.iter()).zip(buf.chunks_exact_mut(4)) {
         o.copy_from_slice(&x.to_le_bytes());
     }
     r = r.and(f.write_all(&buf));

@@ -454,3 +454,39 @@ fn homography_decomposition_contains_the_true_motion() {
         .fold(f64::INFINITY, f64::min);
     assert!(best < 1e-6, "{best}");
 }
+
+#[test]
+fn the_minimal_solver_agrees_with_the_least_squares_one_on_eight_points() {
+    let r = rot([0.2, 1.0, 0.1], 12.0);
+    for (seed, t) in [
+        (1u64, T_SIDE),
+        (2, [0.05, -0.02, 1.0]),
+        (3, [0.0, 0.9, 0.1]),
+    ] {
+        let (src, dst) = scene(&r, &t, 8, |_| 0.3, seed);
+        let (s8, d8): ([Point<f64>; 8], [Point<f64>; 8]) = (
+            core::array::from_fn(|i| k().normalize(src[i])),
+            core::array::from_fn(|i| k().normalize(dst[i])),
+        );
+        let a = eight_point_minimal(&s8, &d8).unwrap();
+        let b = eight_point_selected(&Slices::pair(&s8, &d8), &|_| Some(1.0)).unwrap();
+        // Equal up to sign.
+        let sgn = if (a.component_mul(&b)).sum() < 0.0 {
+            -1.0
+        } else {
+            1.0
+        };
+        let d = (a * sgn - b).abs().max();
+        assert!(d < 1e-6, "seed {seed}: {d}");
+        let a32 = eight_point_minimal(
+            &s8.map(|p| p.map(|v| v as f32)),
+            &d8.map(|p| p.map(|v| v as f32)),
+        )
+        .unwrap();
+        let d32 = (a32.map(f64::from) * sgn - b).abs().max();
+        assert!(d32 < 1e-2, "seed {seed}: f32 {d32}");
+    }
+    // Repeated points: rank below eight.
+    let p = [[0.1, 0.2]; 8];
+    assert_eq!(eight_point_minimal(&p, &p).unwrap_err(), Error::Degenerate);
+}
