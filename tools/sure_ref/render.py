@@ -175,7 +175,8 @@ def covisible(depth0: np.ndarray, k: np.ndarray, r: np.ndarray, t: np.ndarray, s
 
 
 def sample_pair(textures, rng: np.random.Generator, w: int, h: int, focal_ratio: float = 0.8):
-    """One scene and two views: (image0, image1, K, R, t) of the relative pose 0 -> 1."""
+    """One scene and two views: (image0, image1, K, R, t, depth0, depth1), the relative pose
+    0 -> 1 and both views' exact depths."""
     f = focal_ratio * w
     k = np.array([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1]], float)
     while True:
@@ -203,7 +204,7 @@ def sample_pair(textures, rng: np.random.Generator, w: int, h: int, focal_ratio:
         img1, depth1 = render(faces, k, r1, t1, w, h)
         if not np.isfinite(depth1).all():
             continue
-        return img0, img1, k, r, t
+        return img0, img1, k, r, t, depth0, depth1
 
 
 def write_pose_set(files: Sequence[Path], out: Path, n: int, w: int, h: int, seed: int) -> int:
@@ -214,7 +215,7 @@ def write_pose_set(files: Sequence[Path], out: Path, n: int, w: int, h: int, see
     (out / "images").mkdir(parents=True, exist_ok=True)
     lines = []
     for i in range(n):
-        img0, img1, k, r, t = sample_pair(textures, rng, w, h)
+        img0, img1, k, r, t, _, _ = sample_pair(textures, rng, w, h)
         names = (f"{i:03d}_0.png", f"{i:03d}_1.png")
         cv2.imwrite(str(out / "images" / names[0]), img0)
         cv2.imwrite(str(out / "images" / names[1]), img1)
