@@ -636,24 +636,33 @@ fn refine_lm_selected<T: Real>(
             break;
         }
     }
-    let (jtj, _, count) = pose_normal_equations(&r, &t, c, sel);
-    let covariance = if count > 5 {
-        let s2 = current / T::c((count - 5) as f64);
-        let mut cov = [[T::zero(); 5]; 5];
-        let mut ok = true;
-        for k in 0..5 {
-            let mut e = SVector::<T, 5>::zeros();
-            e[k] = T::one();
-            match solve5(&jtj, &e) {
-                Some(col) => (0..5).for_each(|a| cov[a][k] = col[a] * s2),
-                None => ok = false,
-            }
-        }
-        ok.then_some(cov)
-    } else {
-        None
-    };
+    let covariance = covariance_at(&r, &t, c, sel, current);
     (r, t, current, covariance)
+}
+
+/// The covariance of the five pose parameters at `(r, t)` over the selected correspondences:
+/// `s^2 (J^T W J)^-1` with `s^2 = cost / (n - 5)`; `None` without redundancy or for a
+/// singular system.
+fn covariance_at<T: Real>(
+    r: &Matrix3<T>,
+    t: &Vector3<T>,
+    c: &dyn Correspondences<T>,
+    sel: &dyn Fn(usize) -> Option<T>,
+    cost: T,
+) -> Option<[[T; 5]; 5]> {
+    let (jtj, _, count) = pose_normal_equations(r, t, c, sel);
+    if count <= 5 {
+        return None;
+    }
+    let s2 = cost / T::c((count - 5) as f64);
+    let mut cov = [[T::zero(); 5]; 5];
+    for k in 0..5 {
+        let mut e = SVector::<T, 5>::zeros();
+        e[k] = T::one();
+        let col = solve5(&jtj, &e)?;
+        (0..5).for_each(|a| cov[a][k] = col[a] * s2);
+    }
+    Some(cov)
 }
 
 /// Refines `(r, t)` by Levenberg-Marquardt on the Sampson distances of all correspondences
@@ -734,8 +743,8 @@ pub struct Pose<T> {
     pub iterations: usize,
     /// The MSAC cost of the result (squared Sampson distances truncated at the threshold).
     pub cost: T,
-    /// Covariance of the rotation increment and the translation's tangent angles (see
-    /// [`Lm::covariance`]); `None` when no refit was kept.
+    /// Covariance of the rotation increment and the translation's tangent angles at the result
+    /// over its inliers (see [`Lm::covariance`]); `None` without redundancy.
     pub covariance: Option<[[T; 5]; 5]>,
 }
 
@@ -871,7 +880,12 @@ fn ransac_dyn<T: Real>(
             won = Some(fit);
         }
     }
-    let (r, t, cost, covariance) = won.ok_or(Error::NoModel)?;
+    let (r, t, cost, _) = won.ok_or(Error::NoModel)?;
+    // The covariance at the result, over its inliers (whether or not a refit was kept).
+    let e_final = cross_matrix(&t) * r;
+    let sel_final =
+        |i: usize| (sampson_sq(&e_final, c.src(i), c.dst(i)) <= thr_sq).then(|| c.weight(i));
+    let covariance = covariance_at(&r, &t, c, &sel_final, sampson_cost(&e_final, c, &sel_final));
     let e = cross_matrix(&t) * r;
     let (mut n_inliers, mut n_in_front) = (0, 0);
     let mut mask = inliers;

@@ -8,6 +8,10 @@
 //! * SuperGlue's pairs with ground truth (ScanNet-1500's `scannet_test_pairs_with_gt.txt`, 38
 //!   columns): `name0 name1 rot0 rot1 K0[9] K1[9] T_0to1[16]`; the EXIF rotations must be 0.
 //!
+//! LoFTR's own MegaDepth-1500 release (`megadepth_test_1500_scene_info/*.npz`) stores its pairs
+//! as pickled NumPy objects, which only Python reads; glue-factory's text file lists the same
+//! 1,500 pairs.
+//!
 //! Matrices are row-major; `[R | t]` maps camera 0's frame to camera 1's (`X1 = R X0 + t`).
 //! Images are looked up as `ROOT/images/NAME`, then `ROOT/NAME`. The intrinsics are taken
 //! with pixel centres at integer coordinates (OpenCV's convention, that of ScanNet and of the
@@ -678,8 +682,13 @@ mod tests {
         assert_eq!(a.precision, Some(1.0));
         assert!(rep.pairs[1].rotation_error_deg.is_none());
         assert_eq!(rep.summary.n_failed, 1);
-        // AUC over two pairs, one exact and one failed: 50 % at every threshold.
-        assert!((rep.summary.auc[0] - 50.0).abs() < 1e-6);
+        // AUC over two pairs, one exact (error below 1e-3 degrees) and one failed: 50 % at every
+        // threshold, less the exact pair's rounding.
+        assert!(
+            (rep.summary.auc[0] - 50.0).abs() < 1e-2,
+            "{:?}",
+            rep.summary.auc
+        );
         assert!(rep.uncertainty.is_none());
         let e = essential_from_pose(&r, &t);
         assert!(e.iter().flatten().all(|v| v.is_finite()));

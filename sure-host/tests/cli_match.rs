@@ -475,3 +475,79 @@ fn bench_reports_the_int8_stages() {
         "stage times {stages:?} against the pair's {whole} ms"
     );
 }
+
+/// With the camera, `sure match` reports the relative pose of a rendered pair
+/// (`tests/data/pose-mini`, exact ground truth) close to the truth, and the homography always.
+#[test]
+fn match_with_intrinsics_reports_the_pose() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .join("tests/data/pose-mini");
+    let line = std::fs::read_to_string(root.join("pairs_calibrated.txt")).unwrap();
+    let v: Vec<f64> = line
+        .lines()
+        .next()
+        .unwrap()
+        .split_whitespace()
+        .skip(2)
+        .map(|x| x.parse().unwrap())
+        .collect();
+    let (r_gt, t_gt) = (
+        [
+            [v[18], v[19], v[20]],
+            [v[21], v[22], v[23]],
+            [v[24], v[25], v[26]],
+        ],
+        [v[27], v[28], v[29]],
+    );
+    let k = format!("{},{},{},{}", v[0], v[4], v[2], v[5]);
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("m.json");
+    let (a, b) = (root.join("images/000_0.png"), root.join("images/000_1.png"));
+    let out = sure(&[
+        "match",
+        a.to_str().unwrap(),
+        b.to_str().unwrap(),
+        "--intrinsics",
+        &k,
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    let text = ok(&out);
+    assert!(text.contains("motion:  homography A -> B"), "{text}");
+    assert!(text.contains("pose A -> B"), "{text}");
+    let g = &read_json(&json)["geometry"];
+    let r: Vec<Vec<f64>> = serde_json::from_value(g["rotation"].clone()).unwrap();
+    let t: Vec<f64> = serde_json::from_value(g["translation"].clone()).unwrap();
+    let r = [
+        [r[0][0], r[0][1], r[0][2]],
+        [r[1][0], r[1][1], r[1][2]],
+        [r[2][0], r[2][1], r[2][2]],
+    ];
+    let er = sure_geometry::pose::rotation_error_deg(&r, &r_gt);
+    let et = sure_geometry::pose::translation_error_deg(&[t[0], t[1], t[2]], &t_gt);
+    assert!(er < 0.5 && et < 1.0, "R {er} deg, t {et} deg");
+    assert!(g["homography"].is_array() && g["homography_inliers"].as_u64().unwrap() > 100);
+    assert!(g["rotation_sigma_deg"].as_f64().unwrap() > 0.0);
+    // Without the camera: the homography only.
+    let out = sure(&[
+        "match",
+        a.to_str().unwrap(),
+        b.to_str().unwrap(),
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    assert!(!ok(&out).contains("pose A -> B"));
+    assert!(read_json(&json)["geometry"]["rotation"].is_null());
+    // A bad camera is refused before matching.
+    let out = sure(&[
+        "match",
+        a.to_str().unwrap(),
+        b.to_str().unwrap(),
+        "--intrinsics",
+        "256,256,1",
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("FX,FY,CX,CY"));
+}

@@ -159,14 +159,20 @@ fn main() -> ! {
         }
         match Intrinsics::new(v[0], v[1], v[2], v[3]) {
             Ok(k) => cfg.pose = Some(PoseConfig::new(k)),
-            Err(_) => fail("intrinsics= wants finite numbers and positive focal lengths", a),
+            Err(_) => fail(
+                "intrinsics= wants finite numbers and positive focal lengths",
+                a,
+            ),
         }
     }
     match words().find(|a| a.starts_with("pose=")) {
         None | Some("pose=weighted") => {}
         Some("pose=unweighted") => match cfg.pose.as_mut() {
             Some(p) => p.weighted = false,
-            None => fail("pose=unweighted needs intrinsics=FX,FY,CX,CY", "pose=unweighted"),
+            None => fail(
+                "pose=unweighted needs intrinsics=FX,FY,CX,CY",
+                "pose=unweighted",
+            ),
         },
         Some(a) => fail("pose= wants weighted or unweighted", a),
     }
@@ -372,7 +378,10 @@ fn write_results(dir: &str, key: u32, seq: u32, matches: &[Match], geometry: &Ge
             pose[1] = p.n_inliers as u32;
             pose[2] = p.n_in_front as u32;
             pose[3] = p.iterations as u32;
-            for (o, v) in pose[4..].iter_mut().zip(p.r.iter().flatten().chain(p.t.iter())) {
+            for (o, v) in pose[4..]
+                .iter_mut()
+                .zip(p.r.iter().flatten().chain(p.t.iter()))
+            {
                 *o = v.to_bits();
             }
         }

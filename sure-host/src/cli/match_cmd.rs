@@ -41,8 +41,141 @@ pub struct Args {
     /// Ground-truth homography A -> B (3x3 text): also report end-point and corner errors.
     #[arg(long, value_name = "H.txt")]
     pub gt: Option<PathBuf>,
+    /// The camera of both images, original pixels (centres at integers, OpenCV's convention):
+    /// also estimate their relative pose (essential matrix, as the firmware does).
+    #[arg(long, value_name = "FX,FY,CX,CY")]
+    pub intrinsics: Option<String>,
     #[command(flatten)]
     pub refine: super::RefineArgs,
+}
+
+/// The motion `sure match` estimates from its matches, as the firmware does after each pair:
+/// the homography (always) and the relative pose (with `--intrinsics`), each weighted by the
+/// matches' inverse variances.
+#[derive(Serialize)]
+struct GeometryJson {
+    /// A -> B in original pixels (centres at i + 0.5), row-major, h33 = 1; `None`: no fit.
+    homography: Option<[[f64; 3]; 3]>,
+    homography_inliers: usize,
+    /// Rotation A -> B (`X_B = R X_A + t`), row-major.
+    rotation: Option<[[f64; 3]; 3]>,
+    /// Unit translation direction A -> B.
+    translation: Option<[f64; 3]>,
+    pose_inliers: usize,
+    /// One standard deviation of the rotation (the covariance's rotation block, its largest
+    /// eigen-direction), degrees.
+    rotation_sigma_deg: Option<f64>,
+    /// One standard deviation of the translation direction, degrees.
+    translation_sigma_deg: Option<f64>,
+}
+
+fn parse_intrinsics(s: &str) -> Result<sure_geometry::pose::Intrinsics<f64>> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .ok()
+        .filter(|v: &Vec<f64>| v.len() == 4)
+        .with_context(|| format!("--intrinsics '{s}': expected FX,FY,CX,CY (four numbers)"))?;
+    sure_geometry::pose::Intrinsics::new(v[0], v[1], v[2], v[3]).map_err(|_| {
+        anyhow::anyhow!("--intrinsics '{s}': focal lengths must be positive and every value finite")
+    })
+}
+
+/// Fits the homography and, given the camera, the relative pose of `ms` (original pixels);
+/// prints them.
+fn fit_geometry(
+    ms: &[Match],
+    thr: f64,
+    k: Option<sure_geometry::pose::Intrinsics<f64>>,
+) -> Result<GeometryJson> {
+    use sure_geometry::homography::Slices;
+    use sure_geometry::pose;
+    let src: Vec<[f64; 2]> = ms
+        .iter()
+        .map(|m| [f64::from(m.a[0]), f64::from(m.a[1])])
+        .collect();
+    let dst: Vec<[f64; 2]> = ms
+        .iter()
+        .map(|m| [f64::from(m.b[0]), f64::from(m.b[1])])
+        .collect();
+    let w = sure_host::hpatches::Weighting::InverseVariance.of(ms);
+    let mut out = GeometryJson {
+        homography: None,
+        homography_inliers: 0,
+        rotation: None,
+        translation: None,
+        pose_inliers: 0,
+        rotation_sigma_deg: None,
+        translation_sigma_deg: None,
+    };
+    match geometry::ransac_homography_weighted(
+        &src,
+        &dst,
+        w.as_deref(),
+        &geometry::RansacParams {
+            threshold: thr,
+            ..Default::default()
+        },
+    ) {
+        Some(r) => {
+            let h = r.h;
+            outln!(
+                "motion:  homography A -> B ({} of {} inliers at {thr:.1} px, weighted): [{:.4} {:.4} {:.2}; {:.4} {:.4} {:.2}; {:.3e} {:.3e} 1]",
+                r.n_inliers(),
+                ms.len(),
+                h[0][0], h[0][1], h[0][2], h[1][0], h[1][1], h[1][2], h[2][0], h[2][1]
+            );
+            out.homography = Some(h);
+            out.homography_inliers = r.n_inliers();
+        }
+        None => outln!("motion:  no homography from {} matches", ms.len()),
+    }
+    let Some(k) = k else { return Ok(out) };
+    // The matches put pixel centres at i + 0.5, the intrinsics at i.
+    let ks = pose::Intrinsics {
+        cx: k.cx + 0.5,
+        cy: k.cy + 0.5,
+        ..k
+    };
+    let fit = Slices::new(&src, &dst, w.as_deref()).ok().and_then(|px| {
+        let params = pose::PoseParams {
+            threshold: pose::threshold_from_pixels(0.5, &k, &k),
+            ..pose::PoseParams::default()
+        };
+        pose::ransac(&pose::Calibrated::new(&px, ks, ks), &params, None).ok()
+    });
+    match fit {
+        Some(p) => {
+            let angle = pose::rotation_error_deg(&p.r, &geometry::IDENTITY);
+            let sd = |a: usize, b: usize| {
+                p.covariance.map(|c| {
+                    // Largest variance of the 2x2 or 3x3 block: bounded by its trace.
+                    (a..b).map(|i| c[i][i]).sum::<f64>().sqrt().to_degrees()
+                })
+            };
+            outln!(
+                "         pose A -> B ({} of {} inliers at 0.5 px, {} in front): rotation {angle:.2} deg, t = [{:.3} {:.3} {:.3}]{}",
+                p.n_inliers,
+                ms.len(),
+                p.n_in_front,
+                p.t[0],
+                p.t[1],
+                p.t[2],
+                match (sd(0, 3), sd(3, 5)) {
+                    (Some(r), Some(t)) => format!(" (1 sigma: R {r:.3} deg, t {t:.3} deg)"),
+                    _ => String::new(),
+                }
+            );
+            out.rotation = Some(p.r);
+            out.translation = Some(p.t);
+            out.pose_inliers = p.n_inliers;
+            out.rotation_sigma_deg = sd(0, 3);
+            out.translation_sigma_deg = sd(3, 5);
+        }
+        None => outln!("         no relative pose from {} matches", ms.len()),
+    }
+    Ok(out)
 }
 
 /// The JSON of `sure match`. Uncertainties are standard deviations of the B point, in pixels
@@ -82,6 +215,8 @@ struct MatchJson<'a> {
     filter: engine::FilterMode,
     /// Matches the refinement moved, and why the others kept the network's position.
     refine_stats: Option<RefineStatsJson>,
+    /// The homography and (with `--intrinsics`) the relative pose of the matches.
+    geometry: GeometryJson,
 }
 
 #[derive(Serialize)]
@@ -125,6 +260,11 @@ pub fn run(args: Args) -> Result<()> {
     super::check_output_paths([args.json.as_ref(), args.viz.as_ref()])?;
     // Read the ground truth now, so that a bad file stops the run before any matching.
     let gt = args.gt.as_deref().map(read_homography).transpose()?;
+    let intrinsics = args
+        .intrinsics
+        .as_deref()
+        .map(parse_intrinsics)
+        .transpose()?;
     let a = image_io::load_gray(&args.a)?;
     let b = image_io::load_gray(&args.b)?;
     let size = match explicit_size {
@@ -267,6 +407,10 @@ pub fn run(args: Args) -> Result<()> {
             }
         }
     }
+    // The protocol's threshold, max(1, 3 S / 480) model-input pixels, in B's original pixels.
+    let thr_px =
+        (3.0 * f64::from(size.width.min(size.height)) / 480.0).max(1.0) * f64::from(b_scale);
+    let geometry_json = fit_geometry(ms, thr_px, intrinsics)?;
     if let Some(path) = &args.json {
         let (a_path, b_path) = (args.a.display().to_string(), args.b.display().to_string());
         let out = MatchJson {
@@ -304,6 +448,7 @@ pub fn run(args: Args) -> Result<()> {
                 diverged: r.stats.diverged,
                 median_shift_input_px: r.median_shift,
             }),
+            geometry: geometry_json,
         };
         let text = serde_json::to_string(&out).context("cannot serialise the matches")?;
         std::fs::write(path, text + "\n")
