@@ -32,7 +32,12 @@ seed() {
   mkdir -p "$dir"
   case $t in
     blob_parse | matcher) cp -n models/*.sure tests/data/regression/*.sure "$dir"/ 2>/dev/null || true ;;
-    readers) cp -n tests/data/regression/*.png tests/data/regression/*_H.txt "$dir"/ 2>/dev/null || true ;;
+    readers)
+      cp -n tests/data/regression/*.png tests/data/regression/*_H.txt "$dir"/ 2>/dev/null || true
+      # sure eval pose's pairs file and a match file.
+      cp -n tests/data/pose-mini/pairs_calibrated.txt "$dir"/seed_pairs 2>/dev/null || true
+      cp -n "tests/data/pose-mini/sift-matches/000_0.png--000_1.png.txt" "$dir"/seed_matches 2>/dev/null || true
+      ;;
     refine) [ -n "$(ls -A "$dir")" ] || printf 'sure refine seed %s' "$(seq 1 64)" > "$dir/seed" ;;
   esac
 }

@@ -213,7 +213,9 @@ pub enum MatchSource<'a> {
     Files(PathBuf),
 }
 
-fn read_match_file(path: &Path) -> Result<Vec<Match>> {
+/// Reads a match file (module doc: one `x0 y0 x1 y1` line per match, `#` comments); errors
+/// name the line.
+pub fn read_match_file(path: &Path) -> Result<Vec<Match>> {
     let text = read_small_text(path, "match file", 64 * 1024 * 1024)?;
     let mut out = Vec::new();
     for (ln, line) in text.lines().enumerate() {
