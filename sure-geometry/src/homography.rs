@@ -205,6 +205,30 @@ pub(crate) fn check<T: Real>(c: &dyn Correspondences<T>) -> Result<(), Error> {
     Ok(())
 }
 
+/// RANSAC's checks of its input: a mask of one entry per correspondence, finite values, at
+/// least `min` correspondences.
+pub(crate) fn check_ransac_input<T: Real>(
+    c: &dyn Correspondences<T>,
+    mask: Option<&[bool]>,
+    min: usize,
+) -> Result<(), Error> {
+    let n = c.len();
+    if let Some(m) = mask.filter(|m| m.len() != n) {
+        return Err(Error::LengthMismatch {
+            src: n,
+            other: m.len(),
+        });
+    }
+    check(c)?;
+    if n < min {
+        return Err(Error::TooFew {
+            got: n,
+            needed: min,
+        });
+    }
+    Ok(())
+}
+
 /// Hartley normalisation of the points `p(i)` for the `count` indices `sel` picks: a
 /// similarity moving their centroid to the origin and their mean distance to it to sqrt(2).
 pub(crate) fn hartley<T: Real>(
@@ -609,17 +633,6 @@ pub fn ransac<T: Real>(
     ransac_dyn(c, params, inliers)
 }
 
-/// [`ransac`] for f32, compiled in this crate (the firmware builds it for size, and its flash
-/// holds one copy).
-#[inline(never)]
-pub fn ransac_f32(
-    c: &dyn Correspondences<f32>,
-    params: &RansacParams<f32>,
-    inliers: Option<&mut [bool]>,
-) -> Result<Ransac<f32>, Error> {
-    ransac_dyn(c, params, inliers)
-}
-
 /// [`ransac`] through one instance per float type (the firmware's flash holds one copy).
 #[inline(never)]
 pub(crate) fn ransac_dyn<T: Real>(
@@ -628,21 +641,7 @@ pub(crate) fn ransac_dyn<T: Real>(
     inliers: Option<&mut [bool]>,
 ) -> Result<Ransac<T>, Error> {
     let n = c.len();
-    if let Some(m) = inliers.as_deref() {
-        if m.len() != n {
-            return Err(Error::LengthMismatch {
-                src: n,
-                other: m.len(),
-            });
-        }
-    }
-    check(c)?;
-    if n < MIN_POINTS {
-        return Err(Error::TooFew {
-            got: n,
-            needed: MIN_POINTS,
-        });
-    }
+    check_ransac_input(c, inliers.as_deref(), MIN_POINTS)?;
     let thr_sq = params.threshold * params.threshold;
     let inliers_of = |h: Mat3<T>| {
         move |i: usize| {
@@ -655,15 +654,7 @@ pub(crate) fn ransac_dyn<T: Real>(
     let (mut iterations, mut attempts) = (0usize, 0usize);
     while iterations < needed && attempts < params.max_iterations * 10 {
         attempts += 1;
-        let mut idx = [0usize; 4];
-        let mut k = 0;
-        while k < 4 {
-            let i = rng.below(n);
-            if !idx[..k].contains(&i) {
-                idx[k] = i;
-                k += 1;
-            }
-        }
+        let idx: [usize; MIN_POINTS] = rng.distinct(n);
         let s4 = idx.map(|i| c.src(i));
         let d4 = idx.map(|i| c.dst(i));
         if sample_degenerate(&s4) || sample_degenerate(&d4) {

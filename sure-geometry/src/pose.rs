@@ -50,7 +50,9 @@
 //! Everything works in the caller's memory (the inlier mask is the caller's slice) on fixed-size
 //! matrices on the stack.
 
-use crate::homography::{adaptive_iterations, check, hartley, Correspondences, Slices};
+use crate::homography::{
+    adaptive_iterations, check, check_ransac_input, hartley, Correspondences, Slices,
+};
 use crate::{Error, Mat3, Point, Real, SplitMix64};
 use nalgebra::{Matrix3, Rotation3, SMatrix, SVector, SymmetricEigen, Vector3, SVD};
 
@@ -104,6 +106,17 @@ impl<T: Real> Intrinsics<T> {
             fy: self.fy * sy,
             cx: (self.cx + h) * sx - h,
             cy: (self.cy + h) * sy - h,
+        }
+    }
+
+    /// The same camera for coordinates that put pixel centres at `i + 0.5` (sure's matches)
+    /// when these intrinsics put them at `i` (OpenCV's calibrations).
+    pub fn for_half_pixel_centres(&self) -> Self {
+        let h = T::c(0.5);
+        Self {
+            cx: self.cx + h,
+            cy: self.cy + h,
+            ..*self
         }
     }
 
@@ -198,6 +211,16 @@ fn nearest_essential<T: Real>(m: &Matrix3<T>) -> Result<Matrix3<T>, Error> {
     }
 }
 
+/// The row of `x2^T E x1 = 0` in the nine entries of `E` (row-major) for `p <-> q` after the
+/// Hartley normalisations `ts`, `td` (scale and shift only).
+fn epipolar_row<T: Real>(ts: &Matrix3<T>, td: &Matrix3<T>, p: Point<T>, q: Point<T>) -> [T; 9] {
+    let x = ts[(0, 0)] * p[0] + ts[(0, 2)];
+    let y = ts[(1, 1)] * p[1] + ts[(1, 2)];
+    let u = td[(0, 0)] * q[0] + td[(0, 2)];
+    let v = td[(1, 1)] * q[1] + td[(1, 2)];
+    [u * x, u * y, u, v * x, v * y, v, x, y, T::one()]
+}
+
 /// The normalised eight-point algorithm on the correspondences `sel` picks (`sel(i) =
 /// Some(weight)`): the weighted least-squares `E` of `x2^T E x1 = 0` on Hartley-normalised
 /// points, projected to the nearest essential matrix.
@@ -219,12 +242,7 @@ fn eight_point_selected<T: Real>(
     let mut m = SMatrix::<T, 9, 9>::zeros();
     for i in 0..n {
         let Some(w) = sel(i) else { continue };
-        let (p, q) = (c.src(i), c.dst(i));
-        let x = ts[(0, 0)] * p[0] + ts[(0, 2)];
-        let y = ts[(1, 1)] * p[1] + ts[(1, 2)];
-        let u = td[(0, 0)] * q[0] + td[(0, 2)];
-        let v = td[(1, 1)] * q[1] + td[(1, 2)];
-        let a = [u * x, u * y, u, v * x, v * y, v, x, y, T::one()];
+        let a = epipolar_row(&ts, &td, c.src(i), c.dst(i));
         for j in 0..9 {
             let aj = a[j] * w;
             for k in j..9 {
@@ -281,11 +299,7 @@ fn eight_point_minimal<T: Real>(
     let td = from_mat3(&hartley(MIN_POINTS, &one, &|i| c.dst(i), MIN_POINTS)?);
     let mut a = [[T::zero(); 9]; MIN_POINTS];
     for (row, (p, q)) in a.iter_mut().zip(src.iter().zip(dst)) {
-        let x = ts[(0, 0)] * p[0] + ts[(0, 2)];
-        let y = ts[(1, 1)] * p[1] + ts[(1, 2)];
-        let u = td[(0, 0)] * q[0] + td[(0, 2)];
-        let v = td[(1, 1)] * q[1] + td[(1, 2)];
-        *row = [u * x, u * y, u, v * x, v * y, v, x, y, T::one()];
+        *row = epipolar_row(&ts, &td, *p, *q);
     }
     // Full pivoting: `col[k]` is the unknown eliminated at step k; the one left over is free.
     let mut col = [0usize, 1, 2, 3, 4, 5, 6, 7, 8];
@@ -760,17 +774,6 @@ pub fn ransac<T: Real>(
     ransac_dyn(c, params, inliers)
 }
 
-/// [`ransac`] for f32, compiled in this crate (the firmware builds it for size, and its flash
-/// holds one copy).
-#[inline(never)]
-pub fn ransac_f32(
-    c: &dyn Correspondences<f32>,
-    params: &PoseParams<f32>,
-    inliers: Option<&mut [bool]>,
-) -> Result<Pose<f32>, Error> {
-    ransac_dyn(c, params, inliers)
-}
-
 #[inline(never)]
 fn ransac_dyn<T: Real>(
     c: &dyn Correspondences<T>,
@@ -778,21 +781,7 @@ fn ransac_dyn<T: Real>(
     inliers: Option<&mut [bool]>,
 ) -> Result<Pose<T>, Error> {
     let n = c.len();
-    if let Some(m) = inliers.as_deref() {
-        if m.len() != n {
-            return Err(Error::LengthMismatch {
-                src: n,
-                other: m.len(),
-            });
-        }
-    }
-    check(c)?;
-    if n < MIN_POINTS {
-        return Err(Error::TooFew {
-            got: n,
-            needed: MIN_POINTS,
-        });
-    }
+    check_ransac_input(c, inliers.as_deref(), MIN_POINTS)?;
     if !(params.threshold > T::zero() && params.threshold.finite()) {
         return Err(Error::NonFinite { index: 0 });
     }
@@ -806,15 +795,7 @@ fn ransac_dyn<T: Real>(
     let (mut iterations, mut attempts) = (0usize, 0usize);
     while iterations < needed && attempts < params.max_iterations * 10 {
         attempts += 1;
-        let mut idx = [0usize; MIN_POINTS];
-        let mut k = 0;
-        while k < MIN_POINTS {
-            let i = rng.below(n);
-            if !idx[..k].contains(&i) {
-                idx[k] = i;
-                k += 1;
-            }
-        }
+        let idx: [usize; MIN_POINTS] = rng.distinct(n);
         iterations += 1;
         let (s8, d8) = (idx.map(|i| c.src(i)), idx.map(|i| c.dst(i)));
         let Ok(e) = eight_point_minimal(&s8, &d8) else {

@@ -15,6 +15,21 @@ impl SplitMix64 {
         z ^ (z >> 31)
     }
 
+    /// `K` distinct indices uniform in `0..n` (`n >= K`), drawn in order (RANSAC's minimal
+    /// sample).
+    pub fn distinct<const K: usize>(&mut self, n: usize) -> [usize; K] {
+        let mut idx = [0usize; K];
+        let mut k = 0;
+        while k < K {
+            let i = self.below(n);
+            if !idx[..k].contains(&i) {
+                idx[k] = i;
+                k += 1;
+            }
+        }
+        idx
+    }
+
     /// Uniform in `0..n` (`n > 0`), from the top 53 bits (no modulo bias beyond 2^-53).
     pub fn below(&mut self, n: usize) -> usize {
         (((self.next_u64() >> 11) as u128 * n as u128) >> 53) as usize

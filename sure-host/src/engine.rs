@@ -66,6 +66,18 @@ impl Match {
         }
     }
 
+    /// The A and B points of `ms` in f64 (for the geometry fits).
+    pub fn point_pairs(ms: &[Match]) -> (Vec<[f64; 2]>, Vec<[f64; 2]>) {
+        ms.iter()
+            .map(|m| {
+                (
+                    [f64::from(m.a[0]), f64::from(m.a[1])],
+                    [f64::from(m.b[0]), f64::from(m.b[1])],
+                )
+            })
+            .unzip()
+    }
+
     /// A match from another method (`sure eval pose --matches`): no confidence to rank by (1),
     /// no uncertainty (NaN), not refined.
     pub fn external(a: [f32; 2], b: [f32; 2]) -> Self {

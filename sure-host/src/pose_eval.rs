@@ -351,14 +351,9 @@ fn intrinsics(k: &Mat3) -> Result<Intrinsics<f64>> {
 
 /// The symmetric epipolar distance of normalised points under `e` (LoFTR's precision measure).
 fn symmetric_epipolar(e: &Mat3, x0: [f64; 2], x1: [f64; 2]) -> f64 {
-    let p = [x0[0], x0[1], 1.0];
-    let q = [x1[0], x1[1], 1.0];
-    let l: Vec<f64> = (0..3)
-        .map(|i| (0..3).map(|j| e[i][j] * p[j]).sum())
-        .collect();
-    let lt: Vec<f64> = (0..3)
-        .map(|j| (0..3).map(|i| e[i][j] * q[i]).sum())
-        .collect();
+    let (p, q) = ([x0[0], x0[1], 1.0], [x1[0], x1[1], 1.0]);
+    let l: [f64; 3] = std::array::from_fn(|i| (0..3).map(|j| e[i][j] * p[j]).sum());
+    let lt: [f64; 3] = std::array::from_fn(|j| (0..3).map(|i| e[i][j] * q[i]).sum());
     let num: f64 = (0..3).map(|i| q[i] * l[i]).sum();
     num * num * (1.0 / (l[0] * l[0] + l[1] * l[1]) + 1.0 / (lt[0] * lt[0] + lt[1] * lt[1]))
 }
@@ -374,18 +369,18 @@ fn score(
     pool: &mut Vec<[f64; 4]>,
 ) -> Result<Scored> {
     let (k0, k1) = (intrinsics(&pair.k0)?, intrinsics(&pair.k1)?);
-    let shift = |p: [f32; 2]| [f64::from(p[0]) - 0.5, f64::from(p[1]) - 0.5];
-    let src: Vec<[f64; 2]> = matches.iter().map(|m| shift(m.a)).collect();
-    let dst: Vec<[f64; 2]> = matches.iter().map(|m| shift(m.b)).collect();
+    let mean_focal = (k0.fx + k0.fy + k1.fx + k1.fy) / 4.0;
+    // The matches put pixel centres at i + 0.5, the pairs' intrinsics at i.
+    let (k0, k1) = (k0.for_half_pixel_centres(), k1.for_half_pixel_centres());
+    let (src, dst) = Match::point_pairs(matches);
     let e_gt = pose::essential_from_pose(&pair.r, &pair.t);
-    let focal = 4.0 / (k0.fx + k0.fy + k1.fx + k1.fy);
     let mut good = 0usize;
     for (i, m) in matches.iter().enumerate() {
         let (x0, x1) = (k0.normalize(src[i]), k1.normalize(dst[i]));
         if symmetric_epipolar(&e_gt, x0, x1) < PRECISION_THRESHOLD {
             good += 1;
         }
-        let sampson_px = pose::sampson_error_sq(&e_gt, x0, x1).sqrt() / focal;
+        let sampson_px = pose::sampson_error_sq(&e_gt, x0, x1).sqrt() * mean_focal;
         pool.push([
             sampson_px,
             f64::from(m.epistemic),

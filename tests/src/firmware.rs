@@ -180,11 +180,7 @@ pub fn host_pose_block(matches: &[Match], weighted: bool, k: [f32; 4]) -> [u32; 
         lm_iterations: 10,
         ..pose::PoseParams::default()
     };
-    let shifted = pose::Intrinsics {
-        cx: ki.cx + 0.5,
-        cy: ki.cy + 0.5,
-        ..ki
-    };
+    let shifted = ki.for_half_pixel_centres();
     let c = MatchPoints { matches, weighted };
     let mut block = [0u32; 16];
     match pose::ransac(&pose::Calibrated::new(&c, shifted, shifted), &params, None) {

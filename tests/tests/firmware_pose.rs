@@ -39,29 +39,20 @@ struct PosePair {
 
 fn pose_set() -> Vec<PosePair> {
     let dir = sure_tests::root().join("tests/data/pose-mini");
-    let text = std::fs::read_to_string(dir.join("pairs_calibrated.txt")).expect("pairs file");
-    text.lines()
-        .filter(|l| !l.trim().is_empty())
-        .map(|l| {
-            let c: Vec<&str> = l.split_whitespace().collect();
-            assert_eq!(c.len(), 32, "{l}");
-            let v: Vec<f64> = c[2..].iter().map(|x| x.parse().unwrap()).collect();
-            let load = |n: &str| {
-                let img = image::open(dir.join("images").join(n)).unwrap().to_luma8();
-                assert_eq!(img.dimensions(), (QVGA.0 as u32, QVGA.1 as u32));
-                img.into_raw()
-            };
-            PosePair {
-                a: load(c[0]),
-                b: load(c[1]),
-                k: [v[0] as f32, v[4] as f32, v[2] as f32, v[5] as f32],
-                r: [
-                    [v[18], v[19], v[20]],
-                    [v[21], v[22], v[23]],
-                    [v[24], v[25], v[26]],
-                ],
-                t: [v[27], v[28], v[29]],
-            }
+    let load = |p: &std::path::Path| {
+        let img = image::open(p).unwrap().to_luma8();
+        assert_eq!(img.dimensions(), (QVGA.0 as u32, QVGA.1 as u32));
+        img.into_raw()
+    };
+    sure_host::pose_eval::read_pairs(&dir, None)
+        .expect("the pose-mini pairs")
+        .iter()
+        .map(|p| PosePair {
+            a: load(&p.image0),
+            b: load(&p.image1),
+            k: [p.k0[0][0], p.k0[1][1], p.k0[0][2], p.k0[1][2]].map(|v| v as f32),
+            r: p.r,
+            t: p.t,
         })
         .collect()
 }

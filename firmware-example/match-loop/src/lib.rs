@@ -115,7 +115,7 @@ impl HomographyConfig {
             matches,
             weighted: self.weighted,
         };
-        hg::ransac_f32(&c, &self.params, None)
+        hg::ransac(&c, &self.params, None)
     }
 }
 
@@ -170,13 +170,8 @@ impl PoseConfig {
             weighted: self.weighted,
         };
         // The matches put pixel centres at i + 0.5, the intrinsics at i.
-        let k = self.intrinsics;
-        let k = Intrinsics {
-            cx: k.cx + 0.5,
-            cy: k.cy + 0.5,
-            ..k
-        };
-        pose::ransac_f32(&Calibrated::new(&c, k, k), &self.params, None)
+        let k = self.intrinsics.for_half_pixel_centres();
+        pose::ransac(&Calibrated::new(&c, k, k), &self.params, None)
     }
 }
 

@@ -105,13 +105,7 @@ fn run_pose(args: PoseArgs) -> Result<()> {
         },
     };
     let n = args.max_pairs.unwrap_or(pairs.len()).min(pairs.len());
-    let bar = ProgressBar::new(n as u64);
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{bar:40} {pos}/{len} pairs {elapsed_precise} eta {eta} {msg}",
-        )
-        .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let bar = pair_bar(n);
     let mut tick = |_: usize, _: usize, p: &pose_eval::PoseOutcome| {
         bar.inc(1);
         let e = p.error();
@@ -149,17 +143,7 @@ fn run_pose(args: PoseArgs) -> Result<()> {
     };
     bar.finish_and_clear();
     let r = report?;
-    let md = pose_eval::markdown(&r);
-    outln!("{md}");
-    if let Some(p) = &args.markdown {
-        report::write_text(&md, p)?;
-        eprintln!("wrote {}", p.display());
-    }
-    if let Some(p) = &args.json {
-        report::write_json(&r, p)?;
-        eprintln!("wrote {}", p.display());
-    }
-    Ok(())
+    write_report(&pose_eval::markdown(&r), &r, &args.markdown, &args.json)
 }
 
 /// Arguments of `sure eval hpatches`.
@@ -241,13 +225,7 @@ pub fn run(b: Benchmark) -> Result<()> {
         .take(cfg.max_sequences.unwrap_or(usize::MAX))
         .map(|s| s.targets.len())
         .sum();
-    let bar = ProgressBar::new(n_pairs as u64);
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{bar:40} {pos}/{len} pairs {elapsed_precise} eta {eta} {msg}",
-        )
-        .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let bar = pair_bar(n_pairs);
     eprintln!("refine: {}", args.refine.describe());
     let mut runner = ModelRunner::new(&model)
         .with_refine(args.refine.params())
@@ -271,14 +249,35 @@ pub fn run(b: Benchmark) -> Result<()> {
     );
     bar.finish_and_clear();
     let r = result?;
-    let md = report::eval_markdown(&r);
+    write_report(&report::eval_markdown(&r), &r, &args.markdown, &args.json)
+}
+
+/// The progress bar of an evaluation over `n` pairs.
+fn pair_bar(n: usize) -> ProgressBar {
+    let bar = ProgressBar::new(n as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} pairs {elapsed_precise} eta {eta} {msg}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar
+}
+
+/// Prints the markdown summary and writes it and the JSON report where asked.
+fn write_report<R: serde::Serialize>(
+    md: &str,
+    r: &R,
+    markdown: &Option<PathBuf>,
+    json: &Option<PathBuf>,
+) -> Result<()> {
     outln!("{md}");
-    if let Some(p) = &args.markdown {
-        report::write_text(&md, p)?;
+    if let Some(p) = markdown {
+        report::write_text(md, p)?;
         eprintln!("wrote {}", p.display());
     }
-    if let Some(p) = &args.json {
-        report::write_json(&r, p)?;
+    if let Some(p) = json {
+        report::write_json(r, p)?;
         eprintln!("wrote {}", p.display());
     }
     Ok(())

@@ -91,14 +91,7 @@ fn fit_geometry(
 ) -> Result<GeometryJson> {
     use sure_geometry::homography::Slices;
     use sure_geometry::pose;
-    let src: Vec<[f64; 2]> = ms
-        .iter()
-        .map(|m| [f64::from(m.a[0]), f64::from(m.a[1])])
-        .collect();
-    let dst: Vec<[f64; 2]> = ms
-        .iter()
-        .map(|m| [f64::from(m.b[0]), f64::from(m.b[1])])
-        .collect();
+    let (src, dst) = Match::point_pairs(ms);
     let w = sure_host::hpatches::Weighting::InverseVariance.of(ms);
     let mut out = GeometryJson {
         homography: None,
@@ -133,11 +126,7 @@ fn fit_geometry(
     }
     let Some(k) = k else { return Ok(out) };
     // The matches put pixel centres at i + 0.5, the intrinsics at i.
-    let ks = pose::Intrinsics {
-        cx: k.cx + 0.5,
-        cy: k.cy + 0.5,
-        ..k
-    };
+    let ks = k.for_half_pixel_centres();
     let fit = Slices::new(&src, &dst, w.as_deref()).ok().and_then(|px| {
         let params = pose::PoseParams {
             threshold: pose::threshold_from_pixels(0.5, &k, &k),
@@ -381,14 +370,7 @@ pub fn run(args: Args) -> Result<()> {
                 within(3.0),
                 within(8.0)
             );
-            let src: Vec<[f64; 2]> = ms
-                .iter()
-                .map(|m| [f64::from(m.a[0]), f64::from(m.a[1])])
-                .collect();
-            let dst: Vec<[f64; 2]> = ms
-                .iter()
-                .map(|m| [f64::from(m.b[0]), f64::from(m.b[1])])
-                .collect();
+            let (src, dst) = Match::point_pairs(ms);
             let thr = 3.0 * f64::from(a.size().0.min(a.size().1)) / 480.0;
             match geometry::ransac_homography(
                 &src,
