@@ -41,8 +41,6 @@ pub mod config;
 pub mod error;
 pub mod kernels;
 pub mod math;
-#[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
-mod math_sse2;
 pub mod pipeline;
 pub mod quant;
 pub mod quantized;

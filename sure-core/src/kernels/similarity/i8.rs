@@ -8,15 +8,26 @@
 //!   every entry (and can hand every row to a tracer);
 //! - [`super::dual_softmax_mnn_i8_fast`]: blocked rows of S, and no second pass over S at all.
 //!
-//! **Pass 1** streams the rows of S once. Row `i` gives its maximum and `sum_j e^(S - max)`
-//! (its log-sum-exp `lse_r`). The columns accumulate `sum_i e^(S[i, j] - G)` against `G`, the
-//! largest row maximum so far (rescaled when it grows: a multiply per column, a few times per
-//! pair), with `e^(S - G) = e^(S - rmax_i) e^(rmax_i - G)`: one exponential per entry, shared
-//! by the row and the column sums, where an online softmax per column needs a second one (the
-//! float reference, `reference.rs`, keeps that form). A column whose sum underflows the f32
-//! range that way (all of its S more than about 40 below G; `2^-60` is the test) is recomputed
-//! exactly with its own running maximum, so the result never depends on the spread of S. The
-//! exponentials are [`math::exp_f32`] (single precision only, within 4e-7 of `e^x`).
+//! **Pass 1** streams the rows of S once, as the exact int32 dots `s[i, j]` (S is `s scale`,
+//! `scale > 0`, so a row's largest dot gives its largest S: the maximum is taken on the
+//! integers, fused into the fast twin's dot loop). Row `i` gives its maximum and
+//! `sum_j e^(S - max)` (its log-sum-exp `lse_r`). The columns accumulate
+//! `sum_i e^(S[i, j] - G)` against `G`, the largest row maximum so far (rescaled when it grows:
+//! a multiply per column, a few times per pair), with `e^(S - G) = e^(S - rmax_i) e^(rmax_i - G)`:
+//! one exponential per entry, shared by the row and the column sums, where an online softmax
+//! per column needs a second one (the float reference, `reference.rs`, keeps that form). A
+//! column whose sum underflows the f32 range that way (all of its S more than about 40 below
+//! G; `2^-60` is the test) is recomputed exactly with its own running maximum, so the result
+//! never depends on the spread of S.
+//!
+//! **The exponential of an entry is a table lookup** ([`ExpTable`]): its argument is
+//! `-k scale` for the integer gap `k = rmax_i - s[i, j] >= 0`, so `e^(-k scale) =
+//! e^(-(k >> 8) 256 scale) e^(-(k & 255) scale)` is the product of two entries of two 256-entry
+//! tables built once per call with [`math::exp_f32`] (no approximation of the argument; the
+//! product is within about 1e-6 of `e^x`). The tables cover gaps below 2^16 (92 nats for the
+//! shipped model's scale, where the rows of the demo pair span at most 89); a larger gap takes
+//! `exp_f32` itself. On the M7 an entry costs about 20 instructions where the polynomial with
+//! its range checks, after a float conversion and a NaN-aware maximum, took about 60.
 //!
 //! **Candidates.** `P[i, j] <= e^(S[i, j] - lse_r_i)` (the column factor is at most 1), and a
 //! row's softmax sums to 1, so an entry with `P > tau_c` has a row factor above `tau_c` and each
@@ -35,7 +46,7 @@
 
 use super::DualSoftmaxScratch;
 use crate::kernels::linear::dot_i8;
-use crate::math::{self, exp_f32, exp_f32_call};
+use crate::math::{self, exp_f32_call};
 
 /// Column sums below this (`2^-60`) are recomputed with the column's own maximum.
 const COL_SUM_FLOOR: f32 = 8.673_617e-19;
@@ -43,8 +54,14 @@ const COL_SUM_FLOOR: f32 = 8.673_617e-19;
 /// Slack of the candidate test in nats (see the module doc).
 const CANDIDATE_MARGIN: f32 = 1e-3;
 
+/// A row of S as exact int32 dots into `out`, returning the row's largest dot (`i32::MIN`
+/// for an empty row): the contract of [`sim_row_i8`] and its fast twin.
+pub type SimRow = fn(&[i8], &[i8], &mut [i32]) -> i32;
+
 /// The reference twin: pass 1, then P at every entry; with `want_rows`, `on_row(i, S[i, ..],
-/// P[i, ..])` for every row. `scale` folds in both activation scales (`s_a s_b / (d tau)`).
+/// P[i, ..])` for every row. `scale` folds in both activation scales (`s_a s_b / (d tau)`) and
+/// must be positive (or zero); with a negative or NaN scale no entry is selected (every P is 0
+/// and the log-sum-exps are NaN).
 #[allow(clippy::too_many_arguments)]
 pub fn dual_softmax_mnn_i8(
     a: &[i8],
@@ -56,15 +73,25 @@ pub fn dual_softmax_mnn_i8(
     mut on_row: impl FnMut(usize, &[f32], &[f32]),
 ) {
     let (n, m) = (a.len() / d.max(1), b.len() / d.max(1));
+    if !usable(scale, s, n, m) {
+        return;
+    }
     let rows = Rows { a, b, d, scale };
-    let row_fn = |i: usize, out: &mut [f32]| rows.row(i, out, sim_row_i8);
-    pass1(&rows, n, m, s, row_fn, |_, _, _| {});
+    let row_fn = |i: usize, out: &mut [i32]| rows.row(i, out, sim_row_i8);
+    pass1(&rows, n, m, s, row_fn, |_, _, _, _| {});
     let mut best = Best::new(s, n, m);
     for i in 0..n {
-        let row = &mut best.s_row[..m];
-        row_fn(i, row);
+        row_fn(i, bytemuck::cast_slice_mut(&mut best.s_row[..m]));
+        // S as f32 in place of the dots, for P and the tracer.
+        for v in best.s_row[..m].iter_mut() {
+            *v = v.to_bits() as i32 as f32 * scale;
+        }
         let (lse_row, lse_col) = (best.lse_row, best.lse_col);
-        for (j, (&v, p)) in row.iter().zip(best.p_row.iter_mut()).enumerate() {
+        for (j, (&v, p)) in best.s_row[..m]
+            .iter()
+            .zip(best.p_row.iter_mut())
+            .enumerate()
+        {
             *p = p_at(lse_row, lse_col, i, j, v);
         }
         for j in 0..m {
@@ -77,6 +104,18 @@ pub fn dual_softmax_mnn_i8(
     }
 }
 
+/// Whether `scale` allows the integer maximum (positive or zero); otherwise the results are
+/// set to "nothing selected".
+fn usable(scale: f32, s: &mut DualSoftmaxScratch<'_>, n: usize, m: usize) -> bool {
+    if scale >= 0.0 && scale.is_finite() {
+        return true;
+    }
+    s.row_max[..n].fill(f32::NAN);
+    s.col_max[..m].fill(f32::NAN);
+    Best::new(s, n, m);
+    false
+}
+
 /// The fast twin's algorithm with the rows of S from `row_fn` (the contract of
 /// [`sim_row_i8`], which it must equal bit for bit); `tau_c` the selection threshold.
 pub(super) fn dual_softmax_mnn_i8_candidates(
@@ -86,11 +125,14 @@ pub(super) fn dual_softmax_mnn_i8_candidates(
     scale: f32,
     tau_c: f32,
     s: &mut DualSoftmaxScratch<'_>,
-    row_fn: fn(&[i8], &[i8], f32, &mut [f32]),
+    row_fn: SimRow,
 ) {
     let (n, m) = (a.len() / d.max(1), b.len() / d.max(1));
+    if !usable(scale, s, n, m) {
+        return;
+    }
     let rows = Rows { a, b, d, scale };
-    let row_of = |i: usize, out: &mut [f32]| rows.row(i, out, row_fn);
+    let row_of = |i: usize, out: &mut [i32]| rows.row(i, out, row_fn);
     // Every entry passes a threshold at or below 0 (and NaN): no list, all rows after pass 1.
     let listing = tau_c > 0.0;
     let floor = if listing {
@@ -107,8 +149,8 @@ pub(super) fn dual_softmax_mnn_i8_candidates(
         cap,
     };
     let mut resume = (!listing).then_some(0);
-    pass1(&rows, n, m, s, row_of, |i, row, lse_r| {
-        if resume.is_none() && !list.push_row(i, m, row, lse_r + floor) {
+    pass1(&rows, n, m, s, row_of, |i, row, rmax, lse_r| {
+        if resume.is_none() && !list.push_row(i, m, row, rmax, scale, lse_r + floor) {
             resume = Some(i);
         }
     });
@@ -125,9 +167,11 @@ pub(super) fn dual_softmax_mnn_i8_candidates(
         // from it are streamed once more and their candidates taken as they come.
         for i in from..n {
             let t = best.lse_row[i] + floor;
-            row_of(i, &mut best.s_row[..m]);
+            let row: &mut [i32] = bytemuck::cast_slice_mut(&mut best.s_row[..m]);
+            row_of(i, row);
             for j in 0..m {
-                let v = best.s_row[j];
+                let row: &[i32] = bytemuck::cast_slice(&best.s_row[..m]);
+                let v = row[j] as f32 * scale;
                 if v > t {
                     let p = best.p(i, j, v);
                     best.offer(i, j, p);
@@ -137,12 +181,48 @@ pub(super) fn dual_softmax_mnn_i8_candidates(
     }
 }
 
-/// One row of S: `out[j] = <ai, b_j> * scale` for the `out.len()` rows `b_j` of `b` `[M][d]`,
-/// `d = ai.len()` (the plain loop; `i8_fast.rs` has the blocked twin).
-pub fn sim_row_i8(ai: &[i8], b: &[i8], scale: f32, out: &mut [f32]) {
+/// One row of S as exact int32 dots: `out[j] = <ai, b_j>` for the `out.len()` rows `b_j` of
+/// `b` `[M][d]`, `d = ai.len()`; returns the largest (`i32::MIN` for an empty row). The plain
+/// loop; `i8_fast.rs` has the blocked twin. S is `out[j] as f32 * scale`.
+pub fn sim_row_i8(ai: &[i8], b: &[i8], out: &mut [i32]) -> i32 {
     let d = ai.len();
     for (j, o) in out.iter_mut().enumerate() {
-        *o = dot_i8(ai, &b[j * d..(j + 1) * d]) as f32 * scale;
+        *o = dot_i8(ai, &b[j * d..(j + 1) * d]);
+    }
+    out.iter().copied().max().unwrap_or(i32::MIN)
+}
+
+/// `e^(-k scale)` for an integer gap `k` (module doc): `hi[k >> 8] lo[k & 255]` below 2^16,
+/// [`math::exp_f32`] above.
+pub(super) struct ExpTable {
+    hi: [f32; 256],
+    lo: [f32; 256],
+    scale: f32,
+}
+
+impl ExpTable {
+    /// The tables for `scale` (512 calls of `exp_f32`).
+    pub(super) fn new(scale: f32) -> Self {
+        let mut t = ExpTable {
+            hi: [0.0; 256],
+            lo: [0.0; 256],
+            scale,
+        };
+        for k in 0..256u32 {
+            t.lo[k as usize] = exp_f32_call(-(k as f32) * scale);
+            t.hi[k as usize] = exp_f32_call(-((k << 8) as f32) * scale);
+        }
+        t
+    }
+
+    /// `e^(-k scale)`.
+    #[inline(always)]
+    pub(super) fn exp_neg(&self, k: u32) -> f32 {
+        if k < 1 << 16 {
+            self.hi[(k >> 8) as usize] * self.lo[(k & 255) as usize]
+        } else {
+            exp_f32_call(-(k as f32) * self.scale)
+        }
     }
 }
 
@@ -155,35 +235,43 @@ struct Rows<'f> {
 }
 
 impl Rows<'_> {
-    /// `S[i, j]`, bit-identical with the rows (the integer dot is exact).
+    /// `S[i, j]`, bit-identical with `row[j] as f32 * scale` of the rows (the integer dot is
+    /// exact).
     fn sim(&self, i: usize, j: usize) -> f32 {
         let d = self.d;
         dot_i8(&self.a[i * d..(i + 1) * d], &self.b[j * d..(j + 1) * d]) as f32 * self.scale
     }
 
-    fn row(&self, i: usize, out: &mut [f32], f: fn(&[i8], &[i8], f32, &mut [f32])) {
+    fn row(&self, i: usize, out: &mut [i32], f: SimRow) -> i32 {
         let d = self.d;
-        f(&self.a[i * d..(i + 1) * d], self.b, self.scale, out);
+        f(&self.a[i * d..(i + 1) * d], self.b, out)
     }
 }
 
 /// Pass 1 (module doc): `row_max[i]` becomes the log-sum-exp of row `i`, `col_max[j]` of
-/// column `j`; `after_row(i, S[i, ..], lse_r)` sees each row while it is in `s_row`.
+/// column `j`; `after_row(i, dots of row i, its largest dot, lse_r)` sees each row while it is
+/// in `s_row`.
 fn pass1(
     rows: &Rows<'_>,
     n: usize,
     m: usize,
     s: &mut DualSoftmaxScratch<'_>,
-    row_of: impl Fn(usize, &mut [f32]),
-    mut after_row: impl FnMut(usize, &[f32], f32),
+    row_of: impl Fn(usize, &mut [i32]) -> i32,
+    mut after_row: impl FnMut(usize, &[i32], i32, f32),
 ) {
+    let tab = ExpTable::new(rows.scale);
     let col_sum = &mut s.col_sum[..m];
     col_sum.fill(0.0);
     let mut g = f32::NEG_INFINITY;
     for i in 0..n {
-        let row = &mut s.s_row[..m];
-        row_of(i, row);
-        let rmax = row.iter().fold(f32::NEG_INFINITY, |x, &y| x.max(y));
+        let row: &mut [i32] = bytemuck::cast_slice_mut(&mut s.s_row[..m]);
+        let top = row_of(i, row);
+        // The largest S of the row: the largest dot, scaled (monotone for scale >= 0).
+        let rmax = if m == 0 {
+            f32::NEG_INFINITY
+        } else {
+            top as f32 * rows.scale
+        };
         if rmax > g {
             if g > f32::NEG_INFINITY {
                 let f = exp_f32_call(g - rmax);
@@ -192,11 +280,11 @@ fn pass1(
             g = rmax;
         }
         let w = exp_f32_call(rmax - g);
-        let rsum = exp_sums(row, col_sum, rmax, w);
+        let rsum = exp_sums(row, top, &tab, col_sum, w);
         let lse_r = rmax + math::ln(rsum);
         s.row_max[i] = lse_r;
         s.row_sum[i] = rsum;
-        after_row(i, row, lse_r);
+        after_row(i, row, top, lse_r);
     }
     for (j, (lse, &cs)) in s.col_max[..m].iter_mut().zip(col_sum.iter()).enumerate() {
         *lse = if cs >= COL_SUM_FLOOR {
@@ -218,33 +306,43 @@ fn pass1(
     }
 }
 
-/// `sum_j e^(row_j - rmax)`, in order from `j = 0`, and `col_sum[j] += e^(row_j - rmax) w`:
-/// one exponential per entry. On an x86-64 host the exponentials are taken four at a time
-/// (`math_sse2::exp4_sub`, the same bits), the sums stay sequential, so the result is the
-/// scalar loop's.
+/// `sum_j e^(S_j - rmax)`, in order from `j = 0`, and `col_sum[j] += e^(S_j - rmax) w`: one
+/// table exponential per entry of the gap `top - row[j]` (`top` the row's largest dot).
 #[inline(always)]
-fn exp_sums(row: &[f32], col_sum: &mut [f32], rmax: f32, w: f32) -> f32 {
+fn exp_sums(row: &[i32], top: i32, tab: &ExpTable, col_sum: &mut [f32], w: f32) -> f32 {
     let mut rsum = 0.0;
-    let col_sum = &mut col_sum[..row.len()];
-    #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
-    let (row, col_sum) = {
-        let mut cs4 = col_sum.chunks_exact_mut(4);
-        let mut r4 = row.chunks_exact(4);
-        for (v, cs) in (&mut r4).zip(&mut cs4) {
-            let e = crate::math_sse2::exp4_sub(v.try_into().expect("chunks of 4"), rmax);
-            for (&e, cs) in e.iter().zip(cs) {
-                rsum += e;
-                *cs += e * w;
-            }
-        }
-        (r4.remainder(), cs4.into_remainder())
-    };
     for (&v, cs) in row.iter().zip(col_sum.iter_mut()) {
-        let e = exp_f32(v - rmax);
+        // `top >= v`; the gap of two int32 dots fits in u32.
+        let e = tab.exp_neg(top.wrapping_sub(v) as u32);
         rsum += e;
         *cs += e * w;
     }
     rsum
+}
+
+/// The smallest dot `s <= top` with `s as f32 * scale > t`, if any: `S > t` holds exactly for
+/// the dots from it on, because `s as f32 * scale` is monotone in `s` for `scale >= 0` (every
+/// rounding is). Binary search, 32 steps per row.
+fn first_dot_above(t: f32, scale: f32, top: i32) -> Option<i32> {
+    // In i64, so that `hi - lo` cannot overflow; every value searched is an i32.
+    let above = |s: i64| s as i32 as f32 * scale > t;
+    let (mut lo, mut hi) = (i32::MIN as i64, top as i64);
+    if !above(hi) {
+        return None;
+    }
+    if above(lo) {
+        return Some(i32::MIN);
+    }
+    // Invariant: above(hi), !above(lo).
+    while hi - lo > 1 {
+        let mid = lo + (hi - lo) / 2;
+        if above(mid) {
+            hi = mid;
+        } else {
+            lo = mid;
+        }
+    }
+    Some(hi as i32)
 }
 
 /// The candidate list: `i m + j` as the bits of an f32 (`cand` is `p_row`; the bits are only
@@ -256,15 +354,16 @@ struct List<'s> {
 }
 
 impl List<'_> {
-    /// Lists the entries of row `i` above `t`; false (and none of the row listed) when they do
-    /// not fit.
-    fn push_row(&mut self, i: usize, m: usize, row: &[f32], t: f32) -> bool {
-        if row.iter().all(|&v| v <= t) {
+    /// Lists the entries of row `i` (its dots `row`, the largest `top`) whose S is above `t`;
+    /// false (and none of the row listed) when they do not fit. The test is on the integers
+    /// ([`first_dot_above`]), exactly the f32 test `S > t`.
+    fn push_row(&mut self, i: usize, m: usize, row: &[i32], top: i32, scale: f32, t: f32) -> bool {
+        let Some(lo) = first_dot_above(t, scale, top) else {
             return true;
-        }
+        };
         let start = self.len;
         for (j, &v) in row.iter().enumerate() {
-            if v > t {
+            if v >= lo {
                 if self.len == self.cap {
                     self.len = start;
                     return false;

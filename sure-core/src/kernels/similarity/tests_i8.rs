@@ -108,85 +108,64 @@ fn dual_softmax_i8_equals_f32_on_dequantized_features() {
     }
 }
 
-/// One row of S from the fast twin (and the reference twin, which it must equal bit for bit).
+/// One row of S from the fast twin (and the reference twin, which it must equal bit for bit):
+/// the dots and the row's largest, which the kernel returns (the last entry of the outputs).
 #[derive(Debug)]
 struct SimRowCase {
     a: Vec<i8>,
     b: Vec<i8>,
     m: usize,
-    scale: f32,
 }
 
 impl SimRowCase {
-    fn run(&self, fast: bool) -> Vec<f32> {
-        let mut out = vec![f32::NAN; self.m];
-        if fast {
-            sim_row_i8_fast(&self.a, &self.b, self.scale, &mut out);
+    fn run(&self, fast: bool) -> Vec<i64> {
+        let mut out = vec![i32::MAX; self.m];
+        let top = if fast {
+            sim_row_i8_fast(&self.a, &self.b, &mut out)
         } else {
-            sim_row_i8(&self.a, &self.b, self.scale, &mut out);
-        }
-        out
+            sim_row_i8(&self.a, &self.b, &mut out)
+        };
+        out.iter().chain([&top]).map(|&v| v as i64).collect()
     }
 
-    fn exact(&self) -> Vec<f32> {
+    fn exact(&self) -> Vec<i64> {
         let d = self.a.len();
-        (0..self.m)
+        let dots: Vec<i64> = (0..self.m)
             .map(|j| {
-                let mut dot = 0i64;
-                for k in 0..d {
-                    dot += self.a[k] as i64 * self.b[j * d + k] as i64;
-                }
-                dot as f32 * self.scale
+                (0..d)
+                    .map(|k| self.a[k] as i64 * self.b[j * d + k] as i64)
+                    .sum()
             })
-            .collect()
+            .collect();
+        let top = dots.iter().copied().max().unwrap_or(i32::MIN as i64);
+        dots.into_iter().chain([top]).collect()
     }
 }
 
 impl KernelCase for SimRowCase {
     fn random(rng: &mut XorShift) -> Self {
         // d = 0, odd d (the portable tail) and multiples of 4 (the DSP path on the M7); m not
-        // a multiple of 4 (the remainder rows).
+        // a multiple of 4 (the remainder rows), and empty rows.
         let d = [0, 1, 3, 4, 8, 17, 32, 64][rng.range_usize(0, 7)];
-        let m = rng.range_usize(1, 23);
+        let m = rng.range_usize(0, 23);
         let a = (0..d).map(|_| rng.range_i32(-128, 127) as i8).collect();
         let b = (0..m * d + rng.range_usize(0, 5))
             .map(|_| rng.range_i32(-128, 127) as i8)
             .collect();
-        let scale = rng.range_f32(-0.01, 0.05);
-        SimRowCase { a, b, m, scale }
+        SimRowCase { a, b, m }
     }
 
     fn kernel_and_integer_reference(&self) -> (Vec<i64>, Vec<i64>) {
-        let bits = |v: Vec<f32>| v.iter().map(|x| x.to_bits() as i64).collect::<Vec<_>>();
-        let fast = bits(self.run(true));
-        assert_eq!(
-            fast,
-            bits(self.run(false)),
-            "fast vs reference twin: {self:?}"
-        );
-        (fast, bits(self.exact()))
+        let fast = self.run(true);
+        assert_eq!(fast, self.run(false), "fast vs reference twin: {self:?}");
+        (fast, self.exact())
     }
 
     fn dequantized_and_float(&self) -> (Vec<f64>, Vec<f64>, Tolerance) {
-        let d = self.a.len();
+        // The dots are exact integers: the float reference is the same numbers.
         let got = self.run(true).iter().map(|&v| v as f64).collect();
-        let want = (0..self.m)
-            .map(|j| {
-                (0..d)
-                    .map(|k| self.a[k] as f64 * self.b[j * d + k] as f64)
-                    .sum::<f64>()
-                    * self.scale as f64
-            })
-            .collect();
-        // SIM_ROW_F32_PRODUCT: one f32 rounding of the exact dot times the scale.
-        (
-            got,
-            want,
-            Tolerance::Close {
-                abs: 0.0,
-                rel: 1e-7,
-            },
-        )
+        let want = self.exact().iter().map(|&v| v as f64).collect();
+        (got, want, Tolerance::Close { abs: 0.0, rel: 0.0 })
     }
 }
 
