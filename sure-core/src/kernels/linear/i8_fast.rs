@@ -21,6 +21,28 @@ pub fn dot4_i8(a: &[i8], b: [&[i8]; 4]) -> [i32; 4] {
     dot4_i8_portable(a, b)
 }
 
+/// `<a, b_r>` for the four consecutive rows `b_r = b[r d..(r + 1) d]`, `d = a.len()`, of `b`
+/// (at least `4 d` values; exact int32). On the M7, `d` = 32 and 64 take a register-blocked
+/// block with immediate offsets (`i8_dsp.rs`); elsewhere it is [`dot4_i8`] of the four rows.
+#[inline(always)]
+pub fn dot4_i8_rows(a: &[i8], b: &[i8]) -> [i32; 4] {
+    let d = a.len();
+    let b = &b[..4 * d];
+    #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+    {
+        if let (Ok(a), Ok(b)) = (<&[i8; 32]>::try_from(a), <&[i8; 128]>::try_from(b)) {
+            return super::i8_dsp::dot4_rows32(a, b);
+        }
+        if let (Ok(a), Ok(b)) = (<&[i8; 64]>::try_from(a), <&[i8; 256]>::try_from(b)) {
+            return super::i8_dsp::dot4_rows64(a, b);
+        }
+    }
+    let (b0, r) = b.split_at(d);
+    let (b1, r) = r.split_at(d);
+    let (b2, b3) = r.split_at(d);
+    dot4_i8(a, [b0, b1, b2, b3])
+}
+
 /// [`dot4_i8`] in plain Rust: one load of `a[k]` feeds four multiply-accumulates.
 #[inline(always)]
 pub fn dot4_i8_portable(a: &[i8], b: [&[i8]; 4]) -> [i32; 4] {
@@ -49,10 +71,7 @@ fn for_each_dot(x: &[i8], w: &[i8], n_out: usize, mut f: impl FnMut(usize, i32))
     let mut blocks = w.chunks_exact(4 * n_in);
     let mut o = 0;
     for wb in &mut blocks {
-        let (w0, r) = wb.split_at(n_in);
-        let (w1, r) = r.split_at(n_in);
-        let (w2, w3) = r.split_at(n_in);
-        for (k, acc) in dot4_i8(x, [w0, w1, w2, w3]).into_iter().enumerate() {
+        for (k, acc) in dot4_i8_rows(x, wb).into_iter().enumerate() {
             f(o + k, acc);
         }
         o += 4;

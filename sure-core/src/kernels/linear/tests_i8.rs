@@ -254,7 +254,7 @@ fn linear_f16_is_within_half_precision_of_f32() {
 /// random and extreme values, rows longer than `a` included.
 #[test]
 fn dot4_equals_four_plain_dots_at_every_length() {
-    use super::{dot4_i8, dot4_i8_portable, dot_i8};
+    use super::{dot4_i8, dot4_i8_portable, dot4_i8_rows, dot_i8};
     let mut rng = XorShift::new(0xD074);
     for d in 0..=300 {
         for trial in 0..4 {
@@ -274,6 +274,18 @@ fn dot4_equals_four_plain_dots_at_every_length() {
             let want = b.map(|r| dot_i8(&a, &r[..d]));
             assert_eq!(dot4_i8(&a, b), want, "d = {d}, trial {trial}");
             assert_eq!(dot4_i8_portable(&a, b), want, "d = {d}, trial {trial}");
+            // The same rows back to back (the layout of weights and of S's columns; on the
+            // M7, d = 32 and 64 take the immediate-offset blocks), with values after them.
+            let packed: Vec<i8> = rows
+                .iter()
+                .flat_map(|r| r[..d].iter().copied())
+                .chain(v(extra))
+                .collect();
+            assert_eq!(
+                dot4_i8_rows(&a, &packed),
+                want,
+                "rows, d = {d}, trial {trial}"
+            );
         }
     }
 }

@@ -1,11 +1,11 @@
 //! Fast twin of `i8.rs`'s rows of S: a blocked dot product (four rows of `b` per pass, sharing
 //! each load of `a_i`; on a Cortex-M with the DSP extension, packed 16-bit multiply-accumulates:
-//! `kernels::linear::dot4_i8`) with the row's maximum taken in the same loop. The integer dots
+//! `kernels::linear::dot4_i8_rows`) with the row's maximum taken in the same loop. The integer dots
 //! are exact, so the row, and everything after it, is bit-identical with the reference twin.
 
 use super::i8::dual_softmax_mnn_i8_candidates;
 use super::DualSoftmaxScratch;
-use crate::kernels::linear::{dot4_i8, dot_i8};
+use crate::kernels::linear::{dot4_i8_rows, dot_i8};
 
 /// Fast twin of [`super::sim_row_i8`]: `out[j] = <ai, b_j>`, four `j` per pass; returns the
 /// largest (`i32::MIN` for an empty row).
@@ -21,10 +21,7 @@ pub fn sim_row_i8_fast(ai: &[i8], b: &[i8], out: &mut [i32]) -> i32 {
     let mut o4 = out.chunks_exact_mut(4);
     let mut b4 = b.chunks_exact(4 * d);
     for (o, bb) in (&mut o4).zip(&mut b4) {
-        let (b0, r) = bb.split_at(d);
-        let (b1, r) = r.split_at(d);
-        let (b2, b3) = r.split_at(d);
-        let s = dot4_i8(ai, [b0, b1, b2, b3]);
+        let s = dot4_i8_rows(ai, bb);
         top = top.max(s[0].max(s[1]).max(s[2].max(s[3])));
         o.copy_from_slice(&s);
     }
