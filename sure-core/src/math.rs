@@ -149,6 +149,42 @@ pub fn gelu(x: f32) -> f32 {
     0.5 * x * (1.0 + erf(x * core::f32::consts::FRAC_1_SQRT_2))
 }
 
+/// `e^(-k scale)` for integer gaps `k >= 0` (the softmaxes of the int8 path, whose arguments
+/// are a scale times the gap between two int32 logits): `hi[k >> 8] lo[k & 255]` below 2^16,
+/// two 256-entry tables of [`exp_f32`] (the argument exact, the product within about 1e-6 of
+/// `e^x`), and `exp_f32` itself above. Building it costs 512 `exp_f32`.
+pub struct ExpTable {
+    hi: [f32; 256],
+    lo: [f32; 256],
+    scale: f32,
+}
+
+impl ExpTable {
+    /// The tables for `scale` (512 calls of `exp_f32`).
+    pub fn new(scale: f32) -> Self {
+        let mut t = ExpTable {
+            hi: [0.0; 256],
+            lo: [0.0; 256],
+            scale,
+        };
+        for k in 0..256u32 {
+            t.lo[k as usize] = exp_f32_call(-(k as f32) * scale);
+            t.hi[k as usize] = exp_f32_call(-((k << 8) as f32) * scale);
+        }
+        t
+    }
+
+    /// `e^(-k scale)`.
+    #[inline(always)]
+    pub fn exp_neg(&self, k: u32) -> f32 {
+        if k < 1 << 16 {
+            self.hi[(k >> 8) as usize] * self.lo[(k & 255) as usize]
+        } else {
+            exp_f32_call(-(k as f32) * self.scale)
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -24,7 +24,7 @@ use crate::kernels::pool::{
     aggregate_dw_i8, bilinear_up_token_f32, bilinear_up_token_i8, max_pool_f32, max_pool_i8,
 };
 use crate::kernels::softmax::{softmax_f32, softmax_i32_q15};
-use crate::math;
+use crate::math::{self, ExpTable};
 use crate::quant::{sat_i8, Requant, PROB_SCALE};
 use crate::quantized::sites::x_site;
 use crate::quantized::{FloatWeight, Observer, QWeight, Resolver, Site};
@@ -611,20 +611,27 @@ impl<'w> Int8Attention<'w> {
         }
         let dh = d / self.c.nhead;
         let logit = lw.s_q * lw.s_k * self.c.logit_scale();
+        let tab = ExpTable::new(logit);
         let (scores, probs) = (&mut s.scores[..nr], &mut s.probs[..nr]);
         let (o, _) = s.tok.split_at_mut(d);
+        let pv = &mut s.tok_acc[..dh];
         for t in 0..nr {
             for h in 0..self.c.nhead {
                 let qh = &s.q[t * d + h * dh..t * d + (h + 1) * dh];
                 for (j, sc) in scores.iter_mut().enumerate() {
                     *sc = dot_i8(qh, &s.k[j * d + h * dh..j * d + (h + 1) * dh]);
                 }
-                softmax_i32_q15(scores, logit, probs);
-                for ch in 0..dh {
-                    let mut acc = 0i32;
-                    for (j, &p) in probs.iter().enumerate() {
-                        acc += p as i32 * s.v[j * d + h * dh + ch] as i32;
+                softmax_i32_q15(scores, &tab, probs);
+                // `o = A v` key by key: each value row is read once, contiguously (the integer
+                // sums do not depend on the order).
+                pv.fill(0);
+                for (j, &p) in probs.iter().enumerate() {
+                    let vj = &s.v[j * d + h * dh..j * d + (h + 1) * dh];
+                    for (acc, &v) in pv.iter_mut().zip(vj) {
+                        *acc += p as i32 * v as i32;
                     }
+                }
+                for (ch, &acc) in pv.iter().enumerate() {
                     o[h * dh + ch] = lw.pv_to_o.apply_i8(acc, false);
                 }
             }

@@ -20,7 +20,7 @@
 //! G; `2^-60` is the test) is recomputed exactly with its own running maximum, so the result
 //! never depends on the spread of S.
 //!
-//! **The exponential of an entry is a table lookup** ([`ExpTable`]): its argument is
+//! **The exponential of an entry is a table lookup** ([`math::ExpTable`]): its argument is
 //! `-k scale` for the integer gap `k = rmax_i - s[i, j] >= 0`, so `e^(-k scale) =
 //! e^(-(k >> 8) 256 scale) e^(-(k & 255) scale)` is the product of two entries of two 256-entry
 //! tables built once per call with [`math::exp_f32`] (no approximation of the argument; the
@@ -46,7 +46,7 @@
 
 use super::DualSoftmaxScratch;
 use crate::kernels::linear::dot_i8;
-use crate::math::{self, exp_f32_call};
+use crate::math::{self, exp_f32_call, ExpTable};
 
 /// Column sums below this (`2^-60`) are recomputed with the column's own maximum.
 const COL_SUM_FLOOR: f32 = 8.673_617e-19;
@@ -190,40 +190,6 @@ pub fn sim_row_i8(ai: &[i8], b: &[i8], out: &mut [i32]) -> i32 {
         *o = dot_i8(ai, &b[j * d..(j + 1) * d]);
     }
     out.iter().copied().max().unwrap_or(i32::MIN)
-}
-
-/// `e^(-k scale)` for an integer gap `k` (module doc): `hi[k >> 8] lo[k & 255]` below 2^16,
-/// [`math::exp_f32`] above.
-pub(super) struct ExpTable {
-    hi: [f32; 256],
-    lo: [f32; 256],
-    scale: f32,
-}
-
-impl ExpTable {
-    /// The tables for `scale` (512 calls of `exp_f32`).
-    pub(super) fn new(scale: f32) -> Self {
-        let mut t = ExpTable {
-            hi: [0.0; 256],
-            lo: [0.0; 256],
-            scale,
-        };
-        for k in 0..256u32 {
-            t.lo[k as usize] = exp_f32_call(-(k as f32) * scale);
-            t.hi[k as usize] = exp_f32_call(-((k << 8) as f32) * scale);
-        }
-        t
-    }
-
-    /// `e^(-k scale)`.
-    #[inline(always)]
-    pub(super) fn exp_neg(&self, k: u32) -> f32 {
-        if k < 1 << 16 {
-            self.hi[(k >> 8) as usize] * self.lo[(k & 255) as usize]
-        } else {
-            exp_f32_call(-(k as f32) * self.scale)
-        }
-    }
 }
 
 /// The features and the scale of S.

@@ -2,16 +2,19 @@
 //! probabilities (scale [`crate::quant::PROB_SCALE`] = 1/32767). (8-bit probabilities lose too
 //! much: with 80 keys a typical weight is about 3/255.)
 
-use crate::math::exp_f32;
+use crate::math::ExpTable;
 use crate::quant::PROB_ONE;
 
-/// `out[k] = round(32767 softmax(acc * scale)[k])`. The maximum is subtracted in integers (so
-/// the f32 arguments of `exp` are `(acc[k] - max) * scale <= 0`); the exponentials are
-/// recomputed in the second pass instead of being stored. `math::exp_f32` (single precision,
-/// within 4e-7) rather than libm's `expf`: about 770 k of them per QVGA pair.
-pub fn softmax_i32_q15(acc: &[i32], scale: f32, out: &mut [u16]) {
+/// `out[k] = round(32767 softmax(acc * scale)[k])` for the `scale` of `tab`
+/// ([`ExpTable::new`]`(scale)`, built once per layer). The maximum is subtracted in integers,
+/// so each exponential is `e^(-(max - acc[k]) scale)` of an integer gap: two table entries
+/// (`math::ExpTable`; about 10 instructions on the M7 where `exp_f32` of the converted
+/// argument took about 40), recomputed in the second pass instead of being stored. About
+/// 770 k of them per QVGA pair.
+pub fn softmax_i32_q15(acc: &[i32], tab: &ExpTable, out: &mut [u16]) {
     let m = acc.iter().copied().max().unwrap_or(0);
-    let e = |v: i32| exp_f32((v - m) as f32 * scale);
+    // `m >= v`; the gap of two int32 logits fits in u32.
+    let e = |v: i32| tab.exp_neg(m.wrapping_sub(v) as u32);
     let mut sum = 0.0f32;
     for &v in acc {
         sum += e(v);
