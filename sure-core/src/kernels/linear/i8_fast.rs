@@ -43,6 +43,34 @@ pub fn dot4_i8_rows(a: &[i8], b: &[i8]) -> [i32; 4] {
     dot4_i8(a, [b0, b1, b2, b3])
 }
 
+/// `out[j] = <a, b_j>` for the consecutive rows `b_j = b[j d..(j + 1) d]`, `d = a.len()`, of
+/// `b` (at least `d out.len()` values; exact int32): a row of S. On the M7 with `d = 32` the
+/// groups of four run in one `asm!` loop (`i8_dsp.rs`); elsewhere, and for the last
+/// `out.len() % 4`, [`dot4_i8_rows`] and [`dot_i8`].
+#[inline(always)]
+pub fn dot_i8_rows(a: &[i8], b: &[i8], out: &mut [i32]) {
+    let d = a.len();
+    if d == 0 {
+        out.fill(0);
+        return;
+    }
+    let m = out.len();
+    let b = &b[..m * d];
+    let mut done = 0;
+    #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+    if let Ok(a32) = <&[i8; 32]>::try_from(a) {
+        done = m - m % 4;
+        super::i8_dsp::dot_rows32_x4(a32, b, &mut out[..done]);
+    }
+    while done + 4 <= m {
+        out[done..done + 4].copy_from_slice(&dot4_i8_rows(a, &b[done * d..]));
+        done += 4;
+    }
+    for (j, o) in out.iter_mut().enumerate().skip(done) {
+        *o = dot_i8(a, &b[j * d..(j + 1) * d]);
+    }
+}
+
 /// [`dot4_i8`] in plain Rust: one load of `a[k]` feeds four multiply-accumulates.
 #[inline(always)]
 pub fn dot4_i8_portable(a: &[i8], b: [&[i8]; 4]) -> [i32; 4] {
@@ -59,7 +87,9 @@ pub fn dot4_i8_portable(a: &[i8], b: [&[i8]; 4]) -> [i32; 4] {
     [s0, s1, s2, s3]
 }
 
-/// Calls `f(o, sum_i w[o][i] x[i])` for every `o < n_out`, four rows of `w` per pass.
+/// Calls `f(o, sum_i w[o][i] x[i])` for every `o < n_out`, four rows of `w` per pass (the four
+/// sums come back in registers: a loop that stored all of a layer's sums first and then
+/// applied `f` measured 1 to 3 M instructions more per stage on the M7).
 #[inline(always)]
 fn for_each_dot(x: &[i8], w: &[i8], n_out: usize, mut f: impl FnMut(usize, i32)) {
     let n_in = x.len();

@@ -254,7 +254,7 @@ fn linear_f16_is_within_half_precision_of_f32() {
 /// random and extreme values, rows longer than `a` included.
 #[test]
 fn dot4_equals_four_plain_dots_at_every_length() {
-    use super::{dot4_i8, dot4_i8_portable, dot4_i8_rows, dot_i8};
+    use super::{dot4_i8, dot4_i8_portable, dot4_i8_rows, dot_i8, dot_i8_rows};
     let mut rng = XorShift::new(0xD074);
     for d in 0..=300 {
         for trial in 0..4 {
@@ -286,6 +286,17 @@ fn dot4_equals_four_plain_dots_at_every_length() {
                 want,
                 "rows, d = {d}, trial {trial}"
             );
+            // A whole row of S (any count of columns; on the M7, d = 32 takes the asm loop).
+            let m = rng.range_usize(0, 11);
+            let many: Vec<i8> = (0..m * d + extra)
+                .map(|_| rng.range_usize(0, 256) as u8 as i8)
+                .collect();
+            let mut got = std::vec![i32::MAX; m];
+            dot_i8_rows(&a, &many, &mut got);
+            let want: Vec<i32> = (0..m)
+                .map(|j| dot_i8(&a, &many[j * d..(j + 1) * d]))
+                .collect();
+            assert_eq!(got, want, "row of {m}, d = {d}, trial {trial}");
         }
     }
 }
