@@ -3,14 +3,14 @@
 //!
 //! Each output column's `3 x 3 x c_in` patch is gathered once into `cols` (`[w_out][9 c_in]`,
 //! in the weights' `[ci][ky][kx]` order), and every output channel is then one dot product of
-//! its weight row with the patch: [`crate::kernels::linear::dot4_i8`], four output channels
-//! per pass, which on a DSP Cortex-M is the register-blocked `SMLAD` kernel (two
+//! its weight row with the patch: [`crate::kernels::linear::dot4_i8_patch`], four output
+//! channels per pass, which on a DSP Cortex-M is a register-blocked `SMLAD` loop (two
 //! multiply-accumulates per instruction) where the per-tap loops of `i8_fast.rs` compile to
 //! one `SMLABB` per multiply-accumulate. Taps outside the image (missing rows, the border
 //! columns) hold the input zero point, so `sum k (x - x_zp)` over the nine taps is
 //! `sum k x - x_zp sum k` with every weight in the sum: no border case remains.
 
-use crate::kernels::linear::{dot4_i8, dot_i8};
+use crate::kernels::linear::{dot4_i8_patch, dot_i8};
 use crate::quant::Requant;
 
 /// Bytes of `cols` that [`conv3x3_row_i8_gemm`] needs for one output row.
@@ -77,11 +77,8 @@ pub fn conv3x3_row_i8_gemm(
             bias_int(co + 3),
         ];
         let w4 = &weight[co * kk..(co + 4) * kk];
-        let (w0, r) = w4.split_at(kk);
-        let (w1, r) = r.split_at(kk);
-        let (w2, w3) = r.split_at(kk);
         for (x, patch) in cols.chunks_exact(kk).enumerate() {
-            let acc = dot4_i8(patch, [w0, w1, w2, w3]);
+            let acc = dot4_i8_patch(patch, w4);
             for j in 0..4 {
                 out[(co + j) * w_out + x] = rq_out(b[j] + acc[j], rq[co + j]);
             }

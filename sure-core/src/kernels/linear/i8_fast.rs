@@ -43,6 +43,27 @@ pub fn dot4_i8_rows(a: &[i8], b: &[i8]) -> [i32; 4] {
     dot4_i8(a, [b0, b1, b2, b3])
 }
 
+/// [`dot4_i8_rows`] for the 3x3 convs' im2col patches: on the M7, `d = 9 c_in` = 72, 144 and
+/// 288 (`c_in` = 8, 16, 32) take a loop of immediate-offset blocks (`i8_dsp.rs`), 49
+/// instructions per 32 multiply-accumulates; other lengths are [`dot4_i8_rows`].
+#[inline(always)]
+pub fn dot4_i8_patch(a: &[i8], b: &[i8]) -> [i32; 4] {
+    #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+    {
+        let b = &b[..4 * a.len()];
+        if let (Ok(a), Ok(b)) = (<&[i8; 72]>::try_from(a), <&[i8; 288]>::try_from(b)) {
+            return super::i8_dsp::dot4_rows72(a, b);
+        }
+        if let (Ok(a), Ok(b)) = (<&[i8; 144]>::try_from(a), <&[i8; 576]>::try_from(b)) {
+            return super::i8_dsp::dot4_rows144(a, b);
+        }
+        if let (Ok(a), Ok(b)) = (<&[i8; 288]>::try_from(a), <&[i8; 1152]>::try_from(b)) {
+            return super::i8_dsp::dot4_rows288(a, b);
+        }
+    }
+    dot4_i8_rows(a, b)
+}
+
 /// `out[j] = <a, b_j>` for the consecutive rows `b_j = b[j d..(j + 1) d]`, `d = a.len()`, of
 /// `b` (at least `d out.len()` values; exact int32): a row of S. On the M7 with `d = 32` the
 /// groups of four run in one `asm!` loop (`i8_dsp.rs`); elsewhere, and for the last
