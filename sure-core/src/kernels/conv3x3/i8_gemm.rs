@@ -44,6 +44,17 @@ pub fn conv3x3_row_i8_gemm(
     let rows = rows.map(|r| r.map(|r| &r[..c_in * w_in]));
     for (x, patch) in cols.chunks_exact_mut(kk).enumerate() {
         let c = x * stride;
+        // The common case, an interior column with all three rows: three bytes per tap row,
+        // copied without a border test (about a third of the gather's instructions).
+        if let ([Some(r0), Some(r1), Some(r2)], true) = (rows, c >= 1 && c + 1 < w_in) {
+            for (ci, taps) in patch.chunks_exact_mut(9).enumerate() {
+                let at = ci * w_in + c - 1;
+                taps[0..3].copy_from_slice(&r0[at..at + 3]);
+                taps[3..6].copy_from_slice(&r1[at..at + 3]);
+                taps[6..9].copy_from_slice(&r2[at..at + 3]);
+            }
+            continue;
+        }
         for (ci, taps) in patch.chunks_exact_mut(9).enumerate() {
             for (ky, dst) in taps.chunks_exact_mut(3).enumerate() {
                 match rows[ky] {
