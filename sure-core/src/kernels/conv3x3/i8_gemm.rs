@@ -88,11 +88,21 @@ pub fn conv3x3_row_i8_gemm(
             bias_int(co + 3),
         ];
         let w4 = &weight[co * kk..(co + 4) * kk];
-        for (x, patch) in cols.chunks_exact(kk).enumerate() {
+        let r4 = [rq[co], rq[co + 1], rq[co + 2], rq[co + 3]];
+        // The four output rows, split once (no index checks per output).
+        let (o0, rest) = out[co * w_out..(co + 4) * w_out].split_at_mut(w_out);
+        let (o1, rest) = rest.split_at_mut(w_out);
+        let (o2, o3) = rest.split_at_mut(w_out);
+        let outs = o0
+            .iter_mut()
+            .zip(o1.iter_mut())
+            .zip(o2.iter_mut().zip(o3.iter_mut()));
+        for (patch, ((y0, y1), (y2, y3))) in cols.chunks_exact(kk).zip(outs) {
             let acc = dot4_i8_patch(patch, w4);
-            for j in 0..4 {
-                out[(co + j) * w_out + x] = rq_out(b[j] + acc[j], rq[co + j]);
-            }
+            *y0 = rq_out(b[0] + acc[0], r4[0]);
+            *y1 = rq_out(b[1] + acc[1], r4[1]);
+            *y2 = rq_out(b[2] + acc[2], r4[2]);
+            *y3 = rq_out(b[3] + acc[3], r4[3]);
         }
         co += 4;
     }
