@@ -37,12 +37,14 @@
 //! are complete. Wherever the maximum of a row or a column of P exceeds `tau_c`, that maximum
 //! and its first argument are among the candidates, so both twins give the same bits there;
 //! elsewhere the fast twin reports the largest candidate (or 0), which selection rejects either
-//! way. The list lives in `p_row` (`M` entries); when a pair has more candidates, the rows from
+//! way. The list lives in `p_row` and `row_sum` (`M + N` entries); when a pair has more
+//! candidates, the rows from
 //! the one that overflowed are streamed once more after pass 1, so the result is the same.
 //!
 //! Results: `row_best[i]` / `row_arg[i]` the maximum over j of P and its first j (as above for
 //! the fast twin), `col_best[j]` / `col_arg[j]` over i; `row_max[i]` the log-sum-exp of row i
-//! and `col_max[j]` of column j. `row_sum`, `col_sum`, `s_row`, `p_row` are scratch.
+//! and `col_max[j]` of column j. `row_sum`, `col_sum`, `s_row`, `p_row` are scratch (the int8
+//! island leaves `row_sum` without the row sums).
 
 use super::DualSoftmaxScratch;
 use crate::kernels::linear::dot_i8;
@@ -140,24 +142,28 @@ pub(super) fn dual_softmax_mnn_i8_candidates(
     } else {
         f32::NEG_INFINITY
     };
-    // Pass 1, listing each row's candidates in `p_row` (as `i m + j` bits) while it is in its
-    // buffer; `resume` is the first row whose candidates did not fit.
-    let cap = s.p_row.len().min(m);
-    let mut list = List {
-        cand: core::mem::take(&mut s.p_row),
-        len: 0,
-        cap,
-    };
+    // Pass 1, listing each row's candidates in `p_row` and then `row_sum` (as `i m + j` bits)
+    // while it is in its buffer; `resume` is the first row whose candidates did not fit.
+    let first = core::mem::take(&mut s.p_row);
+    let keep = first.len().min(m);
+    let mut list = List::new(first, keep, core::mem::take(&mut s.row_sum));
     let mut resume = (!listing).then_some(0);
     pass1(&rows, n, m, s, row_of, |i, row, rmax, lse_r| {
         if resume.is_none() && !list.push_row(i, m, row, rmax, scale, lse_r + floor) {
             resume = Some(i);
         }
     });
-    s.p_row = list.cand;
+    let len = list.len;
+    s.p_row = list.first;
+    let second = list.second;
     let mut best = Best::new(s, n, m);
-    for k in 0..list.len {
-        let key = best.p_row[k].to_bits() as usize;
+    for k in 0..len {
+        let key = if k < keep {
+            best.p_row[k]
+        } else {
+            second[k - keep]
+        }
+        .to_bits() as usize;
         let (i, j) = (key / m, key % m);
         let p = best.p(i, j, rows.sim(i, j));
         best.offer(i, j, p);
@@ -179,6 +185,7 @@ pub(super) fn dual_softmax_mnn_i8_candidates(
             }
         }
     }
+    s.row_sum = second;
 }
 
 /// One row of S as exact int32 dots: `out[j] = <ai, b_j>` for the `out.len()` rows `b_j` of
@@ -249,7 +256,6 @@ fn pass1(
         let rsum = exp_sums(row, top, &tab, col_sum, w);
         let lse_r = rmax + math::ln(rsum);
         s.row_max[i] = lse_r;
-        s.row_sum[i] = rsum;
         after_row(i, row, top, lse_r);
     }
     for (j, (lse, &cs)) in s.col_max[..m].iter_mut().zip(col_sum.iter()).enumerate() {
@@ -311,15 +317,29 @@ fn first_dot_above(t: f32, scale: f32, top: i32) -> Option<i32> {
     Some(hi as i32)
 }
 
-/// The candidate list: `i m + j` as the bits of an f32 (`cand` is `p_row`; the bits are only
-/// stored and loaded, never computed with).
+/// The candidate list: `i m + j` as the bits of an f32, in the first `keep` entries of `first`
+/// (`p_row`) and then in `second` (`row_sum`, which the int8 island does not need otherwise);
+/// the bits are only stored and loaded, never computed with.
 struct List<'s> {
-    cand: &'s mut [f32],
+    first: &'s mut [f32],
+    keep: usize,
+    second: &'s mut [f32],
     len: usize,
     cap: usize,
 }
 
-impl List<'_> {
+impl<'s> List<'s> {
+    fn new(first: &'s mut [f32], keep: usize, second: &'s mut [f32]) -> Self {
+        let cap = keep + second.len();
+        List {
+            first,
+            keep,
+            second,
+            len: 0,
+            cap,
+        }
+    }
+
     /// Lists the entries of row `i` (its dots `row`, the largest `top`) whose S is above `t`;
     /// false (and none of the row listed) when they do not fit. The test is on the integers
     /// ([`first_dot_above`]), exactly the f32 test `S > t`.
@@ -334,7 +354,12 @@ impl List<'_> {
                     self.len = start;
                     return false;
                 }
-                self.cand[self.len] = f32::from_bits((i * m + j) as u32);
+                let key = f32::from_bits((i * m + j) as u32);
+                if self.len < self.keep {
+                    self.first[self.len] = key;
+                } else {
+                    self.second[self.len - self.keep] = key;
+                }
                 self.len += 1;
             }
         }
