@@ -214,8 +214,10 @@ pub fn refine_matches(
     a.check(a.width, a.height)?;
     b.check(a.width, a.height)?;
     let mut stats = RefineStats::default();
+    // The windows, zeroed once for all matches (every value a match reads it writes first).
+    let mut scratch = Scratch::new();
     for m in matches.iter_mut() {
-        let (pos, outcome, cov) = refine_point(a, b, m.a, m.b, params);
+        let (pos, outcome, cov) = refine_point(a, b, m.a, m.b, params, &mut scratch);
         let (ua, ue) = point_uncertainty(cov, m.aleatoric, m.epistemic, m.confidence);
         m.aleatoric = ua;
         m.epistemic = ue;
@@ -557,16 +559,18 @@ impl<'t> Template<'t> {
             let row = j * nw..(j + 1) * nw;
             let (wr, gxr, gyr) = (&win[row.clone()], &self.gx[row.clone()], &self.gy[row]);
             let (mut ra, mut rc, mut rax, mut rcx) = (0.0f32, 0.0, 0.0, 0.0);
+            // `x = i - c0`, counted (exact: small integers) instead of converted.
+            let mut x = -c0;
             for i in 0..nw {
                 let w = wr[i] - self.t_mean;
                 sw += w;
                 sww += w * w;
                 let (a, c) = (gxr[i] * w, gyr[i] * w);
-                let x = i as f32 - c0;
                 ra += a;
                 rc += c;
                 rax += a * x;
                 rcx += c * x;
+                x += 1.0;
             }
             ax += rax;
             ay += y * ra;
@@ -689,6 +693,28 @@ impl<'t> Template<'t> {
     }
 }
 
+/// The windows of one match: the template with its rim, its values and gradient, and B's
+/// window (4.9 KB at `MAX_RADIUS`), shared by the matches of one call.
+struct Scratch {
+    t: [f32; MAX_T * MAX_T],
+    tw: [f32; MAX_W * MAX_W],
+    gx: [f32; MAX_W * MAX_W],
+    gy: [f32; MAX_W * MAX_W],
+    win: [f32; MAX_W * MAX_W],
+}
+
+impl Scratch {
+    fn new() -> Self {
+        Scratch {
+            t: [0.0; MAX_T * MAX_T],
+            tw: [0.0; MAX_W * MAX_W],
+            gx: [0.0; MAX_W * MAX_W],
+            gy: [0.0; MAX_W * MAX_W],
+            win: [0.0; MAX_W * MAX_W],
+        }
+    }
+}
+
 /// One match: the refined (or kept) B position and why. The frames must have passed
 /// `Frame::check` (as [`refine_matches`] does).
 fn refine_point(
@@ -697,6 +723,7 @@ fn refine_point(
     pa: [f32; 2],
     pb: [f32; 2],
     params: &RefineParams,
+    sc: &mut Scratch,
 ) -> ([f32; 2], Outcome, Option<[f32; 3]>) {
     let r = params.radius.clamp(1, MAX_RADIUS);
     let (nt, nw) = (2 * r + 3, 2 * r + 1);
@@ -709,12 +736,9 @@ fn refine_point(
     };
     // Template (with a one-pixel rim for the gradient), its gradient and the Gauss-Newton
     // matrix.
-    let mut t = [0.0f32; MAX_T * MAX_T];
+    let Scratch { t, tw, gx, gy, win } = sc;
     let rt = (r + 1) as f32;
-    sample_window(a, pa[0] - 0.5 - rt, pa[1] - 0.5 - rt, nt, &mut t);
-    let mut tw = [0.0f32; MAX_W * MAX_W];
-    let mut gx = [0.0f32; MAX_W * MAX_W];
-    let mut gy = [0.0f32; MAX_W * MAX_W];
+    sample_window(a, pa[0] - 0.5 - rt, pa[1] - 0.5 - rt, nt, t);
     let mut h = [[0.0f32; NP]; NP];
     let c0 = r as f32;
     for j in 0..nw {
@@ -749,7 +773,6 @@ fn refine_point(
     }
     let (t_mean, t_std) = mean_std(tw);
     let tpl = Template::new(tw, gx, gy, nw, np, t_mean, t_std);
-    let mut win = [0.0f32; MAX_W * MAX_W];
     let win = &mut win[..n];
     let mut p = pb;
     // Rows of M (identity for a translation).
@@ -836,6 +859,17 @@ fn refine_point(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// [`refine_point`] with fresh windows.
+    fn refine_point_once(
+        a: &Frame<'_>,
+        b: &Frame<'_>,
+        pa: [f32; 2],
+        pb: [f32; 2],
+        params: &RefineParams,
+    ) -> ([f32; 2], Outcome, Option<[f32; 3]>) {
+        refine_point(a, b, pa, pb, params, &mut Scratch::new())
+    }
     use std::prelude::rust_2021::*;
 
     /// A smooth texture, evaluated at continuous positions (pixel centres at i + 0.5).
@@ -1195,7 +1229,7 @@ mod tests {
                     gain_bias: false,
                     ..RefineParams::default()
                 };
-                let (q, o, _) = refine_point(&fa, &fb, [40.0, 30.0], [40.0, 31.0], &p);
+                let (q, o, _) = refine_point_once(&fa, &fb, [40.0, 30.0], [40.0, 31.0], &p);
                 assert_eq!(o, Outcome::Refined, "{motion:?} radius {radius}");
                 let tol = if radius <= 2 { 0.3 } else { 0.08 };
                 assert!(
@@ -1364,25 +1398,25 @@ mod tests {
         let p = RefineParams::default();
         let (ff, ft) = (Frame::new(&flat, w, h), Frame::new(&tex, w, h));
         assert_eq!(
-            refine_point(&ff, &ft, [32.0, 24.0], [33.0, 24.0], &p),
+            refine_point_once(&ff, &ft, [32.0, 24.0], [33.0, 24.0], &p),
             ([33.0, 24.0], Outcome::Flat, None)
         );
         // A textured A patch against a flat B window: nothing to normalise.
         assert_eq!(
-            refine_point(&ft, &ff, [32.0, 24.0], [33.0, 24.0], &p),
+            refine_point_once(&ft, &ff, [32.0, 24.0], [33.0, 24.0], &p),
             ([33.0, 24.0], Outcome::Diverged, None)
         );
         // Too close to a border of A, of B, and non-finite positions.
         assert_eq!(
-            refine_point(&ft, &ft, [3.0, 24.0], [30.0, 24.0], &p).1,
+            refine_point_once(&ft, &ft, [3.0, 24.0], [30.0, 24.0], &p).1,
             Outcome::Outside
         );
         assert_eq!(
-            refine_point(&ft, &ft, [30.0, 24.0], [62.0, 24.0], &p).1,
+            refine_point_once(&ft, &ft, [30.0, 24.0], [62.0, 24.0], &p).1,
             Outcome::Outside
         );
         assert_eq!(
-            refine_point(&ft, &ft, [30.0, 24.0], [f32::NAN, 24.0], &p).1,
+            refine_point_once(&ft, &ft, [30.0, 24.0], [f32::NAN, 24.0], &p).1,
             Outcome::Outside
         );
         // The same texture, moved 3 px, guessed 1.5 px short: with max_shift 1 the result is
@@ -1394,10 +1428,10 @@ mod tests {
             ..p
         };
         assert_eq!(
-            refine_point(&ft, &fm, [30.0, 24.0], [31.5, 24.0], &tight),
+            refine_point_once(&ft, &fm, [30.0, 24.0], [31.5, 24.0], &tight),
             ([31.5, 24.0], Outcome::Diverged, None)
         );
-        let (q, o, cov) = refine_point(&ft, &fm, [30.0, 24.0], [31.5, 24.0], &p);
+        let (q, o, cov) = refine_point_once(&ft, &fm, [30.0, 24.0], [31.5, 24.0], &p);
         assert!(cov.is_some());
         assert_eq!(o, Outcome::Refined);
         assert!((q[0] - 33.0).abs() < 0.05, "{q:?}");
