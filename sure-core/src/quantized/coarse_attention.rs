@@ -615,20 +615,30 @@ impl<'w> Int8Attention<'w> {
         let (scores, probs) = (&mut s.scores[..nr], &mut s.probs[..nr]);
         let (o, _) = s.tok.split_at_mut(d);
         let pv = &mut s.tok_acc[..dh];
+        let (keys, values) = (&s.k[..nr * d], &s.v[..nr * d]);
         for t in 0..nr {
             for h in 0..self.c.nhead {
                 let qh = &s.q[t * d + h * dh..t * d + (h + 1) * dh];
-                for (j, sc) in scores.iter_mut().enumerate() {
-                    *sc = dot_i8(qh, &s.k[j * d + h * dh..j * d + (h + 1) * dh]);
+                let at = h * dh;
+                if dh == 8 {
+                    // The shipped head width, unrolled (the same integer sums).
+                    head_scores::<8>(qh, keys, d, at, scores);
+                } else {
+                    for (sc, kj) in scores.iter_mut().zip(keys.chunks_exact(d)) {
+                        *sc = dot_i8(qh, &kj[at..at + dh]);
+                    }
                 }
                 softmax_i32_q15(scores, &tab, probs);
                 // `o = A v` key by key: each value row is read once, contiguously (the integer
                 // sums do not depend on the order).
-                pv.fill(0);
-                for (j, &p) in probs.iter().enumerate() {
-                    let vj = &s.v[j * d + h * dh..j * d + (h + 1) * dh];
-                    for (acc, &v) in pv.iter_mut().zip(vj) {
-                        *acc += p as i32 * v as i32;
+                if dh == 8 {
+                    pv.copy_from_slice(&head_values::<8>(probs, values, d, at));
+                } else {
+                    pv.fill(0);
+                    for (&p, vr) in probs.iter().zip(values.chunks_exact(d)) {
+                        for (acc, &v) in pv.iter_mut().zip(&vr[at..at + dh]) {
+                            *acc += p as i32 * v as i32;
+                        }
                     }
                 }
                 for (ch, &acc) in pv.iter().enumerate() {
@@ -708,3 +718,36 @@ impl<'w> Int8Attention<'w> {
 
 /// The attention probabilities' scale (re-exported for the quantizer).
 pub const ATTENTION_PROB_SCALE: f32 = PROB_SCALE;
+
+/// `scores[j] = <q, k_j[at..at + DH]>` for the keys `k_j` (rows of `d` in `keys`): the query
+/// widened once, the `DH` products unrolled.
+#[inline(always)]
+fn head_scores<const DH: usize>(q: &[i8], keys: &[i8], d: usize, at: usize, scores: &mut [i32]) {
+    let mut qw = [0i32; DH];
+    for (w, &v) in qw.iter_mut().zip(q) {
+        *w = v as i32;
+    }
+    for (sc, kj) in scores.iter_mut().zip(keys.chunks_exact(d)) {
+        let k: &[i8; DH] = kj[at..at + DH].try_into().expect("DH bytes");
+        let mut acc = 0i32;
+        for c in 0..DH {
+            acc += qw[c] * k[c] as i32;
+        }
+        *sc = acc;
+    }
+}
+
+/// `sum_j p_j v_j[at..at + DH]` over the keys (rows of `d` in `values`), the `DH` sums in
+/// registers.
+#[inline(always)]
+fn head_values<const DH: usize>(probs: &[u16], values: &[i8], d: usize, at: usize) -> [i32; DH] {
+    let mut acc = [0i32; DH];
+    for (&p, vr) in probs.iter().zip(values.chunks_exact(d)) {
+        let v: &[i8; DH] = vr[at..at + DH].try_into().expect("DH bytes");
+        let p = p as i32;
+        for c in 0..DH {
+            acc[c] += p * v[c] as i32;
+        }
+    }
+    acc
+}
