@@ -676,13 +676,19 @@ impl<'w> Int8Attention<'w> {
         for (v, &ws) in in_scale.iter_mut().zip(lw.mlp2.wscale) {
             *v = ws * lw.s_hid;
         }
+        // `x` to the concatenation's scale for all 256 int8 values (the same requantization,
+        // one load per channel instead of a multiply and its shifts).
+        let mut to_cat = [0i8; 256];
+        for (k, v) in to_cat.iter_mut().enumerate() {
+            *v = lw.x_to_cat.apply_i8(k as u8 as i8 as i32, false);
+        }
         for r in 0..h8 {
             for c in 0..w8 {
                 let t = r * w8 + c;
                 let xt = &mut x[t * d..(t + 1) * d];
                 x_copy.copy_from_slice(xt);
                 for (cv, &xv) in cat[..d].iter_mut().zip(x_copy.iter()) {
-                    *cv = lw.x_to_cat.apply_i8(xv as i32, false);
+                    *cv = to_cat[xv as u8 as usize];
                 }
                 bilinear_up_token_i8(s.msg, hr, wr, d, agg, r, c, &mut cat[d..]);
                 linear_leaky_i8_fast(cat, lw.mlp0.w, lw.mlp0.rq, lw.mlp0.rqn, hidden);
