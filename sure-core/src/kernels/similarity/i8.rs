@@ -38,8 +38,8 @@
 //! and its first argument are among the candidates, so both twins give the same bits there;
 //! elsewhere the fast twin reports the largest candidate (or 0), which selection rejects either
 //! way. The list lives in `p_row` and `row_sum` (`M + N` entries); when a pair has more
-//! candidates, the rows from
-//! the one that overflowed are streamed once more after pass 1, so the result is the same.
+//! candidates, the rows from the one that overflowed are streamed once more after pass 1, so
+//! the result is the same.
 //!
 //! Results: `row_best[i]` / `row_arg[i]` the maximum over j of P and its first j (as above for
 //! the fast twin), `col_best[j]` / `col_arg[j]` over i; `row_max[i]` the log-sum-exp of row i
