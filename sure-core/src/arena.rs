@@ -273,7 +273,8 @@ pub fn carve<'b, const N: usize>(
     Ok(out.map(|o| o.unwrap_or_default()))
 }
 
-/// The only `unsafe` of the crate: viewing aligned bytes as f32.
+/// One of the crate's few `unsafe` places (ARCHITECTURE.md, "Unsafe"): viewing aligned bytes
+/// as f32.
 #[allow(unsafe_code)]
 pub mod cast {
     /// `bytes` as f32 if it is 4-byte aligned and a multiple of 4 bytes long.

@@ -22,15 +22,17 @@
 //! does not pull the point (HPatches-style illumination changes; on HPatches-format sequences
 //! made from train images it lifts AUC@5 at S = 240 from 53.4 to 86.3 with the affine model,
 //! `docs/MODEL.md`). Images are sampled bilinearly at continuous positions, pixel centres at
-//! `i + 0.5` (the convention of [`Match`]).
+//! `i + 0.5` (the convention of [`Match`]); the affine model's warped B window on a 1/256 px
+//! grid in fixed point (`WarpGrid`, `sample_fixed`: integer weights, the same bits on every
+//! target), the template and the translation model's window in f32.
 //!
 //! A point keeps its network position (and says why) when the A patch has no texture (the
 //! smaller eigenvalue of the translation block of `H`, per window pixel, below `min_eigen`),
 //! when a window leaves a frame (for the affine model: the square window around the point; the
 //! warped window's samples beyond the border take the nearest border pixel), when the B window is flat, or when the estimate is implausible:
 //! the point would move farther than `max_shift` from where the network put it, or `M` scales
-//! area by more than 4x either way. Confidence and uncertainties are the network's; only `b`
-//! moves.
+//! area by more than 4x either way. Only `b` moves; the confidence stays the network's, and
+//! u_a / u_e become those of the point that goes out ([`point_uncertainty`]).
 //!
 //! Cost per match: `(2r+3)^2` template samples, the Gauss-Newton matrix and a 6x6 Cholesky
 //! factorisation, then per iteration `(2r+1)^2` bilinear samples of B and one fused pass that
@@ -87,23 +89,28 @@ pub struct RefineParams {
     pub min_eigen: f32,
 }
 
-impl Default for RefineParams {
+impl RefineParams {
     /// Affine with gain and bias, 15 x 15 window, 20 steps, 0.01 px, 4 px (half a cell),
     /// eigenvalue 0.5. Chosen on HPatches-format sequences made from train images at S = 240
     /// with the int8 model (`tools/refine_ablation.py`, `docs/MODEL.md`): AUC@5 31.6 unrefined,
     /// 46.0 translation, 60.9 translation with gain and bias, 53.4 affine, 86.3 affine with gain
     /// and bias (radius 5: 84.3, radius 3: 77.2). The eigenvalue threshold made no difference
     /// between 0.1 and 2.
+    pub const DEFAULT: RefineParams = RefineParams {
+        motion: Motion::Affine,
+        gain_bias: true,
+        radius: 7,
+        max_iters: 20,
+        eps: 0.01,
+        max_shift: 4.0,
+        min_eigen: 0.5,
+    };
+}
+
+impl Default for RefineParams {
+    /// [`RefineParams::DEFAULT`].
     fn default() -> Self {
-        RefineParams {
-            motion: Motion::Affine,
-            gain_bias: true,
-            radius: 7,
-            max_iters: 20,
-            eps: 0.01,
-            max_shift: 4.0,
-            min_eigen: 0.5,
-        }
+        Self::DEFAULT
     }
 }
 
@@ -185,6 +192,8 @@ pub struct RefineStats {
     pub flat: usize,
     pub outside: usize,
     pub diverged: usize,
+    /// Gauss-Newton steps taken, over all matches (each step warps and samples one window).
+    pub steps: usize,
 }
 
 impl RefineStats {
@@ -203,7 +212,8 @@ impl RefineStats {
 /// uncertainty of the point it now has ([`point_uncertainty`]: the refinement's covariance
 /// for a refined point, the network's for one it left, the epistemic part divided by the
 /// coarse confidence). `Unsupported` for a radius out of
-/// range or non-finite thresholds, frame errors as the matchers give them.
+/// range, non-finite thresholds or a side over [`MAX_REFINE_SIDE`], frame errors as the
+/// matchers give them.
 pub fn refine_matches(
     a: &Frame<'_>,
     b: &Frame<'_>,
@@ -213,11 +223,17 @@ pub fn refine_matches(
     check_params(params)?;
     a.check(a.width, a.height)?;
     b.check(a.width, a.height)?;
+    if a.width > MAX_REFINE_SIDE || a.height > MAX_REFINE_SIDE {
+        return Err(Error::Unsupported {
+            what: "refinement of frames with a side over 32768 pixels",
+        });
+    }
     let mut stats = RefineStats::default();
     // The windows, zeroed once for all matches (every value a match reads it writes first).
     let mut scratch = Scratch::new();
     for m in matches.iter_mut() {
-        let (pos, outcome, cov) = refine_point(a, b, m.a, m.b, params, &mut scratch);
+        let (pos, outcome, cov) =
+            refine_point(a, b, m.a, m.b, params, &mut scratch, &mut stats.steps);
         let (ua, ue) = point_uncertainty(cov, m.aleatoric, m.epistemic, m.confidence);
         m.aleatoric = ua;
         m.epistemic = ue;
@@ -318,31 +334,161 @@ fn sample_window(f: &Frame<'_>, u: f32, v: f32, n: usize, out: &mut [f32]) {
     }
 }
 
+/// Fractional bits of the warped window's sample positions (16.16 fixed point).
+const POS_BITS: u32 = 16;
+/// Bits of the bilinear weights: the position's top fractional bits, so the affine window is
+/// sampled on a 1/256 px grid (its intensities exact in `f32`).
+const WEIGHT_BITS: u32 = 8;
+/// Added to a position so that dropping its low `POS_BITS - WEIGHT_BITS` bits rounds it.
+const POS_ROUND: i64 = 1 << (POS_BITS - WEIGHT_BITS - 1);
+/// Largest frame side the fixed-point positions hold (`(side - 2) << POS_BITS` in an `i32`).
+pub const MAX_REFINE_SIDE: usize = 1 << 15;
+
+/// `u` in 16.16 fixed point (truncated; saturating, NaN to 0, as `as` does).
+#[inline]
+fn to_fixed(u: f32) -> i64 {
+    i64::from((u * (1 << POS_BITS) as f32) as i32)
+}
+
+/// Bilinear sample at the fixed-point index-space position `(wu, wv)` (16.16, already
+/// rounded by [`POS_ROUND`]), with 8-bit weights in integers: the plain form of the warped
+/// window's samples. The caller guarantees `0 <= wu <= (width - 2) << 16` and the same for
+/// `wv`.
+#[inline]
+fn sample_fixed(f: &Frame<'_>, wu: i32, wv: i32) -> f32 {
+    let (x0, y0) = ((wu >> POS_BITS) as usize, (wv >> POS_BITS) as usize);
+    let mask = (1 << WEIGHT_BITS) - 1;
+    let shift = POS_BITS - WEIGHT_BITS;
+    let (ax, ay) = ((wu >> shift) & mask, (wv >> shift) & mask);
+    let r0 = y0 * f.stride + x0;
+    // One bounds check for the four taps: `q` spans both rows.
+    let q = &f.data[r0..r0 + f.stride + 2];
+    let px = |k: usize| i32::from(q[k]);
+    let top = (px(0) << WEIGHT_BITS) + ax * (px(1) - px(0));
+    let bot = (px(f.stride) << WEIGHT_BITS) + ax * (px(f.stride + 1) - px(f.stride));
+    // At most 255 * 2^16: exact in f32, and the scale is a power of two.
+    ((top << WEIGHT_BITS) + ay * (bot - top)) as f32 * (1.0 / (1u32 << (2 * WEIGHT_BITS)) as f32)
+}
+
+/// The warp's sample positions, in 16.16 fixed point: the window's first sample (the warp of
+/// offset `(-c0, -c0)`, in `f32`, then fixed and rounded by [`POS_ROUND`]) and the steps
+/// along a row (`M00`, `M10`) and down a column (`M01`, `M11`), with the clamp range.
+/// Sample `(i, j)` sits at `origin + i col_step + j row_step`, clamped to `[0, max]`: the
+/// definition that [`sample_warped`] and the reference forms share. The positions are linear
+/// in `i` and `j`, so their extremes lie at the window's four corners.
+struct WarpGrid {
+    origin: (i64, i64),
+    /// Along a row (`i`).
+    di: (i64, i64),
+    /// Down a column (`j`).
+    dj: (i64, i64),
+    max: (i64, i64),
+}
+
+impl WarpGrid {
+    fn new(f: &Frame<'_>, p: [f32; 2], m: [[f32; 2]; 2], n: usize) -> Self {
+        let c0 = (n / 2) as f32;
+        let (u, v) = warped_row0(p, m, c0, -c0);
+        WarpGrid {
+            origin: (to_fixed(u) + POS_ROUND, to_fixed(v) + POS_ROUND),
+            di: (to_fixed(m[0][0]), to_fixed(m[1][0])),
+            dj: (to_fixed(m[0][1]), to_fixed(m[1][1])),
+            max: (
+                ((f.width - 2) as i64) << POS_BITS,
+                ((f.height - 2) as i64) << POS_BITS,
+            ),
+        }
+    }
+
+    /// The unclamped position of sample `(i, j)`.
+    #[inline]
+    fn at(&self, i: usize, j: usize) -> (i64, i64) {
+        let (i, j) = (i as i64, j as i64);
+        (
+            self.origin.0 + i * self.di.0 + j * self.dj.0,
+            self.origin.1 + i * self.di.1 + j * self.dj.1,
+        )
+    }
+
+    /// The clamped position of sample `(i, j)`.
+    #[inline]
+    fn clamped(&self, i: usize, j: usize) -> (i32, i32) {
+        let (u, v) = self.at(i, j);
+        (u.clamp(0, self.max.0) as i32, v.clamp(0, self.max.1) as i32)
+    }
+}
+
 /// The `n x n` window warped by `p + M o` (offsets `o` from the window centre), bilinear,
 /// into `out[j * n + i]`; a sample beyond the frame takes the nearest border position. The
-/// same as `sample` at each clamped position (the tests hold them together).
+/// positions are [`WarpGrid`]'s, the samples [`sample_fixed`]'s (the tests hold them
+/// together, bit for bit).
 ///
-/// The positions are `u = fl(u0_j + fl(M00 i))`, monotone in `i` and (through `u0_j`) in `j`
-/// because every rounding is, so their extremes lie at the four corners: when the corners are
-/// inside the frame no sample is clamped, and the window is taken without the clamps (about a
-/// quarter of the refinement's instructions on the M7, which has no `VMAXNM`), with the same
-/// bits.
+/// The positions are linear in `i` and `j`, so their extremes lie at the four corners: when
+/// the corners are inside the frame no sample is clamped, and the rows step in `i32` without
+/// the clamps.
+/// Integer positions and weights cost the M7 about 25 instructions per sample where the `f32`
+/// form cost 40 (it converts four taps and two coordinates between the register files).
 fn sample_warped(f: &Frame<'_>, p: [f32; 2], m: [[f32; 2]; 2], n: usize, out: &mut [f32]) {
-    let c0 = (n / 2) as f32;
-    let (umax, vmax) = ((f.width - 2) as f32, (f.height - 2) as f32);
-    let row0 = |y: f32| warped_row0(p, m, c0, y);
-    let last = n.saturating_sub(1) as f32;
-    let inside = [0.0, last].iter().all(|&j| {
-        let (u0, v0) = row0(j - c0);
-        [0.0, last].iter().all(|&i| {
-            let (u, v) = (u0 + m[0][0] * i, v0 + m[1][0] * i);
-            (0.0..=umax).contains(&u) && (0.0..=vmax).contains(&v)
+    let g = WarpGrid::new(f, p, m, n);
+    let last = n.saturating_sub(1);
+    let inside = [0, last].iter().all(|&j| {
+        [0, last].iter().all(|&i| {
+            let (u, v) = g.at(i, j);
+            (0..=g.max.0).contains(&u) && (0..=g.max.1).contains(&v)
         })
     });
     if inside {
-        warped_rows::<false>(f, row0, m, n, umax, vmax, out);
+        // Every position is in [0, max] and max < 2^31 (MAX_REFINE_SIDE): i32 steps hold it
+        // (the step after a row's last sample may wrap; it is not used).
+        let (du, dv) = (g.di.0 as i32, g.di.1 as i32);
+        for (j, row) in out[..n * n].chunks_exact_mut(n).enumerate() {
+            let (u, v) = g.at(0, j);
+            warped_row_inside(f, u as i32, v as i32, du, dv, row);
+        }
     } else {
-        warped_rows::<true>(f, row0, m, n, umax, vmax, out);
+        for (j, row) in out[..n * n].chunks_exact_mut(n).enumerate() {
+            for (i, o) in row.iter_mut().enumerate() {
+                let (u, v) = g.clamped(i, j);
+                *o = sample_fixed(f, u, v);
+            }
+        }
+    }
+}
+
+/// One row of [`sample_warped`] whose every position is inside the frame: `sample_fixed` at
+/// `(u + i du, v + i dv)` for each `i`, with the four taps read without bounds checks (they
+/// cost the M7 a third of the sample).
+#[allow(unsafe_code)]
+#[inline(never)]
+fn warped_row_inside(f: &Frame<'_>, mut u: i32, mut v: i32, du: i32, dv: i32, row: &mut [f32]) {
+    let st = f.stride;
+    let mask = (1 << WEIGHT_BITS) - 1;
+    let shift = POS_BITS - WEIGHT_BITS;
+    let base = f.data.as_ptr();
+    // The frame was checked (`Frame::check`: `data.len() >= (height - 1) stride + width`).
+    assert!(f.height >= 2 && f.data.len() >= (f.height - 1) * st + f.width);
+    for o in row.iter_mut() {
+        let (x0, y0) = ((u >> POS_BITS) as usize, (v >> POS_BITS) as usize);
+        debug_assert!(x0 + 1 < f.width && y0 + 1 < f.height);
+        let (ax, ay) = ((u >> shift) & mask, (v >> shift) & mask);
+        // SAFETY: the caller guarantees 0 <= u <= (width - 2) << 16 and the same for v, so
+        // x0 <= width - 2, y0 <= height - 2 and the last tap, (y0 + 1) stride + x0 + 1 <=
+        // (height - 1) stride + width - 1, is inside `data` (asserted above).
+        let (p00, p01, p10, p11) = unsafe {
+            let q = base.add(y0 * st + x0);
+            (
+                i32::from(*q),
+                i32::from(*q.add(1)),
+                i32::from(*q.add(st)),
+                i32::from(*q.add(st + 1)),
+            )
+        };
+        let top = (p00 << WEIGHT_BITS) + ax * (p01 - p00);
+        let bot = (p10 << WEIGHT_BITS) + ax * (p11 - p10);
+        *o = ((top << WEIGHT_BITS) + ay * (bot - top)) as f32
+            * (1.0 / (1u32 << (2 * WEIGHT_BITS)) as f32);
+        u = u.wrapping_add(du);
+        v = v.wrapping_add(dv);
     }
 }
 
@@ -355,41 +501,13 @@ fn warped_row0(p: [f32; 2], m: [[f32; 2]; 2], c0: f32, y: f32) -> (f32, f32) {
     )
 }
 
-/// The rows of [`sample_warped`], with or without the clamps.
-fn warped_rows<const CLAMP: bool>(
-    f: &Frame<'_>,
-    row0: impl Fn(f32) -> (f32, f32),
-    m: [[f32; 2]; 2],
-    n: usize,
-    umax: f32,
-    vmax: f32,
-    out: &mut [f32],
-) {
-    let c0 = (n / 2) as f32;
-    let st = f.stride;
-    for j in 0..n {
-        let (u0, v0) = row0(j as f32 - c0);
-        // `fi` is `i as f32` (exact: n <= MAX_W), counted instead of converted.
-        let mut fi = 0.0f32;
-        for o in out[j * n..(j + 1) * n].iter_mut() {
-            let (mut u, mut v) = (u0 + m[0][0] * fi, v0 + m[1][0] * fi);
-            fi += 1.0;
-            if CLAMP {
-                u = u.max(0.0).min(umax);
-                v = v.max(0.0).min(vmax);
-            }
-            let (x0, y0) = (u as usize, v as usize);
-            let (fx, fy) = (u - x0 as f32, v - y0 as f32);
-            let r0 = y0 * st + x0;
-            // One bounds check for the four taps: `q` spans both rows.
-            let q = &f.data[r0..r0 + st + 2];
-            let (p00, p01) = (f32::from(q[0]), f32::from(q[1]));
-            let (p10, p11) = (f32::from(q[st]), f32::from(q[st + 1]));
-            let t = p00 + fx * (p01 - p00);
-            let b = p10 + fx * (p11 - p10);
-            *o = t + fy * (b - t);
-        }
-    }
+/// Whether `p` lies farther than `max_shift` from `pb` (or is not a number).
+#[inline]
+fn far(p: [f32; 2], pb: [f32; 2], max_shift: f32) -> bool {
+    let (sx, sy) = (p[0] - pb[0], p[1] - pb[1]);
+    (sx * sx + sy * sy)
+        .partial_cmp(&(max_shift * max_shift))
+        .is_none_or(|o| o == core::cmp::Ordering::Greater)
 }
 
 /// Whether a window of radius `r` around continuous point `p` can be sampled.
@@ -660,12 +778,19 @@ impl<'t> Template<'t> {
         let (nw, np) = (self.nw, self.np);
         let c0 = (nw / 2) as f32;
         let (umax, vmax) = ((b.width - 2) as f32, (b.height - 2) as f32);
+        // The affine window on the fixed-point grid, sample by sample; a translation's in f32.
+        let grid = WarpGrid::new(b, p, m, nw);
         for j in 0..nw {
             for i in 0..nw {
-                let (x, y) = (i as f32 - c0, j as f32 - c0);
-                let u = p[0] - 0.5 + m[0][0] * x + m[0][1] * y;
-                let v = p[1] - 0.5 + m[1][0] * x + m[1][1] * y;
-                win[j * nw + i] = sample(b, u.clamp(0.0, umax), v.clamp(0.0, vmax));
+                win[j * nw + i] = if np == 2 {
+                    let (x, y) = (i as f32 - c0, j as f32 - c0);
+                    let u = p[0] - 0.5 + m[0][0] * x + m[0][1] * y;
+                    let v = p[1] - 0.5 + m[1][0] * x + m[1][1] * y;
+                    sample(b, u.clamp(0.0, umax), v.clamp(0.0, vmax))
+                } else {
+                    let (u, v) = grid.clamped(i, j);
+                    sample_fixed(b, u, v)
+                };
             }
         }
         if gain_bias {
@@ -724,6 +849,7 @@ fn refine_point(
     pb: [f32; 2],
     params: &RefineParams,
     sc: &mut Scratch,
+    steps: &mut usize,
 ) -> ([f32; 2], Outcome, Option<[f32; 3]>) {
     let r = params.radius.clamp(1, MAX_RADIUS);
     let (nt, nw) = (2 * r + 3, 2 * r + 1);
@@ -789,6 +915,7 @@ fn refine_point(
             return (pb, Outcome::Diverged, None);
         }
         // d = H^-1 sum J^T e.
+        *steps += 1;
         let Some(mut d) = tpl.gradient(b, p, m, params.gain_bias, win) else {
             return (pb, Outcome::Diverged, None);
         };
@@ -816,10 +943,7 @@ fn refine_point(
             break;
         }
     }
-    let (sx, sy) = (p[0] - pb[0], p[1] - pb[1]);
-    let far = (sx * sx + sy * sy)
-        .partial_cmp(&(params.max_shift * params.max_shift))
-        .is_none_or(|o| o == core::cmp::Ordering::Greater);
+    let far = far(p, pb, params.max_shift);
     let area = m[0][0] * m[1][1] - m[0][1] * m[1][0];
     let plausible = area.is_finite() && (0.25..=4.0).contains(&area.abs());
     if far || !plausible || !inside(b, p, r) {
@@ -868,7 +992,7 @@ mod tests {
         pb: [f32; 2],
         params: &RefineParams,
     ) -> ([f32; 2], Outcome, Option<[f32; 3]>) {
-        refine_point(a, b, pa, pb, params, &mut Scratch::new())
+        refine_point(a, b, pa, pb, params, &mut Scratch::new(), &mut 0)
     }
     use std::prelude::rust_2021::*;
 
@@ -940,8 +1064,10 @@ mod tests {
         }
     }
 
+    /// The fixed-point sample is the bilinear interpolation at its position rounded to the
+    /// 1/256 px weight grid, to the f32 form's precision.
     #[test]
-    fn warped_sampling_equals_the_plain_bilinear_sample_clamped() {
+    fn fixed_point_sample_is_the_bilinear_sample_on_its_grid() {
         let (w, h, stride) = (41, 29, 50);
         let data = hashed_pixels(stride * h);
         let f = Frame {
@@ -950,50 +1076,39 @@ mod tests {
             height: h,
             stride,
         };
-        let mut out = [0.0f32; MAX_W * MAX_W];
-        let (umax, vmax) = ((w - 2) as f32, (h - 2) as f32);
-        for &(p, m, n) in &[
-            ([20.5, 14.5], [[1.0, 0.0], [0.0, 1.0]], 15),
-            ([12.3, 9.8], [[0.9, -0.3], [0.35, 1.1]], 15),
-            // Reaches past every border: clamped.
-            ([3.0, 2.0], [[1.6, 0.4], [-0.5, 1.4]], 15),
-            ([38.0, 26.0], [[1.2, 0.0], [0.0, 1.2]], 5),
-        ] {
-            sample_warped(&f, p, m, n, &mut out);
-            let c0 = (n / 2) as f32;
-            for j in 0..n {
-                for i in 0..n {
-                    let (x, y) = (i as f32 - c0, j as f32 - c0);
-                    let u = (p[0] - 0.5 + m[0][0] * x + m[0][1] * y).clamp(0.0, umax);
-                    let v = (p[1] - 0.5 + m[1][0] * x + m[1][1] * y).clamp(0.0, vmax);
-                    let want = sample(&f, u, v);
-                    assert!(
-                        (out[j * n + i] - want).abs() < 1e-3,
-                        "{p:?} {m:?} ({i}, {j})"
-                    );
-                }
-            }
+        for k in 0..5000 {
+            let u = (w - 2) as f32 * (0.5 + 0.5 * noise(k, 1)).clamp(0.0, 1.0);
+            let v = (h - 2) as f32 * (0.5 + 0.5 * noise(k, 2)).clamp(0.0, 1.0);
+            let (wu, wv) = (to_fixed(u) + POS_ROUND, to_fixed(v) + POS_ROUND);
+            let (wu, wv) = (
+                wu.min(((w - 2) as i64) << POS_BITS) as i32,
+                wv.min(((h - 2) as i64) << POS_BITS) as i32,
+            );
+            // The position the weights stand for: the top 8 fractional bits.
+            let grid = |x: i32| (x >> (POS_BITS - WEIGHT_BITS)) as f32 / 256.0;
+            let want = sample(&f, grid(wu), grid(wv));
+            let got = sample_fixed(&f, wu, wv);
+            assert!((got - want).abs() < 1e-3, "({u}, {v}): {got} vs {want}");
+            // And within a 1/512 px move of the exact bilinear sample.
+            assert!((grid(wu) - u).abs() <= 1.0 / 512.0 + 1e-5);
         }
     }
 
-    /// The unclamped rows, which `sample_warped` takes when the corners are inside, are the
-    /// clamped ones bit for bit; and `sample_warped` is always the clamped form.
+    /// `sample_warped` is the plain per-sample form (`WarpGrid::clamped`, `sample_fixed`) bit
+    /// for bit, inside (the unclamped rows) and across the borders, and the positions are
+    /// within a 1/512 px rounding (plus the fixed-point step's) of the f32 warp.
     #[test]
-    fn warped_sampling_without_clamps_is_bit_identical_inside() {
-        let (w, h) = (64, 48);
-        let data = hashed_pixels(w * h);
+    fn warped_sampling_is_the_plain_form_bit_for_bit() {
+        let (w, h, stride) = (64, 48, 70);
+        let data = hashed_pixels(stride * h);
         let f = Frame {
             data: &data,
             width: w,
             height: h,
-            stride: w,
+            stride,
         };
         let (umax, vmax) = ((w - 2) as f32, (h - 2) as f32);
-        let (mut a, mut b, mut c) = (
-            [0.0f32; MAX_W * MAX_W],
-            [0.0f32; MAX_W * MAX_W],
-            [0.0f32; MAX_W * MAX_W],
-        );
+        let mut out = [0.0f32; MAX_W * MAX_W];
         let mut inside_windows = 0;
         for k in 0..3000 {
             let r = |s: usize| noise(k, s);
@@ -1004,23 +1119,32 @@ mod tests {
                 [sc * libm::cosf(th) + 0.1 * r(5), -sc * libm::sinf(th)],
                 [sc * libm::sinf(th), sc * libm::cosf(th) + 0.1 * r(6)],
             ];
+            sample_warped(&f, p, m, n, &mut out);
+            let g = WarpGrid::new(&f, p, m, n);
             let c0 = (n / 2) as f32;
-            let row0 = |y: f32| warped_row0(p, m, c0, y);
-            warped_rows::<true>(&f, row0, m, n, umax, vmax, &mut a);
-            sample_warped(&f, p, m, n, &mut c);
-            let bits = |v: &[f32]| v[..n * n].iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-            assert_eq!(bits(&a), bits(&c), "window {k}");
-            let all_in = (0..n * n).all(|q| {
-                let (u0, v0) = row0((q / n) as f32 - c0);
-                let (u, v) = (u0 + m[0][0] * (q % n) as f32, v0 + m[1][0] * (q % n) as f32);
-                (0.0..=umax).contains(&u) && (0.0..=vmax).contains(&v)
-            });
-            if all_in {
-                inside_windows += 1;
-                warped_rows::<false>(&f, row0, m, n, umax, vmax, &mut b);
-                assert_eq!(bits(&a), bits(&b), "window {k}");
+            let mut all_in = true;
+            for j in 0..n {
+                for i in 0..n {
+                    let (u, v) = g.clamped(i, j);
+                    let want = sample_fixed(&f, u, v);
+                    assert_eq!(
+                        out[j * n + i].to_bits(),
+                        want.to_bits(),
+                        "window {k} ({i}, {j})"
+                    );
+                    let (x, y) = (i as f32 - c0, j as f32 - c0);
+                    let fu = p[0] - 0.5 + m[0][0] * x + m[0][1] * y;
+                    let fv = p[1] - 0.5 + m[1][0] * x + m[1][1] * y;
+                    all_in &= (0.0..=umax).contains(&fu) && (0.0..=vmax).contains(&fv);
+                    let pos = |q: i32| (q >> (POS_BITS - WEIGHT_BITS)) as f32 / 256.0;
+                    let tol = 1.0 / 512.0 + 1e-3;
+                    assert!((pos(u) - fu.clamp(0.0, umax)).abs() <= tol, "window {k} u");
+                    assert!((pos(v) - fv.clamp(0.0, vmax)).abs() <= tol, "window {k} v");
+                }
             }
+            inside_windows += usize::from(all_in);
         }
+        // Both paths were taken.
         assert!(
             (500..2900).contains(&inside_windows),
             "{inside_windows} windows inside"

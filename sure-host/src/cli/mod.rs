@@ -107,6 +107,14 @@ pub struct RefineArgs {
     /// below which a match keeps the network's position (textureless patch).
     #[arg(long, default_value_t = 0.5, value_name = "E")]
     pub refine_min_eigen: f32,
+    /// Stop a match's Gauss-Newton steps once a step moves its point less than this (pixels of
+    /// the matcher's input).
+    #[arg(long, default_value_t = sure_host::engine::RefineParams::DEFAULT.eps, value_name = "PX")]
+    pub refine_eps: f32,
+    /// Most Gauss-Newton steps per match.
+    #[arg(long, default_value_t = sure_host::engine::RefineParams::DEFAULT.max_iters, value_name = "N",
+          value_parser = clap::value_parser!(u32).range(1..=100))]
+    pub refine_max_iters: u32,
     /// Where the uncertainty filter (the model's quantiles of u_a and u_e, 0.95 by default)
     /// runs: `final` after the refinement, on the uncertainties of the points that go out;
     /// `network` inside the matcher on the network's own uncertainties, before the refinement
@@ -133,6 +141,12 @@ impl RefineArgs {
                 self.refine_min_eigen
             );
         }
+        if !self.refine_eps.is_finite() || self.refine_eps <= 0.0 {
+            anyhow::bail!(
+                "--refine-eps {} must be a finite number > 0",
+                self.refine_eps
+            );
+        }
         Ok(())
     }
 
@@ -148,6 +162,8 @@ impl RefineArgs {
             motion,
             radius: usize::from(self.refine_radius),
             min_eigen: self.refine_min_eigen,
+            eps: self.refine_eps,
+            max_iters: self.refine_max_iters,
             ..Default::default()
         })
     }
