@@ -14,7 +14,8 @@
 # model), STEP (all; `card` only rewrites MODEL_CARD.md and README.md's accuracy block from the
 # reports already in $OUT), README_BLOCK (1: with OUT=models, rewrite README.md's accuracy block),
 # TAU_C (empty: the checkpoint's; else the exported coarse confidence threshold, noted in the
-# card with TAU_C_WHY).
+# card with TAU_C_WHY), TAU_C_CELLS (empty: the checkpoint's; else the grid, in cells per image,
+# above which the threshold falls as tau_c * TAU_C_CELLS / cells; docs/MODEL.md).
 #
 # Quantization targets (docs/QUANTIZATION.md, issue 8): int8 AUC@5 within 1.0 point of float
 # and median coordinate difference <= 0.25 px; f16 AUC@5 within 0.1 point. A missed target
@@ -32,6 +33,7 @@ SIDES=${SIDES:-120 240 480}
 CLASSIC=${CLASSIC:-0}
 TAU_C=${TAU_C:-}
 TAU_C_WHY=${TAU_C_WHY:-}
+TAU_C_CELLS=${TAU_C_CELLS:-}
 STEP=${STEP:-all}
 PY=tools/.venv/bin/python
 SURE=target/release/sure
@@ -75,8 +77,12 @@ F32=$OUT/sure-tiny-f32.sure
 F16=$OUT/sure-tiny-f16.sure
 INT8=$OUT/sure-tiny-int8.sure
 
-say "export $CKPT -> $F32_ST${TAU_C:+ (tau_c $TAU_C)}"
-"$PY" tools/export.py weights --checkpoint "$CKPT" --out "$F32_ST" ${TAU_C:+--tau-c "$TAU_C"}
+say "export $CKPT -> $F32_ST${TAU_C:+ (tau_c $TAU_C)}${TAU_C_CELLS:+ (tau_c_cells $TAU_C_CELLS)}"
+"$PY" tools/export.py weights --checkpoint "$CKPT" --out "$F32_ST" ${TAU_C:+--tau-c "$TAU_C"} \
+    ${TAU_C_CELLS:+--set "tau_c_cells=$TAU_C_CELLS"}
+if [ -n "$TAU_C_CELLS" ]; then
+  echo "note Exported with tau_c_cells = $TAU_C_CELLS: the coarse threshold is tau_c up to $TAU_C_CELLS cells per image and tau_c * $TAU_C_CELLS / cells above (docs/MODEL.md, \"Coarse threshold\")." >> "$OUT/build-info.txt"
+fi
 if [ -n "$TAU_C" ]; then
   echo "note Exported with tau_c = $TAU_C (the coarse confidence threshold; the training config has $("$PY" -c 'import sys, torch; import json; c = torch.load(sys.argv[1], map_location="cpu", weights_only=False); print(json.loads(c["config"])["tau_c"])' "$CKPT")). ${TAU_C_WHY:-}" >> "$OUT/build-info.txt"
 fi
@@ -119,7 +125,7 @@ fi
 
 say "model card"
 MACS=$(cd tools && .venv/bin/python -m sure_ref.model --report --config tiny --size 160x120 320x240 640x480)
-export RUN CKPT OUT VAL POOL PAIRS MACS TAU_C
+export RUN CKPT OUT VAL POOL PAIRS MACS TAU_C TAU_C_CELLS
 "$PY" - <<'EOF'
 import csv, json, os, subprocess
 from pathlib import Path
@@ -433,8 +439,8 @@ if met:
         lines += ["", f"The sub-pixel refinement after the network is what meets it: the network alone "
                   f"(`--refine none`, the paper's output) reaches AUC@5 {net['auc5']:.1f} with "
                   f"{net['within1px']:.0f} of {net['matches']:.0f} matches within 1 px. The refinement runs by "
-                  "default in `sure match` and `sure eval`; the firmware's keyframe mode does not run it "
-                  "(docs/FIRMWARE.md)."]
+                  "default in `sure match` and `sure eval`, and the firmware's keyframe mode runs it on "
+                  "target with the same bits (docs/FIRMWARE.md)."]
 else:
     lines += [
         f"**Target not met.** sure-tiny int8 at S = 240 reaches AUC@5 {ours['auc5']:.1f} against SIFT's "

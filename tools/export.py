@@ -151,7 +151,7 @@ def _named_targets(model: SureModel) -> Dict[str, torch.nn.Parameter]:
     return t
 
 
-INFERENCE_ONLY = ("tau_c", "quantile_a", "quantile_e", "border_rm")
+INFERENCE_ONLY = ("tau_c", "tau_c_cells", "quantile_a", "quantile_e", "border_rm")
 
 
 def load_checkpoint(path: str, cfg_name: Optional[str], overrides: Optional[dict] = None) -> SureModel:
@@ -386,7 +386,7 @@ def cmd_weights(args) -> None:
         k, sep, v = kv.partition("=")
         if not sep:
             raise SystemExit(f"--set {kv}: expected KEY=VALUE")
-        over[k] = int(v) if k == "border_rm" else float(v)
+        over[k] = int(v) if k in ("border_rm", "tau_c_cells") else float(v)
     if args.tau_c is not None:
         over["tau_c"] = args.tau_c
     try:
@@ -420,7 +420,7 @@ def main(argv: Optional[List[str]] = None) -> None:
     w.add_argument("--tau-c", type=float, default=None,
                    help="override the coarse confidence threshold tau_c (written into the config JSON)")
     w.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override an inference-only config field: tau_c, quantile_a, quantile_e, border_rm")
+                   help="override an inference-only config field: tau_c, tau_c_cells, quantile_a, quantile_e, border_rm")
     args = ap.parse_args(argv)
     args.argv = argv
     if args.cmd == "golden":

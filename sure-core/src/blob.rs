@@ -33,6 +33,8 @@ pub const NAME_LEN: usize = 48;
 pub const DATA_ALIGN: usize = 16;
 /// Most tensors a table may hold.
 pub const MAX_TENSORS: usize = 4096;
+/// Largest `tau_c_cells` of the config (cells per image; 2^24 is a 32768x32768 input).
+pub const MAX_TAU_C_CELLS: u32 = 1 << 24;
 /// Byte offset of the CRC-32 field; the CRC covers bytes `CRC_START..total_len`.
 pub const CRC_OFFSET: usize = 12;
 /// First byte covered by the CRC.
@@ -836,9 +838,10 @@ fn parse_config(c: &[u8]) -> Result<Config, BlobError> {
     cfg.quantile_a = real64("quantile_a", 132)?;
     cfg.quantile_e = real64("quantile_e", 140)?;
     cfg.ln_eps = real("ln_eps", 148, 0.0, 1.0)?;
-    if let Some(k) = c[152..CONFIG_LEN].iter().position(|&b| b != 0) {
+    cfg.tau_c_cells = range("tau_c_cells", 152, 0, MAX_TAU_C_CELLS)? as u32;
+    if let Some(k) = c[156..CONFIG_LEN].iter().position(|&b| b != 0) {
         return Err(BlobError::Reserved {
-            offset: HEADER_LEN + 152 + k,
+            offset: HEADER_LEN + 156 + k,
         });
     }
     Ok(cfg)
@@ -888,5 +891,6 @@ pub fn encode_config(cfg: &Config) -> [u8; CONFIG_LEN] {
     c[132..140].copy_from_slice(&cfg.quantile_a.to_le_bytes());
     c[140..148].copy_from_slice(&cfg.quantile_e.to_le_bytes());
     c[148..152].copy_from_slice(&cfg.ln_eps.to_le_bytes());
+    c[152..156].copy_from_slice(&cfg.tau_c_cells.to_le_bytes());
     c
 }

@@ -110,6 +110,10 @@ pub struct Config {
     pub tau: f32,
     /// Coarse confidence threshold τ_c.
     pub tau_c: f32,
+    /// The grid (cells per image) up to which `tau_c` holds; above it the threshold falls as
+    /// `tau_c · tau_c_cells / cells` ([`crate::pipeline::coarse_matching::CoarseThreshold`]).
+    /// 0 keeps `tau_c` at every grid.
+    pub tau_c_cells: u32,
     pub match_mode: MatchMode,
     pub topk_ratio: f32,
     /// Coarse cells dropped at each border.
@@ -156,6 +160,7 @@ impl Config {
         mlp_slope: 0.01,
         tau: 0.1,
         tau_c: 0.2,
+        tau_c_cells: 0,
         match_mode: MatchMode::Mnn,
         topk_ratio: 0.35,
         border_rm: 1,

@@ -49,4 +49,4 @@ pub use arena::{arena_bytes, ArenaPlan};
 pub use blob::{DType, Model, Tensor, TensorKey, TensorKind};
 pub use config::Config;
 pub use error::{BlobError, Error};
-pub use pipeline::{Frame, Match, Matcher, Stage, Trace, TraceData};
+pub use pipeline::{CoarseThreshold, Frame, Match, Matcher, Stage, Trace, TraceData};

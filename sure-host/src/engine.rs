@@ -15,7 +15,7 @@ use sure_core::pipeline::filter;
 use sure_core::pipeline::refine::refine_matches;
 pub use sure_core::pipeline::refine::{Motion, RefineParams, RefineStats};
 pub use sure_core::pipeline::Refinement;
-use sure_core::pipeline::{Frame, Match as CoreMatch};
+use sure_core::pipeline::{CoarseThreshold, Frame, Match as CoreMatch};
 
 use crate::image_io::{self, GrayInput, InputSize};
 
@@ -269,6 +269,11 @@ pub fn net_shape(model: &ModelFile) -> Result<crate::macs::NetShape> {
     backend::net_shape(model.blob.as_slice())
 }
 
+/// The model's coarse threshold (`tau_c`, `tau_c_cells`).
+pub fn coarse_threshold(model: &ModelFile) -> Result<CoarseThreshold> {
+    backend::coarse_threshold(model.blob.as_slice())
+}
+
 /// Runs image pairs at one input size.
 pub trait PairMatcher {
     /// The model input size both images are resized to.
@@ -284,6 +289,34 @@ pub trait PairMatcher {
     /// Switches the matcher's own uncertainty filter on (the model's quantiles) or off (every
     /// match with finite uncertainties comes out).
     fn set_filter(&mut self, on: bool);
+    /// The coarse threshold of the next pairs: the fields `threshold` sets in place of the
+    /// model's (checked by `sure-core`: an error at the next pair when out of range).
+    fn set_threshold(&mut self, threshold: ThresholdOverride);
+}
+
+/// Coarse-threshold fields in place of the model's `tau_c` and `tau_c_cells` (`None`: the
+/// model's; `sure_core::CoarseThreshold`).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ThresholdOverride {
+    /// The threshold up to `cells` cells per image.
+    pub tau_c: Option<f32>,
+    /// The grid above which the threshold falls as `tau_c · cells / n` (0: never).
+    pub cells: Option<u32>,
+}
+
+impl ThresholdOverride {
+    /// `model` with the fields set here replaced.
+    pub fn apply(self, model: CoarseThreshold) -> CoarseThreshold {
+        CoarseThreshold {
+            tau_c: self.tau_c.unwrap_or(model.tau_c),
+            cells: self.cells.unwrap_or(model.cells),
+        }
+    }
+
+    /// Whether any field is set.
+    pub fn is_set(self) -> bool {
+        self.tau_c.is_some() || self.cells.is_some()
+    }
 }
 
 /// Opens the matcher of `model` at `size`.
@@ -437,6 +470,10 @@ mod backend {
         parse(blob).map(|_| ())
     }
 
+    pub(super) fn coarse_threshold(blob: &[u8]) -> Result<CoarseThreshold> {
+        Ok(CoarseThreshold::of(parse(blob)?.config()))
+    }
+
     pub(super) fn net_shape(blob: &[u8]) -> Result<crate::macs::NetShape> {
         use sure_core::config::{FineInput, InputMode, LayerType};
         let model = parse(blob)?;
@@ -480,6 +517,7 @@ mod backend {
         out: Vec<sure_core::Match>,
         times: StageTimes,
         filter_on: bool,
+        threshold: ThresholdOverride,
     }
 
     /// Records when each stage starts (the reference pipeline's `Trace` and the quantized
@@ -536,6 +574,12 @@ mod backend {
                     .set_quantiles(1.0, 1.0)
                     .map_err(|e| anyhow::anyhow!("{e}"))?;
             }
+            if self.threshold.is_set() {
+                let t = self.threshold.apply(matcher.coarse_threshold());
+                matcher
+                    .set_coarse_threshold(t)
+                    .map_err(|e| anyhow::anyhow!("coarse threshold {t:?}: {e}"))?;
+            }
             let fa = Frame::new(a.as_raw(), a.width() as usize, a.height() as usize);
             let fb = Frame::new(b.as_raw(), b.width() as usize, b.height() as usize);
             self.times = StageTimes::default();
@@ -561,6 +605,10 @@ mod backend {
         fn set_filter(&mut self, on: bool) {
             self.filter_on = on;
         }
+
+        fn set_threshold(&mut self, threshold: ThresholdOverride) {
+            self.threshold = threshold;
+        }
     }
 
     /// The quantized matcher (int8 or f16 blobs); int8 reports its stages (both frames'
@@ -572,6 +620,7 @@ mod backend {
         out: Vec<sure_core::Match>,
         times: StageTimes,
         filter_on: bool,
+        threshold: ThresholdOverride,
     }
 
     /// The quantized stages under the reference pipeline's names, so that `sure bench` lines
@@ -609,6 +658,12 @@ mod backend {
                     .set_quantiles(1.0, 1.0)
                     .map_err(|e| anyhow::anyhow!("{e}"))?;
             }
+            if self.threshold.is_set() {
+                let t = self.threshold.apply(matcher.coarse_threshold());
+                matcher
+                    .set_coarse_threshold(t)
+                    .map_err(|e| anyhow::anyhow!("coarse threshold {t:?}: {e}"))?;
+            }
             let fa = Frame::new(a.as_raw(), a.width() as usize, a.height() as usize);
             let fb = Frame::new(b.as_raw(), b.width() as usize, b.height() as usize);
             self.times = StageTimes::default();
@@ -633,6 +688,10 @@ mod backend {
 
         fn set_filter(&mut self, on: bool) {
             self.filter_on = on;
+        }
+
+        fn set_threshold(&mut self, threshold: ThresholdOverride) {
+            self.threshold = threshold;
         }
     }
 
@@ -670,6 +729,7 @@ mod backend {
                 out: vec![sure_core::Match::default(); max],
                 times: StageTimes::default(),
                 filter_on: true,
+                threshold: ThresholdOverride::default(),
             }));
         }
         // f32 blobs run on the reference pipeline, which reports per-stage times.
@@ -688,6 +748,7 @@ mod backend {
             out: vec![sure_core::Match::default(); max],
             times: StageTimes::default(),
             filter_on: true,
+            threshold: ThresholdOverride::default(),
         }))
     }
 }

@@ -31,7 +31,9 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
 
-use crate::engine::{self, FilterMode, Match, ModelFile, PairMatcher, PairResult, RefineParams};
+use crate::engine::{
+    self, FilterMode, Match, ModelFile, PairMatcher, PairResult, RefineParams, ThresholdOverride,
+};
 use crate::geometry::{self, Mat3, RansacParams};
 use crate::image_io::{self, GrayInput, InputSize};
 use crate::uncertainty::{median_group_spearman, sparsification, Sparsification};
@@ -189,6 +191,7 @@ pub struct ModelRunner<'m> {
     matchers: HashMap<InputSize, Box<dyn PairMatcher + 'm>>,
     refine: Option<RefineParams>,
     filter: FilterMode,
+    threshold: ThresholdOverride,
 }
 
 impl<'m> ModelRunner<'m> {
@@ -199,7 +202,14 @@ impl<'m> ModelRunner<'m> {
             matchers: HashMap::new(),
             refine: None,
             filter: FilterMode::Final,
+            threshold: ThresholdOverride::default(),
         }
+    }
+
+    /// Coarse-threshold fields in place of the model's.
+    pub fn with_threshold(mut self, threshold: ThresholdOverride) -> Self {
+        self.threshold = threshold;
+        self
     }
 
     /// Where the uncertainty filter runs (default: after the refinement).
@@ -218,7 +228,8 @@ impl<'m> ModelRunner<'m> {
 impl PairRunner for ModelRunner<'_> {
     fn run(&mut self, a: &GrayInput, b: &GrayInput, size: InputSize) -> Result<PairResult> {
         if !self.matchers.contains_key(&size) {
-            let m = engine::open_matcher(self.model, size)?;
+            let mut m = engine::open_matcher(self.model, size)?;
+            m.set_threshold(self.threshold);
             self.matchers.insert(size, m);
         }
         let m = self.matchers.get_mut(&size).context("matcher cache")?;

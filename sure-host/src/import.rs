@@ -37,6 +37,9 @@ struct PyConfig {
     mlp_slope: f32,
     tau: f32,
     tau_c: f32,
+    /// Absent in exports written before the field existed (0: `tau_c` at every grid).
+    #[serde(default)]
+    tau_c_cells: u32,
     match_mode: String,
     topk_ratio: f32,
     border_rm: usize,
@@ -151,6 +154,7 @@ pub fn config_from_json(json: &str) -> Result<Config> {
         mlp_slope: p.mlp_slope,
         tau: p.tau,
         tau_c: p.tau_c,
+        tau_c_cells: p.tau_c_cells,
         match_mode: pick(
             &p.match_mode,
             "match_mode",

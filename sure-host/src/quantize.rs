@@ -35,7 +35,7 @@ use sure_core::{Config, DType, Frame, Model};
 
 use crate::blob_writer::{BlobWriter, TensorSpec};
 use crate::compare::{self, LoadedPair};
-use crate::engine::{self, AlignedBytes, Match, ModelFile, PairMatcher};
+use crate::engine::{self, AlignedBytes, Match, ModelFile, PairMatcher, ThresholdOverride};
 use crate::geometry::{self, Mat3};
 use crate::hpatches;
 use crate::image_io::{self, InputSize};
@@ -57,6 +57,7 @@ pub struct QuantPairMatcher<'m> {
     size: InputSize,
     out: Vec<sure_core::Match>,
     filter_on: bool,
+    threshold: ThresholdOverride,
 }
 
 impl<'m> QuantPairMatcher<'m> {
@@ -76,6 +77,7 @@ impl<'m> QuantPairMatcher<'m> {
             size,
             out: vec![sure_core::Match::default(); max],
             filter_on: true,
+            threshold: ThresholdOverride::default(),
         })
     }
 
@@ -91,6 +93,10 @@ impl<'m> QuantPairMatcher<'m> {
             QuantMatcher::new(&self.model, self.arena.as_mut_slice(), w, h).map_err(core_err)?;
         if !self.filter_on {
             m.set_quantiles(1.0, 1.0).map_err(core_err)?;
+        }
+        if self.threshold.is_set() {
+            m.set_coarse_threshold(self.threshold.apply(m.coarse_threshold()))
+                .map_err(core_err)?;
         }
         let fa = Frame::new(a.as_raw(), a.width() as usize, a.height() as usize);
         let fb = Frame::new(b.as_raw(), b.width() as usize, b.height() as usize);
@@ -117,6 +123,10 @@ impl PairMatcher for QuantPairMatcher<'_> {
 
     fn set_filter(&mut self, on: bool) {
         self.filter_on = on;
+    }
+
+    fn set_threshold(&mut self, threshold: ThresholdOverride) {
+        self.threshold = threshold;
     }
 }
 

@@ -61,6 +61,23 @@ fn valid_blobs_parse() {
     parse(&random_blob(&Config::TINY, 1).unwrap()).unwrap();
 }
 
+/// The config's `tau_c_cells` (offset 152) goes through the writer and the parser unchanged,
+/// and a zero there (every blob written before the field) reads as 0: `tau_c` at every grid.
+#[test]
+fn tau_c_cells_round_trips_and_defaults_to_zero() {
+    for cells in [0, 1, 1200, 1 << 24] {
+        let cfg = Config {
+            tau_c_cells: cells,
+            ..micro()
+        };
+        let blob = AlignedBytes::copy_from(&random_blob(&cfg, 1).unwrap());
+        assert_eq!(get_u32(blob.as_slice(), HEADER_LEN + 152), cells);
+        let model = Model::from_bytes(blob.as_slice()).unwrap();
+        assert_eq!(model.config().tau_c_cells, cells);
+        assert_eq!(*model.config(), cfg);
+    }
+}
+
 #[test]
 fn table_of_malformed_blobs() {
     let good = random_blob(&micro(), 7).unwrap();
@@ -278,8 +295,22 @@ fn table_of_malformed_blobs() {
             },
         ),
         (
+            "config tau_c_cells above 2^24",
+            Box::new(|b| put_u32(b, HEADER_LEN + 152, (1 << 24) + 1)),
+            true,
+            |e| {
+                matches!(
+                    e,
+                    BlobError::BadConfig {
+                        field: "tau_c_cells",
+                        ..
+                    }
+                )
+            },
+        ),
+        (
             "config reserved",
-            Box::new(|b| b[HEADER_LEN + 155] = 1),
+            Box::new(|b| b[HEADER_LEN + 159] = 1),
             true,
             |e| matches!(e, BlobError::Reserved { .. }),
         ),

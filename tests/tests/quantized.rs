@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use std::process::Command;
 
 use sure_core::quantized::{quant_arena_bytes, Precision, QuantMatcher};
-use sure_core::{Frame, Match, Matcher, Model};
+use sure_core::{CoarseThreshold, Frame, Match, Matcher, Model};
 use sure_host::compare::shared_matches;
 use sure_host::engine::AlignedBytes;
 use sure_tests::{root, Golden};
@@ -415,6 +415,143 @@ fn int8_biases_that_could_overflow_the_accumulator_are_refused_at_load() {
                 assert!(msg.contains(tensor), "{msg}");
             }
             other => panic!("{tensor}: {:?}", other.err()),
+        }
+    }
+}
+
+/// Matches of the shipped model on the golden pair with the filter off, at the model's coarse
+/// threshold (`None`) or another one, through the reference matcher (f32 blob) or the quantized
+/// one (int8).
+fn shipped_matches(file: &str, threshold: Option<CoarseThreshold>) -> Vec<Match> {
+    let blob = AlignedBytes::copy_from(&std::fs::read(root().join("models").join(file)).unwrap());
+    let model = Model::from_bytes(blob.as_slice()).expect("parse");
+    let (a, b, w, h) = golden_frames();
+    let (fa, fb) = (Frame::new(&a, w, h), Frame::new(&b, w, h));
+    let bad = [
+        (-0.1, 0),
+        (1.0, 0),
+        (f32::NAN, 0),
+        (f32::INFINITY, 0),
+        (0.2, sure_core::blob::MAX_TAU_C_CELLS + 1),
+    ]
+    .map(|(tau_c, cells)| CoarseThreshold { tau_c, cells });
+    let model_threshold = CoarseThreshold::of(model.config());
+    if Precision::of(&model).expect("precision") == Precision::F32 {
+        let mut arena = AlignedBytes::zeroed(sure_core::arena_bytes(model.config(), w, h));
+        let mut m = Matcher::new(&model, arena.as_mut_slice(), w, h).expect("matcher");
+        m.set_quantiles(1.0, 1.0).unwrap();
+        assert_eq!(m.coarse_threshold(), model_threshold);
+        for t in bad {
+            assert!(
+                matches!(
+                    m.set_coarse_threshold(t),
+                    Err(sure_core::Error::Unsupported { .. })
+                ),
+                "{t:?}"
+            );
+        }
+        assert_eq!(
+            m.coarse_threshold(),
+            model_threshold,
+            "a refused one changes nothing"
+        );
+        if let Some(t) = threshold {
+            m.set_coarse_threshold(t).unwrap();
+            assert_eq!(m.coarse_threshold(), t);
+        }
+        let mut out = vec![Match::default(); m.max_matches()];
+        let n = m.match_pair(&fa, &fb, &mut out).expect("match");
+        out.truncate(n);
+        out
+    } else {
+        let mut arena = AlignedBytes::zeroed(quant_arena_bytes(model.config(), w, h, true));
+        let mut m = QuantMatcher::new(&model, arena.as_mut_slice(), w, h).expect("matcher");
+        m.set_quantiles(1.0, 1.0).unwrap();
+        assert_eq!(m.coarse_threshold(), model_threshold);
+        for t in bad {
+            assert!(
+                matches!(
+                    m.set_coarse_threshold(t),
+                    Err(sure_core::Error::Unsupported { .. })
+                ),
+                "{t:?}"
+            );
+        }
+        assert_eq!(
+            m.coarse_threshold(),
+            model_threshold,
+            "a refused one changes nothing"
+        );
+        if let Some(t) = threshold {
+            m.set_coarse_threshold(t).unwrap();
+            assert_eq!(m.coarse_threshold(), t);
+        }
+        let mut out = vec![Match::default(); m.max_matches()];
+        let n = m.match_pair(&fa, &fb, &mut out).expect("match");
+        out.truncate(n);
+        out
+    }
+}
+
+fn fixed(tau_c: f32) -> Option<CoarseThreshold> {
+    Some(CoarseThreshold { tau_c, cells: 0 })
+}
+
+fn match_bits(m: &[Match]) -> Vec<String> {
+    m.iter()
+        .map(|m| format!("{:?}", (m.a, m.b, m.confidence, m.aleatoric, m.epistemic)))
+        .collect()
+}
+
+/// A lower coarse threshold changes nothing but the threshold: the matches at the model's 0.2
+/// are exactly, bit for bit, those at 0.05 whose confidence exceeds 0.2, and 0.05 adds some.
+#[test]
+fn a_lower_coarse_threshold_adds_exactly_the_matches_between_the_two() {
+    for file in ["sure-tiny-f32.sure", "sure-tiny-int8.sure"] {
+        let high = shipped_matches(file, None);
+        let same = shipped_matches(file, fixed(0.2));
+        let low = shipped_matches(file, fixed(0.05));
+        assert_eq!(
+            match_bits(&high),
+            match_bits(&same),
+            "{file}: 0.2 is the model's tau_c"
+        );
+        let kept: Vec<Match> = low.iter().copied().filter(|m| m.confidence > 0.2).collect();
+        assert_eq!(match_bits(&high), match_bits(&kept), "{file}");
+        assert!(
+            low.len() > high.len() && low.iter().all(|m| m.confidence > 0.05),
+            "{file}: {} at 0.05, {} at 0.2",
+            low.len(),
+            high.len()
+        );
+    }
+}
+
+/// The grid rule reaches the matchers of every precision: on the 40x30-cell golden pair,
+/// `tau_c` 0.2 held up to 300 cells is 0.2 · 300 / 1200 = 0.05 (exactly: a division by 4), the
+/// same matches bit for bit as a fixed 0.05; held up to the grid itself (1200) it is 0.2.
+#[test]
+fn the_coarse_threshold_falls_with_the_grid_above_tau_c_cells() {
+    let (_, _, w, h) = golden_frames();
+    let cells = ((w / 8) * (h / 8)) as u32;
+    assert_eq!(cells, 1200);
+    let rule = |tau_c, cells| Some(CoarseThreshold { tau_c, cells });
+    assert_eq!(rule(0.2, 300).unwrap().at(cells as usize), 0.05);
+    for file in ["sure-tiny-f32.sure", "sure-tiny-int8.sure"] {
+        let low = shipped_matches(file, fixed(0.05));
+        assert_eq!(
+            match_bits(&shipped_matches(file, rule(0.2, 300))),
+            match_bits(&low),
+            "{file}"
+        );
+        let high = shipped_matches(file, fixed(0.2));
+        assert!(high.len() < low.len());
+        for at_grid in [cells, cells + 1, 1 << 20] {
+            assert_eq!(
+                match_bits(&shipped_matches(file, rule(0.2, at_grid))),
+                match_bits(&high),
+                "{file}: tau_c_cells {at_grid} >= the grid"
+            );
         }
     }
 }

@@ -391,13 +391,27 @@ def border_mask(h: int, w: int, border: int, device=None) -> torch.Tensor:
     return ok.reshape(-1)
 
 
+def coarse_threshold(cfg: SureConfig, cells: int) -> float:
+    """The coarse threshold on a grid of `cells` cells per image: `tau_c` up to `tau_c_cells`
+    cells (or at every grid when `tau_c_cells` is 0), `tau_c * tau_c_cells / cells` above, with
+    `tau_c` taken as float32 and the product rounded once to float32 (as sure-core computes it)."""
+    def f32(x: float) -> float:
+        return torch.tensor(x, dtype=torch.float32).item()
+
+    tau = f32(cfg.tau_c)
+    if cfg.tau_c_cells <= 0 or cells <= cfg.tau_c_cells:
+        return tau
+    return f32(tau * cfg.tau_c_cells / cells)
+
+
 @torch.no_grad()
 def select_coarse_matches(conf: torch.Tensor, grid_a: Tuple[int, int], grid_b: Tuple[int, int],
                           cfg: SureConfig) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Coarse matches (b, i, j) from P `[N, L, S]`, ordered by batch then A cell index i.
 
     `mnn`: j*(i) = argmax_j P[i, j] and i*(j) = argmax_i P[i, j] (first index on ties);
-    (i, j*(i)) is a match iff i*(j*(i)) == i, P[i, j*(i)] > tau_c and neither cell lies within
+    (i, j*(i)) is a match iff i*(j*(i)) == i, P[i, j*(i)] > tau (`coarse_threshold` of the
+    A grid's L cells: tau_c, lowered above tau_c_cells) and neither cell lies within
     `border_rm` cells of its grid border.
     `topk`: k = floor(topk_ratio * L) rows with the largest row maxima, j = j*(i); kept iff
     P > tau_c and off the border (the authors' code then sorts nothing; we sort by i).
@@ -415,7 +429,7 @@ def select_coarse_matches(conf: torch.Tensor, grid_a: Tuple[int, int], grid_b: T
         keep = torch.zeros(n, L, dtype=torch.bool, device=conf.device)
         top = torch.topk(row_max, k, dim=1).indices
         keep.scatter_(1, top, True)
-    keep = keep & (row_max > cfg.tau_c) & ok_a[None] & ok_b[j_star]
+    keep = keep & (row_max > coarse_threshold(cfg, L)) & ok_a[None] & ok_b[j_star]
     b_ids, i_ids = torch.nonzero(keep, as_tuple=True)
     return b_ids, i_ids, j_star[b_ids, i_ids]
 

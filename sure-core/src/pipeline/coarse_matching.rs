@@ -1,5 +1,5 @@
 //! Coarse matching: `S = <a_i, b_j> / (d tau)`, dual softmax, mutual nearest neighbours with
-//! `P > tau_c` off the border (`select_coarse_matches` in `tools/sure_ref/model.py`), in
+//! `P` above the coarse threshold off the border (`select_coarse_matches` in `tools/sure_ref/model.py`), in
 //! O(N) memory (`kernels::similarity`). Matches come out ordered by A cell index.
 
 use crate::arena::{MATCH_FLOATS, STATS_ARRAYS};
@@ -9,19 +9,81 @@ use crate::kernels::similarity::{dual_softmax_mnn_traced_f32, DualSoftmaxScratch
 use crate::math;
 use crate::pipeline::trace::{Trace, TraceData};
 
+/// The coarse threshold: a mutual nearest neighbour of the dual softmax becomes a match when
+/// its probability exceeds [`CoarseThreshold::at`] the grid's cell count. The probabilities fall
+/// as the grid grows (each row's and column's mass spreads over more cells: the median of the
+/// matches on a 640x480 val pair is about half that at 320x240), so a fixed `tau_c` keeps fewer
+/// and fewer matches on larger inputs. Above `cells` cells per image the threshold therefore
+/// falls as `tau_c · cells / n`: a fixed multiple of the uniform level `1 / n`
+/// (`coarse_threshold` in `tools/sure_ref/model.py`; docs/MODEL.md, "Coarse threshold").
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CoarseThreshold {
+    /// The threshold up to `cells` cells per image.
+    pub tau_c: f32,
+    /// The grid up to which `tau_c` holds (the model's training grid); 0 keeps `tau_c` at every
+    /// grid.
+    pub cells: u32,
+}
+
+impl CoarseThreshold {
+    /// The model's threshold (`tau_c`, `tau_c_cells`).
+    pub const fn of(cfg: &Config) -> Self {
+        CoarseThreshold {
+            tau_c: cfg.tau_c,
+            cells: cfg.tau_c_cells,
+        }
+    }
+
+    /// `Unsupported` unless `tau_c` is finite and in `[0, 1)` (a probability threshold; 1 or
+    /// more would keep nothing) and `cells` at most [`crate::blob::MAX_TAU_C_CELLS`].
+    pub fn check(self) -> Result<Self, Error> {
+        if !self.tau_c.is_finite() || !(0.0..1.0).contains(&self.tau_c) {
+            return Err(Error::Unsupported {
+                what: "coarse threshold tau_c (finite, in [0, 1))",
+            });
+        }
+        if self.cells > crate::blob::MAX_TAU_C_CELLS {
+            return Err(Error::Unsupported {
+                what: "coarse threshold grid tau_c_cells (at most 2^24 cells)",
+            });
+        }
+        Ok(self)
+    }
+
+    /// The threshold on a grid of `n` cells per image: `tau_c` up to `cells` cells (or at every
+    /// grid when `cells` is 0), `tau_c · cells / n` rounded once to f32 above.
+    pub fn at(self, n: usize) -> f32 {
+        if self.cells == 0 || n <= self.cells as usize {
+            self.tau_c
+        } else {
+            (self.tau_c as f64 * self.cells as f64 / n as f64) as f32
+        }
+    }
+}
+
 pub struct CoarseMatching {
     d: usize,
     scale: f32,
-    tau_c: f32,
+    threshold: CoarseThreshold,
     border: usize,
 }
 
 impl CoarseMatching {
+    /// The coarse threshold (the model's until [`CoarseMatching::set_threshold`]).
+    pub fn threshold(&self) -> CoarseThreshold {
+        self.threshold
+    }
+
+    /// Sets the threshold (checked by the matchers' `set_coarse_threshold`).
+    pub(crate) fn set_threshold(&mut self, threshold: CoarseThreshold) {
+        self.threshold = threshold;
+    }
+
     pub fn new(cfg: &Config) -> Self {
         CoarseMatching {
             d: cfg.d_model,
             scale: 1.0 / (cfg.d_model as f32 * cfg.tau),
-            tau_c: cfg.tau_c,
+            threshold: CoarseThreshold::of(cfg),
             border: cfg.border_rm,
         }
     }
@@ -114,11 +176,12 @@ impl CoarseMatching {
             let (r, c) = (cell / w8, cell % w8);
             r >= self.border && r + self.border < h8 && c >= self.border && c + self.border < w8
         };
+        let tau = self.threshold.at(n);
         let mut n_matches = 0;
         for i in 0..n {
             let j = s.row_arg[i] as usize;
             let p = s.row_best[i];
-            if j < n && s.col_arg[j] as usize == i && p > self.tau_c && inside(i) && inside(j) {
+            if j < n && s.col_arg[j] as usize == i && p > tau && inside(i) && inside(j) {
                 let rec = &mut coarse[n_matches * MATCH_FLOATS..(n_matches + 1) * MATCH_FLOATS];
                 rec[0] = i as f32;
                 rec[1] = j as f32;
@@ -150,5 +213,39 @@ impl CoarseMatching {
             }
         }
         Ok(n_matches)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_threshold_holds_up_to_its_grid_and_falls_as_one_over_cells_above() {
+        let t = CoarseThreshold {
+            tau_c: 0.2,
+            cells: 1200,
+        };
+        for n in [1, 300, 1199, 1200] {
+            assert_eq!(t.at(n), 0.2);
+        }
+        assert_eq!(t.at(2400), 0.1);
+        assert_eq!(t.at(4800), 0.05);
+        // Rounded once from the f64 product (as `coarse_threshold` in model.py).
+        assert_eq!(t.at(4779), (0.2f32 as f64 * 1200.0 / 4779.0) as f32);
+        let fixed = CoarseThreshold {
+            tau_c: 0.2,
+            cells: 0,
+        };
+        assert_eq!(fixed.at(1 << 24), 0.2);
+        assert!(t.at(usize::MAX) >= 0.0);
+    }
+
+    #[test]
+    fn check_refuses_what_is_not_a_threshold() {
+        let ok = |tau_c, cells| CoarseThreshold { tau_c, cells }.check().is_ok();
+        assert!(ok(0.0, 0) && ok(0.2, 1200) && ok(0.999, crate::blob::MAX_TAU_C_CELLS));
+        assert!(!ok(1.0, 0) && !ok(-0.01, 0) && !ok(f32::NAN, 0) && !ok(f32::INFINITY, 0));
+        assert!(!ok(0.2, crate::blob::MAX_TAU_C_CELLS + 1));
     }
 }

@@ -18,6 +18,7 @@ use crate::error::Error;
 use backbone::{Backbone, BackboneOut};
 use coarse_attention::CoarseAttention;
 use coarse_matching::CoarseMatching;
+pub use coarse_matching::CoarseThreshold;
 use evidential_head::EvidentialHead;
 use fusion::Fusion;
 pub use trace::{Stage, Trace, TraceData};
@@ -196,6 +197,19 @@ impl<'m, 'a> Matcher<'m, 'a> {
         self.quantile_a = quantile_a;
         self.quantile_e = quantile_e;
         Ok(())
+    }
+
+    /// The coarse threshold: a mutual nearest neighbour becomes a match when its dual-softmax
+    /// probability exceeds `threshold.at(cells)` (the model's `tau_c` and `tau_c_cells` until
+    /// changed; [`CoarseThreshold`]). `Unsupported` unless [`CoarseThreshold::check`] passes.
+    pub fn set_coarse_threshold(&mut self, threshold: CoarseThreshold) -> Result<(), Error> {
+        self.matching.set_threshold(threshold.check()?);
+        Ok(())
+    }
+
+    /// The coarse threshold in use.
+    pub fn coarse_threshold(&self) -> CoarseThreshold {
+        self.matching.threshold()
     }
 
     /// Matches frame `a` to frame `b`; writes the filtered matches to `out` and returns their

@@ -1,27 +1,36 @@
 //! Coarse matching of the int8 path: `S = <a_i, b_j> s_x^2 / (d tau)` from exact int32 dot
 //! products, dual softmax (f32 island, `kernels::similarity::dual_softmax_mnn_i8`), mutual
-//! nearest neighbours with `P > tau_c` off the border, as [`crate::pipeline::coarse_matching`].
+//! nearest neighbours with `P` above the coarse threshold off the border, as [`crate::pipeline::coarse_matching`].
 //! (Float models use the reference's stage directly.)
 
 use crate::arena::{MATCH_FLOATS, STATS_ARRAYS};
 use crate::config::Config;
 use crate::error::Error;
 use crate::kernels::similarity::{dual_softmax_mnn_i8_fast, DualSoftmaxScratch};
+use crate::pipeline::coarse_matching::CoarseThreshold;
 use crate::quantized::Site;
 
 pub struct Int8Matching {
     d: usize,
     scale: f32,
-    tau_c: f32,
+    threshold: CoarseThreshold,
     border: usize,
 }
 
 impl Int8Matching {
+    /// Sets the threshold (checked by [`crate::quantized::QuantMatcher::set_coarse_threshold`]).
+    pub(crate) fn set_threshold(&mut self, threshold: CoarseThreshold) {
+        self.threshold = threshold;
+    }
+
     /// Not set up yet.
     pub(crate) const EMPTY: Int8Matching = Int8Matching {
         d: 0,
         scale: 0.0,
-        tau_c: 0.0,
+        threshold: CoarseThreshold {
+            tau_c: 0.0,
+            cells: 0,
+        },
         border: 0,
     };
 
@@ -35,7 +44,7 @@ impl Int8Matching {
         Int8Matching {
             d: cfg.d_model,
             scale: (s_x as f64 * s_x as f64 / (cfg.d_model as f64 * cfg.tau as f64)) as f32,
-            tau_c: cfg.tau_c,
+            threshold: CoarseThreshold::of(cfg),
             border: cfg.border_rm,
         }
     }
@@ -70,7 +79,7 @@ impl Int8Matching {
             &xb[..n * self.d],
             self.d,
             self.scale,
-            self.tau_c,
+            self.threshold.at(n),
             &mut s,
         );
         Ok(())
@@ -94,11 +103,12 @@ impl Int8Matching {
             let (r, c) = (cell / w8, cell % w8);
             r >= self.border && r + self.border < h8 && c >= self.border && c + self.border < w8
         };
+        let tau = self.threshold.at(n);
         let mut n_matches = 0;
         for i in 0..n {
             let j = s.row_arg[i] as usize;
             let p = s.row_best[i];
-            if j < n && s.col_arg[j] as usize == i && p > self.tau_c && inside(i) && inside(j) {
+            if j < n && s.col_arg[j] as usize == i && p > tau && inside(i) && inside(j) {
                 let rec = &mut coarse[n_matches * MATCH_FLOATS..(n_matches + 1) * MATCH_FLOATS];
                 rec[0] = i as f32;
                 rec[1] = j as f32;

@@ -37,7 +37,7 @@ use crate::blob::{DType, Model, Tensor, TensorKey, TensorKind};
 use crate::config::{FineInput, HeadAct, InputMode, MatchMode};
 use crate::error::{BlobError, Error};
 use crate::kernels;
-use crate::pipeline::{filter::filter, Frame, Match};
+use crate::pipeline::{filter::filter, CoarseThreshold, Frame, Match};
 use crate::quant::Requant;
 use arena::{carve_bytes, cast, Span};
 pub use arena::{quant_arena_bytes, QuantPlan};
@@ -575,6 +575,22 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
     /// The uncertainty filter's quantiles `(quantile_a, quantile_e)`.
     pub fn quantiles(&self) -> (f64, f64) {
         (self.quantile_a, self.quantile_e)
+    }
+
+    /// The coarse threshold, as [`crate::pipeline::Matcher::set_coarse_threshold`] (every
+    /// precision). `Unsupported` unless [`CoarseThreshold::check`] passes.
+    pub fn set_coarse_threshold(&mut self, threshold: CoarseThreshold) -> Result<(), Error> {
+        let threshold = threshold.check()?;
+        self.matching.set_threshold(threshold);
+        if let Net::I8(net) = &mut self.net {
+            net.matching.set_threshold(threshold);
+        }
+        Ok(())
+    }
+
+    /// The coarse threshold in use.
+    pub fn coarse_threshold(&self) -> CoarseThreshold {
+        self.matching.threshold()
     }
 
     /// Matches `a` to `b`; writes the filtered matches to `out` and returns their number.

@@ -129,7 +129,8 @@ fn run_pose(args: PoseArgs) -> Result<()> {
             eprintln!("model: {}", model.describe());
             let mut runner = ModelRunner::new(&model)
                 .with_refine(args.refine.params())
-                .with_filter(args.refine.filter);
+                .with_filter(args.refine.filter)
+                .with_threshold(args.refine.threshold());
             let mut src = MatchSource::Model(&mut runner);
             pose_eval::evaluate(
                 &pairs,
@@ -227,9 +228,20 @@ pub fn run(b: Benchmark) -> Result<()> {
         .sum();
     let bar = pair_bar(n_pairs);
     eprintln!("refine: {}", args.refine.describe());
+    if args.refine.threshold().is_set() {
+        let t = args
+            .refine
+            .threshold()
+            .apply(sure_host::engine::coarse_threshold(&model)?);
+        eprintln!(
+            "coarse threshold: tau_c {} up to {} cells (in place of the model's)",
+            t.tau_c, t.cells
+        );
+    }
     let mut runner = ModelRunner::new(&model)
         .with_refine(args.refine.params())
-        .with_filter(args.refine.filter);
+        .with_filter(args.refine.filter)
+        .with_threshold(args.refine.threshold());
     let result = hpatches::evaluate(
         &sequences,
         &mut runner,

@@ -286,6 +286,7 @@ pub fn run(args: Args) -> Result<()> {
         );
     }
     let mut matcher = engine::open_matcher(&model, size)?;
+    matcher.set_threshold(args.refine.threshold());
     let result = engine::run_pair(
         matcher.as_mut(),
         &a,

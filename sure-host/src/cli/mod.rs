@@ -115,6 +115,17 @@ pub struct RefineArgs {
     #[arg(long, default_value_t = sure_host::engine::RefineParams::DEFAULT.max_iters, value_name = "N",
           value_parser = clap::value_parser!(u32).range(1..=100))]
     pub refine_max_iters: u32,
+    /// Coarse threshold in place of the model's `tau_c` (0.2 for sure-tiny): a mutual nearest
+    /// neighbour of the dual softmax becomes a match above it, on grids of up to
+    /// `tau_c_cells` cells per image (docs/MODEL.md, "Coarse threshold").
+    #[arg(long, value_name = "P")]
+    pub tau_c: Option<f32>,
+    /// Grid (cells per image, an input's (W/8)·(H/8)) in place of the model's `tau_c_cells`
+    /// above which the coarse threshold falls as `tau_c · cells / (W/8)·(H/8)`, because the
+    /// dual softmax's probabilities fall as the grid grows; 0 keeps `tau_c` at every size.
+    #[arg(long, value_name = "CELLS",
+          value_parser = clap::value_parser!(u32).range(0..=i64::from(sure_core::blob::MAX_TAU_C_CELLS)))]
+    pub tau_c_cells: Option<u32>,
     /// Where the uncertainty filter (the model's quantiles of u_a and u_e, 0.95 by default)
     /// runs: `final` after the refinement, on the uncertainties of the points that go out;
     /// `network` inside the matcher on the network's own uncertainties, before the refinement
@@ -141,6 +152,11 @@ impl RefineArgs {
                 self.refine_min_eigen
             );
         }
+        if let Some(t) = self.tau_c {
+            if !t.is_finite() || !(0.0..1.0).contains(&t) {
+                anyhow::bail!("--tau-c {t} must be a probability in [0, 1)");
+            }
+        }
         if !self.refine_eps.is_finite() || self.refine_eps <= 0.0 {
             anyhow::bail!(
                 "--refine-eps {} must be a finite number > 0",
@@ -148,6 +164,14 @@ impl RefineArgs {
             );
         }
         Ok(())
+    }
+
+    /// The coarse-threshold fields given on the command line.
+    pub fn threshold(&self) -> sure_host::engine::ThresholdOverride {
+        sure_host::engine::ThresholdOverride {
+            tau_c: self.tau_c,
+            cells: self.tau_c_cells,
+        }
     }
 
     /// The refinement parameters, or `None` for `--refine none`.
