@@ -17,9 +17,12 @@
 # card with TAU_C_WHY), TAU_C_CELLS (empty: the checkpoint's; else the grid, in cells per image,
 # above which the threshold falls as tau_c * TAU_C_CELLS / cells; docs/MODEL.md).
 #
-# Quantization targets (docs/QUANTIZATION.md, issue 8): int8 AUC@5 within 1.0 point of float
-# and median coordinate difference <= 0.25 px; f16 AUC@5 within 0.1 point. A missed target
-# does not stop the script: `sure compare` writes the numbers, the card states the verdict.
+# Quantization targets (docs/QUANTIZATION.md): on the network's matches at 320x240, int8 median
+# coordinate difference <= 0.25 px, p95 <= 0.75 px, coarse Jaccard >= 0.80 and u ratios within
+# 0.1; f16 median <= 0.01 px, p95 <= 0.05 px, Jaccard >= 0.97 (INT8_GATE, F16_GATE). The AUC@5
+# drop is reported (mean of SEEDS RANSAC seeds, with one seed's range), not gated: RANSAC alone
+# moves it by most of a point. A missed target does not stop the script: `sure compare` writes
+# the numbers, the card states the verdict.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -34,6 +37,9 @@ CLASSIC=${CLASSIC:-0}
 TAU_C=${TAU_C:-}
 TAU_C_WHY=${TAU_C_WHY:-}
 TAU_C_CELLS=${TAU_C_CELLS:-}
+INT8_GATE=${INT8_GATE:---max-median-px 0.25 --max-p95-px 0.75 --min-jaccard 0.80 --max-u-ratio-dev 0.1}
+F16_GATE=${F16_GATE:---max-median-px 0.01 --max-p95-px 0.05 --min-jaccard 0.97}
+SEEDS=${SEEDS:-10}
 STEP=${STEP:-all}
 PY=tools/.venv/bin/python
 SURE=target/release/sure
@@ -97,10 +103,12 @@ say "quantize f16 (rounding, no calibration)"
 
 say "compare int8 and f16 with float on $VAL (320x240)"
 set +e
-"$SURE" compare "$F32" "$INT8" "$VAL" --size 320x240 --max-auc5-drop 1.0 --max-median-px 0.25 --max-u-ratio-dev 0.1 \
+# shellcheck disable=SC2086 # the gates are lists of flags
+"$SURE" compare "$F32" "$INT8" "$VAL" --size 320x240 --seeds "$SEEDS" $INT8_GATE \
     --json "$OUT/compare-int8.json" --markdown "$OUT/compare-int8.md" > "$OUT/compare-int8.txt"
 echo "int8 compare exit status $?" | tee -a "$OUT/compare-int8.txt"
-"$SURE" compare "$F32" "$F16" "$VAL" --size 320x240 --max-auc5-drop 0.1 \
+# shellcheck disable=SC2086
+"$SURE" compare "$F32" "$F16" "$VAL" --size 320x240 --seeds "$SEEDS" $F16_GATE \
     --json "$OUT/compare-f16.json" --markdown "$OUT/compare-f16.md" > "$OUT/compare-f16.txt"
 echo "f16 compare exit status $?" | tee -a "$OUT/compare-f16.txt"
 set -e
@@ -181,16 +189,21 @@ def md_table(rows, head):
                      + ["| " + " | ".join(str(x) for x in r) + " |" for r in rows])
 
 
-def verdict(c, auc_drop, median=None, u_ratio=None):
+TOL_TEXT = {"max_median_px": "median <= {} px", "max_p95_px": "p95 <= {} px", "min_jaccard": "Jaccard >= {}",
+            "max_u_ratio_dev": "u ratio <= {}", "max_auc5_drop": "AUC@5 drop <= {}",
+            "min_spearman_ua": "Spearman u_a >= {}", "min_spearman_ue": "Spearman u_e >= {}"}
+
+
+def verdict(c):
+    """AUC@5 drop, the gate `sure compare` checked (from its JSON) and whether it held."""
     drop = c["auc_float"][1] - c["auc_quant"][1]
-    ok = drop <= auc_drop and (median is None or c["median_px"] <= median)
-    if u_ratio is not None:
-        devs = [c.get("median_ratio_dev_ua"), c.get("median_ratio_dev_ue")]
-        ok = ok and all(d is not None and d <= u_ratio for d in devs)
-    word = "met" if ok else "NOT met"
-    if ok and abs(drop) > auc_drop:
-        word += " (one-sided: quantized AUC@5 is higher; the difference is RANSAC noise, see below)"
-    return drop, word
+    gate = ", ".join(TOL_TEXT[k].format(v) for k, v in c["tolerances"].items() if v is not None)
+    return drop, gate, "met" if not c["violations"] else "NOT met (" + "; ".join(c["violations"]) + ")"
+
+
+def drop_text(c):
+    lo, hi = c.get("auc5_drop_range") or (float("nan"), float("nan"))
+    return f"{c['auc_float'][1] - c['auc_quant'][1]:+.2f} ({lo:+.2f} to {hi:+.2f})"
 
 
 info = (out / "build-info.txt").read_text().splitlines()
@@ -200,8 +213,8 @@ date = (field("built") or ["?"])[0]
 dirty = ("; uncommitted changes in the working tree then: "
          + ", ".join(f"`{l[3:]}`" for l in field("dirty"))) if field("dirty") else ""
 notes = field("note")
-d8, v8 = verdict(c8, 1.0, 0.25, 0.1)
-d16, v16 = verdict(c16, 0.1)
+d8, g8, v8 = verdict(c8)
+d16, g16, v16 = verdict(c16)
 L = []
 def _best_auc5(vl):
     return max((100 * float(r["auc5"]) for r in vl), default=float("nan"))
@@ -322,20 +335,19 @@ output point").
 L.append("""
 ## Quantization (`sure compare` against float, val sequences, 320x240)
 
-| model | bytes | Jaccard | median px | p95 px | Spearman u_a | Spearman u_e | median \\|u_q / u_f − 1\\| (u_a / u_e) | AUC@3/5/10 float | AUC@3/5/10 quantized | AUC@5 drop | target |
+| model | bytes | Jaccard | median px | p95 px | Spearman u_a | Spearman u_e | median \\|u_q / u_f − 1\\| (u_a / u_e) | AUC@3/5/10 float | AUC@3/5/10 quantized | AUC@5 drop (one seed's range) | target |
 | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | --- | ---: | --- |
 """)
-for name, c, d, v, tgt in (("int8", c8, d8, v8, "drop <= 1.0, median <= 0.25 px, u ratio <= 0.1"),
-                           ("f16", c16, d16, v16, "drop <= 0.1")):
+for name, c, d, v, tgt in (("int8", c8, d8, v8, g8), ("f16", c16, d16, v16, g16)):
     f = "/".join(f"{x:.2f}" for x in c["auc_float"])
     qq = "/".join(f"{x:.2f}" for x in c["auc_quant"])
     L.append(f"| {name} | {size('sure-tiny-' + name + '.sure')} | {c['jaccard']:.3f} | {c['median_px']:.3f} | "
              f"{c['p95_px']:.3f} | {c['spearman_ua']:.3f} | {c['spearman_ue']:.3f} | "
              f"{fmt(c.get('median_ratio_dev_ua'))} / {fmt(c.get('median_ratio_dev_ue'))} | {f} | {qq} | "
-             f"{d:+.2f} | {tgt}: **{v}** |\n")
+             f"{drop_text(c)} | {tgt}: **{v}** |\n")
 L.append(f"""
-The AUCs are the mean over 5 RANSAC seeds (`AUC_SEEDS` in sure-host/src/compare.rs), on the
-network's matches (`sure compare` does not refine).
+The AUCs are the mean over {c8.get('auc_seeds', 5)} RANSAC seeds (`sure compare --seeds`), on the
+network's matches (`sure compare` does not refine); the drop is reported, not gated.
 AUC@5 drop = float minus quantized (negative: the quantized model scored higher). With
 {c8['n_pairs']} pairs one pair crossing a threshold moves an AUC by up to {100 / c8['n_pairs']:.2f} points, and
 RANSAC on a few hundred matches flips pairs for sub-pixel changes: the f16 model, whose
@@ -461,19 +473,20 @@ if "sure-tiny int8" in cross:
               f"refinement, scores the same int8 matches {r['auc3']:.1f} / {r['auc5']:.1f} / {r['auc10']:.1f} "
               "(AUC@3/5/10); the classic methods were not run through it."]
 lines += ["", "Quantized against float with `sure compare` (val pairs, 320x240, the network's matches without",
-          "the refinement; AUC from sure's RANSAC, mean over 5 seeds):", "",
+          "the refinement; AUC from sure's RANSAC, mean over " + str(c8.get("auc_seeds", 5)) + " seeds):", "",
           "| model | bytes | coarse Jaccard | median px | p95 px | AUC@5 float | AUC@5 quantized | target |",
           "| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
           f"| f32 | {size('sure-tiny-f32.sure')} | 1 | 0 | 0 | {c8['auc_float'][1]:.2f} | {c8['auc_float'][1]:.2f} | reference |"]
-for name, c, lim, med in (("f16", c16, 0.1, None), ("int8", c8, 1.0, 0.25)):
-    drop = c["auc_float"][1] - c["auc_quant"][1]
-    ok = drop <= lim and (med is None or c["median_px"] <= med)
-    tgt = f"AUC@5 drop <= {lim}" + (f", median <= {med} px" if med else "")
+texts = {"max_median_px": "median <= {} px", "max_p95_px": "p95 <= {} px", "min_jaccard": "Jaccard >= {}",
+         "max_u_ratio_dev": "u ratio <= {}", "max_auc5_drop": "AUC@5 drop <= {}"}
+for name, c in (("f16", c16), ("int8", c8)):
+    tgt = ", ".join(texts.get(k, k + " {}").format(v) for k, v in c["tolerances"].items() if v is not None)
     lines.append(f"| {name} | {size('sure-tiny-' + name + '.sure')} | {c['jaccard']:.3f} | {c['median_px']:.3f} | "
                  f"{c['p95_px']:.3f} | {c['auc_float'][1]:.2f} | {c['auc_quant'][1]:.2f} | {tgt}: "
-                 f"{'met' if ok else 'NOT met'}{' (AUC moved ' + format(abs(drop), '.2f') + ')' if ok and abs(drop) > lim else ''} |")
-lines += ["", f"(A quantized AUC above float is RANSAC noise: with {c8['n_pairs']} pairs one pair moves an AUC by up to",
-          f"{100 / c8['n_pairs']:.2f} points; the coordinate columns measure the quantization error.)", "",
+                 f"{'NOT met' if c['violations'] else 'met'} |")
+lines += ["", f"(The gate is on the coordinates; the AUC@5 drop is a report: with {c8['n_pairs']} pairs one pair moves an AUC by up to",
+          f"{100 / c8['n_pairs']:.2f} points, and one RANSAC seed's int8 drop ranges "
+          f"{(c8.get('auc5_drop_range') or [float('nan')] * 2)[0]:+.2f} to {(c8.get('auc5_drop_range') or [float('nan')] * 2)[1]:+.2f}.)", "",
           "Reproduce (20 to 30 minutes on two cores; it rewrites this section):", "", "```sh",
           f"RUN={run}{tau} scripts/ship-model.sh               # export, import, quantize, compare, evaluate, card, README",
           f"RUN={run}{tau} CLASSIC=1 scripts/ship-model.sh     # also re-run the SIFT/ORB/AKAZE baselines",

@@ -10,7 +10,8 @@
 //! - Spearman rank correlation of `u_a` and of `u_e` between the models on shared matches;
 //! - with ground truth (`H_1_k` of HPatches folders, `<stem>_H.txt` of plain pairs): the
 //!   homography AUC@3/5/10 px of each model (RANSAC in input pixels as `sure eval hpatches`,
-//!   corner error in original pixels), averaged over [`AUC_SEEDS`] RANSAC seeds: with one
+//!   corner error in original pixels), averaged over RANSAC seeds (`--seeds`, [`AUC_SEEDS`]
+//!   by default), with the range of one seed's AUC@5 drop beside the mean: with one
 //!   seed, two match sets that differ by a single match draw different samples, and at 150
 //!   pairs one pair crossing a threshold moves an AUC by up to 0.67 points (seen: an f16 model
 //!   0.006 px from float, AUC@5 0.45 points lower with seed 0).
@@ -169,6 +170,11 @@ pub struct CompareReport {
     pub n_gt: usize,
     pub auc_float: Option<[f64; 3]>,
     pub auc_quant: Option<[f64; 3]>,
+    /// RANSAC seeds the AUCs are the mean over.
+    pub auc_seeds: u64,
+    /// Smallest and largest AUC@5 drop (float minus quantized) of one seed: how far RANSAC
+    /// alone moves the drop.
+    pub auc5_drop_range: Option<[f64; 2]>,
     pub tolerances: Tolerances,
     pub violations: Vec<String>,
     pub pairs: Vec<PairComparison>,
@@ -281,12 +287,14 @@ pub fn load_pair(p: &PairSpec, input: InputSize) -> Result<LoadedPair> {
     })
 }
 
-/// Runs both matchers on every pair of `pairs` (`progress(done, total)` after each).
+/// Runs both matchers on every pair of `pairs` (`progress(done, total)` after each); the AUCs
+/// are the mean over RANSAC seeds `0..seeds` (at least 1).
 pub fn compare(
     float: &mut dyn PairMatcher,
     quant: &mut dyn PairMatcher,
     pairs: &[PairSpec],
     names: (&str, &str),
+    seeds: u64,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<CompareReport> {
     let input = float.input_size();
@@ -296,6 +304,7 @@ pub fn compare(
         pairs.len(),
         &mut |k| load_pair(&pairs[k], input),
         names,
+        seeds,
         progress,
     )
 }
@@ -307,6 +316,7 @@ pub fn compare_loaded(
     n: usize,
     load: &mut dyn FnMut(usize) -> Result<LoadedPair>,
     names: (&str, &str),
+    seeds: u64,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<CompareReport> {
     let input = float.input_size();
@@ -321,7 +331,8 @@ pub fn compare_loaded(
         (Vec::new(), Vec::new()),
     );
     // Per seed, the corner error of every pair with ground truth.
-    let seeds = AUC_SEEDS as usize;
+    let n_seeds = seeds.max(1);
+    let seeds = n_seeds as usize;
     let (mut err_f, mut err_q) = (vec![Vec::new(); seeds], vec![Vec::new(); seeds]);
     let mut out = Vec::with_capacity(n);
     for k in 0..n {
@@ -389,6 +400,19 @@ pub fn compare_loaded(
             m
         })
     };
+    let auc5 = |e: &Vec<f64>| geometry::error_auc(e, &hpatches::AUC_THRESHOLDS)[1] * 100.0;
+    let drops: Vec<f64> = err_f
+        .iter()
+        .zip(&err_q)
+        .filter(|(f, _)| !f.is_empty())
+        .map(|(f, q)| auc5(f) - auc5(q))
+        .collect();
+    let auc5_drop_range = (!drops.is_empty()).then(|| {
+        [
+            drops.iter().copied().fold(f64::INFINITY, f64::min),
+            drops.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        ]
+    });
     let ratios = |u: &(Vec<f64>, Vec<f64>)| -> Vec<f64> {
         u.0.iter().zip(&u.1).map(|(f, q)| q / f).collect()
     };
@@ -420,6 +444,8 @@ pub fn compare_loaded(
         n_gt: err_f[0].len(),
         auc_float: auc(&err_f),
         auc_quant: auc(&err_q),
+        auc_seeds: n_seeds,
+        auc5_drop_range,
         tolerances: Tolerances::default(),
         violations: Vec::new(),
         pairs: out,
@@ -525,6 +551,18 @@ pub fn markdown(r: &CompareReport) -> String {
         ],
         vec!["AUC@3/5/10 float".to_string(), auc(r.auc_float)],
         vec!["AUC@3/5/10 quantized".to_string(), auc(r.auc_quant)],
+        vec![
+            format!(
+                "AUC@5 drop, mean of {} RANSAC seeds (one seed's smallest / largest)",
+                r.auc_seeds
+            ),
+            match (r.auc_float, r.auc_quant, r.auc5_drop_range) {
+                (Some(f), Some(q), Some([lo, hi])) => {
+                    format!("{:.2} ({lo:.2} / {hi:.2})", f[1] - q[1])
+                }
+                _ => "-".to_string(),
+            },
+        ],
     ];
     s.push_str(&crate::report::table(&["metric", "value"], &rows));
     s.push_str("\n\n");
@@ -617,6 +655,8 @@ mod tests {
             n_gt: 1,
             auc_float: Some([10.0, 20.0, 30.0]),
             auc_quant: Some([9.0, 18.5, 30.0]),
+            auc_seeds: 1,
+            auc5_drop_range: Some([1.5, 1.5]),
             tolerances: Tolerances::default(),
             violations: Vec::new(),
             pairs: Vec::new(),

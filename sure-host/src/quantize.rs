@@ -941,6 +941,7 @@ pub fn score_blob(
         n,
         &mut |k| make_pair(held_out, k, seed, input),
         ("float", "int8"),
+        compare::AUC_SEEDS,
         &mut |_, _| {},
     )
 }
@@ -1027,6 +1028,8 @@ mod tests {
             n_gt: 1,
             auc_float: Some([0.0, auc_f, 0.0]),
             auc_quant: Some([0.0, auc_q, 0.0]),
+            auc_seeds: 1,
+            auc5_drop_range: Some([auc_f - auc_q; 2]),
             tolerances: compare::Tolerances::default(),
             violations: Vec::new(),
             pairs: Vec::new(),

@@ -301,10 +301,16 @@ fn sure_compare_regression_set_holds_its_tolerances() {
         String::from_utf8_lossy(&int8.stderr)
     );
     let report = std::fs::read_to_string(&json).unwrap();
-    assert!(
-        report.contains("\"jaccard\"") && report.contains("\"auc_quant\""),
-        "{report}"
+    let v: serde_json::Value = serde_json::from_str(&report).unwrap();
+    assert!(v["jaccard"].is_number(), "{report}");
+    // The mean drop over the seeds lies within one seed's range.
+    assert_eq!(v["auc_seeds"], 5, "{report}");
+    let drop = v["auc_float"][1].as_f64().unwrap() - v["auc_quant"][1].as_f64().unwrap();
+    let (lo, hi) = (
+        v["auc5_drop_range"][0].as_f64().unwrap(),
+        v["auc5_drop_range"][1].as_f64().unwrap(),
     );
+    assert!(lo <= drop + 1e-9 && drop <= hi + 1e-9, "{lo} {drop} {hi}");
     let f16 = compare_cmd(
         "tiny_random_f16.sure",
         &[

@@ -24,6 +24,11 @@ pub struct Args {
     /// Model input size (both images of a pair are resized to it).
     #[arg(long, default_value = "320x240")]
     pub size: String,
+    /// RANSAC seeds the AUCs are averaged over (one pair crossing a threshold moves one seed's
+    /// AUC by 100/150 points at 150 pairs; the report gives the per-seed range of the drop).
+    #[arg(long, default_value_t = sure_host::compare::AUC_SEEDS, value_name = "N",
+          value_parser = clap::value_parser!(u64).range(1..=64))]
+    pub seeds: u64,
     /// Largest median coordinate difference on shared matches (px).
     #[arg(long)]
     pub max_median_px: Option<f64>,
@@ -91,6 +96,7 @@ pub fn run(args: Args) -> Result<()> {
         qm.as_mut(),
         &pairs,
         (&names.0, &names.1),
+        args.seeds,
         &mut |_, _| bar.inc(1),
     )?;
     bar.finish_and_clear();
