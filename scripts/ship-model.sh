@@ -14,7 +14,8 @@
 # model), STEP (all; `card` only rewrites MODEL_CARD.md and README.md's accuracy block from the
 # reports already in $OUT), README_BLOCK (1: with OUT=models, rewrite README.md's accuracy block),
 # TAU_C (empty: the checkpoint's; else the exported coarse confidence threshold, noted in the
-# card with TAU_C_WHY), TAU_C_CELLS (empty: the checkpoint's; else the grid, in cells per image,
+# card with TAU_C_WHY), CRITERION (auto: `sure quantize` picks the int8 clipping criterion on
+# held-out train pairs; or max, p99.99, mse), TAU_C_CELLS (empty: the checkpoint's; else the grid, in cells per image,
 # above which the threshold falls as tau_c * TAU_C_CELLS / cells; docs/MODEL.md).
 #
 # Quantization targets (docs/QUANTIZATION.md): on the network's matches at 320x240, int8 median
@@ -40,6 +41,7 @@ TAU_C_CELLS=${TAU_C_CELLS:-}
 INT8_GATE=${INT8_GATE:---max-median-px 0.25 --max-p95-px 0.75 --min-jaccard 0.80 --max-u-ratio-dev 0.1}
 F16_GATE=${F16_GATE:---max-median-px 0.01 --max-p95-px 0.05 --min-jaccard 0.97}
 SEEDS=${SEEDS:-10}
+CRITERION=${CRITERION:-auto}
 STEP=${STEP:-all}
 PY=tools/.venv/bin/python
 SURE=target/release/sure
@@ -86,6 +88,9 @@ INT8=$OUT/sure-tiny-int8.sure
 say "export $CKPT -> $F32_ST${TAU_C:+ (tau_c $TAU_C)}${TAU_C_CELLS:+ (tau_c_cells $TAU_C_CELLS)}"
 "$PY" tools/export.py weights --checkpoint "$CKPT" --out "$F32_ST" ${TAU_C:+--tau-c "$TAU_C"} \
     ${TAU_C_CELLS:+--set "tau_c_cells=$TAU_C_CELLS"}
+if [ "$CRITERION" != auto ]; then
+  echo "note int8 clipping criterion given: $CRITERION (CRITERION; not chosen by sure quantize --criterion auto). ${CRITERION_WHY:-}" >> "$OUT/build-info.txt"
+fi
 if [ -n "$TAU_C_CELLS" ]; then
   echo "note Exported with tau_c_cells = $TAU_C_CELLS: the coarse threshold is tau_c up to $TAU_C_CELLS cells per image and tau_c * $TAU_C_CELLS / cells above (docs/MODEL.md, \"Coarse threshold\")." >> "$OUT/build-info.txt"
 fi
@@ -95,8 +100,8 @@ fi
 say "import -> $F32"
 "$SURE" import "$F32_ST" "$F32"
 
-say "quantize int8: $PAIRS calibration pairs from $POOL/train (criterion choice on other train pairs)"
-"$SURE" quantize "$F32" "$POOL/train" --dtype int8 --out "$INT8" --pairs "$PAIRS" --size 320x240 \
+say "quantize int8: $PAIRS calibration pairs from $POOL/train (criterion $CRITERION; auto: chosen on other train pairs)"
+"$SURE" quantize "$F32" "$POOL/train" --dtype int8 --out "$INT8" --pairs "$PAIRS" --size 320x240 --criterion "$CRITERION" \
     --json "$OUT/quantize-int8.json" --markdown "$OUT/quantize-int8.md"
 say "quantize f16 (rounding, no calibration)"
 "$SURE" quantize "$F32" "$POOL/train" --dtype f16 --out "$F16" | tee "$OUT/quantize-f16.txt"
@@ -133,7 +138,7 @@ fi
 
 say "model card"
 MACS=$(cd tools && .venv/bin/python -m sure_ref.model --report --config tiny --size 160x120 320x240 640x480)
-export RUN CKPT OUT VAL POOL PAIRS MACS TAU_C TAU_C_CELLS
+export RUN CKPT OUT VAL POOL PAIRS MACS TAU_C TAU_C_CELLS CRITERION
 "$PY" - <<'EOF'
 import csv, json, os, subprocess
 from pathlib import Path
@@ -415,7 +420,8 @@ import json, os, re
 from pathlib import Path
 
 run, out = Path(os.environ["RUN"]), Path(os.environ["OUT"])
-tau = f" TAU_C={os.environ['TAU_C']}" if os.environ.get("TAU_C") else ""
+tau = "".join(f" {k}={os.environ[k]}" for k in ("TAU_C", "TAU_C_CELLS", "CRITERION")
+              if os.environ.get(k) and not (k == "CRITERION" and os.environ[k] == "auto"))
 ev = json.loads((out / "eval-classic.json").read_text())
 c8 = json.loads((out / "compare-int8.json").read_text())
 c16 = json.loads((out / "compare-f16.json").read_text())

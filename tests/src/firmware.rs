@@ -104,25 +104,41 @@ pub struct Results {
 /// purpose, not shared: the loop crate links only into firmware (its logs need a defmt
 /// logger), and this is the host's independent statement of the contract that
 /// `firmware_match` holds the firmware to, bit for bit.
+/// The pose fit reads at most `limit` of them, spread evenly (`MAX_POSE_MATCHES` of the loop).
 struct MatchPoints<'m> {
     matches: &'m [Match],
     weighted: bool,
+    limit: usize,
+}
+
+/// `sure_match_loop::MAX_POSE_MATCHES`: the most matches the firmware's pose fit reads.
+pub const POSE_FIT_MATCHES: usize = 320;
+
+impl MatchPoints<'_> {
+    fn at(&self, i: usize) -> &Match {
+        let n = self.matches.len();
+        if n <= self.limit {
+            &self.matches[i]
+        } else {
+            &self.matches[i * n / self.limit]
+        }
+    }
 }
 
 impl sure_geometry::homography::Correspondences<f32> for MatchPoints<'_> {
     fn len(&self) -> usize {
-        self.matches.len()
+        self.matches.len().min(self.limit)
     }
     fn src(&self, i: usize) -> [f32; 2] {
-        self.matches[i].a
+        self.at(i).a
     }
     fn dst(&self, i: usize) -> [f32; 2] {
-        self.matches[i].b
+        self.at(i).b
     }
     fn weight(&self, i: usize) -> f32 {
         use sure_geometry::homography as hg;
         if self.weighted {
-            let m = &self.matches[i];
+            let m = self.at(i);
             hg::inverse_variance_weight(m.aleatoric + m.epistemic, hg::MATCH_VARIANCE_FLOOR)
         } else {
             1.0
@@ -148,7 +164,11 @@ pub fn host_homography_block(
         max_iterations: 500,
         ..hg::RansacParams::default()
     };
-    let c = MatchPoints { matches, weighted };
+    let c = MatchPoints {
+        matches,
+        weighted,
+        limit: usize::MAX,
+    };
     let mut block = [0u32; 12];
     match hg::ransac(&c, &params, None) {
         Ok(fit) => {
@@ -166,8 +186,9 @@ pub fn host_homography_block(
 /// The pose block the firmware writes for `matches` with the camera `k` (`[fx, fy, cx, cy]`,
 /// centres at integers), computed here in f32 with the firmware's settings
 /// (`sure_match_loop::PoseConfig::new`: 0.5 px over the focal length, seed 0, at most 300
-/// hypotheses, 100 for the planar start's homography, 10 LM steps, the matches' coordinates
-/// shifted by half a pixel to the camera's convention):
+/// hypotheses, 100 for the planar start's homography, 10 LM steps, at most
+/// [`POSE_FIT_MATCHES`] matches spread evenly, the matches' coordinates shifted by half a
+/// pixel to the camera's convention):
 /// status (0 fitted, 2 + error code), inliers, in front, iterations, R bits, t bits.
 pub fn host_pose_block(matches: &[Match], weighted: bool, k: [f32; 4]) -> [u32; 16] {
     use sure_geometry::pose;
@@ -181,7 +202,11 @@ pub fn host_pose_block(matches: &[Match], weighted: bool, k: [f32; 4]) -> [u32; 
         ..pose::PoseParams::default()
     };
     let shifted = ki.for_half_pixel_centres();
-    let c = MatchPoints { matches, weighted };
+    let c = MatchPoints {
+        matches,
+        weighted,
+        limit: POSE_FIT_MATCHES,
+    };
     let mut block = [0u32; 16];
     match pose::ransac(&pose::Calibrated::new(&c, shifted, shifted), &params, None) {
         Ok(p) => {

@@ -134,12 +134,21 @@ fn check_floors(k: usize, refined: &Figures, network: &Figures) -> Vec<String> {
             refined.median_epe
         ),
     );
+    // The share was held at 0.85 while the coarse threshold was 0.2; at 0.02 the matcher keeps
+    // more marginal cells (frame 4: 595 matches, 82 % within 1 px, against 504 and 88 %), so
+    // the floor is on the share at 0.80 and on the count of good matches, which grew (490
+    // within 1 px against 447; docs/MODEL.md, "Coarse threshold").
     check(
-        refined.within_1px >= 0.85,
+        refined.within_1px >= 0.80,
         format!(
-            "refined share within 1 px {:.4} below the floor 0.85",
+            "refined share within 1 px {:.4} below the floor 0.80",
             refined.within_1px
         ),
+    );
+    let good = refined.within_1px * refined.matches as f64;
+    check(
+        good >= 400.0,
+        format!("{good:.0} refined matches within 1 px, below the floor 400"),
     );
     check(
         refined.corner_error <= 0.5,

@@ -509,24 +509,29 @@ fn match_bits(m: &[Match]) -> Vec<String> {
         .collect()
 }
 
-/// A lower coarse threshold changes nothing but the threshold: the matches at the model's 0.2
-/// are exactly, bit for bit, those at 0.05 whose confidence exceeds 0.2, and 0.05 adds some.
+/// A lower coarse threshold changes nothing but the threshold: the matches at 0.2 are
+/// exactly, bit for bit, those at the model's lower one (0.02) whose confidence exceeds 0.2,
+/// and the lower one adds some.
 #[test]
 fn a_lower_coarse_threshold_adds_exactly_the_matches_between_the_two() {
     for file in ["sure-tiny-f32.sure", "sure-tiny-int8.sure"] {
-        let high = shipped_matches(file, None);
-        let same = shipped_matches(file, fixed(0.2));
-        let low = shipped_matches(file, fixed(0.05));
+        let blob = std::fs::read(root().join("models").join(file)).unwrap();
+        let blob = AlignedBytes::copy_from(&blob);
+        let tau = Model::from_bytes(blob.as_slice()).unwrap().config().tau_c;
+        assert!(tau < 0.2, "{file}: tau_c {tau}");
+        let low = shipped_matches(file, None);
+        let same = shipped_matches(file, fixed(tau));
+        let high = shipped_matches(file, fixed(0.2));
         assert_eq!(
-            match_bits(&high),
+            match_bits(&low),
             match_bits(&same),
-            "{file}: 0.2 is the model's tau_c"
+            "{file}: {tau} is the model's tau_c"
         );
         let kept: Vec<Match> = low.iter().copied().filter(|m| m.confidence > 0.2).collect();
         assert_eq!(match_bits(&high), match_bits(&kept), "{file}");
         assert!(
-            low.len() > high.len() && low.iter().all(|m| m.confidence > 0.05),
-            "{file}: {} at 0.05, {} at 0.2",
+            low.len() > high.len() && low.iter().all(|m| m.confidence > tau),
+            "{file}: {} at {tau}, {} at 0.2",
             low.len(),
             high.len()
         );

@@ -114,6 +114,7 @@ impl HomographyConfig {
         let c = MatchPoints {
             matches,
             weighted: self.weighted,
+            limit: usize::MAX,
         };
         hg::ransac(&c, &self.params, None)
     }
@@ -128,6 +129,12 @@ pub const MAX_POSE_HYPOTHESES: usize = 300;
 pub const PLANAR_HYPOTHESES: usize = 100;
 /// Levenberg-Marquardt steps of each refit on the target (the host's 20 rarely run past 10).
 pub const POSE_LM_STEPS: usize = 10;
+/// Most matches the relative-pose fit reads: above it, this many spread evenly over the
+/// matches (which come ordered by A cell, so evenly over the keyframe). The fit's cost grows
+/// with its matches at every hypothesis (at the 300-hypothesis cap about 0.1 M instructions
+/// per match); with the coarse threshold at 0.02 a QVGA pair gives 450 to 700 matches, and
+/// eight-point hypotheses need far fewer.
+pub const MAX_POSE_MATCHES: usize = 320;
 
 /// The relative-pose fit of each pair, for a calibrated camera (`intrinsics=` on the QEMU
 /// command line): sure-geometry's essential-matrix RANSAC (eight-point, LO, the homography
@@ -168,6 +175,7 @@ impl PoseConfig {
         let c = MatchPoints {
             matches,
             weighted: self.weighted,
+            limit: MAX_POSE_MATCHES,
         };
         // The matches put pixel centres at i + 0.5, the intrinsics at i.
         let k = self.intrinsics.for_half_pixel_centres();
@@ -175,27 +183,41 @@ impl PoseConfig {
     }
 }
 
-/// The matches as correspondences, read in place (no copy).
+/// The matches as correspondences, read in place (no copy): all of them, or `limit` spread
+/// evenly (correspondence `i` is match `i n / limit` of the `n`).
 pub struct MatchPoints<'m> {
     /// The matches.
     pub matches: &'m [Match],
     /// Inverse-variance weights (else every match weighs 1).
     pub weighted: bool,
+    /// Most correspondences (`usize::MAX`: every match).
+    pub limit: usize,
+}
+
+impl MatchPoints<'_> {
+    fn at(&self, i: usize) -> &Match {
+        let n = self.matches.len();
+        if n <= self.limit {
+            &self.matches[i]
+        } else {
+            &self.matches[i * n / self.limit]
+        }
+    }
 }
 
 impl Correspondences<f32> for MatchPoints<'_> {
     fn len(&self) -> usize {
-        self.matches.len()
+        self.matches.len().min(self.limit)
     }
     fn src(&self, i: usize) -> [f32; 2] {
-        self.matches[i].a
+        self.at(i).a
     }
     fn dst(&self, i: usize) -> [f32; 2] {
-        self.matches[i].b
+        self.at(i).b
     }
     fn weight(&self, i: usize) -> f32 {
         if self.weighted {
-            let m = &self.matches[i];
+            let m = self.at(i);
             hg::inverse_variance_weight(m.aleatoric + m.epistemic, hg::MATCH_VARIANCE_FLOOR)
         } else {
             1.0
