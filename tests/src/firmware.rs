@@ -104,17 +104,38 @@ pub struct Results {
 /// purpose, not shared: the loop crate links only into firmware (its logs need a defmt
 /// logger), and this is the host's independent statement of the contract that
 /// `firmware_match` holds the firmware to, bit for bit.
-/// The pose fit reads at most `limit` of them, spread evenly (`MAX_POSE_MATCHES` of the loop).
 struct MatchPoints<'m> {
     matches: &'m [Match],
     weighted: bool,
-    limit: usize,
+}
+
+impl sure_geometry::homography::Correspondences<f32> for MatchPoints<'_> {
+    fn len(&self) -> usize {
+        self.matches.len()
+    }
+    fn src(&self, i: usize) -> [f32; 2] {
+        self.matches[i].a
+    }
+    fn dst(&self, i: usize) -> [f32; 2] {
+        self.matches[i].b
+    }
+    fn weight(&self, i: usize) -> f32 {
+        weight(&self.matches[i], self.weighted)
+    }
 }
 
 /// `sure_match_loop::MAX_POSE_MATCHES`: the most matches the firmware's pose fit reads.
 pub const POSE_FIT_MATCHES: usize = 320;
 
-impl MatchPoints<'_> {
+/// The matches as the firmware's pose fit reads them (`sure_match_loop::SpreadMatches`): at
+/// most `limit`, correspondence `i` being match `i n / limit` of the `n` when there are more.
+struct SpreadMatches<'m> {
+    matches: &'m [Match],
+    weighted: bool,
+    limit: usize,
+}
+
+impl SpreadMatches<'_> {
     fn at(&self, i: usize) -> &Match {
         let n = self.matches.len();
         if n <= self.limit {
@@ -125,7 +146,7 @@ impl MatchPoints<'_> {
     }
 }
 
-impl sure_geometry::homography::Correspondences<f32> for MatchPoints<'_> {
+impl sure_geometry::homography::Correspondences<f32> for SpreadMatches<'_> {
     fn len(&self) -> usize {
         self.matches.len().min(self.limit)
     }
@@ -136,13 +157,16 @@ impl sure_geometry::homography::Correspondences<f32> for MatchPoints<'_> {
         self.at(i).b
     }
     fn weight(&self, i: usize) -> f32 {
-        use sure_geometry::homography as hg;
-        if self.weighted {
-            let m = self.at(i);
-            hg::inverse_variance_weight(m.aleatoric + m.epistemic, hg::MATCH_VARIANCE_FLOOR)
-        } else {
-            1.0
-        }
+        weight(self.at(i), self.weighted)
+    }
+}
+
+fn weight(m: &Match, weighted: bool) -> f32 {
+    use sure_geometry::homography as hg;
+    if weighted {
+        hg::inverse_variance_weight(m.aleatoric + m.epistemic, hg::MATCH_VARIANCE_FLOOR)
+    } else {
+        1.0
     }
 }
 
@@ -164,11 +188,7 @@ pub fn host_homography_block(
         max_iterations: 500,
         ..hg::RansacParams::default()
     };
-    let c = MatchPoints {
-        matches,
-        weighted,
-        limit: usize::MAX,
-    };
+    let c = MatchPoints { matches, weighted };
     let mut block = [0u32; 12];
     match hg::ransac(&c, &params, None) {
         Ok(fit) => {
@@ -202,7 +222,7 @@ pub fn host_pose_block(matches: &[Match], weighted: bool, k: [f32; 4]) -> [u32; 
         ..pose::PoseParams::default()
     };
     let shifted = ki.for_half_pixel_centres();
-    let c = MatchPoints {
+    let c = SpreadMatches {
         matches,
         weighted,
         limit: POSE_FIT_MATCHES,

@@ -114,7 +114,6 @@ impl HomographyConfig {
         let c = MatchPoints {
             matches,
             weighted: self.weighted,
-            limit: usize::MAX,
         };
         hg::ransac(&c, &self.params, None)
     }
@@ -172,7 +171,7 @@ impl PoseConfig {
     /// Fits the relative pose of the frame to the keyframe (`X_frame = R X_key + t`): the A
     /// points of `matches` are the keyframe's, the B points the frame's.
     pub fn fit(&self, matches: &[Match]) -> Result<Pose<f32>, sure_geometry::Error> {
-        let c = MatchPoints {
+        let c = SpreadMatches {
             matches,
             weighted: self.weighted,
             limit: MAX_POSE_MATCHES,
@@ -183,18 +182,42 @@ impl PoseConfig {
     }
 }
 
-/// The matches as correspondences, read in place (no copy): all of them, or `limit` spread
-/// evenly (correspondence `i` is match `i n / limit` of the `n`).
+/// The matches as correspondences, read in place (no copy).
 pub struct MatchPoints<'m> {
     /// The matches.
     pub matches: &'m [Match],
     /// Inverse-variance weights (else every match weighs 1).
     pub weighted: bool,
-    /// Most correspondences (`usize::MAX`: every match).
+}
+
+impl Correspondences<f32> for MatchPoints<'_> {
+    fn len(&self) -> usize {
+        self.matches.len()
+    }
+    fn src(&self, i: usize) -> [f32; 2] {
+        self.matches[i].a
+    }
+    fn dst(&self, i: usize) -> [f32; 2] {
+        self.matches[i].b
+    }
+    fn weight(&self, i: usize) -> f32 {
+        weight(&self.matches[i], self.weighted)
+    }
+}
+
+/// At most `limit` of the matches, spread evenly, read in place: correspondence `i` is match
+/// `i n / limit` of the `n` when there are more (the relative pose's input,
+/// [`MAX_POSE_MATCHES`]). A type of its own, so that the homography's reads stay plain.
+pub struct SpreadMatches<'m> {
+    /// The matches.
+    pub matches: &'m [Match],
+    /// Inverse-variance weights (else every match weighs 1).
+    pub weighted: bool,
+    /// Most correspondences.
     pub limit: usize,
 }
 
-impl MatchPoints<'_> {
+impl SpreadMatches<'_> {
     fn at(&self, i: usize) -> &Match {
         let n = self.matches.len();
         if n <= self.limit {
@@ -205,7 +228,7 @@ impl MatchPoints<'_> {
     }
 }
 
-impl Correspondences<f32> for MatchPoints<'_> {
+impl Correspondences<f32> for SpreadMatches<'_> {
     fn len(&self) -> usize {
         self.matches.len().min(self.limit)
     }
@@ -216,12 +239,17 @@ impl Correspondences<f32> for MatchPoints<'_> {
         self.at(i).b
     }
     fn weight(&self, i: usize) -> f32 {
-        if self.weighted {
-            let m = self.at(i);
-            hg::inverse_variance_weight(m.aleatoric + m.epistemic, hg::MATCH_VARIANCE_FLOOR)
-        } else {
-            1.0
-        }
+        weight(self.at(i), self.weighted)
+    }
+}
+
+/// `1 / (u_a + u_e)` (floored) when `weighted`, else 1.
+#[inline(always)]
+fn weight(m: &Match, weighted: bool) -> f32 {
+    if weighted {
+        hg::inverse_variance_weight(m.aleatoric + m.epistemic, hg::MATCH_VARIANCE_FLOOR)
+    } else {
+        1.0
     }
 }
 
