@@ -16,7 +16,7 @@
 # TAU_C (empty: the checkpoint's; else the exported coarse confidence threshold, noted in the
 # card with TAU_C_WHY), CRITERION (auto: `sure quantize` picks the int8 clipping criterion on
 # held-out train pairs; or max, p99.99, mse), TAU_C_CELLS (empty: the checkpoint's; else the grid, in cells per image,
-# above which the threshold falls as tau_c * TAU_C_CELLS / cells; docs/MODEL.md).
+# above which the threshold falls as tau_c * (TAU_C_CELLS / cells)^2; docs/MODEL.md).
 #
 # Quantization targets (docs/QUANTIZATION.md): on the network's matches at 320x240, int8 median
 # coordinate difference <= 0.25 px, p95 <= 0.75 px, coarse Jaccard >= 0.80 and u ratios within
@@ -92,7 +92,7 @@ if [ "$CRITERION" != auto ]; then
   echo "note int8 clipping criterion given: $CRITERION (CRITERION; not chosen by sure quantize --criterion auto). ${CRITERION_WHY:-}" >> "$OUT/build-info.txt"
 fi
 if [ -n "$TAU_C_CELLS" ]; then
-  echo "note Exported with tau_c_cells = $TAU_C_CELLS: the coarse threshold is tau_c up to $TAU_C_CELLS cells per image and tau_c * $TAU_C_CELLS / cells above (docs/MODEL.md, \"Coarse threshold\")." >> "$OUT/build-info.txt"
+  echo "note Exported with tau_c_cells = $TAU_C_CELLS: the coarse threshold is tau_c up to $TAU_C_CELLS cells per image and tau_c * ($TAU_C_CELLS / cells)^2 above (docs/MODEL.md, \"Coarse threshold\")." >> "$OUT/build-info.txt"
 fi
 if [ -n "$TAU_C" ]; then
   echo "note Exported with tau_c = $TAU_C (the coarse confidence threshold; the training config has $("$PY" -c 'import sys, torch; import json; c = torch.load(sys.argv[1], map_location="cpu", weights_only=False); print(json.loads(c["config"])["tau_c"])' "$CKPT")). ${TAU_C_WHY:-}" >> "$OUT/build-info.txt"

@@ -111,7 +111,7 @@ pub struct Config {
     /// Coarse confidence threshold τ_c.
     pub tau_c: f32,
     /// The grid (cells per image) up to which `tau_c` holds; above it the threshold falls as
-    /// `tau_c · tau_c_cells / cells` ([`crate::pipeline::coarse_matching::CoarseThreshold`]).
+    /// `tau_c (tau_c_cells / cells)^2` ([`crate::pipeline::coarse_matching::CoarseThreshold`]).
     /// 0 keeps `tau_c` at every grid.
     pub tau_c_cells: u32,
     pub match_mode: MatchMode,

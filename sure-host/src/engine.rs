@@ -300,7 +300,7 @@ pub trait PairMatcher {
 pub struct ThresholdOverride {
     /// The threshold up to `cells` cells per image.
     pub tau_c: Option<f32>,
-    /// The grid above which the threshold falls as `tau_c · cells / n` (0: never).
+    /// The grid above which the threshold falls as `tau_c (cells / n)^2` (0: never).
     pub cells: Option<u32>,
 }
 

@@ -134,17 +134,16 @@ fn check_floors(k: usize, refined: &Figures, network: &Figures) -> Vec<String> {
             refined.median_epe
         ),
     );
-    // The share was held at 0.85 while the coarse threshold was 0.2; at 0.02 the matcher keeps
-    // more marginal cells (frame 4: 595 matches, 82 % within 1 px, against 504 and 88 %), so
-    // the floor is on the share at 0.80 and on the count of good matches, which grew (490
-    // within 1 px against 447; docs/MODEL.md, "Coarse threshold").
     check(
-        refined.within_1px >= 0.80,
+        refined.within_1px >= 0.85,
         format!(
-            "refined share within 1 px {:.4} below the floor 0.80",
+            "refined share within 1 px {:.4} below the floor 0.85",
             refined.within_1px
         ),
     );
+    // A lower coarse threshold trades the share for more matches (docs/MODEL.md, "Coarse
+    // threshold": at 0.02 frame 4 had 82 % of 595 within 1 px against 89 % of 504): the count
+    // of good matches has its own floor.
     let good = refined.within_1px * refined.matches as f64;
     check(
         good >= 400.0,

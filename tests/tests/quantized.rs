@@ -510,28 +510,26 @@ fn match_bits(m: &[Match]) -> Vec<String> {
 }
 
 /// A lower coarse threshold changes nothing but the threshold: the matches at 0.2 are
-/// exactly, bit for bit, those at the model's lower one (0.02) whose confidence exceeds 0.2,
-/// and the lower one adds some.
+/// exactly, bit for bit, those at 0.02 whose confidence exceeds 0.2, and 0.02 adds some; the
+/// model's own threshold is what `None` runs.
 #[test]
 fn a_lower_coarse_threshold_adds_exactly_the_matches_between_the_two() {
     for file in ["sure-tiny-f32.sure", "sure-tiny-int8.sure"] {
         let blob = std::fs::read(root().join("models").join(file)).unwrap();
         let blob = AlignedBytes::copy_from(&blob);
         let tau = Model::from_bytes(blob.as_slice()).unwrap().config().tau_c;
-        assert!(tau < 0.2, "{file}: tau_c {tau}");
-        let low = shipped_matches(file, None);
-        let same = shipped_matches(file, fixed(tau));
-        let high = shipped_matches(file, fixed(0.2));
         assert_eq!(
-            match_bits(&low),
-            match_bits(&same),
-            "{file}: {tau} is the model's tau_c"
+            match_bits(&shipped_matches(file, None)),
+            match_bits(&shipped_matches(file, fixed(tau))),
+            "{file}: {tau} is the model's tau_c (on the 1,200-cell golden grid)"
         );
+        let low = shipped_matches(file, fixed(0.02));
+        let high = shipped_matches(file, fixed(0.2));
         let kept: Vec<Match> = low.iter().copied().filter(|m| m.confidence > 0.2).collect();
         assert_eq!(match_bits(&high), match_bits(&kept), "{file}");
         assert!(
-            low.len() > high.len() && low.iter().all(|m| m.confidence > tau),
-            "{file}: {} at {tau}, {} at 0.2",
+            low.len() > high.len() && low.iter().all(|m| m.confidence > 0.02),
+            "{file}: {} at 0.02, {} at 0.2",
             low.len(),
             high.len()
         );
@@ -539,17 +537,17 @@ fn a_lower_coarse_threshold_adds_exactly_the_matches_between_the_two() {
 }
 
 /// The grid rule reaches the matchers of every precision: on the 40x30-cell golden pair,
-/// `tau_c` 0.2 held up to 300 cells is 0.2 · 300 / 1200 = 0.05 (exactly: a division by 4), the
-/// same matches bit for bit as a fixed 0.05; held up to the grid itself (1200) it is 0.2.
+/// `tau_c` 0.2 held up to 300 cells is 0.2 (300 / 1200)^2 = 0.2 / 16 (exactly: a power of two),
+/// the same matches bit for bit as a fixed 0.2 / 16; held up to the grid itself (1200) it is 0.2.
 #[test]
 fn the_coarse_threshold_falls_with_the_grid_above_tau_c_cells() {
     let (_, _, w, h) = golden_frames();
     let cells = ((w / 8) * (h / 8)) as u32;
     assert_eq!(cells, 1200);
     let rule = |tau_c, cells| Some(CoarseThreshold { tau_c, cells });
-    assert_eq!(rule(0.2, 300).unwrap().at(cells as usize), 0.05);
+    assert_eq!(rule(0.2, 300).unwrap().at(cells as usize), 0.2 / 16.0);
     for file in ["sure-tiny-f32.sure", "sure-tiny-int8.sure"] {
-        let low = shipped_matches(file, fixed(0.05));
+        let low = shipped_matches(file, fixed(0.2 / 16.0));
         assert_eq!(
             match_bits(&shipped_matches(file, rule(0.2, 300))),
             match_bits(&low),

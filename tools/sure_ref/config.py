@@ -50,9 +50,9 @@ class SureConfig:
     tau: float = 0.1
     tau_c: float = 0.2
     # The grid (cells per image) up to which `tau_c` holds; above it the threshold falls as
-    # tau_c * tau_c_cells / cells, a fixed multiple of the uniform level 1 / cells, because the
-    # dual softmax spreads each row's and column's mass over more cells (docs/MODEL.md, "Coarse
-    # threshold"). 0 keeps `tau_c` at every grid. `coarse_threshold` computes it.
+    # tau_c * (tau_c_cells / cells) ** 2, a fixed multiple of the dual softmax's uniform level
+    # 1 / cells ** 2: it spreads each row's and column's mass over more cells (docs/MODEL.md,
+    # "Coarse threshold"). 0 keeps `tau_c` at every grid. `coarse_threshold` computes it.
     tau_c_cells: int = 0
     match_mode: str = "mnn"
     topk_ratio: float = 0.35

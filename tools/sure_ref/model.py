@@ -393,7 +393,7 @@ def border_mask(h: int, w: int, border: int, device=None) -> torch.Tensor:
 
 def coarse_threshold(cfg: SureConfig, cells: int) -> float:
     """The coarse threshold on a grid of `cells` cells per image: `tau_c` up to `tau_c_cells`
-    cells (or at every grid when `tau_c_cells` is 0), `tau_c * tau_c_cells / cells` above, with
+    cells (or at every grid when `tau_c_cells` is 0), `tau_c * (tau_c_cells / cells) ** 2` above, with
     `tau_c` taken as float32 and the product rounded once to float32 (as sure-core computes it)."""
     def f32(x: float) -> float:
         return torch.tensor(x, dtype=torch.float32).item()
@@ -401,7 +401,8 @@ def coarse_threshold(cfg: SureConfig, cells: int) -> float:
     tau = f32(cfg.tau_c)
     if cfg.tau_c_cells <= 0 or cells <= cfg.tau_c_cells:
         return tau
-    return f32(tau * cfg.tau_c_cells / cells)
+    r = cfg.tau_c_cells / cells
+    return f32(tau * r * r)
 
 
 @torch.no_grad()

@@ -271,10 +271,10 @@ def test_the_coarse_threshold_falls_with_the_grid_above_tau_c_cells():
     cfg = tiny().replace(tau_c=0.2, tau_c_cells=4, border_rm=0)
     f32 = lambda x: float(np.float32(x))  # noqa: E731
     assert coarse_threshold(cfg, 4) == coarse_threshold(cfg, 1) == f32(0.2)
-    assert coarse_threshold(cfg, 16) == f32(f32(0.2) / 4)  # sure-core: f64 product, one rounding
-    assert coarse_threshold(cfg, 7) == f32(f32(0.2) * 4 / 7)
+    assert coarse_threshold(cfg, 8) == f32(f32(0.2) / 4)  # sure-core: f64 product, one rounding
+    assert coarse_threshold(cfg, 7) == f32(f32(0.2) * (4 / 7) * (4 / 7))
     assert coarse_threshold(cfg.replace(tau_c_cells=0), 10 ** 6) == f32(0.2)
-    # On a 4x4 grid (16 cells) the rule admits a 0.1 match that a fixed 0.2 drops.
+    # On a 4x4 grid (16 cells) the rule (0.2 / 16) admits a 0.1 match that a fixed 0.2 drops.
     conf = torch.full((1, 16, 16), 0.01)
     conf[0, 5, 6], conf[0, 9, 10] = 0.9, 0.1
     _, i, _ = select_coarse_matches(conf, (4, 4), (4, 4), cfg)

@@ -131,8 +131,8 @@ pub const POSE_LM_STEPS: usize = 10;
 /// Most matches the relative-pose fit reads: above it, this many spread evenly over the
 /// matches (which come ordered by A cell, so evenly over the keyframe). The fit's cost grows
 /// with its matches at every hypothesis (at the 300-hypothesis cap about 0.1 M instructions
-/// per match); with the coarse threshold at 0.02 a QVGA pair gives 450 to 700 matches, and
-/// eight-point hypotheses need far fewer.
+/// per match): a QVGA pair gives up to about 900 matches (700 at a lower coarse threshold on
+/// the rendered pose set, 50 M), and eight-point hypotheses need far fewer.
 pub const MAX_POSE_MATCHES: usize = 320;
 
 /// The relative-pose fit of each pair, for a calibrated camera (`intrinsics=` on the QEMU

@@ -10,12 +10,13 @@ use crate::math;
 use crate::pipeline::trace::{Trace, TraceData};
 
 /// The coarse threshold: a mutual nearest neighbour of the dual softmax becomes a match when
-/// its probability exceeds [`CoarseThreshold::at`] the grid's cell count. The probabilities fall
-/// as the grid grows (each row's and column's mass spreads over more cells: the median of the
-/// matches on a 640x480 val pair is about half that at 320x240), so a fixed `tau_c` keeps fewer
-/// and fewer matches on larger inputs. Above `cells` cells per image the threshold therefore
-/// falls as `tau_c · cells / n`: a fixed multiple of the uniform level `1 / n`
-/// (`coarse_threshold` in `tools/sure_ref/model.py`; docs/MODEL.md, "Coarse threshold").
+/// its probability exceeds [`CoarseThreshold::at`] the grid's cell count. `P` is the product of
+/// a row and a column softmax over `n` cells each, so its uniform level is `1 / n^2`, and the
+/// probabilities fall as the grid grows (the median of the matches on a 640x480 val pair is
+/// about half that at 320x240): a fixed `tau_c` keeps fewer and fewer matches on larger inputs.
+/// Above `cells` cells per image the threshold therefore falls as `tau_c (cells / n)^2`, a fixed
+/// multiple of the uniform level (`coarse_threshold` in `tools/sure_ref/model.py`; docs/MODEL.md,
+/// "Coarse threshold"). Below `cells` it stays `tau_c`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CoarseThreshold {
     /// The threshold up to `cells` cells per image.
@@ -51,12 +52,14 @@ impl CoarseThreshold {
     }
 
     /// The threshold on a grid of `n` cells per image: `tau_c` up to `cells` cells (or at every
-    /// grid when `cells` is 0), `tau_c · cells / n` rounded once to f32 above.
+    /// grid when `cells` is 0), `tau_c (cells / n)^2` above, computed in f64 (`r = cells / n`,
+    /// then `tau_c r r`) and rounded once to f32.
     pub fn at(self, n: usize) -> f32 {
         if self.cells == 0 || n <= self.cells as usize {
             self.tau_c
         } else {
-            (self.tau_c as f64 * self.cells as f64 / n as f64) as f32
+            let r = self.cells as f64 / n as f64;
+            (self.tau_c as f64 * r * r) as f32
         }
     }
 }
@@ -221,7 +224,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_threshold_holds_up_to_its_grid_and_falls_as_one_over_cells_above() {
+    fn the_threshold_holds_up_to_its_grid_and_falls_as_the_uniform_level_above() {
         let t = CoarseThreshold {
             tau_c: 0.2,
             cells: 1200,
@@ -229,10 +232,11 @@ mod tests {
         for n in [1, 300, 1199, 1200] {
             assert_eq!(t.at(n), 0.2);
         }
-        assert_eq!(t.at(2400), 0.1);
-        assert_eq!(t.at(4800), 0.05);
+        assert_eq!(t.at(2400), 0.05);
+        assert_eq!(t.at(4800), 0.2 / 16.0);
         // Rounded once from the f64 product (as `coarse_threshold` in model.py).
-        assert_eq!(t.at(4779), (0.2f32 as f64 * 1200.0 / 4779.0) as f32);
+        let r = 1200.0 / 4779.0;
+        assert_eq!(t.at(4779), (0.2f32 as f64 * r * r) as f32);
         let fixed = CoarseThreshold {
             tau_c: 0.2,
             cells: 0,

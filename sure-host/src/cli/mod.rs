@@ -121,8 +121,9 @@ pub struct RefineArgs {
     #[arg(long, value_name = "P")]
     pub tau_c: Option<f32>,
     /// Grid (cells per image, an input's (W/8)·(H/8)) in place of the model's `tau_c_cells`
-    /// above which the coarse threshold falls as `tau_c · cells / (W/8)·(H/8)`, because the
-    /// dual softmax's probabilities fall as the grid grows; 0 keeps `tau_c` at every size.
+    /// above which the coarse threshold falls as `tau_c (cells / ((W/8)·(H/8)))^2`, the dual
+    /// softmax's uniform level, whose probabilities fall as the grid grows; 0 keeps `tau_c` at
+    /// every size.
     #[arg(long, value_name = "CELLS",
           value_parser = clap::value_parser!(u32).range(0..=i64::from(sure_core::blob::MAX_TAU_C_CELLS)))]
     pub tau_c_cells: Option<u32>,

@@ -33,12 +33,8 @@
 //! row's softmax sums to 1, so an entry with `P > tau_c` has a row factor above `tau_c` and each
 //! row has at most `1 / tau_c` such entries. The fast twin lists, while each row is still in its
 //! buffer, the entries with `S - lse_r > ln tau_c - 1e-3` (the margin covers every rounding of
-//! the P formula several hundred times over) whose column does not already rule them out: the
-//! column factor is at most `e^(S - g) / colsum_so_far` (the rows after `i` only add to the
-//! column's sum), so an entry with `r e^(S - g) / colsum_so_far <= tau_c e^-1e-3` cannot have
-//! `P > tau_c` ([`ColumnsSoFar::may_exceed`]; at `tau_c` 0.02 this keeps the list from
-//! overflowing on most pairs, where a row alone admits up to 50 entries). P is evaluated only
-//! at the candidates, once the column sums are complete. Wherever the maximum of a row or a column of P exceeds `tau_c`, that maximum
+//! the P formula several hundred times over) and evaluates P only at them, once the column sums
+//! are complete. Wherever the maximum of a row or a column of P exceeds `tau_c`, that maximum
 //! and its first argument are among the candidates, so both twins give the same bits there;
 //! elsewhere the fast twin reports the largest candidate (or 0), which selection rejects either
 //! way. The list lives in `p_row` and `row_sum` (`M + N` entries); when a pair has more
@@ -84,7 +80,7 @@ pub fn dual_softmax_mnn_i8(
     }
     let rows = Rows { a, b, d, scale };
     let row_fn = |i: usize, out: &mut [i32]| rows.row(i, out, sim_row_i8);
-    pass1(&rows, n, m, s, row_fn, |_, _, _, _, _| {});
+    pass1(&rows, n, m, s, row_fn, |_, _, _, _| {});
     let mut best = Best::new(s, n, m);
     for i in 0..n {
         row_fn(i, bytemuck::cast_slice_mut(&mut best.s_row[..m]));
@@ -150,15 +146,10 @@ pub(super) fn dual_softmax_mnn_i8_candidates(
     // while it is in its buffer; `resume` is the first row whose candidates did not fit.
     let first = core::mem::take(&mut s.p_row);
     let keep = first.len().min(m);
-    let tau_slack = if listing {
-        tau_c * math::exp_f32(-CANDIDATE_MARGIN)
-    } else {
-        0.0
-    };
-    let mut list = List::new(first, keep, core::mem::take(&mut s.row_sum), tau_slack);
+    let mut list = List::new(first, keep, core::mem::take(&mut s.row_sum));
     let mut resume = (!listing).then_some(0);
-    pass1(&rows, n, m, s, row_of, |i, row, rmax, lse_r, cols| {
-        if resume.is_none() && !list.push_row(i, m, row, rmax, scale, lse_r + floor, cols) {
+    pass1(&rows, n, m, s, row_of, |i, row, rmax, lse_r| {
+        if resume.is_none() && !list.push_row(i, m, row, rmax, scale, lse_r + floor) {
             resume = Some(i);
         }
     });
@@ -230,43 +221,16 @@ impl Rows<'_> {
     }
 }
 
-/// What pass 1 knows of the columns when row `i` is done: every column sum over the rows up to
-/// `i`, against the running largest row maximum `g` (`col_sum[j] = sum_k<=i e^(S[k, j] - g)`),
-/// and the row's own terms: `e^(S[i, j] - rmax) = tab.exp_neg(top - dot)`, their sum `rsum`,
-/// and `w = e^(rmax - g)`.
-pub(super) struct ColumnsSoFar<'c> {
-    col_sum: &'c [f32],
-    tab: &'c ExpTable,
-    rsum: f32,
-    w: f32,
-}
-
-impl ColumnsSoFar<'_> {
-    /// Whether `P[i, j]` may exceed `tau` (with the relative slack `e^-CANDIDATE_MARGIN`) for
-    /// the row's dot `v` at column `j`: `P = r c` with the row factor
-    /// `r = e^(S - rmax) / rsum` and the column factor `c = e^(S - g) / colsum_final[j]
-    /// <= e^(S - g) / col_sum[j]`, because the final column sum only adds positive terms for
-    /// the rows after `i`. False only where the exact `P` is below `tau e^-margin`; true for
-    /// a column whose sum so far is below `COL_SUM_FLOOR` (it may have underflowed against
-    /// `g`, and pass 1 then recomputes it with the column's own maximum).
-    #[inline(always)]
-    fn may_exceed(&self, j: usize, top: i32, v: i32, tau_slack: f32) -> bool {
-        let cs = self.col_sum[j];
-        let e = self.tab.exp_neg(top.wrapping_sub(v) as u32);
-        cs < COL_SUM_FLOOR || e * e * self.w > tau_slack * self.rsum * cs
-    }
-}
-
 /// Pass 1 (module doc): `row_max[i]` becomes the log-sum-exp of row `i`, `col_max[j]` of
-/// column `j`; `after_row(i, dots of row i, its largest dot, lse_r, the columns so far)` sees
-/// each row while it is in `s_row`.
+/// column `j`; `after_row(i, dots of row i, its largest dot, lse_r)` sees each row while it is
+/// in `s_row`.
 fn pass1(
     rows: &Rows<'_>,
     n: usize,
     m: usize,
     s: &mut DualSoftmaxScratch<'_>,
     row_of: impl Fn(usize, &mut [i32]) -> i32,
-    mut after_row: impl FnMut(usize, &[i32], i32, f32, &ColumnsSoFar<'_>),
+    mut after_row: impl FnMut(usize, &[i32], i32, f32),
 ) {
     let tab = ExpTable::new(rows.scale);
     let col_sum = &mut s.col_sum[..m];
@@ -292,13 +256,7 @@ fn pass1(
         let rsum = exp_sums(row, top, &tab, col_sum, w);
         let lse_r = rmax + math::ln(rsum);
         s.row_max[i] = lse_r;
-        let cols = ColumnsSoFar {
-            col_sum,
-            tab: &tab,
-            rsum,
-            w,
-        };
-        after_row(i, row, top, lse_r, &cols);
+        after_row(i, row, top, lse_r);
     }
     for (j, (lse, &cs)) in s.col_max[..m].iter_mut().zip(col_sum.iter()).enumerate() {
         *lse = if cs >= COL_SUM_FLOOR {
@@ -368,12 +326,10 @@ struct List<'s> {
     second: &'s mut [f32],
     len: usize,
     cap: usize,
-    /// `tau_c e^-CANDIDATE_MARGIN`, the column test's threshold.
-    tau_slack: f32,
 }
 
 impl<'s> List<'s> {
-    fn new(first: &'s mut [f32], keep: usize, second: &'s mut [f32], tau_slack: f32) -> Self {
+    fn new(first: &'s mut [f32], keep: usize, second: &'s mut [f32]) -> Self {
         let cap = keep + second.len();
         List {
             first,
@@ -381,33 +337,19 @@ impl<'s> List<'s> {
             second,
             len: 0,
             cap,
-            tau_slack,
         }
     }
 
-    /// Lists the entries of row `i` (its dots `row`, the largest `top`) whose S is above `t`
-    /// and whose P the columns so far do not already hold below the threshold
-    /// ([`ColumnsSoFar::may_exceed`] at `e^t / e^lse_r`, the threshold with its margin); false
-    /// (and none of the row listed) when they do not fit. The first test is on the integers
+    /// Lists the entries of row `i` (its dots `row`, the largest `top`) whose S is above `t`;
+    /// false (and none of the row listed) when they do not fit. The test is on the integers
     /// ([`first_dot_above`]), exactly the f32 test `S > t`.
-    #[allow(clippy::too_many_arguments)]
-    fn push_row(
-        &mut self,
-        i: usize,
-        m: usize,
-        row: &[i32],
-        top: i32,
-        scale: f32,
-        t: f32,
-        cols: &ColumnsSoFar<'_>,
-    ) -> bool {
+    fn push_row(&mut self, i: usize, m: usize, row: &[i32], top: i32, scale: f32, t: f32) -> bool {
         let Some(lo) = first_dot_above(t, scale, top) else {
             return true;
         };
-        let tau_slack = self.tau_slack;
         let start = self.len;
         for (j, &v) in row.iter().enumerate() {
-            if v >= lo && cols.may_exceed(j, top, v, tau_slack) {
+            if v >= lo {
                 if self.len == self.cap {
                     self.len = start;
                     return false;
