@@ -425,14 +425,52 @@ fn int8_biases_that_could_overflow_the_accumulator_are_refused_at_load() {
     }
 }
 
-/// Matches of the shipped model on the golden pair with the filter off, at the model's coarse
-/// threshold (`None`) or another one, through the reference matcher (f32 blob) or the quantized
-/// one (int8).
-fn shipped_matches(file: &str, threshold: Option<CoarseThreshold>) -> Vec<Match> {
-    let blob = AlignedBytes::copy_from(&std::fs::read(root().join("models").join(file)).unwrap());
-    let model = Model::from_bytes(blob.as_slice()).expect("parse");
-    let (a, b, w, h) = golden_frames();
-    let (fa, fb) = (Frame::new(&a, w, h), Frame::new(&b, w, h));
+/// The two matchers as `shipped_matches` drives them.
+trait GoldenMatcher {
+    fn threshold(&self) -> CoarseThreshold;
+    fn set_threshold(&mut self, t: CoarseThreshold) -> Result<(), sure_core::Error>;
+    fn run(&mut self, a: &Frame, b: &Frame) -> Vec<Match>;
+}
+
+impl GoldenMatcher for Matcher<'_, '_> {
+    fn threshold(&self) -> CoarseThreshold {
+        self.coarse_threshold()
+    }
+    fn set_threshold(&mut self, t: CoarseThreshold) -> Result<(), sure_core::Error> {
+        self.set_coarse_threshold(t)
+    }
+    fn run(&mut self, a: &Frame, b: &Frame) -> Vec<Match> {
+        let mut out = vec![Match::default(); self.max_matches()];
+        let n = self.match_pair(a, b, &mut out).expect("match");
+        out.truncate(n);
+        out
+    }
+}
+
+impl GoldenMatcher for QuantMatcher<'_, '_> {
+    fn threshold(&self) -> CoarseThreshold {
+        self.coarse_threshold()
+    }
+    fn set_threshold(&mut self, t: CoarseThreshold) -> Result<(), sure_core::Error> {
+        self.set_coarse_threshold(t)
+    }
+    fn run(&mut self, a: &Frame, b: &Frame) -> Vec<Match> {
+        let mut out = vec![Match::default(); self.max_matches()];
+        let n = self.match_pair(a, b, &mut out).expect("match");
+        out.truncate(n);
+        out
+    }
+}
+
+/// Checks that `m` starts at `model`'s threshold and refuses what is not one without change,
+/// sets `threshold` (`None`: keeps the model's) and matches the golden pair.
+fn threshold_then_match(
+    m: &mut dyn GoldenMatcher,
+    model: CoarseThreshold,
+    threshold: Option<CoarseThreshold>,
+    a: &Frame,
+    b: &Frame,
+) -> Vec<Match> {
     let bad = [
         (-0.1, 0),
         (1.0, 0),
@@ -441,61 +479,43 @@ fn shipped_matches(file: &str, threshold: Option<CoarseThreshold>) -> Vec<Match>
         (0.2, sure_core::blob::MAX_TAU_C_CELLS + 1),
     ]
     .map(|(tau_c, cells)| CoarseThreshold { tau_c, cells });
+    assert_eq!(m.threshold(), model);
+    for t in bad {
+        assert!(
+            matches!(
+                m.set_threshold(t),
+                Err(sure_core::Error::Unsupported { .. })
+            ),
+            "{t:?}"
+        );
+    }
+    assert_eq!(m.threshold(), model, "a refused one changes nothing");
+    if let Some(t) = threshold {
+        m.set_threshold(t).unwrap();
+        assert_eq!(m.threshold(), t);
+    }
+    m.run(a, b)
+}
+
+/// Matches of the shipped model on the golden pair with the filter off, at the model's coarse
+/// threshold (`None`) or another one, through the reference matcher (f32 blob) or the quantized
+/// one (int8).
+fn shipped_matches(file: &str, threshold: Option<CoarseThreshold>) -> Vec<Match> {
+    let blob = AlignedBytes::copy_from(&std::fs::read(root().join("models").join(file)).unwrap());
+    let model = Model::from_bytes(blob.as_slice()).expect("parse");
+    let (a, b, w, h) = golden_frames();
+    let (fa, fb) = (Frame::new(&a, w, h), Frame::new(&b, w, h));
     let model_threshold = CoarseThreshold::of(model.config());
     if Precision::of(&model).expect("precision") == Precision::F32 {
         let mut arena = AlignedBytes::zeroed(sure_core::arena_bytes(model.config(), w, h));
         let mut m = Matcher::new(&model, arena.as_mut_slice(), w, h).expect("matcher");
         m.set_quantiles(1.0, 1.0).unwrap();
-        assert_eq!(m.coarse_threshold(), model_threshold);
-        for t in bad {
-            assert!(
-                matches!(
-                    m.set_coarse_threshold(t),
-                    Err(sure_core::Error::Unsupported { .. })
-                ),
-                "{t:?}"
-            );
-        }
-        assert_eq!(
-            m.coarse_threshold(),
-            model_threshold,
-            "a refused one changes nothing"
-        );
-        if let Some(t) = threshold {
-            m.set_coarse_threshold(t).unwrap();
-            assert_eq!(m.coarse_threshold(), t);
-        }
-        let mut out = vec![Match::default(); m.max_matches()];
-        let n = m.match_pair(&fa, &fb, &mut out).expect("match");
-        out.truncate(n);
-        out
+        threshold_then_match(&mut m, model_threshold, threshold, &fa, &fb)
     } else {
         let mut arena = AlignedBytes::zeroed(quant_arena_bytes(model.config(), w, h, true));
         let mut m = QuantMatcher::new(&model, arena.as_mut_slice(), w, h).expect("matcher");
         m.set_quantiles(1.0, 1.0).unwrap();
-        assert_eq!(m.coarse_threshold(), model_threshold);
-        for t in bad {
-            assert!(
-                matches!(
-                    m.set_coarse_threshold(t),
-                    Err(sure_core::Error::Unsupported { .. })
-                ),
-                "{t:?}"
-            );
-        }
-        assert_eq!(
-            m.coarse_threshold(),
-            model_threshold,
-            "a refused one changes nothing"
-        );
-        if let Some(t) = threshold {
-            m.set_coarse_threshold(t).unwrap();
-            assert_eq!(m.coarse_threshold(), t);
-        }
-        let mut out = vec![Match::default(); m.max_matches()];
-        let n = m.match_pair(&fa, &fb, &mut out).expect("match");
-        out.truncate(n);
-        out
+        threshold_then_match(&mut m, model_threshold, threshold, &fa, &fb)
     }
 }
 
