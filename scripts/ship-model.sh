@@ -15,7 +15,7 @@
 # reports already in $OUT), README_BLOCK (1: with OUT=models, rewrite README.md's accuracy block),
 # TAU_C (empty: the checkpoint's; else the exported coarse confidence threshold, noted in the
 # card with TAU_C_WHY), CRITERION (auto: `sure quantize` picks the int8 clipping criterion on
-# held-out train pairs; or max, p99.99, mse), TAU_C_CELLS (empty: the checkpoint's; else the grid, in cells per image,
+# the coordinates of held-out train pairs; or max, p99.99, mse), TAU_C_CELLS (empty: the checkpoint's; else the grid, in cells per image,
 # above which the threshold falls as tau_c * (TAU_C_CELLS / cells)^2; docs/MODEL.md).
 #
 # Quantization targets (docs/QUANTIZATION.md): on the network's matches at 320x240, int8 median

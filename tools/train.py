@@ -82,6 +82,15 @@ def spearman(x: Sequence[float], y: Sequence[float]) -> float:
     return float((rx * ry).sum() / den) if den > 0 else float("nan")
 
 
+def parse_mix(s: str) -> Tuple[int, int, int]:
+    """`WxH:BATCH` -> (w, h, batch)."""
+    size, sep, batch = s.partition(":")
+    if not sep or not batch.isdigit() or int(batch) < 1:
+        raise SystemExit(f"--mix {s!r}: expected WxH:BATCH, e.g. 640x480:2")
+    w, h = parse_size(size)
+    return w, h, int(batch)
+
+
 def parse_size(s: str) -> Tuple[int, int]:
     w, h = (int(v) for v in s.lower().split("x"))
     if w % 8 or h % 8:
@@ -409,6 +418,10 @@ def build_parser():
                     help="HPatches-format val sequences (tools/data.py hpatches)")
     ap.add_argument("--out", default=str(ROOT / "runs" / "tiny-v1"))
     ap.add_argument("--size", type=parse_size, default=(160, 120), help="training crop WxH")
+    ap.add_argument("--mix", action="append", default=[], metavar="WxH:BATCH",
+                    help="multi-scale training: the steps cycle through --size (at --batch) and each "
+                         "--mix crop at its own batch (repeatable; e.g. --mix 640x480:2 makes every "
+                         "other step a 640x480 batch of 2); the lr schedule counts every step")
     ap.add_argument("--val-size", type=parse_size, default=(320, 240))
     ap.add_argument("--val-max-seq", type=int, default=0, help="0: all sequences")
     ap.add_argument("--batch", type=int, default=8, help="per process")
@@ -495,6 +508,14 @@ def train(args) -> Dict[str, list]:
     files = [Path(f) for f in args.train_files] if args.train_files else D.pool_files(Path(args.data), "train")
     w, h = args.size
     sampler = D.PairSampler(files, w, h, strength=args.strength, seed=args.seed * 1000 + rank)
+    # One sampler per scale: (sampler, batch). The first is --size; its RNG state is the one the
+    # checkpoint stores; the --mix samplers are re-seeded from the step on resume.
+    scales = [(sampler, args.batch)]
+    for k, spec in enumerate(args.mix):
+        mw, mh, mbatch = parse_mix(spec)
+        scales.append((D.PairSampler(files, mw, mh, strength=args.strength,
+                                     seed=args.seed * 1000 + rank + 104729 * (k + 1) + 7919 * start_step),
+                       mbatch))
     if ck is not None and rank == 0 and "numpy_rng" in ck:
         sampler.rng.bit_generator.state = ck["numpy_rng"]
     elif ck is not None:
@@ -534,7 +555,9 @@ def train(args) -> Dict[str, list]:
         for g in opt.param_groups:
             g["lr"] = lr
         t0 = time.time()
-        a, b, hm = sampler.batch(args.batch)
+        scale_sampler, batch = scales[step % len(scales)]
+        h, w = scale_sampler.h, scale_sampler.w
+        a, b, hm = scale_sampler.batch(batch)
         ta = torch.from_numpy(a)[:, None].to(device).float()
         tb = torch.from_numpy(b)[:, None].to(device).float()
         gt = homography_gt(torch.from_numpy(hm), (h, w), (h, w))
@@ -565,8 +588,8 @@ def train(args) -> Dict[str, list]:
         step += 1
         for k in ("loss", "loss_c", "loss_fx", "loss_fy", "fine_l1", "loss_own"):
             acc[k] = acc.get(k, 0.0) + float(losses[k].detach())
-        acc["n_own"] = acc.get("n_own", 0.0) + n_own / args.batch
-        acc["n_gt"] = acc.get("n_gt", 0.0) + gt.b.numel() / args.batch
+        acc["n_own"] = acc.get("n_own", 0.0) + n_own / batch
+        acc["n_gt"] = acc.get("n_gt", 0.0) + gt.b.numel() / batch
         n_acc += 1
         for k in history:
             history[k].append(float(losses[k].detach()))

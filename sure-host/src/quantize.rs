@@ -13,10 +13,13 @@
 //!    squared error: clipping beyond it plus uniform rounding noise `(c/127)^2/12` inside) —
 //!    and the scale `clip / 127`.
 //! 3. **Choice.** Each criterion's int8 blob is compared with the float model on held-out
-//!    pairs; the kept criterion has the smallest AUC@5 drop when the float model's held-out
-//!    AUC@5 is at least 10 points (a model that matches), else the smallest
-//!    `median coordinate difference + 8 px x (1 - Jaccard)` (a coarse match that differs costs
-//!    about a cell; random weights).
+//!    pairs and scored on the matches' coordinates ([`choice_score`]:
+//!    `median + p95 / 4 + 8 px x (1 - Jaccard)`, in model-input pixels; a coarse match that
+//!    differs costs about a cell). Criteria within [`CHOICE_TIE`] of the best count as tied and
+//!    the first of [`Criterion::PREFERENCE`] among them is kept. The AUC@5 drop is reported, not
+//!    used: on a few dozen pairs RANSAC alone moves it by points (an f16 model 0.006 px from
+//!    float moved it by -3.0 to +2.6 points per seed), so it picked between near-identical
+//!    criteria on noise.
 //! 4. **Blobs.** int8: per-output-channel symmetric weights (`max |w| / 127`), int32 biases at
 //!    `s_w s_in`, per-site activation scales, Q31 multipliers and shifts (`sure_core::quant`),
 //!    layer norms in f32 (see `sure_core::quantized::sites` for the tensor names). f16: every
@@ -443,6 +446,9 @@ pub enum Criterion {
 
 impl Criterion {
     pub const ALL: [Criterion; 3] = [Criterion::Max, Criterion::P9999, Criterion::Mse];
+    /// The order in which tied criteria are kept ([`choose`]): the 99.99th percentile (the
+    /// common post-training default, robust to a few outliers), then max, then mse.
+    pub const PREFERENCE: [Criterion; 3] = [Criterion::P9999, Criterion::Max, Criterion::Mse];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -946,19 +952,26 @@ pub fn score_blob(
     )
 }
 
-/// Float AUC@5 (points) on the held-out pairs from which the AUC drop decides.
-pub const AUC_DECIDES_FROM: f64 = 10.0;
+/// Choice scores closer than this to the best one are ties (about a quarter of a percent of
+/// Jaccard, or 0.02 px of median): the first of [`Criterion::PREFERENCE`] among them wins.
+pub const CHOICE_TIE: f64 = 0.02;
 
-/// The choice score of a comparison (lower is better; see the module doc): the AUC@5 drop
-/// when the float model's held-out AUC@5 is at least [`AUC_DECIDES_FROM`] (a model that
-/// matches), else `median coordinate difference + 8 px x (1 - Jaccard)`, which also breaks
-/// ties. All criteria are scored on the same pairs, so they take the same branch.
+/// The choice score of a comparison (lower is better; see the module doc):
+/// `median px + p95 px / 4 + 8 px x (1 - Jaccard)`. A comparison without shared matches
+/// scores the median and p95 as a whole cell each.
 pub fn choice_score(r: &compare::CompareReport) -> f64 {
-    let matches = r.median_px.unwrap_or(8.0) + 8.0 * (1.0 - r.jaccard);
-    match (r.auc_float, r.auc_quant) {
-        (Some(f), Some(q)) if f[1] >= AUC_DECIDES_FROM => (f[1] - q[1]) + 1e-3 * matches,
-        _ => matches,
-    }
+    r.median_px.unwrap_or(8.0) + 0.25 * r.p95_px.unwrap_or(8.0) + 8.0 * (1.0 - r.jaccard)
+}
+
+/// The kept criterion of scored candidates: the lowest score, except that a criterion earlier
+/// in [`Criterion::PREFERENCE`] wins when it is within [`CHOICE_TIE`] of that score. `None` for
+/// an empty list.
+pub fn choose(scored: &[(Criterion, f64)]) -> Option<Criterion> {
+    let best = scored.iter().map(|&(_, s)| s).min_by(f64::total_cmp)?;
+    Criterion::PREFERENCE
+        .iter()
+        .copied()
+        .find(|c| scored.iter().any(|&(k, s)| k == *c && s <= best + CHOICE_TIE))
 }
 
 #[cfg(test)]
@@ -1034,10 +1047,27 @@ mod tests {
             violations: Vec::new(),
             pairs: Vec::new(),
         };
-        // A matching model: the smaller AUC drop wins even with a lower Jaccard.
-        assert!(choice_score(&rep(60.0, 53.0, 0.70)) < choice_score(&rep(60.0, 44.0, 0.75)));
-        // Random weights (float AUC@5 below 10): the match-level score decides.
-        assert!(choice_score(&rep(3.0, 0.0, 0.62)) < choice_score(&rep(3.0, 3.0, 0.57)));
+        // The coordinates decide, not the AUC drop: a higher Jaccard wins over a smaller drop.
+        assert!(choice_score(&rep(60.0, 44.0, 0.75)) < choice_score(&rep(60.0, 53.0, 0.70)));
+        assert!(choice_score(&rep(3.0, 3.0, 0.62)) < choice_score(&rep(3.0, 0.0, 0.57)));
+        // 8 px per unit of Jaccard, the median, and a quarter of the p95.
+        let mut r = rep(60.0, 60.0, 0.9);
+        r.p95_px = Some(0.4);
+        assert!((choice_score(&r) - (0.1 + 0.1 + 0.8)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn choice_prefers_p9999_among_ties_and_the_best_otherwise() {
+        use Criterion::*;
+        assert_eq!(choose(&[]), None);
+        // max is best by less than the tie margin: p99.99 (first preference) is kept.
+        assert_eq!(choose(&[(Max, 1.000), (P9999, 1.015), (Mse, 1.2)]), Some(P9999));
+        // max is better by more than the margin: max.
+        assert_eq!(choose(&[(Max, 1.000), (P9999, 1.05), (Mse, 1.2)]), Some(Max));
+        // A single candidate is kept whatever its rank in the preference.
+        assert_eq!(choose(&[(Mse, 3.0)]), Some(Mse));
+        // Ties between the two later preferences: max before mse.
+        assert_eq!(choose(&[(Mse, 1.0), (Max, 1.01), (P9999, 1.5)]), Some(Max));
     }
 
     #[test]

@@ -23,7 +23,8 @@ pub enum Dtype {
 /// Activation-scale criterion.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum CriterionArg {
-    /// Measure every criterion on held-out pairs and keep the best.
+    /// Measure every criterion on held-out pairs and keep the one whose matches are closest to
+    /// float (median, p95, Jaccard; p99.99 among ties).
     Auto,
     Max,
     #[value(name = "p99.99")]
@@ -50,8 +51,9 @@ pub struct Args {
     /// Calibration pairs (at least 100 recommended).
     #[arg(long, default_value_t = 128)]
     pub pairs: usize,
-    /// Held-out pairs on which the scale criteria are compared.
-    #[arg(long, default_value_t = 24)]
+    /// Held-out pairs on which the scale criteria are compared (their coordinates; 24 pairs
+    /// moved the Jaccard of one criterion by 0.05 against the 150 val pairs).
+    #[arg(long, default_value_t = 64)]
     pub eval_pairs: usize,
     #[arg(long, value_enum, default_value = "auto")]
     pub criterion: CriterionArg,
@@ -144,7 +146,7 @@ pub fn run(args: Args) -> Result<()> {
     };
     let eval_seed = args.seed.wrapping_add(0x5E_ED0F_4E1D);
     let mut results = Vec::new();
-    let mut best: Option<(f64, Criterion, Vec<u8>, Vec<f32>)> = None;
+    let mut candidates: Vec<(Criterion, f64, Vec<u8>, Vec<f32>)> = Vec::new();
     for c in criteria {
         let scales = c.scales(&cal);
         let blob = quantize::int8_blob(&model, &scales)?;
@@ -169,11 +171,14 @@ pub fn run(args: Args) -> Result<()> {
                 score,
             });
         }
-        if best.as_ref().is_none_or(|b| score < b.0) {
-            best = Some((score, c, blob, scales));
-        }
+        candidates.push((c, score, blob, scales));
     }
-    let (_, chosen, blob, scales) = best.context("no criterion")?;
+    let scored: Vec<(Criterion, f64)> = candidates.iter().map(|c| (c.0, c.1)).collect();
+    let chosen = quantize::choose(&scored).context("no criterion")?;
+    let (_, _, blob, scales) = candidates
+        .into_iter()
+        .find(|c| c.0 == chosen)
+        .context("no criterion")?;
     std::fs::write(&args.out, &blob)
         .with_context(|| format!("cannot write '{}'", args.out.display()))?;
     let cfg = model.config();
@@ -248,9 +253,15 @@ fn markdown(r: &QuantizeReport) -> String {
                 "p95 px",
                 "AUC@5 float",
                 "AUC@5 int8",
-                "score (lower is better)",
+                "score: median + p95/4 + 8 (1 - J), lower is better",
             ],
             &rows,
+        ));
+        s.push_str(&format!(
+            "\nScores within {} of the best are ties, kept in the order p99.99, max, mse; the AUC@5 \
+             columns are reported, not used (RANSAC noise on {} pairs).\n",
+            quantize::CHOICE_TIE,
+            r.config.eval_pairs
         ));
         s.push('\n');
     }
