@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context, Result};
 use image::GrayImage;
 use sure_core::pipeline::filter;
-use sure_core::pipeline::refine::refine_matches;
+use sure_core::pipeline::refine::{point_uncertainty, refine_matches};
 pub use sure_core::pipeline::refine::{Motion, RefineParams, RefineStats};
 pub use sure_core::pipeline::Refinement;
 use sure_core::pipeline::{CoarseThreshold, Frame, Match as CoreMatch};
@@ -386,9 +386,11 @@ pub fn refine_in_input(
 /// sub-pixel positions when `refine` is given, and maps the coordinates back.
 ///
 /// `filter` says where the uncertainty filter runs: [`FilterMode::Final`] switches the
-/// matcher's own filter off and filters after the refinement, on the refined points'
-/// uncertainties; [`FilterMode::Network`] is the paper's order (filter in the matcher, then
-/// refine). Without refinement the two give the same matches.
+/// matcher's own filter off and filters after the refinement, on the output points'
+/// uncertainties; [`FilterMode::Network`] is the paper's order (filter in the matcher, on the
+/// head's u, then refine). Without refinement the output point is the network's and its
+/// uncertainty that of a point the refinement leaves (`point_uncertainty`: u_a, and u_e over
+/// the coarse confidence), so `Final` filters on that and `Network` on the head's own u.
 pub fn run_pair(
     matcher: &mut dyn PairMatcher,
     a: &GrayInput,
@@ -404,7 +406,16 @@ pub fn run_pair(
     let mut matches = matcher.match_frames(&ra, &rb)?;
     let refine = match refine {
         Some(p) => Some(refine_in_input(&ra, &rb, &mut matches, p)?),
-        None => None,
+        None => {
+            // The network's point goes out: its uncertainty is the one the refinement gives a
+            // point it leaves (u_a, and u_e over the coarse confidence P), so that u_e also
+            // doubts the coarse cell (`point_uncertainty`; docs/MODEL.md).
+            for m in &mut matches {
+                (m.aleatoric, m.epistemic) =
+                    point_uncertainty(None, m.net_aleatoric, m.net_epistemic, m.confidence);
+            }
+            None
+        }
     };
     if filter == FilterMode::Final {
         let (qa, qe) = matcher.model_quantiles();

@@ -433,6 +433,37 @@ fn output_matches_carry_their_outcome_and_the_final_filter_drops_the_doubtful() 
         .unwrap()
         .iter()
         .all(|o| o == "none"));
+    // Its output uncertainty is the network's u_a and its u_e over the coarse confidence P
+    // (the uncertainty of a point the refinement leaves), the network's own kept beside it.
+    let col = |k: &str| -> Vec<f64> {
+        raw[k]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect()
+    };
+    let (conf, sa, se) = (
+        col("confidence"),
+        col("sigma_aleatoric_px"),
+        col("sigma_epistemic_px"),
+    );
+    let (na, ne) = (
+        col("network_sigma_aleatoric_px"),
+        col("network_sigma_epistemic_px"),
+    );
+    assert!(!conf.is_empty());
+    for k in 0..conf.len() {
+        assert_eq!(sa[k], na[k], "match {k}");
+        let want = ne[k] / conf[k].sqrt();
+        assert!(
+            (se[k] - want).abs() <= 1e-4 * want,
+            "match {k}: sigma_e {} px, network {} px, P {}",
+            se[k],
+            ne[k],
+            conf[k]
+        );
+    }
 }
 
 /// `sure bench` on the shipped int8 model reports a time for every stage of the int8 path
