@@ -5,6 +5,9 @@
 //!   filter on the final uncertainty) have a pooled Spearman(EPE, u_e) and (EPE, u_a) above
 //!   the floors below, and dropping the 50 % most uncertain (by u_e) at least halves the mean
 //!   end-point error;
+//! * without the refinement (`--refine none`), the network's output matches' u_e (the head's
+//!   u_e over the coarse confidence) ranks their errors above a lower floor and its most
+//!   certain half has a clearly lower mean error;
 //! * the int8 model's u_a and u_e keep the float model's scale on shared matches (`sure
 //!   compare --max-u-ratio-dev`).
 //!
@@ -89,6 +92,60 @@ fn shipped_model_uncertainties_rank_the_errors_of_its_output_matches() {
     );
     // The oracle is never worse than the uncertainty.
     assert!(half["oracle_mean_epe"].as_f64().unwrap() <= kept);
+}
+
+/// Measured on this subset (2026-12-18), `--refine none`: Spearman(EPE, u_e) 0.403, mean EPE
+/// 7.32 px, 4.18 px after dropping the 50 % most uncertain (on the 150 val pairs: 0.393, 8.24
+/// -> 4.77 px; the head's u_e alone gave 0.282 and 8.22 px, which these floors reject).
+const MIN_SPEARMAN_UE_NETWORK: f64 = 0.33;
+const MAX_MEAN_EPE_RATIO_AT_HALF_NETWORK: f64 = 0.75;
+
+/// The end-point error's Spearman with u_e and the mean EPE all / after dropping the 50 % most
+/// uncertain, from `sure eval hpatches` on the subset with `extra` arguments.
+fn eval_uncertainty(extra: &[&str]) -> (f64, f64, f64, f64) {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("eval.json");
+    let mut args = vec![
+        "eval",
+        "hpatches",
+        "tests/data/hpatches-mini",
+        "--short-side",
+        "240",
+        "--json",
+        json.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    sure(&args);
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let u = &v["uncertainty"];
+    let sp = &u["sparsification_epistemic"];
+    let half = sp["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["dropped"].as_f64() == Some(0.5))
+        .expect("the 50 % row");
+    (
+        u["spearman_epe_epistemic"].as_f64().unwrap(),
+        sp["mean_epe"].as_f64().unwrap(),
+        half["mean_epe"].as_f64().unwrap(),
+        half["oracle_mean_epe"].as_f64().unwrap(),
+    )
+}
+
+#[test]
+fn network_only_uncertainty_doubts_the_coarse_cell() {
+    let (ue, all, kept, oracle) = eval_uncertainty(&["--refine", "none"]);
+    assert!(
+        ue >= MIN_SPEARMAN_UE_NETWORK,
+        "network only: Spearman(EPE, u_e) {ue}"
+    );
+    assert!(
+        kept <= MAX_MEAN_EPE_RATIO_AT_HALF_NETWORK * all,
+        "network only: mean EPE {all} -> {kept} after dropping the 50 % most uncertain"
+    );
+    assert!(oracle <= kept);
 }
 
 #[test]
