@@ -456,9 +456,10 @@ fn refine_lm_selected<T: Real>(
                 params = trial;
                 current = cost;
                 lambda = (lambda / T::c(10.0)).max(T::c(1e-12));
-                // Converged once a step gains less than the float type can tell apart (1e-12
-                // in f64; f32's epsilon, 1.2e-7, in f32).
-                improved = rel > T::c(1e-12).max(T::default_epsilon());
+                // Converged once a step gains less than the float type can tell apart in a
+                // sum over many points (1e-12 in f64; 16 epsilons, 1.9e-6, in f32, whose
+                // cost sums wander by that much from rounding alone).
+                improved = rel > T::c(1e-12).max(T::c(16.0) * T::default_epsilon());
                 break;
             }
             lambda *= T::c(10.0);

@@ -641,7 +641,8 @@ fn refine_lm_selected<T: Real>(
                 let rel = (current - cost) / current.max(T::tiny());
                 (r, t, current) = (r2, t2, cost);
                 lambda = (lambda / T::c(10.0)).max(T::c(1e-12));
-                improved = rel > T::c(1e-12).max(T::default_epsilon());
+                // As the homography's LM: 16 epsilons in f32 (rounding moves its sums that much).
+                improved = rel > T::c(1e-12).max(T::c(16.0) * T::default_epsilon());
                 break;
             }
             lambda *= T::c(10.0);

@@ -538,9 +538,12 @@ pub fn figures(matches: &[Match], h_gt: &Mat3, width: usize, height: usize) -> F
 }
 
 /// The host reference of the firmware's matches on one pair of `width x height` frames:
-/// `sure match`'s engine (`engine::run_pair`, `--filter final`) on frames already at the
-/// matcher's size, with the default refinement (`refine = Some(RefineParams::default())`, the
-/// firmware's output) or without (`None`, the network's matches). Returns sure-core matches.
+/// `sure match`'s engine (`engine::run_pair`) on frames already at the matcher's size, with
+/// the default refinement (`refine = Some(RefineParams::default())`, the firmware's output;
+/// `--filter final`) or without (`None`: the network's matches as the firmware's `refine=off`
+/// gives them, the paper's pipeline: `--filter network` and the head's own u, which
+/// `sure match --refine none` keeps as `network_*` beside its output u). Returns sure-core
+/// matches.
 pub fn host_matches(
     matcher: &mut dyn PairMatcher,
     a: &[u8],
@@ -555,15 +558,23 @@ pub fn host_matches(
             .expect("a whole frame"),
         notes: Vec::new(),
     };
-    let r = engine::run_pair(
-        matcher,
-        &gray("a", a),
-        &gray("b", b),
-        refine,
-        FilterMode::Final,
-    )
-    .expect("run_pair");
-    r.matches.iter().map(|m| m.to_core()).collect()
+    let filter = if refine.is_some() {
+        FilterMode::Final
+    } else {
+        FilterMode::Network
+    };
+    let r =
+        engine::run_pair(matcher, &gray("a", a), &gray("b", b), refine, filter).expect("run_pair");
+    r.matches
+        .iter()
+        .map(|m| {
+            let mut c = m.to_core();
+            if refine.is_none() {
+                (c.aleatoric, c.epistemic) = (m.net_aleatoric, m.net_epistemic);
+            }
+            c
+        })
+        .collect()
 }
 
 /// The two modes of the host reference, as the expected-figures file names them.

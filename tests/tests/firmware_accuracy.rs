@@ -15,7 +15,8 @@
 //!
 //! * `host_figures_on_val_stream` (always runs) computes them for the host reference of the
 //!   firmware, `engine::run_pair` with the shipped model, the default refinement and `--filter
-//!   final` (and, for the report, the network's matches without refinement), prints a table,
+//!   final` (and, for the report, the network's matches without refinement, `--filter network`
+//!   with the head's u, as the firmware's `refine=off` gives them), prints a table,
 //!   and checks them against `val_320x240_expected.txt` within [`TOLERANCE`] and against the
 //!   absolute floors of [`check_floors`].
 //! * `firmware_accuracy_on_val_stream` (`#[ignore]`d: QEMU, `defmt-print` and the cross

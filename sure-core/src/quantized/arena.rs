@@ -19,6 +19,7 @@
 //! | `acc` | `[Nr][d]` i32 | aggregation accumulators |
 //! | `scores` | `[Nr]` i32/f32, `probs` `[Nr]` u16 (Q15) | one query and head |
 //! | `tok` | `[7 d]` act + `[2 d]` i32 + `[2 d]` f32 | one cell |
+//! | `mproj` | `[2][Wr][2 d]` i32 (int8 only) | two rows of message tokens through the MLP's message half |
 //! | **phase: matching + head + filter + refinement** | | |
 //! | `stats` | 10 x `[N8]` f32 | matching |
 //! | `matches` | `[N8]` `Match` (32 B), over `stats` | filter → the caller (keyframe mode: returned in place) |
@@ -120,6 +121,8 @@ pub struct QuantPlan {
     pub tok: Span,
     pub tok_acc: Span,
     pub tok_scale: Span,
+    /// int8: the message half of the attention MLP's first layer on two token rows.
+    pub mproj: Span,
     pub stats: Span,
     pub coarse: Span,
     pub head_tmp: Span,
@@ -191,6 +194,7 @@ impl QuantPlan {
         let tok = b.take(7 * d * act); // [7 d] act
         let tok_acc = b.take(2 * d * 4); // [2 d] i32
         let tok_scale = b.take(2 * d * 4); // [2 d] f32
+        let mproj = b.take(if act == 1 { 2 * wr * 2 * d * 4 } else { 0 }); // [2][Wr][2 d] i32
         let end_attention = b.0;
         // Matching, head, filter (and the keyframe mode's in-arena matches).
         let mut b = Bump(after_key);
@@ -249,6 +253,7 @@ impl QuantPlan {
             tok,
             tok_acc,
             tok_scale,
+            mproj,
             stats,
             coarse,
             head_tmp,

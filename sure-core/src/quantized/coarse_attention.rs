@@ -8,20 +8,22 @@
 //!    integers with Q15 cos/sin (`round(32768 cos)`; the angles as the reference computes them);
 //! 3. per head: `S = q.k` (int32), `A = softmax(S s_q s_k / sqrt(d_head))` as u8 (island,
 //!    scale 1/255), `o = A v` (int32: u8 x int8), requantized to `s_o`; `m = merge(o)` → `s_cat`;
-//! 4. per cell: `[x, up(m)]` (integer bilinear weights; `x` at `s_x`, `m` at `s_cat`, both
-//!    scales folded into the columns of `W1`), `h = leaky(W1 cat)` with the slope folded into
-//!    a second requantization (`.rqn`), `y = W2 h` (int32),
+//! 4. per cell: `W1 [x, up(m)]` as `W1x x + up(W1m m)` (`x` at `s_x` brought to `s_cat`, `m`
+//!    at `s_cat`; `W1m m_t` once per message token in int32, mixed with the integer bilinear
+//!    weights and rounded once), `h = leaky(..)` with the slope folded into a second
+//!    requantization (`.rqn`), `y = W2 h` (int32),
 //!    `x_new = q(x s_x + LN2(y s_w2 s_h))` (island, → `s_out`).
 
 use crate::blob::{TensorKey, TensorKind};
 use crate::config::{AttentionMode, LayerType, MAX_LAYERS};
 use crate::error::Error;
 use crate::kernels::linear::{
-    dot_f32, dot_i8, linear_i8_fast, linear_leaky_i8_fast, linear_rq_i8_fast,
+    dot_f32, dot_i8, dots_cols_i8_fast, leaky_rq_i8, linear_i8_fast, linear_rq_i8_fast,
 };
 use crate::kernels::norm::layer_norm_i32_i8;
 use crate::kernels::pool::{
-    aggregate_dw_i8, bilinear_up_token_f32, bilinear_up_token_i8, max_pool_f32, max_pool_i8,
+    aggregate_dw_i8, bilinear_mix_add_i32, bilinear_source, bilinear_up_token_f32, max_pool_f32,
+    max_pool_i8,
 };
 use crate::kernels::softmax::{softmax_f32, softmax_i32_q15};
 use crate::math::{self, ExpTable};
@@ -439,6 +441,9 @@ pub struct Int8Scratch<'s> {
     pub tok: &'s mut [i8],
     /// `[2 d]` accumulators of one cell.
     pub tok_acc: &'s mut [i32],
+    /// `[2][wr][2 d]`: the message half of the MLP's first layer applied to two rows of
+    /// message tokens.
+    pub mproj: &'s mut [i32],
     /// `[2 d]` per-channel input scales of a layer norm.
     pub tok_scale: &'s mut [f32],
 }
@@ -656,7 +661,12 @@ impl<'w> Int8Attention<'w> {
         }
     }
 
-    /// `x = q(x s_x + LN2(W2 leaky(W1 [x, up(msg)])))` for every cell.
+    /// `x = q(x s_x + LN2(W2 leaky(W1 [x, up(msg)])))` for every cell, with the message half of
+    /// `W1` applied before the upsampling: `W1 [x, up(m)] = W1x x + up(W1m m)` (bilinear and
+    /// linear commute), so `W1m m_t` is computed once per token (`s.mproj`, two token rows at
+    /// a time) and each cell mixes four of them ([`bilinear_mix_add_i32`], rounded once) where
+    /// it multiplied the whole `2 d` concatenation: half the first layer's multiply-accumulates,
+    /// and no int8 rounding of `up(m)`.
     fn update(
         &self,
         lw: &Int8Layer<'_>,
@@ -666,12 +676,14 @@ impl<'w> Int8Attention<'w> {
         s: &mut Int8Scratch<'_>,
     ) {
         let (d, agg) = (self.c.d, self.c.agg);
+        let d2 = 2 * d;
         let (hr, wr) = (h8.div_ceil(agg), w8.div_ceil(agg));
+        let den = (2 * agg) as i32;
         let (_, rest) = s.tok.split_at_mut(d);
-        let (cat, rest) = rest.split_at_mut(2 * d);
-        let (hidden, rest) = rest.split_at_mut(2 * d);
+        let (cat, rest) = rest.split_at_mut(d2);
+        let (hidden, rest) = rest.split_at_mut(d2);
         let x_copy = &mut rest[..d];
-        let acc = &mut s.tok_acc[..d];
+        let acc = &mut s.tok_acc[..d2];
         let in_scale = &mut s.tok_scale[..d];
         for (v, &ws) in in_scale.iter_mut().zip(lw.mlp2.wscale) {
             *v = ws * lw.s_hid;
@@ -682,16 +694,51 @@ impl<'w> Int8Attention<'w> {
         for (k, v) in to_cat.iter_mut().enumerate() {
             *v = lw.x_to_cat.apply_i8(k as u8 as i8 as i32, false);
         }
+        let w1 = lw.mlp0.w;
+        // Slot `y % 2` of `mproj` holds `W1m m_t` (`[wr][2 d]` i32) of token row `slot_row[y % 2]`.
+        let mproj = &mut s.mproj[..2 * wr * d2];
+        let mut slot_row = [usize::MAX; 2];
+        let cat_x = &mut cat[..d];
         for r in 0..h8 {
+            let (y0, y1, fy) = bilinear_source(r, agg, hr);
+            for y in [y0, y1] {
+                if slot_row[y % 2] != y {
+                    let slot = &mut mproj[(y % 2) * wr * d2..(y % 2 + 1) * wr * d2];
+                    for (t, pt) in slot.chunks_exact_mut(d2).enumerate() {
+                        let m = &s.msg[(y * wr + t) * d..(y * wr + t + 1) * d];
+                        dots_cols_i8_fast(m, &w1[d..], d2, pt);
+                    }
+                    slot_row[y % 2] = y;
+                }
+            }
+            let gy = den - fy;
+            let row = |y: usize, t: usize| {
+                let o = ((y % 2) * wr + t) * d2;
+                o..o + d2
+            };
             for c in 0..w8 {
+                let (x0, x1, fx) = bilinear_source(c, agg, wr);
+                let gx = den - fx;
                 let t = r * w8 + c;
                 let xt = &mut x[t * d..(t + 1) * d];
                 x_copy.copy_from_slice(xt);
-                for (cv, &xv) in cat[..d].iter_mut().zip(x_copy.iter()) {
+                for (cv, &xv) in cat_x.iter_mut().zip(x_copy.iter()) {
                     *cv = to_cat[xv as u8 as usize];
                 }
-                bilinear_up_token_i8(s.msg, hr, wr, d, agg, r, c, &mut cat[d..]);
-                linear_leaky_i8_fast(cat, lw.mlp0.w, lw.mlp0.rq, lw.mlp0.rqn, hidden);
+                dots_cols_i8_fast(cat_x, w1, d2, acc);
+                bilinear_mix_add_i32(
+                    [
+                        &mproj[row(y0, x0)],
+                        &mproj[row(y0, x1)],
+                        &mproj[row(y1, x0)],
+                        &mproj[row(y1, x1)],
+                    ],
+                    [gy * gx, gy * fx, fy * gx, fy * fx],
+                    den * den,
+                    acc,
+                );
+                leaky_rq_i8(acc, lw.mlp0.rq, lw.mlp0.rqn, hidden);
+                let acc = &mut acc[..d];
                 linear_i8_fast(hidden, lw.mlp2.w, None, acc);
                 layer_norm_i32_i8(
                     acc,

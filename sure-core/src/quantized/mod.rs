@@ -946,7 +946,7 @@ fn int8_rest(
     hook: &mut impl StageHook,
 ) -> Result<usize, Error> {
     {
-        let [xa, xb, q, k, v, stage, msg, acc, scores, probs, tok, tok_acc, tok_scale] =
+        let [xa, xb, q, k, v, stage, msg, acc, scores, probs, tok, tok_acc, tok_scale, mproj] =
             carve_bytes(
                 arena,
                 [
@@ -963,6 +963,7 @@ fn int8_rest(
                     p.tok,
                     p.tok_acc,
                     p.tok_scale,
+                    p.mproj,
                 ],
             )?;
         let mut s = coarse_attention::Int8Scratch {
@@ -977,6 +978,7 @@ fn int8_rest(
             tok: cast::i8_slice_mut(tok),
             tok_acc: i32_view(tok_acc)?,
             tok_scale: f32_view(tok_scale)?,
+            mproj: i32_view(mproj)?,
         };
         hook.at(Stage::Attention);
         net.attention.run(

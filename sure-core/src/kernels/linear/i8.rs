@@ -20,6 +20,28 @@ pub fn linear_i8(x: &[i8], w: &[i8], bias: Option<&[i32]>, out: &mut [i32]) {
     }
 }
 
+/// The dots of `x` with `x.len()` consecutive columns of each of the `out.len()` rows of `w`,
+/// row `o` starting at `o stride` (`stride >= x.len()`): `out[o] = sum_k x[k] w[o stride + k]`
+/// (exact int32). A dense layer applied to one part of its input: with `w` offset by the
+/// part's first column, any part (the attention MLP's first layer, `x` half and message half).
+pub fn dots_cols_i8(x: &[i8], w: &[i8], stride: usize, out: &mut [i32]) {
+    let n = x.len();
+    for (o, ov) in out.iter_mut().enumerate() {
+        *ov = dot_i8(&w[o * stride..o * stride + n], x);
+    }
+}
+
+/// LeakyReLU folded into the requantization of accumulators: `out[o]` is `acc[o]` requantized
+/// by `rq_pos[o]` when it is non-negative, by `rq_neg[o]` (= slope x `rq_pos[o]`) else (the
+/// activation of [`linear_leaky_i8`]).
+pub fn leaky_rq_i8(acc: &[i32], rq_pos: &[Requant], rq_neg: &[Requant], out: &mut [i8]) {
+    for (o, ov) in out.iter_mut().enumerate() {
+        let a = acc[o];
+        let r = if a >= 0 { rq_pos[o] } else { rq_neg[o] };
+        *ov = r.apply_i8(a, false);
+    }
+}
+
 /// [`linear_i8`] requantized per output channel to int8 (0..=127 when `relu`).
 pub fn linear_rq_i8(
     x: &[i8],

@@ -343,6 +343,42 @@ pub(super) fn dot4_rows64(a: &[i8; 64], b: &[i8; 256]) -> [i32; 4] {
     [s0, s1, s2, s3]
 }
 
+/// `<a, b_r>` for the four rows `b_r = b[64 r..64 r + 32]` (32 columns of rows 64 apart: one
+/// half of the attention MLP's first layer, whose rows are `2 d` = 64 wide), the immediate-offset
+/// block of [`dot4_rows32`] with the rows' offsets of [`dot4_rows64`].
+#[inline(never)]
+pub(super) fn dot4_rows32_s64(a: &[i8; 32], b: &[i8; 224]) -> [i32; 4] {
+    let (mut s0, mut s1, mut s2, mut s3) = (0i32, 0i32, 0i32, 0i32);
+    // SAFETY: the block reads bytes 0..32 of `a` and bytes 64 r..64 r + 32 (r < 4) of `b`, all
+    // below 224 (the arrays' lengths; every offset is a literal under them), writes only its
+    // register operands (`readonly`, no stack), and SMLAD's Q flag cannot be set: 32 products
+    // of int8 values stay far below 2^31.
+    unsafe {
+        asm!(
+            imm_step!(0, 0, 64, 128, 192),
+            imm_step!(4, 4, 68, 132, 196),
+            imm_step!(8, 8, 72, 136, 200),
+            imm_step!(12, 12, 76, 140, 204),
+            imm_step!(16, 16, 80, 144, 208),
+            imm_step!(20, 20, 84, 148, 212),
+            imm_step!(24, 24, 88, 152, 216),
+            imm_step!(28, 28, 92, 156, 220),
+            pa = in(reg) a.as_ptr(),
+            pb = in(reg) b.as_ptr(),
+            s0 = inout(reg) s0,
+            s1 = inout(reg) s1,
+            s2 = inout(reg) s2,
+            s3 = inout(reg) s3,
+            w = out(reg) _,
+            t = out(reg) _,
+            ae = out(reg) _,
+            ao = out(reg) _,
+            options(readonly, nostack),
+        );
+    }
+    [s0, s1, s2, s3]
+}
+
 /// `out[j] = <a, b_j>` for the `4 n` consecutive rows `b_j = b[32 j..32 (j + 1)]`, `n >= 1`:
 /// the loop of [`dot4_rows32`]'s block inside one `asm!` block (the rows of S), four sums
 /// stored per pass with post-increment, the first multiply of each sum an `SMUAD` (no

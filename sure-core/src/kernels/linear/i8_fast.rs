@@ -133,6 +133,38 @@ fn for_each_dot(x: &[i8], w: &[i8], n_out: usize, mut f: impl FnMut(usize, i32))
     }
 }
 
+/// Fast twin of [`super::dots_cols_i8`]: four rows per pass ([`dot4_i8`] of the four row
+/// segments); on the M7, 32 columns of rows 64 apart (the attention MLP's halves) take an
+/// immediate-offset block (`i8_dsp.rs`, `dot4_rows32_s64`).
+pub fn dots_cols_i8_fast(x: &[i8], w: &[i8], stride: usize, out: &mut [i32]) {
+    let n = x.len();
+    let n_out = out.len();
+    if n_out == 0 {
+        return;
+    }
+    let w = &w[..(n_out - 1) * stride + n];
+    let mut o = 0;
+    #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+    if let (Ok(a), 64) = (<&[i8; 32]>::try_from(x), stride) {
+        while o + 4 <= n_out {
+            // In range: `o + 3 < n_out`, so `64 o + 224 <= 64 (n_out - 1) + 32 = w.len()`.
+            let Ok(b) = <&[i8; 224]>::try_from(&w[o * 64..o * 64 + 224]) else {
+                break;
+            };
+            out[o..o + 4].copy_from_slice(&super::i8_dsp::dot4_rows32_s64(a, b));
+            o += 4;
+        }
+    }
+    while o + 4 <= n_out {
+        let r = |k: usize| &w[(o + k) * stride..(o + k) * stride + n];
+        out[o..o + 4].copy_from_slice(&dot4_i8(x, [r(0), r(1), r(2), r(3)]));
+        o += 4;
+    }
+    for (k, ov) in out.iter_mut().enumerate().skip(o) {
+        *ov = dot_i8(&w[k * stride..k * stride + n], x);
+    }
+}
+
 /// Fast twin of [`super::linear_i8`].
 pub fn linear_i8_fast(x: &[i8], w: &[i8], bias: Option<&[i32]>, out: &mut [i32]) {
     let n_out = out.len();

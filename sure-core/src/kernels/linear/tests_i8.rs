@@ -4,8 +4,8 @@ extern crate std;
 use std::vec::Vec;
 
 use super::{
-    linear_f16, linear_f32, linear_i8, linear_i8_fast, linear_leaky_i8, linear_leaky_i8_fast,
-    linear_rq_i8, linear_rq_i8_fast,
+    dots_cols_i8, dots_cols_i8_fast, leaky_rq_i8, linear_f16, linear_f32, linear_i8,
+    linear_i8_fast, linear_leaky_i8, linear_leaky_i8_fast, linear_rq_i8, linear_rq_i8_fast,
 };
 use crate::quant::testing::{
     kernel_suite, quantize_rows, quantize_sym, requant_exact, rq, KernelCase, Tolerance, XorShift,
@@ -302,6 +302,58 @@ fn dot4_equals_four_plain_dots_at_every_length() {
                 .map(|j| dot_i8(&a, &many[j * d..(j + 1) * d]))
                 .collect();
             assert_eq!(got, want, "row of {m}, d = {d}, trial {trial}");
+        }
+    }
+}
+
+/// The column-range dots (one part of a dense layer's input), fast twin against the reference
+/// twin bit for bit and both against the i64 textbook sum: random shapes, strides and first
+/// columns, plus the attention MLP's halves (32 columns of 64-wide rows, the M7's
+/// immediate-offset block). And `leaky_rq_i8` of those accumulators is `linear_leaky_i8` when
+/// the part is the whole row.
+#[test]
+fn dots_cols_fast_equals_reference_and_textbook() {
+    let mut rng = XorShift::new(0xC015);
+    for case in 0..400 {
+        let (n, n_out) = if case % 4 == 0 {
+            (32, rng.range_usize(1, 12))
+        } else {
+            (rng.range_usize(1, 40), rng.range_usize(1, 12))
+        };
+        let stride = if case % 4 == 0 {
+            64
+        } else {
+            n + rng.range_usize(0, 9)
+        };
+        let first = rng.range_usize(0, stride - n);
+        let w: Vec<i8> = (0..n_out * stride)
+            .map(|_| rng.range_i32(-128, 127) as i8)
+            .collect();
+        let x: Vec<i8> = (0..n).map(|_| rng.range_i32(-128, 127) as i8).collect();
+        let (mut a, mut b) = (std::vec![0i32; n_out], std::vec![0i32; n_out]);
+        dots_cols_i8(&x, &w[first..], stride, &mut a);
+        dots_cols_i8_fast(&x, &w[first..], stride, &mut b);
+        for o in 0..n_out {
+            let want: i64 = (0..n)
+                .map(|k| x[k] as i64 * w[o * stride + first + k] as i64)
+                .sum();
+            assert_eq!(a[o] as i64, want, "case {case} o {o}");
+            assert_eq!(b[o], a[o], "case {case} o {o}: fast twin");
+        }
+        if first == 0 && stride == n {
+            let (rq, rqn): (Vec<_>, Vec<_>) = (0..n_out)
+                .map(|_| {
+                    let m = rng.range_f64(1e-5, 0.01);
+                    (
+                        crate::quant::testing::rq(m),
+                        crate::quant::testing::rq(m * 0.1),
+                    )
+                })
+                .unzip();
+            let (mut y0, mut y1) = (std::vec![0i8; n_out], std::vec![0i8; n_out]);
+            leaky_rq_i8(&a, &rq, &rqn, &mut y0);
+            linear_leaky_i8(&x, &w, &rq, &rqn, &mut y1);
+            assert_eq!(y0, y1, "case {case}");
         }
     }
 }

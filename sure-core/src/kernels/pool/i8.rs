@@ -67,7 +67,7 @@ pub fn max_pool_i8(x: &[i8], h: usize, w: usize, d: usize, agg: usize, out: &mut
 /// `1 / (2 agg)`: `src = max((2 dst + 1 - agg) / (2 agg), 0)`; returns `(i0, i1, frac)` with
 /// `src = i0 + frac / (2 agg)` and `i1 = min(i0 + 1, n - 1)`.
 #[inline]
-fn source(dst: usize, agg: usize, n: usize) -> (usize, usize, i32) {
+pub fn bilinear_source(dst: usize, agg: usize, n: usize) -> (usize, usize, i32) {
     let den = 2 * agg;
     let num = (2 * dst + 1).saturating_sub(agg);
     let (i0, frac) = (num / den, (num % den) as i32);
@@ -92,8 +92,8 @@ pub fn bilinear_up_token_i8(
     out: &mut [i8],
 ) {
     let den = (2 * agg) as i32;
-    let (y0, y1, fy) = source(y, agg, hr);
-    let (x0, x1, fx) = source(x, agg, wr);
+    let (y0, y1, fy) = bilinear_source(y, agg, hr);
+    let (x0, x1, fx) = bilinear_source(x, agg, wr);
     let (gy, gx) = (den - fy, den - fx);
     let t = |r: usize, c: usize| &m[(r * wr + c) * d..(r * wr + c + 1) * d];
     let (a, b, c, e) = (t(y0, x0), t(y0, x1), t(y1, x0), t(y1, x1));
@@ -101,5 +101,29 @@ pub fn bilinear_up_token_i8(
         let v =
             gy * (gx * a[k] as i32 + fx * b[k] as i32) + fy * (gx * c[k] as i32 + fx * e[k] as i32);
         out[k] = div_round(v, den * den) as i8;
+    }
+}
+
+/// `out[o] += floor((w[0] p[0][o] + w[1] p[1][o] + w[2] p[2][o] + w[3] p[3][o] + den2 / 2) /
+/// den2)` for every `o < out.len()`: the bilinear mix of four int32 vectors with the integer
+/// weights of [`bilinear_up_token_i8`] (`den2 = (2 agg)^2`), rounded once, half up. Applied to
+/// the projections `W m_t` of four tokens it is `W up(m)` without rounding `up(m)` to int8
+/// first (the weights sum to `den2`, and `W` is linear). The caller keeps
+/// `sum |w| |p| < 2^31`.
+pub fn bilinear_mix_add_i32(p: [&[i32]; 4], w: [i32; 4], den2: i32, out: &mut [i32]) {
+    let n = out.len();
+    let (p0, p1, p2, p3) = (&p[0][..n], &p[1][..n], &p[2][..n], &p[3][..n]);
+    let half = den2 / 2;
+    if den2 > 0 && (den2 & (den2 - 1)) == 0 {
+        let sh = den2.trailing_zeros();
+        for o in 0..n {
+            let v = w[0] * p0[o] + w[1] * p1[o] + w[2] * p2[o] + w[3] * p3[o];
+            out[o] += (v + half) >> sh;
+        }
+    } else {
+        for o in 0..n {
+            let v = w[0] * p0[o] + w[1] * p1[o] + w[2] * p2[o] + w[3] * p3[o];
+            out[o] += (v + half).div_euclid(den2);
+        }
     }
 }

@@ -5,7 +5,8 @@ use std::vec::Vec;
 
 use super::{
     aggregate_dw_f16, aggregate_dw_f32, aggregate_dw_i8, avg_pool_accumulate_row_i8,
-    bilinear_up_token_f32, bilinear_up_token_i8, max_pool_i8,
+    bilinear_mix_add_i32, bilinear_source, bilinear_up_token_f32, bilinear_up_token_i8,
+    max_pool_i8,
 };
 use crate::quant::div_round;
 use crate::quant::testing::{
@@ -218,5 +219,85 @@ fn avg_pool_sums_and_f16_aggregation() {
         aggregate_dw_f16(&x, h, ww, d, agg, &wh, &mut a);
         aggregate_dw_f32(&x, h, ww, d, agg, &wf, &mut b);
         assert_eq!(a, b);
+    }
+}
+
+/// The bilinear mix of four int32 vectors is the exact floor of `(sum w p + den2 / 2) / den2`
+/// (power-of-two and other `den2`), added to what `out` held; and mixing the projections
+/// `W m_t` of the four source tokens equals projecting the exactly upsampled token, so it is
+/// within half a unit of `W up(m)` before any rounding, and within `sum |W| / 2 + 1/2` of `W`
+/// applied to the int8-rounded `up(m)` (the form it replaces in the attention MLP).
+#[test]
+fn bilinear_mix_of_projections_is_the_projection_of_the_exact_upsampling() {
+    let mut rng = XorShift::new(0xB11);
+    for case in 0..300 {
+        let (hr, wr, d, n_out, agg) = (
+            rng.range_usize(1, 4),
+            rng.range_usize(1, 4),
+            rng.range_usize(1, 8),
+            rng.range_usize(1, 9),
+            rng.range_usize(1, 5),
+        );
+        let m: Vec<i8> = (0..hr * wr * d)
+            .map(|_| rng.range_i32(-128, 127) as i8)
+            .collect();
+        let w: Vec<i8> = (0..n_out * d)
+            .map(|_| rng.range_i32(-128, 127) as i8)
+            .collect();
+        // P_t = W m_t, [hr * wr][n_out].
+        let proj: Vec<i32> = (0..hr * wr)
+            .flat_map(|t| {
+                let (m, w) = (&m, &w);
+                (0..n_out).map(move |o| {
+                    (0..d)
+                        .map(|k| w[o * d + k] as i32 * m[t * d + k] as i32)
+                        .sum::<i32>()
+                })
+            })
+            .collect();
+        let den = (2 * agg) as i32;
+        for y in 0..hr * agg {
+            for x in 0..wr * agg {
+                let (y0, y1, fy) = bilinear_source(y, agg, hr);
+                let (x0, x1, fx) = bilinear_source(x, agg, wr);
+                let (gy, gx) = (den - fy, den - fx);
+                let ws = [gy * gx, gy * fx, fy * gx, fy * fx];
+                let pt = |r: usize, c: usize| &proj[(r * wr + c) * n_out..(r * wr + c + 1) * n_out];
+                let start: Vec<i32> = (0..n_out).map(|_| rng.range_i32(-1000, 1000)).collect();
+                let mut got = start.clone();
+                bilinear_mix_add_i32(
+                    [pt(y0, x0), pt(y0, x1), pt(y1, x0), pt(y1, x1)],
+                    ws,
+                    den * den,
+                    &mut got,
+                );
+                let mut up8 = std::vec![0i8; d];
+                bilinear_up_token_i8(&m, hr, wr, d, agg, y, x, &mut up8);
+                let taps = [(y0, x0), (y0, x1), (y1, x0), (y1, x1)];
+                for o in 0..n_out {
+                    let v: i64 = (0..4)
+                        .map(|k| ws[k] as i64 * pt(taps[k].0, taps[k].1)[o] as i64)
+                        .sum();
+                    let d2 = (den * den) as i64;
+                    let want = (v + d2 / 2).div_euclid(d2);
+                    assert_eq!(
+                        (got[o] - start[o]) as i64,
+                        want,
+                        "case {case} ({y}, {x}) o {o}"
+                    );
+                    // W applied to the exactly upsampled token: v / den2 (rational).
+                    let exact = v as f64 / d2 as f64;
+                    assert!(((got[o] - start[o]) as f64 - exact).abs() <= 0.5);
+                    let rounded: i64 = (0..d).map(|k| w[o * d + k] as i64 * up8[k] as i64).sum();
+                    let wsum: i64 = (0..d).map(|k| (w[o * d + k] as i64).abs()).sum();
+                    assert!(
+                        ((got[o] - start[o]) as f64 - rounded as f64).abs()
+                            <= 0.5 * wsum as f64 + 0.5,
+                        "case {case}: mix {} vs rounded-up {rounded}",
+                        got[o] - start[o]
+                    );
+                }
+            }
+        }
     }
 }
