@@ -579,13 +579,119 @@ fn jacobian(n: usize, x: f32, y: f32, gx: f32, gy: f32) -> [f32; NP] {
 }
 
 /// `h += jr jr^T` on the lower triangle.
-#[inline(always)]
+#[cfg(test)]
 fn add_outer(h: &mut [[f32; NP]; NP], jr: &[f32; NP]) {
     for p in 0..NP {
         for q in 0..=p {
             h[p][q] += jr[p] * jr[q];
         }
     }
+}
+
+/// The template `tw`, its central-difference gradient `gx`, `gy` (`nw x nw`, from the sampled
+/// window `t` of `nt = nw + 2` with its one-pixel rim) and the Gauss-Newton matrix
+/// `sum J^T J` of the motion with `np` parameters (lower triangle). The matrix's entries are
+/// moments of `gx^2`, `gx gy`, `gy^2` in the window offsets (module [`jacobian`]: each
+/// affine entry is `sum g g' x^a y^b`, `a + b <= 2`), so each row keeps nine sums
+/// (`sum g g' {1, x, x^2}`) in registers and folds them into the 18 moments with its `y`:
+/// about 15 operations per pixel where `J J^T` took 21 multiply-adds on 21 entries in memory.
+/// [`hessian_reference`] is the plain form; the tests hold them together.
+fn template_gradient(
+    t: &[f32],
+    nt: usize,
+    nw: usize,
+    np: usize,
+    tw: &mut [f32],
+    gx: &mut [f32],
+    gy: &mut [f32],
+) -> [[f32; NP]; NP] {
+    let c0 = (nw / 2) as f32;
+    // Moments m[g][b][a] = sum g x^a y^b for g in (gx^2, gx gy, gy^2), a + b <= 2.
+    let mut m = [[[0.0f32; 3]; 3]; 3];
+    for j in 0..nw {
+        let y = j as f32 - c0;
+        let (row_t, row_x, row_y) = (
+            &mut tw[j * nw..(j + 1) * nw],
+            &mut gx[j * nw..(j + 1) * nw],
+            &mut gy[j * nw..(j + 1) * nw],
+        );
+        let mid = &t[(j + 1) * nt..(j + 2) * nt];
+        let (up, down) = (&t[j * nt..(j + 1) * nt], &t[(j + 2) * nt..(j + 3) * nt]);
+        // Row sums of A = gx^2, B = gx gy, C = gy^2 times 1, x, x^2.
+        let mut rs = [[0.0f32; 3]; 3];
+        let mut x = -c0;
+        for i in 0..nw {
+            let (vx, vy) = (0.5 * (mid[i + 2] - mid[i]), 0.5 * (down[i + 1] - up[i + 1]));
+            row_t[i] = mid[i + 1];
+            row_x[i] = vx;
+            row_y[i] = vy;
+            let g = [vx * vx, vx * vy, vy * vy];
+            for (r, &gv) in rs.iter_mut().zip(&g) {
+                let gxv = gv * x;
+                r[0] += gv;
+                r[1] += gxv;
+                r[2] += gxv * x;
+            }
+            x += 1.0;
+        }
+        for (mg, r) in m.iter_mut().zip(&rs) {
+            mg[0][0] += r[0];
+            mg[0][1] += r[1];
+            mg[0][2] += r[2];
+            mg[1][0] += y * r[0];
+            mg[1][1] += y * r[1];
+            mg[2][0] += y * y * r[0];
+        }
+    }
+    let [a, b, c] = m;
+    let mut h = [[0.0f32; NP]; NP];
+    if np == 2 {
+        h[0][0] = a[0][0];
+        h[1][0] = b[0][0];
+        h[1][1] = c[0][0];
+    } else {
+        // jr = [gx x, gx y, gy x, gy y, gx, gy]: entry (p, q) is the moment of the two factors'
+        // gradient product and offsets ([b][a] = y^b x^a).
+        h[0][0] = a[0][2];
+        h[1][0] = a[1][1];
+        h[1][1] = a[2][0];
+        h[2][0] = b[0][2];
+        h[2][1] = b[1][1];
+        h[2][2] = c[0][2];
+        h[3][0] = b[1][1];
+        h[3][1] = b[2][0];
+        h[3][2] = c[1][1];
+        h[3][3] = c[2][0];
+        h[4][0] = a[0][1];
+        h[4][1] = a[1][0];
+        h[4][2] = b[0][1];
+        h[4][3] = b[1][0];
+        h[4][4] = a[0][0];
+        h[5][0] = b[0][1];
+        h[5][1] = b[1][0];
+        h[5][2] = c[0][1];
+        h[5][3] = c[1][0];
+        h[5][4] = b[0][0];
+        h[5][5] = c[0][0];
+    }
+    h
+}
+
+/// The plain form of [`template_gradient`]'s matrix: `sum J J^T` pixel by pixel.
+#[cfg(test)]
+fn hessian_reference(gx: &[f32], gy: &[f32], nw: usize, np: usize) -> [[f32; NP]; NP] {
+    let c0 = (nw / 2) as f32;
+    let mut h = [[0.0f32; NP]; NP];
+    for j in 0..nw {
+        for i in 0..nw {
+            let k = j * nw + i;
+            add_outer(
+                &mut h,
+                &jacobian(np, i as f32 - c0, j as f32 - c0, gx[k], gy[k]),
+            );
+        }
+    }
+    h
 }
 
 /// Mean and standard deviation of `v`.
@@ -624,20 +730,48 @@ impl<'t> Template<'t> {
         t_std: f32,
     ) -> Self {
         let c0 = (nw / 2) as f32;
-        let (mut sum_j, mut sum_jt) = ([0.0f32; NP], [0.0f32; NP]);
+        // Per row (y fixed), the sums of gx, gx x, gy, gy x, and the same times T - mean T;
+        // the affine entries [gx x, gx y, gy x, gy y, gx, gy] follow with the row's y
+        // ([`Template::sums_reference`] is the plain form).
+        let (mut sj, mut st) = ([0.0f32; NP], [0.0f32; NP]);
         for j in 0..nw {
+            let y = j as f32 - c0;
+            let row = j * nw..(j + 1) * nw;
+            let (tr, xr, yr) = (&tw[row.clone()], &gx[row.clone()], &gy[row]);
+            let (mut g, mut gt) = ([0.0f32; 4], [0.0f32; 4]);
+            let mut x = -c0;
             for i in 0..nw {
-                let k = j * nw + i;
-                let jr = jacobian(np, i as f32 - c0, j as f32 - c0, gx[k], gy[k]);
-                let tc = tw[k] - t_mean;
-                // The translation's unused entries of `jr` are 0 and stay 0 in the sums, so the
-                // constant bound gives the same values (unrolled, no index checks).
-                for q in 0..NP {
-                    sum_j[q] += jr[q];
-                    sum_jt[q] += jr[q] * tc;
-                }
+                let tc = tr[i] - t_mean;
+                let (a, c) = (xr[i], yr[i]);
+                let (at, ct) = (a * tc, c * tc);
+                g[0] += a;
+                g[1] += a * x;
+                g[2] += c;
+                g[3] += c * x;
+                gt[0] += at;
+                gt[1] += at * x;
+                gt[2] += ct;
+                gt[3] += ct * x;
+                x += 1.0;
+            }
+            for (out, r) in [(&mut sj, g), (&mut st, gt)] {
+                out[0] += r[1];
+                out[1] += y * r[0];
+                out[2] += r[3];
+                out[3] += y * r[2];
+                out[4] += r[0];
+                out[5] += r[2];
             }
         }
+        // A translation's Jacobian is [gx, gy]: the sums of the last two entries.
+        let (sum_j, sum_jt) = if np == 2 {
+            (
+                [sj[4], sj[5], 0.0, 0.0, 0.0, 0.0],
+                [st[4], st[5], 0.0, 0.0, 0.0, 0.0],
+            )
+        } else {
+            (sj, st)
+        };
         Template {
             tw,
             gx,
@@ -649,6 +783,31 @@ impl<'t> Template<'t> {
             sum_j,
             sum_jt,
         }
+    }
+
+    /// The plain form of [`Template::new`]'s `sum J` and `sum J (T - mean T)`, pixel by pixel.
+    #[cfg(test)]
+    fn sums_reference(&self) -> ([f32; NP], [f32; NP]) {
+        let c0 = (self.nw / 2) as f32;
+        let (mut sum_j, mut sum_jt) = ([0.0f32; NP], [0.0f32; NP]);
+        for j in 0..self.nw {
+            for i in 0..self.nw {
+                let k = j * self.nw + i;
+                let jr = jacobian(
+                    self.np,
+                    i as f32 - c0,
+                    j as f32 - c0,
+                    self.gx[k],
+                    self.gy[k],
+                );
+                let tc = self.tw[k] - self.t_mean;
+                for q in 0..NP {
+                    sum_j[q] += jr[q];
+                    sum_jt[q] += jr[q] * tc;
+                }
+            }
+        }
+        (sum_j, sum_jt)
     }
 
     /// `sum J(o)^T e(o)` for the warp `p + M o`, in one pass over the B window: with
@@ -865,22 +1024,7 @@ fn refine_point(
     let Scratch { t, tw, gx, gy, win } = sc;
     let rt = (r + 1) as f32;
     sample_window(a, pa[0] - 0.5 - rt, pa[1] - 0.5 - rt, nt, t);
-    let mut h = [[0.0f32; NP]; NP];
-    let c0 = r as f32;
-    for j in 0..nw {
-        for i in 0..nw {
-            let c = (j + 1) * nt + (i + 1);
-            let (x, y) = (0.5 * (t[c + 1] - t[c - 1]), 0.5 * (t[c + nt] - t[c - nt]));
-            let k = j * nw + i;
-            tw[k] = t[c];
-            gx[k] = x;
-            gy[k] = y;
-            let jr = jacobian(np, i as f32 - c0, j as f32 - c0, x, y);
-            // With the constant bound (unrolled, no index checks); for a translation the
-            // entries past 2 are zeros and only the leading 2 x 2 block is read.
-            add_outer(&mut h, &jr);
-        }
-    }
+    let mut h = template_gradient(t, nt, nw, np, tw, gx, gy);
     let n = nw * nw;
     let (tw, gx, gy) = (&tw[..n], &gx[..n], &gy[..n]);
     // Texture test on the translation block (the last two parameters of the affine model).
@@ -1221,6 +1365,66 @@ mod tests {
         assert!(tpl
             .gradient_reference(&ff, [40.0, 40.0], id, true, &mut win)
             .is_none());
+    }
+
+    /// The moment form of the Gauss-Newton matrix and the row sums of the template equal the
+    /// plain pixel-by-pixel forms (to f32 rounding), for both motions and every radius.
+    #[test]
+    fn template_moments_equal_the_plain_sums() {
+        let (w, h) = (112, 96);
+        let da = render_warped(w, h, [[1.0, 0.0], [0.0, 1.0]], [0.0, 0.0], 1.0, 0.0);
+        let fa = Frame::new(&da, w, h);
+        let mut cases = 0;
+        for (np, r) in [2, NP]
+            .into_iter()
+            .flat_map(|np| (1..=MAX_RADIUS).map(move |r| (np, r)))
+        {
+            let (nt, nw) = (2 * r + 3, 2 * r + 1);
+            for pa in [[40.0f32, 30.0], [70.3, 55.8], [20.6, 70.1]] {
+                let mut t = [0.0f32; MAX_T * MAX_T];
+                let rt = (r + 1) as f32;
+                sample_window(&fa, pa[0] - 0.5 - rt, pa[1] - 0.5 - rt, nt, &mut t);
+                let n = nw * nw;
+                let (mut tw, mut gx, mut gy) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+                let hm = template_gradient(&t, nt, nw, np, &mut tw, &mut gx, &mut gy);
+                for j in 0..nw {
+                    for i in 0..nw {
+                        let c = (j + 1) * nt + (i + 1);
+                        assert_eq!(tw[j * nw + i], t[c]);
+                        assert_eq!(gx[j * nw + i], 0.5 * (t[c + 1] - t[c - 1]));
+                        assert_eq!(gy[j * nw + i], 0.5 * (t[c + nt] - t[c - nt]));
+                    }
+                }
+                let hr = hessian_reference(&gx, &gy, nw, np);
+                let scale = hr.iter().flatten().fold(1.0f32, |a, v| a.max(v.abs()));
+                for p in 0..np {
+                    for q in 0..=p {
+                        assert!(
+                            (hm[p][q] - hr[p][q]).abs() <= 1e-5 * scale,
+                            "np {np} r {r} H[{p}][{q}] {} vs {}",
+                            hm[p][q],
+                            hr[p][q]
+                        );
+                    }
+                }
+                let (tm, ts) = mean_std(&tw);
+                let tpl = Template::new(&tw, &gx, &gy, nw, np, tm, ts);
+                let (rj, rt) = tpl.sums_reference();
+                let sj = rj.iter().chain(&rt).fold(1.0f32, |a, v| a.max(v.abs()));
+                for q in 0..NP {
+                    assert!(
+                        (tpl.sum_j[q] - rj[q]).abs() <= 1e-5 * sj,
+                        "np {np} r {r} sum_j"
+                    );
+                    assert!(
+                        (tpl.sum_jt[q] - rt[q]).abs() <= 1e-5 * sj,
+                        "np {np} r {r} sum_jt"
+                    );
+                }
+                cases += 1;
+            }
+        }
+        assert_eq!(cases, 2 * MAX_RADIUS * 3);
     }
 
     #[test]

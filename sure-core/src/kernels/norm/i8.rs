@@ -23,9 +23,18 @@ pub fn layer_norm_i32_i8<T: Copy + Into<i32>>(
     let (gamma, beta, out) = (&gamma[..n], &beta[..n], &mut out[..n]);
     let residual = residual.map(|(r, rs)| (&r[..n], rs));
     if n <= MAX_FAST {
-        // `v` once into a buffer, instead of in each of the three passes.
-        let mut buf = [0.0f32; MAX_FAST];
-        let v = &mut buf[..n];
+        // `v` once into a buffer, instead of in each of the three passes. The attention's rows
+        // (d = 32) take a buffer of 32, so that zeroing it costs a few stores where the
+        // 128-entry one took a `memclr` call of 512 bytes per row (about 3 M instructions per
+        // pair on the M7); one code path for both (one copy in flash).
+        let mut small = [0.0f32; 32];
+        let mut large;
+        let v: &mut [f32] = if n <= small.len() {
+            &mut small[..n]
+        } else {
+            large = [0.0f32; MAX_FAST];
+            &mut large[..n]
+        };
         if in_scale.len() == 1 {
             let s = in_scale[0];
             for (o, &xv) in v.iter_mut().zip(x) {
@@ -36,7 +45,7 @@ pub fn layer_norm_i32_i8<T: Copy + Into<i32>>(
                 *o = xv.into() as f32 * s;
             }
         }
-        let v = &buf[..n];
+        let v = &*v;
         passes(
             || v.iter().copied(),
             gamma,
