@@ -968,10 +968,11 @@ pub fn choice_score(r: &compare::CompareReport) -> f64 {
 /// an empty list.
 pub fn choose(scored: &[(Criterion, f64)]) -> Option<Criterion> {
     let best = scored.iter().map(|&(_, s)| s).min_by(f64::total_cmp)?;
-    Criterion::PREFERENCE
-        .iter()
-        .copied()
-        .find(|c| scored.iter().any(|&(k, s)| k == *c && s <= best + CHOICE_TIE))
+    Criterion::PREFERENCE.iter().copied().find(|c| {
+        scored
+            .iter()
+            .any(|&(k, s)| k == *c && s <= best + CHOICE_TIE)
+    })
 }
 
 #[cfg(test)]
@@ -1061,9 +1062,15 @@ mod tests {
         use Criterion::*;
         assert_eq!(choose(&[]), None);
         // max is best by less than the tie margin: p99.99 (first preference) is kept.
-        assert_eq!(choose(&[(Max, 1.000), (P9999, 1.015), (Mse, 1.2)]), Some(P9999));
+        assert_eq!(
+            choose(&[(Max, 1.000), (P9999, 1.015), (Mse, 1.2)]),
+            Some(P9999)
+        );
         // max is better by more than the margin: max.
-        assert_eq!(choose(&[(Max, 1.000), (P9999, 1.05), (Mse, 1.2)]), Some(Max));
+        assert_eq!(
+            choose(&[(Max, 1.000), (P9999, 1.05), (Mse, 1.2)]),
+            Some(Max)
+        );
         // A single candidate is kept whatever its rank in the preference.
         assert_eq!(choose(&[(Mse, 3.0)]), Some(Mse));
         // Ties between the two later preferences: max before mse.

@@ -343,6 +343,100 @@ pub(super) fn dot4_rows64(a: &[i8; 64], b: &[i8; 256]) -> [i32; 4] {
     [s0, s1, s2, s3]
 }
 
+/// [`imm_step!`] with `a` already unpacked ([`unpack_sxtb16`]): its two halfword pairs for four
+/// bytes at `[pa, #$a]` by one `LDRD`, 21 instructions for 16 multiply-accumulates.
+macro_rules! pre_step {
+    ($a:literal, $r0:literal, $r1:literal, $r2:literal, $r3:literal) => {
+        concat!(
+            "ldrd {ae}, {ao}, [{pa}, #",
+            $a,
+            "]\n",
+            "ldr {w}, [{pb}, #",
+            $r0,
+            "]\n",
+            "sxtb16 {t}, {w}\n",
+            "smlad {s0}, {ae}, {t}, {s0}\n",
+            "sxtb16 {w}, {w}, ror #8\n",
+            "smlad {s0}, {ao}, {w}, {s0}\n",
+            "ldr {w}, [{pb}, #",
+            $r1,
+            "]\n",
+            "sxtb16 {t}, {w}\n",
+            "smlad {s1}, {ae}, {t}, {s1}\n",
+            "sxtb16 {w}, {w}, ror #8\n",
+            "smlad {s1}, {ao}, {w}, {s1}\n",
+            "ldr {w}, [{pb}, #",
+            $r2,
+            "]\n",
+            "sxtb16 {t}, {w}\n",
+            "smlad {s2}, {ae}, {t}, {s2}\n",
+            "sxtb16 {w}, {w}, ror #8\n",
+            "smlad {s2}, {ao}, {w}, {s2}\n",
+            "ldr {w}, [{pb}, #",
+            $r3,
+            "]\n",
+            "sxtb16 {t}, {w}\n",
+            "smlad {s3}, {ae}, {t}, {s3}\n",
+            "sxtb16 {w}, {w}, ror #8\n",
+            "smlad {s3}, {ao}, {w}, {s3}\n",
+        )
+    };
+}
+
+/// [`pre_step!`] for the first step of a sum: its first multiply an `SMUAD`.
+macro_rules! pre_step_first {
+    ($a:literal, $r0:literal, $r1:literal, $r2:literal, $r3:literal) => {
+        concat!(
+            "ldrd {ae}, {ao}, [{pa}, #",
+            $a,
+            "]\n",
+            "ldr {w}, [{pb}, #",
+            $r0,
+            "]\n",
+            "sxtb16 {t}, {w}\n",
+            "smuad {s0}, {ae}, {t}\n",
+            "sxtb16 {w}, {w}, ror #8\n",
+            "smlad {s0}, {ao}, {w}, {s0}\n",
+            "ldr {w}, [{pb}, #",
+            $r1,
+            "]\n",
+            "sxtb16 {t}, {w}\n",
+            "smuad {s1}, {ae}, {t}\n",
+            "sxtb16 {w}, {w}, ror #8\n",
+            "smlad {s1}, {ao}, {w}, {s1}\n",
+            "ldr {w}, [{pb}, #",
+            $r2,
+            "]\n",
+            "sxtb16 {t}, {w}\n",
+            "smuad {s2}, {ae}, {t}\n",
+            "sxtb16 {w}, {w}, ror #8\n",
+            "smlad {s2}, {ao}, {w}, {s2}\n",
+            "ldr {w}, [{pb}, #",
+            $r3,
+            "]\n",
+            "sxtb16 {t}, {w}\n",
+            "smuad {s3}, {ae}, {t}\n",
+            "sxtb16 {w}, {w}, ror #8\n",
+            "smlad {s3}, {ao}, {w}, {s3}\n",
+        )
+    };
+}
+
+/// The 32 bytes of `a` as `SXTB16` gives them, per word `k`: `[k 2]` the sign-extended bytes 0
+/// and 2 (`SXTB16 w`), `[k 2 + 1]` bytes 1 and 3 (`SXTB16 w, ror #8`), each pair as two
+/// halfwords (low, high).
+#[inline(always)]
+fn unpack_sxtb16(a: &[i8; 32]) -> [u32; 16] {
+    let mut out = [0u32; 16];
+    let half = |v: i8| v as i16 as u16 as u32;
+    for k in 0..8 {
+        let w = &a[4 * k..4 * k + 4];
+        out[2 * k] = half(w[0]) | half(w[2]) << 16;
+        out[2 * k + 1] = half(w[1]) | half(w[3]) << 16;
+    }
+    out
+}
+
 /// `<a, b_r>` for the four rows `b_r = b[64 r..64 r + 32]` (32 columns of rows 64 apart: one
 /// half of the attention MLP's first layer, whose rows are `2 d` = 64 wide), the immediate-offset
 /// block of [`dot4_rows32`] with the rows' offsets of [`dot4_rows64`].
@@ -383,6 +477,9 @@ pub(super) fn dot4_rows32_s64(a: &[i8; 32], b: &[i8; 224]) -> [i32; 4] {
 /// the loop of [`dot4_rows32`]'s block inside one `asm!` block (the rows of S), four sums
 /// stored per pass with post-increment, the first multiply of each sum an `SMUAD` (no
 /// zeroing).
+///
+/// `a` is unpacked once per row ([`unpack_sxtb16`]) and read by `LDRD`, so a pass is 175
+/// instructions for 128 multiply-accumulates where unpacking it in every pass took 191.
 #[inline(never)]
 pub(super) fn dot_rows32_x4(a: &[i8; 32], b: &[i8], out: &mut [i32]) {
     let n = out.len() / 4;
@@ -391,22 +488,24 @@ pub(super) fn dot_rows32_x4(a: &[i8; 32], b: &[i8], out: &mut [i32]) {
     }
     let b = &b[..n * 128];
     let out = &mut out[..n * 4];
-    // SAFETY: each pass reads bytes 0..32 of `a` and 0..128 of `b` past `pb`, which moves on by
-    // 128 for `n` passes (`b` holds `128 n` bytes), and writes four i32 through `out`, which
-    // moves on by 16 for `n` passes (`out` holds `4 n`, borrowed exclusively); no stack.
-    // SMLAD's Q flag cannot be set: 32 products of int8 values stay far below 2^31. The loop
-    // runs `n >= 1` times (checked above).
+    let a = unpack_sxtb16(a);
+    // SAFETY: each pass reads words 0..16 of the unpacked `a` (64 bytes, 4-byte aligned, as
+    // `LDRD` needs) and bytes 0..128 of `b` past `pb`, which moves on by 128 for `n` passes (`b`
+    // holds `128 n` bytes), and writes four i32 through `out`, which moves on by 16 for `n`
+    // passes (`out` holds `4 n`, borrowed exclusively); no stack. SMLAD's Q flag cannot be
+    // set: 32 products of int8 values stay far below 2^31. The loop runs `n >= 1` times
+    // (checked above).
     unsafe {
         asm!(
             "2:",
-            imm_step_first!(0, 0, 32, 64, 96),
-            imm_step!(4, 4, 36, 68, 100),
-            imm_step!(8, 8, 40, 72, 104),
-            imm_step!(12, 12, 44, 76, 108),
-            imm_step!(16, 16, 48, 80, 112),
-            imm_step!(20, 20, 52, 84, 116),
-            imm_step!(24, 24, 56, 88, 120),
-            imm_step!(28, 28, 60, 92, 124),
+            pre_step_first!(0, 0, 32, 64, 96),
+            pre_step!(8, 4, 36, 68, 100),
+            pre_step!(16, 8, 40, 72, 104),
+            pre_step!(24, 12, 44, 76, 108),
+            pre_step!(32, 16, 48, 80, 112),
+            pre_step!(40, 20, 52, 84, 116),
+            pre_step!(48, 24, 56, 88, 120),
+            pre_step!(56, 28, 60, 92, 124),
             "str {s0}, [{out}], #4",
             "str {s1}, [{out}], #4",
             "str {s2}, [{out}], #4",

@@ -279,8 +279,13 @@ fn pass1(
 }
 
 /// `sum_j e^(S_j - rmax)`, in order from `j = 0`, and `col_sum[j] += e^(S_j - rmax) w`: one
-/// table exponential per entry of the gap `top - row[j]` (`top` the row's largest dot).
-#[inline(always)]
+/// table exponential per entry of the gap `top - row[j]` (`top` the row's largest dot). Out of
+/// line: inlined into the pass, the loop ran short of registers and reloaded a table pointer
+/// from the stack at every entry (17 instructions per entry on the M7, 18 inlined; one call per
+/// row instead). Listing the candidates from this loop instead of scanning the row afterwards
+/// (6 instructions per entry) measured 1.0 M more per pair: the loop ran short of registers
+/// again (22 per entry).
+#[inline(never)]
 fn exp_sums(row: &[i32], top: i32, tab: &ExpTable, col_sum: &mut [f32], w: f32) -> f32 {
     let mut rsum = 0.0;
     for (&v, cs) in row.iter().zip(col_sum.iter_mut()) {
