@@ -190,3 +190,20 @@ def test_train_only_the_head_leaves_the_rest_bit_identical(workdir):
     after = torch.load(out2 / "latest.pt", weights_only=False)["model"]
     changed = [k for k in before if not torch.equal(before[k], after[k])]
     assert changed and all(k.startswith("head.") for k in changed), changed
+
+
+def test_mix_cycles_sizes_and_batches(workdir):
+    """--mix: the steps cycle through --size and each WxH:BATCH; the ground-truth pairs per image
+    follow the crop (a 128x96 crop has twice the cells of a 96x64 one)."""
+    d, files = workdir
+    out = d / "mix"
+    hist = T.train(args_for(d, files, out, 6, ["--mix", "128x96:2", "--log-every", "1",
+                                                "--no-val"]))
+    assert len(hist["loss"]) == 6 and np.isfinite(hist["loss"]).all()
+    n_gt = [float(r["n_gt"]) for r in rows(out / "log.csv")]
+    # Steps 1, 3, 5 are 96x64 (96 cells per image), 2, 4, 6 are 128x96 (192 cells).
+    assert max(n_gt[0::2]) < min(n_gt[1::2]), n_gt
+    assert T.parse_mix("640x480:2") == (640, 480, 2)
+    for bad in ("640x480", "640x480:0", "640x480:x"):
+        with pytest.raises(SystemExit):
+            T.parse_mix(bad)

@@ -568,7 +568,9 @@ fn cholesky_solve(l: &[[f32; NP]; NP], n: usize, b: &mut [f32; NP]) {
 
 /// The Jacobian row of window pixel `(x, y)` (offsets from the centre) with template gradient
 /// `(gx, gy)`: `[gx, gy]` for a translation, `[gx x, gx y, gy x, gy y, gx, gy]` for an affine
-/// warp `(1 + d0) x + d1 y + d4, d2 x + (1 + d3) y + d5`.
+/// warp `(1 + d0) x + d1 y + d4, d2 x + (1 + d3) y + d5`. The plain form the reference
+/// twins of the moment sums are written in (the fast paths fold it into moments).
+#[cfg(test)]
 #[inline]
 fn jacobian(n: usize, x: f32, y: f32, gx: f32, gy: f32) -> [f32; NP] {
     if n == 2 {

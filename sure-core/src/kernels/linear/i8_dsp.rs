@@ -221,48 +221,6 @@ macro_rules! imm_step {
     };
 }
 
-/// [`imm_step!`] for the first step of a sum: its first multiply an `SMUAD` (no accumulator to
-/// zero).
-macro_rules! imm_step_first {
-    ($a:literal, $r0:literal, $r1:literal, $r2:literal, $r3:literal) => {
-        concat!(
-            "ldr {w}, [{pa}, #",
-            $a,
-            "]\n",
-            "sxtb16 {ae}, {w}\n",
-            "sxtb16 {ao}, {w}, ror #8\n",
-            "ldr {w}, [{pb}, #",
-            $r0,
-            "]\n",
-            "sxtb16 {t}, {w}\n",
-            "smuad {s0}, {ae}, {t}\n",
-            "sxtb16 {w}, {w}, ror #8\n",
-            "smlad {s0}, {ao}, {w}, {s0}\n",
-            "ldr {w}, [{pb}, #",
-            $r1,
-            "]\n",
-            "sxtb16 {t}, {w}\n",
-            "smuad {s1}, {ae}, {t}\n",
-            "sxtb16 {w}, {w}, ror #8\n",
-            "smlad {s1}, {ao}, {w}, {s1}\n",
-            "ldr {w}, [{pb}, #",
-            $r2,
-            "]\n",
-            "sxtb16 {t}, {w}\n",
-            "smuad {s2}, {ae}, {t}\n",
-            "sxtb16 {w}, {w}, ror #8\n",
-            "smlad {s2}, {ao}, {w}, {s2}\n",
-            "ldr {w}, [{pb}, #",
-            $r3,
-            "]\n",
-            "sxtb16 {t}, {w}\n",
-            "smuad {s3}, {ae}, {t}\n",
-            "sxtb16 {w}, {w}, ror #8\n",
-            "smlad {s3}, {ao}, {w}, {s3}\n",
-        )
-    };
-}
-
 // `dot4_rows32` and `dot4_rows64`: `<a, b_r>` for the four consecutive rows
 // `b_r = b[r D..(r + 1) D]`, register-blocked with every address an immediate offset of two
 // base registers (no pointer updates): per four bytes of `a`, 23 instructions for 16
