@@ -122,27 +122,24 @@ impl Requant {
     /// `round(acc * M)` (half up), saturated to i32.
     ///
     /// With `p = acc * mult` (`|p| < 2^62`) and `t = 31 + shift`, the result is
-    /// `floor((p + 2^(t-1)) / 2^t)`, which equals `q - floor(q / 2)` for
-    /// `q = floor(p / 2^(t-1))`. For `t >= 32` (every multiplier below 1, the usual case) `q`
-    /// fits an i32 and comes from the high word of the 64-bit product by one 32-bit shift, so
-    /// neither the 64-bit variable shifts nor the saturation are needed: about 7 instructions
-    /// on a Cortex-M7 instead of 25 (`apply_equals_the_64_bit_form_everywhere` holds it to the
-    /// plain 64-bit form on every shift and the extreme inputs).
+    /// `floor((p + 2^(t-1)) / 2^t)`, which equals `(q + 1) >> 1` for `q = floor(p / 2^(t-1))`.
+    /// For `shift >= 2` (`t >= 33`: every multiplier below 1/4, the usual case) `q` is the high
+    /// word of the 64-bit product shifted by `shift - 2`, and `shift = 1` takes one bit of the
+    /// low word: neither the 64-bit variable shifts nor the saturation are needed (about 6
+    /// instructions on a Cortex-M7 instead of 25; `apply_equals_the_64_bit_form_everywhere`
+    /// holds it to the plain 64-bit form on every shift and the extreme inputs).
     #[inline]
     pub fn apply(self, acc: i32) -> i32 {
-        let total = 31 + self.shift; // 0..=61 for a valid multiplier
         let p = acc as i64 * self.mult.to_bits() as i64;
-        if total >= 32 {
-            let (hi, lo) = ((p >> 32) as i32, p as u32);
-            let s1 = total - 1; // 31..=60
-            let q = if s1 >= 32 {
-                hi >> (s1 - 32)
-            } else {
-                hi.wrapping_shl(1) | (lo >> 31) as i32
-            };
+        let hi = (p >> 32) as i32;
+        if self.shift >= 2 {
+            return ((hi >> (self.shift - 2)) + 1) >> 1;
+        }
+        if self.shift == 1 {
+            let q = hi.wrapping_shl(1) | (p as u32 >> 31) as i32;
             return (q >> 1) + (q & 1);
         }
-        Self::apply_wide(p, total)
+        Self::apply_wide(p, 31 + self.shift)
     }
 
     /// The 64-bit form of [`Requant::apply`] for `t = 31 + shift`.

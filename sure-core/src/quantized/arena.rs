@@ -16,7 +16,7 @@
 //! | `key_copy` | `[N8][d]` act | keyframe mode: attention → matching (the keyframe's `feat8[A]` stays) |
 //! | **phase: attention** | | |
 //! | `q`, `k`, `v`, `stage`, `msg` | `[Nr][d]` act each | one layer |
-//! | `acc` | `[Nr][d]` i32 | aggregation accumulators |
+//! | `acc` | `[max(Nr, 4)][d]` i32 | aggregation accumulators; int8 MLP update: two column mixes `[2][2 d]` |
 //! | `scores` | `[Nr]` i32/f32, `probs` `[Nr]` u16 (Q15) | one query and head |
 //! | `tok` | `[7 d]` act + `[2 d]` i32 + `[2 d]` f32 | one cell |
 //! | `mproj` | `[2][Wr][2 d]` i32 (int8 only) | two rows of message tokens through the MLP's message half |
@@ -188,7 +188,9 @@ impl QuantPlan {
         let v = b.take(nr * d * act);
         let stage = b.take(nr * d * act);
         let msg = b.take(nr * d * act);
-        let acc = b.take(nr * d * 4); // [Nr][d] i32
+        // [Nr][d] i32; the int8 MLP update reuses it for two column mixes `[2][2 d]` i32 (hence
+        // at least 4 rows of `d` on grids with fewer than 4 tokens).
+        let acc = b.take(max(nr, 4) * d * 4);
         let scores = b.take(nr * 4); // [Nr] i32 / f32
         let probs = b.take(2 * nr); // [Nr] u16 (Q15)
         let tok = b.take(7 * d * act); // [7 d] act

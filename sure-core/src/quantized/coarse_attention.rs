@@ -18,12 +18,11 @@ use crate::blob::{TensorKey, TensorKind};
 use crate::config::{AttentionMode, LayerType, MAX_LAYERS};
 use crate::error::Error;
 use crate::kernels::linear::{
-    dot_f32, dot_i8, dots_cols_i8_fast, leaky_rq_i8, linear_i8_fast, linear_rq_i8_fast,
+    dot_f32, dot_i8, dots_cols_i8_fast, linear_i8_fast, linear_rq_i8_fast, mix2_leaky_rq_i8_fast,
 };
 use crate::kernels::norm::layer_norm_i32_i8;
 use crate::kernels::pool::{
-    aggregate_dw_i8, bilinear_mix_add_i32, bilinear_source, bilinear_up_token_f32, max_pool_f32,
-    max_pool_i8,
+    aggregate_dw_i8, bilinear_source, bilinear_up_token_f32, max_pool_f32, max_pool_i8, mix2_i32,
 };
 use crate::kernels::softmax::{softmax_f32, softmax_i32_q15};
 use crate::math::{self, ExpTable};
@@ -664,7 +663,8 @@ impl<'w> Int8Attention<'w> {
     /// `x = q(x s_x + LN2(W2 leaky(W1 [x, up(msg)])))` for every cell, with the message half of
     /// `W1` applied before the upsampling: `W1 [x, up(m)] = W1x x + up(W1m m)` (bilinear and
     /// linear commute), so `W1m m_t` is computed once per token (`s.mproj`, two token rows at
-    /// a time) and each cell mixes four of them ([`bilinear_mix_add_i32`], rounded once) where
+    /// a time) and each cell mixes four of them (`bilinear_mix_add_i32`, rounded once; here in its
+    /// separable form, [`mix2_i32`] then [`mix2_leaky_rq_i8_fast`]) where
     /// it multiplied the whole `2 d` concatenation: half the first layer's multiply-accumulates,
     /// and no int8 rounding of `up(m)`.
     fn update(
@@ -698,6 +698,11 @@ impl<'w> Int8Attention<'w> {
         // Slot `y % 2` of `mproj` holds `W1m m_t` (`[wr][2 d]` i32) of token row `slot_row[y % 2]`.
         let mproj = &mut s.mproj[..2 * wr * d2];
         let mut slot_row = [usize::MAX; 2];
+        // Slot `t % 2` of `colmix` (in `s.acc`, dead after `message`) holds the column mix
+        // `gy W1m m(y0, t) + fy W1m m(y1, t)` of token column `col_tok[t % 2]` for the current
+        // row: the bilinear mix is separable, so a cell mixes two of them where it mixed four
+        // projections, and a column mix serves the `agg` cells of its token.
+        let colmix = &mut s.acc[..2 * d2];
         let cat_x = &mut cat[..d];
         for r in 0..h8 {
             let (y0, y1, fy) = bilinear_source(r, agg, hr);
@@ -716,9 +721,22 @@ impl<'w> Int8Attention<'w> {
                 let o = ((y % 2) * wr + t) * d2;
                 o..o + d2
             };
+            let mut col_tok = [usize::MAX; 2];
             for c in 0..w8 {
                 let (x0, x1, fx) = bilinear_source(c, agg, wr);
                 let gx = den - fx;
+                for tc in [x0, x1] {
+                    if col_tok[tc % 2] != tc {
+                        let (a, b) = (&mproj[row(y0, tc)], &mproj[row(y1, tc)]);
+                        mix2_i32(
+                            a,
+                            b,
+                            [gy, fy],
+                            &mut colmix[(tc % 2) * d2..(tc % 2 + 1) * d2],
+                        );
+                        col_tok[tc % 2] = tc;
+                    }
+                }
                 let t = r * w8 + c;
                 let xt = &mut x[t * d..(t + 1) * d];
                 x_copy.copy_from_slice(xt);
@@ -726,18 +744,16 @@ impl<'w> Int8Attention<'w> {
                     *cv = to_cat[xv as u8 as usize];
                 }
                 dots_cols_i8_fast(cat_x, w1, d2, acc);
-                bilinear_mix_add_i32(
-                    [
-                        &mproj[row(y0, x0)],
-                        &mproj[row(y0, x1)],
-                        &mproj[row(y1, x0)],
-                        &mproj[row(y1, x1)],
-                    ],
-                    [gy * gx, gy * fx, fy * gx, fy * fx],
-                    den * den,
+                let col = |tc: usize| &colmix[(tc % 2) * d2..(tc % 2 + 1) * d2];
+                mix2_leaky_rq_i8_fast(
                     acc,
+                    [col(x0), col(x1)],
+                    [gx, fx],
+                    den * den,
+                    lw.mlp0.rq,
+                    lw.mlp0.rqn,
+                    hidden,
                 );
-                leaky_rq_i8(acc, lw.mlp0.rq, lw.mlp0.rqn, hidden);
                 let acc = &mut acc[..d];
                 linear_i8_fast(hidden, lw.mlp2.w, None, acc);
                 layer_norm_i32_i8(

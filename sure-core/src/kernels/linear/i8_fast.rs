@@ -208,3 +208,51 @@ pub fn linear_leaky_i8_fast(
         out[o] = r.apply_i8(acc, false);
     });
 }
+
+/// The attention MLP's hidden layer of one cell, the bilinear mix of its message half fused
+/// with the LeakyReLU requantization: `out[o]` is `acc[o] + floor((w[0] v[0][o] + w[1] v[1][o]
+/// + den2 / 2) / den2)` requantized by `rq_pos[o]` when non-negative and `rq_neg[o]` else, to
+/// -127..=127. With `v[k]` the column mixes `gy p(y0, xk) + fy p(y1, xk)`
+/// ([`crate::kernels::pool::mix2_i32`]) and `w = [gx, fx]` the sum is the integer that
+/// [`crate::kernels::pool::bilinear_mix_add_i32`] rounds, so the result is that function
+/// followed by [`super::leaky_rq_i8`], bit for bit, in one pass without storing `acc` (the
+/// property suite holds them together). The caller keeps `sum |w| |v| < 2^31`.
+#[allow(clippy::too_many_arguments)]
+pub fn mix2_leaky_rq_i8_fast(
+    acc: &[i32],
+    v: [&[i32]; 2],
+    w: [i32; 2],
+    den2: i32,
+    rq_pos: &[Requant],
+    rq_neg: &[Requant],
+    out: &mut [i8],
+) {
+    #[inline(always)]
+    fn run(
+        acc: &[i32],
+        v: [&[i32]; 2],
+        w: [i32; 2],
+        rq: [&[Requant]; 2],
+        out: &mut [i8],
+        round: impl Fn(i32) -> i32,
+    ) {
+        let n = out.len();
+        let (v0, v1) = (&v[0][..n], &v[1][..n]);
+        let (rp, rn) = (&rq[0][..n], &rq[1][..n]);
+        let it = out.iter_mut().zip(&acc[..n]).zip(v0.iter().zip(v1));
+        for (((ov, &a), (&p, &q)), (&r_pos, &r_neg)) in it.zip(rp.iter().zip(rn)) {
+            let a = a + round(w[0] * p + w[1] * q);
+            let r = if a >= 0 { r_pos } else { r_neg };
+            *ov = r.apply_i8(a, false);
+        }
+    }
+    let half = den2 / 2;
+    if den2 > 0 && (den2 & (den2 - 1)) == 0 {
+        let sh = den2.trailing_zeros();
+        run(acc, v, w, [rq_pos, rq_neg], out, |m| (m + half) >> sh);
+    } else {
+        run(acc, v, w, [rq_pos, rq_neg], out, |m| {
+            (m + half).div_euclid(den2)
+        });
+    }
+}

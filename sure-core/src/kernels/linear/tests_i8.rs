@@ -357,3 +357,53 @@ fn dots_cols_fast_equals_reference_and_textbook() {
         }
     }
 }
+
+/// The separable mix fused with the LeakyReLU requantization (`mix2_i32` along the column, then
+/// `mix2_leaky_rq_i8_fast` along the row) is `bilinear_mix_add_i32` of the four projections
+/// followed by `leaky_rq_i8`, bit for bit, for power-of-two and other weight denominators,
+/// every position of the upsampling and requantizations with all shift paths.
+#[test]
+fn separable_mix_then_leaky_rq_is_the_four_way_mix_then_leaky_rq() {
+    use super::mix2_leaky_rq_i8_fast;
+    use crate::kernels::pool::{bilinear_mix_add_i32, bilinear_source, mix2_i32};
+    let mut rng = XorShift::new(0x5E9A);
+    for case in 0..300 {
+        let agg = [2usize, 3, 4, 4, 5][case % 5];
+        let (hr, wr) = (rng.range_usize(1, 4), rng.range_usize(1, 5));
+        let n = rng.range_usize(1, 80);
+        let mag = [1 << 8, 1 << 16, 1 << 22][case % 3];
+        let proj: Vec<i32> = (0..hr * wr * n).map(|_| rng.range_i32(-mag, mag)).collect();
+        let pt = |r: usize, c: usize| &proj[(r * wr + c) * n..(r * wr + c + 1) * n];
+        let (rq, rqn): (Vec<_>, Vec<_>) = (0..n)
+            .map(|_| {
+                // Multipliers above and below 1 reach every branch of `Requant::apply`.
+                let m = libm::pow(10.0, rng.range_f64(-7.0, 0.5));
+                (rq(m), rq(m * 0.01))
+            })
+            .unzip();
+        let den = (2 * agg) as i32;
+        let y = rng.range_usize(0, hr * agg);
+        let (y0, y1, fy) = bilinear_source(y, agg, hr);
+        let gy = den - fy;
+        for x in 0..wr * agg {
+            let (x0, x1, fx) = bilinear_source(x, agg, wr);
+            let gx = den - fx;
+            let start: Vec<i32> = (0..n).map(|_| rng.range_i32(-mag, mag)).collect();
+            let mut acc = start.clone();
+            bilinear_mix_add_i32(
+                [pt(y0, x0), pt(y0, x1), pt(y1, x0), pt(y1, x1)],
+                [gy * gx, gy * fx, fy * gx, fy * fx],
+                den * den,
+                &mut acc,
+            );
+            let mut want = std::vec![0i8; n];
+            leaky_rq_i8(&acc, &rq, &rqn, &mut want);
+            let (mut c0, mut c1) = (std::vec![0i32; n], std::vec![0i32; n]);
+            mix2_i32(pt(y0, x0), pt(y1, x0), [gy, fy], &mut c0);
+            mix2_i32(pt(y0, x1), pt(y1, x1), [gy, fy], &mut c1);
+            let mut got = std::vec![0i8; n];
+            mix2_leaky_rq_i8_fast(&start, [&c0, &c1], [gx, fx], den * den, &rq, &rqn, &mut got);
+            assert_eq!(got, want, "case {case} agg {agg} ({y}, {x})");
+        }
+    }
+}

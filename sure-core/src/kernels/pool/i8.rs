@@ -104,6 +104,18 @@ pub fn bilinear_up_token_i8(
     }
 }
 
+/// `out[o] = w[0] a[o] + w[1] b[o]` for every `o < out.len()`: one axis of the separable
+/// form of [`bilinear_mix_add_i32`]. With `a`, `b` the projections of tokens `(y0, x)` and
+/// `(y1, x)` and `w = [gy, fy]` it is the column mix that
+/// [`crate::kernels::linear::mix2_leaky_rq_i8_fast`] mixes along the row: `gx (gy p00 + fy p10)
+/// + fx (gy p01 + fy p11)` is the same integer as the four-term sum.
+pub fn mix2_i32(a: &[i32], b: &[i32], w: [i32; 2], out: &mut [i32]) {
+    let n = out.len();
+    for ((o, &av), &bv) in out.iter_mut().zip(&a[..n]).zip(&b[..n]) {
+        *o = w[0] * av + w[1] * bv;
+    }
+}
+
 /// `out[o] += floor((w[0] p[0][o] + w[1] p[1][o] + w[2] p[2][o] + w[3] p[3][o] + den2 / 2) /
 /// den2)` for every `o < out.len()`: the bilinear mix of four int32 vectors with the integer
 /// weights of [`bilinear_up_token_i8`] (`den2 = (2 agg)^2`), rounded once, half up. Applied to
