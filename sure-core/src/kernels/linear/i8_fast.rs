@@ -92,6 +92,26 @@ pub fn dot_i8_rows(a: &[i8], b: &[i8], out: &mut [i32]) {
     }
 }
 
+/// Two rows of S where a paired kernel exists: [`dot_i8_rows`] of the rows `a[..d]` into
+/// `out0` and `a[d..2 d]` into `out1` (`a.len() = 2 d`, the same `b`), in one pass over `b`.
+/// On the M7 with `d = 32` and an even number of rows of `b` (`out0.len() == out1.len()`) that
+/// is one `asm!` loop which reads each word of `b` once for both rows (`i8_dsp.rs`,
+/// `dot_rows32_2x2`), and it returns true; elsewhere it writes nothing and returns false (the
+/// caller takes the rows one at a time: a fallback here, inlined, cost the matching 2 KB of
+/// flash).
+#[inline(always)]
+pub fn dot_i8_rows2(a: &[i8], b: &[i8], out0: &mut [i32], out1: &mut [i32]) -> bool {
+    #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+    if let Ok(a64) = <&[i8; 64]>::try_from(a) {
+        if out0.len() == out1.len() && out0.len() % 2 == 0 {
+            super::i8_dsp::dot_rows32_2x2(a64, b, out0, out1);
+            return true;
+        }
+    }
+    let _ = (a, b, out0, out1);
+    false
+}
+
 /// [`dot4_i8`] in plain Rust: one load of `a[k]` feeds four multiply-accumulates.
 #[inline(always)]
 pub fn dot4_i8_portable(a: &[i8], b: [&[i8]; 4]) -> [i32; 4] {

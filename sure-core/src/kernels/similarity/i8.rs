@@ -60,6 +60,17 @@ const CANDIDATE_MARGIN: f32 = 1e-3;
 /// for an empty row): the contract of [`sim_row_i8`] and its fast twin.
 pub type SimRow = fn(&[i8], &[i8], &mut [i32]) -> i32;
 
+/// Two rows of S (the two rows `a[..d]`, `a[d..2 d]` of A, `a.len() = 2 d`, against all of
+/// `b`) into `out0`, `out1`, returning both largest dots: the contract of [`sim_rows2_i8`] (two
+/// [`sim_row_i8`]) and its fast twin, which reads each row of B once for both.
+pub type SimRows2 = fn(&[i8], &[i8], &mut [i32], &mut [i32]) -> (i32, i32);
+
+/// Two rows of S by [`sim_row_i8`], one after the other: the plain form of [`SimRows2`].
+pub fn sim_rows2_i8(a: &[i8], b: &[i8], out0: &mut [i32], out1: &mut [i32]) -> (i32, i32) {
+    let (a0, a1) = a.split_at(a.len() / 2);
+    (sim_row_i8(a0, b, out0), sim_row_i8(a1, b, out1))
+}
+
 /// The reference twin: pass 1, then P at every entry; with `want_rows`, `on_row(i, S[i, ..],
 /// P[i, ..])` for every row. `scale` folds in both activation scales (`s_a s_b / (d tau)`) and
 /// must be positive (or zero); with a negative or NaN scale no entry is selected (every P is 0
@@ -80,7 +91,8 @@ pub fn dual_softmax_mnn_i8(
     }
     let rows = Rows { a, b, d, scale };
     let row_fn = |i: usize, out: &mut [i32]| rows.row(i, out, sim_row_i8);
-    pass1(&rows, n, m, s, row_fn, |_, _, _, _| {});
+    let rows2_fn = |i: usize, o0: &mut [i32], o1: &mut [i32]| rows.rows2(i, o0, o1, sim_rows2_i8);
+    pass1(&rows, n, m, s, row_fn, rows2_fn, |_, _, _, _| {});
     let mut best = Best::new(s, n, m);
     for i in 0..n {
         row_fn(i, bytemuck::cast_slice_mut(&mut best.s_row[..m]));
@@ -120,6 +132,7 @@ fn usable(scale: f32, s: &mut DualSoftmaxScratch<'_>, n: usize, m: usize) -> boo
 
 /// The fast twin's algorithm with the rows of S from `row_fn` (the contract of
 /// [`sim_row_i8`], which it must equal bit for bit); `tau_c` the selection threshold.
+#[allow(clippy::too_many_arguments)]
 pub(super) fn dual_softmax_mnn_i8_candidates(
     a: &[i8],
     b: &[i8],
@@ -128,6 +141,7 @@ pub(super) fn dual_softmax_mnn_i8_candidates(
     tau_c: f32,
     s: &mut DualSoftmaxScratch<'_>,
     row_fn: SimRow,
+    rows2_fn: SimRows2,
 ) {
     let (n, m) = (a.len() / d.max(1), b.len() / d.max(1));
     if !usable(scale, s, n, m) {
@@ -135,6 +149,7 @@ pub(super) fn dual_softmax_mnn_i8_candidates(
     }
     let rows = Rows { a, b, d, scale };
     let row_of = |i: usize, out: &mut [i32]| rows.row(i, out, row_fn);
+    let rows2_of = |i: usize, o0: &mut [i32], o1: &mut [i32]| rows.rows2(i, o0, o1, rows2_fn);
     // Every entry passes a threshold at or below 0 (and NaN): no list, all rows after pass 1.
     let listing = tau_c > 0.0;
     let floor = if listing {
@@ -148,7 +163,7 @@ pub(super) fn dual_softmax_mnn_i8_candidates(
     let keep = first.len().min(m);
     let mut list = List::new(first, keep, core::mem::take(&mut s.row_sum));
     let mut resume = (!listing).then_some(0);
-    pass1(&rows, n, m, s, row_of, |i, row, rmax, lse_r| {
+    pass1(&rows, n, m, s, row_of, rows2_of, |i, row, rmax, lse_r| {
         if resume.is_none() && !list.push_row(i, m, row, rmax, scale, lse_r + floor) {
             resume = Some(i);
         }
@@ -219,6 +234,12 @@ impl Rows<'_> {
         let d = self.d;
         f(&self.a[i * d..(i + 1) * d], self.b, out)
     }
+
+    /// Rows `i` and `i + 1` of S.
+    fn rows2(&self, i: usize, o0: &mut [i32], o1: &mut [i32], f: SimRows2) -> (i32, i32) {
+        let d = self.d;
+        f(&self.a[i * d..(i + 2) * d], self.b, o0, o1)
+    }
 }
 
 /// Pass 1 (module doc): `row_max[i]` becomes the log-sum-exp of row `i`, `col_max[j]` of
@@ -230,33 +251,56 @@ fn pass1(
     m: usize,
     s: &mut DualSoftmaxScratch<'_>,
     row_of: impl Fn(usize, &mut [i32]) -> i32,
+    rows2_of: impl Fn(usize, &mut [i32], &mut [i32]) -> (i32, i32),
     mut after_row: impl FnMut(usize, &[i32], i32, f32),
 ) {
     let tab = ExpTable::new(rows.scale);
     let col_sum = &mut s.col_sum[..m];
     col_sum.fill(0.0);
     let mut g = f32::NEG_INFINITY;
-    for i in 0..n {
-        let row: &mut [i32] = bytemuck::cast_slice_mut(&mut s.s_row[..m]);
-        let top = row_of(i, row);
-        // The largest S of the row: the largest dot, scaled (monotone for scale >= 0).
-        let rmax = if m == 0 {
-            f32::NEG_INFINITY
-        } else {
-            top as f32 * rows.scale
-        };
-        if rmax > g {
-            if g > f32::NEG_INFINITY {
-                let f = exp_f32_call(g - rmax);
-                col_sum.iter_mut().for_each(|c| *c *= f);
+    // Rows in pairs: row `i` into `s_row`, row `i + 1` into `col_best`, which `Best::new`
+    // clears after this pass; each row is then taken in order, so the column sums see the
+    // rows as one at a time would (one copy of the row's code: written twice, it doubled the
+    // matching's flash). An odd last row goes alone.
+    let mut i = 0;
+    while i < n {
+        let pair = i + 1 < n;
+        let (tops, rows_here) = {
+            let r0: &mut [i32] = bytemuck::cast_slice_mut(&mut s.s_row[..m]);
+            let r1: &mut [i32] = bytemuck::cast_slice_mut(&mut s.col_best[..m]);
+            if pair {
+                let (t0, t1) = rows2_of(i, r0, r1);
+                ([t0, t1], 2)
+            } else {
+                ([row_of(i, r0), 0], 1)
             }
-            g = rmax;
+        };
+        for (k, &top) in tops.iter().enumerate().take(rows_here) {
+            let row: &[i32] = if k == 0 {
+                bytemuck::cast_slice(&s.s_row[..m])
+            } else {
+                bytemuck::cast_slice(&s.col_best[..m])
+            };
+            // The largest S of the row: the largest dot, scaled (monotone for scale >= 0).
+            let rmax = if m == 0 {
+                f32::NEG_INFINITY
+            } else {
+                top as f32 * rows.scale
+            };
+            if rmax > g {
+                if g > f32::NEG_INFINITY {
+                    let f = exp_f32_call(g - rmax);
+                    col_sum.iter_mut().for_each(|c| *c *= f);
+                }
+                g = rmax;
+            }
+            let w = exp_f32_call(rmax - g);
+            let rsum = exp_sums(row, top, &tab, col_sum, w);
+            let lse_r = rmax + math::ln(rsum);
+            s.row_max[i + k] = lse_r;
+            after_row(i + k, row, top, lse_r);
         }
-        let w = exp_f32_call(rmax - g);
-        let rsum = exp_sums(row, top, &tab, col_sum, w);
-        let lse_r = rmax + math::ln(rsum);
-        s.row_max[i] = lse_r;
-        after_row(i, row, top, lse_r);
+        i += rows_here;
     }
     for (j, (lse, &cs)) in s.col_max[..m].iter_mut().zip(col_sum.iter()).enumerate() {
         *lse = if cs >= COL_SUM_FLOOR {

@@ -5,13 +5,28 @@
 
 use super::i8::dual_softmax_mnn_i8_candidates;
 use super::DualSoftmaxScratch;
-use crate::kernels::linear::dot_i8_rows;
+use crate::kernels::linear::{dot_i8_rows, dot_i8_rows2};
 
 /// Fast twin of [`super::sim_row_i8`]: `out[j] = <ai, b_j>`, four `j` per pass; returns the
-/// largest (`i32::MIN` for an empty row).
+/// largest (`i32::MIN` for an empty row). Out of line: it is the odd last row of
+/// [`sim_rows2_i8_fast`] and the rows streamed again after a full candidate list, and each
+/// inlined copy of its blocked loops cost the matching 2 KB of flash on the M7.
+#[inline(never)]
 pub fn sim_row_i8_fast(ai: &[i8], b: &[i8], out: &mut [i32]) -> i32 {
     dot_i8_rows(ai, b, out);
     row_max(out)
+}
+
+/// Fast twin of [`super::sim_rows2_i8`]: two rows of S, each row of B read once for both
+/// where `dot_i8_rows2` has a paired kernel (the M7, `d = 32`, an even number of rows of B);
+/// otherwise two [`sim_row_i8_fast`]. Returns both largest dots.
+#[inline(never)]
+pub fn sim_rows2_i8_fast(a: &[i8], b: &[i8], out0: &mut [i32], out1: &mut [i32]) -> (i32, i32) {
+    if dot_i8_rows2(a, b, out0, out1) {
+        return (row_max(out0), row_max(out1));
+    }
+    let (a0, a1) = a.split_at(a.len() / 2);
+    (sim_row_i8_fast(a0, b, out0), sim_row_i8_fast(a1, b, out1))
 }
 
 /// The largest of `v` (`i32::MIN` when empty), four independent maxima per pass (on the M7
@@ -39,5 +54,5 @@ pub fn dual_softmax_mnn_i8_fast(
     tau_c: f32,
     s: &mut DualSoftmaxScratch<'_>,
 ) {
-    dual_softmax_mnn_i8_candidates(a, b, d, scale, tau_c, s, sim_row_i8_fast);
+    dual_softmax_mnn_i8_candidates(a, b, d, scale, tau_c, s, sim_row_i8_fast, sim_rows2_i8_fast);
 }

@@ -15,8 +15,8 @@ pub use reference::{dual_softmax_mnn_f32, dual_softmax_mnn_traced_f32, DualSoftm
 mod tests;
 
 mod i8;
-pub use self::i8::{dual_softmax_mnn_i8, sim_row_i8};
+pub use self::i8::{dual_softmax_mnn_i8, sim_row_i8, sim_rows2_i8};
 mod i8_fast;
-pub use self::i8_fast::{dual_softmax_mnn_i8_fast, sim_row_i8_fast};
+pub use self::i8_fast::{dual_softmax_mnn_i8_fast, sim_row_i8_fast, sim_rows2_i8_fast};
 #[cfg(test)]
 mod tests_i8;

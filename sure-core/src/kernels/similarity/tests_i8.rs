@@ -171,6 +171,33 @@ impl KernelCase for SimRowCase {
 
 kernel_suite!(sim_row_i8_fast_suite, SimRowCase, 0x51_3F);
 
+/// Two rows of S at once (the fast twin reads each row of B once for both; on the M7 the
+/// `asm!` pairs of rows of B and an odd last row) equal two rows of the plain kernel.
+#[test]
+fn two_rows_of_s_equal_two_plain_rows() {
+    use super::{sim_rows2_i8, sim_rows2_i8_fast};
+    let mut rng = XorShift::new(0x2B0B);
+    for case in 0..500 {
+        let d = [0, 1, 4, 17, 32, 32, 64][case % 7];
+        let m = rng.range_usize(0, 23);
+        let row = |rng: &mut XorShift| -> Vec<i8> {
+            (0..d).map(|_| rng.range_i32(-128, 127) as i8).collect()
+        };
+        let (a0, a1) = (row(&mut rng), row(&mut rng));
+        let a: Vec<i8> = a0.iter().chain(&a1).copied().collect();
+        let b: Vec<i8> = (0..m * d + rng.range_usize(0, 5))
+            .map(|_| rng.range_i32(-128, 127) as i8)
+            .collect();
+        let (mut w0, mut w1) = (vec![i32::MAX; m], vec![i32::MAX; m]);
+        let want = (sim_row_i8(&a0, &b, &mut w0), sim_row_i8(&a1, &b, &mut w1));
+        for f in [sim_rows2_i8, sim_rows2_i8_fast] {
+            let (mut g0, mut g1) = (vec![i32::MIN; m], vec![i32::MIN; m]);
+            let got = f(&a, &b, &mut g0, &mut g1);
+            assert_eq!((got, &g0, &g1), (want, &w0, &w1), "case {case} d {d} m {m}");
+        }
+    }
+}
+
 /// Runs the reference twin (`fast == None`) or the fast one with `tau_c` and a candidate list
 /// of `cap` entries (`p_row`'s length; `M` and more make one round).
 fn run_twin(a: &[i8], b: &[i8], d: usize, scale: f32, fast: Option<(f32, usize)>) -> Out {
