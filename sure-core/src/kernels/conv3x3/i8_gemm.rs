@@ -3,14 +3,14 @@
 //!
 //! Each output column's `3 x 3 x c_in` patch is gathered once into `cols` (`[w_out][9 c_in]`,
 //! in the weights' `[ci][ky][kx]` order), and every output channel is then one dot product of
-//! its weight row with the patch: [`crate::kernels::linear::dot4_i8_patch`], four output
+//! its weight row with the patch: [`crate::kernels::linear::dot4_i8_patches`], four output
 //! channels per pass, which on a DSP Cortex-M is a register-blocked `SMLAD` loop (two
 //! multiply-accumulates per instruction) where the per-tap loops of `i8_fast.rs` compile to
 //! one `SMLABB` per multiply-accumulate. Taps outside the image (missing rows, the border
 //! columns) hold the input zero point, so `sum k (x - x_zp)` over the nine taps is
 //! `sum k x - x_zp sum k` with every weight in the sum: no border case remains.
 
-use crate::kernels::linear::{dot4_i8_patch, dot_i8};
+use crate::kernels::linear::{dot4_i8_patches, dot_i8};
 use crate::quant::Requant;
 
 /// Bytes of `cols` that [`conv3x3_row_i8_gemm`] needs for one output row.
@@ -89,21 +89,16 @@ pub fn conv3x3_row_i8_gemm(
         ];
         let w4 = &weight[co * kk..(co + 4) * kk];
         let r4 = [rq[co], rq[co + 1], rq[co + 2], rq[co + 3]];
-        // The four output rows, split once (no index checks per output).
+        // The four output rows, split once.
         let (o0, rest) = out[co * w_out..(co + 4) * w_out].split_at_mut(w_out);
         let (o1, rest) = rest.split_at_mut(w_out);
         let (o2, o3) = rest.split_at_mut(w_out);
-        let outs = o0
-            .iter_mut()
-            .zip(o1.iter_mut())
-            .zip(o2.iter_mut().zip(o3.iter_mut()));
-        for (patch, ((y0, y1), (y2, y3))) in cols.chunks_exact(kk).zip(outs) {
-            let acc = dot4_i8_patch(patch, w4);
-            *y0 = rq_out(b[0] + acc[0], r4[0]);
-            *y1 = rq_out(b[1] + acc[1], r4[1]);
-            *y2 = rq_out(b[2] + acc[2], r4[2]);
-            *y3 = rq_out(b[3] + acc[3], r4[3]);
-        }
+        dot4_i8_patches(cols, kk, w4, |x, acc| {
+            o0[x] = rq_out(b[0] + acc[0], r4[0]);
+            o1[x] = rq_out(b[1] + acc[1], r4[1]);
+            o2[x] = rq_out(b[2] + acc[2], r4[2]);
+            o3[x] = rq_out(b[3] + acc[3], r4[3]);
+        });
         co += 4;
     }
     while co < c_out {

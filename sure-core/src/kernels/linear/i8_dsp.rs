@@ -737,6 +737,96 @@ pub(super) fn dot_rows32_2x2(a: &[i8; 64], b: &[i8], out0: &mut [i32], out1: &mu
     }
 }
 
+/// Bytes of the longest patch [`unpack_rows4`] takes (`9 c_in` for `c_in` = 32).
+pub(super) const PATCH_MAX: usize = 288;
+
+/// Four weight rows `w[r kk..(r + 1) kk]` (`kk` a multiple of 8, at most [`PATCH_MAX`]) as
+/// [`dot4_patch_unpacked`] reads them: per 4-byte word `k` and row `r`, `out[8 k + 2 r]` holds
+/// the sign-extended bytes 0 and 2 (`SXTB16 w`) and `out[8 k + 2 r + 1]` bytes 1 and 3
+/// (`SXTB16 w, ror #8`), each pair as two halfwords (low, high). Once per output row and group
+/// of four channels, so that no weight is unpacked per patch.
+pub(super) fn unpack_rows4(w: &[i8], kk: usize, out: &mut [u32; 8 * PATCH_MAX / 4]) {
+    let half = |v: i8| v as i16 as u16 as u32;
+    for (k, words) in out[..2 * kk].chunks_exact_mut(8).enumerate() {
+        for (r, pair) in words.chunks_exact_mut(2).enumerate() {
+            let b = &w[r * kk + 4 * k..r * kk + 4 * k + 4];
+            pair[0] = half(b[0]) | half(b[2]) << 16;
+            pair[1] = half(b[1]) | half(b[3]) << 16;
+        }
+    }
+}
+
+/// `<a, w_r>` for the four weight rows unpacked by [`unpack_rows4`] (`wu`, `2 a.len()` words)
+/// and one im2col patch `a` (`a.len()` a multiple of 8, at least 8): per 4 bytes of `a`, one
+/// load and two `SXTB16` of the patch and, per row, one `LDRD` of its unpacked halves and two
+/// `SMLAD`, so a pass over 8 bytes is 30 instructions of work and 2 of loop for 32
+/// multiply-accumulates (the immediate-offset blocks of `dot4_rows_loop!`, which unpack the
+/// weights at every patch, take 49).
+#[inline(always)]
+pub(super) fn dot4_patch_unpacked(a: &[i8], wu: &[u32]) -> [i32; 4] {
+    let n = a.len() / 8;
+    let wu = &wu[..16 * n];
+    let (mut s0, mut s1, mut s2, mut s3) = (0i32, 0i32, 0i32, 0i32);
+    if n == 0 {
+        return [0; 4];
+    }
+    // SAFETY: pass `p` (of `n >= 1`) reads bytes `8 p..8 p + 8` of `a` (`a` holds at least
+    // `8 n`) and words `16 p..16 p + 16` of `wu` (4-byte aligned as `LDRD` needs; `wu` holds
+    // `16 n`), both by post-increment; only register operands are written (`readonly`, no
+    // stack). SMLAD's Q flag cannot be set: at most 288 products of int8 values stay far below
+    // 2^31.
+    unsafe {
+        asm!(
+            "2:",
+            "ldr {x}, [{pa}], #4",
+            "sxtb16 {pe}, {x}",
+            "sxtb16 {x}, {x}, ror #8",
+            "ldrd {we}, {wo}, [{pw}], #8",
+            "smlad {s0}, {pe}, {we}, {s0}",
+            "smlad {s0}, {x}, {wo}, {s0}",
+            "ldrd {we}, {wo}, [{pw}], #8",
+            "smlad {s1}, {pe}, {we}, {s1}",
+            "smlad {s1}, {x}, {wo}, {s1}",
+            "ldrd {we}, {wo}, [{pw}], #8",
+            "smlad {s2}, {pe}, {we}, {s2}",
+            "smlad {s2}, {x}, {wo}, {s2}",
+            "ldrd {we}, {wo}, [{pw}], #8",
+            "smlad {s3}, {pe}, {we}, {s3}",
+            "smlad {s3}, {x}, {wo}, {s3}",
+            "ldr {x}, [{pa}], #4",
+            "sxtb16 {pe}, {x}",
+            "sxtb16 {x}, {x}, ror #8",
+            "ldrd {we}, {wo}, [{pw}], #8",
+            "smlad {s0}, {pe}, {we}, {s0}",
+            "smlad {s0}, {x}, {wo}, {s0}",
+            "ldrd {we}, {wo}, [{pw}], #8",
+            "smlad {s1}, {pe}, {we}, {s1}",
+            "smlad {s1}, {x}, {wo}, {s1}",
+            "ldrd {we}, {wo}, [{pw}], #8",
+            "smlad {s2}, {pe}, {we}, {s2}",
+            "smlad {s2}, {x}, {wo}, {s2}",
+            "ldrd {we}, {wo}, [{pw}], #8",
+            "smlad {s3}, {pe}, {we}, {s3}",
+            "smlad {s3}, {x}, {wo}, {s3}",
+            "subs {n}, {n}, #1",
+            "bne 2b",
+            pa = inout(reg) a.as_ptr() => _,
+            pw = inout(reg) wu.as_ptr() => _,
+            n = inout(reg) n => _,
+            s0 = inout(reg) s0,
+            s1 = inout(reg) s1,
+            s2 = inout(reg) s2,
+            s3 = inout(reg) s3,
+            x = out(reg) _,
+            pe = out(reg) _,
+            we = out(reg) _,
+            wo = out(reg) _,
+            options(readonly, nostack),
+        );
+    }
+    [s0, s1, s2, s3]
+}
+
 /// Defines `$name(a: &[i8; $d], b: &[i8; 4 $d]) -> [i32; 4]`: `<a, b_r>` for the four consecutive
 /// rows `b_r = b[r $d..(r + 1) $d]` of a `$d`-byte dot (`$d` a multiple of 8), as a loop over 8
 /// bytes per pass inside one `asm!` block: the rows' addresses are immediate offsets of one

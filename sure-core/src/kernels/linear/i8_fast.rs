@@ -64,6 +64,34 @@ pub fn dot4_i8_patch(a: &[i8], b: &[i8]) -> [i32; 4] {
     dot4_i8_rows(a, b)
 }
 
+/// `each(x, [<p_x, w_0>, .., <p_x, w_3>])` for every im2col patch `p_x = cols[x kk..(x + 1)
+/// kk]` and the four weight rows `w_r = w4[r kk..(r + 1) kk]` (exact int32): the 3x3 convs'
+/// output channels four at a time. On the M7 with `kk` a multiple of 8 up to 288 (`9 c_in`,
+/// `c_in` = 8, 16, 32) the four rows are unpacked once into a stack buffer (2,304 bytes at
+/// most) and every patch takes `dot4_patch_unpacked` (`i8_dsp.rs`), 32 instructions per 32
+/// multiply-accumulates where [`dot4_i8_patch`] takes 49; elsewhere [`dot4_i8_rows`] per
+/// patch (the same dots).
+#[inline(always)]
+pub fn dot4_i8_patches(cols: &[i8], kk: usize, w4: &[i8], mut each: impl FnMut(usize, [i32; 4])) {
+    if kk == 0 {
+        return;
+    }
+    #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+    if kk % 8 == 0 && kk <= super::i8_dsp::PATCH_MAX {
+        let mut wu = [0u32; 8 * super::i8_dsp::PATCH_MAX / 4];
+        super::i8_dsp::unpack_rows4(&w4[..4 * kk], kk, &mut wu);
+        for (x, patch) in cols.chunks_exact(kk).enumerate() {
+            each(x, super::i8_dsp::dot4_patch_unpacked(patch, &wu));
+        }
+        return;
+    }
+    // Other lengths (and every length off the M7, where the two are one function) by
+    // `dot4_i8_rows`: `dot4_i8_patch`'s immediate-offset loops serve no length this misses.
+    for (x, patch) in cols.chunks_exact(kk).enumerate() {
+        each(x, dot4_i8_rows(patch, w4));
+    }
+}
+
 /// `out[j] = <a, b_j>` for the consecutive rows `b_j = b[j d..(j + 1) d]`, `d = a.len()`, of
 /// `b` (at least `d out.len()` values; exact int32): a row of S. On the M7 with `d = 32` the
 /// groups of four run in one `asm!` loop (`i8_dsp.rs`); elsewhere, and for the last
