@@ -18,7 +18,7 @@ use crate::blob::{TensorKey, TensorKind};
 use crate::config::{AttentionMode, LayerType, MAX_LAYERS};
 use crate::error::Error;
 use crate::kernels::linear::{
-    dot_f32, dot_i8, dots_cols_i8_fast, linear_i8_fast, linear_rq_i8_fast, mix2_leaky_rq_i8_fast,
+    dot_f32, dot_i8, dots_cols_i8_fast, linear_rq_i8_fast, mix2_leaky_rq_i8_fast, PreparedRows,
 };
 use crate::kernels::norm::layer_norm_i32_i8;
 use crate::kernels::pool::{
@@ -695,6 +695,12 @@ impl<'w> Int8Attention<'w> {
             *v = lw.x_to_cat.apply_i8(k as u8 as i8 as i32, false);
         }
         let w1 = lw.mlp0.w;
+        // The cell's two dense layers, prepared once for the 1,200 cells (on the M7 their
+        // rows unpacked: `PreparedRows`).
+        let mut w1x = PreparedRows::new();
+        w1x.prepare(w1, d2, d, d2);
+        let mut w2 = PreparedRows::new();
+        w2.prepare(lw.mlp2.w, d2, d2, d);
         // Slot `y % 2` of `mproj` holds `W1m m_t` (`[wr][2 d]` i32) of token row `slot_row[y % 2]`.
         let mproj = &mut s.mproj[..2 * wr * d2];
         let mut slot_row = [usize::MAX; 2];
@@ -743,7 +749,7 @@ impl<'w> Int8Attention<'w> {
                 for (cv, &xv) in cat_x.iter_mut().zip(x_copy.iter()) {
                     *cv = to_cat[xv as u8 as usize];
                 }
-                dots_cols_i8_fast(cat_x, w1, d2, acc);
+                w1x.dots(cat_x, w1, d2, acc);
                 let col = |tc: usize| &colmix[(tc % 2) * d2..(tc % 2 + 1) * d2];
                 mix2_leaky_rq_i8_fast(
                     acc,
@@ -755,7 +761,7 @@ impl<'w> Int8Attention<'w> {
                     hidden,
                 );
                 let acc = &mut acc[..d];
-                linear_i8_fast(hidden, lw.mlp2.w, None, acc);
+                w2.dots(hidden, lw.mlp2.w, d2, acc);
                 layer_norm_i32_i8(
                     acc,
                     in_scale,

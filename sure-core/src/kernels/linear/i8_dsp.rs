@@ -740,16 +740,16 @@ pub(super) fn dot_rows32_2x2(a: &[i8; 64], b: &[i8], out0: &mut [i32], out1: &mu
 /// Bytes of the longest patch [`unpack_rows4`] takes (`9 c_in` for `c_in` = 32).
 pub(super) const PATCH_MAX: usize = 288;
 
-/// Four weight rows `w[r kk..(r + 1) kk]` (`kk` a multiple of 8, at most [`PATCH_MAX`]) as
+/// Four weight rows `w[r stride..r stride + kk]` (`kk` a multiple of 8) as
 /// [`dot4_patch_unpacked`] reads them: per 4-byte word `k` and row `r`, `out[8 k + 2 r]` holds
 /// the sign-extended bytes 0 and 2 (`SXTB16 w`) and `out[8 k + 2 r + 1]` bytes 1 and 3
-/// (`SXTB16 w, ror #8`), each pair as two halfwords (low, high). Once per output row and group
-/// of four channels, so that no weight is unpacked per patch.
-pub(super) fn unpack_rows4(w: &[i8], kk: usize, out: &mut [u32; 8 * PATCH_MAX / 4]) {
+/// (`SXTB16 w, ror #8`), each pair as two halfwords (low, high); `2 kk` words. Once per group
+/// of four rows for many inputs, so that no weight is unpacked per input.
+pub(super) fn unpack_rows4(w: &[i8], stride: usize, kk: usize, out: &mut [u32]) {
     let half = |v: i8| v as i16 as u16 as u32;
     for (k, words) in out[..2 * kk].chunks_exact_mut(8).enumerate() {
         for (r, pair) in words.chunks_exact_mut(2).enumerate() {
-            let b = &w[r * kk + 4 * k..r * kk + 4 * k + 4];
+            let b = &w[r * stride + 4 * k..r * stride + 4 * k + 4];
             pair[0] = half(b[0]) | half(b[2]) << 16;
             pair[1] = half(b[1]) | half(b[3]) << 16;
         }

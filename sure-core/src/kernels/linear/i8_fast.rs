@@ -78,8 +78,8 @@ pub fn dot4_i8_patches(cols: &[i8], kk: usize, w4: &[i8], mut each: impl FnMut(u
     }
     #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
     if kk % 8 == 0 && kk <= super::i8_dsp::PATCH_MAX {
-        let mut wu = [0u32; 8 * super::i8_dsp::PATCH_MAX / 4];
-        super::i8_dsp::unpack_rows4(&w4[..4 * kk], kk, &mut wu);
+        let mut wu = [0u32; 2 * super::i8_dsp::PATCH_MAX];
+        super::i8_dsp::unpack_rows4(&w4[..4 * kk], kk, kk, &mut wu);
         for (x, patch) in cols.chunks_exact(kk).enumerate() {
             each(x, super::i8_dsp::dot4_patch_unpacked(patch, &wu));
         }
@@ -302,5 +302,81 @@ pub fn mix2_leaky_rq_i8_fast(
         run(acc, v, w, [rq_pos, rq_neg], out, |m| {
             (m + half).div_euclid(den2)
         });
+    }
+}
+
+/// Words of [`PreparedRows`]' buffer: a dense layer of up to 2,048 weights (the attention
+/// MLP's layers at `d = 32`: 64 x 32 and 32 x 64).
+#[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+const PREPARED_WORDS: usize = 1024;
+
+/// A dense layer's rows prepared for many inputs: [`PreparedRows::dots`] is
+/// [`dots_cols_i8_fast`] (rows `w[o stride..o stride + n_in]`), bit for bit. On the M7, for
+/// `n_out` a multiple of 4, `n_in` a multiple of 8 and `n_out n_in <= 2048`, the rows are
+/// unpacked once by [`PreparedRows::prepare`] (`SXTB16` halves side by side, 4 KB) and every
+/// input takes one `LDRD` and two `SMLAD` per row and 4 bytes (`dot4_patch_unpacked`): 32
+/// instructions per 32 multiply-accumulates where the immediate-offset blocks, which unpack the
+/// weights at every input, take 46. Elsewhere, or for other shapes, it holds nothing and
+/// `dots` is [`dots_cols_i8_fast`].
+pub struct PreparedRows {
+    #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+    words: [u32; PREPARED_WORDS],
+    /// `(n_in, n_out)` of the prepared rows, if any.
+    shape: Option<(usize, usize)>,
+}
+
+impl PreparedRows {
+    /// Nothing prepared (`dots` falls back to [`dots_cols_i8_fast`]).
+    pub fn new() -> Self {
+        PreparedRows {
+            #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+            words: [0; PREPARED_WORDS],
+            shape: None,
+        }
+    }
+
+    /// Prepares the `n_out` rows `w[o stride..o stride + n_in]` where the shape allows it.
+    pub fn prepare(&mut self, w: &[i8], stride: usize, n_in: usize, n_out: usize) {
+        self.shape = None;
+        #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+        if n_out % 4 == 0
+            && n_in % 8 == 0
+            && n_in > 0
+            && n_out * n_in <= 2 * PREPARED_WORDS
+            && n_out > 0
+            && w.len() >= (n_out - 1) * stride + n_in
+        {
+            for (g, words) in self.words[..n_out * n_in / 2]
+                .chunks_exact_mut(2 * n_in)
+                .enumerate()
+            {
+                super::i8_dsp::unpack_rows4(&w[4 * g * stride..], stride, n_in, words);
+            }
+            self.shape = Some((n_in, n_out));
+        }
+        let _ = (w, stride, n_in, n_out);
+    }
+
+    /// `out[o] = <x, w[o stride..o stride + x.len()]>` for `o < out.len()`: [`dots_cols_i8_fast`]
+    /// of the rows given to `prepare` (the prepared words when the shape matches).
+    #[inline(always)]
+    pub fn dots(&self, x: &[i8], w: &[i8], stride: usize, out: &mut [i32]) {
+        #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+        if let Some((n_in, n_out)) = self.shape.filter(|&s| s == (x.len(), out.len())) {
+            for (o4, words) in out
+                .chunks_exact_mut(4)
+                .zip(self.words[..n_out * n_in / 2].chunks_exact(2 * n_in))
+            {
+                o4.copy_from_slice(&super::i8_dsp::dot4_patch_unpacked(x, words));
+            }
+            return;
+        }
+        dots_cols_i8_fast(x, w, stride, out);
+    }
+}
+
+impl Default for PreparedRows {
+    fn default() -> Self {
+        Self::new()
     }
 }

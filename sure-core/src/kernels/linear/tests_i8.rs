@@ -407,3 +407,31 @@ fn separable_mix_then_leaky_rq_is_the_four_way_mix_then_leaky_rq() {
         }
     }
 }
+
+/// `PreparedRows::dots` is `dots_cols_i8` of the prepared rows, for the shapes the M7 unpacks
+/// (4 x k rows of 8 x k columns, the attention MLP's 64 x 32 and 32 x 64) and others, with and
+/// without a stride beyond the row, and when the input or output length does not match the
+/// prepared shape (the fallback).
+#[test]
+fn prepared_rows_equal_the_plain_dots() {
+    use super::PreparedRows;
+    let mut rng = XorShift::new(0x93E9);
+    for case in 0..300 {
+        let (n_in, n_out) = [(32, 64), (64, 32), (8, 4), (16, 12), (24, 7), (5, 8)][case % 6];
+        let stride = n_in + [0, 32, 3][case % 3];
+        let w: Vec<i8> = (0..(n_out - 1) * stride + n_in)
+            .map(|_| rng.range_i32(-128, 127) as i8)
+            .collect();
+        let x: Vec<i8> = (0..n_in).map(|_| rng.range_i32(-128, 127) as i8).collect();
+        let mut p = PreparedRows::new();
+        p.prepare(&w, stride, n_in, n_out);
+        let (mut want, mut got) = (std::vec![0i32; n_out], std::vec![i32::MIN; n_out]);
+        dots_cols_i8(&x, &w, stride, &mut want);
+        p.dots(&x, &w, stride, &mut got);
+        assert_eq!(got, want, "case {case} {n_out} x {n_in}, stride {stride}");
+        // A shorter output than prepared takes the fallback.
+        let mut short = std::vec![0i32; n_out - 1];
+        p.dots(&x, &w, stride, &mut short);
+        assert_eq!(short[..], want[..n_out - 1], "case {case}: fallback");
+    }
+}
