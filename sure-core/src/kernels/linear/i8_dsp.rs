@@ -12,6 +12,7 @@
 #![allow(unsafe_code)]
 
 use core::arch::asm;
+use core::mem::MaybeUninit;
 
 #[inline(always)]
 fn sxtb16(x: u32) -> u32 {
@@ -743,16 +744,87 @@ pub(super) const PATCH_MAX: usize = 288;
 /// Four weight rows `w[r stride..r stride + kk]` (`kk` a multiple of 8) as
 /// [`dot4_patch_unpacked`] reads them: per 4-byte word `k` and row `r`, `out[8 k + 2 r]` holds
 /// the sign-extended bytes 0 and 2 (`SXTB16 w`) and `out[8 k + 2 r + 1]` bytes 1 and 3
-/// (`SXTB16 w, ror #8`), each pair as two halfwords (low, high); `2 kk` words. Once per group
-/// of four rows for many inputs, so that no weight is unpacked per input.
-pub(super) fn unpack_rows4(w: &[i8], stride: usize, kk: usize, out: &mut [u32]) {
-    let half = |v: i8| v as i16 as u16 as u32;
+/// (`SXTB16 w, ror #8`), each pair as two halfwords (low, high); writes every one of the
+/// `2 kk` words of `out`. Once per group of four rows for many inputs, so that no weight is
+/// unpacked per input.
+fn unpack_rows4(w: &[i8], stride: usize, kk: usize, out: &mut [MaybeUninit<u32>]) {
     for (k, words) in out[..2 * kk].chunks_exact_mut(8).enumerate() {
         for (r, pair) in words.chunks_exact_mut(2).enumerate() {
-            let b = &w[r * stride + 4 * k..r * stride + 4 * k + 4];
-            pair[0] = half(b[0]) | half(b[2]) << 16;
-            pair[1] = half(b[1]) | half(b[3]) << 16;
+            let x = word(&w[r * stride + 4 * k..r * stride + 4 * k + 4]);
+            pair[0].write(sxtb16(x));
+            pair[1].write(sxtb16_ror8(x));
         }
+    }
+}
+
+/// Runs `f` on the four rows `w[r stride..r stride + kk]` unpacked by [`unpack_rows4`]
+/// (`kk` a multiple of 8, at most [`PATCH_MAX`]) in a stack buffer that is not zeroed first
+/// (zeroing 2,304 bytes per output row cost the backbone more than the unpacking).
+#[inline(always)]
+pub(super) fn with_rows4_unpacked<R>(
+    w: &[i8],
+    stride: usize,
+    kk: usize,
+    f: impl FnOnce(&[u32]) -> R,
+) -> R {
+    let kk = kk.min(PATCH_MAX) & !7;
+    let mut buf = [MaybeUninit::<u32>::uninit(); 2 * PATCH_MAX];
+    let words = &mut buf[..2 * kk];
+    unpack_rows4(w, stride, kk, words);
+    // SAFETY: `unpack_rows4` wrote every one of the `2 kk` words, and `MaybeUninit<u32>` has
+    // the layout of `u32`.
+    let words = unsafe { &*(words as *const [MaybeUninit<u32>] as *const [u32]) };
+    f(words)
+}
+
+/// Words of [`UnpackedRows`]: a dense layer of up to 2,048 weights (the attention MLP's
+/// layers at `d = 32`: 64 x 32 and 32 x 64), 4 KB.
+const UNPACKED_WORDS: usize = 1024;
+
+/// The rows of a dense layer, four at a time, unpacked by [`unpack_rows4`] into a buffer that
+/// is not zeroed first (4 KB per layer and update call).
+pub(super) struct UnpackedRows {
+    words: [MaybeUninit<u32>; UNPACKED_WORDS],
+    /// Initialised words (a prefix of `words`).
+    len: usize,
+}
+
+impl UnpackedRows {
+    pub(super) fn new() -> Self {
+        UnpackedRows {
+            words: [MaybeUninit::uninit(); UNPACKED_WORDS],
+            len: 0,
+        }
+    }
+
+    /// Unpacks the `n_out` rows `w[o stride..o stride + n_in]`; false (and nothing kept) when
+    /// `n_out` is not a multiple of 4, `n_in` not a multiple of 8, the layer has more than
+    /// 2,048 weights or `w` is too short.
+    pub(super) fn fill(&mut self, w: &[i8], stride: usize, n_in: usize, n_out: usize) -> bool {
+        self.len = 0;
+        let fits = n_out % 4 == 0
+            && n_in % 8 == 0
+            && n_in > 0
+            && n_out > 0
+            && n_out * n_in <= 2 * UNPACKED_WORDS
+            && w.len() >= (n_out - 1) * stride + n_in;
+        if !fits {
+            return false;
+        }
+        let len = n_out * n_in / 2;
+        for (g, words) in self.words[..len].chunks_exact_mut(2 * n_in).enumerate() {
+            unpack_rows4(&w[4 * g * stride..], stride, n_in, words);
+        }
+        self.len = len;
+        true
+    }
+
+    /// The unpacked words (empty before a successful `fill`).
+    pub(super) fn words(&self) -> &[u32] {
+        let words = &self.words[..self.len];
+        // SAFETY: `fill` wrote every one of the first `len` words (`unpack_rows4` writes all
+        // `2 n_in` words of each group), and `MaybeUninit<u32>` has the layout of `u32`.
+        unsafe { &*(words as *const [MaybeUninit<u32>] as *const [u32]) }
     }
 }
 

@@ -78,11 +78,11 @@ pub fn dot4_i8_patches(cols: &[i8], kk: usize, w4: &[i8], mut each: impl FnMut(u
     }
     #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
     if kk % 8 == 0 && kk <= super::i8_dsp::PATCH_MAX {
-        let mut wu = [0u32; 2 * super::i8_dsp::PATCH_MAX];
-        super::i8_dsp::unpack_rows4(&w4[..4 * kk], kk, kk, &mut wu);
-        for (x, patch) in cols.chunks_exact(kk).enumerate() {
-            each(x, super::i8_dsp::dot4_patch_unpacked(patch, &wu));
-        }
+        super::i8_dsp::with_rows4_unpacked(&w4[..4 * kk], kk, kk, |wu| {
+            for (x, patch) in cols.chunks_exact(kk).enumerate() {
+                each(x, super::i8_dsp::dot4_patch_unpacked(patch, wu));
+            }
+        });
         return;
     }
     // Other lengths (and every length off the M7, where the two are one function) by
@@ -305,11 +305,6 @@ pub fn mix2_leaky_rq_i8_fast(
     }
 }
 
-/// Words of [`PreparedRows`]' buffer: a dense layer of up to 2,048 weights (the attention
-/// MLP's layers at `d = 32`: 64 x 32 and 32 x 64).
-#[cfg(all(target_arch = "arm", target_feature = "dsp"))]
-const PREPARED_WORDS: usize = 1024;
-
 /// A dense layer's rows prepared for many inputs: [`PreparedRows::dots`] is
 /// [`dots_cols_i8_fast`] (rows `w[o stride..o stride + n_in]`), bit for bit. On the M7, for
 /// `n_out` a multiple of 4, `n_in` a multiple of 8 and `n_out n_in <= 2048`, the rows are
@@ -320,7 +315,7 @@ const PREPARED_WORDS: usize = 1024;
 /// `dots` is [`dots_cols_i8_fast`].
 pub struct PreparedRows {
     #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
-    words: [u32; PREPARED_WORDS],
+    rows: super::i8_dsp::UnpackedRows,
     /// `(n_in, n_out)` of the prepared rows, if any.
     shape: Option<(usize, usize)>,
 }
@@ -330,7 +325,7 @@ impl PreparedRows {
     pub fn new() -> Self {
         PreparedRows {
             #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
-            words: [0; PREPARED_WORDS],
+            rows: super::i8_dsp::UnpackedRows::new(),
             shape: None,
         }
     }
@@ -339,19 +334,7 @@ impl PreparedRows {
     pub fn prepare(&mut self, w: &[i8], stride: usize, n_in: usize, n_out: usize) {
         self.shape = None;
         #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
-        if n_out % 4 == 0
-            && n_in % 8 == 0
-            && n_in > 0
-            && n_out * n_in <= 2 * PREPARED_WORDS
-            && n_out > 0
-            && w.len() >= (n_out - 1) * stride + n_in
-        {
-            for (g, words) in self.words[..n_out * n_in / 2]
-                .chunks_exact_mut(2 * n_in)
-                .enumerate()
-            {
-                super::i8_dsp::unpack_rows4(&w[4 * g * stride..], stride, n_in, words);
-            }
+        if self.rows.fill(w, stride, n_in, n_out) {
             self.shape = Some((n_in, n_out));
         }
         let _ = (w, stride, n_in, n_out);
@@ -362,10 +345,10 @@ impl PreparedRows {
     #[inline(always)]
     pub fn dots(&self, x: &[i8], w: &[i8], stride: usize, out: &mut [i32]) {
         #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
-        if let Some((n_in, n_out)) = self.shape.filter(|&s| s == (x.len(), out.len())) {
+        if let Some((n_in, _)) = self.shape.filter(|&s| s == (x.len(), out.len())) {
             for (o4, words) in out
                 .chunks_exact_mut(4)
-                .zip(self.words[..n_out * n_in / 2].chunks_exact(2 * n_in))
+                .zip(self.rows.words().chunks_exact(2 * n_in))
             {
                 o4.copy_from_slice(&super::i8_dsp::dot4_patch_unpacked(x, words));
             }
