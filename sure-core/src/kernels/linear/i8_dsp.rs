@@ -6,9 +6,10 @@
 //! 8, bytes 1 and 3) into two 16-bit lanes; `SMLAD` adds both lane products to an int32
 //! accumulator. Lanes pair the same byte positions of `a` and `b`, so the sum is the exact dot.
 
-// The named SIMD module where STYLE.md allows `unsafe`: three register-only `asm!` wrappers
-// and one register-blocked dot product that reads its slices through pointers, each with its
-// SAFETY note.
+// The named SIMD module where STYLE.md allows `unsafe`: register-only `asm!` wrappers, the
+// register-blocked dot products and rows of S that read their slices through pointers (one of
+// them with its own stack frame), and the `MaybeUninit` buffers of unpacked weights, each with
+// its SAFETY note.
 #![allow(unsafe_code)]
 
 use core::arch::asm;
