@@ -744,7 +744,7 @@ impl UnpackedRows {
 /// and one im2col patch `a` (`a.len()` a multiple of 8, at least 8): per 4 bytes of `a`, one
 /// load and two `SXTB16` of the patch and, per row, one `LDRD` of its unpacked halves and two
 /// `SMLAD`, so a pass over 8 bytes is 30 instructions of work and 2 of loop for 32
-/// multiply-accumulates (the immediate-offset blocks of `dot4_rows_loop!`, which unpack the
+/// multiply-accumulates (the immediate-offset loops this replaced, which unpacked the
 /// weights at every patch, take 49).
 #[inline(always)]
 pub(super) fn dot4_patch_unpacked(a: &[i8], wu: &[u32]) -> [i32; 4] {
@@ -782,93 +782,3 @@ pub(super) fn dot4_patch_unpacked(a: &[i8], wu: &[u32]) -> [i32; 4] {
     }
     [s0, s1, s2, s3]
 }
-
-/// Defines `$name(a: &[i8; $d], b: &[i8; 4 $d]) -> [i32; 4]`: `<a, b_r>` for the four consecutive
-/// rows `b_r = b[r $d..(r + 1) $d]` of a `$d`-byte dot (`$d` a multiple of 8), as a loop over 8
-/// bytes per pass inside one `asm!` block: the rows' addresses are immediate offsets of one
-/// base register (`$d1` = `$d`, `$d2` = 2 `$d`, `$d3` = 3 `$d`, and the same plus 4), `a` is read
-/// with post-increment, so a pass is 46 instructions of work and 3 of loop for 32
-/// multiply-accumulates. The im2col patches of the 3x3 convs (`9 c_in` = 72, 144, 288 bytes).
-macro_rules! dot4_rows_loop {
-    ($name:ident, $d:literal, $n4:literal, $d1:literal, $d2:literal, $d3:literal, $f:literal, $d1f:literal, $d2f:literal, $d3f:literal) => {
-        #[inline(always)]
-        pub(super) fn $name(a: &[i8; $d], b: &[i8; $n4]) -> [i32; 4] {
-            let (mut s0, mut s1, mut s2, mut s3) = (0i32, 0i32, 0i32, 0i32);
-            // SAFETY: pass `p` (of `$d / 8`) reads bytes `8 p..8 p + 8` of `a` and of each row
-            // `b[r $d..]` (offsets `r $d` and `r $d + 4` from `pb = b + 8 p`), all inside the
-            // arrays; only register operands are written (`readonly`, no stack); SMLAD's Q
-            // flag cannot be set: `$d` products of int8 values stay far below 2^31.
-            unsafe {
-                asm!(
-                "2:",
-                "ldr {w}, [{pa}], #4",
-                "sxtb16 {ae}, {w}",
-                "sxtb16 {ao}, {w}, ror #8",
-                "ldr {w}, [{pb}]",
-                "sxtb16 {t}, {w}",
-                "smlad {s0}, {ae}, {t}, {s0}",
-                "sxtb16 {w}, {w}, ror #8",
-                "smlad {s0}, {ao}, {w}, {s0}",
-                concat!("ldr {w}, [{pb}, #", $d1, "]"),
-                "sxtb16 {t}, {w}",
-                "smlad {s1}, {ae}, {t}, {s1}",
-                "sxtb16 {w}, {w}, ror #8",
-                "smlad {s1}, {ao}, {w}, {s1}",
-                concat!("ldr {w}, [{pb}, #", $d2, "]"),
-                "sxtb16 {t}, {w}",
-                "smlad {s2}, {ae}, {t}, {s2}",
-                "sxtb16 {w}, {w}, ror #8",
-                "smlad {s2}, {ao}, {w}, {s2}",
-                concat!("ldr {w}, [{pb}, #", $d3, "]"),
-                "sxtb16 {t}, {w}",
-                "smlad {s3}, {ae}, {t}, {s3}",
-                "sxtb16 {w}, {w}, ror #8",
-                "smlad {s3}, {ao}, {w}, {s3}",
-                "ldr {w}, [{pa}], #4",
-                "sxtb16 {ae}, {w}",
-                "sxtb16 {ao}, {w}, ror #8",
-                concat!("ldr {w}, [{pb}, #", $f, "]"),
-                "sxtb16 {t}, {w}",
-                "smlad {s0}, {ae}, {t}, {s0}",
-                "sxtb16 {w}, {w}, ror #8",
-                "smlad {s0}, {ao}, {w}, {s0}",
-                concat!("ldr {w}, [{pb}, #", $d1f, "]"),
-                "sxtb16 {t}, {w}",
-                "smlad {s1}, {ae}, {t}, {s1}",
-                "sxtb16 {w}, {w}, ror #8",
-                "smlad {s1}, {ao}, {w}, {s1}",
-                concat!("ldr {w}, [{pb}, #", $d2f, "]"),
-                "sxtb16 {t}, {w}",
-                "smlad {s2}, {ae}, {t}, {s2}",
-                "sxtb16 {w}, {w}, ror #8",
-                "smlad {s2}, {ao}, {w}, {s2}",
-                concat!("ldr {w}, [{pb}, #", $d3f, "]"),
-                "sxtb16 {t}, {w}",
-                "smlad {s3}, {ae}, {t}, {s3}",
-                "sxtb16 {w}, {w}, ror #8",
-                "smlad {s3}, {ao}, {w}, {s3}",
-                "add {pb}, {pb}, #8",
-                "subs {n}, {n}, #1",
-                "bne 2b",
-                    pa = inout(reg) a.as_ptr() => _,
-                    pb = inout(reg) b.as_ptr() => _,
-                    n = inout(reg) $d / 8 => _,
-                    s0 = inout(reg) s0,
-                    s1 = inout(reg) s1,
-                    s2 = inout(reg) s2,
-                    s3 = inout(reg) s3,
-                    w = out(reg) _,
-                    t = out(reg) _,
-                    ae = out(reg) _,
-                    ao = out(reg) _,
-                    options(readonly, nostack),
-                );
-            }
-            [s0, s1, s2, s3]
-        }
-    };
-}
-
-dot4_rows_loop!(dot4_rows72, 72, 288, 72, 144, 216, 4, 76, 148, 220);
-dot4_rows_loop!(dot4_rows144, 144, 576, 144, 288, 432, 4, 148, 292, 436);
-dot4_rows_loop!(dot4_rows288, 288, 1152, 288, 576, 864, 4, 292, 580, 868);

@@ -43,34 +43,13 @@ pub fn dot4_i8_rows(a: &[i8], b: &[i8]) -> [i32; 4] {
     dot4_i8(a, [b0, b1, b2, b3])
 }
 
-/// [`dot4_i8_rows`] for the 3x3 convs' im2col patches: on the M7, `d = 9 c_in` = 72, 144 and
-/// 288 (`c_in` = 8, 16, 32) take a loop of immediate-offset blocks (`i8_dsp.rs`), 49
-/// instructions per 32 multiply-accumulates; other lengths are [`dot4_i8_rows`].
-#[inline(always)]
-pub fn dot4_i8_patch(a: &[i8], b: &[i8]) -> [i32; 4] {
-    #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
-    {
-        let b = &b[..4 * a.len()];
-        if let (Ok(a), Ok(b)) = (<&[i8; 72]>::try_from(a), <&[i8; 288]>::try_from(b)) {
-            return super::i8_dsp::dot4_rows72(a, b);
-        }
-        if let (Ok(a), Ok(b)) = (<&[i8; 144]>::try_from(a), <&[i8; 576]>::try_from(b)) {
-            return super::i8_dsp::dot4_rows144(a, b);
-        }
-        if let (Ok(a), Ok(b)) = (<&[i8; 288]>::try_from(a), <&[i8; 1152]>::try_from(b)) {
-            return super::i8_dsp::dot4_rows288(a, b);
-        }
-    }
-    dot4_i8_rows(a, b)
-}
-
 /// `each(x, [<p_x, w_0>, .., <p_x, w_3>])` for every im2col patch `p_x = cols[x kk..(x + 1)
 /// kk]` and the four weight rows `w_r = w4[r kk..(r + 1) kk]` (exact int32): the 3x3 convs'
 /// output channels four at a time. On the M7 with `kk` a multiple of 8 up to 288 (`9 c_in`,
 /// `c_in` = 8, 16, 32) the four rows are unpacked once into a stack buffer (2,304 bytes at
 /// most) and every patch takes `dot4_patch_unpacked` (`i8_dsp.rs`), 32 instructions per 32
-/// multiply-accumulates where [`dot4_i8_patch`] takes 49; elsewhere [`dot4_i8_rows`] per
-/// patch (the same dots).
+/// multiply-accumulates where the immediate-offset loops that unpacked the weights at every
+/// patch took 49; elsewhere [`dot4_i8_rows`] per patch (the same dots).
 #[inline(always)]
 pub fn dot4_i8_patches(cols: &[i8], kk: usize, w4: &[i8], mut each: impl FnMut(usize, [i32; 4])) {
     if kk == 0 {
@@ -85,8 +64,7 @@ pub fn dot4_i8_patches(cols: &[i8], kk: usize, w4: &[i8], mut each: impl FnMut(u
         });
         return;
     }
-    // Other lengths (and every length off the M7, where the two are one function) by
-    // `dot4_i8_rows`: `dot4_i8_patch`'s immediate-offset loops serve no length this misses.
+    // Other lengths, and every length off the M7.
     for (x, patch) in cols.chunks_exact(kk).enumerate() {
         each(x, dot4_i8_rows(patch, w4));
     }

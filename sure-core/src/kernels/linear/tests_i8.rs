@@ -254,7 +254,7 @@ fn linear_f16_is_within_half_precision_of_f32() {
 /// random and extreme values, rows longer than `a` included.
 #[test]
 fn dot4_equals_four_plain_dots_at_every_length() {
-    use super::{dot4_i8, dot4_i8_patch, dot4_i8_portable, dot4_i8_rows, dot_i8, dot_i8_rows};
+    use super::{dot4_i8, dot4_i8_patches, dot4_i8_portable, dot4_i8_rows, dot_i8, dot_i8_rows};
     let mut rng = XorShift::new(0xD074);
     for d in 0..=300 {
         for trial in 0..4 {
@@ -286,11 +286,11 @@ fn dot4_equals_four_plain_dots_at_every_length() {
                 want,
                 "rows, d = {d}, trial {trial}"
             );
-            assert_eq!(
-                dot4_i8_patch(&a, &packed),
-                want,
-                "patch, d = {d}, trial {trial}"
-            );
+            // The 3x3 convs' path: the four rows prepared once, one patch.
+            let mut patch = None;
+            dot4_i8_patches(&a, d, &packed, |x, acc| patch = Some((x, acc)));
+            let patch_want = (d > 0).then_some((0, want));
+            assert_eq!(patch, patch_want, "patch, d = {d}, trial {trial}");
             // A whole row of S (any count of columns; on the M7, d = 32 takes the asm loop).
             let m = rng.range_usize(0, 11);
             let many: Vec<i8> = (0..m * d + extra)
