@@ -324,6 +324,11 @@ pub struct PairOutcome {
     pub match_seconds: f64,
     /// Seconds for the whole pair (reading, resizing, matching, RANSAC).
     pub total_seconds: f64,
+    /// Gauss-Newton steps of the sub-pixel refinement, over the matches it ran on (before the
+    /// filter and `top_k`); `null` without refinement.
+    pub refine_steps: Option<usize>,
+    /// Matches the refinement ran on (every match of the matcher, before the filter).
+    pub refine_matches: Option<usize>,
 }
 
 /// Summary over a set of pairs.
@@ -345,6 +350,9 @@ pub struct Summary {
     pub mean_match_ms: f64,
     /// Mean total time per pair, milliseconds.
     pub mean_total_ms: f64,
+    /// Gauss-Newton steps of the refinement per match it ran on, over the subset's pairs
+    /// (`None` without refinement).
+    pub refine_steps_per_match: Option<f64>,
 }
 
 /// The uncertainty analysis over all output matches (after the filter; end-point errors in
@@ -557,6 +565,11 @@ fn summarise(subset: &str, pairs: &[&PairOutcome]) -> Summary {
         mean_inliers: pairs.iter().map(|p| p.n_inliers as f64).sum::<f64>() / n,
         mean_match_ms: pairs.iter().map(|p| p.match_seconds).sum::<f64>() / n * 1e3,
         mean_total_ms: pairs.iter().map(|p| p.total_seconds).sum::<f64>() / n * 1e3,
+        refine_steps_per_match: {
+            let steps: usize = pairs.iter().filter_map(|p| p.refine_steps).sum();
+            let matches: usize = pairs.iter().filter_map(|p| p.refine_matches).sum();
+            (matches > 0).then(|| steps as f64 / matches as f64)
+        },
     }
 }
 
@@ -586,7 +599,7 @@ pub fn evaluate(
             let PairResult {
                 mut matches,
                 match_time,
-                ..
+                refine,
             } = runner
                 .run(&a, &b, input)
                 .with_context(|| format!("pair {}/1-{k}", seq.name))?;
@@ -633,6 +646,9 @@ pub fn evaluate(
                 median_epe: scored.median_epe,
                 match_seconds: match_time.as_secs_f64(),
                 total_seconds: t0.elapsed().as_secs_f64(),
+                refine_steps: refine.map(|r| r.stats.steps),
+                refine_matches: refine
+                    .map(|r| r.stats.refined + r.stats.flat + r.stats.outside + r.stats.diverged),
             };
             pairs.push(outcome);
             progress(pairs.len(), total, pairs.last().expect("just pushed"));

@@ -73,6 +73,12 @@ pub fn eval_markdown(r: &EvalReport) -> String {
         })
         .collect();
     s.push_str(&table(&header, &rows));
+    if let Some(steps) = r.summaries.first().and_then(|x| x.refine_steps_per_match) {
+        let _ = writeln!(
+            s,
+            "\nRefinement: {steps:.2} Gauss-Newton steps per match it ran on (all pairs)."
+        );
+    }
     let u = &r.uncertainty;
     let _ = writeln!(
         s,
