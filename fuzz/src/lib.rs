@@ -53,8 +53,9 @@ pub fn mutate_blob(data: &mut [u8], size: usize, max_size: usize, seed: u32) -> 
     n
 }
 
-/// A splitmix64 stream over the input bytes' hash: reproducible choices from a fuzz input.
-pub struct Choices(u64);
+/// A SplitMix64 stream (`sure_geometry::SplitMix64`) over the input bytes' hash:
+/// reproducible choices from a fuzz input.
+pub struct Choices(sure_geometry::SplitMix64);
 
 impl Choices {
     pub fn new(data: &[u8]) -> Self {
@@ -62,15 +63,11 @@ impl Choices {
         for &b in data.iter().take(64) {
             h = (h ^ u64::from(b)).wrapping_mul(0x1000_0000_01b3);
         }
-        Choices(h)
+        Choices(sure_geometry::SplitMix64(h))
     }
 
     pub fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        self.0.next_u64()
     }
 
     pub fn below(&mut self, n: u64) -> u64 {

@@ -273,33 +273,17 @@ pub fn carve<'b, const N: usize>(
     Ok(out.map(|o| o.unwrap_or_default()))
 }
 
-/// One of the crate's few `unsafe` places (ARCHITECTURE.md, "Unsafe"): viewing aligned bytes
-/// as f32.
-#[allow(unsafe_code)]
+/// Viewing aligned bytes as f32 (`bytemuck`'s checked casts: alignment and length).
 pub mod cast {
     /// `bytes` as f32 if it is 4-byte aligned and a multiple of 4 bytes long.
     pub fn f32_slice(bytes: &[u8]) -> Option<&[f32]> {
-        if !(bytes.as_ptr() as usize).is_multiple_of(core::mem::align_of::<f32>())
-            || !bytes.len().is_multiple_of(4)
-        {
-            return None;
-        }
-        // SAFETY: the pointer is non-null and aligned for f32 (checked above), the
-        // `len / 4` f32 values cover exactly the bytes of `bytes`, which stay borrowed for the
-        // returned lifetime; every bit pattern is a valid f32.
-        Some(unsafe { core::slice::from_raw_parts(bytes.as_ptr().cast::<f32>(), bytes.len() / 4) })
+        bytemuck::try_cast_slice(bytes).ok()
     }
 
     /// `bytes` as mutable f32 if it is 4-byte aligned (the length is rounded down to 4 bytes).
     pub fn f32_slice_mut(bytes: &mut [u8]) -> Option<&mut [f32]> {
-        if !(bytes.as_ptr() as usize).is_multiple_of(core::mem::align_of::<f32>()) {
-            return None;
-        }
-        let n = bytes.len() / 4;
-        // SAFETY: aligned (checked), `n * 4 <= len` bytes in bounds, exclusively borrowed for the
-        // returned lifetime (so no aliasing), and every bit pattern is a valid f32 (and every
-        // f32 a valid byte sequence when the bytes are read back).
-        Some(unsafe { core::slice::from_raw_parts_mut(bytes.as_mut_ptr().cast::<f32>(), n) })
+        let n = bytes.len() / 4 * 4;
+        bytemuck::try_cast_slice_mut(&mut bytes[..n]).ok()
     }
 }
 

@@ -401,39 +401,13 @@ pub fn for_each_required<E>(
     Ok(())
 }
 
-/// CRC-32 (IEEE 802.3, reflected, as zlib's `crc32`) of `bytes`.
+/// CRC-32 (IEEE 802.3, reflected, as zlib's `crc32`: `crc`'s `CRC_32_ISO_HDLC`) of `bytes`.
 pub fn crc32(bytes: &[u8]) -> u32 {
-    crc32_update(0, bytes)
+    CRC32.checksum(bytes)
 }
 
-/// Continues a CRC-32: `crc32_update(crc32(a), b) == crc32(a ++ b)`.
-pub fn crc32_update(crc: u32, bytes: &[u8]) -> u32 {
-    let mut c = !crc;
-    for &byte in bytes {
-        c = CRC_TABLE[((c ^ byte as u32) & 0xFF) as usize] ^ (c >> 8);
-    }
-    !c
-}
-
-const CRC_TABLE: [u32; 256] = {
-    let mut t = [0u32; 256];
-    let mut n = 0;
-    while n < 256 {
-        let mut c = n as u32;
-        let mut k = 0;
-        while k < 8 {
-            c = if c & 1 != 0 {
-                0xEDB8_8320 ^ (c >> 1)
-            } else {
-                c >> 1
-            };
-            k += 1;
-        }
-        t[n] = c;
-        n += 1;
-    }
-    t
-};
+/// The blob's CRC-32, with `crc`'s one 256-entry table (1 KB of flash).
+const CRC32: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
 
 fn u16_at(b: &[u8], off: usize) -> u16 {
     let mut a = [0u8; 2];
@@ -893,4 +867,18 @@ pub fn encode_config(cfg: &Config) -> [u8; CONFIG_LEN] {
     c[148..152].copy_from_slice(&cfg.ln_eps.to_le_bytes());
     c[152..156].copy_from_slice(&cfg.tau_c_cells.to_le_bytes());
     c
+}
+
+#[cfg(test)]
+mod tests {
+    use super::crc32;
+
+    #[test]
+    fn crc32_is_zlibs() {
+        // The CRC-32 check value of the catalogue of parametrised CRCs, and zlib's crc32 of
+        // the empty input and of "sure".
+        assert_eq!(crc32(b"123456789"), 0xCBF4_3926);
+        assert_eq!(crc32(b""), 0);
+        assert_eq!(crc32(b"sure"), 0x2A25_F476);
+    }
 }

@@ -15,6 +15,11 @@ impl SplitMix64 {
         z ^ (z >> 31)
     }
 
+    /// Uniform in `[0, 1)`, from the top 53 bits.
+    pub fn next_f64(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+
     /// `K` distinct indices uniform in `0..n` (`n >= K`), drawn in order (RANSAC's minimal
     /// sample).
     pub fn distinct<const K: usize>(&mut self, n: usize) -> [usize; K] {

@@ -232,30 +232,17 @@ pub fn sources(dir: &Path) -> Result<(PairSource, PairSource)> {
     Ok((PairSource::Images(imgs.clone()), PairSource::Images(imgs)))
 }
 
-/// SplitMix64 (deterministic homographies).
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
-
 /// A homography moving each corner of a `w x h` frame by up to 15 % of the side (seeded).
 pub fn random_homography(w: u32, h: u32, seed: u64) -> Mat3 {
-    let mut rng = Rng(seed);
+    let mut rng = sure_geometry::SplitMix64(seed);
     let (w, h) = (f64::from(w), f64::from(h));
     let src = [[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]];
     let dst: Vec<[f64; 2]> = src
         .iter()
         .map(|p| {
             [
-                p[0] + (rng.next() - 0.5) * 0.3 * w,
-                p[1] + (rng.next() - 0.5) * 0.3 * h,
+                p[0] + (rng.next_f64() - 0.5) * 0.3 * w,
+                p[1] + (rng.next_f64() - 0.5) * 0.3 * h,
             ]
         })
         .collect();

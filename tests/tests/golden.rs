@@ -237,10 +237,6 @@ fn keyframe_mode_equals_pair_mode() {
         assert_eq!(n_kf, n_pair);
         assert_eq!(kf[..n_kf], pair[..n_pair]);
     }
-    // The heapless form gives the same matches.
-    let mut hv: heapless::Vec<Match, 300> = heapless::Vec::new();
-    assert_eq!(m.match_pair_heapless(&a, &b, &mut hv), Ok(n_pair));
-    assert_eq!(hv[..], pair[..n_pair]);
     m.set_keyframe(&a).unwrap();
     // Too small an output is an error that says how much is needed.
     let mut small = vec![Match::default(); 3];

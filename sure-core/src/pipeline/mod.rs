@@ -96,7 +96,7 @@ impl<'a> Frame<'a> {
 /// point (paper: `u_a = ρ/(κ−1)`, `u_e = ρ/(η(κ−1))`); after
 /// [`refine::refine_matches`] moved the point, they describe the refined point instead (the
 /// refinement's own covariance, see that module), and `refine` records what it did.
-#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Default, bytemuck::Pod, bytemuck::Zeroable)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 #[repr(C)]
 pub struct Match {
@@ -237,22 +237,6 @@ impl<'m, 'a> Matcher<'m, 'a> {
         self.features(a, 0, tr)?;
         self.features(b, 1, tr)?;
         self.match_features(false, out, tr)
-    }
-
-    /// [`Matcher::match_pair`] into a `heapless::Vec` (cleared first; filled up to its
-    /// capacity, `OutputTooSmall` beyond).
-    pub fn match_pair_heapless<const N: usize>(
-        &mut self,
-        a: &Frame<'_>,
-        b: &Frame<'_>,
-        out: &mut heapless::Vec<Match, N>,
-    ) -> Result<usize, Error> {
-        out.clear();
-        out.resize_default(N)
-            .map_err(|_| Error::Internal { code: 60 })?;
-        let r = self.match_pair(a, b, out);
-        out.truncate(*r.as_ref().unwrap_or(&0));
-        r
     }
 
     /// Computes and keeps the backbone and fusion features of keyframe `k`.

@@ -132,7 +132,7 @@ pub enum Outcome {
 /// What the refinement did to one match, as [`Match::refine`] stores it: a plain `u32` code
 /// (match records also live in arenas viewed from bytes, so every bit pattern must be a valid
 /// value; an unknown code reads as [`Refinement::outcome`] `None`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Hash)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Hash, bytemuck::Pod, bytemuck::Zeroable)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 #[repr(transparent)]
 pub struct Refinement(pub u32);

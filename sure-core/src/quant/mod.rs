@@ -10,7 +10,7 @@
 //! - Accumulation: int32. A product of int8 by int8 is at most 2^14 in magnitude, so a dot
 //!   product of up to 2^16 terms cannot overflow (`tiny`'s longest is 3 x 3 x 32 = 288).
 //! - Requantization ([`Requant`]): `y = round(acc * M)` with `M = m * 2^-shift`, `m` a Q31
-//!   fixed-point number in [0.5, 1) (`fixed::types::I1F31`), computed in i64 as
+//!   fixed-point number in [0.5, 1) held as its i32 bits (`m * 2^31`), computed in i64 as
 //!   `(acc * m + 2^(30 + shift)) >> (31 + shift)` (round half up), then saturated to int8.
 //!
 //! # f32 islands
@@ -30,8 +30,6 @@
 //! as on x86. Everything else (convolutions, linear layers, pooling, bilinear upsampling, the
 //! int8 attention products, RoPE) is integer arithmetic.
 
-use fixed::types::I1F31;
-
 /// Largest magnitude of a quantized int8 value (symmetric: -127..=127).
 pub const QMAX: i32 = 127;
 /// Scale of the frame pixels (`x = pixel / 255`).
@@ -48,11 +46,12 @@ pub const MAX_KEYS: usize = (i32::MAX / (PROB_ONE * QMAX)) as usize;
 ///
 /// `#[repr(C)]`, two little-endian i32 words: a blob stores a `[c_out][2]` int32 tensor of
 /// them, viewed in place as `&[Requant]` after [`Requant::from_words`] checked every entry.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
 pub struct Requant {
-    /// Q31 mantissa in [0.5, 1) (or 0 for a zero multiplier).
-    pub mult: I1F31,
+    /// Q31 mantissa in [0.5, 1) (or 0 for a zero multiplier), as its bits: the real mantissa
+    /// is `mult / 2^31`.
+    pub mult: i32,
     /// Right shift after the Q31 product; -31..=30.
     pub shift: i32,
 }
@@ -63,7 +62,7 @@ pub const SHIFT_RANGE: (i32, i32) = (-31, 30);
 impl Requant {
     /// The identity (`M = 1`).
     pub const ONE: Requant = Requant {
-        mult: I1F31::from_bits(1 << 30),
+        mult: 1 << 30,
         shift: -1,
     };
 
@@ -74,10 +73,7 @@ impl Requant {
             return None;
         }
         if m == 0.0 {
-            return Some(Requant {
-                mult: I1F31::from_bits(0),
-                shift: 0,
-            });
+            return Some(Requant { mult: 0, shift: 0 });
         }
         // m = f * 2^e with f in [0.5, 1) (exact: scaling by 2 is exact in f64).
         let (mut f, mut e) = (m, 0i32);
@@ -109,14 +105,14 @@ impl Requant {
             return None;
         }
         Some(Requant {
-            mult: I1F31::from_bits(q as i32),
+            mult: q as i32,
             shift,
         })
     }
 
     /// The real multiplier this represents.
     pub fn to_real(self) -> f64 {
-        self.mult.to_bits() as f64 / 2147483648.0 * libm::pow(2.0, -(self.shift as f64))
+        self.mult as f64 / 2147483648.0 * libm::pow(2.0, -(self.shift as f64))
     }
 
     /// `round(acc * M)` (half up), saturated to i32.
@@ -130,7 +126,7 @@ impl Requant {
     /// holds it to the plain 64-bit form on every shift and the extreme inputs).
     #[inline]
     pub fn apply(self, acc: i32) -> i32 {
-        let p = acc as i64 * self.mult.to_bits() as i64;
+        let p = acc as i64 * self.mult as i64;
         let hi = (p >> 32) as i32;
         if self.shift >= 2 {
             return ((hi >> (self.shift - 2)) + 1) >> 1;
@@ -162,7 +158,7 @@ impl Requant {
 
     /// The two i32 words stored in a blob (`[mult bits, shift]`).
     pub fn to_words(self) -> [i32; 2] {
-        [self.mult.to_bits(), self.shift]
+        [self.mult, self.shift]
     }
 
     /// Reads two stored words; `None` if they are not a valid multiplier.
@@ -170,10 +166,7 @@ impl Requant {
         let (m, s) = (w[0], w[1]);
         let valid_mult = m == 0 || (1 << 30..=i32::MAX).contains(&m) || s == SHIFT_RANGE.1;
         let valid_shift = (SHIFT_RANGE.0..=SHIFT_RANGE.1).contains(&s);
-        (m >= 0 && valid_mult && valid_shift).then(|| Requant {
-            mult: I1F31::from_bits(m),
-            shift: s,
-        })
+        (m >= 0 && valid_mult && valid_shift).then_some(Requant { mult: m, shift: s })
     }
 }
 
@@ -261,10 +254,7 @@ mod tests {
             let mut mults = std::vec![0, 1 << 30, (1 << 30) + 1, i32::MAX];
             mults.extend((0..20).map(|_| rng.range_i32(1 << 30, i32::MAX)));
             for &m in &mults {
-                let r = Requant {
-                    mult: I1F31::from_bits(m),
-                    shift,
-                };
+                let r = Requant { mult: m, shift };
                 for &acc in &accs {
                     let p = acc as i64 * m as i64;
                     assert_eq!(
@@ -286,7 +276,7 @@ mod tests {
             let acc = rng.range_i32(-(1 << 24), 1 << 24);
             // Exact value of acc * mult * 2^-(31 + shift), rounded half up, in i128.
             let total = 31 + r.shift as i32;
-            let p = acc as i128 * r.mult.to_bits() as i128;
+            let p = acc as i128 * r.mult as i128;
             let want = if total > 0 {
                 (p + (1i128 << (total - 1))) >> total
             } else {

@@ -150,7 +150,7 @@ pub fn quantize_rows(v: &[f32], rows: usize) -> (Vec<i8>, Vec<f32>) {
 /// clamped to `lo..=hi`.
 pub fn requant_exact(acc: i64, r: crate::quant::Requant, lo: i64, hi: i64) -> i64 {
     let total = 31 + r.shift;
-    let p = acc as i128 * r.mult.to_bits() as i128;
+    let p = acc as i128 * r.mult as i128;
     let v = if total > 0 {
         (p + (1i128 << (total - 1))) >> total
     } else {

@@ -315,96 +315,67 @@ pub fn carve_bytes<'b, const N: usize>(
     Ok(out.map(|o| o.unwrap_or_default()))
 }
 
-/// Typed views of blob bytes and arena bytes: the quantized path's only `unsafe`.
-#[allow(unsafe_code)]
+/// Typed views of blob bytes and arena bytes (`bytemuck`'s checked casts: alignment and
+/// length; every type here is plain old data).
 pub mod cast {
     use super::Requant;
     use half::f16;
 
-    fn aligned<T>(bytes: &[u8]) -> bool {
-        (bytes.as_ptr() as usize).is_multiple_of(core::mem::align_of::<T>())
-            && bytes.len().is_multiple_of(core::mem::size_of::<T>())
+    /// `bytes` rounded down to a multiple of `T`'s size, as mutable `T`, if aligned.
+    fn prefix_mut<T: bytemuck::Pod>(bytes: &mut [u8]) -> Option<&mut [T]> {
+        let n = bytes.len() / core::mem::size_of::<T>() * core::mem::size_of::<T>();
+        bytemuck::try_cast_slice_mut(&mut bytes[..n]).ok()
     }
 
     /// `bytes` as int8.
     pub fn i8_slice(bytes: &[u8]) -> &[i8] {
-        // SAFETY: i8 and u8 have the same size, alignment 1 and validity (every bit pattern).
-        unsafe { core::slice::from_raw_parts(bytes.as_ptr().cast::<i8>(), bytes.len()) }
+        bytemuck::cast_slice(bytes)
     }
 
     /// `bytes` as mutable int8.
     pub fn i8_slice_mut(bytes: &mut [u8]) -> &mut [i8] {
-        // SAFETY: as `i8_slice`; the exclusive borrow moves to the result.
-        unsafe { core::slice::from_raw_parts_mut(bytes.as_mut_ptr().cast::<i8>(), bytes.len()) }
+        bytemuck::cast_slice_mut(bytes)
     }
 
     /// `bytes` as mutable u16 (the length is rounded down), if 2-byte aligned.
     pub fn u16_slice_mut(bytes: &mut [u8]) -> Option<&mut [u16]> {
-        let n = bytes.len() / 2;
-        // SAFETY: alignment checked, `2 n <= len`; every bit pattern is a valid u16; the
-        // exclusive borrow moves to the result.
-        (bytes.as_ptr() as usize).is_multiple_of(2).then(|| unsafe {
-            core::slice::from_raw_parts_mut(bytes.as_mut_ptr().cast::<u16>(), n)
-        })
+        prefix_mut(bytes)
     }
 
     /// `bytes` as i32 if 4-byte aligned and a multiple of 4 long.
     pub fn i32_slice(bytes: &[u8]) -> Option<&[i32]> {
-        // SAFETY: alignment and length checked; every bit pattern is a valid i32.
-        aligned::<i32>(bytes).then(|| unsafe {
-            core::slice::from_raw_parts(bytes.as_ptr().cast::<i32>(), bytes.len() / 4)
-        })
+        bytemuck::try_cast_slice(bytes).ok()
     }
 
     /// `bytes` as mutable i32 (the length is rounded down), if 4-byte aligned.
     pub fn i32_slice_mut(bytes: &mut [u8]) -> Option<&mut [i32]> {
-        let n = bytes.len() / 4;
-        // SAFETY: alignment checked, `4 n <= len`; every bit pattern is a valid i32; the
-        // exclusive borrow moves to the result.
-        (bytes.as_ptr() as usize).is_multiple_of(4).then(|| unsafe {
-            core::slice::from_raw_parts_mut(bytes.as_mut_ptr().cast::<i32>(), n)
-        })
+        prefix_mut(bytes)
     }
 
     /// `bytes` as f16 if 2-byte aligned and of even length.
     pub fn f16_slice(bytes: &[u8]) -> Option<&[f16]> {
-        // SAFETY: `f16` is `repr(transparent)` over u16; alignment and length checked; every
-        // bit pattern is a valid f16.
-        aligned::<f16>(bytes).then(|| unsafe {
-            core::slice::from_raw_parts(bytes.as_ptr().cast::<f16>(), bytes.len() / 2)
-        })
+        bytemuck::try_cast_slice(bytes).ok()
     }
 
-    /// `bytes` as mutable [`Match`] records (the length is rounded down), if 4-byte aligned.
+    /// `bytes` as mutable [`Match`](crate::pipeline::Match) records (the length is rounded
+    /// down), if 4-byte aligned.
     pub fn match_slice_mut(bytes: &mut [u8]) -> Option<&mut [crate::pipeline::Match]> {
-        let n = bytes.len() / super::MATCH_BYTES;
-        // SAFETY: `Match` is `repr(C)`: seven f32 fields and a `repr(transparent)` u32 (32
-        // bytes, align 4, no padding: asserted at compile time above), so every bit pattern
-        // is a valid value; alignment checked, `32 n <= len`; the exclusive borrow moves to
-        // the result.
-        (bytes.as_ptr() as usize).is_multiple_of(4).then(|| unsafe {
-            core::slice::from_raw_parts_mut(bytes.as_mut_ptr().cast::<crate::pipeline::Match>(), n)
-        })
+        prefix_mut(bytes)
     }
 
     /// `bytes` as requantization pairs, if 4-byte aligned, a multiple of 8 long and every
     /// pair is valid ([`Requant::from_words`]).
     pub fn requant_slice(bytes: &[u8]) -> Option<&[Requant]> {
         let words = i32_slice(bytes)?;
-        if words.len() % 2 != 0
-            || !words
+        let valid = words.len() % 2 == 0
+            && words
                 .chunks_exact(2)
-                .all(|w| Requant::from_words([w[0], w[1]]).is_some())
-        {
-            return None;
+                .all(|w| Requant::from_words([w[0], w[1]]).is_some());
+        if valid {
+            bytemuck::try_cast_slice(bytes).ok()
+        } else {
+            None
         }
-        // SAFETY: `Requant` is `repr(C)` of an `I1F31` (`repr(transparent)` over i32) and an
-        // i32, so 8 bytes, align 4, no padding; alignment and length checked above; the bit
-        // patterns were checked to be valid multipliers (any bit pattern is a valid value of
-        // both field types anyway).
-        Some(unsafe {
-            core::slice::from_raw_parts(bytes.as_ptr().cast::<Requant>(), words.len() / 2)
-        })
     }
 }
 
