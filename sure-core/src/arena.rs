@@ -50,25 +50,25 @@ pub const STATS_ARRAYS: usize = 10;
 /// below 2^28 floats for any config the blob parser accepts.
 pub const MAX_SIDE: usize = if usize::BITS >= 64 { 8192 } else { 2048 };
 
-/// A span of the arena in f32 elements.
+/// A span of an arena: `len` elements from element `off`, in the arena's own elements (f32
+/// for the reference matcher's [`ArenaPlan`], bytes for the quantized matcher's plan).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
-pub struct Region {
+pub struct Span {
     pub off: usize,
     pub len: usize,
 }
 
-impl Region {
-    const fn at(off: usize, len: usize) -> Region {
-        Region { off, len }
+impl Span {
+    pub(crate) const fn at(off: usize, len: usize) -> Span {
+        Span { off, len }
     }
-    const fn end(&self) -> usize {
+    pub(crate) const fn end(&self) -> usize {
         self.off + self.len
     }
-    /// Bytes of the region.
-    pub const fn bytes(&self) -> usize {
-        self.len * 4
-    }
 }
+
+/// The reference matcher's spans, in f32 elements.
+pub type Region = Span;
 
 /// The arena layout for one config and frame size.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -237,13 +237,13 @@ pub const fn arena_bytes(cfg: &Config, width: usize, height: usize) -> usize {
     }
 }
 
-/// Disjoint mutable views of `N` regions of `arena`, in the order given. Errors (never
-/// expected: the plan's regions are in bounds and the requested ones disjoint) become
-/// `Error::Internal`.
-pub fn carve<'b, const N: usize>(
-    arena: &'b mut [f32],
-    regions: [Region; N],
-) -> Result<[&'b mut [f32]; N], Error> {
+/// Disjoint mutable views of `N` spans of `arena`, in the order given (the f32 arena of the
+/// reference matcher, the byte arena of the quantized one). Errors (never expected: a plan's
+/// spans are in bounds and the requested ones disjoint) become `Error::Internal`.
+pub fn carve<'b, T, const N: usize>(
+    arena: &'b mut [T],
+    spans: [Span; N],
+) -> Result<[&'b mut [T]; N], Error> {
     let mut order = [0usize; N];
     for (k, o) in order.iter_mut().enumerate() {
         *o = k;
@@ -251,16 +251,16 @@ pub fn carve<'b, const N: usize>(
     // Insertion sort by offset (N is small).
     for a in 1..N {
         let mut b = a;
-        while b > 0 && regions[order[b - 1]].off > regions[order[b]].off {
+        while b > 0 && spans[order[b - 1]].off > spans[order[b]].off {
             order.swap(b - 1, b);
             b -= 1;
         }
     }
-    let mut out: [Option<&'b mut [f32]>; N] = core::array::from_fn(|_| None);
-    let mut rest: &'b mut [f32] = arena;
+    let mut out: [Option<&'b mut [T]>; N] = core::array::from_fn(|_| None);
+    let mut rest: &'b mut [T] = arena;
     let mut pos = 0;
     for &k in order.iter() {
-        let r = regions[k];
+        let r = spans[k];
         if r.off < pos || r.end() - pos > rest.len() {
             return Err(Error::Internal { code: 1 });
         }
@@ -294,16 +294,16 @@ mod tests {
     #[test]
     fn documented_sizes() {
         let q = ArenaPlan::new(&Config::TINY, 320, 240).unwrap();
-        assert_eq!(q.feat8[0].bytes(), 153_600);
+        assert_eq!(q.feat8[0].len * 4, 153_600);
         assert_eq!(q.persistent_bytes(), 614_400);
-        assert_eq!(q.rings.bytes(), 80_640);
-        assert_eq!(q.last_row.bytes(), 5_120);
-        assert_eq!((q.p2.bytes(), q.p4.bytes()), (38_400, 76_800));
+        assert_eq!(q.rings.len * 4, 80_640);
+        assert_eq!(q.last_row.len * 4, 5_120);
+        assert_eq!((q.p2.len * 4, q.p4.len * 4), (38_400, 76_800));
         assert_eq!(q.backbone_phase_bytes(), 201_600);
-        assert_eq!(q.attn.bytes(), 42_176);
+        assert_eq!(q.attn.len * 4, 42_176);
         assert_eq!(q.attention_phase_bytes(), 195_776);
         assert_eq!(
-            (q.stats.bytes(), q.coarse.bytes(), q.head_tmp.bytes()),
+            (q.stats.len * 4, q.coarse.len * 4, q.head_tmp.len * 4),
             (48_000, 33_600, 588)
         );
         assert_eq!(q.matching_phase_bytes(), 240_588);
@@ -311,9 +311,9 @@ mod tests {
         assert_eq!(arena_bytes(&Config::TINY, 320, 240), 854_988);
         let s = ArenaPlan::new(&Config::TINY, 160, 120).unwrap();
         assert_eq!(s.persistent_bytes(), 153_600);
-        assert_eq!(s.rings.bytes(), 40_320);
+        assert_eq!(s.rings.len * 4, 40_320);
         assert_eq!(s.backbone_phase_bytes(), 72_320);
-        assert_eq!(s.attn.bytes(), 11_216);
+        assert_eq!(s.attn.len * 4, 11_216);
         assert_eq!(s.attention_phase_bytes(), 49_616);
         assert_eq!(s.matching_phase_bytes(), 60_588);
         assert_eq!(s.bytes(), 225_920);

@@ -464,9 +464,7 @@ impl StageTimes {
 /// The `sure-core` side (kept in one place so that API changes touch only this module).
 mod backend {
     use super::*;
-    use sure_core::quantized::{
-        Precision, QuantMatcher, QuantPlan, Stage as QuantStage, StageHook,
-    };
+    use sure_core::quantized::{Precision, QuantMatcher, QuantPlan};
     use sure_core::{Frame, Matcher, Model, Stage, Trace};
 
     pub(super) fn import(safetensors: &[u8]) -> Result<Vec<u8>> {
@@ -531,8 +529,8 @@ mod backend {
         threshold: ThresholdOverride,
     }
 
-    /// Records when each stage starts (the reference pipeline's `Trace` and the quantized
-    /// matcher's `StageHook`); wants no tensors (so tracing costs nothing).
+    /// Records when each stage starts (`Trace::stage`, of either matcher); wants no tensors
+    /// (so tracing costs nothing).
     struct Timer<'t> {
         last: Option<(&'static str, Instant)>,
         times: &'t mut StageTimes,
@@ -556,18 +554,17 @@ mod backend {
             Stage::CoarseAttention => "coarse_attention",
             Stage::CoarseMatching => "coarse_matching",
             Stage::EvidentialHead => "evidential_head",
+            Stage::Refine => "refine",
             Stage::Filter => "filter",
             Stage::Done => "done",
         }
     }
 
+    /// Both matchers' stages, under the paper's names (so that `sure bench` lines up the
+    /// precisions).
     impl Trace for Timer<'_> {
         fn stage(&mut self, stage: Stage) {
             self.begin((stage != Stage::Done).then(|| stage_name(stage)));
-        }
-
-        fn wants_tensors(&self) -> bool {
-            false
         }
     }
 
@@ -634,27 +631,6 @@ mod backend {
         threshold: ThresholdOverride,
     }
 
-    /// The quantized stages under the reference pipeline's names, so that `sure bench` lines
-    /// up both precisions.
-    fn quant_stage_name(s: QuantStage) -> &'static str {
-        match s {
-            QuantStage::Backbone => "backbone",
-            QuantStage::Fusion => "fusion",
-            QuantStage::Attention => "coarse_attention",
-            QuantStage::Matching => "coarse_matching",
-            QuantStage::Head => "evidential_head",
-            QuantStage::Refine => "refine",
-            QuantStage::Filter => "filter",
-            QuantStage::End => "done",
-        }
-    }
-
-    impl StageHook for Timer<'_> {
-        fn at(&mut self, stage: QuantStage) {
-            self.begin((stage != QuantStage::End).then(|| quant_stage_name(stage)));
-        }
-    }
-
     impl PairMatcher for QuantCore<'_> {
         fn input_size(&self) -> InputSize {
             self.size
@@ -683,7 +659,7 @@ mod backend {
                 times: &mut self.times,
             };
             let n = matcher
-                .match_pair_staged(&fa, &fb, &mut self.out, &mut timer)
+                .match_pair_traced(&fa, &fb, &mut self.out, &mut timer)
                 .map_err(|e| anyhow::anyhow!("matching failed: {e}"))?;
             Ok(self.out[..n].iter().map(Match::from_core).collect())
         }

@@ -33,7 +33,7 @@ use serde::Serialize;
 use sure_core::blob::{for_each_required, TensorKey, TensorKind};
 use sure_core::quant::{Requant, PIXEL_SCALE, PROB_SCALE};
 use sure_core::quantized::sites::{self, role, x_site, WeightRole};
-use sure_core::quantized::{quant_arena_bytes, Observer, Precision, QuantMatcher, Site};
+use sure_core::quantized::{quant_arena_bytes, Precision, QuantMatcher, Site, Trace};
 use sure_core::{Config, DType, Frame, Model};
 
 use crate::blob_writer::{BlobWriter, TensorSpec};
@@ -89,7 +89,7 @@ impl<'m> QuantPairMatcher<'m> {
         &mut self,
         a: &GrayImage,
         b: &GrayImage,
-        obs: &mut impl Observer,
+        obs: &mut impl Trace,
     ) -> Result<Vec<Match>> {
         let (w, h) = (self.size.width as usize, self.size.height as usize);
         let mut m =
@@ -104,7 +104,7 @@ impl<'m> QuantPairMatcher<'m> {
         let fa = Frame::new(a.as_raw(), a.width() as usize, a.height() as usize);
         let fb = Frame::new(b.as_raw(), b.width() as usize, b.height() as usize);
         let n = m
-            .match_pair_observed(&fa, &fb, &mut self.out, obs)
+            .match_pair_traced(&fa, &fb, &mut self.out, obs)
             .map_err(|e| anyhow!("matching failed: {e}"))?;
         Ok(self.out[..n].iter().map(Match::from_core).collect())
     }
@@ -414,9 +414,12 @@ impl Calibrator {
     }
 }
 
-impl Observer for Calibrator {
+impl Trace for Calibrator {
     fn observe(&mut self, site: Site, values: &mut [f32]) {
         self.hists[site.index(&self.cfg)].add(values);
+    }
+    fn wants_sites(&self) -> bool {
+        true
     }
 }
 
@@ -477,7 +480,10 @@ pub struct FakeQuant {
     pub enabled: Vec<bool>,
 }
 
-impl Observer for FakeQuant {
+impl Trace for FakeQuant {
+    fn wants_sites(&self) -> bool {
+        true
+    }
     fn observe(&mut self, site: Site, values: &mut [f32]) {
         let k = site.index(&self.cfg);
         if self.enabled[k] {

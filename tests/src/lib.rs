@@ -119,6 +119,10 @@ impl Trace for Recorder {
         self.stages.push(stage);
     }
 
+    fn wants_tensors(&self) -> bool {
+        true
+    }
+
     fn tensor(&mut self, name: &str, data: TraceData<'_>) {
         match data {
             TraceData::ChwRow { c, h, w, y, data } => {

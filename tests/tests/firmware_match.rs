@@ -305,11 +305,11 @@ fn keyframe_mode_equals_match_pair() {
                 [
                     Stage::Backbone,
                     Stage::Fusion,
-                    Stage::Attention,
-                    Stage::Matching,
-                    Stage::Head,
+                    Stage::CoarseAttention,
+                    Stage::CoarseMatching,
+                    Stage::EvidentialHead,
                     Stage::Filter,
-                    Stage::End
+                    Stage::Done
                 ]
             );
             let n = m
@@ -341,12 +341,12 @@ fn keyframe_mode_equals_match_pair() {
                 [
                     Stage::Backbone,
                     Stage::Fusion,
-                    Stage::Attention,
-                    Stage::Matching,
-                    Stage::Head,
+                    Stage::CoarseAttention,
+                    Stage::CoarseMatching,
+                    Stage::EvidentialHead,
                     Stage::Refine,
                     Stage::Filter,
-                    Stage::End
+                    Stage::Done
                 ]
             );
             assert!(stats.refined > 0, "frame {i}: nothing refined: {stats:?}");

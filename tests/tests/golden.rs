@@ -350,9 +350,6 @@ fn time_per_pair() {
             }
             self.last = Some((s, now));
         }
-        fn wants_tensors(&self) -> bool {
-            false
-        }
     }
     for file in [
         "tiny_random_golden_160x120.safetensors",

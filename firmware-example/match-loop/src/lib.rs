@@ -29,7 +29,7 @@ use sure_camera::dma::{self, CameraDma, Capture, Fault};
 use sure_core::blob::Model;
 use sure_core::pipeline::refine::{RefineParams, RefineStats};
 use sure_core::pipeline::{Frame, Match};
-use sure_core::quantized::{Precision, QuantMatcher, Stage, StageHook};
+use sure_core::quantized::{Precision, QuantMatcher, Stage, Trace};
 use sure_geometry::homography::{self as hg, Correspondences, Ransac, RansacParams};
 use sure_geometry::pose::{self, Calibrated, Intrinsics, Pose, PoseParams};
 
@@ -703,7 +703,7 @@ fn set_keyframe<K: Clock>(
     clock: &K,
 ) -> bool {
     let mut timer = StageTimer::new(clock);
-    if let Err(e) = qm.set_keyframe_staged(image, &mut timer) {
+    if let Err(e) = qm.set_keyframe_traced(image, &mut timer) {
         defmt::warn!(
             "keyframe: frame={=u32} ({=str}) could not be set: {}; the next good frame is the keyframe",
             seq,
@@ -736,7 +736,7 @@ impl<'c, K: Clock> StageTimer<'c, K> {
     fn new(clock: &'c K) -> Self {
         StageTimer {
             clock,
-            events: [(Stage::End, 0); Stage::COUNT + 2],
+            events: [(Stage::Done, 0); Stage::COUNT + 2],
             n: 0,
             begin: clock.now(),
         }
@@ -760,8 +760,8 @@ impl<'c, K: Clock> StageTimer<'c, K> {
     }
 }
 
-impl<K: Clock> StageHook for StageTimer<'_, K> {
-    fn at(&mut self, stage: Stage) {
+impl<K: Clock> Trace for StageTimer<'_, K> {
+    fn stage(&mut self, stage: Stage) {
         if let Some(e) = self.events.get_mut(self.n) {
             *e = (stage, self.clock.now());
             self.n += 1;

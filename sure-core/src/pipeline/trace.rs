@@ -1,17 +1,59 @@
-//! Observing the pipeline: stage boundaries (for timing) and intermediate tensors (for golden
-//! tests). Names are the keys of `SureModel.forward` in `tools/sure_ref/model.py`.
+//! Observing a matcher, the reference one ([`crate::Matcher`]) and the quantized one
+//! ([`crate::quantized::QuantMatcher`]) alike, through one trait, [`Trace`]: stage boundaries
+//! (timing, the firmware's instruction counts per stage), intermediate tensors (golden tests;
+//! names are the keys of `SureModel.forward` in `tools/sure_ref/model.py`) and the float
+//! activations at every quantization site (calibration, fake quantization).
 
-/// A stage of Section III.
+use crate::quantized::Site;
+
+/// A stage of Section III, in the order the matchers run them, plus the refinement and the
+/// end of the call.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum Stage {
+    /// Backbone of one frame (RepVGG blocks, pooled F(1/2) and F(1/4)).
     Backbone,
+    /// Multi-scale fusion of one frame (coarse tokens and fine features).
     Fusion,
+    /// Coarse self/cross attention of the pair.
     CoarseAttention,
+    /// Coarse matching (dual softmax, mutual nearest neighbours).
     CoarseMatching,
+    /// Evidential head (sub-cell offset, u_a, u_e).
     EvidentialHead,
+    /// Sub-pixel refinement of the B points (`pipeline::refine`; the quantized matcher's
+    /// refined keyframe mode).
+    Refine,
+    /// Uncertainty filter.
     Filter,
+    /// Everything is done (the call returns next).
     Done,
+}
+
+impl Stage {
+    /// Number of stages, [`Stage::Done`] included.
+    pub const COUNT: usize = 8;
+
+    /// Position in [`Stage`]'s order (0..[`Stage::COUNT`]).
+    pub const fn index(self) -> usize {
+        self as usize
+    }
+
+    /// Short lower-case name, the key of the firmware's log lines and of
+    /// `budgets/instructions.toml` (`backbone`, `fusion`, `attention`, `matching`, `head`,
+    /// `refine`, `filter`, `end`).
+    pub const fn name(self) -> &'static str {
+        match self {
+            Stage::Backbone => "backbone",
+            Stage::Fusion => "fusion",
+            Stage::CoarseAttention => "attention",
+            Stage::CoarseMatching => "matching",
+            Stage::EvidentialHead => "head",
+            Stage::Refine => "refine",
+            Stage::Filter => "filter",
+            Stage::Done => "end",
+        }
+    }
 }
 
 /// A traced tensor, or a piece of one; every layout says where its values sit in the PyTorch
@@ -54,22 +96,38 @@ pub enum TraceData<'t> {
     MatchRow { k: usize, data: &'t [f32] },
 }
 
-/// Receives stage boundaries and tensors; both methods default to doing nothing, and `()`
-/// traces nothing (the compiler removes the calls).
+/// Receives stage boundaries, tensors and quantization-site activations; every method
+/// defaults to doing nothing (and the `wants_*` to `false`), `()` traces nothing (the
+/// compiler removes the calls), and a closure `FnMut(Stage)` hears the stages.
+///
+/// Who reports what: the reference matcher reports stages and tensors; the quantized
+/// matcher's int8 network reports every stage as it begins, its f32 and f16 networks the
+/// filter and the end (their stages run in one call of the float driver) and the activations
+/// at every [`Site`].
 pub trait Trace {
-    /// Called when `stage` starts (`Stage::Done` after the filter).
+    /// Called when `stage` starts ([`Stage::Done`] at the end of the call).
     fn stage(&mut self, _stage: Stage) {}
     /// Called with the tensor `name` (or a piece of it).
     fn tensor(&mut self, _name: &str, _data: TraceData<'_>) {}
     /// Whether `tensor` wants data (lets the pipeline skip work done only for tracing).
     fn wants_tensors(&self) -> bool {
-        true
+        false
+    }
+    /// Called with a piece (a row, a token) of the f32 activations at `site`, right after they
+    /// are computed and before anything reads them: calibration records them, and a
+    /// sensitivity study may change them (fake quantization).
+    fn observe(&mut self, _site: Site, _values: &mut [f32]) {}
+    /// Whether `observe` wants data.
+    fn wants_sites(&self) -> bool {
+        false
     }
 }
 
-impl Trace for () {
-    fn wants_tensors(&self) -> bool {
-        false
+impl Trace for () {}
+
+impl<F: FnMut(Stage)> Trace for F {
+    fn stage(&mut self, stage: Stage) {
+        self(stage)
     }
 }
 

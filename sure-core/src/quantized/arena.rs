@@ -46,18 +46,7 @@ const _: () =
 // `matches` lies over `stats`.
 const _: () = assert!(MATCH_BYTES <= STATS_ARRAYS * 4);
 
-/// A byte span of the arena.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
-pub struct Span {
-    pub off: usize,
-    pub len: usize,
-}
-
-impl Span {
-    const fn end(&self) -> usize {
-        self.off + self.len
-    }
-}
+pub use crate::arena::Span;
 
 const fn align16(x: usize) -> usize {
     x.div_ceil(16) * 16
@@ -280,39 +269,6 @@ pub const fn quant_arena_bytes(cfg: &Config, width: usize, height: usize, int8: 
         Ok(p) => p.bytes(),
         Err(_) => 0,
     }
-}
-
-/// Disjoint mutable byte views of `N` spans of `arena` (in the order given).
-pub fn carve_bytes<'b, const N: usize>(
-    arena: &'b mut [u8],
-    spans: [Span; N],
-) -> Result<[&'b mut [u8]; N], Error> {
-    let mut order = [0usize; N];
-    for (k, o) in order.iter_mut().enumerate() {
-        *o = k;
-    }
-    for a in 1..N {
-        let mut b = a;
-        while b > 0 && spans[order[b - 1]].off > spans[order[b]].off {
-            order.swap(b - 1, b);
-            b -= 1;
-        }
-    }
-    let mut out: [Option<&'b mut [u8]>; N] = core::array::from_fn(|_| None);
-    let mut rest: &'b mut [u8] = arena;
-    let mut pos = 0;
-    for &k in order.iter() {
-        let r = spans[k];
-        if r.off < pos || r.end() - pos > rest.len() {
-            return Err(Error::Internal { code: 101 });
-        }
-        let tail = core::mem::take(&mut rest).split_at_mut(r.off - pos).1;
-        let (mine, tail) = tail.split_at_mut(r.len);
-        out[k] = Some(mine);
-        rest = tail;
-        pos = r.end();
-    }
-    Ok(out.map(|o| o.unwrap_or_default()))
 }
 
 /// Typed views of blob bytes and arena bytes (`bytemuck`'s checked casts: alignment and

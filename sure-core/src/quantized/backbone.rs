@@ -14,10 +14,11 @@ use crate::config::{Config, MAX_BLOCKS_PER_STAGE, N_STAGES};
 use crate::error::Error;
 use crate::kernels::conv3x3::{conv3x3_row_i8_gemm, conv3x3_row_u8_i8_fast, im2col_len};
 use crate::kernels::pool::{avg_pool_accumulate_row_f32, avg_pool_accumulate_row_i8};
+use crate::pipeline::trace::Trace;
 use crate::pipeline::Frame;
 use crate::quant::div_round;
 use crate::quantized::sites::zero_point;
-use crate::quantized::{FloatWeight, Observer, QWeight, Resolver, Site};
+use crate::quantized::{FloatWeight, QWeight, Resolver, Site};
 
 /// Most backbone blocks.
 pub const MAX_BLOCKS: usize = N_STAGES * MAX_BLOCKS_PER_STAGE;
@@ -347,7 +348,7 @@ impl<'w, W: FloatWeight> FloatBackbone<'w, W> {
         feat8: &mut [f32],
         p2: &mut [f32],
         p4: &mut [f32],
-        obs: &mut impl Observer,
+        tr: &mut impl Trace,
     ) -> Result<(), Error> {
         let geo = &self.geo;
         p2.fill(0.0);
@@ -370,8 +371,8 @@ impl<'w, W: FloatWeight> FloatBackbone<'w, W> {
         };
         let tap = |l: usize, y: usize, row: &mut [f32]| {
             let b = &geo.blocks[l];
-            if obs.wants() {
-                obs.observe(Site::Block(l), row);
+            if tr.wants_sites() {
+                tr.observe(Site::Block(l), row);
             }
             float_tap(geo, b, y, row, feat8, p2, p4);
         };

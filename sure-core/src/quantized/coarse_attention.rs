@@ -26,9 +26,10 @@ use crate::kernels::pool::{
 };
 use crate::kernels::softmax::{softmax_f32, softmax_i32_q15};
 use crate::math::{self, ExpTable};
+use crate::pipeline::trace::Trace;
 use crate::quant::{sat_i8, Requant, PROB_SCALE};
 use crate::quantized::sites::x_site;
-use crate::quantized::{FloatWeight, Observer, QWeight, Resolver, Site};
+use crate::quantized::{FloatWeight, QWeight, Resolver, Site};
 
 /// Geometry and options shared by both forms.
 #[derive(Clone, Copy)]
@@ -192,20 +193,20 @@ impl<'w, W: FloatWeight> FloatAttention<'w, W> {
         h8: usize,
         w8: usize,
         s: &mut FloatScratch<'_>,
-        obs: &mut impl Observer,
+        tr: &mut impl Trace,
     ) {
         for (l, lw) in self.layers.iter().enumerate().take(self.c.n_layers) {
             let Some(lw) = lw else { continue };
             if lw.cross {
-                self.message(l, lw, xa, xb, h8, w8, s, obs);
-                self.update(l, lw, xa, h8, w8, s, obs);
-                self.message(l, lw, xb, xa, h8, w8, s, obs);
-                self.update(l, lw, xb, h8, w8, s, obs);
+                self.message(l, lw, xa, xb, h8, w8, s, tr);
+                self.update(l, lw, xa, h8, w8, s, tr);
+                self.message(l, lw, xb, xa, h8, w8, s, tr);
+                self.update(l, lw, xb, h8, w8, s, tr);
             } else {
-                self.message(l, lw, xa, xa, h8, w8, s, obs);
-                self.update(l, lw, xa, h8, w8, s, obs);
-                self.message(l, lw, xb, xb, h8, w8, s, obs);
-                self.update(l, lw, xb, h8, w8, s, obs);
+                self.message(l, lw, xa, xa, h8, w8, s, tr);
+                self.update(l, lw, xa, h8, w8, s, tr);
+                self.message(l, lw, xb, xb, h8, w8, s, tr);
+                self.update(l, lw, xb, h8, w8, s, tr);
             }
         }
     }
@@ -220,7 +221,7 @@ impl<'w, W: FloatWeight> FloatAttention<'w, W> {
         h8: usize,
         w8: usize,
         s: &mut FloatScratch<'_>,
-        obs: &mut impl Observer,
+        tr: &mut impl Trace,
     ) {
         let (d, agg) = (self.c.d, self.c.agg);
         let (hr, wr) = (h8.div_ceil(agg), w8.div_ceil(agg));
@@ -229,26 +230,26 @@ impl<'w, W: FloatWeight> FloatAttention<'w, W> {
         for t in 0..nr {
             let q0 = &mut s.stage[t * d..(t + 1) * d];
             W::layer_norm(q0, lw.norm1_w, lw.norm1_b, self.c.eps);
-            if obs.wants() {
-                obs.observe(Site::Q0(l), q0);
+            if tr.wants_sites() {
+                tr.observe(Site::Q0(l), q0);
             }
             W::linear(q0, lw.q, None, &mut s.q[t * d..(t + 1) * d]);
-            if obs.wants() {
-                obs.observe(Site::Q(l), &mut s.q[t * d..(t + 1) * d]);
+            if tr.wants_sites() {
+                tr.observe(Site::Q(l), &mut s.q[t * d..(t + 1) * d]);
             }
         }
         max_pool_f32(source, h8, w8, d, agg, s.stage);
         for t in 0..nr {
             let kv0 = &mut s.stage[t * d..(t + 1) * d];
             W::layer_norm(kv0, lw.norm1_w, lw.norm1_b, self.c.eps);
-            if obs.wants() {
-                obs.observe(Site::Kv0(l), kv0);
+            if tr.wants_sites() {
+                tr.observe(Site::Kv0(l), kv0);
             }
             W::linear(kv0, lw.k, None, &mut s.k[t * d..(t + 1) * d]);
             W::linear(kv0, lw.v, None, &mut s.v[t * d..(t + 1) * d]);
-            if obs.wants() {
-                obs.observe(Site::K(l), &mut s.k[t * d..(t + 1) * d]);
-                obs.observe(Site::V(l), &mut s.v[t * d..(t + 1) * d]);
+            if tr.wants_sites() {
+                tr.observe(Site::K(l), &mut s.k[t * d..(t + 1) * d]);
+                tr.observe(Site::V(l), &mut s.v[t * d..(t + 1) * d]);
             }
         }
         if lw.rope {
@@ -256,9 +257,9 @@ impl<'w, W: FloatWeight> FloatAttention<'w, W> {
                 let (r, c) = (t / wr, t % wr);
                 self.rope(&mut s.q[t * d..(t + 1) * d], r, c);
                 self.rope(&mut s.k[t * d..(t + 1) * d], r, c);
-                if obs.wants() {
-                    obs.observe(Site::Q(l), &mut s.q[t * d..(t + 1) * d]);
-                    obs.observe(Site::K(l), &mut s.k[t * d..(t + 1) * d]);
+                if tr.wants_sites() {
+                    tr.observe(Site::Q(l), &mut s.q[t * d..(t + 1) * d]);
+                    tr.observe(Site::K(l), &mut s.k[t * d..(t + 1) * d]);
                 }
             }
         }
@@ -292,8 +293,8 @@ impl<'w, W: FloatWeight> FloatAttention<'w, W> {
                     }
                 }
             }
-            if obs.wants() {
-                obs.observe(Site::O(l), o);
+            if tr.wants_sites() {
+                tr.observe(Site::O(l), o);
             }
             W::linear(o, lw.merge, None, &mut s.msg[t * d..(t + 1) * d]);
         }
@@ -308,7 +309,7 @@ impl<'w, W: FloatWeight> FloatAttention<'w, W> {
         h8: usize,
         w8: usize,
         s: &mut FloatScratch<'_>,
-        obs: &mut impl Observer,
+        tr: &mut impl Trace,
     ) {
         let (d, agg) = (self.c.d, self.c.agg);
         let (hr, wr) = (h8.div_ceil(agg), w8.div_ceil(agg));
@@ -322,8 +323,8 @@ impl<'w, W: FloatWeight> FloatAttention<'w, W> {
                 let xt = &mut x[t * d..(t + 1) * d];
                 cat[..d].copy_from_slice(xt);
                 bilinear_up_token_f32(s.msg, hr, wr, d, agg, r, c, &mut cat[d..]);
-                if obs.wants() {
-                    obs.observe(Site::Cat(l), &mut cat[d..]);
+                if tr.wants_sites() {
+                    tr.observe(Site::Cat(l), &mut cat[d..]);
                 }
                 W::linear(cat, lw.mlp0, None, hidden);
                 for hv in hidden.iter_mut() {
@@ -331,16 +332,16 @@ impl<'w, W: FloatWeight> FloatAttention<'w, W> {
                         *hv *= self.c.slope;
                     }
                 }
-                if obs.wants() {
-                    obs.observe(Site::Hidden(l), hidden);
+                if tr.wants_sites() {
+                    tr.observe(Site::Hidden(l), hidden);
                 }
                 W::linear(hidden, lw.mlp2, None, y);
                 W::layer_norm(y, lw.norm2_w, lw.norm2_b, self.c.eps);
                 for (xv, &yv) in xt.iter_mut().zip(y.iter()) {
                     *xv += yv;
                 }
-                if obs.wants() {
-                    obs.observe(Site::Out(l), xt);
+                if tr.wants_sites() {
+                    tr.observe(Site::Out(l), xt);
                 }
             }
         }

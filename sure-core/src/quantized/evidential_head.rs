@@ -12,7 +12,8 @@ use crate::error::Error;
 use crate::kernels::linear::{linear_i8_fast, linear_rq_i8_fast};
 use crate::kernels::softmax::softmax_f32;
 use crate::math;
-use crate::quantized::{FloatWeight, Observer, QWeight, Resolver, Site};
+use crate::pipeline::trace::Trace;
+use crate::quantized::{FloatWeight, QWeight, Resolver, Site};
 
 /// Bin centres and widths shared by both forms.
 #[derive(Clone, Copy)]
@@ -116,7 +117,7 @@ impl<'w, W: FloatWeight> FloatHead<'w, W> {
         coarse: &mut [f32],
         n: usize,
         tmp: &mut [f32],
-        obs: &mut impl Observer,
+        tr: &mut impl Trace,
     ) {
         let (cf, hh) = (self.c.c_f, self.c.hidden);
         let (v, rest) = tmp.split_at_mut(2 * cf);
@@ -136,8 +137,8 @@ impl<'w, W: FloatWeight> FloatHead<'w, W> {
                         HeadAct::Gelu => math::gelu(*hv),
                     };
                 }
-                if obs.wants() {
-                    obs.observe(Site::HeadHidden(a), h);
+                if tr.wants_sites() {
+                    tr.observe(Site::HeadHidden(a), h);
                 }
                 W::linear(h, w1, Some(b1), o);
                 axes[a] = self.c.nig(o);

@@ -7,8 +7,9 @@
 use crate::blob::{TensorKey, TensorKind};
 use crate::error::Error;
 use crate::kernels::linear::linear_rq_i8_fast;
+use crate::pipeline::trace::Trace;
 use crate::quant::sat_i8;
-use crate::quantized::{FloatWeight, Observer, QWeight, Resolver, Site};
+use crate::quantized::{FloatWeight, QWeight, Resolver, Site};
 
 fn key(kind: TensorKind) -> TensorKey {
     TensorKey::new(kind, 0, 0)
@@ -83,7 +84,7 @@ impl<'w, W: FloatWeight> FloatFusion<'w, W> {
         fine: &mut [f32],
         tmp: &mut [f32],
         n8: usize,
-        obs: &mut impl Observer,
+        tr: &mut impl Trace,
     ) {
         let Dims { c2, c4, d, c_f: cf } = self.dims;
         let (cat, rest) = tmp.split_at_mut(3 * cf);
@@ -105,8 +106,8 @@ impl<'w, W: FloatWeight> FloatFusion<'w, W> {
                 Some(p8w.1),
                 &mut cat[2 * cf..],
             );
-            if obs.wants() {
-                obs.observe(Site::FusionCat, cat);
+            if tr.wants_sites() {
+                tr.observe(Site::FusionCat, cat);
             }
             W::linear(cat, mw.0, Some(mw.1), fused);
             W::linear(x2, rw.0, Some(rw.1), res);
@@ -114,8 +115,8 @@ impl<'w, W: FloatWeight> FloatFusion<'w, W> {
             for ((o, &a), &b) in f.iter_mut().zip(fused.iter()).zip(res.iter()) {
                 *o = a.max(0.0) + b;
             }
-            if obs.wants() {
-                obs.observe(Site::Fine, f);
+            if tr.wants_sites() {
+                tr.observe(Site::Fine, f);
             }
         }
     }

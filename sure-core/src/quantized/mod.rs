@@ -1,6 +1,6 @@
 //! The quantized matcher: int8 models (integer kernels with documented f32 islands, see
 //! [`crate::quant`]) and f16 models (f16 weights, f32 activations and accumulation), plus the
-//! same network with f32 weights, which the host's calibration runs with an [`Observer`] to
+//! same network with f32 weights, which the host's calibration runs with a [`Trace`] to
 //! record every activation that the int8 path quantizes.
 //!
 //! The stages have the names of [`crate::pipeline`] (paper section III):
@@ -32,16 +32,17 @@ pub mod sites;
 
 use half::f16;
 
+use crate::arena::carve;
 use crate::arena::cast as fcast;
 use crate::blob::{DType, Model, Tensor, TensorKey, TensorKind};
 use crate::config::{FineInput, HeadAct, InputMode, MatchMode};
 use crate::error::{BlobError, Error};
 use crate::kernels;
+pub use crate::pipeline::trace::{Stage, Trace};
 use crate::pipeline::{filter::filter, CoarseThreshold, Frame, Match};
 use crate::quant::Requant;
-use arena::{carve_bytes, cast, Span};
+use arena::{cast, Span};
 pub use arena::{quant_arena_bytes, QuantPlan};
-pub use keyframe::{Stage, StageHook};
 pub use sites::Site;
 
 /// Numeric form of a model.
@@ -75,25 +76,6 @@ impl Precision {
             Precision::I8 => 1,
             _ => 4,
         }
-    }
-}
-
-/// Receives the f32 activations at every quantization [`Site`], right after they are computed
-/// and before anything reads them: calibration records them, and a sensitivity study may
-/// change them (fake quantization). `()` observes nothing.
-pub trait Observer {
-    /// `values` is a piece (a row, a token) of the tensor at `site`.
-    fn observe(&mut self, site: Site, values: &mut [f32]);
-    /// Whether `observe` wants data.
-    fn wants(&self) -> bool {
-        true
-    }
-}
-
-impl Observer for () {
-    fn observe(&mut self, _site: Site, _values: &mut [f32]) {}
-    fn wants(&self) -> bool {
-        false
     }
 }
 
@@ -601,42 +583,20 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
         b: &Frame<'_>,
         out: &mut [Match],
     ) -> Result<usize, Error> {
-        self.match_pair_observed(a, b, out, &mut ())
+        self.match_pair_traced(a, b, out, &mut ())
     }
 
-    /// [`QuantMatcher::match_pair`] reporting the f32 activations at every [`Site`] to `obs`
-    /// (f32 and f16 models; an int8 model reports nothing).
-    pub fn match_pair_observed(
+    /// [`QuantMatcher::match_pair`] reporting to `tr` ([`Trace`]): an int8 model tells when
+    /// each stage begins (backbone and fusion of A, then of B, attention, matching, head,
+    /// filter, [`Stage::Done`]: `sure bench`'s per-stage times); f32 and f16 models report the
+    /// f32 activations at every [`Site`] (calibration) and only the filter and the end of the
+    /// stages (their stages run in one call of the float driver).
+    pub fn match_pair_traced(
         &mut self,
         a: &Frame<'_>,
         b: &Frame<'_>,
         out: &mut [Match],
-        obs: &mut impl Observer,
-    ) -> Result<usize, Error> {
-        self.match_pair_inner(a, b, out, obs, &mut ())
-    }
-
-    /// [`QuantMatcher::match_pair`] telling `hook` when each stage begins (`sure bench`'s
-    /// per-stage times): backbone and fusion of A, then of B, attention, matching, head,
-    /// filter, [`Stage::End`]. The f32 and f16 networks report only the filter and the end
-    /// (their stages run in one call of the float driver).
-    pub fn match_pair_staged(
-        &mut self,
-        a: &Frame<'_>,
-        b: &Frame<'_>,
-        out: &mut [Match],
-        hook: &mut impl StageHook,
-    ) -> Result<usize, Error> {
-        self.match_pair_inner(a, b, out, &mut (), hook)
-    }
-
-    fn match_pair_inner(
-        &mut self,
-        a: &Frame<'_>,
-        b: &Frame<'_>,
-        out: &mut [Match],
-        obs: &mut impl Observer,
-        hook: &mut impl StageHook,
+        tr: &mut impl Trace,
     ) -> Result<usize, Error> {
         check_frame(a, &self.plan)?;
         check_frame(b, &self.plan)?;
@@ -644,14 +604,14 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
         let n = match &self.net {
             Net::Unresolved => return Err(Error::Internal { code: 107 }),
             #[cfg(feature = "f32")]
-            Net::F32(net) => run_float(net, &self.plan, self.arena, &self.matching, a, b, obs)?,
+            Net::F32(net) => run_float(net, &self.plan, self.arena, &self.matching, a, b, tr)?,
             #[cfg(feature = "f16")]
-            Net::F16(net) => run_float(net, &self.plan, self.arena, &self.matching, a, b, obs)?,
-            Net::I8(net) => run_int8(net, &self.plan, self.arena, a, b, hook)?,
+            Net::F16(net) => run_float(net, &self.plan, self.arena, &self.matching, a, b, tr)?,
+            Net::I8(net) => run_int8(net, &self.plan, self.arena, a, b, tr)?,
         };
-        hook.at(Stage::Filter);
+        tr.stage(Stage::Filter);
         let p = self.plan;
-        let [coarse, sort_tmp] = carve_bytes(self.arena, [p.coarse, p.sort_tmp])?;
+        let [coarse, sort_tmp] = carve(self.arena, [p.coarse, p.sort_tmp])?;
         let coarse = fcast::f32_slice_mut(coarse).ok_or(Error::Internal { code: 102 })?;
         let sort_tmp = fcast::f32_slice_mut(sort_tmp).ok_or(Error::Internal { code: 102 })?;
         let kept = filter(
@@ -664,7 +624,7 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
             out,
             &mut (),
         );
-        hook.at(Stage::End);
+        tr.stage(Stage::Done);
         kept
     }
 }
@@ -789,10 +749,10 @@ fn run_float<W: FloatWeight>(
     matching: &crate::pipeline::coarse_matching::CoarseMatching,
     a: &Frame<'_>,
     b: &Frame<'_>,
-    obs: &mut impl Observer,
+    tr: &mut impl Trace,
 ) -> Result<usize, Error> {
     for (side, frame) in [(0, a), (1, b)] {
-        let [feat8, fine, rings, last, p2, p4, tmp] = carve_bytes(
+        let [feat8, fine, rings, last, p2, p4, tmp] = carve(
             arena,
             [
                 p.feat8[side],
@@ -819,12 +779,12 @@ fn run_float<W: FloatWeight>(
             feat8,
             p2,
             p4,
-            obs,
+            tr,
         )?;
-        net.fusion.run(p2, p4, feat8, fine, tmp, p.n8, obs);
+        net.fusion.run(p2, p4, feat8, fine, tmp, p.n8, tr);
     }
     {
-        let [xa, xb, q, k, v, stage, msg, scores, tok] = carve_bytes(
+        let [xa, xb, q, k, v, stage, msg, scores, tok] = carve(
             arena,
             [
                 p.feat8[0], p.feat8[1], p.q, p.k, p.v, p.stage, p.msg, p.scores, p.tok,
@@ -840,9 +800,9 @@ fn run_float<W: FloatWeight>(
             tok: f32_view(tok)?,
         };
         net.attention
-            .run(f32_view(xa)?, f32_view(xb)?, p.h8, p.w8, &mut s, obs);
+            .run(f32_view(xa)?, f32_view(xb)?, p.h8, p.w8, &mut s, tr);
     }
-    let [xa, xb, fa, fb, stats, coarse, head] = carve_bytes(
+    let [xa, xb, fa, fb, stats, coarse, head] = carve(
         arena,
         [
             p.feat8[0], p.feat8[1], p.fine[0], p.fine[1], p.stats, p.coarse, p.head_f32,
@@ -858,14 +818,8 @@ fn run_float<W: FloatWeight>(
         coarse,
         &mut (),
     )?;
-    net.head.run(
-        f32_view(fa)?,
-        f32_view(fb)?,
-        coarse,
-        n,
-        f32_view(head)?,
-        obs,
-    );
+    net.head
+        .run(f32_view(fa)?, f32_view(fb)?, coarse, n, f32_view(head)?, tr);
     Ok(n)
 }
 
@@ -876,11 +830,11 @@ fn run_int8(
     arena: &mut [u8],
     a: &Frame<'_>,
     b: &Frame<'_>,
-    hook: &mut impl StageHook,
+    tr: &mut impl Trace,
 ) -> Result<usize, Error> {
-    int8_side(net, p, arena, 0, a, hook)?;
-    int8_side(net, p, arena, 1, b, hook)?;
-    int8_rest(net, p, arena, p.feat8[0], hook)
+    int8_side(net, p, arena, 0, a, tr)?;
+    int8_side(net, p, arena, 1, b, tr)?;
+    int8_rest(net, p, arena, p.feat8[0], tr)
 }
 
 /// Backbone and fusion of one frame into `feat8[side]` and `fine[side]`.
@@ -890,9 +844,9 @@ fn int8_side(
     arena: &mut [u8],
     side: usize,
     frame: &Frame<'_>,
-    hook: &mut impl StageHook,
+    tr: &mut impl Trace,
 ) -> Result<(), Error> {
-    let [feat8, fine, rings, last, cols, p2acc, p4acc, p2, p4, tmp] = carve_bytes(
+    let [feat8, fine, rings, last, cols, p2acc, p4acc, p2, p4, tmp] = carve(
         arena,
         [
             p.feat8[side],
@@ -912,7 +866,7 @@ fn int8_side(
         cast::i8_slice_mut(p2),
         cast::i8_slice_mut(p4),
     );
-    hook.at(Stage::Backbone);
+    tr.stage(Stage::Backbone);
     net.backbone.run(
         frame,
         cast::i8_slice_mut(rings),
@@ -924,7 +878,7 @@ fn int8_side(
         p2,
         p4,
     )?;
-    hook.at(Stage::Fusion);
+    tr.stage(Stage::Fusion);
     net.fusion.run(
         p2,
         p4,
@@ -943,11 +897,11 @@ fn int8_rest(
     p: &QuantPlan,
     arena: &mut [u8],
     xa: Span,
-    hook: &mut impl StageHook,
+    tr: &mut impl Trace,
 ) -> Result<usize, Error> {
     {
         let [xa, xb, q, k, v, stage, msg, acc, scores, probs, tok, tok_acc, tok_scale, mproj] =
-            carve_bytes(
+            carve(
                 arena,
                 [
                     xa,
@@ -980,7 +934,7 @@ fn int8_rest(
             tok_scale: f32_view(tok_scale)?,
             mproj: i32_view(mproj)?,
         };
-        hook.at(Stage::Attention);
+        tr.stage(Stage::CoarseAttention);
         net.attention.run(
             cast::i8_slice_mut(xa),
             cast::i8_slice_mut(xb),
@@ -989,9 +943,9 @@ fn int8_rest(
             &mut s,
         );
     }
-    hook.at(Stage::Matching);
+    tr.stage(Stage::CoarseMatching);
     {
-        let [xa, xb, stats] = carve_bytes(arena, [xa, p.feat8[1], p.stats])?;
+        let [xa, xb, stats] = carve(arena, [xa, p.feat8[1], p.stats])?;
         net.matching.scores(
             cast::i8_slice(xa),
             cast::i8_slice(xb),
@@ -1000,7 +954,7 @@ fn int8_rest(
         )?;
     }
     // The coarse records may lie over the keyframe copy, which the scores were the last to read.
-    let [fa, fb, stats, coarse, head, head_f] = carve_bytes(
+    let [fa, fb, stats, coarse, head, head_f] = carve(
         arena,
         [
             p.fine[0], p.fine[1], p.stats, p.coarse, p.head_tmp, p.head_f32,
@@ -1008,7 +962,7 @@ fn int8_rest(
     )?;
     let coarse = f32_view(coarse)?;
     let n = net.matching.select(p.h8, p.w8, f32_view(stats)?, coarse)?;
-    hook.at(Stage::Head);
+    tr.stage(Stage::EvidentialHead);
     net.head.run(
         cast::i8_slice(fa),
         cast::i8_slice(fb),
