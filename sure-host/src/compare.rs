@@ -210,18 +210,7 @@ pub fn shared_matches(
     (f.len() + q.len() - shared.len(), shared)
 }
 
-/// Sorted-copy quantile (linear interpolation).
-fn quantile(v: &[f64], q: f64) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    let pos = q * (s.len() - 1) as f64;
-    let lo = pos.floor() as usize;
-    let hi = (lo + 1).min(s.len() - 1);
-    Some(s[lo] + (pos - lo as f64) * (s[hi] - s[lo]))
-}
+use crate::stats::quantile;
 
 /// RANSAC seeds the AUCs are averaged over (seed 0 gives the per-pair corner errors).
 pub const AUC_SEEDS: u64 = 5;

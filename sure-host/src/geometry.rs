@@ -164,52 +164,7 @@ pub fn error_auc(errors: &[f64], thresholds: &[f64]) -> Vec<f64> {
         .collect()
 }
 
-/// Ranks with ties given their average rank (1-based).
-fn ranks(values: &[f64]) -> Vec<f64> {
-    let mut order: Vec<usize> = (0..values.len()).collect();
-    order.sort_by(|&a, &b| values[a].total_cmp(&values[b]));
-    let mut r = vec![0.0; values.len()];
-    let mut i = 0;
-    while i < order.len() {
-        let mut j = i;
-        while j + 1 < order.len() && values[order[j + 1]] == values[order[i]] {
-            j += 1;
-        }
-        let avg = (i + j) as f64 / 2.0 + 1.0;
-        for &k in &order[i..=j] {
-            r[k] = avg;
-        }
-        i = j + 1;
-    }
-    r
-}
-
-/// Spearman's rank correlation (Pearson correlation of the average ranks). `None` for fewer than
-/// two finite pairs or when one side is constant. Pairs with a non-finite value are skipped.
-pub fn spearman(x: &[f64], y: &[f64]) -> Option<f64> {
-    let (fx, fy): (Vec<f64>, Vec<f64>) = x
-        .iter()
-        .zip(y)
-        .filter(|(a, b)| a.is_finite() && b.is_finite())
-        .map(|(a, b)| (*a, *b))
-        .unzip();
-    if fx.len() < 2 {
-        return None;
-    }
-    let (rx, ry) = (ranks(&fx), ranks(&fy));
-    let n = rx.len() as f64;
-    let (mx, my) = (rx.iter().sum::<f64>() / n, ry.iter().sum::<f64>() / n);
-    let (mut sxy, mut sxx, mut syy) = (0.0, 0.0, 0.0);
-    for (a, b) in rx.iter().zip(&ry) {
-        sxy += (a - mx) * (b - my);
-        sxx += (a - mx).powi(2);
-        syy += (b - my).powi(2);
-    }
-    if sxx <= 0.0 || syy <= 0.0 {
-        return None;
-    }
-    Some(sxy / (sxx * syy).sqrt())
-}
+pub use crate::stats::spearman;
 
 #[cfg(test)]
 mod tests {

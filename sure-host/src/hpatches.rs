@@ -404,19 +404,6 @@ pub struct EvalReport {
     pub pairs: Vec<PairOutcome>,
 }
 
-fn median(v: &mut [f64]) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    Some(if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        (v[n / 2 - 1] + v[n / 2]) / 2.0
-    })
-}
-
 /// Per-match arrays pooled for the uncertainty analysis.
 #[derive(Default)]
 struct Pool {
@@ -499,12 +486,12 @@ fn score_pair(
         pool.conf.push(f64::from(m.confidence));
         pool.one_minus_conf.push(1.0 - f64::from(m.confidence));
     }
-    let mut finite: Vec<f64> = epes.into_iter().filter(|e| e.is_finite()).collect();
+    let finite: Vec<f64> = epes.into_iter().filter(|e| e.is_finite()).collect();
     Scored {
         n_inliers,
         h_input,
         corner_error: err,
-        median_epe: median(&mut finite),
+        median_epe: crate::stats::median(&finite),
         src,
         dst,
     }
@@ -665,7 +652,7 @@ pub fn evaluate(
             summaries.push(summarise(label, &sub));
         }
     }
-    let mut finite_epe: Vec<f64> = pool.epe.iter().copied().filter(|e| e.is_finite()).collect();
+    let finite_epe: Vec<f64> = pool.epe.iter().copied().filter(|e| e.is_finite()).collect();
     let uncertainty = UncertaintyAnalysis {
         n_matches: pool.epe.len(),
         spearman_epe_aleatoric: geometry::spearman(&pool.epe, &pool.ua),
@@ -682,7 +669,7 @@ pub fn evaluate(
         sparsification_epistemic: sparsification(&pool.epe, &pool.ue),
         sparsification_aleatoric: sparsification(&pool.epe, &pool.ua),
         sparsification_confidence: sparsification(&pool.epe, &pool.one_minus_conf),
-        median_epe: median(&mut finite_epe),
+        median_epe: crate::stats::median(&finite_epe),
     };
     Ok(EvalReport {
         model: model.to_string(),

@@ -11,5 +11,6 @@ pub mod macs;
 pub mod pose_eval;
 pub mod quantize;
 pub mod report;
+pub mod stats;
 pub mod uncertainty;
 pub mod viz;

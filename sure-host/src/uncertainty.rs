@@ -44,13 +44,9 @@ pub struct Sparsification {
     pub ause: f64,
 }
 
+/// The median of ascending `v` (non-empty).
 fn median_sorted(v: &[f64]) -> f64 {
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
+    crate::stats::quantile_sorted(v, 0.5).unwrap_or(f64::NAN)
 }
 
 /// Errors ordered by `key` ascending (the most certain first), ties in input order.

@@ -80,13 +80,8 @@ fn fmt_m(v: u64) -> String {
     format!("{:.2}", v as f64 / 1e6)
 }
 
-fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(f64::total_cmp);
-    if v.is_empty() {
-        0.0
-    } else {
-        v[v.len() / 2]
-    }
+fn median(v: &[f64]) -> f64 {
+    sure_host::stats::median(v).unwrap_or(0.0)
 }
 
 /// Runs `sure bench`.
@@ -139,12 +134,12 @@ pub fn run(args: Args) -> Result<()> {
         let timing = Timing {
             reps: args.reps,
             mean_ms,
-            median_ms: median(&mut totals),
+            median_ms: median(&totals),
             min_ms,
             n_matches,
             stage_median_ms: per_stage
                 .into_iter()
-                .map(|(n, mut v)| (n.to_string(), median(&mut v)))
+                .map(|(n, v)| (n.to_string(), median(&v)))
                 .collect(),
         };
         (shape, model.describe(), Some(timing))

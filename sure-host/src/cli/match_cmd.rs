@@ -219,8 +219,10 @@ struct RefineStatsJson {
     median_shift_input_px: Option<f32>,
 }
 
+/// The `p` quantile of ascending `sorted` (`stats::quantile_sorted`).
 fn percentile(sorted: &[f32], p: f64) -> f32 {
-    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+    let v: Vec<f64> = sorted.iter().map(|&x| f64::from(x)).collect();
+    sure_host::stats::quantile_sorted(&v, p).unwrap_or(f64::NAN) as f32
 }
 
 fn stats(name: &str, mut v: Vec<f32>) -> String {
