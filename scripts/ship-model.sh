@@ -332,7 +332,7 @@ for name, c in cross.items():
 L.append("""
 Uncertainties pooled over all output matches (errors in original pixels). With the refinement
 the uncertainty is the output point's (the refinement's covariance, the epistemic part over
-the coarse confidence; `sure-core/src/pipeline/refine.rs`, `point_uncertainty`) and the filter
+the coarse confidence; `sure-core/src/refine/`, `point_uncertainty`) and the filter
 runs after the refinement on it; network only, it is the head's own. Per-pair medians,
 sparsification tables and AUSE: `sure eval hpatches` (docs/MODEL.md, "Uncertainty of the
 output point").

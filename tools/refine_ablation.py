@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Ablation of the sub-pixel refinement (sure-core/src/pipeline/refine.rs) on HPatches-format
+"""Ablation of the sub-pixel refinement (sure-core/src/refine/) on HPatches-format
 sequences, and a cross-check of its Rust implementation against a NumPy one.
 
     tools/.venv/bin/python tools/data.py hpatches --split train --seed 7 --n 30 --out /tmp/hp-train

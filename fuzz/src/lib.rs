@@ -108,7 +108,7 @@ pub fn blob_case(data: &[u8]) {
 
 /// One run of the `matcher` target.
 pub fn matcher_case(data: &[u8]) {
-    use sure_core::pipeline::refine::{refine_matches, RefineParams};
+    use sure_core::refine::{refine_matches, RefineParams};
     use sure_core::quantized::{quant_arena_bytes, Precision, QuantMatcher};
     use sure_core::{arena_bytes, Frame, Match, Matcher, Model};
     const SIZES: [(usize, usize); 4] = [(24, 24), (32, 24), (48, 32), (64, 48)];
@@ -214,7 +214,7 @@ fn f32_of(c: &mut Choices, data: &[u8], k: usize) -> f32 {
 
 /// One run of the `refine` target.
 pub fn refine_case(data: &[u8]) {
-    use sure_core::pipeline::refine::{refine_matches, Motion, RefineParams};
+    use sure_core::refine::{refine_matches, Motion, RefineParams};
     use sure_core::{Frame, Match};
 
     let mut c = Choices::new(data);

@@ -44,6 +44,7 @@ pub mod math;
 pub mod pipeline;
 pub mod quant;
 pub mod quantized;
+pub mod refine;
 
 pub use arena::{arena_bytes, ArenaPlan};
 pub use blob::{DType, Model, Tensor, TensorKey, TensorKind};

@@ -12,10 +12,10 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context, Result};
 use image::GrayImage;
 use sure_core::pipeline::filter;
-use sure_core::pipeline::refine::{point_uncertainty, refine_matches};
-pub use sure_core::pipeline::refine::{Motion, RefineParams, RefineStats};
 pub use sure_core::pipeline::Refinement;
 use sure_core::pipeline::{CoarseThreshold, Frame, Match as CoreMatch};
+use sure_core::refine::{point_uncertainty, refine_matches};
+pub use sure_core::refine::{Motion, RefineParams, RefineStats};
 
 use crate::image_io::{self, GrayInput, InputSize};
 
@@ -34,7 +34,7 @@ pub struct Match {
     /// Coarse confidence (dual-softmax probability).
     pub confidence: f32,
     /// Aleatoric uncertainty u_a of the output point (after the refinement, the refined
-    /// point's; see `sure_core::pipeline::refine::point_uncertainty`).
+    /// point's; see `sure_core::refine::point_uncertainty`).
     pub aleatoric: f32,
     /// Epistemic uncertainty u_e of the output point.
     pub epistemic: f32,
@@ -335,7 +335,7 @@ pub struct PairResult {
     pub refine: Option<RefineReport>,
 }
 
-/// The sub-pixel refinement of one pair (`sure_core::pipeline::refine`, after the matcher, on
+/// The sub-pixel refinement of one pair (`sure_core::refine`, after the matcher, on
 /// the two resized images).
 #[derive(Clone, Copy, Debug)]
 pub struct RefineReport {

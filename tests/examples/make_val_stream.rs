@@ -26,7 +26,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, ensure, Context, Result};
-use sure_core::pipeline::refine::RefineParams;
+use sure_core::refine::RefineParams;
 use sure_host::engine::{self, PairMatcher};
 use sure_host::geometry::{self, Mat3};
 use sure_host::hpatches::{self, read_homography, Sequence};

@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
-use sure_core::pipeline::refine::{RefineParams, Refinement};
+use sure_core::refine::{RefineParams, Refinement};
 use sure_core::Match;
 use sure_host::engine::{self, FilterMode, PairMatcher};
 use sure_host::geometry::{self, Mat3, RansacParams};

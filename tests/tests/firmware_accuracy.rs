@@ -36,7 +36,7 @@
 //! After a change that moves the figures on purpose, rewrite the expected file from a real run
 //! with `cargo run -p sure-tests --release --example make_val_stream -- --expected-only`.
 
-use sure_core::pipeline::refine::{RefineParams, Refinement};
+use sure_core::refine::{RefineParams, Refinement};
 use sure_core::Match;
 use sure_host::engine::{self, PairMatcher};
 use sure_host::geometry::Mat3;

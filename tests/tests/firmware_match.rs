@@ -32,8 +32,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use sure_core::pipeline::filter::filter_matches;
-use sure_core::pipeline::refine::{refine_matches, RefineParams};
 use sure_core::quantized::{quant_arena_bytes, QuantMatcher, Stage};
+use sure_core::refine::{refine_matches, RefineParams};
 use sure_core::{Frame, Match, Model};
 use sure_host::engine::AlignedBytes;
 

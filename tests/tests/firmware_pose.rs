@@ -20,7 +20,7 @@
 
 use std::path::PathBuf;
 
-use sure_core::pipeline::refine::RefineParams;
+use sure_core::refine::RefineParams;
 use sure_host::engine::{self, PairMatcher};
 use sure_host::image_io::InputSize;
 use sure_tests::firmware;

@@ -397,8 +397,8 @@ fn time_per_pair() {
 /// a slice index past the data without).
 #[test]
 fn overflowing_strides_and_empty_frames_are_errors() {
-    use sure_core::pipeline::refine::{refine_matches, RefineParams};
     use sure_core::quantized::{quant_arena_bytes, QuantMatcher};
+    use sure_core::refine::{refine_matches, RefineParams};
     let blob = weights_blob();
     let model = Model::from_bytes(blob.as_slice()).unwrap();
     let (w, h) = (64, 48);

@@ -124,7 +124,7 @@ fn finite(m: &Match) -> bool {
 /// The same filter on finished matches, in place: keeps (in order) the matches whose
 /// `aleatoric <= quantile(aleatoric, qa)` and `epistemic <= quantile(epistemic, qe)` over the
 /// finite ones, and returns how many. This is the filter on the **final** uncertainty, run
-/// after [`crate::pipeline::refine::refine_matches`] has given the refined points their own
+/// after [`crate::refine::refine_matches`] has given the refined points their own
 /// (the matcher's own filter is then switched off with `set_quantiles(1.0, 1.0)`). `scratch`
 /// must hold `matches.len()` values (`Internal` otherwise).
 pub fn filter_matches(

@@ -8,7 +8,6 @@ pub mod coarse_matching;
 pub mod evidential_head;
 pub mod filter;
 pub mod fusion;
-pub mod refine;
 pub mod trace;
 
 use crate::arena::{carve, cast, ArenaPlan};
@@ -94,7 +93,7 @@ impl<'a> Frame<'a> {
 /// cell = 8 pixels of the frame the matcher saw), averaged over the x and y axes: a standard
 /// deviation in those pixels is `8 * sqrt(u)`. The network's head gives them for its own B
 /// point (paper: `u_a = ρ/(κ−1)`, `u_e = ρ/(η(κ−1))`); after
-/// [`refine::refine_matches`] moved the point, they describe the refined point instead (the
+/// [`crate::refine::refine_matches`] moved the point, they describe the refined point instead (the
 /// refinement's own covariance, see that module), and `refine` records what it did.
 #[derive(Clone, Copy, Debug, PartialEq, Default, bytemuck::Pod, bytemuck::Zeroable)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
@@ -110,7 +109,7 @@ pub struct Match {
     pub refine: Refinement,
 }
 
-pub use refine::Refinement;
+pub use crate::refine::Refinement;
 
 /// The matcher: the resolved weights of a [`Model`] (borrowed from the blob, lifetime `'m`)
 /// and a caller-provided arena (lifetime `'a`), planned for one frame size.

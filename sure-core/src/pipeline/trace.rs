@@ -21,7 +21,7 @@ pub enum Stage {
     CoarseMatching,
     /// Evidential head (sub-cell offset, u_a, u_e).
     EvidentialHead,
-    /// Sub-pixel refinement of the B points (`pipeline::refine`; the quantized matcher's
+    /// Sub-pixel refinement of the B points (`refine`; the quantized matcher's
     /// refined keyframe mode).
     Refine,
     /// Uncertainty filter.

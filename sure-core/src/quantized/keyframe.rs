@@ -18,10 +18,10 @@
 use super::{carve, int8_rest, int8_side, Error, Net, QuantMatcher};
 use crate::arena::cast as fcast;
 use crate::pipeline::filter::{filter, filter_matches};
-use crate::pipeline::refine::{self, refine_matches, RefineParams, RefineStats};
 use crate::pipeline::trace::{Stage, Trace};
 use crate::pipeline::{Frame, Match};
 use crate::quantized::arena::cast;
+use crate::refine::{self, refine_matches, RefineParams, RefineStats};
 
 impl<'m, 'a> QuantMatcher<'m, 'a> {
     /// Computes and keeps the backbone and fusion features of keyframe `k` (int8 models).

@@ -29,21 +29,22 @@ pub mod evidential_head;
 pub mod fusion;
 mod keyframe;
 pub mod sites;
+mod weights;
 
 use half::f16;
 
 use crate::arena::carve;
 use crate::arena::cast as fcast;
-use crate::blob::{DType, Model, Tensor, TensorKey, TensorKind};
+use crate::blob::{DType, Model, TensorKey, TensorKind};
 use crate::config::{FineInput, HeadAct, InputMode, MatchMode};
 use crate::error::{BlobError, Error};
-use crate::kernels;
 pub use crate::pipeline::trace::{Stage, Trace};
 use crate::pipeline::{filter::filter, CoarseThreshold, Frame, Match};
-use crate::quant::Requant;
 use arena::{cast, Span};
 pub use arena::{quant_arena_bytes, QuantPlan};
 pub use sites::Site;
+pub use weights::FloatWeight;
+pub(crate) use weights::{QWeight, Resolver};
 
 /// Numeric form of a model.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -79,277 +80,12 @@ impl Precision {
     }
 }
 
-/// A weight element type of the float paths (f32 or f16), with its kernels.
-pub trait FloatWeight: Copy + 'static {
-    /// The tensor's data as `Self`, if it has this dtype.
-    fn view<'a>(t: &Tensor<'a>) -> Option<&'a [Self]>;
-    #[allow(clippy::too_many_arguments)]
-    fn conv3x3_row(
-        rows: [Option<&[f32]>; 3],
-        c_in: usize,
-        w_in: usize,
-        stride: usize,
-        w: &[Self],
-        b: &[Self],
-        relu: bool,
-        out: &mut [f32],
-    );
-    #[allow(clippy::too_many_arguments)]
-    fn conv3x3_row_u8(
-        rows: [Option<&[u8]>; 3],
-        w_in: usize,
-        stride: usize,
-        w: &[Self],
-        b: &[Self],
-        relu: bool,
-        tmp: &mut [f32],
-        out: &mut [f32],
-    );
-    fn linear(x: &[f32], w: &[Self], b: Option<&[Self]>, out: &mut [f32]);
-    fn layer_norm(x: &mut [f32], gamma: &[Self], beta: &[Self], eps: f32);
-    fn aggregate_dw(
-        x: &[f32],
-        h: usize,
-        w: usize,
-        d: usize,
-        agg: usize,
-        weight: &[Self],
-        out: &mut [f32],
-    );
-}
-
-impl FloatWeight for f32 {
-    fn view<'a>(t: &Tensor<'a>) -> Option<&'a [f32]> {
-        t.as_f32()
-    }
-    fn conv3x3_row(
-        rows: [Option<&[f32]>; 3],
-        c_in: usize,
-        w_in: usize,
-        stride: usize,
-        w: &[f32],
-        b: &[f32],
-        relu: bool,
-        out: &mut [f32],
-    ) {
-        kernels::conv3x3::conv3x3_row_f32(rows, c_in, w_in, stride, w, b, relu, out)
-    }
-    fn conv3x3_row_u8(
-        rows: [Option<&[u8]>; 3],
-        w_in: usize,
-        stride: usize,
-        w: &[f32],
-        b: &[f32],
-        relu: bool,
-        tmp: &mut [f32],
-        out: &mut [f32],
-    ) {
-        kernels::conv3x3::conv3x3_row_u8_f32(rows, w_in, stride, w, b, relu, tmp, out)
-    }
-    fn linear(x: &[f32], w: &[f32], b: Option<&[f32]>, out: &mut [f32]) {
-        kernels::linear::linear_f32(x, w, b, out)
-    }
-    fn layer_norm(x: &mut [f32], gamma: &[f32], beta: &[f32], eps: f32) {
-        kernels::norm::layer_norm_f32(x, gamma, beta, eps)
-    }
-    fn aggregate_dw(
-        x: &[f32],
-        h: usize,
-        w: usize,
-        d: usize,
-        agg: usize,
-        weight: &[f32],
-        out: &mut [f32],
-    ) {
-        kernels::pool::aggregate_dw_f32(x, h, w, d, agg, weight, out)
-    }
-}
-
-impl FloatWeight for f16 {
-    fn view<'a>(t: &Tensor<'a>) -> Option<&'a [f16]> {
-        if t.dtype == DType::F16 {
-            cast::f16_slice(t.data)
-        } else {
-            None
-        }
-    }
-    fn conv3x3_row(
-        rows: [Option<&[f32]>; 3],
-        c_in: usize,
-        w_in: usize,
-        stride: usize,
-        w: &[f16],
-        b: &[f16],
-        relu: bool,
-        out: &mut [f32],
-    ) {
-        kernels::conv3x3::conv3x3_row_f16(rows, c_in, w_in, stride, w, b, relu, out)
-    }
-    fn conv3x3_row_u8(
-        rows: [Option<&[u8]>; 3],
-        w_in: usize,
-        stride: usize,
-        w: &[f16],
-        b: &[f16],
-        relu: bool,
-        tmp: &mut [f32],
-        out: &mut [f32],
-    ) {
-        kernels::conv3x3::conv3x3_row_u8_f16(rows, w_in, stride, w, b, relu, tmp, out)
-    }
-    fn linear(x: &[f32], w: &[f16], b: Option<&[f16]>, out: &mut [f32]) {
-        kernels::linear::linear_f16(x, w, b, out)
-    }
-    fn layer_norm(x: &mut [f32], gamma: &[f16], beta: &[f16], eps: f32) {
-        kernels::norm::layer_norm_f16(x, gamma, beta, eps)
-    }
-    fn aggregate_dw(
-        x: &[f32],
-        h: usize,
-        w: usize,
-        d: usize,
-        agg: usize,
-        weight: &[f16],
-        out: &mut [f32],
-    ) {
-        kernels::pool::aggregate_dw_f16(x, h, w, d, agg, weight, out)
-    }
-}
-
-/// Resolves tensors of an int8 or float blob (every accessor names what is wrong).
-pub(crate) struct Resolver<'r, 'm> {
-    pub model: &'r Model<'m>,
-}
-
-/// An int8 weight with its per-channel scales and (if it has one) its requantization.
-#[derive(Clone, Copy, Default)]
-pub(crate) struct QWeight<'w> {
-    pub w: &'w [i8],
-    pub b: Option<&'w [i32]>,
-    pub wscale: &'w [f32],
-    pub rq: &'w [Requant],
-    pub rqn: &'w [Requant],
-}
-
-impl QWeight<'_> {
-    /// No weight (an unused slot of a fixed-capacity table).
-    pub const EMPTY: QWeight<'static> = QWeight {
-        w: &[],
-        b: None,
-        wscale: &[],
-        rq: &[],
-        rqn: &[],
-    };
-}
-
 /// An f32 or f16 blob in a sure-core built without that feature (the firmware links the int8
 /// path alone).
 #[cfg(not(all(feature = "f32", feature = "f16")))]
 const NOT_BUILT: Error = Error::Unsupported {
     what: "f32/f16 blob: this sure-core is built without the `f32`/`f16` feature (int8 only)",
 };
-
-const BAD_QUANT: Error = Error::Unsupported {
-    what: "int8 blob: missing or malformed quantization tensor (.wscale, .rq, .rqn, quant.*)",
-};
-
-impl<'m> Resolver<'_, 'm> {
-    pub fn float<W: FloatWeight>(&self, key: TensorKey) -> Result<&'m [W], Error> {
-        let t = self
-            .model
-            .get(key)
-            .ok_or(BlobError::MissingTensor { key })?;
-        W::view(&t).ok_or(Error::WeightDtype { key })
-    }
-
-    fn aux(&self, key: TensorKey, suffix: &str) -> Result<Tensor<'m>, Error> {
-        self.model
-            .tensor(sites::aux_name(key, suffix).as_str())
-            .ok_or(BAD_QUANT)
-    }
-
-    /// Rows of `quant` tensors must be `c_out` long.
-    fn rq(&self, key: TensorKey, suffix: &str, c_out: usize) -> Result<&'m [Requant], Error> {
-        let t = self.aux(key, suffix)?;
-        let r = if t.dtype == DType::I32 {
-            cast::requant_slice(t.data)
-        } else {
-            None
-        };
-        r.filter(|r| r.len() == c_out).ok_or(BAD_QUANT)
-    }
-
-    /// The int8 weight `key` (and its bias `bias`, if any); `rq`/`rqn`: which requantizations
-    /// it has.
-    pub fn qweight(
-        &self,
-        key: TensorKey,
-        bias: Option<TensorKey>,
-        rq: bool,
-        rqn: bool,
-    ) -> Result<QWeight<'m>, Error> {
-        let t = self
-            .model
-            .get(key)
-            .ok_or(BlobError::MissingTensor { key })?;
-        if t.dtype != DType::I8 {
-            return Err(Error::WeightDtype { key });
-        }
-        let c_out = t.shape[0] as usize;
-        let b = match bias {
-            Some(bk) => {
-                let bt = self
-                    .model
-                    .get(bk)
-                    .ok_or(BlobError::MissingTensor { key: bk })?;
-                let v = if bt.dtype == DType::I32 {
-                    cast::i32_slice(bt.data)
-                } else {
-                    None
-                };
-                Some(v.ok_or(Error::WeightDtype { key: bk })?)
-            }
-            None => None,
-        };
-        let ws = self.aux(key, "wscale")?;
-        let wscale = ws
-            .as_f32()
-            .filter(|s| s.len() == c_out && s.iter().all(|v| v.is_finite() && *v > 0.0))
-            .ok_or(BAD_QUANT)?;
-        Ok(QWeight {
-            w: cast::i8_slice(t.data),
-            b,
-            wscale,
-            rq: if rq { self.rq(key, "rq", c_out)? } else { &[] },
-            rqn: if rqn {
-                self.rq(key, "rqn", c_out)?
-            } else {
-                &[]
-            },
-        })
-    }
-
-    /// `quant.act_scale`, every entry finite and positive.
-    pub fn act_scales(&self) -> Result<&'m [f32], Error> {
-        let n = Site::count(self.model.config());
-        let t = self.model.tensor(sites::ACT_SCALE).ok_or(BAD_QUANT)?;
-        t.as_f32()
-            .filter(|s| s.len() == n && s.iter().all(|v| v.is_finite() && *v > 0.0))
-            .ok_or(BAD_QUANT)
-    }
-
-    /// `quant.layer_rq` as `[n_layers][2]` requantizations.
-    pub fn layer_rq(&self) -> Result<&'m [Requant], Error> {
-        let n = self.model.config().n_layers;
-        let t = self.model.tensor(sites::LAYER_RQ).ok_or(BAD_QUANT)?;
-        let r = if t.dtype == DType::I32 {
-            cast::requant_slice(t.data)
-        } else {
-            None
-        };
-        r.filter(|r| r.len() == 2 * n).ok_or(BAD_QUANT)
-    }
-}
 
 /// The resolved network of one precision (held by value: `sure-core` does not allocate, and
 /// a matcher holds exactly one). Resolved in place ([`Net::resolve`]): the int8 network is

@@ -80,7 +80,7 @@ pub fn check_output_paths<'a>(paths: impl IntoIterator<Item = Option<&'a PathBuf
         .try_for_each(|p| check_output_path(p))
 }
 
-/// The sub-pixel refinement after the network (`sure_core::pipeline::refine`).
+/// The sub-pixel refinement after the network (`sure_core::refine`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum RefineMode {
     /// Affine Lucas-Kanade with gain and bias on the resized images (sub-pixel B points).
@@ -138,7 +138,7 @@ pub struct RefineArgs {
 impl RefineArgs {
     /// Refuses combinations the refinement cannot run, before any image is read.
     pub fn check(&self) -> anyhow::Result<()> {
-        let min = sure_core::pipeline::refine::MIN_AFFINE_RADIUS;
+        let min = sure_core::refine::MIN_AFFINE_RADIUS;
         if self.refine == RefineMode::Affine && usize::from(self.refine_radius) < min {
             anyhow::bail!(
                 "--refine-radius {} is too small for --refine affine (6 parameters need at least \

@@ -1,0 +1,248 @@
+//! Bilinear sampling of the refinement's windows: the template and the translation model's
+//! window in f32 with one set of weights per window, the affine model's warped window on a
+//! 1/256 px grid in 16.16 fixed point (`WarpGrid`, `sample_fixed`), and the window-inside
+//! tests. The plain per-sample forms stay beside the fast ones for the tests.
+
+use crate::pipeline::Frame;
+
+/// Bilinear sample at index-space position `(u, v)`; the caller guarantees
+/// `0 <= u <= width - 2`, `0 <= v <= height - 2`.
+#[cfg(test)]
+pub(super) fn sample(f: &Frame<'_>, u: f32, v: f32) -> f32 {
+    let (x0, y0) = (u as usize, v as usize);
+    let (fx, fy) = (u - x0 as f32, v - y0 as f32);
+    let r0 = y0 * f.stride + x0;
+    let r1 = r0 + f.stride;
+    let (p00, p01) = (f32::from(f.data[r0]), f32::from(f.data[r0 + 1]));
+    let (p10, p11) = (f32::from(f.data[r1]), f32::from(f.data[r1 + 1]));
+    let top = p00 + fx * (p01 - p00);
+    let bot = p10 + fx * (p11 - p10);
+    top + fy * (bot - top)
+}
+
+/// The `n x n` window of bilinear samples whose top-left sample sits at index-space position
+/// `(u, v)` (sample `(i, j)` at `(u + i, v + j)`), into `out[j * n + i]`. A translation keeps
+/// the fractional part, so the four weights are computed once for the window (`sample` is the
+/// plain per-pixel form; the tests hold the two together). The caller guarantees
+/// `0 <= u`, `u + n - 1 <= width - 2` and the same for `v`.
+pub(super) fn sample_window(f: &Frame<'_>, u: f32, v: f32, n: usize, out: &mut [f32]) {
+    let (x0, y0) = (u as usize, v as usize);
+    let (fx, fy) = (u - x0 as f32, v - y0 as f32);
+    let (w00, w01) = ((1.0 - fx) * (1.0 - fy), fx * (1.0 - fy));
+    let (w10, w11) = ((1.0 - fx) * fy, fx * fy);
+    for j in 0..n {
+        let r0 = &f.data[(y0 + j) * f.stride + x0..][..n + 1];
+        let r1 = &f.data[(y0 + j + 1) * f.stride + x0..][..n + 1];
+        let o = &mut out[j * n..(j + 1) * n];
+        for i in 0..n {
+            o[i] = w00 * f32::from(r0[i])
+                + w01 * f32::from(r0[i + 1])
+                + w10 * f32::from(r1[i])
+                + w11 * f32::from(r1[i + 1]);
+        }
+    }
+}
+
+/// Fractional bits of the warped window's sample positions (16.16 fixed point).
+pub(super) const POS_BITS: u32 = 16;
+/// Bits of the bilinear weights: the position's top fractional bits, so the affine window is
+/// sampled on a 1/256 px grid (its intensities exact in `f32`).
+pub(super) const WEIGHT_BITS: u32 = 8;
+/// Added to a position so that dropping its low `POS_BITS - WEIGHT_BITS` bits rounds it.
+pub(super) const POS_ROUND: i64 = 1 << (POS_BITS - WEIGHT_BITS - 1);
+/// Largest frame side the fixed-point positions hold (`(side - 2) << POS_BITS` in an `i32`).
+pub const MAX_REFINE_SIDE: usize = 1 << 15;
+
+/// `u` in 16.16 fixed point (truncated; saturating, NaN to 0, as `as` does).
+#[inline]
+pub(super) fn to_fixed(u: f32) -> i64 {
+    i64::from((u * (1 << POS_BITS) as f32) as i32)
+}
+
+/// Bilinear sample at the fixed-point index-space position `(wu, wv)` (16.16, already
+/// rounded by [`POS_ROUND`]), with 8-bit weights in integers: the plain form of the warped
+/// window's samples. The caller guarantees `0 <= wu <= (width - 2) << 16` and the same for
+/// `wv`.
+#[inline]
+pub(super) fn sample_fixed(f: &Frame<'_>, wu: i32, wv: i32) -> f32 {
+    let (x0, y0) = ((wu >> POS_BITS) as usize, (wv >> POS_BITS) as usize);
+    let mask = (1 << WEIGHT_BITS) - 1;
+    let shift = POS_BITS - WEIGHT_BITS;
+    let (ax, ay) = ((wu >> shift) & mask, (wv >> shift) & mask);
+    let r0 = y0 * f.stride + x0;
+    // One bounds check for the four taps: `q` spans both rows.
+    let q = &f.data[r0..r0 + f.stride + 2];
+    let px = |k: usize| i32::from(q[k]);
+    let top = (px(0) << WEIGHT_BITS) + ax * (px(1) - px(0));
+    let bot = (px(f.stride) << WEIGHT_BITS) + ax * (px(f.stride + 1) - px(f.stride));
+    // At most 255 * 2^16: exact in f32, and the scale is a power of two.
+    ((top << WEIGHT_BITS) + ay * (bot - top)) as f32 * (1.0 / (1u32 << (2 * WEIGHT_BITS)) as f32)
+}
+
+/// The warp's sample positions, in 16.16 fixed point: the window's first sample (the warp of
+/// offset `(-c0, -c0)`, in `f32`, then fixed and rounded by [`POS_ROUND`]) and the steps
+/// along a row (`M00`, `M10`) and down a column (`M01`, `M11`), with the clamp range.
+/// Sample `(i, j)` sits at `origin + i col_step + j row_step`, clamped to `[0, max]`: the
+/// definition that [`sample_warped`] and the reference forms share. The positions are linear
+/// in `i` and `j`, so their extremes lie at the window's four corners.
+pub(super) struct WarpGrid {
+    pub(super) origin: (i64, i64),
+    /// Along a row (`i`).
+    pub(super) di: (i64, i64),
+    /// Down a column (`j`).
+    pub(super) dj: (i64, i64),
+    pub(super) max: (i64, i64),
+}
+
+impl WarpGrid {
+    pub(super) fn new(f: &Frame<'_>, p: [f32; 2], m: [[f32; 2]; 2], n: usize) -> Self {
+        let c0 = (n / 2) as f32;
+        let (u, v) = warped_row0(p, m, c0, -c0);
+        WarpGrid {
+            origin: (to_fixed(u) + POS_ROUND, to_fixed(v) + POS_ROUND),
+            di: (to_fixed(m[0][0]), to_fixed(m[1][0])),
+            dj: (to_fixed(m[0][1]), to_fixed(m[1][1])),
+            max: (
+                ((f.width - 2) as i64) << POS_BITS,
+                ((f.height - 2) as i64) << POS_BITS,
+            ),
+        }
+    }
+
+    /// The unclamped position of sample `(i, j)`.
+    #[inline]
+    pub(super) fn at(&self, i: usize, j: usize) -> (i64, i64) {
+        let (i, j) = (i as i64, j as i64);
+        (
+            self.origin.0 + i * self.di.0 + j * self.dj.0,
+            self.origin.1 + i * self.di.1 + j * self.dj.1,
+        )
+    }
+
+    /// The clamped position of sample `(i, j)`.
+    #[inline]
+    pub(super) fn clamped(&self, i: usize, j: usize) -> (i32, i32) {
+        let (u, v) = self.at(i, j);
+        (u.clamp(0, self.max.0) as i32, v.clamp(0, self.max.1) as i32)
+    }
+}
+
+/// The `n x n` window warped by `p + M o` (offsets `o` from the window centre), bilinear,
+/// into `out[j * n + i]`; a sample beyond the frame takes the nearest border position. The
+/// positions are [`WarpGrid`]'s, the samples [`sample_fixed`]'s (the tests hold them
+/// together, bit for bit).
+///
+/// The positions are linear in `i` and `j`, so their extremes lie at the four corners: when
+/// the corners are inside the frame no sample is clamped, and the rows step in `i32` without
+/// the clamps.
+/// Integer positions and weights cost the M7 about 25 instructions per sample where the `f32`
+/// form cost 40 (it converts four taps and two coordinates between the register files).
+pub(super) fn sample_warped(
+    f: &Frame<'_>,
+    p: [f32; 2],
+    m: [[f32; 2]; 2],
+    n: usize,
+    out: &mut [f32],
+) {
+    let g = WarpGrid::new(f, p, m, n);
+    let last = n.saturating_sub(1);
+    let inside = [0, last].iter().all(|&j| {
+        [0, last].iter().all(|&i| {
+            let (u, v) = g.at(i, j);
+            (0..=g.max.0).contains(&u) && (0..=g.max.1).contains(&v)
+        })
+    });
+    if inside {
+        // Every position is in [0, max] and max < 2^31 (MAX_REFINE_SIDE): i32 steps hold it
+        // (the step after a row's last sample may wrap; it is not used).
+        let (du, dv) = (g.di.0 as i32, g.di.1 as i32);
+        for (j, row) in out[..n * n].chunks_exact_mut(n).enumerate() {
+            let (u, v) = g.at(0, j);
+            warped_row_inside(f, u as i32, v as i32, du, dv, row);
+        }
+    } else {
+        for (j, row) in out[..n * n].chunks_exact_mut(n).enumerate() {
+            for (i, o) in row.iter_mut().enumerate() {
+                let (u, v) = g.clamped(i, j);
+                *o = sample_fixed(f, u, v);
+            }
+        }
+    }
+}
+
+/// One row of [`sample_warped`] whose every position is inside the frame: `sample_fixed` at
+/// `(u + i du, v + i dv)` for each `i`, with the four taps read without bounds checks (they
+/// cost the M7 a third of the sample).
+#[allow(unsafe_code)]
+#[inline(never)]
+pub(super) fn warped_row_inside(
+    f: &Frame<'_>,
+    mut u: i32,
+    mut v: i32,
+    du: i32,
+    dv: i32,
+    row: &mut [f32],
+) {
+    let st = f.stride;
+    let mask = (1 << WEIGHT_BITS) - 1;
+    let shift = POS_BITS - WEIGHT_BITS;
+    let base = f.data.as_ptr();
+    // The frame was checked (`Frame::check`: `data.len() >= (height - 1) stride + width`).
+    assert!(f.height >= 2 && f.data.len() >= (f.height - 1) * st + f.width);
+    for o in row.iter_mut() {
+        let (x0, y0) = ((u >> POS_BITS) as usize, (v >> POS_BITS) as usize);
+        debug_assert!(x0 + 1 < f.width && y0 + 1 < f.height);
+        let (ax, ay) = ((u >> shift) & mask, (v >> shift) & mask);
+        // SAFETY: the caller guarantees 0 <= u <= (width - 2) << 16 and the same for v, so
+        // x0 <= width - 2, y0 <= height - 2 and the last tap, (y0 + 1) stride + x0 + 1 <=
+        // (height - 1) stride + width - 1, is inside `data` (asserted above).
+        let (p00, p01, p10, p11) = unsafe {
+            let q = base.add(y0 * st + x0);
+            (
+                i32::from(*q),
+                i32::from(*q.add(1)),
+                i32::from(*q.add(st)),
+                i32::from(*q.add(st + 1)),
+            )
+        };
+        let top = (p00 << WEIGHT_BITS) + ax * (p01 - p00);
+        let bot = (p10 << WEIGHT_BITS) + ax * (p11 - p10);
+        *o = ((top << WEIGHT_BITS) + ay * (bot - top)) as f32
+            * (1.0 / (1u32 << (2 * WEIGHT_BITS)) as f32);
+        u = u.wrapping_add(du);
+        v = v.wrapping_add(dv);
+    }
+}
+
+/// Position of the first sample of the window row at offset `y` (`c0` the centre index).
+#[inline]
+pub(super) fn warped_row0(p: [f32; 2], m: [[f32; 2]; 2], c0: f32, y: f32) -> (f32, f32) {
+    (
+        p[0] - 0.5 - m[0][0] * c0 + m[0][1] * y,
+        p[1] - 0.5 - m[1][0] * c0 + m[1][1] * y,
+    )
+}
+
+/// Whether `p` lies farther than `max_shift` from `pb` (or is not a number).
+#[inline]
+pub(super) fn far(p: [f32; 2], pb: [f32; 2], max_shift: f32) -> bool {
+    let (sx, sy) = (p[0] - pb[0], p[1] - pb[1]);
+    (sx * sx + sy * sy)
+        .partial_cmp(&(max_shift * max_shift))
+        .is_none_or(|o| o == core::cmp::Ordering::Greater)
+}
+
+/// Whether a window of radius `r` around continuous point `p` can be sampled.
+#[inline]
+pub(super) fn inside(f: &Frame<'_>, p: [f32; 2], r: usize) -> bool {
+    if f.width < 2 || f.height < 2 {
+        return false;
+    }
+    let (u, v, r) = (p[0] - 0.5, p[1] - 0.5, r as f32);
+    u.is_finite()
+        && v.is_finite()
+        && u - r >= 0.0
+        && v - r >= 0.0
+        && u + r <= (f.width - 2) as f32
+        && v + r <= (f.height - 2) as f32
+}
