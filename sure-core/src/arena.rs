@@ -16,9 +16,9 @@
 //! | `last_row` | `[d][W8]` last block's output row | backbone | 5,120 B | 2,560 B |
 //! | `p2`, `p4` | `[N8][C1]`, `[N8][C2]` pooled F(1/2), F(1/4) | backbone → fusion | 38,400 + 76,800 B | 9,600 + 19,200 B |
 //! | `fusion_tmp` | `[5 c_f]` | fusion | 640 B | 640 B |
-//! | *phase 2: attention* | | | **195,776 B** | **49,616 B** |
+//! | *phase 2: attention* | | | **206,016 B** | **52,176 B** |
 //! | `key_copy` | `[N8][d]` keyframe features (keyframe mode) | attention → matching | 153,600 B | 38,400 B |
-//! | `attn` | q, k, v, msg `[Nr][d]` + scores `[Nr]` + `[7 d]` | one layer | 42,176 B | 11,216 B |
+//! | `attn` | q, k, v, stage, msg `[Nr][d]` + scores `[Nr]` + `[7 d]` (`FloatScratch`) | one layer | 52,416 B | 13,776 B |
 //! | *phase 3: matching + head + filter* | (with `key_copy`) | | **240,588 B** | **60,588 B** |
 //! | `stats` | 10 x `[N8]` dual-softmax statistics and two rows | matching | 48,000 B | 12,000 B |
 //! | `coarse` | `[N8][7]` (i, j, P, ψx, ψy, u_a, u_e) | matching → filter | 33,600 B | 8,400 B |
@@ -121,7 +121,7 @@ pub const fn rings_len(cfg: &Config, width: usize) -> usize {
 
 /// f32 elements of one attention layer's scratch.
 pub const fn attn_len(cfg: &Config, nr: usize) -> usize {
-    4 * nr * cfg.d_model + nr + 7 * cfg.d_model
+    5 * nr * cfg.d_model + nr + 7 * cfg.d_model
 }
 
 /// f32 elements of the evidential head's scratch.
@@ -300,8 +300,8 @@ mod tests {
         assert_eq!(q.last_row.len * 4, 5_120);
         assert_eq!((q.p2.len * 4, q.p4.len * 4), (38_400, 76_800));
         assert_eq!(q.backbone_phase_bytes(), 201_600);
-        assert_eq!(q.attn.len * 4, 42_176);
-        assert_eq!(q.attention_phase_bytes(), 195_776);
+        assert_eq!(q.attn.len * 4, 52_416);
+        assert_eq!(q.attention_phase_bytes(), 206_016);
         assert_eq!(
             (q.stats.len * 4, q.coarse.len * 4, q.head_tmp.len * 4),
             (48_000, 33_600, 588)
@@ -313,8 +313,8 @@ mod tests {
         assert_eq!(s.persistent_bytes(), 153_600);
         assert_eq!(s.rings.len * 4, 40_320);
         assert_eq!(s.backbone_phase_bytes(), 72_320);
-        assert_eq!(s.attn.len * 4, 11_216);
-        assert_eq!(s.attention_phase_bytes(), 49_616);
+        assert_eq!(s.attn.len * 4, 13_776);
+        assert_eq!(s.attention_phase_bytes(), 52_176);
         assert_eq!(s.matching_phase_bytes(), 60_588);
         assert_eq!(s.bytes(), 225_920);
     }

@@ -43,7 +43,7 @@ struct Common {
     slope: f32,
     eps: f32,
     rope_fp16: bool,
-    /// `-ln(10000) / (d / 4)` (RoPE frequency step), as the reference.
+    /// `-ln(10000) / (d / 4)` (RoPE frequency step).
     rope_step: f32,
 }
 
@@ -78,23 +78,34 @@ impl Common {
         }
     }
 
-    /// `(cos, sin)` of RoPE pair `p` at reduced cell `(r, c)`, as the reference computes them
-    /// but with `math::sin_cos_f32` (within 2e-7 of libm's `cosf`/`sinf`, without their
-    /// huge-argument reduction in flash).
-    fn rope_cs(&self, p: usize, r: usize, c: usize) -> (f32, f32) {
+    /// The RoPE angle of pair `p` at reduced cell `(r, c)` (1-based positions; channels 2p and
+    /// 2p+1 share angle index p: frequency p / 2, the row if p is even).
+    fn rope_angle(&self, p: usize, r: usize, c: usize) -> f32 {
         let omega = math::exp((p / 2) as f32 * self.rope_step);
-        let ang = if p.is_multiple_of(2) {
+        if p.is_multiple_of(2) {
             (r + 1) as f32 * omega
         } else {
             (c + 1) as f32 * omega
-        };
-        let (sn, cs) = math::sin_cos_f32(ang);
-        let (mut cs, mut sn) = (cs, sn);
-        if self.rope_fp16 {
-            cs = half::f16::from_f32(cs).to_f32();
-            sn = half::f16::from_f32(sn).to_f32();
         }
-        (cs, sn)
+    }
+
+    /// `(cos, sin)` rounded to f16 when the model says so.
+    fn rope_round(&self, cs: f32, sn: f32) -> (f32, f32) {
+        if self.rope_fp16 {
+            (
+                half::f16::from_f32(cs).to_f32(),
+                half::f16::from_f32(sn).to_f32(),
+            )
+        } else {
+            (cs, sn)
+        }
+    }
+
+    /// `(cos, sin)` of RoPE pair `p` at reduced cell `(r, c)` with `math::sin_cos_f32` (within
+    /// 2e-7 of libm's `cosf`/`sinf`, without their huge-argument reduction in flash).
+    fn rope_cs(&self, p: usize, r: usize, c: usize) -> (f32, f32) {
+        let (sn, cs) = math::sin_cos_f32(self.rope_angle(p, r, c));
+        self.rope_round(cs, sn)
     }
 
     fn logit_scale(&self) -> f32 {
@@ -145,6 +156,10 @@ pub struct FloatScratch<'s> {
 pub struct FloatAttention<'w, W: FloatWeight> {
     layers: [Option<FloatLayer<'w, W>>; MAX_LAYERS],
     c: Common,
+    /// RoPE's cosines and sines from libm's `cosf` / `sinf` (the f32 reference matcher,
+    /// [`crate::pipeline`], as PyTorch) instead of `math::sin_cos_f32` (the quantized matcher,
+    /// whose float path must give the int8 path's calibration the values it will see).
+    libm_rope: bool,
 }
 
 impl<'w, W: FloatWeight> FloatAttention<'w, W> {
@@ -152,7 +167,17 @@ impl<'w, W: FloatWeight> FloatAttention<'w, W> {
     pub(crate) const EMPTY: FloatAttention<'w, W> = FloatAttention {
         layers: [None; MAX_LAYERS],
         c: Common::EMPTY,
+        libm_rope: false,
     };
+
+    /// The f32 reference matcher's attention ([`crate::pipeline::coarse_attention`]): the
+    /// same layers with libm's RoPE angles.
+    pub(crate) fn reference(model: &crate::blob::Model<'w>) -> Result<Self, Error> {
+        let mut a = Self::EMPTY;
+        a.init(&Resolver { model })?;
+        a.libm_rope = true;
+        Ok(a)
+    }
 
     /// Resolves every layer's weights into `self`, in place.
     pub(crate) fn init(&mut self, r: &Resolver<'_, 'w>) -> Result<(), Error> {
@@ -185,7 +210,8 @@ impl<'w, W: FloatWeight> FloatAttention<'w, W> {
         Ok(())
     }
 
-    /// Runs every layer on `xa`, `xb` (`[h8][w8][d]`, in place).
+    /// Runs every layer on `xa`, `xb` (`[h8][w8][d]`, in place); traces `coarse_{a,b}_{l}`
+    /// after each layer (the goldens' names) and the activations at every site.
     pub fn run(
         &self,
         xa: &mut [f32],
@@ -207,6 +233,18 @@ impl<'w, W: FloatWeight> FloatAttention<'w, W> {
                 self.update(l, lw, xa, h8, w8, s, tr);
                 self.message(l, lw, xb, xb, h8, w8, s, tr);
                 self.update(l, lw, xb, h8, w8, s, tr);
+            }
+            if tr.wants_tensors() {
+                for (side, x) in [(0, &*xa), (1, &*xb)] {
+                    let nm = crate::pipeline::trace::name("coarse", Some(side), Some(l));
+                    let data = crate::pipeline::trace::TraceData::Hwc {
+                        h: h8,
+                        w: w8,
+                        c: self.c.d,
+                        data: x,
+                    };
+                    tr.tensor(nm.as_str(), data);
+                }
             }
         }
     }
@@ -349,7 +387,12 @@ impl<'w, W: FloatWeight> FloatAttention<'w, W> {
 
     fn rope(&self, x: &mut [f32], r: usize, c: usize) {
         for p in 0..x.len() / 2 {
-            let (cs, sn) = self.c.rope_cs(p, r, c);
+            let (cs, sn) = if self.libm_rope {
+                let ang = self.c.rope_angle(p, r, c);
+                self.c.rope_round(math::cos(ang), math::sin(ang))
+            } else {
+                self.c.rope_cs(p, r, c)
+            };
             let (a, b) = (x[2 * p], x[2 * p + 1]);
             x[2 * p] = a * cs + -b * sn;
             x[2 * p + 1] = b * cs + a * sn;
