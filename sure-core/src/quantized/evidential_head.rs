@@ -12,7 +12,7 @@ use crate::error::Error;
 use crate::kernels::linear::{linear_i8_fast, linear_rq_i8_fast};
 use crate::kernels::softmax::softmax_f32;
 use crate::math;
-use crate::pipeline::trace::Trace;
+use crate::pipeline::trace::{Trace, TraceData};
 use crate::quantized::{FloatWeight, QWeight, Resolver, Site};
 
 /// Bin centres and widths shared by both forms.
@@ -55,6 +55,26 @@ impl Common {
 
     /// `(psi, u_a, u_e)` of one axis from the raw outputs `o` (overwritten).
     fn nig(&self, o: &mut [f32]) -> (f32, f32, f32) {
+        let (psi, eta, kappa_m1, rho) = self.nig_raw(o);
+        (psi, rho / kappa_m1, rho / (eta * kappa_m1))
+    }
+
+    /// [`Common::nig`] with every part (the goldens trace them).
+    fn nig_parts(&self, o: &mut [f32]) -> Nig {
+        let (psi, eta, kappa_m1, rho) = self.nig_raw(o);
+        Nig {
+            psi,
+            eta,
+            kappa: 1.0 + kappa_m1,
+            rho,
+            u_a: rho / kappa_m1,
+            u_e: rho / (eta * kappa_m1),
+        }
+    }
+
+    /// `nig_from_raw` for one axis: `(psi, eta, kappa - 1, rho)`; `o` is overwritten (the
+    /// softmax of the bin logits).
+    fn nig_raw(&self, o: &mut [f32]) -> (f32, f32, f32, f32) {
         let n = self.n_bins;
         let (eta_raw, kappa_raw, rho_raw) = (o[n], o[n + 1], o[n + 2]);
         let bins = &mut o[..n];
@@ -65,11 +85,22 @@ impl Common {
             .map(|(&p, &c)| p * c)
             .sum::<f32>();
         let eta = math::softplus(eta_raw);
-        // `kappa - 1` is the softplus itself (no cancellation near kappa = 1), as in the f32 path.
+        // `kappa - 1` is the softplus itself, never `(1 + softplus) - 1`: a trained head drives
+        // kappa towards 1, where that subtraction cancels to 0 and u_a, u_e become inf.
         let kappa_m1 = math::softplus(kappa_raw);
-        let rho = math::softplus(rho_raw);
-        (psi, rho / kappa_m1, rho / (eta * kappa_m1))
+        (psi, eta, kappa_m1, math::softplus(rho_raw))
     }
+}
+
+/// The Normal-Inverse-Gamma parameters of one axis and its uncertainties.
+#[derive(Clone, Copy, Debug, Default)]
+struct Nig {
+    psi: f32,
+    eta: f32,
+    kappa: f32,
+    rho: f32,
+    u_a: f32,
+    u_e: f32,
 }
 
 fn store(rec: &mut [f32], axes: [(f32, f32, f32); 2]) {
@@ -109,7 +140,9 @@ impl<'w, W: FloatWeight> FloatHead<'w, W> {
         })
     }
 
-    /// Fills fields 3..7 of the first `n` records; `tmp` holds `2 c_f + hidden + n_bins + 3`.
+    /// Fills fields 3..7 (`psi_x, psi_y, u_a, u_e`) of the first `n` records of `coarse` from
+    /// `fine_a`, `fine_b` (`[N8][c_f]`); `tmp` holds `2 c_f + hidden + n_bins + 3`
+    /// (`arena::head_tmp_len`). Traces the goldens' head tensors and the hidden-layer sites.
     pub fn run(
         &self,
         fine_a: &[f32],
@@ -128,7 +161,10 @@ impl<'w, W: FloatWeight> FloatHead<'w, W> {
             let (i, j) = (rec[0] as usize, rec[1] as usize);
             v[..cf].copy_from_slice(&fine_a[i * cf..(i + 1) * cf]);
             v[cf..].copy_from_slice(&fine_b[j * cf..(j + 1) * cf]);
-            let mut axes = [(0.0, 0.0, 0.0); 2];
+            if tr.wants_tensors() {
+                tr.tensor("head_in", TraceData::MatchRow { k, data: v });
+            }
+            let mut nig = [Nig::default(); 2];
             for (a, [w0, b0, w1, b1]) in self.axes.iter().enumerate() {
                 W::linear(v, w0, Some(b0), h);
                 for hv in h.iter_mut() {
@@ -141,9 +177,38 @@ impl<'w, W: FloatWeight> FloatHead<'w, W> {
                     tr.observe(Site::HeadHidden(a), h);
                 }
                 W::linear(h, w1, Some(b1), o);
-                axes[a] = self.c.nig(o);
+                if tr.wants_tensors() {
+                    let name = if a == 0 { "head_x" } else { "head_y" };
+                    tr.tensor(name, TraceData::MatchRow { k, data: o });
+                }
+                nig[a] = self.c.nig_parts(o);
             }
-            store(rec, axes);
+            let [x, y] = nig;
+            store(rec, [(x.psi, x.u_a, x.u_e), (y.psi, y.u_a, y.u_e)]);
+            if tr.wants_tensors() {
+                for (name, pair) in [
+                    ("psi", [x.psi, y.psi]),
+                    ("eta", [x.eta, y.eta]),
+                    ("kappa", [x.kappa, y.kappa]),
+                    ("rho", [x.rho, y.rho]),
+                ] {
+                    tr.tensor(name, TraceData::MatchRow { k, data: &pair });
+                }
+                tr.tensor(
+                    "u_a",
+                    TraceData::MatchRow {
+                        k,
+                        data: &rec[5..6],
+                    },
+                );
+                tr.tensor(
+                    "u_e",
+                    TraceData::MatchRow {
+                        k,
+                        data: &rec[6..7],
+                    },
+                );
+            }
         }
     }
 }

@@ -7,7 +7,7 @@
 use crate::blob::{TensorKey, TensorKind};
 use crate::error::Error;
 use crate::kernels::linear::linear_rq_i8_fast;
-use crate::pipeline::trace::Trace;
+use crate::pipeline::trace::{self, Trace, TraceData};
 use crate::quant::sat_i8;
 use crate::quantized::{FloatWeight, QWeight, Resolver, Site};
 
@@ -74,7 +74,9 @@ impl<'w, W: FloatWeight> FloatFusion<'w, W> {
         })
     }
 
-    /// `fine` `[N8][c_f]` from `p2`, `p4`, `feat8`; `tmp` holds `5 c_f`.
+    /// `fine` `[N8][c_f]` from `p2` `[N8][c2]`, `p4` `[N8][c4]`, `feat8` `[N8][d]` of image
+    /// `side` (`N8 = h8 w8`); `tmp` holds `5 c_f`. Traces `fused` and `fine` (`[c_f, H8, W8]`,
+    /// the goldens' names) and the fusion's sites.
     #[allow(clippy::too_many_arguments)]
     pub fn run(
         &self,
@@ -83,9 +85,10 @@ impl<'w, W: FloatWeight> FloatFusion<'w, W> {
         feat8: &[f32],
         fine: &mut [f32],
         tmp: &mut [f32],
-        n8: usize,
+        (h8, w8, side): (usize, usize, usize),
         tr: &mut impl Trace,
     ) {
+        let n8 = h8 * w8;
         let Dims { c2, c4, d, c_f: cf } = self.dims;
         let (cat, rest) = tmp.split_at_mut(3 * cf);
         let (fused, rest) = rest.split_at_mut(cf);
@@ -110,14 +113,39 @@ impl<'w, W: FloatWeight> FloatFusion<'w, W> {
                 tr.observe(Site::FusionCat, cat);
             }
             W::linear(cat, mw.0, Some(mw.1), fused);
+            for v in fused.iter_mut() {
+                *v = v.max(0.0);
+            }
             W::linear(x2, rw.0, Some(rw.1), res);
             let f = &mut fine[t * cf..(t + 1) * cf];
             for ((o, &a), &b) in f.iter_mut().zip(fused.iter()).zip(res.iter()) {
-                *o = a.max(0.0) + b;
+                *o = a + b;
             }
             if tr.wants_sites() {
                 tr.observe(Site::Fine, f);
             }
+            if tr.wants_tensors() {
+                // F_fused is not stored as a map, so it is traced cell by cell.
+                let nm = trace::name("fused", Some(side), None);
+                let data = TraceData::Token {
+                    h: h8,
+                    w: w8,
+                    c: cf,
+                    t,
+                    data: fused,
+                };
+                tr.tensor(nm.as_str(), data);
+            }
+        }
+        if tr.wants_tensors() {
+            let nm = trace::name("fine", Some(side), None);
+            let data = TraceData::Hwc {
+                h: h8,
+                w: w8,
+                c: cf,
+                data: &fine[..n8 * cf],
+            };
+            tr.tensor(nm.as_str(), data);
         }
     }
 }

@@ -517,7 +517,8 @@ fn run_float<W: FloatWeight>(
             p4,
             tr,
         )?;
-        net.fusion.run(p2, p4, feat8, fine, tmp, p.n8, tr);
+        net.fusion
+            .run(p2, p4, feat8, fine, tmp, (p.h8, p.w8, side), tr);
     }
     {
         let [xa, xb, q, k, v, stage, msg, scores, tok] = carve(
