@@ -335,13 +335,15 @@ impl<'w, W: FloatWeight> FloatBackbone<'w, W> {
         Ok(())
     }
 
-    /// F(1/8) tokens into `feat8`, pooled F(1/2), F(1/4) into `p2`, `p4` (`[N8][C]`);
-    /// `rings` holds [`ring_elems`] f32, `last` one row of F(1/8) (`[d][W8]`), `tmp` `3 W`
-    /// f32.
+    /// F(1/8) tokens into `feat8`, pooled F(1/2), F(1/4) into `p2`, `p4` (`[N8][C]`) of
+    /// image `side`; `rings` holds [`ring_elems`] f32, `last` one row of F(1/8) (`[d][W8]`),
+    /// `tmp` `3 W` f32. Traces `feat_2`, `feat_4`, `feat_8` row by row (the goldens' names)
+    /// and every block's output rows as sites.
     #[allow(clippy::too_many_arguments)]
     pub fn run(
         &self,
         frame: &Frame<'_>,
+        side: usize,
         rings: &mut [f32],
         last: &mut [f32],
         tmp: &mut [f32],
@@ -373,6 +375,23 @@ impl<'w, W: FloatWeight> FloatBackbone<'w, W> {
             let b = &geo.blocks[l];
             if tr.wants_sites() {
                 tr.observe(Site::Block(l), row);
+            }
+            let traced = match b.ends_stage {
+                Some(1) => Some("feat_2"),
+                Some(2) => Some("feat_4"),
+                Some(3) => Some("feat_8"),
+                _ => None,
+            };
+            if let (Some(base), true) = (traced, tr.wants_tensors()) {
+                let nm = crate::pipeline::trace::name(base, Some(side), None);
+                let data = crate::pipeline::trace::TraceData::ChwRow {
+                    c: b.c_out,
+                    h: b.h_out(),
+                    w: b.w_out(),
+                    y,
+                    data: row,
+                };
+                tr.tensor(nm.as_str(), data);
             }
             float_tap(geo, b, y, row, feat8, p2, p4);
         };

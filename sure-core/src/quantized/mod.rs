@@ -509,6 +509,7 @@ fn run_float<W: FloatWeight>(
         );
         net.backbone.run(
             frame,
+            side,
             f32_view(rings)?,
             f32_view(last)?,
             tmp,
