@@ -46,7 +46,7 @@ pub mod quant;
 pub mod quantized;
 pub mod refine;
 
-pub use arena::{arena_bytes, ArenaPlan};
+pub use arena::arena_bytes;
 pub use blob::{DType, Model, Tensor, TensorKey, TensorKind};
 pub use config::Config;
 pub use error::{BlobError, Error};

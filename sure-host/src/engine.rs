@@ -720,7 +720,7 @@ mod backend {
             }));
         }
         // f32 blobs run on the reference pipeline, which reports per-stage times.
-        let bytes = sure_core::ArenaPlan::new(parsed.config(), w, h)
+        let bytes = QuantPlan::new(parsed.config(), w, h, Precision::F32.act_bytes())
             .map_err(|e| anyhow::anyhow!("model input {size}: {e}"))?
             .bytes();
         let mut arena = AlignedBytes::zeroed(bytes);

@@ -476,7 +476,9 @@ fn malformed_blobs_are_errors_on_the_32_bit_target() {
                 .find(|l| l.contains(&tag))
                 .unwrap_or_else(|| panic!("no {tag:?} in:\n{}", run.log));
             if w.max(h) <= 2048 {
-                let host = sure_core::ArenaPlan::new(cfg, w, h).unwrap().bytes();
+                let host = sure_core::quantized::QuantPlan::new(cfg, w, h, 1)
+                    .unwrap()
+                    .bytes();
                 assert!(
                     line.ends_with(&format!("bytes={host}")),
                     "{line} (host {host})"

@@ -255,8 +255,9 @@ fn parse_blobs(list: &str, buf: &mut [u8; FRAME_BYTES]) {
         count += 1;
     }
     defmt::info!("blobs: {=u32} parsed", count);
-    // Arena plans at the largest sides, for `tiny` and for the paper's widths: on the 32-bit
-    // target a side above `MAX_SIDE` (2048 here) is refused instead of wrapping `usize`.
+    // Arena plans (the int8 model's) at the largest sides, for `tiny` and for the paper's
+    // widths: on the 32-bit target a side above `MAX_SIDE` (2048 here) is refused instead of
+    // wrapping `usize`.
     let wide = Config {
         widths: [64, 64, 128, 256],
         d_model: 256,
@@ -266,7 +267,7 @@ fn parse_blobs(list: &str, buf: &mut [u8; FRAME_BYTES]) {
     };
     for (name, cfg) in [("tiny", &Config::TINY), ("wide", &wide)] {
         for (w, h) in [(2048, 2048), (8192, 8192), (2048, 8192)] {
-            match sure_core::ArenaPlan::new(cfg, w, h) {
+            match sure_core::quantized::QuantPlan::new(cfg, w, h, 1) {
                 Ok(p) => defmt::info!(
                     "plan {=str} {=usize}x{=usize}: bytes={=usize}",
                     name,

@@ -1,25 +1,18 @@
-//! The SURE pipeline (paper section III), one module per stage:
-//! [`backbone`] → [`fusion`] (per image) → [`coarse_attention`] → [`coarse_matching`] →
-//! [`evidential_head`] → [`filter`].
+//! The SURE pipeline (paper section III): the f32 reference [`Matcher`], and the stages the
+//! float and int8 networks share: [`coarse_matching`] (the float dual softmax and mutual
+//! nearest neighbours), [`filter`], [`trace`]. The network's float stages (backbone → fusion
+//! → coarse attention → evidential head) are one implementation for f32 and f16 weights, in
+//! [`crate::quantized`] (`FloatBackbone`, `FloatFusion`, `FloatAttention`, `FloatHead`),
+//! beside their int8 twins.
 
-pub mod backbone;
-pub mod coarse_attention;
 pub mod coarse_matching;
-pub mod evidential_head;
 pub mod filter;
-pub mod fusion;
 pub mod trace;
 
-use crate::arena::{carve, cast, ArenaPlan};
-use crate::blob::Model;
-use crate::config::{FineInput, InputMode, MatchMode};
+use crate::blob::{Model, TensorKey, TensorKind};
 use crate::error::Error;
-use backbone::{Backbone, BackboneOut};
-use coarse_attention::CoarseAttention;
-use coarse_matching::CoarseMatching;
+use crate::quantized::{Precision, QuantMatcher, QuantPlan};
 pub use coarse_matching::CoarseThreshold;
-use evidential_head::EvidentialHead;
-use fusion::Fusion;
 pub use trace::{Stage, Trace, TraceData};
 
 /// An 8-bit gray frame: pixel `(x, y)` is `data[y * stride + x]`.
@@ -111,80 +104,45 @@ pub struct Match {
 
 pub use crate::refine::Refinement;
 
-/// The matcher: the resolved weights of a [`Model`] (borrowed from the blob, lifetime `'m`)
-/// and a caller-provided arena (lifetime `'a`), planned for one frame size.
-pub struct Matcher<'m, 'a> {
-    plan: ArenaPlan,
-    arena: &'a mut [f32],
-    backbone: Backbone<'m>,
-    fusion: Fusion<'m>,
-    attention: CoarseAttention<'m>,
-    matching: CoarseMatching,
-    head: EvidentialHead<'m>,
-    quantile_a: f64,
-    quantile_e: f64,
-    has_keyframe: bool,
-}
+/// The f32 reference matcher: the quantized matcher's float network on an f32 blob
+/// ([`QuantMatcher`], `Precision::F32`; one float stack for the reference, the calibration and
+/// f16 models), with libm's RoPE angles (as PyTorch; the quantized float path takes
+/// `math::sin_cos_f32`, the values its int8 twin uses), reporting every stage and the
+/// goldens' tensors to a [`Trace`]. The weights are borrowed from the blob (lifetime `'m`), the
+/// arena from the caller (lifetime `'a`, [`crate::arena_bytes`] bytes), planned for one frame
+/// size.
+pub struct Matcher<'m, 'a>(QuantMatcher<'m, 'a>);
 
 impl<'m, 'a> Matcher<'m, 'a> {
     /// Checks the model's options, the frame size and the arena (size and alignment), and
-    /// resolves every weight. Nothing is computed; after this only frames are checked.
+    /// resolves every weight (an f32 blob: `WeightDtype` otherwise). Nothing is computed;
+    /// after this only frames are checked.
     pub fn new(
         model: &Model<'m>,
         arena: &'a mut [u8],
         width: usize,
         height: usize,
     ) -> Result<Self, Error> {
-        let cfg = model.config();
-        let unsupported = |what| Err(Error::Unsupported { what });
-        if cfg.input != InputMode::Gray255 {
-            return unsupported("input rgb_imagenet (frames are 8-bit gray)");
-        }
-        if cfg.match_mode != MatchMode::Mnn {
-            return unsupported("match_mode topk");
-        }
-        if cfg.fine_input != FineInput::Fused {
-            return unsupported("fine_input fused_plus_coarse");
-        }
-        if cfg.bidirectional {
-            return unsupported("bidirectional");
-        }
-        if cfg.residual_bn_relu {
-            return unsupported("residual_bn_relu");
-        }
-        let plan = ArenaPlan::new(cfg, width, height)?;
-        if arena.len() < plan.bytes() {
-            return Err(Error::ArenaTooSmall {
-                needed: plan.bytes(),
-                got: arena.len(),
+        let q = QuantMatcher::new(model, arena, width, height)?;
+        if q.precision() != Precision::F32 {
+            return Err(Error::WeightDtype {
+                key: TensorKey::new(TensorKind::BackboneWeight, 0, 0),
             });
         }
-        let address_mod_4 = arena.as_ptr() as usize % 4;
-        let arena = cast::f32_slice_mut(&mut arena[..plan.bytes()])
-            .ok_or(Error::ArenaMisaligned { address_mod_4 })?;
-        Ok(Matcher {
-            plan,
-            arena,
-            backbone: Backbone::new(model, width, height)?,
-            fusion: Fusion::new(model)?,
-            attention: CoarseAttention::new(model)?,
-            matching: CoarseMatching::new(cfg),
-            head: EvidentialHead::new(model)?,
-            quantile_a: cfg.quantile_a,
-            quantile_e: cfg.quantile_e,
-            has_keyframe: false,
-        })
+        let mut m = Matcher(q);
+        m.0.use_libm_rope();
+        Ok(m)
     }
 
     /// The arena plan in use.
-    pub fn plan(&self) -> &ArenaPlan {
-        &self.plan
+    pub fn plan(&self) -> &QuantPlan {
+        self.0.plan()
     }
 
     /// Most matches one pair can give (the number of coarse cells): an `out` this long never
     /// overflows.
     pub fn max_matches(&self) -> usize {
-        self.plan.n8
+        self.0.max_matches()
     }
 
     /// The uncertainty filter's quantiles (the model's `quantile_a`, `quantile_e` until
@@ -192,23 +150,19 @@ impl<'m, 'a> Matcher<'m, 'a> {
     /// after the refinement instead ([`crate::pipeline::filter::filter_matches`]).
     /// `Unsupported` outside `[0, 1]` or NaN.
     pub fn set_quantiles(&mut self, quantile_a: f64, quantile_e: f64) -> Result<(), Error> {
-        crate::pipeline::filter::check_quantiles(quantile_a, quantile_e)?;
-        self.quantile_a = quantile_a;
-        self.quantile_e = quantile_e;
-        Ok(())
+        self.0.set_quantiles(quantile_a, quantile_e)
     }
 
     /// The coarse threshold: a mutual nearest neighbour becomes a match when its dual-softmax
     /// probability exceeds `threshold.at(cells)` (the model's `tau_c` and `tau_c_cells` until
     /// changed; [`CoarseThreshold`]). `Unsupported` unless [`CoarseThreshold::check`] passes.
     pub fn set_coarse_threshold(&mut self, threshold: CoarseThreshold) -> Result<(), Error> {
-        self.matching.set_threshold(threshold.check()?);
-        Ok(())
+        self.0.set_coarse_threshold(threshold)
     }
 
     /// The coarse threshold in use.
     pub fn coarse_threshold(&self) -> CoarseThreshold {
-        self.matching.threshold()
+        self.0.coarse_threshold()
     }
 
     /// Matches frame `a` to frame `b`; writes the filtered matches to `out` and returns their
@@ -219,7 +173,7 @@ impl<'m, 'a> Matcher<'m, 'a> {
         b: &Frame<'_>,
         out: &mut [Match],
     ) -> Result<usize, Error> {
-        self.match_pair_traced(a, b, out, &mut ())
+        self.0.match_pair_traced(a, b, out, &mut ())
     }
 
     /// [`Matcher::match_pair`] reporting stages and tensors to `tr`.
@@ -230,122 +184,21 @@ impl<'m, 'a> Matcher<'m, 'a> {
         out: &mut [Match],
         tr: &mut impl Trace,
     ) -> Result<usize, Error> {
-        a.check(self.plan.width, self.plan.height)?;
-        b.check(self.plan.width, self.plan.height)?;
-        self.has_keyframe = false;
-        self.features(a, 0, tr)?;
-        self.features(b, 1, tr)?;
-        self.match_features(false, out, tr)
+        self.0.match_pair_traced(a, b, out, tr)
     }
 
     /// Computes and keeps the backbone and fusion features of keyframe `k`.
     pub fn set_keyframe(&mut self, k: &Frame<'_>) -> Result<(), Error> {
-        self.set_keyframe_traced(k, &mut ())
+        self.0.set_keyframe_traced(k, &mut ())
     }
 
     /// [`Matcher::set_keyframe`] reporting to `tr`.
     pub fn set_keyframe_traced(&mut self, k: &Frame<'_>, tr: &mut impl Trace) -> Result<(), Error> {
-        k.check(self.plan.width, self.plan.height)?;
-        self.has_keyframe = false;
-        self.features(k, 0, tr)?;
-        self.has_keyframe = true;
-        Ok(())
+        self.0.set_keyframe_traced(k, tr)
     }
 
     /// Matches the keyframe (as A) to `f` (as B) without recomputing the keyframe's backbone.
     pub fn match_to_keyframe(&mut self, f: &Frame<'_>, out: &mut [Match]) -> Result<usize, Error> {
-        self.match_to_keyframe_traced(f, out, &mut ())
-    }
-
-    /// [`Matcher::match_to_keyframe`] reporting to `tr`.
-    pub fn match_to_keyframe_traced(
-        &mut self,
-        f: &Frame<'_>,
-        out: &mut [Match],
-        tr: &mut impl Trace,
-    ) -> Result<usize, Error> {
-        if !self.has_keyframe {
-            return Err(Error::NoKeyframe);
-        }
-        f.check(self.plan.width, self.plan.height)?;
-        self.features(f, 1, tr)?;
-        self.match_features(true, out, tr)
-    }
-
-    /// Backbone and fusion of one image into the persistent regions of `side` (0 = A, 1 = B).
-    fn features(
-        &mut self,
-        frame: &Frame<'_>,
-        side: usize,
-        tr: &mut impl Trace,
-    ) -> Result<(), Error> {
-        let p = self.plan;
-        tr.stage(Stage::Backbone);
-        let [feat8, fine, rings, last_row, p2, p4, tmp] = carve(
-            self.arena,
-            [
-                p.feat8[side],
-                p.fine[side],
-                p.rings,
-                p.last_row,
-                p.p2,
-                p.p4,
-                p.fusion_tmp,
-            ],
-        )?;
-        let mut out = BackboneOut { feat8, p2, p4 };
-        self.backbone
-            .run(frame, side, rings, last_row, &mut out, tr)?;
-        tr.stage(Stage::Fusion);
-        self.fusion
-            .run(out.p2, out.p4, out.feat8, fine, tmp, p.h8, p.w8, side, tr);
-        Ok(())
-    }
-
-    /// Attention, matching, head and filter on the features in the persistent regions (A from
-    /// a copy when `keep_a`, so that the keyframe stays as it is).
-    fn match_features(
-        &mut self,
-        keep_a: bool,
-        out: &mut [Match],
-        tr: &mut impl Trace,
-    ) -> Result<usize, Error> {
-        let p = self.plan;
-        let xa_region = if keep_a {
-            let [src, dst] = carve(self.arena, [p.feat8[0], p.key_copy])?;
-            dst.copy_from_slice(src);
-            p.key_copy
-        } else {
-            p.feat8[0]
-        };
-        tr.stage(Stage::CoarseAttention);
-        {
-            let [xa, xb, attn] = carve(self.arena, [xa_region, p.feat8[1], p.attn])?;
-            self.attention.run(xa, xb, p.h8, p.w8, attn, tr)?;
-        }
-        tr.stage(Stage::CoarseMatching);
-        let [xa, xb, fine_a, fine_b, stats, coarse, head_tmp, sort_tmp] = carve(
-            self.arena,
-            [
-                xa_region, p.feat8[1], p.fine[0], p.fine[1], p.stats, p.coarse, p.head_tmp,
-                p.sort_tmp,
-            ],
-        )?;
-        let n = self.matching.run(xa, xb, p.h8, p.w8, stats, coarse, tr)?;
-        tr.stage(Stage::EvidentialHead);
-        self.head.run(fine_a, fine_b, coarse, n, head_tmp, tr)?;
-        tr.stage(Stage::Filter);
-        let kept = filter::filter(
-            coarse,
-            n,
-            p.w8,
-            self.quantile_a,
-            self.quantile_e,
-            sort_tmp,
-            out,
-            tr,
-        )?;
-        tr.stage(Stage::Done);
-        Ok(kept)
+        self.0.match_to_keyframe(f, out)
     }
 }

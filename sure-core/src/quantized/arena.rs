@@ -23,7 +23,7 @@
 //! | **phase: matching + head + filter + refinement** | | |
 //! | `stats` | 10 x `[N8]` f32 | matching |
 //! | `matches` | `[N8]` `Match` (32 B), over `stats` | filter → the caller (keyframe mode: returned in place) |
-//! | `coarse` | `[N8][7]` f32, over `key_copy` when `28 <= d act` | matching → filter |
+//! | `coarse` | `[N8][7]` f32, over `key_copy` for int8 when `28 <= d` | matching → filter |
 //! | `head_tmp` | `[2 c_f + hidden + N + 3]` act + as many f32 | head |
 //! | `sort_tmp` | `[N8]` f32 | filters |
 //!
@@ -194,7 +194,8 @@ impl QuantPlan {
                                                    // features before the records are written (`Int8Matching::scores`, then `select`), and
                                                    // only the keyframe mode uses `key_copy` at all.
                                                    // [N8][7] f32.
-        let coarse = if MATCH_FLOATS * 4 <= d * act {
+                                                   // (int8 only: the float matching reads the features and writes the records in one call.)
+        let coarse = if act == 1 && MATCH_FLOATS * 4 <= d * act {
             Span {
                 off: key_copy.off,
                 len: MATCH_FLOATS * n8 * 4,
@@ -370,11 +371,13 @@ mod tests {
             quant_arena_bytes(&Config::TINY, 160, 120, true),
             4 * 9_600 + 19_200 + 9_600 + 640 + 5_760 + 640 + 1_280 + 2_400 + 4_800 + 1_920
         );
-        // f16/f32 activations: four times the activation regions; the attention phase is
-        // the largest (q, k, v, stage, msg 5 x 10,240 + acc 10,240 + scores, probs, tok).
+        // f16/f32 activations (the reference matcher's arena too): four times the activation
+        // regions; the matching phase is the largest (key_copy 153,600, stats 48,000, the
+        // coarse records 33,600 apart from key_copy, since the float matching reads the
+        // features and writes the records in one call, head 2 x 592, sort 4,800).
         assert_eq!(
             quant_arena_bytes(&Config::TINY, 320, 240, false),
-            4 * 153_600 + 76_800 + 153_600 + 51_200 + 10_240 + 320 + 160 + 896 + 256 + 256
+            4 * 153_600 + 76_800 + 153_600 + 48_000 + 33_600 + 592 + 592 + 4_800
         );
         assert_eq!(quant_arena_bytes(&Config::TINY, 321, 240, true), 0);
     }

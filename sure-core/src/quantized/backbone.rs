@@ -1,5 +1,5 @@
-//! RepVGG backbone (fused 3x3 conv + bias + ReLU per block) of the quantized matcher,
-//! streamed row by row as the f32 reference's (`pipeline::backbone`): every block after the
+//! RepVGG backbone (fused 3x3 conv + bias + ReLU per block), float (the f32 reference's too)
+//! and int8, streamed row by row: every block after the
 //! first owns a ring of its last three input rows `[3][c_in][w_in]`, and a row travels depth
 //! first through the blocks as soon as the next block has what one of its output rows needs,
 //! so no whole block output is ever stored (at QVGA the rings are 19,200 activations where the

@@ -1,5 +1,14 @@
-//! Coarse attention on F(1/8) (E-LoFTR's aggregated attention, as
-//! [`crate::pipeline::coarse_attention`]) for float weights and for int8.
+//! Coarse attention on F(1/8): E-LoFTR's aggregated attention layers
+//! (`AggregatedAttentionLayer` in `tools/sure_ref/model.py`), for float weights (the f32
+//! reference's too) and for int8.
+//!
+//! One layer updates `x` `[N8][d]` from `source` `[N8][d]`:
+//! `q0 = norm1(dwconv_agg(x))`, `kv0 = norm1(maxpool_agg(source))` on the reduced grid;
+//! `q = Wq q0`, `k = Wk kv0`, `v = Wv kv0` (RoPE on q and k in self layers); per head
+//! `softmax(q.k / sqrt(d_head)) v` (or the cosine form); `m = Wmerge o`; then per cell
+//! `x += norm2(W2 leaky_relu(W1 [x, up(m)]))` with `up` the bilinear `agg`-times upsampling.
+//! Self layers update A from A and B from B; cross layers update A from B, then B from the
+//! updated A (as E-LoFTR).
 //!
 //! int8 form of one layer updating `x` (scale `s_x`) from `source` (`s_src`):
 //! 1. `acc = dwconv_agg(x)` (int32), `q0 = LN1(acc * s_w s_x)` (f32 island → int8 `s_q0`);
@@ -170,13 +179,9 @@ impl<'w, W: FloatWeight> FloatAttention<'w, W> {
         libm_rope: false,
     };
 
-    /// The f32 reference matcher's attention ([`crate::pipeline::coarse_attention`]): the
-    /// same layers with libm's RoPE angles.
-    pub(crate) fn reference(model: &crate::blob::Model<'w>) -> Result<Self, Error> {
-        let mut a = Self::EMPTY;
-        a.init(&Resolver { model })?;
-        a.libm_rope = true;
-        Ok(a)
+    /// RoPE from libm's `cosf` / `sinf` (the f32 reference matcher).
+    pub(crate) fn use_libm_rope(&mut self) {
+        self.libm_rope = true;
     }
 
     /// Resolves every layer's weights into `self`, in place.

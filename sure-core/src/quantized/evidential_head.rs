@@ -1,4 +1,9 @@
-//! Evidential regression head (paper section III-D) for float weights and for int8.
+//! Evidential regression head (paper section III-D; `EvidentialHead`, `nig_from_raw` in
+//! `tools/sure_ref/model.py`) for float weights (the f32 reference's too) and for int8:
+//! per coarse match `v = [F_f^A[i], F_f^B[j]]`; per axis `o = W1 act(W0 v + b0) + b1`
+//! (`n_bins + 3` outputs); `psi = sum_k softmax(o[..N])_k c_k`, `eta = softplus(o[N])`,
+//! `kappa = 1 + softplus(o[N+1])`, `rho = softplus(o[N+2])`, `u_a = rho / (kappa - 1)`,
+//! `u_e = rho / (eta (kappa - 1))`, averaged over the axes.
 //!
 //! int8: `v = [F_f^A[i], F_f^B[j]]` (int8, the fine scale); `h = relu(W0 v + b0)` requantized
 //! to the head's hidden scale; `o = W1 h + b1` (int32), then an f32 island: `o * s_w1 s_h`,

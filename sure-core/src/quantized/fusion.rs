@@ -1,5 +1,7 @@
-//! Spatial fusion to 1/8 (paper eq. 4), per coarse cell:
-//! `F_f = relu(merge([proj2(p2), proj4(p4), proj8(F(1/8))])) + residual(p2)`.
+//! Spatial fusion to 1/8 (paper eq. 4), per coarse cell, float (the f32 reference's too) and
+//! int8: `F_fused = relu(merge([proj2(p2), proj4(p4), proj8(F(1/8))]))`,
+//! `F_f = F_fused + residual(p2)`, with `p2 = avgpool4(F(1/2))` and `p4 = avgpool2(F(1/4))`
+//! pooled by the backbone as the rows passed. Reads F(1/8) from before the attention.
 //! int8: the three projections requantize to one concat scale ([`Site::FusionCat`]); the
 //! merge (with ReLU) and the residual requantize to the fine scale and are added with
 //! saturation.

@@ -1,4 +1,5 @@
-//! Keyframe mode of the int8 matcher: the keyframe's backbone and fusion run once
+//! Keyframe mode of the quantized matcher (every precision; the firmware runs it on int8
+//! models): the keyframe's backbone and fusion run once
 //! ([`QuantMatcher::set_keyframe`]); each later frame then costs one backbone and fusion plus
 //! attention, matching, head and filter ([`QuantMatcher::match_to_keyframe`]), and, in
 //! [`QuantMatcher::match_to_keyframe_refined_in_arena`], the sub-pixel refinement and the
@@ -24,7 +25,7 @@ use crate::quantized::arena::cast;
 use crate::refine::{self, refine_matches, RefineParams, RefineStats};
 
 impl<'m, 'a> QuantMatcher<'m, 'a> {
-    /// Computes and keeps the backbone and fusion features of keyframe `k` (int8 models).
+    /// Computes and keeps the backbone and fusion features of keyframe `k`.
     pub fn set_keyframe(&mut self, k: &Frame<'_>) -> Result<(), Error> {
         self.set_keyframe_traced(k, &mut ())
     }
@@ -32,13 +33,16 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
     /// [`QuantMatcher::set_keyframe`] telling `tr` when each stage begins.
     pub fn set_keyframe_traced(&mut self, k: &Frame<'_>, tr: &mut impl Trace) -> Result<(), Error> {
         super::check_frame(k, &self.plan)?;
-        let Net::I8(net) = &self.net else {
-            return Err(Error::Unsupported {
-                what: "keyframe mode of an f16/f32 blob in the quantized matcher",
-            });
-        };
         self.has_keyframe = false;
-        int8_side(net, &self.plan, self.arena, 0, k, tr)?;
+        let p = self.plan;
+        match &self.net {
+            Net::Unresolved => return Err(Error::Internal { code: 107 }),
+            #[cfg(feature = "f32")]
+            Net::F32(net) => super::float_side(net, &p, self.arena, 0, k, tr)?,
+            #[cfg(feature = "f16")]
+            Net::F16(net) => super::float_side(net, &p, self.arena, 0, k, tr)?,
+            Net::I8(net) => int8_side(net, &p, self.arena, 0, k, tr)?,
+        }
         let [pixels] = carve(self.arena, [self.plan.key_pixels])?;
         let w = k.width;
         for (y, dst) in pixels.chunks_exact_mut(w).enumerate() {
@@ -125,18 +129,32 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
         if !self.has_keyframe {
             return Err(Error::NoKeyframe);
         }
-        let Net::I8(net) = &self.net else {
-            return Err(Error::Unsupported {
-                what: "keyframe mode of an f16/f32 blob in the quantized matcher",
-            });
-        };
         let p = self.plan;
-        int8_side(net, &p, self.arena, 1, f, tr)?;
-        {
-            let [key, copy] = carve(self.arena, [p.feat8[0], p.key_copy])?;
+        let copy_key = |arena: &mut [u8]| -> Result<(), Error> {
+            let [key, copy] = carve(arena, [p.feat8[0], p.key_copy])?;
             copy.copy_from_slice(key);
+            Ok(())
+        };
+        match &self.net {
+            Net::Unresolved => Err(Error::Internal { code: 107 }),
+            #[cfg(feature = "f32")]
+            Net::F32(net) => {
+                super::float_side(net, &p, self.arena, 1, f, tr)?;
+                copy_key(self.arena)?;
+                super::float_rest(net, &p, self.arena, &self.matching, p.key_copy, tr)
+            }
+            #[cfg(feature = "f16")]
+            Net::F16(net) => {
+                super::float_side(net, &p, self.arena, 1, f, tr)?;
+                copy_key(self.arena)?;
+                super::float_rest(net, &p, self.arena, &self.matching, p.key_copy, tr)
+            }
+            Net::I8(net) => {
+                int8_side(net, &p, self.arena, 1, f, tr)?;
+                copy_key(self.arena)?;
+                int8_rest(net, &p, self.arena, p.key_copy, tr)
+            }
         }
-        int8_rest(net, &p, self.arena, p.key_copy, tr)
     }
 
     /// The first `n` coarse records filtered with quantiles `qa`, `qe` into the arena's

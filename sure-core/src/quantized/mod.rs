@@ -3,10 +3,11 @@
 //! same network with f32 weights, which the host's calibration runs with a [`Trace`] to
 //! record every activation that the int8 path quantizes.
 //!
-//! The stages have the names of [`crate::pipeline`] (paper section III):
-//! [`backbone`] → [`fusion`] → [`coarse_attention`] → [`coarse_matching`] →
-//! [`evidential_head`] → filter (the reference's [`crate::pipeline::filter`], which works on
-//! the f32 match records both paths produce).
+//! The stages (paper section III), each with its float form (f32 and f16 weights; the f32
+//! reference [`crate::pipeline::Matcher`] runs it too) and its int8 form:
+//! [`backbone`] → [`fusion`] → [`coarse_attention`] → [`coarse_matching`] (the float one is
+//! [`crate::pipeline::coarse_matching`]) → [`evidential_head`] → filter
+//! ([`crate::pipeline::filter`], on the f32 match records every precision produces).
 //!
 //! [`QuantMatcher::new`] looks at the dtype of `backbone.stage0.0.weight` (`I8`, `F16` or
 //! `F32`), checks and resolves every weight and quantization tensor once; `match_pair` then
@@ -264,6 +265,18 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
         slot.as_mut().ok_or(Error::Internal { code: 108 })
     }
 
+    /// RoPE from libm's `cosf` / `sinf` in the float attention (the f32 reference matcher,
+    /// [`crate::pipeline::Matcher`]).
+    pub(crate) fn use_libm_rope(&mut self) {
+        match &mut self.net {
+            #[cfg(feature = "f32")]
+            Net::F32(net) => net.attention.use_libm_rope(),
+            #[cfg(feature = "f16")]
+            Net::F16(net) => net.attention.use_libm_rope(),
+            _ => {}
+        }
+    }
+
     /// The model's precision.
     pub fn precision(&self) -> Precision {
         self.precision
@@ -358,7 +371,7 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
             self.quantile_e,
             sort_tmp,
             out,
-            &mut (),
+            tr,
         );
         tr.stage(Stage::Done);
         kept
@@ -475,8 +488,8 @@ fn i32_view(b: &mut [u8]) -> Result<&mut [i32], Error> {
     cast::i32_slice_mut(b).ok_or(Error::Internal { code: 104 })
 }
 
-/// Backbone, fusion, attention and matching of a float model; returns the coarse matches (in
-/// the `coarse` records, head outputs filled).
+/// Backbone, fusion, attention, matching and head of a float model; returns the number of
+/// coarse matches (in the `coarse` records, head outputs filled).
 #[cfg(any(feature = "f32", feature = "f16"))]
 fn run_float<W: FloatWeight>(
     net: &FloatNet<'_, W>,
@@ -487,45 +500,75 @@ fn run_float<W: FloatWeight>(
     b: &Frame<'_>,
     tr: &mut impl Trace,
 ) -> Result<usize, Error> {
-    for (side, frame) in [(0, a), (1, b)] {
-        let [feat8, fine, rings, last, p2, p4, tmp] = carve(
-            arena,
-            [
-                p.feat8[side],
-                p.fine[side],
-                p.rings,
-                p.last_row,
-                p.p2,
-                p.p4,
-                p.tmp,
-            ],
-        )?;
-        let (feat8, fine, p2, p4, tmp) = (
-            f32_view(feat8)?,
-            f32_view(fine)?,
-            f32_view(p2)?,
-            f32_view(p4)?,
-            f32_view(tmp)?,
-        );
-        net.backbone.run(
-            frame,
-            side,
-            f32_view(rings)?,
-            f32_view(last)?,
-            tmp,
-            feat8,
-            p2,
-            p4,
-            tr,
-        )?;
-        net.fusion
-            .run(p2, p4, feat8, fine, tmp, (p.h8, p.w8, side), tr);
-    }
+    float_side(net, p, arena, 0, a, tr)?;
+    float_side(net, p, arena, 1, b, tr)?;
+    float_rest(net, p, arena, matching, p.feat8[0], tr)
+}
+
+/// Backbone and fusion of one frame into `feat8[side]` and `fine[side]` (float model).
+#[cfg(any(feature = "f32", feature = "f16"))]
+fn float_side<W: FloatWeight>(
+    net: &FloatNet<'_, W>,
+    p: &QuantPlan,
+    arena: &mut [u8],
+    side: usize,
+    frame: &Frame<'_>,
+    tr: &mut impl Trace,
+) -> Result<(), Error> {
+    let [feat8, fine, rings, last, p2, p4, tmp] = carve(
+        arena,
+        [
+            p.feat8[side],
+            p.fine[side],
+            p.rings,
+            p.last_row,
+            p.p2,
+            p.p4,
+            p.tmp,
+        ],
+    )?;
+    let (feat8, fine, p2, p4, tmp) = (
+        f32_view(feat8)?,
+        f32_view(fine)?,
+        f32_view(p2)?,
+        f32_view(p4)?,
+        f32_view(tmp)?,
+    );
+    tr.stage(Stage::Backbone);
+    net.backbone.run(
+        frame,
+        side,
+        f32_view(rings)?,
+        f32_view(last)?,
+        tmp,
+        feat8,
+        p2,
+        p4,
+        tr,
+    )?;
+    tr.stage(Stage::Fusion);
+    net.fusion
+        .run(p2, p4, feat8, fine, tmp, (p.h8, p.w8, side), tr);
+    Ok(())
+}
+
+/// Attention, matching and head of a float model on A's coarse features at `xa` (`feat8[A]`,
+/// or the keyframe copy) and `feat8[B]`; returns the number of coarse matches.
+#[cfg(any(feature = "f32", feature = "f16"))]
+fn float_rest<W: FloatWeight>(
+    net: &FloatNet<'_, W>,
+    p: &QuantPlan,
+    arena: &mut [u8],
+    matching: &crate::pipeline::coarse_matching::CoarseMatching,
+    xa: Span,
+    tr: &mut impl Trace,
+) -> Result<usize, Error> {
+    tr.stage(Stage::CoarseAttention);
     {
         let [xa, xb, q, k, v, stage, msg, scores, tok] = carve(
             arena,
             [
-                p.feat8[0], p.feat8[1], p.q, p.k, p.v, p.stage, p.msg, p.scores, p.tok,
+                xa, p.feat8[1], p.q, p.k, p.v, p.stage, p.msg, p.scores, p.tok,
             ],
         )?;
         let mut s = coarse_attention::FloatScratch {
@@ -540,10 +583,11 @@ fn run_float<W: FloatWeight>(
         net.attention
             .run(f32_view(xa)?, f32_view(xb)?, p.h8, p.w8, &mut s, tr);
     }
+    tr.stage(Stage::CoarseMatching);
     let [xa, xb, fa, fb, stats, coarse, head] = carve(
         arena,
         [
-            p.feat8[0], p.feat8[1], p.fine[0], p.fine[1], p.stats, p.coarse, p.head_f32,
+            xa, p.feat8[1], p.fine[0], p.fine[1], p.stats, p.coarse, p.head_f32,
         ],
     )?;
     let coarse = f32_view(coarse)?;
@@ -554,8 +598,9 @@ fn run_float<W: FloatWeight>(
         p.w8,
         f32_view(stats)?,
         coarse,
-        &mut (),
+        tr,
     )?;
+    tr.stage(Stage::EvidentialHead);
     net.head
         .run(f32_view(fa)?, f32_view(fb)?, coarse, n, f32_view(head)?, tr);
     Ok(n)
