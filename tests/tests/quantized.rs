@@ -101,6 +101,29 @@ fn quantized_matcher_f32_path_equals_the_reference_matcher() {
 }
 
 #[test]
+fn f16_keyframe_mode_equals_pair_mode() {
+    // Keyframe mode serves every precision (the firmware runs it on int8 blobs): the f16
+    // network on the keyframe's kept features gives match_pair's bits.
+    let blob = float_blob();
+    let model = Model::from_bytes(blob.as_slice()).unwrap();
+    let f16 = AlignedBytes::copy_from(&sure_host::quantize::f16_blob(&model).expect("f16 blob"));
+    let model = Model::from_bytes(f16.as_slice()).unwrap();
+    let (a, b, w, h) = golden_frames();
+    let mut arena = AlignedBytes::zeroed(quant_arena_bytes(model.config(), w, h, false));
+    let mut m = QuantMatcher::new(&model, arena.as_mut_slice(), w, h).expect("f16 matcher");
+    let (fa, fb) = (Frame::new(&a, w, h), Frame::new(&b, w, h));
+    let mut pair = vec![Match::default(); m.max_matches()];
+    let n = m.match_pair(&fa, &fb, &mut pair).unwrap();
+    assert!(n > 100, "{n}");
+    m.set_keyframe(&fa).unwrap();
+    for _ in 0..2 {
+        let mut kf = vec![Match::default(); m.max_matches()];
+        let n_kf = m.match_to_keyframe(&fb, &mut kf).unwrap();
+        assert_eq!(kf[..n_kf], pair[..n]);
+    }
+}
+
+#[test]
 fn f16_model_is_within_tolerance_of_float() {
     let blob = float_blob();
     let model = Model::from_bytes(blob.as_slice()).unwrap();
