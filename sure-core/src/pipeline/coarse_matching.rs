@@ -109,20 +109,7 @@ impl CoarseMatching {
         if stats.len() < STATS_ARRAYS * n || coarse.len() < MATCH_FLOATS * n {
             return Err(Error::Internal { code: 30 });
         }
-        let mut parts = stats.chunks_exact_mut(n);
-        let mut next = || parts.next().unwrap_or_default();
-        let mut s = DualSoftmaxScratch {
-            row_max: next(),
-            row_sum: next(),
-            col_max: next(),
-            col_sum: next(),
-            row_best: next(),
-            row_arg: next(),
-            col_best: next(),
-            col_arg: next(),
-            s_row: next(),
-            p_row: next(),
-        };
+        let mut s = stats_scratch(stats, n);
         let trace_rows = tr.wants_tensors();
         dual_softmax_mnn_traced_f32(
             xa,
@@ -175,48 +162,78 @@ impl CoarseMatching {
             tr.tensor("conf_col_max", TraceData::Vector { data: s.col_best });
             tr.tensor("conf_col_argmax", TraceData::Vector { data: s.col_arg });
         }
-        let inside = |cell: usize| {
-            let (r, c) = (cell / w8, cell % w8);
-            r >= self.border && r + self.border < h8 && c >= self.border && c + self.border < w8
-        };
-        let tau = self.threshold.at(n);
-        let mut n_matches = 0;
-        for i in 0..n {
-            let j = s.row_arg[i] as usize;
-            let p = s.row_best[i];
-            if j < n && s.col_arg[j] as usize == i && p > tau && inside(i) && inside(j) {
-                let rec = &mut coarse[n_matches * MATCH_FLOATS..(n_matches + 1) * MATCH_FLOATS];
-                rec[0] = i as f32;
-                rec[1] = j as f32;
-                rec[2] = p;
+        let n_matches = select_mnn(
+            &s,
+            (h8, w8, self.border),
+            self.threshold.at(n),
+            coarse,
+            |k, rec| {
                 if tr.wants_tensors() {
-                    tr.tensor(
-                        "match_i",
-                        TraceData::MatchRow {
-                            k: n_matches,
-                            data: &rec[0..1],
-                        },
-                    );
-                    tr.tensor(
-                        "match_j",
-                        TraceData::MatchRow {
-                            k: n_matches,
-                            data: &rec[1..2],
-                        },
-                    );
-                    tr.tensor(
-                        "match_conf",
-                        TraceData::MatchRow {
-                            k: n_matches,
-                            data: &rec[2..3],
-                        },
-                    );
+                    for (name, q) in [("match_i", 0), ("match_j", 1), ("match_conf", 2)] {
+                        tr.tensor(
+                            name,
+                            TraceData::MatchRow {
+                                k,
+                                data: &rec[q..q + 1],
+                            },
+                        );
+                    }
                 }
-                n_matches += 1;
-            }
-        }
+            },
+        );
         Ok(n_matches)
     }
+}
+
+/// The dual softmax's arrays in `stats` (`STATS_ARRAYS` of `n`), for the float and the int8
+/// matching.
+pub(crate) fn stats_scratch(stats: &mut [f32], n: usize) -> DualSoftmaxScratch<'_> {
+    let mut parts = stats.chunks_exact_mut(n);
+    let mut next = || parts.next().unwrap_or_default();
+    DualSoftmaxScratch {
+        row_max: next(),
+        row_sum: next(),
+        col_max: next(),
+        col_sum: next(),
+        row_best: next(),
+        row_arg: next(),
+        col_best: next(),
+        col_arg: next(),
+        s_row: next(),
+        p_row: next(),
+    }
+}
+
+/// Mutual nearest neighbours of the dual softmax's statistics `s` with `P > tau`, both cells at
+/// least `border` cells inside the `h8 x w8` grid, as `(i, j, P)` records into `coarse` (in A
+/// cell order; `on_match(k, record)` after each); returns their number. The float and the int8
+/// matching share it.
+pub(crate) fn select_mnn(
+    s: &DualSoftmaxScratch<'_>,
+    (h8, w8, border): (usize, usize, usize),
+    tau: f32,
+    coarse: &mut [f32],
+    mut on_match: impl FnMut(usize, &[f32]),
+) -> usize {
+    let n = h8 * w8;
+    let inside = |cell: usize| {
+        let (r, c) = (cell / w8, cell % w8);
+        r >= border && r + border < h8 && c >= border && c + border < w8
+    };
+    let mut n_matches = 0;
+    for i in 0..n {
+        let j = s.row_arg[i] as usize;
+        let p = s.row_best[i];
+        if j < n && s.col_arg[j] as usize == i && p > tau && inside(i) && inside(j) {
+            let rec = &mut coarse[n_matches * MATCH_FLOATS..(n_matches + 1) * MATCH_FLOATS];
+            rec[0] = i as f32;
+            rec[1] = j as f32;
+            rec[2] = p;
+            on_match(n_matches, rec);
+            n_matches += 1;
+        }
+    }
+    n_matches
 }
 
 #[cfg(test)]

@@ -6,8 +6,8 @@
 use crate::arena::{MATCH_FLOATS, STATS_ARRAYS};
 use crate::config::Config;
 use crate::error::Error;
-use crate::kernels::similarity::{dual_softmax_mnn_i8_fast, DualSoftmaxScratch};
-use crate::pipeline::coarse_matching::CoarseThreshold;
+use crate::kernels::similarity::dual_softmax_mnn_i8_fast;
+use crate::pipeline::coarse_matching::{select_mnn, stats_scratch, CoarseThreshold};
 use crate::quantized::Site;
 
 pub struct Int8Matching {
@@ -73,7 +73,7 @@ impl Int8Matching {
         if stats.len() < STATS_ARRAYS * n || xa.len() < n * self.d || xb.len() < n * self.d {
             return Err(Error::Internal { code: 130 });
         }
-        let mut s = scratch(stats, n);
+        let mut s = stats_scratch(stats, n);
         dual_softmax_mnn_i8_fast(
             &xa[..n * self.d],
             &xb[..n * self.d],
@@ -98,42 +98,14 @@ impl Int8Matching {
         if stats.len() < STATS_ARRAYS * n || coarse.len() < MATCH_FLOATS * n {
             return Err(Error::Internal { code: 130 });
         }
-        let s = scratch(stats, n);
-        let inside = |cell: usize| {
-            let (r, c) = (cell / w8, cell % w8);
-            r >= self.border && r + self.border < h8 && c >= self.border && c + self.border < w8
-        };
-        let tau = self.threshold.at(n);
-        let mut n_matches = 0;
-        for i in 0..n {
-            let j = s.row_arg[i] as usize;
-            let p = s.row_best[i];
-            if j < n && s.col_arg[j] as usize == i && p > tau && inside(i) && inside(j) {
-                let rec = &mut coarse[n_matches * MATCH_FLOATS..(n_matches + 1) * MATCH_FLOATS];
-                rec[0] = i as f32;
-                rec[1] = j as f32;
-                rec[2] = p;
-                n_matches += 1;
-            }
-        }
+        let s = stats_scratch(stats, n);
+        let n_matches = select_mnn(
+            &s,
+            (h8, w8, self.border),
+            self.threshold.at(n),
+            coarse,
+            |_, _| {},
+        );
         Ok(n_matches)
-    }
-}
-
-/// The dual softmax's arrays in `stats` (`STATS_ARRAYS` of `n`).
-fn scratch(stats: &mut [f32], n: usize) -> DualSoftmaxScratch<'_> {
-    let mut parts = stats.chunks_exact_mut(n);
-    let mut next = || parts.next().unwrap_or_default();
-    DualSoftmaxScratch {
-        row_max: next(),
-        row_sum: next(),
-        col_max: next(),
-        col_sum: next(),
-        row_best: next(),
-        row_arg: next(),
-        col_best: next(),
-        col_arg: next(),
-        s_row: next(),
-        p_row: next(),
     }
 }

@@ -52,103 +52,80 @@ pub trait FloatWeight: Copy + 'static {
     );
 }
 
-impl FloatWeight for f32 {
-    fn view<'a>(t: &Tensor<'a>) -> Option<&'a [f32]> {
-        t.as_f32()
-    }
-    fn conv3x3_row(
-        rows: [Option<&[f32]>; 3],
-        c_in: usize,
-        w_in: usize,
-        stride: usize,
-        w: &[f32],
-        b: &[f32],
-        relu: bool,
-        out: &mut [f32],
-    ) {
-        kernels::conv3x3::conv3x3_row_f32(rows, c_in, w_in, stride, w, b, relu, out)
-    }
-    fn conv3x3_row_u8(
-        rows: [Option<&[u8]>; 3],
-        w_in: usize,
-        stride: usize,
-        w: &[f32],
-        b: &[f32],
-        relu: bool,
-        tmp: &mut [f32],
-        out: &mut [f32],
-    ) {
-        kernels::conv3x3::conv3x3_row_u8_f32(rows, w_in, stride, w, b, relu, tmp, out)
-    }
-    fn linear(x: &[f32], w: &[f32], b: Option<&[f32]>, out: &mut [f32]) {
-        kernels::linear::linear_f32(x, w, b, out)
-    }
-    fn layer_norm(x: &mut [f32], gamma: &[f32], beta: &[f32], eps: f32) {
-        kernels::norm::layer_norm_f32(x, gamma, beta, eps)
-    }
-    fn aggregate_dw(
-        x: &[f32],
-        h: usize,
-        w: usize,
-        d: usize,
-        agg: usize,
-        weight: &[f32],
-        out: &mut [f32],
-    ) {
-        kernels::pool::aggregate_dw_f32(x, h, w, d, agg, weight, out)
-    }
+/// `FloatWeight` for `$t`: `view` as given, the kernels by their names' suffix (`_f32`, `_f16`).
+macro_rules! float_weight {
+    ($t:ty, $view:expr, $conv:ident, $conv_u8:ident, $linear:ident, $norm:ident, $agg:ident) => {
+        impl FloatWeight for $t {
+            fn view<'a>(t: &Tensor<'a>) -> Option<&'a [$t]> {
+                $view(t)
+            }
+            fn conv3x3_row(
+                rows: [Option<&[f32]>; 3],
+                c_in: usize,
+                w_in: usize,
+                stride: usize,
+                w: &[$t],
+                b: &[$t],
+                relu: bool,
+                out: &mut [f32],
+            ) {
+                kernels::conv3x3::$conv(rows, c_in, w_in, stride, w, b, relu, out)
+            }
+            fn conv3x3_row_u8(
+                rows: [Option<&[u8]>; 3],
+                w_in: usize,
+                stride: usize,
+                w: &[$t],
+                b: &[$t],
+                relu: bool,
+                tmp: &mut [f32],
+                out: &mut [f32],
+            ) {
+                kernels::conv3x3::$conv_u8(rows, w_in, stride, w, b, relu, tmp, out)
+            }
+            fn linear(x: &[f32], w: &[$t], b: Option<&[$t]>, out: &mut [f32]) {
+                kernels::linear::$linear(x, w, b, out)
+            }
+            fn layer_norm(x: &mut [f32], gamma: &[$t], beta: &[$t], eps: f32) {
+                kernels::norm::$norm(x, gamma, beta, eps)
+            }
+            fn aggregate_dw(
+                x: &[f32],
+                h: usize,
+                w: usize,
+                d: usize,
+                agg: usize,
+                weight: &[$t],
+                out: &mut [f32],
+            ) {
+                kernels::pool::$agg(x, h, w, d, agg, weight, out)
+            }
+        }
+    };
 }
 
-impl FloatWeight for f16 {
-    fn view<'a>(t: &Tensor<'a>) -> Option<&'a [f16]> {
-        if t.dtype == DType::F16 {
-            cast::f16_slice(t.data)
-        } else {
-            None
-        }
-    }
-    fn conv3x3_row(
-        rows: [Option<&[f32]>; 3],
-        c_in: usize,
-        w_in: usize,
-        stride: usize,
-        w: &[f16],
-        b: &[f16],
-        relu: bool,
-        out: &mut [f32],
-    ) {
-        kernels::conv3x3::conv3x3_row_f16(rows, c_in, w_in, stride, w, b, relu, out)
-    }
-    fn conv3x3_row_u8(
-        rows: [Option<&[u8]>; 3],
-        w_in: usize,
-        stride: usize,
-        w: &[f16],
-        b: &[f16],
-        relu: bool,
-        tmp: &mut [f32],
-        out: &mut [f32],
-    ) {
-        kernels::conv3x3::conv3x3_row_u8_f16(rows, w_in, stride, w, b, relu, tmp, out)
-    }
-    fn linear(x: &[f32], w: &[f16], b: Option<&[f16]>, out: &mut [f32]) {
-        kernels::linear::linear_f16(x, w, b, out)
-    }
-    fn layer_norm(x: &mut [f32], gamma: &[f16], beta: &[f16], eps: f32) {
-        kernels::norm::layer_norm_f16(x, gamma, beta, eps)
-    }
-    fn aggregate_dw(
-        x: &[f32],
-        h: usize,
-        w: usize,
-        d: usize,
-        agg: usize,
-        weight: &[f16],
-        out: &mut [f32],
-    ) {
-        kernels::pool::aggregate_dw_f16(x, h, w, d, agg, weight, out)
-    }
-}
+float_weight!(
+    f32,
+    |t: &Tensor<'a>| t.as_f32(),
+    conv3x3_row_f32,
+    conv3x3_row_u8_f32,
+    linear_f32,
+    layer_norm_f32,
+    aggregate_dw_f32
+);
+float_weight!(
+    f16,
+    |t: &Tensor<'a>| if t.dtype == DType::F16 {
+        cast::f16_slice(t.data)
+    } else {
+        None
+    },
+    conv3x3_row_f16,
+    conv3x3_row_u8_f16,
+    linear_f16,
+    layer_norm_f16,
+    aggregate_dw_f16
+);
 
 /// Resolves tensors of an int8 or float blob (every accessor names what is wrong).
 pub(crate) struct Resolver<'r, 'm> {
