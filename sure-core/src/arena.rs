@@ -10,8 +10,6 @@
 use crate::config::Config;
 use crate::error::Error;
 
-/// f32 values per coarse match record: `i, j, P, psi_x, psi_y, u_a, u_e`.
-pub const MATCH_FLOATS: usize = 7;
 /// Arrays of `[N8]` in the matching statistics (see `kernels::similarity`).
 pub const STATS_ARRAYS: usize = 10;
 /// Largest frame side accepted (keeps every product far from overflow): 8192 px with a

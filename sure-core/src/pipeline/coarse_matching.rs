@@ -2,12 +2,27 @@
 //! `P` above the coarse threshold off the border (`select_coarse_matches` in `tools/sure_ref/model.py`), in
 //! O(N) memory (`kernels::similarity`). Matches come out ordered by A cell index.
 
-use crate::arena::{MATCH_FLOATS, STATS_ARRAYS};
+use crate::arena::STATS_ARRAYS;
 use crate::config::Config;
 use crate::error::Error;
 use crate::kernels::similarity::{dual_softmax_mnn_traced_f32, DualSoftmaxScratch};
 use crate::math;
 use crate::pipeline::trace::{Trace, TraceData};
+
+/// One coarse match before the filter, as the matching and the head write it into the arena's
+/// `coarse` region (every precision): the cells `i` (A) and `j` (B) of the coarse grid, the
+/// dual-softmax probability `p`, and the head's sub-cell offset `psi` (in cells, x and y) and
+/// uncertainties `u_a`, `u_e` (cells², averaged over the axes). 28 bytes, plain old data.
+#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+#[repr(C)]
+pub struct CoarseMatch {
+    pub i: u32,
+    pub j: u32,
+    pub p: f32,
+    pub psi: [f32; 2],
+    pub u_a: f32,
+    pub u_e: f32,
+}
 
 /// The coarse threshold: a mutual nearest neighbour of the dual softmax becomes a match when
 /// its probability exceeds [`CoarseThreshold::at`] the grid's cell count. `P` is the product of
@@ -92,7 +107,7 @@ impl CoarseMatching {
     }
 
     /// Writes coarse matches `(i, j, P)` into the first three fields of the records `coarse`
-    /// (`[N8][MATCH_FLOATS]`) and returns their number. `stats` is `STATS_ARRAYS * N8`.
+    /// (`[N8]` [`CoarseMatch`]) and returns their number. `stats` is `STATS_ARRAYS * N8`.
     /// Traces `sim` and `conf` row by row and `match_i`, `match_j`, `match_conf` per match.
     #[allow(clippy::too_many_arguments)]
     pub fn run(
@@ -102,11 +117,11 @@ impl CoarseMatching {
         h8: usize,
         w8: usize,
         stats: &mut [f32],
-        coarse: &mut [f32],
+        coarse: &mut [CoarseMatch],
         tr: &mut impl Trace,
     ) -> Result<usize, Error> {
         let n = h8 * w8;
-        if stats.len() < STATS_ARRAYS * n || coarse.len() < MATCH_FLOATS * n {
+        if stats.len() < STATS_ARRAYS * n || coarse.len() < n {
             return Err(Error::Internal { code: 30 });
         }
         let mut s = stats_scratch(stats, n);
@@ -169,14 +184,12 @@ impl CoarseMatching {
             coarse,
             |k, rec| {
                 if tr.wants_tensors() {
-                    for (name, q) in [("match_i", 0), ("match_j", 1), ("match_conf", 2)] {
-                        tr.tensor(
-                            name,
-                            TraceData::MatchRow {
-                                k,
-                                data: &rec[q..q + 1],
-                            },
-                        );
+                    for (name, v) in [
+                        ("match_i", rec.i as f32),
+                        ("match_j", rec.j as f32),
+                        ("match_conf", rec.p),
+                    ] {
+                        tr.tensor(name, TraceData::MatchRow { k, data: &[v] });
                     }
                 }
             },
@@ -212,8 +225,8 @@ pub(crate) fn select_mnn(
     s: &DualSoftmaxScratch<'_>,
     (h8, w8, border): (usize, usize, usize),
     tau: f32,
-    coarse: &mut [f32],
-    mut on_match: impl FnMut(usize, &[f32]),
+    coarse: &mut [CoarseMatch],
+    mut on_match: impl FnMut(usize, &CoarseMatch),
 ) -> usize {
     let n = h8 * w8;
     let inside = |cell: usize| {
@@ -225,10 +238,13 @@ pub(crate) fn select_mnn(
         let j = s.row_arg[i] as usize;
         let p = s.row_best[i];
         if j < n && s.col_arg[j] as usize == i && p > tau && inside(i) && inside(j) {
-            let rec = &mut coarse[n_matches * MATCH_FLOATS..(n_matches + 1) * MATCH_FLOATS];
-            rec[0] = i as f32;
-            rec[1] = j as f32;
-            rec[2] = p;
+            let rec = &mut coarse[n_matches];
+            *rec = CoarseMatch {
+                i: i as u32,
+                j: j as u32,
+                p,
+                ..CoarseMatch::default()
+            };
             on_match(n_matches, rec);
             n_matches += 1;
         }

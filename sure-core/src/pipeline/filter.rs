@@ -6,9 +6,9 @@
 //! kept, and the quantiles are taken over the finite values only, so one such match cannot
 //! turn a threshold into inf or NaN and drop (or keep) the whole set.
 
-use crate::arena::MATCH_FLOATS;
 use crate::error::Error;
 use crate::kernels::quantile::quantile_linear_f64;
+use crate::pipeline::coarse_matching::CoarseMatch;
 use crate::pipeline::trace::{Trace, TraceData};
 use crate::pipeline::{Match, Refinement};
 
@@ -16,7 +16,7 @@ use crate::pipeline::{Match, Refinement};
 /// `w8` is the coarse grid width (cell index -> pixel centre).
 #[allow(clippy::too_many_arguments)]
 pub fn filter(
-    coarse: &[f32],
+    coarse: &[CoarseMatch],
     n: usize,
     w8: usize,
     qa: f64,
@@ -28,33 +28,29 @@ pub fn filter(
     if sort_tmp.len() < n {
         return Err(Error::Internal { code: 50 });
     }
-    let rec = |k: usize| &coarse[k * MATCH_FLOATS..(k + 1) * MATCH_FLOATS];
-    let finite = |r: &[f32]| r[5].is_finite() && r[6].is_finite();
-    let threshold = |field: usize, q: f64, tmp: &mut [f32]| {
+    let coarse = &coarse[..n];
+    let finite = |r: &CoarseMatch| r.u_a.is_finite() && r.u_e.is_finite();
+    let threshold = |get: fn(&CoarseMatch) -> f32, q: f64, tmp: &mut [f32]| {
         let mut m = 0;
-        for k in 0..n {
-            let r = rec(k);
-            if finite(r) {
-                tmp[m] = r[field];
-                m += 1;
-            }
+        for r in coarse.iter().filter(|r| finite(r)) {
+            tmp[m] = get(r);
+            m += 1;
         }
         quantile_linear_f64(&mut tmp[..m], q).unwrap_or(f64::INFINITY)
     };
-    let ta = threshold(5, qa, sort_tmp);
-    let te = threshold(6, qe, sort_tmp);
+    let ta = threshold(|r| r.u_a, qa, sort_tmp);
+    let te = threshold(|r| r.u_e, qe, sort_tmp);
     let mut kept = 0;
-    for k in 0..n {
-        let r = rec(k);
-        let (i, j) = (r[0] as usize, r[1] as usize);
+    for (k, r) in coarse.iter().enumerate() {
+        let (i, j) = (r.i as usize, r.j as usize);
         let a = [8.0 * ((i % w8) as f32 + 0.5), 8.0 * ((i / w8) as f32 + 0.5)];
         let b0 = [8.0 * ((j % w8) as f32 + 0.5), 8.0 * ((j / w8) as f32 + 0.5)];
-        let b = [b0[0] + 8.0 * r[3], b0[1] + 8.0 * r[4]];
-        let keep = finite(r) && (r[5] as f64) <= ta && (r[6] as f64) <= te;
+        let b = [b0[0] + 8.0 * r.psi[0], b0[1] + 8.0 * r.psi[1]];
+        let keep = finite(r) && (r.u_a as f64) <= ta && (r.u_e as f64) <= te;
         if tr.wants_tensors() {
             tr.tensor("pts_a", TraceData::MatchRow { k, data: &a });
             tr.tensor("pts_b", TraceData::MatchRow { k, data: &b });
-            tr.tensor("pts_conf", TraceData::MatchRow { k, data: &r[2..3] });
+            tr.tensor("pts_conf", TraceData::MatchRow { k, data: &[r.p] });
             tr.tensor(
                 "keep",
                 TraceData::MatchRow {
@@ -68,9 +64,9 @@ pub fn filter(
                 out[kept] = Match {
                     a,
                     b,
-                    confidence: r[2],
-                    aleatoric: r[5],
-                    epistemic: r[6],
+                    confidence: r.p,
+                    aleatoric: r.u_a,
+                    epistemic: r.u_e,
                     refine: Refinement::NOT_RUN,
                 };
             }
@@ -161,21 +157,22 @@ pub fn check_quantiles(qa: f64, qe: f64) -> Result<(), Error> {
 mod tests {
     use super::*;
 
-    /// One match record: cell i, cell j, confidence, psi_x, psi_y, u_a, u_e, rest zero.
-    fn rec(i: usize, u_a: f32, u_e: f32) -> [f32; MATCH_FLOATS] {
-        let mut r = [0.0; MATCH_FLOATS];
-        r[0] = i as f32;
-        r[1] = i as f32;
-        r[2] = 0.5;
-        r[5] = u_a;
-        r[6] = u_e;
-        r
+    /// One match record: cell i to cell i, confidence 0.5, no offset.
+    fn rec(i: usize, u_a: f32, u_e: f32) -> CoarseMatch {
+        CoarseMatch {
+            i: i as u32,
+            j: i as u32,
+            p: 0.5,
+            u_a,
+            u_e,
+            ..CoarseMatch::default()
+        }
     }
 
     fn run(us: &[(f32, f32)], q: f64) -> ([Match; 8], usize) {
-        let mut coarse = [0.0f32; 8 * MATCH_FLOATS];
+        let mut coarse = [CoarseMatch::default(); 8];
         for (k, &(a, e)) in us.iter().enumerate() {
-            coarse[k * MATCH_FLOATS..(k + 1) * MATCH_FLOATS].copy_from_slice(&rec(k, a, e));
+            coarse[k] = rec(k, a, e);
         }
         let mut tmp = [0.0f32; 8];
         let mut out = [Match::default(); 8];

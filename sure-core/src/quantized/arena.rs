@@ -23,7 +23,7 @@
 //! | **phase: matching + head + filter + refinement** | | |
 //! | `stats` | 10 x `[N8]` f32 | matching |
 //! | `matches` | `[N8]` `Match` (32 B), over `stats` | filter → the caller (keyframe mode: returned in place) |
-//! | `coarse` | `[N8][7]` f32, over `key_copy` for int8 when `28 <= d` | matching → filter |
+//! | `coarse` | `[N8]` `CoarseMatch` (28 B), over `key_copy` for int8 when `28 <= d` | matching → filter |
 //! | `head_tmp` | `[2 c_f + hidden + N + 3]` act + as many f32 | head |
 //! | `sort_tmp` | `[N8]` f32 | filters |
 //!
@@ -32,12 +32,17 @@
 //! is 32 B, the statistics 40 B per cell), and `coarse` over `key_copy`, which the dual
 //! softmax reads last. Every region starts on a 16-byte boundary.
 
-use crate::arena::{MATCH_FLOATS, STATS_ARRAYS};
+use crate::arena::STATS_ARRAYS;
 use crate::config::Config;
 use crate::error::Error;
+use crate::pipeline::coarse_matching::CoarseMatch;
 use crate::pipeline::Match;
 use crate::quant::Requant;
 use crate::quantized::backbone::{im2col_elems, ring_elems};
+
+/// Bytes of one coarse record ([`CoarseMatch`]: two u32 cells and five f32).
+const COARSE_BYTES: usize = core::mem::size_of::<CoarseMatch>();
+const _: () = assert!(COARSE_BYTES == 28 && core::mem::align_of::<CoarseMatch>() == 4);
 
 /// Bytes of one [`Match`] (seven f32 and the u32 refinement code).
 const MATCH_BYTES: usize = 32;
@@ -193,15 +198,15 @@ impl QuantPlan {
                                                    // The coarse records lie over `key_copy` when they fit: the matching's scores read the
                                                    // features before the records are written (`Int8Matching::scores`, then `select`), and
                                                    // only the keyframe mode uses `key_copy` at all.
-                                                   // [N8][7] f32.
+                                                   // [N8] CoarseMatch.
                                                    // (int8 only: the float matching reads the features and writes the records in one call.)
-        let coarse = if act == 1 && MATCH_FLOATS * 4 <= d * act {
+        let coarse = if act == 1 && COARSE_BYTES <= d * act {
             Span {
                 off: key_copy.off,
-                len: MATCH_FLOATS * n8 * 4,
+                len: COARSE_BYTES * n8,
             }
         } else {
-            b.take(MATCH_FLOATS * n8 * 4)
+            b.take(COARSE_BYTES * n8)
         };
         let head_len = cfg.fine_dim() + cfg.head_hidden + cfg.head_out();
         let head_tmp = b.take(head_len * act); // [2 c_f + hidden + N + 3] act
@@ -312,6 +317,13 @@ pub mod cast {
     /// `bytes` as f16 if 2-byte aligned and of even length.
     pub fn f16_slice(bytes: &[u8]) -> Option<&[f16]> {
         bytemuck::try_cast_slice(bytes).ok()
+    }
+
+    /// `bytes` as mutable coarse records (the length is rounded down), if 4-byte aligned.
+    pub fn coarse_slice_mut(
+        bytes: &mut [u8],
+    ) -> Option<&mut [crate::pipeline::coarse_matching::CoarseMatch]> {
+        prefix_mut(bytes)
     }
 
     /// `bytes` as mutable [`Match`](crate::pipeline::Match) records (the length is rounded

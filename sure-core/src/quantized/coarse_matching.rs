@@ -3,11 +3,11 @@
 //! nearest neighbours with `P` above the coarse threshold off the border, as [`crate::pipeline::coarse_matching`].
 //! (Float models use the reference's stage directly.)
 
-use crate::arena::{MATCH_FLOATS, STATS_ARRAYS};
+use crate::arena::STATS_ARRAYS;
 use crate::config::Config;
 use crate::error::Error;
 use crate::kernels::similarity::dual_softmax_mnn_i8_fast;
-use crate::pipeline::coarse_matching::{select_mnn, stats_scratch, CoarseThreshold};
+use crate::pipeline::coarse_matching::{select_mnn, stats_scratch, CoarseMatch, CoarseThreshold};
 use crate::quantized::Site;
 
 pub struct Int8Matching {
@@ -59,7 +59,7 @@ impl Int8Matching {
         h8: usize,
         w8: usize,
         stats: &mut [f32],
-        coarse: &mut [f32],
+        coarse: &mut [CoarseMatch],
     ) -> Result<usize, Error> {
         self.scores(xa, xb, h8 * w8, stats)?;
         self.select(h8, w8, stats, coarse)
@@ -92,10 +92,10 @@ impl Int8Matching {
         h8: usize,
         w8: usize,
         stats: &mut [f32],
-        coarse: &mut [f32],
+        coarse: &mut [CoarseMatch],
     ) -> Result<usize, Error> {
         let n = h8 * w8;
-        if stats.len() < STATS_ARRAYS * n || coarse.len() < MATCH_FLOATS * n {
+        if stats.len() < STATS_ARRAYS * n || coarse.len() < n {
             return Err(Error::Internal { code: 130 });
         }
         let s = stats_scratch(stats, n);

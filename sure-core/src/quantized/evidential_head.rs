@@ -10,13 +10,13 @@
 //! soft-argmax over the bins (`psi`), softplus for `eta`, `kappa`, `rho`, and
 //! `u_a = rho / (kappa - 1)`, `u_e = rho / (eta (kappa - 1))`, averaged over the axes.
 
-use crate::arena::MATCH_FLOATS;
 use crate::blob::{TensorKey, TensorKind};
 use crate::config::{BinLayout, Config, HeadAct, MAX_BINS};
 use crate::error::Error;
 use crate::kernels::linear::{linear_i8_fast, linear_rq_i8_fast};
 use crate::kernels::softmax::softmax_f32;
 use crate::math;
+use crate::pipeline::coarse_matching::CoarseMatch;
 use crate::pipeline::trace::{Trace, TraceData};
 use crate::quantized::{FloatWeight, QWeight, Resolver, Site};
 
@@ -108,11 +108,11 @@ struct Nig {
     u_e: f32,
 }
 
-fn store(rec: &mut [f32], axes: [(f32, f32, f32); 2]) {
-    rec[3] = axes[0].0;
-    rec[4] = axes[1].0;
-    rec[5] = 0.5 * (axes[0].1 + axes[1].1);
-    rec[6] = 0.5 * (axes[0].2 + axes[1].2);
+/// The head's outputs `(psi, u_a, u_e)` of both axes into `rec` (the uncertainties averaged).
+fn store(rec: &mut CoarseMatch, axes: [(f32, f32, f32); 2]) {
+    rec.psi = [axes[0].0, axes[1].0];
+    rec.u_a = 0.5 * (axes[0].1 + axes[1].1);
+    rec.u_e = 0.5 * (axes[0].2 + axes[1].2);
 }
 
 /// The float head (f32 or f16 weights): per axis `[w0, b0, w1, b1]`.
@@ -145,14 +145,14 @@ impl<'w, W: FloatWeight> FloatHead<'w, W> {
         })
     }
 
-    /// Fills fields 3..7 (`psi_x, psi_y, u_a, u_e`) of the first `n` records of `coarse` from
+    /// Fills `psi`, `u_a`, `u_e` of the first `n` records of `coarse` from
     /// `fine_a`, `fine_b` (`[N8][c_f]`); `tmp` holds `2 c_f + hidden + n_bins + 3`
     /// (`arena::head_tmp_len`). Traces the goldens' head tensors and the hidden-layer sites.
     pub fn run(
         &self,
         fine_a: &[f32],
         fine_b: &[f32],
-        coarse: &mut [f32],
+        coarse: &mut [CoarseMatch],
         n: usize,
         tmp: &mut [f32],
         tr: &mut impl Trace,
@@ -161,9 +161,8 @@ impl<'w, W: FloatWeight> FloatHead<'w, W> {
         let (v, rest) = tmp.split_at_mut(2 * cf);
         let (h, rest) = rest.split_at_mut(hh);
         let o = &mut rest[..self.c.n_bins + 3];
-        for k in 0..n {
-            let rec = &mut coarse[k * MATCH_FLOATS..(k + 1) * MATCH_FLOATS];
-            let (i, j) = (rec[0] as usize, rec[1] as usize);
+        for (k, rec) in coarse[..n].iter_mut().enumerate() {
+            let (i, j) = (rec.i as usize, rec.j as usize);
             v[..cf].copy_from_slice(&fine_a[i * cf..(i + 1) * cf]);
             v[cf..].copy_from_slice(&fine_b[j * cf..(j + 1) * cf]);
             if tr.wants_tensors() {
@@ -203,14 +202,14 @@ impl<'w, W: FloatWeight> FloatHead<'w, W> {
                     "u_a",
                     TraceData::MatchRow {
                         k,
-                        data: &rec[5..6],
+                        data: &[rec.u_a],
                     },
                 );
                 tr.tensor(
                     "u_e",
                     TraceData::MatchRow {
                         k,
-                        data: &rec[6..7],
+                        data: &[rec.u_e],
                     },
                 );
             }
@@ -261,7 +260,7 @@ impl<'w> Int8Head<'w> {
         &self,
         fine_a: &[i8],
         fine_b: &[i8],
-        coarse: &mut [f32],
+        coarse: &mut [CoarseMatch],
         n: usize,
         tmp: &mut [i8],
         tmp_f: &mut [f32],
@@ -271,9 +270,8 @@ impl<'w> Int8Head<'w> {
         let h = &mut rest[..hh];
         let o = &mut tmp_f[..no];
         let mut acc = [0i32; MAX_BINS + 3];
-        for k in 0..n {
-            let rec = &mut coarse[k * MATCH_FLOATS..(k + 1) * MATCH_FLOATS];
-            let (i, j) = (rec[0] as usize, rec[1] as usize);
+        for rec in coarse[..n].iter_mut() {
+            let (i, j) = (rec.i as usize, rec.j as usize);
             v[..cf].copy_from_slice(&fine_a[i * cf..(i + 1) * cf]);
             v[cf..].copy_from_slice(&fine_b[j * cf..(j + 1) * cf]);
             let mut axes = [(0.0, 0.0, 0.0); 2];

@@ -162,7 +162,7 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
     fn collect(&mut self, n: usize, qa: f64, qe: f64) -> Result<usize, Error> {
         let p = self.plan;
         let [coarse, sort_tmp, matches] = carve(self.arena, [p.coarse, p.sort_tmp, p.matches])?;
-        let coarse = fcast::f32_slice_mut(coarse).ok_or(Error::Internal { code: 102 })?;
+        let coarse = super::coarse_view(coarse)?;
         let sort_tmp = fcast::f32_slice_mut(sort_tmp).ok_or(Error::Internal { code: 102 })?;
         let matches = cast::match_slice_mut(matches).ok_or(Error::Internal { code: 106 })?;
         filter(coarse, n, p.w8, qa, qe, sort_tmp, matches, &mut ())

@@ -361,7 +361,7 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
         tr.stage(Stage::Filter);
         let p = self.plan;
         let [coarse, sort_tmp] = carve(self.arena, [p.coarse, p.sort_tmp])?;
-        let coarse = fcast::f32_slice_mut(coarse).ok_or(Error::Internal { code: 102 })?;
+        let coarse = coarse_view(coarse)?;
         let sort_tmp = fcast::f32_slice_mut(sort_tmp).ok_or(Error::Internal { code: 102 })?;
         let kept = filter(
             coarse,
@@ -484,6 +484,12 @@ fn f32_view(b: &mut [u8]) -> Result<&mut [f32], Error> {
     fcast::f32_slice_mut(b).ok_or(Error::Internal { code: 103 })
 }
 
+fn coarse_view(
+    b: &mut [u8],
+) -> Result<&mut [crate::pipeline::coarse_matching::CoarseMatch], Error> {
+    cast::coarse_slice_mut(b).ok_or(Error::Internal { code: 102 })
+}
+
 fn i32_view(b: &mut [u8]) -> Result<&mut [i32], Error> {
     cast::i32_slice_mut(b).ok_or(Error::Internal { code: 104 })
 }
@@ -590,7 +596,7 @@ fn float_rest<W: FloatWeight>(
             xa, p.feat8[1], p.fine[0], p.fine[1], p.stats, p.coarse, p.head_f32,
         ],
     )?;
-    let coarse = f32_view(coarse)?;
+    let coarse = coarse_view(coarse)?;
     let n = matching.run(
         f32_view(xa)?,
         f32_view(xb)?,
@@ -743,7 +749,7 @@ fn int8_rest(
             p.fine[0], p.fine[1], p.stats, p.coarse, p.head_tmp, p.head_f32,
         ],
     )?;
-    let coarse = f32_view(coarse)?;
+    let coarse = coarse_view(coarse)?;
     let n = net.matching.select(p.h8, p.w8, f32_view(stats)?, coarse)?;
     tr.stage(Stage::EvidentialHead);
     net.head.run(
