@@ -108,8 +108,8 @@ pub fn blob_case(data: &[u8]) {
 
 /// One run of the `matcher` target.
 pub fn matcher_case(data: &[u8]) {
-    use sure_core::refine::{refine_matches, RefineParams};
     use sure_core::quantized::{quant_arena_bytes, Precision, QuantMatcher};
+    use sure_core::refine::{refine_matches, RefineParams};
     use sure_core::{arena_bytes, Frame, Match, Matcher, Model};
     const SIZES: [(usize, usize); 4] = [(24, 24), (32, 24), (48, 32), (64, 48)];
 

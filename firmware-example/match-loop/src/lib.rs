@@ -27,9 +27,9 @@ pub mod stack;
 use embedded_hal::delay::DelayNs;
 use sure_camera::dma::{self, CameraDma, Capture, Fault};
 use sure_core::blob::Model;
-use sure_core::refine::{RefineParams, RefineStats};
 use sure_core::pipeline::{Frame, Match};
 use sure_core::quantized::{Precision, QuantMatcher, Stage, Trace};
+use sure_core::refine::{RefineParams, RefineStats};
 use sure_geometry::homography::{self as hg, Correspondences, Ransac, RansacParams};
 use sure_geometry::pose::{self, Calibrated, Intrinsics, Pose, PoseParams};
 

@@ -37,9 +37,9 @@ use defmt_semihosting as _; // global logger: the defmt stream goes to semihosti
 use firmware_example::qemu_camera::{self, QemuCamera, SpinDelay};
 use firmware_example::{hostfs, icount, ICOUNT_SHIFT, SYSCLK_HZ};
 use sure_camera::dma::{Capture, FaultPlan};
-use sure_core::refine::RefineParams;
 use sure_core::pipeline::Match;
 use sure_core::quantized::quant_arena_bytes;
+use sure_core::refine::RefineParams;
 use sure_core::Config;
 use sure_geometry::pose::Intrinsics;
 use sure_match_loop::{self as app, stack, Clock, Geometry, LoopConfig, PoseConfig, ResultSink};
