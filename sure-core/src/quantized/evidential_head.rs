@@ -147,7 +147,7 @@ impl<'w, W: FloatWeight> FloatHead<'w, W> {
 
     /// Fills `psi`, `u_a`, `u_e` of the first `n` records of `coarse` from
     /// `fine_a`, `fine_b` (`[N8][c_f]`); `tmp` holds `2 c_f + hidden + n_bins + 3`
-    /// (`arena::head_tmp_len`). Traces the goldens' head tensors and the hidden-layer sites.
+    /// (`QuantPlan::head_f32`). Traces the goldens' head tensors and the hidden-layer sites.
     pub fn run(
         &self,
         fine_a: &[f32],
