@@ -11,8 +11,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use image::GrayImage;
-use sure_core::pipeline::filter;
 pub use sure_core::pipeline::Refinement;
+use sure_core::pipeline::{consistency, filter, CELL_PX};
 use sure_core::pipeline::{CoarseThreshold, Frame, Match as CoreMatch};
 use sure_core::refine::{point_uncertainty, refine_matches};
 pub use sure_core::refine::{Motion, RefineParams, RefineStats};
@@ -409,10 +409,17 @@ pub fn run_pair(
         None => {
             // The network's point goes out: its uncertainty is the one the refinement gives a
             // point it leaves (u_a, and u_e over the coarse confidence P), so that u_e also
-            // doubts the coarse cell (`point_uncertainty`; docs/MODEL.md).
-            for m in &mut matches {
-                (m.aleatoric, m.epistemic) =
+            // doubts the coarse cell (`point_uncertainty`), plus the variance of its
+            // disagreement with its neighbours' affine motion (`consistency`; docs/MODEL.md).
+            let core: Vec<CoreMatch> = matches.iter().map(|m| m.to_core()).collect();
+            let mut motion = vec![0.0f32; core.len()];
+            consistency::motion_variance(&core, CELL_PX, &mut motion)
+                .map_err(|e| anyhow::anyhow!("motion consistency: {e}"))?;
+            for (m, v) in matches.iter_mut().zip(motion) {
+                let (ua, ue) =
                     point_uncertainty(None, m.net_aleatoric, m.net_epistemic, m.confidence);
+                m.aleatoric = ua;
+                m.epistemic = ue + v;
             }
             None
         }

@@ -6,8 +6,9 @@
 //!   the floors below, and dropping the 50 % most uncertain (by u_e) at least halves the mean
 //!   end-point error;
 //! * without the refinement (`--refine none`), the network's output matches' u_e (the head's
-//!   u_e over the coarse confidence) ranks their errors above a lower floor and its most
-//!   certain half has a clearly lower mean error;
+//!   u_e over the coarse confidence, plus the variance of the match's disagreement with its
+//!   neighbours' affine motion, `sure_core::pipeline::consistency`) ranks their errors above
+//!   the same kind of floors;
 //! * the int8 model's u_a and u_e keep the float model's scale on shared matches (`sure
 //!   compare --max-u-ratio-dev`).
 //!
@@ -94,11 +95,13 @@ fn shipped_model_uncertainties_rank_the_errors_of_its_output_matches() {
     assert!(half["oracle_mean_epe"].as_f64().unwrap() <= kept);
 }
 
-/// Measured on this subset (2026-12-18), `--refine none`: Spearman(EPE, u_e) 0.403, mean EPE
-/// 7.32 px, 4.18 px after dropping the 50 % most uncertain (on the 150 val pairs: 0.393, 8.24
-/// -> 4.77 px; the head's u_e alone gave 0.282 and 8.22 px, which these floors reject).
-const MIN_SPEARMAN_UE_NETWORK: f64 = 0.33;
-const MAX_MEAN_EPE_RATIO_AT_HALF_NETWORK: f64 = 0.75;
+/// Measured on this subset (2026-12-22), `--refine none`: Spearman(EPE, u_e) 0.737, mean EPE
+/// 6.15 px, 0.91 px after dropping the 50 % most uncertain (on the 150 val pairs: 0.676, 6.53
+/// -> 1.92 px). The floors are the issue's targets; the form before the motion-consistency
+/// term (the head's u_e over P: 0.403, 7.32 -> 4.18 px here) fails both, and the head's u_e
+/// alone (0.282 on val) fails them further.
+const MIN_SPEARMAN_UE_NETWORK: f64 = 0.6;
+const MAX_MEAN_EPE_RATIO_AT_HALF_NETWORK: f64 = 0.5;
 
 /// The end-point error's Spearman with u_e and the mean EPE all / after dropping the 50 % most
 /// uncertain, from `sure eval hpatches` on the subset with `extra` arguments.

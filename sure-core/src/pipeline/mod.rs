@@ -6,6 +6,7 @@
 //! beside their int8 twins.
 
 pub mod coarse_matching;
+pub mod consistency;
 pub mod filter;
 pub mod trace;
 
@@ -14,6 +15,10 @@ use crate::error::Error;
 use crate::quantized::{Precision, QuantMatcher, QuantPlan};
 pub use coarse_matching::CoarseThreshold;
 pub use trace::{Stage, Trace, TraceData};
+
+/// Side of a coarse cell in model-input pixels (the backbone's 1/8 grid): the unit of the
+/// uncertainties, cells², is this squared.
+pub const CELL_PX: f32 = 8.0;
 
 /// An 8-bit gray frame: pixel `(x, y)` is `data[y * stride + x]`.
 #[derive(Clone, Copy, Debug)]
