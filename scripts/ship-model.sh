@@ -334,7 +334,9 @@ Uncertainties pooled over all output matches (errors in original pixels). With t
 the uncertainty is the output point's (the refinement's covariance, the epistemic part over
 the coarse confidence; `sure-core/src/refine/`, `point_uncertainty`) and the filter
 runs after the refinement on it; network only, it is the head's u_a and its u_e over the
-coarse confidence (what `point_uncertainty` gives a point the refinement leaves). Per-pair
+coarse confidence (what `point_uncertainty` gives a point the refinement leaves) plus the
+variance of the match's disagreement with its neighbours' affine motion
+(`sure_core::pipeline::consistency`). Per-pair
 medians, sparsification tables and AUSE: `sure eval hpatches` (docs/MODEL.md, "Uncertainty
 of the output point").
 """)

@@ -433,8 +433,10 @@ fn output_matches_carry_their_outcome_and_the_final_filter_drops_the_doubtful() 
         .unwrap()
         .iter()
         .all(|o| o == "none"));
-    // Its output uncertainty is the network's u_a and its u_e over the coarse confidence P
-    // (the uncertainty of a point the refinement leaves), the network's own kept beside it.
+    // Its output uncertainty is the network's u_a, and its u_e over the coarse confidence P
+    // (the uncertainty of a point the refinement leaves) plus the motion-consistency variance
+    // (`sure_core::pipeline::consistency`, 0 to 9 cells² per match), the network's own kept
+    // beside it. The demo runs at its own 320x240, so original pixels are input pixels.
     let col = |k: &str| -> Vec<f64> {
         raw[k]
             .as_array()
@@ -453,17 +455,31 @@ fn output_matches_carry_their_outcome_and_the_final_filter_drops_the_doubtful() 
         col("network_sigma_epistemic_px"),
     );
     assert!(!conf.is_empty());
+    let cell2 = f64::from(sure_core::pipeline::CELL_PX).powi(2);
+    let max_motion = f64::from(sure_core::pipeline::consistency::ISOLATED_VARIANCE);
+    let mut motion = Vec::with_capacity(conf.len());
     for k in 0..conf.len() {
         assert_eq!(sa[k], na[k], "match {k}");
-        let want = ne[k] / conf[k].sqrt();
+        // Cells²: the output u_e minus the network's over P.
+        let m = (se[k] * se[k] - ne[k] * ne[k] / conf[k]) / cell2;
         assert!(
-            (se[k] - want).abs() <= 1e-4 * want,
-            "match {k}: sigma_e {} px, network {} px, P {}",
+            (-1e-4..=max_motion + 1e-3).contains(&m),
+            "match {k}: sigma_e {} px, network {} px, P {}: motion term {m} cells²",
             se[k],
             ne[k],
             conf[k]
         );
+        motion.push(m);
     }
+    // The term is there: the demo's matches mostly agree with their neighbours (a small
+    // median) and some do not.
+    motion.sort_by(f64::total_cmp);
+    let median = motion[motion.len() / 2];
+    let top = motion[motion.len() - 1];
+    assert!(
+        median < 0.05 && top > 0.05,
+        "motion terms: median {median}, max {top} cells²"
+    );
 }
 
 /// `sure bench` on the shipped int8 model reports a time for every stage of the int8 path
