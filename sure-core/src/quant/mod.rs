@@ -138,8 +138,11 @@ impl Requant {
         Self::apply_wide(p, 31 + self.shift)
     }
 
-    /// The 64-bit form of [`Requant::apply`] for `t = 31 + shift`.
-    #[inline]
+    /// The 64-bit form of [`Requant::apply`] for `t = 31 + shift`: out of line and cold, so
+    /// that its registers (a 64-bit add, variable 64-bit shifts, the saturation) do not push
+    /// the hot loops' constants onto the stack; only multipliers of 1/2 and above take it.
+    #[cold]
+    #[inline(never)]
     fn apply_wide(p: i64, total: i32) -> i32 {
         let r = if total <= 0 {
             p
@@ -152,8 +155,20 @@ impl Requant {
     /// `round(acc * M)` saturated to int8 (-127..=127), or to 0..=127 when `relu`.
     #[inline]
     pub fn apply_i8(self, acc: i32, relu: bool) -> i8 {
-        let lo = if relu { 0 } else { -QMAX };
-        self.apply(acc).clamp(lo, QMAX) as i8
+        let v = self.apply(acc);
+        // On the M7 `USAT` / `SSAT` and one compare (the same values as the clamp, which
+        // compiles to two compares and two conditional moves).
+        #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+        return if relu {
+            crate::kernels::linear::sat_relu127(v)
+        } else {
+            crate::kernels::linear::sat127(v)
+        };
+        #[cfg(not(all(target_arch = "arm", target_feature = "dsp")))]
+        {
+            let lo = if relu { 0 } else { -QMAX };
+            v.clamp(lo, QMAX) as i8
+        }
     }
 
     /// The two i32 words stored in a blob (`[mult bits, shift]`).

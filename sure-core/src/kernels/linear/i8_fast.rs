@@ -275,7 +275,11 @@ pub fn mix2_leaky_rq_i8_fast(
         }
     }
     let half = den2 / 2;
-    if den2 > 0 && (den2 & (den2 - 1)) == 0 {
+    if den2 == 64 {
+        // The shipped models' `agg_size` 4: the rounding's constants as immediates, two
+        // registers fewer in the loop (on the M7 its constants were reloaded from the stack).
+        run(acc, v, w, [rq_pos, rq_neg], out, |m| (m + 32) >> 6);
+    } else if den2 > 0 && (den2 & (den2 - 1)) == 0 {
         let sh = den2.trailing_zeros();
         run(acc, v, w, [rq_pos, rq_neg], out, |m| (m + half) >> sh);
     } else {
