@@ -413,7 +413,9 @@ pub fn run_pair(
             // disagreement with its neighbours' affine motion (`consistency`; docs/MODEL.md).
             let core: Vec<CoreMatch> = matches.iter().map(|m| m.to_core()).collect();
             let mut motion = vec![0.0f32; core.len()];
-            consistency::motion_variance(&core, CELL_PX, &mut motion)
+            let grid = (size.width as usize / 8, size.height as usize / 8);
+            let mut lookup = vec![0u16; grid.0 * grid.1];
+            consistency::motion_variance(&core, CELL_PX, grid, &mut lookup, &mut motion)
                 .map_err(|e| anyhow::anyhow!("motion consistency: {e}"))?;
             for (m, v) in matches.iter_mut().zip(motion) {
                 let (ua, ue) =
