@@ -194,6 +194,18 @@ pub fn quantize_f32(x: f32, inv_scale: f32) -> i8 {
     (q as i32).clamp(-QMAX, QMAX) as i8
 }
 
+/// `v.clamp(lo, 127)` as int8 for `lo` in -128..=127 (an output zero point, or -127): on the
+/// M7 `SSAT #8` and one compare, where the clamp compiles to two compares and two conditional
+/// moves.
+#[inline(always)]
+pub fn sat_i8_from(v: i32, lo: i32) -> i8 {
+    #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+    let r = crate::kernels::linear::sat_from(v, lo);
+    #[cfg(not(all(target_arch = "arm", target_feature = "dsp")))]
+    let r = v.max(lo).min(QMAX) as i8;
+    r
+}
+
 /// Saturates an integer to int8 (-127..=127).
 #[inline]
 pub fn sat_i8(v: i32) -> i8 {

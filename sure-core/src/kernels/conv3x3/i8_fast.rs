@@ -10,7 +10,7 @@
 //! - exact-size array windows, so the inner loop has one bounds check per window;
 //! - the two border columns (and short rows) go through the reference's per-tap loop.
 
-use crate::quant::Requant;
+use crate::quant::{sat_i8_from, Requant};
 
 /// The reference's per-tap formula for one output column `c` (any column, border included).
 #[inline]
@@ -128,7 +128,7 @@ fn conv3x3_row_fast<T: Copy + Into<i32>>(
         0
     };
     let ox_lo = 1.min(ox_hi);
-    let rq_out = |acc: i32, r: Requant| (r.apply(acc) + y_zp).clamp(lo, 127) as i8;
+    let rq_out = |acc: i32, r: Requant| sat_i8_from(r.apply(acc) + y_zp, lo);
     let per_co = c_in * 9;
     for (co, (&b, &r)) in bias.iter().zip(rq).enumerate() {
         let k = &weight[co * per_co..(co + 1) * per_co];

@@ -11,7 +11,7 @@
 //! `sum k x - x_zp sum k` with every weight in the sum: no border case remains.
 
 use crate::kernels::linear::{dot4_i8_patches, dot_i8};
-use crate::quant::Requant;
+use crate::quant::{sat_i8_from, Requant};
 
 /// Bytes of `cols` that [`conv3x3_row_i8_gemm`] needs for one output row.
 pub const fn im2col_len(c_in: usize, w_in: usize, stride: usize) -> usize {
@@ -71,7 +71,10 @@ pub fn conv3x3_row_i8_gemm(
     }
     let c_out = bias.len();
     let weight = &weight[..c_out * kk];
-    let rq_out = |acc: i32, r: Requant| (r.apply(acc) + y_zp).clamp(lo, 127) as i8;
+    // By value (`move`) and `sat_i8_from` rather than `clamp`: the output closure below then
+    // reads its constants from its own captures, one load each, and has no `min <= max` check
+    // per output (`lo` is at most 127: an int8 zero point or -127).
+    let rq_out = move |acc: i32, r: Requant| sat_i8_from(r.apply(acc) + y_zp, lo);
     let bias_int = |co: usize| {
         let ksum: i32 = weight[co * kk..(co + 1) * kk]
             .iter()
@@ -93,7 +96,7 @@ pub fn conv3x3_row_i8_gemm(
         let (o0, rest) = out[co * w_out..(co + 4) * w_out].split_at_mut(w_out);
         let (o1, rest) = rest.split_at_mut(w_out);
         let (o2, o3) = rest.split_at_mut(w_out);
-        dot4_i8_patches(cols, kk, w4, |x, acc| {
+        dot4_i8_patches(cols, kk, w4, move |x, acc| {
             o0[x] = rq_out(b[0] + acc[0], r4[0]);
             o1[x] = rq_out(b[1] + acc[1], r4[1]);
             o2[x] = rq_out(b[2] + acc[2], r4[2]);

@@ -55,6 +55,16 @@ pub(crate) fn sat127(v: i32) -> i8 {
     r.max(-127) as i8
 }
 
+/// `max(v saturated to -128..=127, lo)` for `lo` in -128..=127: `v.clamp(lo, 127)` by `SSAT #8`
+/// and one compare, where the clamp compiles to two compares and two conditional moves.
+#[inline(always)]
+pub(crate) fn sat_from(v: i32, lo: i32) -> i8 {
+    let r: i32;
+    // SAFETY: as `ssat` above.
+    unsafe { asm!("ssat {0}, #8, {1}", out(reg) r, in(reg) v, options(pure, nomem, nostack)) };
+    r.max(lo) as i8
+}
+
 /// `v` saturated to 0..=127: `USAT #7`, one instruction for the clamp's two compares.
 #[inline(always)]
 pub(crate) fn sat_relu127(v: i32) -> i8 {
