@@ -155,20 +155,7 @@ impl Requant {
     /// `round(acc * M)` saturated to int8 (-127..=127), or to 0..=127 when `relu`.
     #[inline]
     pub fn apply_i8(self, acc: i32, relu: bool) -> i8 {
-        let v = self.apply(acc);
-        // On the M7 `USAT` / `SSAT` and one compare (the same values as the clamp, which
-        // compiles to two compares and two conditional moves).
-        #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
-        return if relu {
-            crate::kernels::linear::sat_relu127(v)
-        } else {
-            crate::kernels::linear::sat127(v)
-        };
-        #[cfg(not(all(target_arch = "arm", target_feature = "dsp")))]
-        {
-            let lo = if relu { 0 } else { -QMAX };
-            v.clamp(lo, QMAX) as i8
-        }
+        sat_i8_from(self.apply(acc), if relu { 0 } else { -QMAX })
     }
 
     /// The two i32 words stored in a blob (`[mult bits, shift]`).

@@ -45,33 +45,14 @@ fn smlad(a: u32, b: u32, acc: i32) -> i32 {
     r
 }
 
-/// `v` saturated to -127..=127: `SSAT #8` (-128..=127) and one compare for -128, where the
-/// portable clamp compiles to two compares and two conditional moves.
-#[inline(always)]
-pub(crate) fn sat127(v: i32) -> i8 {
-    let r: i32;
-    // SAFETY: as `sxtb16` (SSAT only sets the Q flag, which nothing here reads).
-    unsafe { asm!("ssat {0}, #8, {1}", out(reg) r, in(reg) v, options(pure, nomem, nostack)) };
-    r.max(-127) as i8
-}
-
 /// `max(v saturated to -128..=127, lo)` for `lo` in -128..=127: `v.clamp(lo, 127)` by `SSAT #8`
 /// and one compare, where the clamp compiles to two compares and two conditional moves.
 #[inline(always)]
 pub(crate) fn sat_from(v: i32, lo: i32) -> i8 {
     let r: i32;
-    // SAFETY: as `ssat` above.
+    // SAFETY: as `sxtb16` (SSAT only sets the Q flag, which nothing here reads).
     unsafe { asm!("ssat {0}, #8, {1}", out(reg) r, in(reg) v, options(pure, nomem, nostack)) };
     r.max(lo) as i8
-}
-
-/// `v` saturated to 0..=127: `USAT #7`, one instruction for the clamp's two compares.
-#[inline(always)]
-pub(crate) fn sat_relu127(v: i32) -> i8 {
-    let r: i32;
-    // SAFETY: as `ssat` above.
-    unsafe { asm!("usat {0}, #7, {1}", out(reg) r, in(reg) v, options(pure, nomem, nostack)) };
-    r as i8
 }
 
 #[inline(always)]
