@@ -42,33 +42,7 @@ pub fn conv3x3_row_i8_gemm(
     let pad = x_zp.clamp(-128, 127) as i8;
     let cols = &mut cols[..kk * w_out];
     let rows = rows.map(|r| r.map(|r| &r[..c_in * w_in]));
-    for (x, patch) in cols.chunks_exact_mut(kk).enumerate() {
-        let c = x * stride;
-        // The common case, an interior column with all three rows: three bytes per tap row,
-        // copied without a border test (about a third of the gather's instructions).
-        if let ([Some(r0), Some(r1), Some(r2)], true) = (rows, c >= 1 && c + 1 < w_in) {
-            for (ci, taps) in patch.chunks_exact_mut(9).enumerate() {
-                let at = ci * w_in + c - 1;
-                taps[0..3].copy_from_slice(&r0[at..at + 3]);
-                taps[3..6].copy_from_slice(&r1[at..at + 3]);
-                taps[6..9].copy_from_slice(&r2[at..at + 3]);
-            }
-            continue;
-        }
-        for (ci, taps) in patch.chunks_exact_mut(9).enumerate() {
-            for (ky, dst) in taps.chunks_exact_mut(3).enumerate() {
-                match rows[ky] {
-                    None => dst.fill(pad),
-                    Some(r) => {
-                        let row = &r[ci * w_in..(ci + 1) * w_in];
-                        dst[0] = if c == 0 { pad } else { row[c - 1] };
-                        dst[1] = row[c];
-                        dst[2] = if c + 1 < w_in { row[c + 1] } else { pad };
-                    }
-                }
-            }
-        }
-    }
+    im2col_row(rows, c_in, w_in, stride, pad, cols);
     let c_out = bias.len();
     let weight = &weight[..c_out * kk];
     // By value (`move`) and `sat_i8_from` rather than `clamp`: the output closure below then
@@ -111,5 +85,80 @@ pub fn conv3x3_row_i8_gemm(
             out[co * w_out + x] = rq_out(b + dot_i8(wr, patch), rq[co]);
         }
         co += 1;
+    }
+}
+
+/// Every output column's patch of one row into `cols` (`[w_out][9 c_in]`, rows of `c_in
+/// w_in` values): out of line, so that the gather's pointers and counters have the registers
+/// to themselves.
+#[inline(never)]
+fn im2col_row(
+    rows: [Option<&[i8]>; 3],
+    c_in: usize,
+    w_in: usize,
+    stride: usize,
+    pad: i8,
+    cols: &mut [i8],
+) {
+    let kk = 9 * c_in;
+    // Checked once per row: what `gather_interior` relies on.
+    let full = rows.map(|r| r.filter(|r| c_in >= 1 && r.len() >= c_in * w_in));
+    for (x, patch) in cols.chunks_exact_mut(kk).enumerate() {
+        let c = x * stride;
+        // The common case, an interior column with all three rows.
+        if let ([Some(r0), Some(r1), Some(r2)], true) = (full, c >= 1 && c + 1 < w_in) {
+            gather_interior([r0, r1, r2], c_in, w_in, c - 1, patch);
+            continue;
+        }
+        for (ci, taps) in patch.chunks_exact_mut(9).enumerate() {
+            for (ky, dst) in taps.chunks_exact_mut(3).enumerate() {
+                match rows[ky] {
+                    None => dst.fill(pad),
+                    Some(r) => {
+                        let row = &r[ci * w_in..(ci + 1) * w_in];
+                        dst[0] = if c == 0 { pad } else { row[c - 1] };
+                        dst[1] = row[c];
+                        dst[2] = if c + 1 < w_in { row[c + 1] } else { pad };
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The patch of an interior column whose three rows exist: for each input channel `ci` the
+/// taps `rows[ky][ci w_in + at..][..3]` into `patch[9 ci + 3 ky..][..3]`. The caller
+/// guarantees `c_in >= 1`, `at + 3 <= w_in`, rows of at least `c_in w_in` values and a patch
+/// of `9 c_in`. Each tap row of the channels but the last goes as one unaligned 4-byte word
+/// whose fourth byte the next write overwrites, the last channel's as three bytes (a fourth
+/// would lie past its row and its patch): about 10 instructions per channel on the M7, where
+/// the per-tap copies of three bytes with their bounds checks took 35 inside the backbone's
+/// loop.
+#[inline(always)]
+#[allow(unsafe_code)]
+fn gather_interior(rows: [&[i8]; 3], c_in: usize, w_in: usize, at: usize, patch: &mut [i8]) {
+    debug_assert!(c_in >= 1 && at + 3 <= w_in && patch.len() == 9 * c_in);
+    debug_assert!(rows.iter().all(|r| r.len() >= c_in * w_in));
+    let [r0, r1, r2] = rows.map(|r| r.as_ptr());
+    let mut d = patch.as_mut_ptr();
+    let mut o = at;
+    // SAFETY: channel `ci <= c_in - 2` reads bytes `ci w_in + at..+4`, which end at most at
+    // `(c_in - 2) w_in + at + 4 <= (c_in - 1) w_in + 1 <= c_in w_in` (`at + 3 <= w_in`),
+    // inside each row, and writes `9 ci..9 ci + 10 <= 9 c_in - 8`, inside `patch`; the last
+    // channel reads `(c_in - 1) w_in + at..+3 <= c_in w_in` and writes `9 c_in - 9..9 c_in`.
+    // Byte 3 of a channel's first write is overwritten by its second, byte 9 of its third by
+    // the next channel's first: raw-pointer writes keep their order.
+    unsafe {
+        let word = |r: *const i8, o: usize| core::ptr::read_unaligned(r.add(o).cast::<u32>());
+        for _ in 1..c_in {
+            core::ptr::write_unaligned(d.cast::<u32>(), word(r0, o));
+            core::ptr::write_unaligned(d.add(3).cast::<u32>(), word(r1, o));
+            core::ptr::write_unaligned(d.add(6).cast::<u32>(), word(r2, o));
+            o += w_in;
+            d = d.add(9);
+        }
+        core::ptr::copy_nonoverlapping(r0.add(o), d, 3);
+        core::ptr::copy_nonoverlapping(r1.add(o), d.add(3), 3);
+        core::ptr::copy_nonoverlapping(r2.add(o), d.add(6), 3);
     }
 }
