@@ -60,6 +60,8 @@ use sampling::{far, inside, sample_window};
 pub const MAX_RADIUS: usize = 7;
 pub(crate) const MAX_T: usize = 2 * MAX_RADIUS + 3;
 pub(crate) const MAX_W: usize = 2 * MAX_RADIUS + 1;
+/// Distance of `gy[i]` from `gx[i]` in [`Scratch`]'s gradient, in values.
+pub(crate) const GY_OFFSET: usize = MAX_W * MAX_W;
 /// Parameters of the affine model.
 pub(crate) const NP: usize = 6;
 /// Smallest window radius of the affine model (25 pixels for 6 parameters).
@@ -310,8 +312,9 @@ pub(crate) fn check_params(p: &RefineParams) -> Result<(), Error> {
 struct Scratch {
     t: [f32; MAX_T * MAX_T],
     tw: [f32; MAX_W * MAX_W],
-    gx: [f32; MAX_W * MAX_W],
-    gy: [f32; MAX_W * MAX_W],
+    /// The gradient: `gx` in the first [`GY_OFFSET`] values, `gy` in the next (at a fixed
+    /// distance, which the M7's row pass reads with one pointer: `sampling::warped_row_sums`).
+    g: [f32; 2 * GY_OFFSET],
     win: [f32; MAX_W * MAX_W],
 }
 
@@ -320,8 +323,7 @@ impl Scratch {
         Scratch {
             t: [0.0; MAX_T * MAX_T],
             tw: [0.0; MAX_W * MAX_W],
-            gx: [0.0; MAX_W * MAX_W],
-            gy: [0.0; MAX_W * MAX_W],
+            g: [0.0; 2 * GY_OFFSET],
             win: [0.0; MAX_W * MAX_W],
         }
     }
@@ -349,7 +351,8 @@ fn refine_point(
     };
     // Template (with a one-pixel rim for the gradient), its gradient and the Gauss-Newton
     // matrix.
-    let Scratch { t, tw, gx, gy, win } = sc;
+    let Scratch { t, tw, g, win } = sc;
+    let (gx, gy) = g.split_at_mut(GY_OFFSET);
     let rt = (r + 1) as f32;
     sample_window(a, pa[0] - 0.5 - rt, pa[1] - 0.5 - rt, nt, t);
     let mut h = template_gradient(t, nt, nw, np, tw, gx, gy);

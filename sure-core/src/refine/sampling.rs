@@ -205,6 +205,39 @@ pub(super) fn warped_row_sums(
     let (mut ra, mut rc, mut rax, mut rcx) = (0.0f32, 0.0, 0.0, 0.0);
     let (mut s_w, mut s_ww) = (*sw, *sww);
     let mut x = x0;
+    #[cfg(all(target_arch = "arm", target_feature = "dsp", target_feature = "fpregs"))]
+    {
+        let n = gx.len().min(gy.len());
+        if n > 0 && gy.as_ptr() == gx.as_ptr().wrapping_add(super::GY_OFFSET) {
+            // The frame was checked (`Frame::check`), as `warped_row_taps` asserts.
+            assert!(f.height >= 2 && f.data.len() >= (f.height - 1) * f.stride + f.width);
+            let mut args = RowSumsM7 {
+                u,
+                v,
+                du,
+                dv,
+                base: f.data.as_ptr(),
+                stride: f.stride,
+                gx: gx.as_ptr(),
+                n,
+                t_mean,
+                sums: [ra, rc, rax, rcx, x, s_w, s_ww],
+                one: 1.0,
+            };
+            // SAFETY: the positions are inside (this function's contract, as for
+            // `warped_row_taps`, with the frame checked above); `gx` holds `n` values and `gy`,
+            // at `gx + GY_OFFSET` (tested above), `n` more; `n >= 1`.
+            #[allow(unsafe_code)]
+            unsafe {
+                row_sums_m7(&mut args)
+            };
+            let [a0, a1, a2, a3, _, a5, a6] = args.sums;
+            (ra, rc, rax, rcx, s_w, s_ww) = (a0, a1, a2, a3, a5, a6);
+            *sw = s_w;
+            *sww = s_ww;
+            return [ra, rc, rax, rcx];
+        }
+    }
     warped_row_taps(f, u, v, du, dv, gx.iter().zip(gy), |(&gxv, &gyv), s| {
         let w = s - t_mean;
         s_w += w;
@@ -219,6 +252,100 @@ pub(super) fn warped_row_sums(
     *sw = s_w;
     *sww = s_ww;
     [ra, rc, rax, rcx]
+}
+
+/// The operands of [`row_sums_m7`], in the order its loads take them.
+#[cfg(all(target_arch = "arm", target_feature = "dsp", target_feature = "fpregs"))]
+#[repr(C)]
+struct RowSumsM7 {
+    u: i32,
+    v: i32,
+    du: i32,
+    dv: i32,
+    base: *const u8,
+    stride: usize,
+    gx: *const f32,
+    n: usize,
+    t_mean: f32,
+    /// `[ra, rc, rax, rcx, x, sw, sww]`: read, and written back.
+    sums: [f32; 7],
+    one: f32,
+}
+
+/// [`warped_row_sums`]'s loop on the M7, as a naked function (the compiler's `asm!` lends no
+/// floating-point registers on this target without the unstable `vfp2` feature, and one
+/// loop needs twelve integer registers): the sample as `warped_row_taps` takes it (the same
+/// integer steps), turned to `f32` by `VCVT` with 16 fraction bits (exact: at most
+/// 255 * 2^16), and the sums of the plain loop with the same operations in the same order
+/// (`VMLA` rounds its product before the sum, as `a + b * c` does in Rust), so the same bits.
+/// `gy[i]` is read at `gx + GY_OFFSET + i` with `gx`'s pointer. About 37 instructions per
+/// sample where the compiled closure loop took 47, spilling its steps. Saves and restores
+/// `r4`-`r11` (AAPCS); uses `s0`-`s12` only (caller-saved).
+///
+/// # Safety
+///
+/// `a` is valid; `a.n >= 1`; the four taps `(v >> 16) stride + (u >> 16) + {0, 1, stride,
+/// stride + 1}` of every sample `(u + i du, v + i dv)`, `i < n`, lie inside the frame at
+/// `base`; `gx` and `gx + GY_OFFSET` hold `n` values each.
+#[cfg(all(target_arch = "arm", target_feature = "dsp", target_feature = "fpregs"))]
+#[unsafe(naked)]
+#[allow(unsafe_code)]
+unsafe extern "C" fn row_sums_m7(a: *mut RowSumsM7) {
+    core::arch::naked_asm!(
+        // The target's FPU, for the assembler (a naked function's text does not inherit the
+        // target's features).
+        ".fpu fpv4-sp-d16",
+        "push {{r4-r11, lr}}",
+        // r1 u, r2 v, r3 du, r4 dv, r5 base, r6 stride, r7 gx, r8 n.
+        "ldm r0, {{r1-r8}}",
+        // s0 t_mean, s1 ra, s2 rc, s3 rax, s4 rcx, s5 x, s6 sw, s7 sww, s8 one.
+        "add r9, r0, #32",
+        "vldmia r9, {{s0-s8}}",
+        "2:",
+        "asr r10, r2, #16",
+        "add r9, r5, r1, asr #16",
+        "mla r9, r10, r6, r9",
+        "ldrb r10, [r9]",
+        "ldrb r11, [r9, #1]",
+        "ubfx r12, r1, #8, #8",
+        "sub r11, r11, r10",
+        "mul r11, r11, r12",
+        "add r10, r11, r10, lsl #8",
+        "add r9, r9, r6",
+        "ldrb r11, [r9]",
+        "ldrb r9, [r9, #1]",
+        "sub r9, r9, r11",
+        "mul r9, r9, r12",
+        "add r11, r9, r11, lsl #8",
+        "sub r11, r11, r10",
+        "ubfx r12, r2, #8, #8",
+        "mul r11, r11, r12",
+        "add r10, r11, r10, lsl #8",
+        "vmov s9, r10",
+        "vcvt.f32.s32 s9, s9, #16",
+        "add r1, r1, r3",
+        "add r2, r2, r4",
+        // w = s - t_mean; sw += w; sww += w w.
+        "vsub.f32 s10, s9, s0",
+        "vadd.f32 s6, s6, s10",
+        "vmla.f32 s7, s10, s10",
+        // a = gx w, c = gy w; ra += a, rc += c, rax += a x, rcx += c x; x += 1.
+        "vldr s12, [r7, #{gy}]",
+        "vldmia r7!, {{s11}}",
+        "vmul.f32 s11, s11, s10",
+        "vmul.f32 s12, s12, s10",
+        "vadd.f32 s1, s1, s11",
+        "vadd.f32 s2, s2, s12",
+        "vmla.f32 s3, s11, s5",
+        "vmla.f32 s4, s12, s5",
+        "vadd.f32 s5, s5, s8",
+        "subs r8, r8, #1",
+        "bne 2b",
+        "add r9, r0, #36",
+        "vstmia r9, {{s1-s7}}",
+        "pop {{r4-r11, pc}}",
+        gy = const 4 * super::GY_OFFSET,
+    );
 }
 
 /// The samples of one inside row, in order, to `sink`, one with each of `items`.
