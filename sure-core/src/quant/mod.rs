@@ -158,6 +158,17 @@ impl Requant {
         sat_i8_from(self.apply(acc), if relu { 0 } else { -QMAX })
     }
 
+    /// The form of [`Requant::apply`] for `shift >= 2` (every multiplier below 1/4), with
+    /// the shift's adjustment done once: `None` for smaller shifts. A loop over outputs
+    /// whose multipliers all have it skips `apply`'s test of the shift and its subtraction
+    /// per output.
+    pub fn narrow(self) -> Option<NarrowRequant> {
+        (self.shift >= 2).then_some(NarrowRequant {
+            mult: self.mult,
+            sh: (self.shift - 2) as u32,
+        })
+    }
+
     /// The two i32 words stored in a blob (`[mult bits, shift]`).
     pub fn to_words(self) -> [i32; 2] {
         [self.mult, self.shift]
@@ -191,6 +202,25 @@ pub fn sat_i8_from(v: i32, lo: i32) -> i8 {
     #[cfg(not(all(target_arch = "arm", target_feature = "dsp")))]
     let r = v.max(lo).min(QMAX) as i8;
     r
+}
+
+/// [`Requant::apply`] for a multiplier below 1/4 ([`Requant::narrow`]): `((hi >> sh) + 1) >> 1`
+/// with `hi` the high word of `acc * mult` and `sh = shift - 2` (at most 28), the same value
+/// (`apply_equals_the_64_bit_form_everywhere` tests it on every shift and the extreme
+/// inputs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct NarrowRequant {
+    mult: i32,
+    sh: u32,
+}
+
+impl NarrowRequant {
+    /// `round(acc * M)`, as [`Requant::apply`] gives it.
+    #[inline(always)]
+    pub fn apply(self, acc: i32) -> i32 {
+        let hi = ((acc as i64 * self.mult as i64) >> 32) as i32;
+        ((hi >> (self.sh & 31)) + 1) >> 1
+    }
 }
 
 /// Saturates an integer to int8 (-127..=127).
@@ -276,6 +306,10 @@ mod tests {
                         Requant::apply_wide(p, 31 + shift),
                         "{m} {shift} {acc}"
                     );
+                    match r.narrow() {
+                        Some(n) => assert_eq!(n.apply(acc), r.apply(acc), "{m} {shift} {acc}"),
+                        None => assert!(shift < 2),
+                    }
                 }
             }
         }

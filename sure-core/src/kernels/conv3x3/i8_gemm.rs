@@ -11,7 +11,7 @@
 //! `sum k x - x_zp sum k` with every weight in the sum: no border case remains.
 
 use crate::kernels::linear::{dot4_i8_patches, dot_i8};
-use crate::quant::{sat_i8_from, Requant};
+use crate::quant::{sat_i8_from, NarrowRequant, Requant};
 
 /// Bytes of `cols` that [`conv3x3_row_i8_gemm`] needs for one output row.
 pub const fn im2col_len(c_in: usize, w_in: usize, stride: usize) -> usize {
@@ -66,16 +66,32 @@ pub fn conv3x3_row_i8_gemm(
         ];
         let w4 = &weight[co * kk..(co + 4) * kk];
         let r4 = [rq[co], rq[co + 1], rq[co + 2], rq[co + 3]];
-        // The four output rows, split once.
+        // The four output rows, split once, and zipped: each column's four outputs.
         let (o0, rest) = out[co * w_out..(co + 4) * w_out].split_at_mut(w_out);
         let (o1, rest) = rest.split_at_mut(w_out);
         let (o2, o3) = rest.split_at_mut(w_out);
-        dot4_i8_patches(cols, kk, w4, move |x, acc| {
-            o0[x] = rq_out(b[0] + acc[0], r4[0]);
-            o1[x] = rq_out(b[1] + acc[1], r4[1]);
-            o2[x] = rq_out(b[2] + acc[2], r4[2]);
-            o3[x] = rq_out(b[3] + acc[3], r4[3]);
-        });
+        let outs = o0
+            .iter_mut()
+            .zip(o1.iter_mut())
+            .zip(o2.iter_mut().zip(o3.iter_mut()));
+        if let [Some(n0), Some(n1), Some(n2), Some(n3)] = r4.map(Requant::narrow) {
+            // Every multiplier below 1/4 (the shipped models'): no test of the shift per
+            // output.
+            let put = move |v: i32, n: NarrowRequant| sat_i8_from(n.apply(v) + y_zp, lo);
+            dot4_i8_patches(cols, kk, w4, outs, move |((v0, v1), (v2, v3)), acc| {
+                *v0 = put(b[0] + acc[0], n0);
+                *v1 = put(b[1] + acc[1], n1);
+                *v2 = put(b[2] + acc[2], n2);
+                *v3 = put(b[3] + acc[3], n3);
+            });
+        } else {
+            dot4_i8_patches(cols, kk, w4, outs, move |((v0, v1), (v2, v3)), acc| {
+                *v0 = rq_out(b[0] + acc[0], r4[0]);
+                *v1 = rq_out(b[1] + acc[1], r4[1]);
+                *v2 = rq_out(b[2] + acc[2], r4[2]);
+                *v3 = rq_out(b[3] + acc[3], r4[3]);
+            });
+        }
         co += 4;
     }
     while co < c_out {

@@ -43,30 +43,38 @@ pub fn dot4_i8_rows(a: &[i8], b: &[i8]) -> [i32; 4] {
     dot4_i8(a, [b0, b1, b2, b3])
 }
 
-/// `each(x, [<p_x, w_0>, .., <p_x, w_3>])` for every im2col patch `p_x = cols[x kk..(x + 1)
-/// kk]` and the four weight rows `w_r = w4[r kk..(r + 1) kk]` (exact int32): the 3x3 convs'
-/// output channels four at a time. On the M7 with `kk` a multiple of 8 up to 288 (`9 c_in`,
-/// `c_in` = 8, 16, 32) the four rows are unpacked once into a stack buffer (2,304 bytes at
-/// most) and every patch takes `dot4_patch_unpacked` (`i8_dsp.rs`), 32 instructions per 32
-/// multiply-accumulates where the immediate-offset loops that unpacked the weights at every
-/// patch took 49; elsewhere [`dot4_i8_rows`] per patch (the same dots).
+/// `each(item_x, [<p_x, w_0>, .., <p_x, w_3>])` for every im2col patch `p_x = cols[x
+/// kk..(x + 1) kk]`, zipped with `items` (as many as the shorter of the two), and the four
+/// weight rows `w_r = w4[r kk..(r + 1) kk]` (exact int32): the 3x3 convs' output channels four
+/// at a time, `items` their four output values of each column (no index, so no bounds check
+/// per output). On the M7 with `kk` a multiple of 8 up to 288 (`9 c_in`, `c_in` = 8, 16, 32)
+/// the four rows are unpacked once into a stack buffer (2,304 bytes at most) and every patch
+/// takes `dot4_patch_unpacked` (`i8_dsp.rs`), 32 instructions per 32 multiply-accumulates
+/// where the immediate-offset loops that unpacked the weights at every patch took 49;
+/// elsewhere [`dot4_i8_rows`] per patch (the same dots).
 #[inline(always)]
-pub fn dot4_i8_patches(cols: &[i8], kk: usize, w4: &[i8], mut each: impl FnMut(usize, [i32; 4])) {
+pub fn dot4_i8_patches<T>(
+    cols: &[i8],
+    kk: usize,
+    w4: &[i8],
+    items: impl Iterator<Item = T>,
+    mut each: impl FnMut(T, [i32; 4]),
+) {
     if kk == 0 {
         return;
     }
     #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
     if kk % 8 == 0 && kk <= super::i8_dsp::PATCH_MAX {
         super::i8_dsp::with_rows4_unpacked(&w4[..4 * kk], kk, kk, |wu| {
-            for (x, patch) in cols.chunks_exact(kk).enumerate() {
-                each(x, super::i8_dsp::dot4_patch_unpacked(patch, wu));
+            for (patch, item) in cols.chunks_exact(kk).zip(items) {
+                each(item, super::i8_dsp::dot4_patch_unpacked(patch, wu));
             }
         });
         return;
     }
     // Other lengths, and every length off the M7.
-    for (x, patch) in cols.chunks_exact(kk).enumerate() {
-        each(x, dot4_i8_rows(patch, w4));
+    for (patch, item) in cols.chunks_exact(kk).zip(items) {
+        each(item, dot4_i8_rows(patch, w4));
     }
 }
 
