@@ -215,6 +215,9 @@ pub struct NarrowRequant {
 }
 
 impl NarrowRequant {
+    /// The zero multiplier (a placeholder for tables).
+    pub const ZERO: NarrowRequant = NarrowRequant { mult: 0, sh: 0 };
+
     /// `round(acc * M)`, as [`Requant::apply`] gives it.
     #[inline(always)]
     pub fn apply(self, acc: i32) -> i32 {

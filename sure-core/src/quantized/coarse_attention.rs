@@ -27,7 +27,8 @@ use crate::blob::{TensorKey, TensorKind};
 use crate::config::{AttentionMode, LayerType, MAX_LAYERS};
 use crate::error::Error;
 use crate::kernels::linear::{
-    dot_f32, dot_i8, dots_cols_i8_fast, linear_rq_i8_fast, mix2_leaky_rq_i8_fast, PreparedRows,
+    dot_f32, dot_i8, dots_cols_i8_fast, linear_rq_i8_fast, mix2_leaky_rq_i8_fast,
+    mix2_leaky_rq_i8_narrow, PreparedRows,
 };
 use crate::kernels::norm::layer_norm_i32_i8;
 use crate::kernels::pool::{
@@ -36,9 +37,13 @@ use crate::kernels::pool::{
 use crate::kernels::softmax::{softmax_f32, softmax_i32_q15};
 use crate::math::{self, ExpTable};
 use crate::pipeline::trace::Trace;
-use crate::quant::{sat_i8, Requant, PROB_SCALE};
+use crate::quant::{sat_i8, NarrowRequant, Requant, PROB_SCALE};
 use crate::quantized::sites::x_site;
 use crate::quantized::{FloatWeight, QWeight, Resolver, Site};
+
+/// Largest hidden width (`2 d`) whose LeakyReLU multipliers the int8 update keeps in their
+/// narrow form on the stack (1 KB; the shipped `d = 32` needs 64).
+const NARROW_HIDDEN: usize = 64;
 
 /// Geometry and options shared by both forms.
 #[derive(Clone, Copy)]
@@ -750,6 +755,25 @@ impl<'w> Int8Attention<'w> {
         w1x.prepare(w1, d2, d, d2);
         let mut w2 = PreparedRows::new();
         w2.prepare(lw.mlp2.w, d2, d2, d);
+        // The hidden layer's LeakyReLU multipliers side by side in their narrow form, where
+        // the shape and the multipliers allow it (`mix2_leaky_rq_i8_narrow`: `agg_size` 4,
+        // `2 d <= 64`, every multiplier below 1/4; the shipped models').
+        let mut leaky = [[NarrowRequant::ZERO; 2]; NARROW_HIDDEN];
+        let narrow = den * den == 64
+            && d2 <= NARROW_HIDDEN
+            && lw.mlp0.rq.len() >= d2
+            && lw.mlp0.rqn.len() >= d2
+            && leaky
+                .iter_mut()
+                .zip(lw.mlp0.rq.iter().zip(lw.mlp0.rqn))
+                .take(d2)
+                .all(|(pair, (p, n))| match (p.narrow(), n.narrow()) {
+                    (Some(p), Some(n)) => {
+                        *pair = [p, n];
+                        true
+                    }
+                    _ => false,
+                });
         // Slot `y % 2` of `mproj` holds `W1m m_t` (`[wr][2 d]` i32) of token row `slot_row[y % 2]`.
         let mproj = &mut s.mproj[..2 * wr * d2];
         let mut slot_row = [usize::MAX; 2];
@@ -800,15 +824,19 @@ impl<'w> Int8Attention<'w> {
                 }
                 w1x.dots(cat_x, w1, d2, acc);
                 let col = |tc: usize| &colmix[(tc % 2) * d2..(tc % 2 + 1) * d2];
-                mix2_leaky_rq_i8_fast(
-                    acc,
-                    [col(x0), col(x1)],
-                    [gx, fx],
-                    den * den,
-                    lw.mlp0.rq,
-                    lw.mlp0.rqn,
-                    hidden,
-                );
+                if narrow {
+                    mix2_leaky_rq_i8_narrow(acc, [col(x0), col(x1)], [gx, fx], &leaky, hidden);
+                } else {
+                    mix2_leaky_rq_i8_fast(
+                        acc,
+                        [col(x0), col(x1)],
+                        [gx, fx],
+                        den * den,
+                        lw.mlp0.rq,
+                        lw.mlp0.rqn,
+                        hidden,
+                    );
+                }
                 let acc = &mut acc[..d];
                 w2.dots(hidden, lw.mlp2.w, d2, acc);
                 layer_norm_i32_i8(

@@ -3,7 +3,7 @@
 //! `i8_dsp.rs`; on an x86-64 host, SSE2's `PMADDWD`, see `i8_sse2.rs`). The int32 dots are exact, so only the instruction count changes.
 
 use super::dot_i8;
-use crate::quant::Requant;
+use crate::quant::{sat_i8_from, NarrowRequant, Requant, QMAX};
 
 /// `<a, b_k>` for four rows `b_k` of at least `a.len()` values (exact int32).
 #[inline(always)]
@@ -294,6 +294,28 @@ pub fn mix2_leaky_rq_i8_fast(
         run(acc, v, w, [rq_pos, rq_neg], out, |m| {
             (m + half).div_euclid(den2)
         });
+    }
+}
+
+/// [`mix2_leaky_rq_i8_fast`] for `den2 = 64` (`agg_size` 4, the shipped models') with every
+/// multiplier below 1/4: `rq[o] = [positive, negative]` side, [`Requant::narrow`] of `rq_pos[o]`
+/// and `rq_neg[o]`, so that each output loads its multiplier by the sign of its sum, in one
+/// place, and skips the shift test (the same values: the property suite holds the two
+/// together).
+pub fn mix2_leaky_rq_i8_narrow(
+    acc: &[i32],
+    v: [&[i32]; 2],
+    w: [i32; 2],
+    rq: &[[NarrowRequant; 2]],
+    out: &mut [i8],
+) {
+    let n = out.len();
+    let (v0, v1, rq) = (&v[0][..n], &v[1][..n], &rq[..n]);
+    let it = out.iter_mut().zip(&acc[..n]).zip(v0.iter().zip(v1));
+    for (((ov, &a), (&p, &q)), r) in it.zip(rq) {
+        let a = a + ((w[0] * p + w[1] * q + 32) >> 6);
+        let r = r[usize::from(a < 0)];
+        *ov = sat_i8_from(r.apply(a), -QMAX);
     }
 }
 

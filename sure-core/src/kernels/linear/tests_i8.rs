@@ -361,12 +361,14 @@ fn dots_cols_fast_equals_reference_and_textbook() {
 /// The separable mix fused with the LeakyReLU requantization (`mix2_i32` along the column, then
 /// `mix2_leaky_rq_i8_fast` along the row) is `bilinear_mix_add_i32` of the four projections
 /// followed by `leaky_rq_i8`, bit for bit, for power-of-two and other weight denominators,
-/// every position of the upsampling and requantizations with all shift paths.
+/// every position of the upsampling and requantizations with all shift paths; and so is
+/// `mix2_leaky_rq_i8_narrow` where it applies (agg 4, every multiplier below 1/4).
 #[test]
 fn separable_mix_then_leaky_rq_is_the_four_way_mix_then_leaky_rq() {
-    use super::mix2_leaky_rq_i8_fast;
+    use super::{mix2_leaky_rq_i8_fast, mix2_leaky_rq_i8_narrow};
     use crate::kernels::pool::{bilinear_mix_add_i32, bilinear_source, mix2_i32};
     let mut rng = XorShift::new(0x5E9A);
+    let mut narrow_cases = 0;
     for case in 0..300 {
         let agg = [2usize, 3, 4, 4, 5][case % 5];
         let (hr, wr) = (rng.range_usize(1, 4), rng.range_usize(1, 5));
@@ -374,10 +376,12 @@ fn separable_mix_then_leaky_rq_is_the_four_way_mix_then_leaky_rq() {
         let mag = [1 << 8, 1 << 16, 1 << 22][case % 3];
         let proj: Vec<i32> = (0..hr * wr * n).map(|_| rng.range_i32(-mag, mag)).collect();
         let pt = |r: usize, c: usize| &proj[(r * wr + c) * n..(r * wr + c + 1) * n];
+        // Multipliers above and below 1 reach every branch of `Requant::apply`; every other
+        // case keeps them below 1/4, where the narrow form applies.
+        let top = if case % 2 == 0 { 0.5 } else { -0.7 };
         let (rq, rqn): (Vec<_>, Vec<_>) = (0..n)
             .map(|_| {
-                // Multipliers above and below 1 reach every branch of `Requant::apply`.
-                let m = libm::pow(10.0, rng.range_f64(-7.0, 0.5));
+                let m = libm::pow(10.0, rng.range_f64(-7.0, top));
                 (rq(m), rq(m * 0.01))
             })
             .unzip();
@@ -404,8 +408,21 @@ fn separable_mix_then_leaky_rq_is_the_four_way_mix_then_leaky_rq() {
             let mut got = std::vec![0i8; n];
             mix2_leaky_rq_i8_fast(&start, [&c0, &c1], [gx, fx], den * den, &rq, &rqn, &mut got);
             assert_eq!(got, want, "case {case} agg {agg} ({y}, {x})");
+            // The narrow form where it applies (agg 4, every multiplier below 1/4).
+            let pairs: Option<Vec<_>> = rq
+                .iter()
+                .zip(&rqn)
+                .map(|(p, q)| Some([p.narrow()?, q.narrow()?]))
+                .collect();
+            if let (4, Some(pairs)) = (agg, pairs) {
+                narrow_cases += 1;
+                let mut got = std::vec![0i8; n];
+                mix2_leaky_rq_i8_narrow(&start, [&c0, &c1], [gx, fx], &pairs, &mut got);
+                assert_eq!(got, want, "narrow, case {case} ({y}, {x})");
+            }
         }
     }
+    assert!(narrow_cases > 100, "{narrow_cases} narrow cases");
 }
 
 /// `PreparedRows::dots` is `dots_cols_i8` of the prepared rows, for the shapes the M7 unpacks
