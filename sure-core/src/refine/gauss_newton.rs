@@ -4,6 +4,8 @@
 //! `hessian_reference`, `Template::sums_reference`, `Template::gradient_reference`) stay
 //! beside them for the tests.
 
+#[cfg(all(target_arch = "arm", target_feature = "dsp", target_feature = "fpregs"))]
+use super::sampling::warped_window_sums;
 #[cfg(test)]
 use super::sampling::{sample, sample_fixed};
 use super::sampling::{sample_warped, sample_window, warped_row_sums, WarpGrid};
@@ -322,7 +324,14 @@ impl<'t> Template<'t> {
         // samples are not stored; `win` is left as it was).
         let grid = (np != 2).then(|| WarpGrid::new(b, p, m, nw));
         let fused = grid.as_ref().filter(|g| g.corners_inside(nw));
-        if let Some(g) = fused {
+        // On the M7 the whole window in one call (`warped_window_sums`, the same bits).
+        #[cfg(all(target_arch = "arm", target_feature = "dsp", target_feature = "fpregs"))]
+        let whole = fused.and_then(|g| warped_window_sums(b, g, nw, self.gx, self.gy, self.t_mean));
+        #[cfg(not(all(target_arch = "arm", target_feature = "dsp", target_feature = "fpregs")))]
+        let whole: Option<[f32; 8]> = None;
+        if let Some(s) = whole {
+            [ax, ay, cx, cy, sa, sc, sw, sww] = s;
+        } else if let Some(g) = fused {
             // Every position is in [0, max] and max < 2^31 (MAX_REFINE_SIDE): i32 steps hold
             // it, as in `sample_warped`.
             let step = (g.di.0 as i32, g.di.1 as i32);

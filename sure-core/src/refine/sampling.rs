@@ -205,39 +205,6 @@ pub(super) fn warped_row_sums(
     let (mut ra, mut rc, mut rax, mut rcx) = (0.0f32, 0.0, 0.0, 0.0);
     let (mut s_w, mut s_ww) = (*sw, *sww);
     let mut x = x0;
-    #[cfg(all(target_arch = "arm", target_feature = "dsp", target_feature = "fpregs"))]
-    {
-        let n = gx.len().min(gy.len());
-        if n > 0 && gy.as_ptr() == gx.as_ptr().wrapping_add(super::GY_OFFSET) {
-            // The frame was checked (`Frame::check`), as `warped_row_taps` asserts.
-            assert!(f.height >= 2 && f.data.len() >= (f.height - 1) * f.stride + f.width);
-            let mut args = RowSumsM7 {
-                u,
-                v,
-                du,
-                dv,
-                base: f.data.as_ptr(),
-                stride: f.stride,
-                gx: gx.as_ptr(),
-                n,
-                t_mean,
-                sums: [ra, rc, rax, rcx, x, s_w, s_ww],
-                one: 1.0,
-            };
-            // SAFETY: the positions are inside (this function's contract, as for
-            // `warped_row_taps`, with the frame checked above); `gx` holds `n` values and `gy`,
-            // at `gx + GY_OFFSET` (tested above), `n` more; `n >= 1`.
-            #[allow(unsafe_code)]
-            unsafe {
-                row_sums_m7(&mut args)
-            };
-            let [a0, a1, a2, a3, _, a5, a6] = args.sums;
-            (ra, rc, rax, rcx, s_w, s_ww) = (a0, a1, a2, a3, a5, a6);
-            *sw = s_w;
-            *sww = s_ww;
-            return [ra, rc, rax, rcx];
-        }
-    }
     warped_row_taps(f, u, v, du, dv, gx.iter().zip(gy), |(&gxv, &gyv), s| {
         let w = s - t_mean;
         s_w += w;
@@ -254,10 +221,67 @@ pub(super) fn warped_row_sums(
     [ra, rc, rax, rcx]
 }
 
-/// The operands of [`row_sums_m7`], in the order its loads take them.
+/// The sums of [`super::gauss_newton::Template::gradient`]'s fused pass over a whole affine
+/// window inside the frame, on the M7: `[ax, ay, cx, cy, sa, sc, sw, sww]` as its loop over
+/// the rows and [`warped_row_sums`] give them, bit for bit (`window_sums_m7`). `None` when the
+/// gradient rows are not laid out as `refine`'s scratch lays them (`gy` at `gx + GY_OFFSET`,
+/// `nw * nw` values each) or `nw` is 0; the caller then takes the portable loop. The caller
+/// guarantees that the grid's corners are inside (`WarpGrid::corners_inside`).
+#[cfg(all(target_arch = "arm", target_feature = "dsp", target_feature = "fpregs"))]
+pub(super) fn warped_window_sums(
+    f: &Frame<'_>,
+    g: &WarpGrid,
+    nw: usize,
+    gx: &[f32],
+    gy: &[f32],
+    t_mean: f32,
+) -> Option<[f32; 8]> {
+    let n = nw * nw;
+    let laid_out = nw > 0
+        && gx.len() >= n
+        && gy.len() >= n
+        && gy.as_ptr() == gx.as_ptr().wrapping_add(super::GY_OFFSET);
+    // The frame was checked (`Frame::check`), as `warped_row_taps` asserts.
+    if !laid_out || f.height < 2 || f.data.len() < (f.height - 1) * f.stride + f.width {
+        return None;
+    }
+    let c0 = (nw / 2) as f32;
+    // Every position is in [0, max] and max < 2^31 (MAX_REFINE_SIDE): i32 steps hold it, as
+    // in `sample_warped`.
+    let mut args = WindowSumsM7 {
+        u: g.origin.0 as i32,
+        v: g.origin.1 as i32,
+        du: g.di.0 as i32,
+        dv: g.di.1 as i32,
+        base: f.data.as_ptr(),
+        stride: f.stride,
+        gx: gx.as_ptr(),
+        n: nw,
+        dju: g.dj.0 as i32,
+        djv: g.dj.1 as i32,
+        rows: nw,
+        t_mean,
+        one: 1.0,
+        x0: -c0,
+        y0: -c0,
+        sums: [0.0; 8],
+    };
+    // SAFETY: every sample of the window is inside the frame (the caller's corner test; the
+    // positions are linear in the window indices), so its four taps lie in `f.data` (checked
+    // above); the `nw` rows read `nw * nw` values at `gx` and as many at `gx + GY_OFFSET`
+    // (checked above); `nw >= 1`.
+    #[allow(unsafe_code)]
+    unsafe {
+        window_sums_m7(&mut args)
+    };
+    Some(args.sums)
+}
+
+/// The operands of [`window_sums_m7`], in the order its loads take them.
 #[cfg(all(target_arch = "arm", target_feature = "dsp", target_feature = "fpregs"))]
 #[repr(C)]
-struct RowSumsM7 {
+struct WindowSumsM7 {
+    /// The current row's first sample (the function advances it by `(dju, djv)` per row).
     u: i32,
     v: i32,
     du: i32,
@@ -265,42 +289,73 @@ struct RowSumsM7 {
     base: *const u8,
     stride: usize,
     gx: *const f32,
+    /// Samples per row.
     n: usize,
+    dju: i32,
+    djv: i32,
+    rows: usize,
     t_mean: f32,
-    /// `[ra, rc, rax, rcx, x, sw, sww]`: read, and written back.
-    sums: [f32; 7],
     one: f32,
+    x0: f32,
+    y0: f32,
+    /// `[ax, ay, cx, cy, sa, sc, sw, sww]`: read, and written back.
+    sums: [f32; 8],
 }
 
-/// [`warped_row_sums`]'s loop on the M7, as a naked function (the compiler's `asm!` lends no
-/// floating-point registers on this target without the unstable `vfp2` feature, and one
-/// loop needs twelve integer registers): the sample as `warped_row_taps` takes it (the same
-/// integer steps), turned to `f32` by `VCVT` with 16 fraction bits (exact: at most
-/// 255 * 2^16), and the sums of the plain loop with the same operations in the same order
-/// (`VMLA` rounds its product before the sum, as `a + b * c` does in Rust), so the same bits.
-/// `gy[i]` is read at `gx + GY_OFFSET + i` with `gx`'s pointer. About 37 instructions per
-/// sample where the compiled closure loop took 47, spilling its steps. Saves and restores
-/// `r4`-`r11` (AAPCS); uses `s0`-`s12` only (caller-saved).
+/// The whole fused window pass on the M7, as a naked function (the compiler's `asm!` lends no
+/// floating-point registers on this target without the unstable `vfp2` feature, and the
+/// sample loop needs twelve integer registers). Per row, the sums of [`warped_row_sums`],
+/// then `ax += rax`, `ay += y ra`, `cx += rcx`, `cy += y rc`, `sa += ra`, `sc += rc` as
+/// `Template::gradient` folds them. Per sample, the integer steps of `warped_row_taps`, the
+/// sample turned to `f32` by `VCVT` with 16 fraction bits (exact: at most 255 * 2^16), and the
+/// plain loop's `f32` operations in its order (`VMLA` rounds its product before the sum, as
+/// `a + b * c` does in Rust), so the same bits. `gy[i]` is read at `gx + GY_OFFSET + i` with
+/// `gx`'s pointer, which runs through the rows. About 37 instructions per sample, where the
+/// compiled closure loop took 47, and 25 per row, where the calls per row took about 100.
+/// Saves and restores `r4`-`r11` and `s16`-`s31` (AAPCS).
 ///
 /// # Safety
 ///
-/// `a` is valid; `a.n >= 1`; the four taps `(v >> 16) stride + (u >> 16) + {0, 1, stride,
-/// stride + 1}` of every sample `(u + i du, v + i dv)`, `i < n`, lie inside the frame at
-/// `base`; `gx` and `gx + GY_OFFSET` hold `n` values each.
+/// `a` is valid; `a.n >= 1` and `a.rows >= 1`; the four taps `(v >> 16) stride + (u >> 16) +
+/// {0, 1, stride, stride + 1}` of every sample `(u + i du + j dju, v + i dv + j djv)`,
+/// `i < n`, `j < rows`, lie inside the frame at `base`; `gx` and `gx + GY_OFFSET` hold
+/// `n rows` values each.
 #[cfg(all(target_arch = "arm", target_feature = "dsp", target_feature = "fpregs"))]
 #[unsafe(naked)]
 #[allow(unsafe_code)]
-unsafe extern "C" fn row_sums_m7(a: *mut RowSumsM7) {
+unsafe extern "C" fn window_sums_m7(a: *mut WindowSumsM7) {
     core::arch::naked_asm!(
         // The target's FPU, for the assembler (a naked function's text does not inherit the
         // target's features).
         ".fpu fpv4-sp-d16",
         "push {{r4-r11, lr}}",
-        // r1 u, r2 v, r3 du, r4 dv, r5 base, r6 stride, r7 gx, r8 n.
-        "ldm r0, {{r1-r8}}",
-        // s0 t_mean, s1 ra, s2 rc, s3 rax, s4 rcx, s5 x, s6 sw, s7 sww, s8 one.
-        "add r9, r0, #32",
-        "vldmia r9, {{s0-s8}}",
+        "vpush {{d8-d15}}",
+        // lr rows, r3 du, r4 dv, r5 base, r6 stride, r7 gx.
+        "ldr lr, [r0, #40]",
+        "ldrd r3, r4, [r0, #8]",
+        "ldrd r5, r6, [r0, #16]",
+        "ldr r7, [r0, #24]",
+        // s0 t_mean, s1 one, s2 x0, s3 y; s16 ax, s17 ay, s18 cx, s19 cy, s20 sa, s21 sc,
+        // s22 sw, s23 sww.
+        "add r9, r0, #44",
+        "vldmia r9, {{s0-s3}}",
+        "add r9, r0, #60",
+        "vldmia r9, {{s16-s23}}",
+        "1:",
+        // This row's start (r1 u, r2 v) and sample count (r8); the next row's start stored.
+        "ldrd r1, r2, [r0]",
+        "ldr r8, [r0, #28]",
+        "ldrd r9, r10, [r0, #32]",
+        "add r9, r9, r1",
+        "add r10, r10, r2",
+        "strd r9, r10, [r0]",
+        // s4 ra, s5 rc, s6 rax, s7 rcx = 0; s8 x = x0.
+        "movs r9, #0",
+        "vmov s4, r9",
+        "vmov s5, r9",
+        "vmov s6, r9",
+        "vmov s7, r9",
+        "vmov.f32 s8, s2",
         "2:",
         "asr r10, r2, #16",
         "add r9, r5, r1, asr #16",
@@ -327,22 +382,34 @@ unsafe extern "C" fn row_sums_m7(a: *mut RowSumsM7) {
         "add r2, r2, r4",
         // w = s - t_mean; sw += w; sww += w w.
         "vsub.f32 s10, s9, s0",
-        "vadd.f32 s6, s6, s10",
-        "vmla.f32 s7, s10, s10",
+        "vadd.f32 s22, s22, s10",
+        "vmla.f32 s23, s10, s10",
         // a = gx w, c = gy w; ra += a, rc += c, rax += a x, rcx += c x; x += 1.
         "vldr s12, [r7, #{gy}]",
         "vldmia r7!, {{s11}}",
         "vmul.f32 s11, s11, s10",
         "vmul.f32 s12, s12, s10",
-        "vadd.f32 s1, s1, s11",
-        "vadd.f32 s2, s2, s12",
-        "vmla.f32 s3, s11, s5",
-        "vmla.f32 s4, s12, s5",
-        "vadd.f32 s5, s5, s8",
+        "vadd.f32 s4, s4, s11",
+        "vadd.f32 s5, s5, s12",
+        "vmla.f32 s6, s11, s8",
+        "vmla.f32 s7, s12, s8",
+        "vadd.f32 s8, s8, s1",
         "subs r8, r8, #1",
         "bne 2b",
-        "add r9, r0, #36",
-        "vstmia r9, {{s1-s7}}",
+        // The row into the window: ax += rax, ay += y ra, cx += rcx, cy += y rc, sa += ra,
+        // sc += rc; y += 1.
+        "vadd.f32 s16, s16, s6",
+        "vmla.f32 s17, s3, s4",
+        "vadd.f32 s18, s18, s7",
+        "vmla.f32 s19, s3, s5",
+        "vadd.f32 s20, s20, s4",
+        "vadd.f32 s21, s21, s5",
+        "vadd.f32 s3, s3, s1",
+        "subs lr, lr, #1",
+        "bne 1b",
+        "add r9, r0, #60",
+        "vstmia r9, {{s16-s23}}",
+        "vpop {{d8-d15}}",
         "pop {{r4-r11, pc}}",
         gy = const 4 * super::GY_OFFSET,
     );
