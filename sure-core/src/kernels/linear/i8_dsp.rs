@@ -714,13 +714,62 @@ pub(super) fn fill_words(
 }
 
 /// `out[o] = <x, row o>` for rows unpacked by [`UnpackedRows::fill`] or [`fill_words`]
-/// (`words`, `n_in = x.len()`):
-/// four rows per [`dot4_patch_unpacked`].
+/// (`words`, `n_in = x.len()`): `x` unpacked once ([`unpack_words`]) and four rows per
+/// [`dot4_both_unpacked`] (26 instructions of work per 32 multiply-accumulates where
+/// [`dot4_patch_unpacked`], which unpacks `x` again for every four rows, takes 30); `x` longer
+/// than [`PATCH_MAX`] or not a multiple of 8 bytes takes [`dot4_patch_unpacked`].
 #[inline(always)]
 pub(super) fn unpacked_dots(words: &[u32], x: &[i8], out: &mut [i32]) {
-    for (o4, wu) in out.chunks_exact_mut(4).zip(words.chunks_exact(2 * x.len())) {
-        o4.copy_from_slice(&dot4_patch_unpacked(x, wu));
+    let n_in = x.len();
+    if n_in == 0 || n_in % 8 != 0 || n_in > PATCH_MAX {
+        for (o4, wu) in out.chunks_exact_mut(4).zip(words.chunks_exact(2 * n_in)) {
+            o4.copy_from_slice(&dot4_patch_unpacked(x, wu));
+        }
+        return;
     }
+    let mut buf = [MaybeUninit::<u32>::uninit(); PATCH_MAX / 2];
+    let xu = unpack_words(x, &mut buf[..n_in / 2]);
+    for (o4, wu) in out.chunks_exact_mut(4).zip(words.chunks_exact(2 * n_in)) {
+        o4.copy_from_slice(&dot4_both_unpacked(xu, wu));
+    }
+}
+
+/// `x` (a multiple of 8 bytes, `out.len() = x.len() / 2`) as `SXTB16` gives it, per 4-byte word
+/// `k`: `out[2 k]` bytes 0 and 2, `out[2 k + 1]` bytes 1 and 3 (the layout of
+/// [`unpack_sxtb16`]), written into `out` (not read first); returns `out` as words.
+#[inline(always)]
+fn unpack_words<'o>(x: &[i8], out: &'o mut [MaybeUninit<u32>]) -> &'o [u32] {
+    let n = x.len() / 8;
+    let out = &mut out[..4 * n];
+    if n > 0 {
+        // SAFETY: pass `p` (of `n >= 1`) reads bytes `8 p..8 p + 8` of `x` (unaligned word
+        // loads, which the M7 allows for LDR) and writes words `4 p..4 p + 4` of `out` (4-byte
+        // aligned as STRD needs; `out` holds `4 n`), by post-increment; no stack.
+        unsafe {
+            asm!(
+                "2:",
+                "ldr {a}, [{px}], #4",
+                "ldr {b}, [{px}], #4",
+                "sxtb16 {e}, {a}",
+                "sxtb16 {a}, {a}, ror #8",
+                "strd {e}, {a}, [{po}], #8",
+                "sxtb16 {e}, {b}",
+                "sxtb16 {b}, {b}, ror #8",
+                "strd {e}, {b}, [{po}], #8",
+                "subs {n}, {n}, #1",
+                "bne 2b",
+                px = inout(reg) x.as_ptr() => _,
+                po = inout(reg) out.as_mut_ptr() => _,
+                n = inout(reg) n => _,
+                a = out(reg) _,
+                b = out(reg) _,
+                e = out(reg) _,
+                options(nostack),
+            );
+        }
+    }
+    // SAFETY: the loop wrote all `4 n` words; `MaybeUninit<u32>` has the layout of `u32`.
+    unsafe { &*(out as *const [MaybeUninit<u32>] as *const [u32]) }
 }
 
 /// Runs `f` on the four rows `w[r stride..r stride + kk]` unpacked by [`unpack_rows4`]
@@ -831,6 +880,68 @@ pub(super) fn dot4_patch_unpacked(a: &[i8], wu: &[u32]) -> [i32; 4] {
             s3 = inout(reg) s3,
             x = out(reg) _,
             pe = out(reg) _,
+            we = out(reg) _,
+            wo = out(reg) _,
+            options(readonly, nostack),
+        );
+    }
+    [s0, s1, s2, s3]
+}
+
+/// Four bytes of [`dot4_both_unpacked`]: the two unpacked words of `x` by one `LDRD`, then per
+/// row one `LDRD` of its unpacked weights and two `SMLAD`.
+macro_rules! both_step {
+    () => {
+        concat!(
+            "ldrd {xe}, {xo}, [{pa}], #8\n",
+            "ldrd {we}, {wo}, [{pw}], #8\n",
+            "smlad {s0}, {xe}, {we}, {s0}\n",
+            "smlad {s0}, {xo}, {wo}, {s0}\n",
+            "ldrd {we}, {wo}, [{pw}], #8\n",
+            "smlad {s1}, {xe}, {we}, {s1}\n",
+            "smlad {s1}, {xo}, {wo}, {s1}\n",
+            "ldrd {we}, {wo}, [{pw}], #8\n",
+            "smlad {s2}, {xe}, {we}, {s2}\n",
+            "smlad {s2}, {xo}, {wo}, {s2}\n",
+            "ldrd {we}, {wo}, [{pw}], #8\n",
+            "smlad {s3}, {xe}, {we}, {s3}\n",
+            "smlad {s3}, {xo}, {wo}, {s3}\n",
+        )
+    };
+}
+
+/// [`dot4_patch_unpacked`] with `x` already unpacked (`xu`, [`unpack_words`]: `xu.len() / 4`
+/// passes of 8 bytes, `wu` holding `4 xu.len()` words): per 4 bytes one `LDRD` of `x`, and per
+/// row one `LDRD` and two `SMLAD`, so 26 instructions of work and 2 of loop per 32
+/// multiply-accumulates.
+#[inline(always)]
+fn dot4_both_unpacked(xu: &[u32], wu: &[u32]) -> [i32; 4] {
+    let n = xu.len() / 4;
+    let (xu, wu) = (&xu[..4 * n], &wu[..16 * n]);
+    let (mut s0, mut s1, mut s2, mut s3) = (0i32, 0i32, 0i32, 0i32);
+    if n == 0 {
+        return [0; 4];
+    }
+    // SAFETY: pass `p` (of `n >= 1`) reads words `4 p..4 p + 4` of `xu` and `16 p..16 p + 16`
+    // of `wu` (both 4-byte aligned as `LDRD` needs, and holding `4 n` and `16 n`), by
+    // post-increment; only register operands are written (`readonly`, no stack). SMLAD's Q flag
+    // cannot be set: at most 288 products of int8 values stay far below 2^31.
+    unsafe {
+        asm!(
+            "2:",
+            both_step!(),
+            both_step!(),
+            "subs {n}, {n}, #1",
+            "bne 2b",
+            pa = inout(reg) xu.as_ptr() => _,
+            pw = inout(reg) wu.as_ptr() => _,
+            n = inout(reg) n => _,
+            s0 = inout(reg) s0,
+            s1 = inout(reg) s1,
+            s2 = inout(reg) s2,
+            s3 = inout(reg) s3,
+            xe = out(reg) _,
+            xo = out(reg) _,
             we = out(reg) _,
             wo = out(reg) _,
             options(readonly, nostack),
