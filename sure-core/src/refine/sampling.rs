@@ -310,7 +310,7 @@ struct WindowSumsM7 {
 /// sample turned to `f32` by `VCVT` with 16 fraction bits (exact: at most 255 * 2^16), and the
 /// plain loop's `f32` operations in its order (`VMLA` rounds its product before the sum, as
 /// `a + b * c` does in Rust), so the same bits. `gy[i]` is read at `gx + GY_OFFSET + i` with
-/// `gx`'s pointer, which runs through the rows. About 37 instructions per sample, where the
+/// `gx`'s pointer, which runs through the rows. About 35 instructions per sample, where the
 /// compiled closure loop took 47, and 25 per row, where the calls per row took about 100.
 /// Saves and restores `r4`-`r11` and `s16`-`s31` (AAPCS).
 ///
@@ -357,25 +357,29 @@ unsafe extern "C" fn window_sums_m7(a: *mut WindowSumsM7) {
         "vmov s7, r9",
         "vmov.f32 s8, s2",
         "2:",
+        // The four taps: `r9` the top-left one; `ldrh` takes two neighbours (unaligned, which
+        // the M7 allows), the two rows side by side as bytes [p00 p01 p10 p11].
         "asr r10, r2, #16",
         "add r9, r5, r1, asr #16",
         "mla r9, r10, r6, r9",
-        "ldrb r10, [r9]",
-        "ldrb r11, [r9, #1]",
-        "ubfx r12, r1, #8, #8",
-        "sub r11, r11, r10",
-        "mul r11, r11, r12",
-        "add r10, r11, r10, lsl #8",
-        "add r9, r9, r6",
-        "ldrb r11, [r9]",
-        "ldrb r9, [r9, #1]",
-        "sub r9, r9, r11",
-        "mul r9, r9, r12",
-        "add r11, r9, r11, lsl #8",
-        "sub r11, r11, r10",
+        "ldrh r10, [r9]",
+        "ldrh r11, [r9, r6]",
+        "orr r10, r10, r11, lsl #16",
+        // Columns as halfword lanes: r11 (p00, p10), r10 (p01, p11).
+        "uxtb16 r11, r10",
+        "uxtb16 r10, r10, ror #8",
+        // Down each column first, by SMUAD with the lanes (256 - fy, fy): left and right, then
+        // across, left 256 + (right - left) fx. The same integer as across-then-down
+        // (`sample_fixed`): both are sum p w_x w_y, exact (at most 255 2^16).
         "ubfx r12, r2, #8, #8",
-        "mul r11, r11, r12",
-        "add r10, r11, r10, lsl #8",
+        "rsb r9, r12, #256",
+        "orr r12, r9, r12, lsl #16",
+        "smuad r11, r11, r12",
+        "smuad r10, r10, r12",
+        "sub r10, r10, r11",
+        "ubfx r12, r1, #8, #8",
+        "mul r10, r10, r12",
+        "add r10, r10, r11, lsl #8",
         "vmov s9, r10",
         "vcvt.f32.s32 s9, s9, #16",
         "add r1, r1, r3",
