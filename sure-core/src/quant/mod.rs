@@ -204,6 +204,16 @@ pub fn sat_i8_from(v: i32, lo: i32) -> i8 {
     r
 }
 
+/// `v.clamp(-128, 127)` as int8 ([`sat_i8_from`] with `lo = -128`): on the M7 one `SSAT #8`.
+#[inline(always)]
+pub fn sat_i8_full(v: i32) -> i8 {
+    #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+    let r = crate::kernels::linear::ssat8(v);
+    #[cfg(not(all(target_arch = "arm", target_feature = "dsp")))]
+    let r = v.clamp(-128, 127) as i8;
+    r
+}
+
 /// [`Requant::apply`] for a multiplier below 1/4 ([`Requant::narrow`]): `((hi >> sh) + 1) >> 1`
 /// with `hi` the high word of `acc * mult` and `sh = shift - 2` (at most 28), the same value
 /// (`apply_equals_the_64_bit_form_everywhere` tests it on every shift and the extreme

@@ -11,7 +11,7 @@
 //! `sum k x - x_zp sum k` with every weight in the sum: no border case remains.
 
 use crate::kernels::linear::{dot4_i8_patches, dot_i8};
-use crate::quant::{sat_i8_from, NarrowRequant, Requant};
+use crate::quant::{sat_i8_from, sat_i8_full as sat_i8, Requant};
 
 /// Bytes of `cols` that [`conv3x3_row_i8_gemm`] needs for one output row.
 pub const fn im2col_len(c_in: usize, w_in: usize, stride: usize) -> usize {
@@ -66,30 +66,31 @@ pub fn conv3x3_row_i8_gemm(
         ];
         let w4 = &weight[co * kk..(co + 4) * kk];
         let r4 = [rq[co], rq[co + 1], rq[co + 2], rq[co + 3]];
-        // The four output rows, split once, and zipped: each column's four outputs.
+        // The four output rows, split once; each run of sums requantized channel by channel.
         let (o0, rest) = out[co * w_out..(co + 4) * w_out].split_at_mut(w_out);
         let (o1, rest) = rest.split_at_mut(w_out);
         let (o2, o3) = rest.split_at_mut(w_out);
-        let outs = o0
-            .iter_mut()
-            .zip(o1.iter_mut())
-            .zip(o2.iter_mut().zip(o3.iter_mut()));
+        let mut outs = [o0, o1, o2, o3];
         if let [Some(n0), Some(n1), Some(n2), Some(n3)] = r4.map(Requant::narrow) {
             // Every multiplier below 1/4 (the shipped models'): no test of the shift per
-            // output.
-            let put = move |v: i32, n: NarrowRequant| sat_i8_from(n.apply(v) + y_zp, lo);
-            dot4_i8_patches(cols, kk, w4, outs, move |((v0, v1), (v2, v3)), acc| {
-                *v0 = put(b[0] + acc[0], n0);
-                *v1 = put(b[1] + acc[1], n1);
-                *v2 = put(b[2] + acc[2], n2);
-                *v3 = put(b[3] + acc[3], n3);
-            });
+            // output; with the zero point -128 (every block's ReLU output but the last) the
+            // saturation alone is the clamp.
+            let n4 = [n0, n1, n2, n3];
+            if lo == -128 {
+                let put = move |r: usize, s: i32| sat_i8(n4[r].apply(b[r] + s) + y_zp);
+                dot4_i8_patches(cols, kk, w4, &mut |x0, sums| {
+                    requant_run(&mut outs, x0, sums, put)
+                });
+            } else {
+                let put = move |r: usize, s: i32| sat_i8_from(n4[r].apply(b[r] + s) + y_zp, lo);
+                dot4_i8_patches(cols, kk, w4, &mut |x0, sums| {
+                    requant_run(&mut outs, x0, sums, put)
+                });
+            }
         } else {
-            dot4_i8_patches(cols, kk, w4, outs, move |((v0, v1), (v2, v3)), acc| {
-                *v0 = rq_out(b[0] + acc[0], r4[0]);
-                *v1 = rq_out(b[1] + acc[1], r4[1]);
-                *v2 = rq_out(b[2] + acc[2], r4[2]);
-                *v3 = rq_out(b[3] + acc[3], r4[3]);
+            let put = move |r: usize, s: i32| rq_out(b[r] + s, r4[r]);
+            dot4_i8_patches(cols, kk, w4, &mut |x0, sums| {
+                requant_run(&mut outs, x0, sums, put)
             });
         }
         co += 4;
@@ -101,6 +102,24 @@ pub fn conv3x3_row_i8_gemm(
             out[co * w_out + x] = rq_out(b + dot_i8(wr, patch), rq[co]);
         }
         co += 1;
+    }
+}
+
+/// `outs[r][x0 + i] = put(r, sums[i][r])` for the four output rows, channel by channel: `put`
+/// by value, so that its constants stay in registers (the int8 stores could alias a borrowed
+/// capture).
+#[inline(always)]
+fn requant_run(
+    outs: &mut [&mut [i8]; 4],
+    x0: usize,
+    sums: &[[i32; 4]],
+    put: impl Fn(usize, i32) -> i8 + Copy,
+) {
+    for (r, o) in outs.iter_mut().enumerate() {
+        let o = &mut o[x0..x0 + sums.len()];
+        for (v, s) in o.iter_mut().zip(sums) {
+            *v = put(r, s[r]);
+        }
     }
 }
 

@@ -417,7 +417,9 @@ struct ConvCaseGemm(ConvCase);
 
 impl KernelCase for ConvCaseGemm {
     fn random(rng: &mut XorShift) -> Self {
-        let w_max = if rng.range_usize(0, 1) == 1 { 40 } else { 9 };
+        // A third of the cases up to 100 columns: rows of more than one run of
+        // `PATCH_CHUNK` (40) patches, whose sums are requantized run by run.
+        let w_max = [9, 40, 100][rng.range_usize(0, 2)];
         ConvCaseGemm(ConvCase::random_up_to_width(rng, w_max))
     }
 

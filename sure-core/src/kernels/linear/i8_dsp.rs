@@ -55,6 +55,15 @@ pub(crate) fn sat_from(v: i32, lo: i32) -> i8 {
     r.max(lo) as i8
 }
 
+/// `v` saturated to -128..=127 by `SSAT #8`.
+#[inline(always)]
+pub(crate) fn ssat8(v: i32) -> i8 {
+    let r: i32;
+    // SAFETY: as `sxtb16` (SSAT only sets the Q flag, which nothing here reads).
+    unsafe { asm!("ssat {0}, #8, {1}", out(reg) r, in(reg) v, options(pure, nomem, nostack)) };
+    r as i8
+}
+
 #[inline(always)]
 fn word(x: &[i8]) -> u32 {
     u32::from_le_bytes([x[0] as u8, x[1] as u8, x[2] as u8, x[3] as u8])
@@ -842,6 +851,77 @@ impl UnpackedRows {
         // SAFETY: `fill` wrote every one of the first `len` words (`unpack_rows4` writes all
         // `2 n_in` words of each group), and `MaybeUninit<u32>` has the layout of `u32`.
         unsafe { &*(words as *const [MaybeUninit<u32>] as *const [u32]) }
+    }
+}
+
+/// [`dot4_patch_unpacked`] of every patch `cols[x kk..(x + 1) kk]` into `sums[x]` (as many as
+/// the shorter holds; `kk` a multiple of 8, else nothing is written; `wu` holding `2 kk` words): one `asm!` loop over
+/// the patches, whose pointer to the sums, end of the patches and pass count live in its own
+/// 16-byte frame, so that the twelve registers hold the dot loop's operands and a patch costs
+/// 13 instructions besides its dot (the compiled loop around [`dot4_patch_unpacked`] spilled
+/// its sums: about 59).
+#[inline(never)]
+pub(super) fn dot4_patches_unpacked(cols: &[i8], kk: usize, wu: &[u32], sums: &mut [[i32; 4]]) {
+    let n = kk / 8;
+    // `kk` a multiple of 8 (the caller's test); nothing to do otherwise.
+    if n == 0 || kk % 8 != 0 {
+        return;
+    }
+    let m = sums.len().min(cols.len() / kk);
+    if m == 0 {
+        return;
+    }
+    let cols = &cols[..m * kk];
+    let wu = &wu[..16 * n];
+    let sums = &mut sums[..m];
+    let end = cols.as_ptr_range().end;
+    // SAFETY: the block lowers `sp` by 16 bytes (a multiple of 8) and restores it at the end;
+    // its frame holds the pointer into `sums` at [sp], the end of `cols` at [sp + 4] and the
+    // pass count `n` at [sp + 8]. Patch `x` (of `m >= 1`) reads bytes `x kk..(x + 1) kk` of
+    // `cols` (`8 n = kk` per patch, by post-increment up to `end`, which `cols` holds: `m kk`
+    // bytes) and words `0..16 n` of `wu` (4-byte aligned as `LDRD` needs), and writes the four
+    // i32 of `sums[x]` (`m` entries, borrowed exclusively). The registers that carried the
+    // pointer to `sums` and `end` in are reused inside (`inout` with their outputs discarded).
+    // SMLAD's Q flag cannot be set: at most 288 products of int8 values stay far below 2^31.
+    unsafe {
+        asm!(
+            "sub sp, sp, #16",
+            "str {x}, [sp, #0]",
+            "str {pe}, [sp, #4]",
+            "str {n}, [sp, #8]",
+            "3:",
+            "ldr {n}, [sp, #8]",
+            "mov {pw}, {wb}",
+            "movs {s0}, #0",
+            "movs {s1}, #0",
+            "movs {s2}, #0",
+            "movs {s3}, #0",
+            "2:",
+            unpacked_step!(),
+            unpacked_step!(),
+            "subs {n}, {n}, #1",
+            "bne 2b",
+            "ldr {x}, [sp, #0]",
+            "strd {s0}, {s1}, [{x}], #8",
+            "strd {s2}, {s3}, [{x}], #8",
+            "str {x}, [sp, #0]",
+            "ldr {x}, [sp, #4]",
+            "cmp {pa}, {x}",
+            "bne 3b",
+            "add sp, sp, #16",
+            pa = inout(reg) cols.as_ptr() => _,
+            wb = in(reg) wu.as_ptr(),
+            pw = out(reg) _,
+            n = inout(reg) n => _,
+            s0 = out(reg) _,
+            s1 = out(reg) _,
+            s2 = out(reg) _,
+            s3 = out(reg) _,
+            x = inout(reg) sums.as_mut_ptr() => _,
+            pe = inout(reg) end => _,
+            we = out(reg) _,
+            wo = out(reg) _,
+        );
     }
 }
 

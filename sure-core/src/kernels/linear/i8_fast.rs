@@ -43,38 +43,50 @@ pub fn dot4_i8_rows(a: &[i8], b: &[i8]) -> [i32; 4] {
     dot4_i8(a, [b0, b1, b2, b3])
 }
 
-/// `each(item_x, [<p_x, w_0>, .., <p_x, w_3>])` for every im2col patch `p_x = cols[x
-/// kk..(x + 1) kk]`, zipped with `items` (as many as the shorter of the two), and the four
-/// weight rows `w_r = w4[r kk..(r + 1) kk]` (exact int32): the 3x3 convs' output channels four
-/// at a time, `items` their four output values of each column (no index, so no bounds check
-/// per output). On the M7 with `kk` a multiple of 8 up to 288 (`9 c_in`, `c_in` = 8, 16, 32)
-/// the four rows are unpacked once into a stack buffer (2,304 bytes at most) and every patch
-/// takes `dot4_patch_unpacked` (`i8_dsp.rs`), 32 instructions per 32 multiply-accumulates
-/// where the immediate-offset loops that unpacked the weights at every patch took 49;
-/// elsewhere [`dot4_i8_rows`] per patch (the same dots).
-#[inline(always)]
-pub fn dot4_i8_patches<T>(
+/// Patches per call of `each` in [`dot4_i8_patches`] (640 bytes of sums on the stack).
+pub const PATCH_CHUNK: usize = 40;
+
+/// `each(x0, sums)` for the im2col patches `p_x = cols[x kk..(x + 1) kk]` in runs of
+/// [`PATCH_CHUNK`] (the last run shorter), `sums[i] = [<p_x, w_0>, .., <p_x, w_3>]` for
+/// `x = x0 + i` and the four weight rows `w_r = w4[r kk..(r + 1) kk]` (exact int32): the 3x3
+/// convs' output channels four at a time. The sums of a run are formed first and handed over
+/// together, so that the caller's requantization runs as its own loop per channel (its
+/// constants in registers) instead of beside the dot loop's pointers (where, on the M7, the
+/// per-patch closure spilled about 100 instructions per four outputs). On the M7 with `kk` a
+/// multiple of 8 up to 288 (`9 c_in`, `c_in` = 8, 16, 32) the four rows are unpacked once into
+/// a stack buffer (2,304 bytes at most) and every patch takes `dot4_patch_unpacked`
+/// (`i8_dsp.rs`), 32 instructions per 32 multiply-accumulates; elsewhere [`dot4_i8_rows`] per
+/// patch (the same dots).
+/// One out-of-line copy for every caller (`each` by `dyn`, called once per run).
+#[inline(never)]
+pub fn dot4_i8_patches(
     cols: &[i8],
     kk: usize,
     w4: &[i8],
-    items: impl Iterator<Item = T>,
-    mut each: impl FnMut(T, [i32; 4]),
+    each: &mut dyn FnMut(usize, &[[i32; 4]]),
 ) {
     if kk == 0 {
         return;
     }
+    let mut sums = [[0i32; 4]; PATCH_CHUNK];
     #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
     if kk % 8 == 0 && kk <= super::i8_dsp::PATCH_MAX {
         super::i8_dsp::with_rows4_unpacked(&w4[..4 * kk], kk, kk, |wu| {
-            for (patch, item) in cols.chunks_exact(kk).zip(items) {
-                each(item, super::i8_dsp::dot4_patch_unpacked(patch, wu));
+            for (c, run) in cols.chunks(PATCH_CHUNK * kk).enumerate() {
+                let n = run.len() / kk;
+                super::i8_dsp::dot4_patches_unpacked(run, kk, wu, &mut sums[..n]);
+                each(c * PATCH_CHUNK, &sums[..n]);
             }
         });
         return;
     }
     // Other lengths, and every length off the M7.
-    for (patch, item) in cols.chunks_exact(kk).zip(items) {
-        each(item, dot4_i8_rows(patch, w4));
+    for (c, run) in cols.chunks(PATCH_CHUNK * kk).enumerate() {
+        let n = run.len() / kk;
+        for (s, patch) in sums[..n].iter_mut().zip(run.chunks_exact(kk)) {
+            *s = dot4_i8_rows(patch, w4);
+        }
+        each(c * PATCH_CHUNK, &sums[..n]);
     }
 }
 

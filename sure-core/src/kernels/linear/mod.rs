@@ -19,7 +19,7 @@ pub use self::i8_fast::{
 #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
 mod i8_dsp;
 #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
-pub(crate) use i8_dsp::sat_from;
+pub(crate) use i8_dsp::{sat_from, ssat8};
 #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
 mod i8_sse2;
 #[cfg(test)]

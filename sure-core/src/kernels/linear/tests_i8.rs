@@ -288,8 +288,10 @@ fn dot4_equals_four_plain_dots_at_every_length() {
             );
             // The 3x3 convs' path: the four rows prepared once, one patch.
             let mut patch = None;
-            dot4_i8_patches(&a, d, &packed, 0.., |x, acc| patch = Some((x, acc)));
-            let patch_want = (d > 0).then_some((0, want));
+            dot4_i8_patches(&a, d, &packed, &mut |x, sums| {
+                patch = Some((x, sums.to_vec()))
+            });
+            let patch_want = (d > 0).then(|| (0, std::vec![want]));
             assert_eq!(patch, patch_want, "patch, d = {d}, trial {trial}");
             // A whole row of S (any count of columns; on the M7, d = 32 takes the asm loop).
             let m = rng.range_usize(0, 11);
