@@ -564,28 +564,76 @@ macro_rules! pair_step {
     };
 }
 
-/// Four bytes of [`dot4_patch_unpacked`]: one word of the patch unpacked by `SXTB16`, then per
-/// row one `LDRD` of its unpacked weights and two `SMLAD`.
+/// The four rows' part of a 4-byte step: per row one `LDRD` of its unpacked weights and two
+/// `SMLAD` with the input's unpacked halves `{xe}` (bytes 0 and 2) and `{xo}` (bytes 1 and 3).
+macro_rules! rows4_step {
+    () => {
+        concat!(
+            "ldrd {we}, {wo}, [{pw}], #8\n",
+            "smlad {s0}, {xe}, {we}, {s0}\n",
+            "smlad {s0}, {xo}, {wo}, {s0}\n",
+            "ldrd {we}, {wo}, [{pw}], #8\n",
+            "smlad {s1}, {xe}, {we}, {s1}\n",
+            "smlad {s1}, {xo}, {wo}, {s1}\n",
+            "ldrd {we}, {wo}, [{pw}], #8\n",
+            "smlad {s2}, {xe}, {we}, {s2}\n",
+            "smlad {s2}, {xo}, {wo}, {s2}\n",
+            "ldrd {we}, {wo}, [{pw}], #8\n",
+            "smlad {s3}, {xe}, {we}, {s3}\n",
+            "smlad {s3}, {xo}, {wo}, {s3}\n",
+        )
+    };
+}
+
+/// Four bytes of [`dot4_patch_unpacked`]: one word of the patch unpacked by `SXTB16`, then
+/// [`rows4_step`].
 macro_rules! unpacked_step {
     () => {
         concat!(
-            "ldr {x}, [{pa}], #4\n",
-            "sxtb16 {pe}, {x}\n",
-            "sxtb16 {x}, {x}, ror #8\n",
-            "ldrd {we}, {wo}, [{pw}], #8\n",
-            "smlad {s0}, {pe}, {we}, {s0}\n",
-            "smlad {s0}, {x}, {wo}, {s0}\n",
-            "ldrd {we}, {wo}, [{pw}], #8\n",
-            "smlad {s1}, {pe}, {we}, {s1}\n",
-            "smlad {s1}, {x}, {wo}, {s1}\n",
-            "ldrd {we}, {wo}, [{pw}], #8\n",
-            "smlad {s2}, {pe}, {we}, {s2}\n",
-            "smlad {s2}, {x}, {wo}, {s2}\n",
-            "ldrd {we}, {wo}, [{pw}], #8\n",
-            "smlad {s3}, {pe}, {we}, {s3}\n",
-            "smlad {s3}, {x}, {wo}, {s3}\n",
+            "ldr {xo}, [{pa}], #4\n",
+            "sxtb16 {xe}, {xo}\n",
+            "sxtb16 {xo}, {xo}, ror #8\n",
+            rows4_step!(),
         )
     };
+}
+
+/// Four bytes of [`dot4_both_unpacked`]: the two unpacked words of the input by one `LDRD`,
+/// then [`rows4_step`].
+macro_rules! both_step {
+    () => {
+        concat!("ldrd {xe}, {xo}, [{pa}], #8\n", rows4_step!())
+    };
+}
+
+/// The four sums of `n >= 1` passes of two `$step`s (8 input bytes each) from the input at
+/// `$pa` and the unpacked rows at `$pw`: the loop of [`dot4_patch_unpacked`] and
+/// [`dot4_both_unpacked`]. Expands to an `asm!` block: the caller's `unsafe` and SAFETY note
+/// cover what its step reads.
+macro_rules! dot4_passes {
+    ($step:ident, $pa:expr, $pw:expr, $n:expr) => {{
+        let (mut s0, mut s1, mut s2, mut s3) = (0i32, 0i32, 0i32, 0i32);
+        asm!(
+            "2:",
+            $step!(),
+            $step!(),
+            "subs {n}, {n}, #1",
+            "bne 2b",
+            pa = inout(reg) $pa => _,
+            pw = inout(reg) $pw => _,
+            n = inout(reg) $n => _,
+            s0 = inout(reg) s0,
+            s1 = inout(reg) s1,
+            s2 = inout(reg) s2,
+            s3 = inout(reg) s3,
+            xe = out(reg) _,
+            xo = out(reg) _,
+            we = out(reg) _,
+            wo = out(reg) _,
+            options(readonly, nostack),
+        );
+        [s0, s1, s2, s3]
+    }};
 }
 
 /// Two rows of S at once: `out0[j] = <a_0, b_j>` and `out1[j] = <a_1, b_j>` for the two rows
@@ -886,8 +934,8 @@ pub(super) fn dot4_patches_unpacked(cols: &[i8], kk: usize, wu: &[u32], sums: &m
     unsafe {
         asm!(
             "sub sp, sp, #16",
-            "str {x}, [sp, #0]",
-            "str {pe}, [sp, #4]",
+            "str {xo}, [sp, #0]",
+            "str {xe}, [sp, #4]",
             "str {n}, [sp, #8]",
             "3:",
             "ldr {n}, [sp, #8]",
@@ -901,12 +949,12 @@ pub(super) fn dot4_patches_unpacked(cols: &[i8], kk: usize, wu: &[u32], sums: &m
             unpacked_step!(),
             "subs {n}, {n}, #1",
             "bne 2b",
-            "ldr {x}, [sp, #0]",
-            "strd {s0}, {s1}, [{x}], #8",
-            "strd {s2}, {s3}, [{x}], #8",
-            "str {x}, [sp, #0]",
-            "ldr {x}, [sp, #4]",
-            "cmp {pa}, {x}",
+            "ldr {xo}, [sp, #0]",
+            "strd {s0}, {s1}, [{xo}], #8",
+            "strd {s2}, {s3}, [{xo}], #8",
+            "str {xo}, [sp, #0]",
+            "ldr {xo}, [sp, #4]",
+            "cmp {pa}, {xo}",
             "bne 3b",
             "add sp, sp, #16",
             pa = inout(reg) cols.as_ptr() => _,
@@ -917,8 +965,8 @@ pub(super) fn dot4_patches_unpacked(cols: &[i8], kk: usize, wu: &[u32], sums: &m
             s1 = out(reg) _,
             s2 = out(reg) _,
             s3 = out(reg) _,
-            x = inout(reg) sums.as_mut_ptr() => _,
-            pe = inout(reg) end => _,
+            xo = inout(reg) sums.as_mut_ptr() => _,
+            xe = inout(reg) end => _,
             we = out(reg) _,
             wo = out(reg) _,
         );
@@ -935,7 +983,6 @@ pub(super) fn dot4_patches_unpacked(cols: &[i8], kk: usize, wu: &[u32], sums: &m
 pub(super) fn dot4_patch_unpacked(a: &[i8], wu: &[u32]) -> [i32; 4] {
     let n = a.len() / 8;
     let wu = &wu[..16 * n];
-    let (mut s0, mut s1, mut s2, mut s3) = (0i32, 0i32, 0i32, 0i32);
     if n == 0 {
         return [0; 4];
     }
@@ -944,50 +991,7 @@ pub(super) fn dot4_patch_unpacked(a: &[i8], wu: &[u32]) -> [i32; 4] {
     // `16 n`), both by post-increment; only register operands are written (`readonly`, no
     // stack). SMLAD's Q flag cannot be set: at most 288 products of int8 values stay far below
     // 2^31.
-    unsafe {
-        asm!(
-            "2:",
-            unpacked_step!(),
-            unpacked_step!(),
-            "subs {n}, {n}, #1",
-            "bne 2b",
-            pa = inout(reg) a.as_ptr() => _,
-            pw = inout(reg) wu.as_ptr() => _,
-            n = inout(reg) n => _,
-            s0 = inout(reg) s0,
-            s1 = inout(reg) s1,
-            s2 = inout(reg) s2,
-            s3 = inout(reg) s3,
-            x = out(reg) _,
-            pe = out(reg) _,
-            we = out(reg) _,
-            wo = out(reg) _,
-            options(readonly, nostack),
-        );
-    }
-    [s0, s1, s2, s3]
-}
-
-/// Four bytes of [`dot4_both_unpacked`]: the two unpacked words of `x` by one `LDRD`, then per
-/// row one `LDRD` of its unpacked weights and two `SMLAD`.
-macro_rules! both_step {
-    () => {
-        concat!(
-            "ldrd {xe}, {xo}, [{pa}], #8\n",
-            "ldrd {we}, {wo}, [{pw}], #8\n",
-            "smlad {s0}, {xe}, {we}, {s0}\n",
-            "smlad {s0}, {xo}, {wo}, {s0}\n",
-            "ldrd {we}, {wo}, [{pw}], #8\n",
-            "smlad {s1}, {xe}, {we}, {s1}\n",
-            "smlad {s1}, {xo}, {wo}, {s1}\n",
-            "ldrd {we}, {wo}, [{pw}], #8\n",
-            "smlad {s2}, {xe}, {we}, {s2}\n",
-            "smlad {s2}, {xo}, {wo}, {s2}\n",
-            "ldrd {we}, {wo}, [{pw}], #8\n",
-            "smlad {s3}, {xe}, {we}, {s3}\n",
-            "smlad {s3}, {xo}, {wo}, {s3}\n",
-        )
-    };
+    unsafe { dot4_passes!(unpacked_step, a.as_ptr(), wu.as_ptr(), n) }
 }
 
 /// [`dot4_patch_unpacked`] with `x` already unpacked (`xu`, [`unpack_words`]: `xu.len() / 4`
@@ -998,7 +1002,6 @@ macro_rules! both_step {
 fn dot4_both_unpacked(xu: &[u32], wu: &[u32]) -> [i32; 4] {
     let n = xu.len() / 4;
     let (xu, wu) = (&xu[..4 * n], &wu[..16 * n]);
-    let (mut s0, mut s1, mut s2, mut s3) = (0i32, 0i32, 0i32, 0i32);
     if n == 0 {
         return [0; 4];
     }
@@ -1006,26 +1009,5 @@ fn dot4_both_unpacked(xu: &[u32], wu: &[u32]) -> [i32; 4] {
     // of `wu` (both 4-byte aligned as `LDRD` needs, and holding `4 n` and `16 n`), by
     // post-increment; only register operands are written (`readonly`, no stack). SMLAD's Q flag
     // cannot be set: at most 288 products of int8 values stay far below 2^31.
-    unsafe {
-        asm!(
-            "2:",
-            both_step!(),
-            both_step!(),
-            "subs {n}, {n}, #1",
-            "bne 2b",
-            pa = inout(reg) xu.as_ptr() => _,
-            pw = inout(reg) wu.as_ptr() => _,
-            n = inout(reg) n => _,
-            s0 = inout(reg) s0,
-            s1 = inout(reg) s1,
-            s2 = inout(reg) s2,
-            s3 = inout(reg) s3,
-            xe = out(reg) _,
-            xo = out(reg) _,
-            we = out(reg) _,
-            wo = out(reg) _,
-            options(readonly, nostack),
-        );
-    }
-    [s0, s1, s2, s3]
+    unsafe { dot4_passes!(both_step, xu.as_ptr(), wu.as_ptr(), n) }
 }
