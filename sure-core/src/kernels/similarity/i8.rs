@@ -397,21 +397,43 @@ impl<'s> List<'s> {
             return true;
         };
         let start = self.len;
-        for (j, &v) in row.iter().enumerate() {
-            if v >= lo {
-                if self.len == self.cap {
-                    self.len = start;
-                    return false;
+        // Four entries per test (few pass it): on the M7 about 3.5 instructions per entry
+        // where the one-entry loop took 6. The entries are listed in the same order.
+        let mut quads = row.chunks_exact(4);
+        let mut j = 0;
+        for q in &mut quads {
+            if q[0] >= lo || q[1] >= lo || q[2] >= lo || q[3] >= lo {
+                for (k, &v) in q.iter().enumerate() {
+                    if v >= lo && !self.push(i * m + j + k) {
+                        self.len = start;
+                        return false;
+                    }
                 }
-                let key = f32::from_bits((i * m + j) as u32);
-                if self.len < self.keep {
-                    self.first[self.len] = key;
-                } else {
-                    self.second[self.len - self.keep] = key;
-                }
-                self.len += 1;
+            }
+            j += 4;
+        }
+        for (k, &v) in quads.remainder().iter().enumerate() {
+            if v >= lo && !self.push(i * m + j + k) {
+                self.len = start;
+                return false;
             }
         }
+        true
+    }
+
+    /// Lists the entry `i m + j` (its index `ij`); false when the list is full.
+    #[inline(always)]
+    fn push(&mut self, ij: usize) -> bool {
+        if self.len == self.cap {
+            return false;
+        }
+        let key = f32::from_bits(ij as u32);
+        if self.len < self.keep {
+            self.first[self.len] = key;
+        } else {
+            self.second[self.len - self.keep] = key;
+        }
+        self.len += 1;
         true
     }
 }
