@@ -34,11 +34,13 @@ pub(super) fn sample_window(f: &Frame<'_>, u: f32, v: f32, n: usize, out: &mut [
         let r0 = &f.data[(y0 + j) * f.stride + x0..][..n + 1];
         let r1 = &f.data[(y0 + j + 1) * f.stride + x0..][..n + 1];
         let o = &mut out[j * n..(j + 1) * n];
-        for i in 0..n {
-            o[i] = w00 * f32::from(r0[i])
-                + w01 * f32::from(r0[i + 1])
-                + w10 * f32::from(r1[i])
-                + w11 * f32::from(r1[i + 1]);
+        // The right-hand pair of one sample is the left-hand pair of the next: loaded and
+        // converted once (the same operations, in the same order).
+        let (mut p0, mut p1) = (f32::from(r0[0]), f32::from(r1[0]));
+        for (i, ov) in o.iter_mut().enumerate() {
+            let (q0, q1) = (f32::from(r0[i + 1]), f32::from(r1[i + 1]));
+            *ov = w00 * p0 + w01 * q0 + w10 * p1 + w11 * q1;
+            (p0, p1) = (q0, q1);
         }
     }
 }
