@@ -784,24 +784,44 @@ fn medians(m: &[Match]) -> (f32, f32) {
     )
 }
 
-/// The lower median of `f` over `m` without scratch memory: the value with at most `k` smaller
-/// and more than `k` smaller-or-equal values, `k = (n - 1) / 2`. O(n^2) comparisons: measured
-/// 4.5 M instructions for 635 matches (0.2 % of the match); it saves a `[f32; N8]` buffer.
+/// The lower median of `f` over `m` without scratch memory: the value of rank
+/// `k = (n - 1) / 2` in `f32::total_cmp`'s order. That order is the order of the keys
+/// [`total_key`], so the value is the smallest key `K` with more than `k` values at or below
+/// it, found by bisecting the 32 key bits: 32 counting passes over `m` (about 0.3 M
+/// instructions for 852 matches where the pairwise ranks, O(n^2), took 11.8 M), no buffer.
 fn lower_median(m: &[Match], f: fn(&Match) -> f32) -> f32 {
     let Some(k) = m.len().checked_sub(1).map(|n| n / 2) else {
         return f32::NAN;
     };
-    for c in m.iter().map(f) {
-        let (mut less, mut le) = (0, 0);
-        for v in m.iter().map(f) {
-            less += usize::from(v.total_cmp(&c).is_lt());
-            le += usize::from(v.total_cmp(&c).is_le());
-        }
-        if less <= k && k < le {
-            return c;
+    // Invariant: more than `k` keys are <= hi; at most `k` are < lo.
+    let (mut lo, mut hi) = (0u32, u32::MAX);
+    while lo < hi {
+        let mid = lo + (hi - lo) / 2;
+        let at_or_below = m.iter().filter(|x| total_key(f(x)) <= mid).count();
+        if at_or_below > k {
+            hi = mid;
+        } else {
+            lo = mid + 1;
         }
     }
-    f32::NAN // unreachable: some value always satisfies the rank condition
+    // `lo` is a key some value has (the smallest with more than `k` at or below it).
+    from_total_key(lo)
+}
+
+/// `v`'s bits mapped so that unsigned order is `f32::total_cmp`'s order (negative values
+/// reversed below the positive ones).
+fn total_key(v: f32) -> u32 {
+    let b = v.to_bits();
+    if b >> 31 == 1 {
+        !b
+    } else {
+        b | 1 << 31
+    }
+}
+
+/// The inverse of [`total_key`].
+fn from_total_key(k: u32) -> f32 {
+    f32::from_bits(if k >> 31 == 1 { k & !(1 << 31) } else { !k })
 }
 
 /// FNV-1a, to name the embedded blob in the log (the host test compares it with its file).
