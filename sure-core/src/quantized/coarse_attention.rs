@@ -27,8 +27,8 @@ use crate::blob::{TensorKey, TensorKind};
 use crate::config::{AttentionMode, LayerType, MAX_LAYERS};
 use crate::error::Error;
 use crate::kernels::linear::{
-    dot_f32, dot_i8, dots_cols_i8_fast, linear_rq_i8_fast, mix2_leaky_rq_i8_fast,
-    mix2_leaky_rq_i8_narrow, PreparedRows,
+    dot8_rows_strided, dot_f32, dot_i8, dots_cols_i8_fast, linear_rq_i8_fast,
+    mix2_leaky_rq_i8_fast, mix2_leaky_rq_i8_narrow, PreparedRows,
 };
 use crate::kernels::norm::layer_norm_i32_i8;
 use crate::kernels::pool::{
@@ -680,7 +680,8 @@ impl<'w> Int8Attention<'w> {
                 let at = h * dh;
                 if dh == 8 {
                     // The shipped head width, unrolled (the same integer sums).
-                    head_scores::<8>(qh, keys, d, at, scores);
+                    let q8: &[i8; 8] = qh.try_into().expect("dh = 8");
+                    dot8_rows_strided(q8, &keys[at..], d, scores);
                 } else {
                     for (sc, kj) in scores.iter_mut().zip(keys.chunks_exact(d)) {
                         *sc = dot_i8(qh, &kj[at..at + dh]);
@@ -870,24 +871,6 @@ impl<'w> Int8Attention<'w> {
 
 /// The attention probabilities' scale (re-exported for the quantizer).
 pub const ATTENTION_PROB_SCALE: f32 = PROB_SCALE;
-
-/// `scores[j] = <q, k_j[at..at + DH]>` for the keys `k_j` (rows of `d` in `keys`): the query
-/// widened once, the `DH` products unrolled.
-#[inline(always)]
-fn head_scores<const DH: usize>(q: &[i8], keys: &[i8], d: usize, at: usize, scores: &mut [i32]) {
-    let mut qw = [0i32; DH];
-    for (w, &v) in qw.iter_mut().zip(q) {
-        *w = v as i32;
-    }
-    for (sc, kj) in scores.iter_mut().zip(keys.chunks_exact(d)) {
-        let k: &[i8; DH] = kj[at..at + DH].try_into().expect("DH bytes");
-        let mut acc = 0i32;
-        for c in 0..DH {
-            acc += qw[c] * k[c] as i32;
-        }
-        *sc = acc;
-    }
-}
 
 /// `sum_j p_j v_j[at..at + DH]` over the keys (rows of `d` in `values`), the `DH` sums in
 /// registers.

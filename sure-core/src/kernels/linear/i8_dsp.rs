@@ -636,6 +636,56 @@ macro_rules! dot4_passes {
     }};
 }
 
+/// [`super::dot8_rows_strided`] on the M7: the query's two words unpacked once by `SXTB16`
+/// into four registers, then per key two word loads (unaligned, which the M7 allows for
+/// `LDR`), four `SXTB16` and four `SMLAD`: 14 instructions per key with the store and the
+/// loop. The caller guarantees `rows` holds `(out.len() - 1) stride + 8` values.
+#[inline(never)]
+pub(super) fn dot8_rows_strided(q: &[i8; 8], rows: &[i8], stride: usize, out: &mut [i32]) {
+    let n = out.len();
+    if n == 0 || rows.len() < (n - 1) * stride + 8 {
+        return;
+    }
+    let (w0, w1) = (word(&q[..4]), word(&q[4..]));
+    let (qe0, qo0, qe1, qo1) = (sxtb16(w0), sxtb16_ror8(w0), sxtb16(w1), sxtb16_ror8(w1));
+    // SAFETY: key `j` (of `n >= 1`) reads bytes `j stride..j stride + 8` of `rows`, which
+    // holds `(n - 1) stride + 8` (checked above), and writes `out[j]` (`n` entries, borrowed
+    // exclusively), by post-increment; no stack. SMLAD's Q flag cannot be set: 8 products of
+    // int8 values stay far below 2^31.
+    unsafe {
+        asm!(
+            "2:",
+            "ldr {k1}, [{pk}, #4]",
+            "ldr {k0}, [{pk}]",
+            "add {pk}, {pk}, {st}",
+            "sxtb16 {t}, {k1}",
+            "smuad {acc}, {qe1}, {t}",
+            "sxtb16 {k1}, {k1}, ror #8",
+            "smlad {acc}, {qo1}, {k1}, {acc}",
+            "sxtb16 {t}, {k0}",
+            "smlad {acc}, {qe0}, {t}, {acc}",
+            "sxtb16 {k0}, {k0}, ror #8",
+            "smlad {acc}, {qo0}, {k0}, {acc}",
+            "str {acc}, [{po}], #4",
+            "subs {n}, {n}, #1",
+            "bne 2b",
+            pk = inout(reg) rows.as_ptr() => _,
+            st = in(reg) stride,
+            po = inout(reg) out.as_mut_ptr() => _,
+            n = inout(reg) n => _,
+            qe0 = in(reg) qe0,
+            qo0 = in(reg) qo0,
+            qe1 = in(reg) qe1,
+            qo1 = in(reg) qo1,
+            k0 = out(reg) _,
+            k1 = out(reg) _,
+            t = out(reg) _,
+            acc = out(reg) _,
+            options(nostack),
+        );
+    }
+}
+
 /// Two rows of S at once: `out0[j] = <a_0, b_j>` and `out1[j] = <a_1, b_j>` for the two rows
 /// `a_r = a[32 r..32 (r + 1)]` and the `2 n` consecutive rows `b_j = b[32 j..32 (j + 1)]`,
 /// `n >= 1`. The block unpacks both rows of A once into its own stack frame as `SXTB16` gives

@@ -90,6 +90,38 @@ pub fn dot4_i8_patches(
     }
 }
 
+/// `out[j] = <q, rows[j stride..j stride + 8]>` for `j < out.len()` (exact int32): the
+/// attention heads' scores at the shipped head width 8, `rows` the keys from the head's column
+/// on. Panics when `rows` holds fewer than `(out.len() - 1) stride + 8` values. On the M7 one
+/// `asm!` loop (`i8_dsp.rs`: the query unpacked once, 14 instructions per key where the
+/// widened scalar products took 22); elsewhere the widened products.
+#[inline(always)]
+pub fn dot8_rows_strided(q: &[i8; 8], rows: &[i8], stride: usize, out: &mut [i32]) {
+    let n = out.len();
+    if n == 0 {
+        return;
+    }
+    let rows = &rows[..(n - 1) * stride + 8];
+    #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+    {
+        super::i8_dsp::dot8_rows_strided(q, rows, stride, out);
+    }
+    #[cfg(not(all(target_arch = "arm", target_feature = "dsp")))]
+    {
+        let qw = q.map(i32::from);
+        for (j, o) in out.iter_mut().enumerate() {
+            let k: &[i8; 8] = rows[j * stride..j * stride + 8]
+                .try_into()
+                .expect("8 bytes");
+            let mut acc = 0i32;
+            for c in 0..8 {
+                acc += qw[c] * k[c] as i32;
+            }
+            *o = acc;
+        }
+    }
+}
+
 /// `out[j] = <a, b_j>` for the consecutive rows `b_j = b[j d..(j + 1) d]`, `d = a.len()`, of
 /// `b` (at least `d out.len()` values; exact int32): a row of S. On the M7 with `d = 32` the
 /// groups of four run in one `asm!` loop (`i8_dsp.rs`); elsewhere, and for the last

@@ -313,6 +313,34 @@ fn dot4_equals_four_plain_dots_at_every_length() {
 /// columns, plus the attention MLP's halves (32 columns of 64-wide rows, the M7's
 /// immediate-offset block). And `leaky_rq_i8` of those accumulators is `linear_leaky_i8` when
 /// the part is the whole row.
+/// The attention heads' scores at head width 8: every key's dot at its stride and column, the
+/// extremes of int8 included, against the plain dot.
+#[test]
+fn strided_head_dots_equal_plain_dots() {
+    use super::{dot8_rows_strided, dot_i8};
+    let mut rng = XorShift::new(0xD8);
+    for trial in 0..200 {
+        let (n, stride) = (rng.range_usize(0, 90), rng.range_usize(8, 40));
+        let at = rng.range_usize(0, stride - 8);
+        let mut v = || match rng.range_usize(0, 9) {
+            0 => -128i8,
+            1 => 127,
+            _ => rng.range_usize(0, 255) as u8 as i8,
+        };
+        let q: [i8; 8] = core::array::from_fn(|_| v());
+        let keys: Vec<i8> = (0..n.max(1) * stride).map(|_| v()).collect();
+        let mut got = std::vec![i32::MIN; n];
+        dot8_rows_strided(&q, &keys[at..], stride, &mut got);
+        let want: Vec<i32> = (0..n)
+            .map(|j| dot_i8(&q, &keys[j * stride + at..j * stride + at + 8]))
+            .collect();
+        assert_eq!(
+            got, want,
+            "trial {trial}: n {n}, stride {stride}, column {at}"
+        );
+    }
+}
+
 #[test]
 fn dots_cols_fast_equals_reference_and_textbook() {
     let mut rng = XorShift::new(0xC015);
