@@ -823,9 +823,13 @@ pub(super) fn fill_words(
 /// `out[o] = <x, row o>` for rows unpacked by [`UnpackedRows::fill`] or [`fill_words`]
 /// (`words`, `n_in = x.len()`): `x` unpacked once ([`unpack_words`]) and four rows per
 /// [`dot4_both_unpacked`] (26 instructions of work per 32 multiply-accumulates where
-/// [`dot4_patch_unpacked`], which unpacks `x` again for every four rows, takes 30); `x` longer
-/// than [`PATCH_MAX`] or not a multiple of 8 bytes takes [`dot4_patch_unpacked`].
-#[inline(always)]
+/// [`dot4_patch_unpacked`], which unpacks `x` again for every four rows, takes 30), or at
+/// `n_in` = 32 and 64 (the attention MLP's and the head's layers) per the unrolled
+/// [`dot4_both_unpacked_32`] / `_64` (22 per 32, two rows' weights per `LDM`); `x` longer
+/// than [`PATCH_MAX`] or not a multiple of 8 bytes takes [`dot4_patch_unpacked`]. Out of line:
+/// one copy of the unrolled blocks in flash for every caller (inlined into each, they cost
+/// 3.8 KB more and saved 0.1 M instructions per pair).
+#[inline(never)]
 pub(super) fn unpacked_dots(words: &[u32], x: &[i8], out: &mut [i32]) {
     let n_in = x.len();
     if n_in == 0 || n_in % 8 != 0 || n_in > PATCH_MAX {
@@ -836,8 +840,113 @@ pub(super) fn unpacked_dots(words: &[u32], x: &[i8], out: &mut [i32]) {
     }
     let mut buf = [MaybeUninit::<u32>::uninit(); PATCH_MAX / 2];
     let xu = unpack_words(x, &mut buf[..n_in / 2]);
-    for (o4, wu) in out.chunks_exact_mut(4).zip(words.chunks_exact(2 * n_in)) {
-        o4.copy_from_slice(&dot4_both_unpacked(xu, wu));
+    let groups = out.chunks_exact_mut(4).zip(words.chunks_exact(2 * n_in));
+    // The attention MLP's and the head's widths: the unrolled blocks.
+    if let Ok(x16) = <&[u32; 16]>::try_from(xu) {
+        for (o4, wu) in groups {
+            o4.copy_from_slice(&dot4_both_unpacked_32(x16, wu));
+        }
+    } else if let Ok(x32) = <&[u32; 32]>::try_from(xu) {
+        for (o4, wu) in groups {
+            o4.copy_from_slice(&dot4_both_unpacked_64(x32, wu));
+        }
+    } else {
+        for (o4, wu) in groups {
+            o4.copy_from_slice(&dot4_both_unpacked(xu, wu));
+        }
+    }
+}
+
+/// Four bytes of [`dot4_both_unpacked_32`] and `_64`: the input's two unpacked words by `LDRD`
+/// (`r4`, `r5`), then two rows' four unpacked weight words by one `LDM` (`r8`-`r11`) and four
+/// `SMLAD`, twice: 11 instructions per 16 multiply-accumulates where [`both_step`] takes 13
+/// (a word load per row).
+macro_rules! ldm_step {
+    () => {
+        concat!(
+            "ldrd r4, r5, [lr], #8\n",
+            "ldm r12!, {{r8, r9, r10, r11}}\n",
+            "smlad r0, r4, r8, r0\n",
+            "smlad r0, r5, r9, r0\n",
+            "smlad r1, r4, r10, r1\n",
+            "smlad r1, r5, r11, r1\n",
+            "ldm r12!, {{r8, r9, r10, r11}}\n",
+            "smlad r2, r4, r8, r2\n",
+            "smlad r2, r5, r9, r2\n",
+            "smlad r3, r4, r10, r3\n",
+            "smlad r3, r5, r11, r3\n",
+        )
+    };
+}
+
+/// Eight [`ldm_step`]s: 32 input bytes.
+macro_rules! ldm_steps8 {
+    () => {
+        concat!(
+            ldm_step!(),
+            ldm_step!(),
+            ldm_step!(),
+            ldm_step!(),
+            ldm_step!(),
+            ldm_step!(),
+            ldm_step!(),
+            ldm_step!(),
+        )
+    };
+}
+
+/// The four sums of `$steps` from the unpacked input at `$px` and the unpacked rows at `$pw`,
+/// fully unrolled (no counter: the twelve registers are the four sums, the input's two words,
+/// the two rows' four words and the two pointers). The caller's `unsafe` and SAFETY note
+/// cover what the steps read.
+macro_rules! dot4_unrolled {
+    ($px:expr, $pw:expr, $($steps:tt)*) => {{
+        let (s0, s1, s2, s3): (i32, i32, i32, i32);
+        asm!(
+            $($steps)*,
+            inout("lr") $px => _,
+            inout("r12") $pw => _,
+            inout("r0") 0i32 => s0,
+            inout("r1") 0i32 => s1,
+            inout("r2") 0i32 => s2,
+            inout("r3") 0i32 => s3,
+            out("r4") _,
+            out("r5") _,
+            out("r8") _,
+            out("r9") _,
+            out("r10") _,
+            out("r11") _,
+            options(readonly, nostack),
+        );
+        [s0, s1, s2, s3]
+    }};
+}
+
+/// [`dot4_both_unpacked`] for 32 input bytes (`xu` 16 words, `wu` at least 64), unrolled.
+#[inline(always)]
+fn dot4_both_unpacked_32(xu: &[u32; 16], wu: &[u32]) -> [i32; 4] {
+    let wu = &wu[..64];
+    // SAFETY: the eight steps read words 0..16 of `xu` and 0..64 of `wu` (both 4-byte aligned
+    // as `LDRD` and `LDM` need, and that long), by post-increment; only register operands are
+    // written (`readonly`, no stack). SMLAD's Q flag cannot be set: 32 products of int8 values
+    // stay far below 2^31.
+    unsafe { dot4_unrolled!(xu.as_ptr(), wu.as_ptr(), ldm_steps8!()) }
+}
+
+/// [`dot4_both_unpacked`] for 64 input bytes (`xu` 32 words, `wu` at least 128), unrolled.
+#[inline(always)]
+fn dot4_both_unpacked_64(xu: &[u32; 32], wu: &[u32]) -> [i32; 4] {
+    let wu = &wu[..128];
+    // SAFETY: the sixteen steps read words 0..32 of `xu` and 0..128 of `wu` (both 4-byte
+    // aligned as `LDRD` and `LDM` need, and that long), by post-increment; only register
+    // operands are written (`readonly`, no stack). SMLAD's Q flag cannot be set: 64 products of
+    // int8 values stay far below 2^31.
+    unsafe {
+        dot4_unrolled!(
+            xu.as_ptr(),
+            wu.as_ptr(),
+            concat!(ldm_steps8!(), ldm_steps8!())
+        )
     }
 }
 
