@@ -1061,17 +1061,43 @@ impl UnpackedRows {
     }
 }
 
+/// Four bytes of a patch in [`dot4_patches_unpacked`]: one word of the patch (`r4`) unpacked by
+/// `SXTB16` into `r5` (bytes 0 and 2) and `r4` (bytes 1 and 3), then two rows' four unpacked
+/// weight words by one `LDM` (`r8`-`r11`) and four `SMLAD`, twice: 13 instructions per 16
+/// multiply-accumulates where a word load per row takes 15.
+macro_rules! patch_ldm_step {
+    () => {
+        concat!(
+            "ldr r4, [r12], #4\n",
+            "sxtb16 r5, r4\n",
+            "sxtb16 r4, r4, ror #8\n",
+            "ldm lr!, {{r8, r9, r10, r11}}\n",
+            "smlad r0, r5, r8, r0\n",
+            "smlad r0, r4, r9, r0\n",
+            "smlad r1, r5, r10, r1\n",
+            "smlad r1, r4, r11, r1\n",
+            "ldm lr!, {{r8, r9, r10, r11}}\n",
+            "smlad r2, r5, r8, r2\n",
+            "smlad r2, r4, r9, r2\n",
+            "smlad r3, r5, r10, r3\n",
+            "smlad r3, r4, r11, r3\n",
+        )
+    };
+}
+
 /// [`dot4_patch_unpacked`] of every patch `cols[x kk..(x + 1) kk]` into `sums[x]` (as many as
-/// the shorter holds; `kk` a multiple of 8, else nothing is written; `wu` holding `2 kk` words): one `asm!` loop over
-/// the patches, whose pointer to the sums, end of the patches and pass count live in its own
-/// 16-byte frame, so that the twelve registers hold the dot loop's operands and a patch costs
-/// 13 instructions besides its dot (the compiled loop around [`dot4_patch_unpacked`] spilled
-/// its sums: about 59).
+/// the shorter holds; `kk` a multiple of 8, else nothing is written; `wu` holding `2 kk` words):
+/// one `asm!` loop over the patches, [`patch_ldm_step`] twice per 8 bytes and the end of the
+/// patch compared from the block's own 24-byte frame (29 instructions per 32
+/// multiply-accumulates), which also holds the pointer to the sums, the end of the patches,
+/// `kk` and the weights, so that the twelve registers hold the sums, the patch's word and its
+/// halves, the two rows' weights and the two pointers. A patch costs about 16 instructions
+/// besides its dot (the compiled loop around [`dot4_patch_unpacked`] spilled its sums: about
+/// 59).
 #[inline(never)]
 pub(super) fn dot4_patches_unpacked(cols: &[i8], kk: usize, wu: &[u32], sums: &mut [[i32; 4]]) {
-    let n = kk / 8;
     // `kk` a multiple of 8 (the caller's test); nothing to do otherwise.
-    if n == 0 || kk % 8 != 0 {
+    if kk == 0 || kk % 8 != 0 {
         return;
     }
     let m = sums.len().min(cols.len() / kk);
@@ -1079,55 +1105,59 @@ pub(super) fn dot4_patches_unpacked(cols: &[i8], kk: usize, wu: &[u32], sums: &m
         return;
     }
     let cols = &cols[..m * kk];
-    let wu = &wu[..16 * n];
+    let wu = &wu[..2 * kk];
     let sums = &mut sums[..m];
     let end = cols.as_ptr_range().end;
-    // SAFETY: the block lowers `sp` by 16 bytes (a multiple of 8) and restores it at the end;
-    // its frame holds the pointer into `sums` at [sp], the end of `cols` at [sp + 4] and the
-    // pass count `n` at [sp + 8]. Patch `x` (of `m >= 1`) reads bytes `x kk..(x + 1) kk` of
-    // `cols` (`8 n = kk` per patch, by post-increment up to `end`, which `cols` holds: `m kk`
-    // bytes) and words `0..16 n` of `wu` (4-byte aligned as `LDRD` needs), and writes the four
-    // i32 of `sums[x]` (`m` entries, borrowed exclusively). The registers that carried the
-    // pointer to `sums` and `end` in are reused inside (`inout` with their outputs discarded).
-    // SMLAD's Q flag cannot be set: at most 288 products of int8 values stay far below 2^31.
+    // SAFETY: the block lowers `sp` by 24 bytes (a multiple of 8) and restores it at the end;
+    // its frame holds the pointer into `sums` at [sp], the end of `cols` at [sp + 4], `kk` at
+    // [sp + 8], the weights at [sp + 12] and the current patch's end at [sp + 16]. Patch `x` (of
+    // `m >= 1`) reads bytes `x kk..(x + 1) kk` of `cols` (by post-increment up to `end`:
+    // `cols` holds `m kk` bytes) and words `0..2 kk` of `wu` (4-byte aligned as `LDM` needs),
+    // and writes the four i32 of `sums[x]` (`m` entries, borrowed exclusively). Every register
+    // it names is an operand, clobbered (`=> _` or `out`). SMLAD's Q flag cannot be set: at
+    // most 288 products of int8 values stay far below 2^31.
     unsafe {
         asm!(
-            "sub sp, sp, #16",
-            "str {xo}, [sp, #0]",
-            "str {xe}, [sp, #4]",
-            "str {n}, [sp, #8]",
+            "sub sp, sp, #24",
+            "str r0, [sp, #0]",
+            "str r1, [sp, #4]",
+            "str r2, [sp, #8]",
+            "str r3, [sp, #12]",
             "3:",
-            "ldr {n}, [sp, #8]",
-            "mov {pw}, {wb}",
-            "movs {s0}, #0",
-            "movs {s1}, #0",
-            "movs {s2}, #0",
-            "movs {s3}, #0",
+            "ldr r4, [sp, #8]",
+            "add r4, r12, r4",
+            "str r4, [sp, #16]",
+            "ldr lr, [sp, #12]",
+            "movs r0, #0",
+            "movs r1, #0",
+            "movs r2, #0",
+            "movs r3, #0",
             "2:",
-            unpacked_step!(),
-            unpacked_step!(),
-            "subs {n}, {n}, #1",
+            patch_ldm_step!(),
+            patch_ldm_step!(),
+            "ldr r4, [sp, #16]",
+            "cmp r12, r4",
             "bne 2b",
-            "ldr {xo}, [sp, #0]",
-            "strd {s0}, {s1}, [{xo}], #8",
-            "strd {s2}, {s3}, [{xo}], #8",
-            "str {xo}, [sp, #0]",
-            "ldr {xo}, [sp, #4]",
-            "cmp {pa}, {xo}",
+            "ldr r4, [sp, #0]",
+            "strd r0, r1, [r4], #8",
+            "strd r2, r3, [r4], #8",
+            "str r4, [sp, #0]",
+            "ldr r4, [sp, #4]",
+            "cmp r12, r4",
             "bne 3b",
-            "add sp, sp, #16",
-            pa = inout(reg) cols.as_ptr() => _,
-            wb = in(reg) wu.as_ptr(),
-            pw = out(reg) _,
-            n = inout(reg) n => _,
-            s0 = out(reg) _,
-            s1 = out(reg) _,
-            s2 = out(reg) _,
-            s3 = out(reg) _,
-            xo = inout(reg) sums.as_mut_ptr() => _,
-            xe = inout(reg) end => _,
-            we = out(reg) _,
-            wo = out(reg) _,
+            "add sp, sp, #24",
+            inout("r0") sums.as_mut_ptr() => _,
+            inout("r1") end => _,
+            inout("r2") kk => _,
+            inout("r3") wu.as_ptr() => _,
+            inout("r12") cols.as_ptr() => _,
+            out("r4") _,
+            out("r5") _,
+            out("r8") _,
+            out("r9") _,
+            out("r10") _,
+            out("r11") _,
+            out("lr") _,
         );
     }
 }
