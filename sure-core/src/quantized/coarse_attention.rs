@@ -27,8 +27,8 @@ use crate::blob::{TensorKey, TensorKind};
 use crate::config::{AttentionMode, LayerType, MAX_LAYERS};
 use crate::error::Error;
 use crate::kernels::linear::{
-    dot8_rows_strided, dot_f32, dot_i8, dots_cols_i8_fast, linear_rq_i8_fast,
-    mix2_leaky_rq_i8_fast, mix2_leaky_rq_i8_narrow, PreparedRows,
+    dot8_rows_strided, dot_f32, dot_i8, dots_cols_i8_fast, mix2_leaky_rq_i8_fast,
+    mix2_leaky_rq_i8_narrow, PreparedRows,
 };
 use crate::kernels::norm::layer_norm_i32_i8;
 use crate::kernels::pool::{
@@ -608,6 +608,10 @@ impl<'w> Int8Attention<'w> {
         for (v, &ws) in in_scale.iter_mut().zip(lw.aggregate.wscale) {
             *v = ws * s_x;
         }
+        // The four projections' rows, each prepared once for the tokens (on the M7 unpacked:
+        // `PreparedRows`, one 4 KB buffer in turn).
+        let mut prep = PreparedRows::new();
+        prep.prepare(lw.q.w, d, d, d);
         for t in 0..nr {
             let q0 = &mut s.stage[t * d..(t + 1) * d];
             layer_norm_i32_i8(
@@ -620,13 +624,14 @@ impl<'w> Int8Attention<'w> {
                 lw.s_q0,
                 q0,
             );
-            linear_rq_i8_fast(
+            prep.linear_rq(
                 q0,
                 lw.q.w,
                 None,
                 lw.q.rq,
                 false,
                 &mut s.q[t * d..(t + 1) * d],
+                s.tok_acc,
             );
         }
         // Keys and values from LN1(maxpool(source)), pooled through `msg`.
@@ -643,22 +648,18 @@ impl<'w> Int8Attention<'w> {
                 lw.s_kv0,
                 kv0,
             );
-            linear_rq_i8_fast(
-                kv0,
-                lw.k.w,
-                None,
-                lw.k.rq,
-                false,
-                &mut s.k[t * d..(t + 1) * d],
-            );
-            linear_rq_i8_fast(
-                kv0,
-                lw.v.w,
-                None,
-                lw.v.rq,
-                false,
-                &mut s.v[t * d..(t + 1) * d],
-            );
+        }
+        prep.prepare(lw.k.w, d, d, d);
+        for t in 0..nr {
+            let kv0 = &s.stage[t * d..(t + 1) * d];
+            let k = &mut s.k[t * d..(t + 1) * d];
+            prep.linear_rq(kv0, lw.k.w, None, lw.k.rq, false, k, s.tok_acc);
+        }
+        prep.prepare(lw.v.w, d, d, d);
+        for t in 0..nr {
+            let kv0 = &s.stage[t * d..(t + 1) * d];
+            let v = &mut s.v[t * d..(t + 1) * d];
+            prep.linear_rq(kv0, lw.v.w, None, lw.v.rq, false, v, s.tok_acc);
         }
         if lw.rope {
             for t in 0..nr {
@@ -672,7 +673,9 @@ impl<'w> Int8Attention<'w> {
         let tab = ExpTable::new(logit);
         let (scores, probs) = (&mut s.scores[..nr], &mut s.probs[..nr]);
         let (o, _) = s.tok.split_at_mut(d);
-        let pv = &mut s.tok_acc[..dh];
+        // `tok_acc` holds `A v` of a head and then the merge's dots.
+        let (pv, macc) = s.tok_acc.split_at_mut(dh);
+        prep.prepare(lw.merge.w, d, d, d);
         let (keys, values) = (&s.k[..nr * d], &s.v[..nr * d]);
         for t in 0..nr {
             for h in 0..self.c.nhead {
@@ -704,14 +707,8 @@ impl<'w> Int8Attention<'w> {
                     o[h * dh + ch] = lw.pv_to_o.apply_i8(acc, false);
                 }
             }
-            linear_rq_i8_fast(
-                o,
-                lw.merge.w,
-                None,
-                lw.merge.rq,
-                false,
-                &mut s.msg[t * d..(t + 1) * d],
-            );
+            let msg = &mut s.msg[t * d..(t + 1) * d];
+            prep.linear_rq(o, lw.merge.w, None, lw.merge.rq, false, msg, macc);
         }
     }
 

@@ -409,6 +409,32 @@ impl PreparedRows {
         }
         dots_cols_i8_fast(x, w, stride, out);
     }
+
+    /// [`linear_rq_i8_fast`] of the rows given to `prepare` (dense `[n_out][n_in]`), bit for
+    /// bit: the dots from the prepared words (into `acc`, scratch of at least `out.len()`), then
+    /// its bias and requantization in its order; [`linear_rq_i8_fast`] itself when nothing is
+    /// prepared for this shape or `acc` is short. Out of line: one copy for every caller.
+    #[inline(never)]
+    #[allow(clippy::too_many_arguments)]
+    pub fn linear_rq(
+        &self,
+        x: &[i8],
+        w: &[i8],
+        bias: Option<&[i32]>,
+        rq: &[Requant],
+        relu: bool,
+        out: &mut [i8],
+        acc: &mut [i32],
+    ) {
+        let n = out.len();
+        if self.shape != Some((x.len(), n)) || acc.len() < n {
+            linear_rq_i8_fast(x, w, bias, rq, relu, out);
+            return;
+        }
+        let acc = &mut acc[..n];
+        self.dots(x, w, x.len(), acc);
+        requant_dots(acc, bias, rq, relu, out);
+    }
 }
 
 /// [`PreparedRows`] in caller storage (the arena): a dense layer's rows unpacked once into
@@ -492,17 +518,24 @@ impl<'b> PreparedIn<'b> {
         }
         let acc = &mut acc[..n];
         self.dots(x, w, x.len(), acc);
-        let rq = &rq[..n];
-        match bias {
-            Some(b) => {
-                for (((o, &a), &bias), r) in out.iter_mut().zip(acc.iter()).zip(&b[..n]).zip(rq) {
-                    *o = r.apply_i8(a + bias, relu);
-                }
+        requant_dots(acc, bias, rq, relu, out);
+    }
+}
+
+/// The tail of [`linear_rq_i8_fast`] on dots already formed: `out[o] = rq[o].apply_i8(acc[o] +
+/// bias[o], relu)` in its order (`acc.len() = out.len()`).
+fn requant_dots(acc: &[i32], bias: Option<&[i32]>, rq: &[Requant], relu: bool, out: &mut [i8]) {
+    let n = out.len();
+    let rq = &rq[..n];
+    match bias {
+        Some(b) => {
+            for (((o, &a), &bias), r) in out.iter_mut().zip(acc).zip(&b[..n]).zip(rq) {
+                *o = r.apply_i8(a + bias, relu);
             }
-            None => {
-                for ((o, &a), r) in out.iter_mut().zip(acc.iter()).zip(rq) {
-                    *o = r.apply_i8(a, relu);
-                }
+        }
+        None => {
+            for ((o, &a), r) in out.iter_mut().zip(acc).zip(rq) {
+                *o = r.apply_i8(a, relu);
             }
         }
     }
