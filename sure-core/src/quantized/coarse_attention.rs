@@ -27,8 +27,8 @@ use crate::blob::{TensorKey, TensorKind};
 use crate::config::{AttentionMode, LayerType, MAX_LAYERS};
 use crate::error::Error;
 use crate::kernels::linear::{
-    dot8_rows_strided, dot_f32, dot_i8, dots_cols_i8_fast, mix2_leaky_rq_i8_fast,
-    mix2_leaky_rq_i8_narrow, PreparedRows,
+    dot8_rows_strided, dot_f32, dot_i8, mix2_leaky_rq_i8_fast, mix2_leaky_rq_i8_narrow,
+    PreparedRows,
 };
 use crate::kernels::norm::layer_norm_i32_i8;
 use crate::kernels::pool::{
@@ -753,6 +753,9 @@ impl<'w> Int8Attention<'w> {
         w1x.prepare(w1, d2, d, d2);
         let mut w2 = PreparedRows::new();
         w2.prepare(lw.mlp2.w, d2, d2, d);
+        // And the message half `W1m` (columns `d..2 d`), for the tokens' projections.
+        let mut w1m = PreparedRows::new();
+        w1m.prepare(&w1[d..], d2, d, d2);
         // The hidden layer's LeakyReLU multipliers side by side in their narrow form, where
         // the shape and the multipliers allow it (`mix2_leaky_rq_i8_narrow`: `agg_size` 4,
         // `2 d <= 64`, every multiplier below 1/4; the shipped models').
@@ -788,7 +791,7 @@ impl<'w> Int8Attention<'w> {
                     let slot = &mut mproj[(y % 2) * wr * d2..(y % 2 + 1) * wr * d2];
                     for (t, pt) in slot.chunks_exact_mut(d2).enumerate() {
                         let m = &s.msg[(y * wr + t) * d..(y * wr + t + 1) * d];
-                        dots_cols_i8_fast(m, &w1[d..], d2, pt);
+                        w1m.dots(m, &w1[d..], d2, pt);
                     }
                     slot_row[y % 2] = y;
                 }
