@@ -624,7 +624,7 @@ impl<'w> Int8Attention<'w> {
                 lw.s_q0,
                 q0,
             );
-            prep.linear_rq(
+            prep.view().linear_rq(
                 q0,
                 lw.q.w,
                 None,
@@ -653,13 +653,15 @@ impl<'w> Int8Attention<'w> {
         for t in 0..nr {
             let kv0 = &s.stage[t * d..(t + 1) * d];
             let k = &mut s.k[t * d..(t + 1) * d];
-            prep.linear_rq(kv0, lw.k.w, None, lw.k.rq, false, k, s.tok_acc);
+            prep.view()
+                .linear_rq(kv0, lw.k.w, None, lw.k.rq, false, k, s.tok_acc);
         }
         prep.prepare(lw.v.w, d, d, d);
         for t in 0..nr {
             let kv0 = &s.stage[t * d..(t + 1) * d];
             let v = &mut s.v[t * d..(t + 1) * d];
-            prep.linear_rq(kv0, lw.v.w, None, lw.v.rq, false, v, s.tok_acc);
+            prep.view()
+                .linear_rq(kv0, lw.v.w, None, lw.v.rq, false, v, s.tok_acc);
         }
         if lw.rope {
             for t in 0..nr {
@@ -708,7 +710,8 @@ impl<'w> Int8Attention<'w> {
                 }
             }
             let msg = &mut s.msg[t * d..(t + 1) * d];
-            prep.linear_rq(o, lw.merge.w, None, lw.merge.rq, false, msg, macc);
+            prep.view()
+                .linear_rq(o, lw.merge.w, None, lw.merge.rq, false, msg, macc);
         }
     }
 

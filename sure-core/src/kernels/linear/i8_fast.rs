@@ -402,38 +402,19 @@ impl PreparedRows {
     /// of the rows given to `prepare` (the prepared words when the shape matches).
     #[inline(always)]
     pub fn dots(&self, x: &[i8], w: &[i8], stride: usize, out: &mut [i32]) {
-        #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
-        if self.shape == Some((x.len(), out.len())) {
-            super::i8_dsp::unpacked_dots(self.rows.words(), x, out);
-            return;
-        }
-        dots_cols_i8_fast(x, w, stride, out);
+        self.view().dots(x, w, stride, out);
     }
 
-    /// [`linear_rq_i8_fast`] of the rows given to `prepare` (dense `[n_out][n_in]`), bit for
-    /// bit: the dots from the prepared words (into `acc`, scratch of at least `out.len()`), then
-    /// its bias and requantization in its order; [`linear_rq_i8_fast`] itself when nothing is
-    /// prepared for this shape or `acc` is short. Out of line: one copy for every caller.
-    #[inline(never)]
-    #[allow(clippy::too_many_arguments)]
-    pub fn linear_rq(
-        &self,
-        x: &[i8],
-        w: &[i8],
-        bias: Option<&[i32]>,
-        rq: &[Requant],
-        relu: bool,
-        out: &mut [i8],
-        acc: &mut [i32],
-    ) {
-        let n = out.len();
-        if self.shape != Some((x.len(), n)) || acc.len() < n {
-            linear_rq_i8_fast(x, w, bias, rq, relu, out);
-            return;
+    /// The prepared rows as a [`PreparedIn`] (its `dots` and `linear_rq`, the same bits), borrowed
+    /// from this buffer.
+    pub fn view(&self) -> PreparedIn<'_> {
+        PreparedIn {
+            #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+            words: self.rows.words(),
+            #[cfg(not(all(target_arch = "arm", target_feature = "dsp")))]
+            words: &[],
+            shape: self.shape,
         }
-        let acc = &mut acc[..n];
-        self.dots(x, w, x.len(), acc);
-        requant_dots(acc, bias, rq, relu, out);
     }
 }
 
