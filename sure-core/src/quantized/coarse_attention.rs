@@ -624,20 +624,13 @@ impl<'w> Int8Attention<'w> {
                 lw.s_q0,
                 q0,
             );
-            prep.view().linear_rq(
-                q0,
-                lw.q.w,
-                None,
-                lw.q.rq,
-                false,
-                &mut s.q[t * d..(t + 1) * d],
-                s.tok_acc,
-            );
+            let q = &mut s.q[t * d..(t + 1) * d];
+            prep.view()
+                .linear_rq(q0, lw.q.w, None, lw.q.rq, false, q, s.tok_acc);
         }
         // Keys and values from LN1(maxpool(source)), pooled through `msg`.
         max_pool_i8(source, h8, w8, d, agg, s.msg);
         for t in 0..nr {
-            let kv0 = &mut s.stage[t * d..(t + 1) * d];
             layer_norm_i32_i8(
                 &s.msg[t * d..(t + 1) * d],
                 &[s_src],
@@ -646,23 +639,12 @@ impl<'w> Int8Attention<'w> {
                 self.c.eps,
                 None,
                 lw.s_kv0,
-                kv0,
+                &mut s.stage[t * d..(t + 1) * d],
             );
         }
-        prep.prepare(lw.k.w, d, d, d);
-        for t in 0..nr {
-            let kv0 = &s.stage[t * d..(t + 1) * d];
-            let k = &mut s.k[t * d..(t + 1) * d];
-            prep.view()
-                .linear_rq(kv0, lw.k.w, None, lw.k.rq, false, k, s.tok_acc);
-        }
-        prep.prepare(lw.v.w, d, d, d);
-        for t in 0..nr {
-            let kv0 = &s.stage[t * d..(t + 1) * d];
-            let v = &mut s.v[t * d..(t + 1) * d];
-            prep.view()
-                .linear_rq(kv0, lw.v.w, None, lw.v.rq, false, v, s.tok_acc);
-        }
+        let stage = &s.stage[..nr * d];
+        project_tokens(&mut prep, &lw.k, d, stage, &mut s.k[..nr * d], s.tok_acc);
+        project_tokens(&mut prep, &lw.v, d, stage, &mut s.v[..nr * d], s.tok_acc);
         if lw.rope {
             for t in 0..nr {
                 let (r, c) = (t / wr, t % wr);
@@ -869,6 +851,28 @@ impl<'w> Int8Attention<'w> {
             x[2 * p] = sat_i8((a * cq - b * sq + (1 << 14)) >> 15);
             x[2 * p + 1] = sat_i8((b * cq + a * sq + (1 << 14)) >> 15);
         }
+    }
+}
+
+/// `out[t] = q(W x_t)` for the tokens `x_t` of `input` (rows of `d`), `W` the `d x d`
+/// projection `q`, its rows prepared once in `prep` (`acc`: the dots' scratch); no bias, no
+/// ReLU.
+#[inline(always)]
+fn project_tokens(
+    prep: &mut PreparedRows,
+    q: &QWeight<'_>,
+    d: usize,
+    input: &[i8],
+    out: &mut [i8],
+    acc: &mut [i32],
+) {
+    if d == 0 {
+        return;
+    }
+    prep.prepare(q.w, d, d, d);
+    let p = prep.view();
+    for (x, o) in input.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
+        p.linear_rq(x, q.w, None, q.rq, false, o, acc);
     }
 }
 

@@ -313,7 +313,8 @@ struct Scratch {
     t: [f32; MAX_T * MAX_T],
     tw: [f32; MAX_W * MAX_W],
     /// The gradient: `gx` in the first [`GY_OFFSET`] values, `gy` in the next (at a fixed
-    /// distance, which the M7's row pass reads with one pointer: `sampling::warped_row_sums`).
+    /// distance, which the M7's window pass reads with one pointer:
+    /// `sampling::warped_window_sums`).
     g: [f32; 2 * GY_OFFSET],
     win: [f32; MAX_W * MAX_W],
 }

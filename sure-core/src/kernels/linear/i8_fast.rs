@@ -54,8 +54,8 @@ pub const PATCH_CHUNK: usize = 40;
 /// constants in registers) instead of beside the dot loop's pointers (where, on the M7, the
 /// per-patch closure spilled about 100 instructions per four outputs). On the M7 with `kk` a
 /// multiple of 8 up to 288 (`9 c_in`, `c_in` = 8, 16, 32) the four rows are unpacked once into
-/// a stack buffer (2,304 bytes at most) and every patch takes `dot4_patch_unpacked`
-/// (`i8_dsp.rs`), 32 instructions per 32 multiply-accumulates; elsewhere [`dot4_i8_rows`] per
+/// a stack buffer (2,304 bytes at most) and each run takes `dot4_patches_unpacked`
+/// (`i8_dsp.rs`), 29 instructions per 32 multiply-accumulates; elsewhere [`dot4_i8_rows`] per
 /// patch (the same dots).
 /// One out-of-line copy for every caller (`each` by `dyn`, called once per run).
 #[inline(never)]
@@ -367,10 +367,11 @@ pub fn mix2_leaky_rq_i8_narrow(
 /// [`dots_cols_i8_fast`] (rows `w[o stride..o stride + n_in]`), bit for bit. On the M7, for
 /// `n_out` a multiple of 4, `n_in` a multiple of 8 and `n_out n_in <= 2048`, the rows are
 /// unpacked once by [`PreparedRows::prepare`] (`SXTB16` halves side by side, 4 KB) and every
-/// input takes one `LDRD` and two `SMLAD` per row and 4 bytes (`dot4_patch_unpacked`): 32
-/// instructions per 32 multiply-accumulates where the immediate-offset blocks, which unpack the
-/// weights at every input, take 46. Elsewhere, or for other shapes, it holds nothing and
-/// `dots` is [`dots_cols_i8_fast`].
+/// input is unpacked once and takes `i8_dsp.rs`'s `unpacked_dots` (at 32 and 64 inputs 22
+/// instructions per 32 multiply-accumulates, 28 at other widths, where the immediate-offset
+/// blocks, which unpack the weights at every input, take 46). Elsewhere, or for other shapes,
+/// it holds nothing and `dots` is [`dots_cols_i8_fast`]. [`PreparedRows::view`] lends it as
+/// a [`PreparedIn`].
 pub struct PreparedRows {
     #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
     rows: super::i8_dsp::UnpackedRows,
@@ -499,24 +500,17 @@ impl<'b> PreparedIn<'b> {
         }
         let acc = &mut acc[..n];
         self.dots(x, w, x.len(), acc);
-        requant_dots(acc, bias, rq, relu, out);
-    }
-}
-
-/// The tail of [`linear_rq_i8_fast`] on dots already formed: `out[o] = rq[o].apply_i8(acc[o] +
-/// bias[o], relu)` in its order (`acc.len() = out.len()`).
-fn requant_dots(acc: &[i32], bias: Option<&[i32]>, rq: &[Requant], relu: bool, out: &mut [i8]) {
-    let n = out.len();
-    let rq = &rq[..n];
-    match bias {
-        Some(b) => {
-            for (((o, &a), &bias), r) in out.iter_mut().zip(acc).zip(&b[..n]).zip(rq) {
-                *o = r.apply_i8(a + bias, relu);
+        let rq = &rq[..n];
+        match bias {
+            Some(b) => {
+                for (((o, &a), &bias), r) in out.iter_mut().zip(acc.iter()).zip(&b[..n]).zip(rq) {
+                    *o = r.apply_i8(a + bias, relu);
+                }
             }
-        }
-        None => {
-            for ((o, &a), r) in out.iter_mut().zip(acc).zip(rq) {
-                *o = r.apply_i8(a, relu);
+            None => {
+                for ((o, &a), r) in out.iter_mut().zip(acc.iter()).zip(rq) {
+                    *o = r.apply_i8(a, relu);
+                }
             }
         }
     }
