@@ -79,17 +79,107 @@ pub fn carve<'b, T, const N: usize>(
     Ok(out.map(|o| o.unwrap_or_default()))
 }
 
-/// Viewing aligned bytes as f32 (`bytemuck`'s checked casts: alignment and length).
+/// A region of a matcher's word arena: the words of one byte [`Span`] of the plan (its length
+/// rounded up to whole words), viewed as the type its stage wants. Every view is infallible
+/// (`bytemuck`'s `must_cast`: the word arena's alignment covers every element type, checked
+/// when the matcher was made) and is `bytes` long, rounded down to whole elements.
+pub struct Region<'b> {
+    words: &'b mut [u32],
+    bytes: usize,
+}
+
+impl<'b> Region<'b> {
+    /// The region again, for a view that ends before the next one (`&mut` borrow of `self`).
+    pub fn reborrow(&mut self) -> Region<'_> {
+        Region {
+            words: &mut *self.words,
+            bytes: self.bytes,
+        }
+    }
+
+    /// The region's bytes.
+    pub fn u8(self) -> &'b mut [u8] {
+        let b: &'b mut [u8] = bytemuck::must_cast_slice_mut(self.words);
+        let n = self.bytes.min(b.len());
+        b.split_at_mut(n).0
+    }
+
+    /// The region as int8.
+    pub fn i8(self) -> &'b mut [i8] {
+        bytemuck::must_cast_slice_mut(self.u8())
+    }
+
+    /// The region as u16.
+    pub fn u16(self) -> &'b mut [u16] {
+        let n = self.bytes / 2;
+        let h: &'b mut [u16] = bytemuck::must_cast_slice_mut(self.words);
+        let n = n.min(h.len());
+        h.split_at_mut(n).0
+    }
+
+    /// The region's whole words (all of its span: the plan's offsets are 16-aligned).
+    pub fn words(self) -> &'b mut [u32] {
+        self.words
+    }
+
+    /// The region as i32.
+    pub fn i32(self) -> &'b mut [i32] {
+        bytemuck::must_cast_slice_mut(self.f32_words())
+    }
+
+    /// The region as f32.
+    pub fn f32(self) -> &'b mut [f32] {
+        bytemuck::must_cast_slice_mut(self.f32_words())
+    }
+
+    /// The whole words of `bytes`.
+    fn f32_words(self) -> &'b mut [u32] {
+        let n = (self.bytes / 4).min(self.words.len());
+        self.words.split_at_mut(n).0
+    }
+
+    /// The region as coarse records.
+    pub fn coarse(self) -> &'b mut [crate::pipeline::coarse_matching::CoarseMatch] {
+        self.records::<_, 7>()
+    }
+
+    /// The region as [`Match`](crate::pipeline::Match) records.
+    pub fn matches(self) -> &'b mut [crate::pipeline::Match] {
+        self.records::<_, 8>()
+    }
+
+    /// The region as records of `K` words (`T` is `K` words of plain data: `must_cast` checks
+    /// the size and alignment at compile time).
+    fn records<T: bytemuck::Pod, const K: usize>(self) -> &'b mut [T] {
+        let n = self.bytes / (4 * K);
+        let (chunks, _) = self.f32_words().as_chunks_mut::<K>();
+        let n = n.min(chunks.len());
+        bytemuck::must_cast_slice_mut::<[u32; K], T>(chunks.split_at_mut(n).0)
+    }
+}
+
+/// Disjoint [`Region`]s of `N` byte spans of a word arena, in the order given (the plan's
+/// offsets are 16-aligned, `QuantPlan`'s tests hold every size to it). Errors as [`carve`].
+pub fn carve_regions<'b, const N: usize>(
+    arena: &'b mut [u32],
+    spans: [Span; N],
+) -> Result<[Region<'b>; N], Error> {
+    let words = spans.map(|s| Span {
+        off: s.off / 4,
+        len: s.len.div_ceil(4),
+    });
+    let mut lens = spans.iter().map(|s| s.len);
+    Ok(carve(arena, words)?.map(|words| Region {
+        words,
+        bytes: lens.next().unwrap_or(0),
+    }))
+}
+
+/// Viewing aligned blob bytes as f32 (`bytemuck`'s checked cast: alignment and length).
 pub mod cast {
     /// `bytes` as f32 if it is 4-byte aligned and a multiple of 4 bytes long.
     pub fn f32_slice(bytes: &[u8]) -> Option<&[f32]> {
         bytemuck::try_cast_slice(bytes).ok()
-    }
-
-    /// `bytes` as mutable f32 if it is 4-byte aligned (the length is rounded down to 4 bytes).
-    pub fn f32_slice_mut(bytes: &mut [u8]) -> Option<&mut [f32]> {
-        let n = bytes.len() / 4 * 4;
-        bytemuck::try_cast_slice_mut(&mut bytes[..n]).ok()
     }
 }
 
@@ -117,6 +207,34 @@ mod tests {
         assert_eq!(arena_bytes(&Config::TINY, 321, 240), 0);
         assert_eq!(arena_bytes(&Config::TINY, 16, 240), 0);
         assert_eq!(arena_bytes(&Config::TINY, 0, 0), 0);
+    }
+
+    #[test]
+    fn regions_are_their_spans_bytes() {
+        let mut words = [0u32; 8];
+        let spans = [Span::at(16, 10), Span::at(0, 16)];
+        let [a, b] = carve_regions(&mut words, spans).unwrap();
+        a.u8().copy_from_slice(&[1, 2, 3, 4, 5, 6, 7, 8, 9, 10]);
+        b.i32().copy_from_slice(&[-1, -2, -3, -4]);
+        let [mut a, b] = carve_regions(&mut words, spans).unwrap();
+        // Lengths rounded down to whole elements of the 10 bytes.
+        assert_eq!(a.reborrow().i8().len(), 10);
+        assert_eq!(
+            a.reborrow().u16(),
+            &[0x0201, 0x0403, 0x0605, 0x0807, 0x0a09]
+        );
+        assert_eq!(a.reborrow().i32().len(), 2);
+        assert_eq!(a.words().len(), 3);
+        assert_eq!(b.f32().len(), 4);
+        assert_eq!(
+            words[..4],
+            [-1i32 as u32, -2i32 as u32, -3i32 as u32, -4i32 as u32]
+        );
+        let [m] = carve_regions(&mut words, [Span::at(0, 32)]).unwrap();
+        assert_eq!(m.matches().len(), 1);
+        let [c] = carve_regions(&mut words, [Span::at(0, 30)]).unwrap();
+        assert_eq!(c.coarse().len(), 1);
+        assert!(carve_regions(&mut words, [Span::at(16, 20)]).is_err());
     }
 
     #[test]

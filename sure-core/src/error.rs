@@ -158,6 +158,8 @@ pub enum Error {
     NoKeyframe,
     /// The output slice cannot hold all filtered matches.
     OutputTooSmall { needed: usize, got: usize },
+    /// A caller's scratch slice is shorter than the call needs (in elements).
+    ScratchTooSmall { needed: usize, got: usize },
     /// An internal invariant failed; please report it (it is never expected).
     Internal { code: u32 },
 }
@@ -214,6 +216,9 @@ impl fmt::Display for Error {
             NoKeyframe => write!(f, "no keyframe set"),
             OutputTooSmall { needed, got } => {
                 write!(f, "output holds {got} matches, {needed} needed")
+            }
+            ScratchTooSmall { needed, got } => {
+                write!(f, "scratch holds {got} values, {needed} needed")
             }
             Internal { code } => write!(f, "internal error {code} (a bug in sure-core)"),
         }

@@ -13,7 +13,8 @@ use crate::pipeline::trace::{Trace, TraceData};
 use crate::pipeline::{Match, Refinement};
 
 /// Writes the kept matches of the first `n` records of `coarse` to `out` and returns how many.
-/// `w8` is the coarse grid width (cell index -> pixel centre).
+/// `w8` is the coarse grid width (cell index -> pixel centre). `ScratchTooSmall` when `coarse`
+/// or `sort_tmp` holds fewer than `n`, `OutputTooSmall` when `out` cannot hold the kept ones.
 #[allow(clippy::too_many_arguments)]
 pub fn filter(
     coarse: &[CoarseMatch],
@@ -25,10 +26,16 @@ pub fn filter(
     out: &mut [Match],
     tr: &mut impl Trace,
 ) -> Result<usize, Error> {
+    let coarse = coarse.get(..n).ok_or(Error::ScratchTooSmall {
+        needed: n,
+        got: coarse.len(),
+    })?;
     if sort_tmp.len() < n {
-        return Err(Error::Internal { code: 50 });
+        return Err(Error::ScratchTooSmall {
+            needed: n,
+            got: sort_tmp.len(),
+        });
     }
-    let coarse = &coarse[..n];
     let finite = |r: &CoarseMatch| r.u_a.is_finite() && r.u_e.is_finite();
     let threshold = |get: fn(&CoarseMatch) -> f32, q: f64, tmp: &mut [f32]| {
         let mut m = 0;
@@ -84,7 +91,7 @@ pub fn filter(
 
 /// The thresholds of the filter on finished matches: `(quantile(aleatoric, qa),
 /// quantile(epistemic, qe))` over the matches with finite uncertainties (infinite when there
-/// are none). `scratch` must hold `matches.len()` values (`Internal` otherwise).
+/// are none). `scratch` must hold `matches.len()` values (`ScratchTooSmall` otherwise).
 pub fn thresholds(
     matches: &[Match],
     qa: f64,
@@ -92,7 +99,10 @@ pub fn thresholds(
     scratch: &mut [f32],
 ) -> Result<(f64, f64), Error> {
     if scratch.len() < matches.len() {
-        return Err(Error::Internal { code: 51 });
+        return Err(Error::ScratchTooSmall {
+            needed: matches.len(),
+            got: scratch.len(),
+        });
     }
     let mut threshold = |get: fn(&Match) -> f32, q: f64| {
         let mut k = 0;
@@ -122,7 +132,7 @@ fn finite(m: &Match) -> bool {
 /// finite ones, and returns how many. This is the filter on the **final** uncertainty, run
 /// after [`crate::refine::refine_matches`] has given the refined points their own
 /// (the matcher's own filter is then switched off with `set_quantiles(1.0, 1.0)`). `scratch`
-/// must hold `matches.len()` values (`Internal` otherwise).
+/// must hold `matches.len()` values (`ScratchTooSmall` otherwise).
 pub fn filter_matches(
     matches: &mut [Match],
     qa: f64,
@@ -210,7 +220,13 @@ mod tests {
             }
         }
         let mut ms = [Match::default(); 3];
-        assert!(filter_matches(&mut ms, 0.9, 0.9, &mut [0.0; 2]).is_err());
+        assert_eq!(
+            filter_matches(&mut ms, 0.9, 0.9, &mut [0.0; 2]),
+            Err(Error::ScratchTooSmall {
+                needed: ms.len(),
+                got: 2
+            })
+        );
     }
 
     #[test]

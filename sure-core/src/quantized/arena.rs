@@ -293,31 +293,15 @@ pub const fn quant_arena_bytes(cfg: &Config, width: usize, height: usize, int8: 
     }
 }
 
-/// Typed views of blob bytes and arena bytes (`bytemuck`'s checked casts: alignment and
-/// length; every type here is plain old data).
+/// Typed views of blob bytes (`bytemuck`'s checked casts: alignment and length; every type
+/// here is plain old data). The arena's views are [`crate::arena::Region`]'s.
 pub mod cast {
     use super::Requant;
     use half::f16;
 
-    /// `bytes` rounded down to a multiple of `T`'s size, as mutable `T`, if aligned.
-    fn prefix_mut<T: bytemuck::Pod>(bytes: &mut [u8]) -> Option<&mut [T]> {
-        let n = bytes.len() / core::mem::size_of::<T>() * core::mem::size_of::<T>();
-        bytemuck::try_cast_slice_mut(&mut bytes[..n]).ok()
-    }
-
     /// `bytes` as int8.
     pub fn i8_slice(bytes: &[u8]) -> &[i8] {
         bytemuck::cast_slice(bytes)
-    }
-
-    /// `bytes` as mutable int8.
-    pub fn i8_slice_mut(bytes: &mut [u8]) -> &mut [i8] {
-        bytemuck::cast_slice_mut(bytes)
-    }
-
-    /// `bytes` as mutable u16 (the length is rounded down), if 2-byte aligned.
-    pub fn u16_slice_mut(bytes: &mut [u8]) -> Option<&mut [u16]> {
-        prefix_mut(bytes)
     }
 
     /// `bytes` as i32 if 4-byte aligned and a multiple of 4 long.
@@ -325,27 +309,9 @@ pub mod cast {
         bytemuck::try_cast_slice(bytes).ok()
     }
 
-    /// `bytes` as mutable i32 (the length is rounded down), if 4-byte aligned.
-    pub fn i32_slice_mut(bytes: &mut [u8]) -> Option<&mut [i32]> {
-        prefix_mut(bytes)
-    }
-
     /// `bytes` as f16 if 2-byte aligned and of even length.
     pub fn f16_slice(bytes: &[u8]) -> Option<&[f16]> {
         bytemuck::try_cast_slice(bytes).ok()
-    }
-
-    /// `bytes` as mutable coarse records (the length is rounded down), if 4-byte aligned.
-    pub fn coarse_slice_mut(
-        bytes: &mut [u8],
-    ) -> Option<&mut [crate::pipeline::coarse_matching::CoarseMatch]> {
-        prefix_mut(bytes)
-    }
-
-    /// `bytes` as mutable [`Match`](crate::pipeline::Match) records (the length is rounded
-    /// down), if 4-byte aligned.
-    pub fn match_slice_mut(bytes: &mut [u8]) -> Option<&mut [crate::pipeline::Match]> {
-        prefix_mut(bytes)
     }
 
     /// `bytes` as requantization pairs, if 4-byte aligned, a multiple of 8 long and every
@@ -367,6 +333,80 @@ pub mod cast {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Every span of the plan.
+    fn spans(p: &QuantPlan) -> [Span; 35] {
+        [
+            p.feat8[0],
+            p.feat8[1],
+            p.fine[0],
+            p.fine[1],
+            p.key_pixels,
+            p.rings,
+            p.last_row,
+            p.cols,
+            p.fusion_w,
+            p.p2acc,
+            p.p4acc,
+            p.p2,
+            p.p4,
+            p.tmp,
+            p.q,
+            p.k,
+            p.v,
+            p.stage,
+            p.msg,
+            p.acc,
+            p.scores,
+            p.probs,
+            p.tok,
+            p.tok_acc,
+            p.tok_scale,
+            p.mproj,
+            p.stats,
+            p.coarse,
+            p.head_tmp,
+            p.head_f32,
+            p.sort_tmp,
+            p.key_copy,
+            p.matches,
+            Span {
+                off: 0,
+                len: p.total,
+            },
+            Span {
+                off: p.total,
+                len: 0,
+            },
+        ]
+    }
+
+    #[test]
+    fn every_span_is_16_aligned_and_inside() {
+        // The word arena's regions (`crate::arena::carve_regions`) take `off / 4`: every
+        // offset must be a multiple of 4 bytes (the plan keeps 16), and the words of every
+        // span, rounded up, must end inside the arena (a multiple of 16 bytes).
+        for (w, h) in [
+            (24, 24),
+            (160, 120),
+            (320, 240),
+            (328, 248),
+            (640, 480),
+            (1000, 8),
+        ] {
+            for act in [1, 4] {
+                let Ok(p) = QuantPlan::new(&Config::TINY, w, h, act) else {
+                    assert_eq!((w, h), (1000, 8));
+                    continue;
+                };
+                assert_eq!(p.total % 16, 0);
+                for s in spans(&p) {
+                    assert_eq!(s.off % 16, 0, "{w}x{h} act {act}: {s:?}");
+                    assert!(s.off + s.len.div_ceil(4) * 4 <= p.total, "{w}x{h}: {s:?}");
+                }
+            }
+        }
+    }
 
     #[test]
     fn documented_sizes() {

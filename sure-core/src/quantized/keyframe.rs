@@ -16,12 +16,10 @@
 //! A [`Trace`] is told when each stage begins, which is how firmware counts instructions per
 //! stage.
 
-use super::{carve, int8_rest, int8_side, Error, Net, QuantMatcher};
-use crate::arena::cast as fcast;
+use super::{carve_regions, int8_rest, int8_side, Error, Net, QuantMatcher};
 use crate::pipeline::filter::{filter, filter_matches};
 use crate::pipeline::trace::{Stage, Trace};
 use crate::pipeline::{Frame, Match};
-use crate::quantized::arena::cast;
 use crate::refine::{self, refine_matches, RefineParams, RefineStats};
 
 impl<'m, 'a> QuantMatcher<'m, 'a> {
@@ -36,16 +34,15 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
         self.has_keyframe = false;
         let p = self.plan;
         match &self.net {
-            Net::Unresolved => return Err(Error::Internal { code: 107 }),
             #[cfg(feature = "f32")]
             Net::F32(net) => super::float_side(net, &p, self.arena, 0, k, tr)?,
             #[cfg(feature = "f16")]
             Net::F16(net) => super::float_side(net, &p, self.arena, 0, k, tr)?,
             Net::I8(net) => int8_side(net, &p, self.arena, 0, k, tr)?,
         }
-        let [pixels] = carve(self.arena, [self.plan.key_pixels])?;
+        let [pixels] = carve_regions(self.arena, [self.plan.key_pixels])?;
         let w = k.width;
-        for (y, dst) in pixels.chunks_exact_mut(w).enumerate() {
+        for (y, dst) in pixels.u8().chunks_exact_mut(w).enumerate() {
             dst.copy_from_slice(k.row(y));
         }
         tr.stage(Stage::Done);
@@ -103,23 +100,24 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
         let n = self.collect(n, 1.0, 1.0)?;
         tr.stage(Stage::Refine);
         let p = self.plan;
-        let [pixels, sort_tmp, matches] = carve(self.arena, [p.key_pixels, p.sort_tmp, p.matches])?;
-        let key = Frame::new(pixels, p.width, p.height);
-        let matches = cast::match_slice_mut(matches).ok_or(Error::Internal { code: 106 })?;
-        let matches = matches.get_mut(..n).ok_or(Error::Internal { code: 109 })?;
+        let [pixels, sort_tmp, matches] =
+            carve_regions(self.arena, [p.key_pixels, p.sort_tmp, p.matches])?;
+        let key = Frame::new(pixels.u8(), p.width, p.height);
+        let matches = matches.matches();
+        // `n` is at most `n8`, the region's records (`collect`).
+        let matches = matches.split_at_mut(n.min(matches.len())).0;
         let stats = refine_matches(&key, f, matches, params)?;
         tr.stage(Stage::Filter);
-        let sort_tmp = fcast::f32_slice_mut(sort_tmp).ok_or(Error::Internal { code: 102 })?;
-        let kept = filter_matches(matches, self.quantile_a, self.quantile_e, sort_tmp)?;
+        let kept = filter_matches(matches, self.quantile_a, self.quantile_e, sort_tmp.f32())?;
         tr.stage(Stage::Done);
         Ok((self.arena_matches(kept)?, stats))
     }
 
     /// The first `n` matches of the arena's `matches` region.
     fn arena_matches(&mut self, n: usize) -> Result<&[Match], Error> {
-        let [matches] = carve(self.arena, [self.plan.matches])?;
-        let matches = cast::match_slice_mut(matches).ok_or(Error::Internal { code: 106 })?;
-        matches.get(..n).ok_or(Error::Internal { code: 109 })
+        let [matches] = carve_regions(self.arena, [self.plan.matches])?;
+        let matches = matches.matches();
+        Ok(matches.split_at_mut(n.min(matches.len())).0)
     }
 
     /// The network on `f` against the keyframe; returns the number of coarse matches (head
@@ -130,13 +128,15 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
             return Err(Error::NoKeyframe);
         }
         let p = self.plan;
-        let copy_key = |arena: &mut [u8]| -> Result<(), Error> {
-            let [key, copy] = carve(arena, [p.feat8[0], p.key_copy])?;
-            copy.copy_from_slice(key);
+        let copy_key = |arena: &mut [u32]| -> Result<(), Error> {
+            let [key, copy] = carve_regions(arena, [p.feat8[0], p.key_copy])?;
+            // The same length (`n8 d` activations): the plan makes both.
+            let (key, copy) = (key.words(), copy.words());
+            let n = key.len().min(copy.len());
+            copy[..n].copy_from_slice(&key[..n]);
             Ok(())
         };
         match &self.net {
-            Net::Unresolved => Err(Error::Internal { code: 107 }),
             #[cfg(feature = "f32")]
             Net::F32(net) => {
                 super::float_side(net, &p, self.arena, 1, f, tr)?;
@@ -161,10 +161,17 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
     /// `matches` region; returns how many were kept.
     fn collect(&mut self, n: usize, qa: f64, qe: f64) -> Result<usize, Error> {
         let p = self.plan;
-        let [coarse, sort_tmp, matches] = carve(self.arena, [p.coarse, p.sort_tmp, p.matches])?;
-        let coarse = super::coarse_view(coarse)?;
-        let sort_tmp = fcast::f32_slice_mut(sort_tmp).ok_or(Error::Internal { code: 102 })?;
-        let matches = cast::match_slice_mut(matches).ok_or(Error::Internal { code: 106 })?;
-        filter(coarse, n, p.w8, qa, qe, sort_tmp, matches, &mut ())
+        let [coarse, sort_tmp, matches] =
+            carve_regions(self.arena, [p.coarse, p.sort_tmp, p.matches])?;
+        filter(
+            coarse.coarse(),
+            n,
+            p.w8,
+            qa,
+            qe,
+            sort_tmp.f32(),
+            matches.matches(),
+            &mut (),
+        )
     }
 }

@@ -34,14 +34,13 @@ mod weights;
 
 use half::f16;
 
-use crate::arena::carve;
-use crate::arena::cast as fcast;
+use crate::arena::carve_regions;
 use crate::blob::{DType, Model, TensorKey, TensorKind};
 use crate::config::{FineInput, HeadAct, InputMode, MatchMode};
 use crate::error::{BlobError, Error};
 pub use crate::pipeline::trace::{Stage, Trace};
 use crate::pipeline::{filter::filter, CoarseThreshold, Frame, Match};
-use arena::{cast, Span};
+use arena::Span;
 pub use arena::{quant_arena_bytes, QuantPlan};
 pub use sites::Site;
 pub use weights::FloatWeight;
@@ -94,8 +93,6 @@ const NOT_BUILT: Error = Error::Unsupported {
 /// that much stack again.
 #[allow(clippy::large_enum_variant)]
 enum Net<'m> {
-    /// Not resolved (only while [`QuantMatcher::new_in`] runs).
-    Unresolved,
     #[cfg(feature = "f32")]
     F32(FloatNet<'m, f32>),
     #[cfg(feature = "f16")]
@@ -137,6 +134,8 @@ impl<'m> Int8Net<'m> {
 impl<'m> Net<'m> {
     /// Resolves the network of `precision` for `width x height` frames into `self`, in place,
     /// part by part (no temporary of the network's size).
+    // An int8-only build (the firmware's) has one variant: its `if let`s always match.
+    #[allow(irrefutable_let_patterns)]
     fn resolve(
         &mut self,
         r: &Resolver<'_, 'm>,
@@ -152,31 +151,31 @@ impl<'m> Net<'m> {
             #[cfg(feature = "f32")]
             Precision::F32 => {
                 *self = Net::F32(FloatNet::EMPTY);
-                match self {
-                    Net::F32(net) => net.init(r, width, height)?,
-                    _ => return Err(Error::Internal { code: 107 }),
+                if let Net::F32(net) = self {
+                    net.init(r, width, height)?;
                 }
             }
             #[cfg(feature = "f16")]
             Precision::F16 => {
                 *self = Net::F16(FloatNet::EMPTY);
-                match self {
-                    Net::F16(net) => net.init(r, width, height)?,
-                    _ => return Err(Error::Internal { code: 107 }),
+                if let Net::F16(net) = self {
+                    net.init(r, width, height)?;
                 }
             }
             Precision::I8 => {
                 let cfg = r.model.config();
                 let scales = r.act_scales()?;
-                *self = Net::I8(Int8Net::empty());
-                let Net::I8(net) = self else {
-                    return Err(Error::Internal { code: 107 });
-                };
-                net.backbone.init(r, width, height)?;
-                net.fusion = fusion::Int8Fusion::new(r)?;
-                net.attention.init(r, scales)?;
-                net.matching = coarse_matching::Int8Matching::new(cfg, scales);
-                net.head = evidential_head::Int8Head::new(r, scales)?;
+                // `new_in` made `self` an empty int8 network (an f32 or f16 one is replaced).
+                if !matches!(self, Net::I8(_)) {
+                    *self = Net::I8(Int8Net::empty());
+                }
+                if let Net::I8(net) = self {
+                    net.backbone.init(r, width, height)?;
+                    net.fusion = fusion::Int8Fusion::new(r)?;
+                    net.attention.init(r, scales)?;
+                    net.matching = coarse_matching::Int8Matching::new(cfg, scales);
+                    net.head = evidential_head::Int8Head::new(r, scales)?;
+                }
             }
         }
         Ok(())
@@ -205,7 +204,8 @@ impl<'m, W: FloatWeight> FloatNet<'m, W> {
 /// The quantized (int8 / f16) matcher, also running f32 blobs through the same stages.
 pub struct QuantMatcher<'m, 'a> {
     plan: QuantPlan,
-    arena: &'a mut [u8],
+    /// The arena as words (4-byte aligned, checked in `new`), carved by the plan's byte spans.
+    arena: &'a mut [u32],
     net: Net<'m>,
     precision: Precision,
     matching: crate::pipeline::coarse_matching::CoarseMatching,
@@ -244,10 +244,14 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
         *slot = None;
         let (plan, precision) = check_setup(model, arena, width, height)?;
         let cfg = model.config();
+        let address_mod_4 = arena.as_ptr() as usize % 4;
+        let arena = bytemuck::try_cast_slice_mut(&mut arena[..plan.bytes()])
+            .map_err(|_| Error::ArenaMisaligned { address_mod_4 })?;
         *slot = Some(QuantMatcher {
             plan,
-            arena: &mut arena[..plan.bytes()],
-            net: Net::Unresolved,
+            arena,
+            // Replaced by `resolve` (an unresolved network never leaves `new_in`).
+            net: Net::I8(Int8Net::empty()),
             precision,
             matching: crate::pipeline::coarse_matching::CoarseMatching::new(cfg),
             quantile_a: cfg.quantile_a,
@@ -310,6 +314,7 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
 
     /// The coarse threshold, as [`crate::pipeline::Matcher::set_coarse_threshold`] (every
     /// precision). `Unsupported` unless [`CoarseThreshold::check`] passes.
+    #[allow(irrefutable_let_patterns)] // one variant in an int8-only build
     pub fn set_coarse_threshold(&mut self, threshold: CoarseThreshold) -> Result<(), Error> {
         let threshold = threshold.check()?;
         self.matching.set_threshold(threshold);
@@ -351,7 +356,6 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
         check_frame(b, &self.plan)?;
         self.has_keyframe = false;
         let n = match &self.net {
-            Net::Unresolved => return Err(Error::Internal { code: 107 }),
             #[cfg(feature = "f32")]
             Net::F32(net) => run_float(net, &self.plan, self.arena, &self.matching, a, b, tr)?,
             #[cfg(feature = "f16")]
@@ -360,9 +364,9 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
         };
         tr.stage(Stage::Filter);
         let p = self.plan;
-        let [coarse, sort_tmp] = carve(self.arena, [p.coarse, p.sort_tmp])?;
-        let coarse = coarse_view(coarse)?;
-        let sort_tmp = fcast::f32_slice_mut(sort_tmp).ok_or(Error::Internal { code: 102 })?;
+        let [coarse, sort_tmp] = carve_regions(self.arena, [p.coarse, p.sort_tmp])?;
+        let coarse = coarse.coarse();
+        let sort_tmp = sort_tmp.f32();
         let kept = filter(
             coarse,
             n,
@@ -480,27 +484,13 @@ fn check_frame(f: &Frame<'_>, p: &QuantPlan) -> Result<(), Error> {
     f.check(p.width, p.height)
 }
 
-fn f32_view(b: &mut [u8]) -> Result<&mut [f32], Error> {
-    fcast::f32_slice_mut(b).ok_or(Error::Internal { code: 103 })
-}
-
-fn coarse_view(
-    b: &mut [u8],
-) -> Result<&mut [crate::pipeline::coarse_matching::CoarseMatch], Error> {
-    cast::coarse_slice_mut(b).ok_or(Error::Internal { code: 102 })
-}
-
-fn i32_view(b: &mut [u8]) -> Result<&mut [i32], Error> {
-    cast::i32_slice_mut(b).ok_or(Error::Internal { code: 104 })
-}
-
 /// Backbone, fusion, attention, matching and head of a float model; returns the number of
 /// coarse matches (in the `coarse` records, head outputs filled).
 #[cfg(any(feature = "f32", feature = "f16"))]
 fn run_float<W: FloatWeight>(
     net: &FloatNet<'_, W>,
     p: &QuantPlan,
-    arena: &mut [u8],
+    arena: &mut [u32],
     matching: &crate::pipeline::coarse_matching::CoarseMatching,
     a: &Frame<'_>,
     b: &Frame<'_>,
@@ -516,12 +506,12 @@ fn run_float<W: FloatWeight>(
 fn float_side<W: FloatWeight>(
     net: &FloatNet<'_, W>,
     p: &QuantPlan,
-    arena: &mut [u8],
+    arena: &mut [u32],
     side: usize,
     frame: &Frame<'_>,
     tr: &mut impl Trace,
 ) -> Result<(), Error> {
-    let [feat8, fine, rings, last, p2, p4, tmp] = carve(
+    let [feat8, fine, rings, last, p2, p4, tmp] = carve_regions(
         arena,
         [
             p.feat8[side],
@@ -533,25 +523,10 @@ fn float_side<W: FloatWeight>(
             p.tmp,
         ],
     )?;
-    let (feat8, fine, p2, p4, tmp) = (
-        f32_view(feat8)?,
-        f32_view(fine)?,
-        f32_view(p2)?,
-        f32_view(p4)?,
-        f32_view(tmp)?,
-    );
+    let (feat8, fine, p2, p4, tmp) = (feat8.f32(), fine.f32(), p2.f32(), p4.f32(), tmp.f32());
     tr.stage(Stage::Backbone);
-    net.backbone.run(
-        frame,
-        side,
-        f32_view(rings)?,
-        f32_view(last)?,
-        tmp,
-        feat8,
-        p2,
-        p4,
-        tr,
-    )?;
+    net.backbone
+        .run(frame, side, rings.f32(), last.f32(), tmp, feat8, p2, p4, tr)?;
     tr.stage(Stage::Fusion);
     net.fusion
         .run(p2, p4, feat8, fine, tmp, (p.h8, p.w8, side), tr);
@@ -564,51 +539,42 @@ fn float_side<W: FloatWeight>(
 fn float_rest<W: FloatWeight>(
     net: &FloatNet<'_, W>,
     p: &QuantPlan,
-    arena: &mut [u8],
+    arena: &mut [u32],
     matching: &crate::pipeline::coarse_matching::CoarseMatching,
     xa: Span,
     tr: &mut impl Trace,
 ) -> Result<usize, Error> {
     tr.stage(Stage::CoarseAttention);
     {
-        let [xa, xb, q, k, v, stage, msg, scores, tok] = carve(
+        let [xa, xb, q, k, v, stage, msg, scores, tok] = carve_regions(
             arena,
             [
                 xa, p.feat8[1], p.q, p.k, p.v, p.stage, p.msg, p.scores, p.tok,
             ],
         )?;
         let mut s = coarse_attention::FloatScratch {
-            q: f32_view(q)?,
-            k: f32_view(k)?,
-            v: f32_view(v)?,
-            stage: f32_view(stage)?,
-            msg: f32_view(msg)?,
-            scores: f32_view(scores)?,
-            tok: f32_view(tok)?,
+            q: q.f32(),
+            k: k.f32(),
+            v: v.f32(),
+            stage: stage.f32(),
+            msg: msg.f32(),
+            scores: scores.f32(),
+            tok: tok.f32(),
         };
         net.attention
-            .run(f32_view(xa)?, f32_view(xb)?, p.h8, p.w8, &mut s, tr);
+            .run(xa.f32(), xb.f32(), p.h8, p.w8, &mut s, tr);
     }
     tr.stage(Stage::CoarseMatching);
-    let [xa, xb, fa, fb, stats, coarse, head] = carve(
+    let [xa, xb, fa, fb, stats, coarse, head] = carve_regions(
         arena,
         [
             xa, p.feat8[1], p.fine[0], p.fine[1], p.stats, p.coarse, p.head_f32,
         ],
     )?;
-    let coarse = coarse_view(coarse)?;
-    let n = matching.run(
-        f32_view(xa)?,
-        f32_view(xb)?,
-        p.h8,
-        p.w8,
-        f32_view(stats)?,
-        coarse,
-        tr,
-    )?;
+    let coarse = coarse.coarse();
+    let n = matching.run(xa.f32(), xb.f32(), p.h8, p.w8, stats.f32(), coarse, tr)?;
     tr.stage(Stage::EvidentialHead);
-    net.head
-        .run(f32_view(fa)?, f32_view(fb)?, coarse, n, f32_view(head)?, tr);
+    net.head.run(fa.f32(), fb.f32(), coarse, n, head.f32(), tr);
     Ok(n)
 }
 
@@ -616,7 +582,7 @@ fn float_rest<W: FloatWeight>(
 fn run_int8(
     net: &Int8Net<'_>,
     p: &QuantPlan,
-    arena: &mut [u8],
+    arena: &mut [u32],
     a: &Frame<'_>,
     b: &Frame<'_>,
     tr: &mut impl Trace,
@@ -630,13 +596,13 @@ fn run_int8(
 fn int8_side(
     net: &Int8Net<'_>,
     p: &QuantPlan,
-    arena: &mut [u8],
+    arena: &mut [u32],
     side: usize,
     frame: &Frame<'_>,
     tr: &mut impl Trace,
 ) -> Result<(), Error> {
     {
-        let [feat8, rings, last, cols, p2acc, p4acc, p2, p4] = carve(
+        let [feat8, rings, last, cols, p2acc, p4acc, p2, p4] = carve_regions(
             arena,
             [
                 p.feat8[side],
@@ -652,32 +618,32 @@ fn int8_side(
         tr.stage(Stage::Backbone);
         net.backbone.run(
             frame,
-            cast::i8_slice_mut(rings),
-            cast::i8_slice_mut(last),
-            cast::i8_slice_mut(cols),
-            cast::i8_slice_mut(feat8),
-            i32_view(p2acc)?,
-            i32_view(p4acc)?,
-            cast::i8_slice_mut(p2),
-            cast::i8_slice_mut(p4),
+            rings.i8(),
+            last.i8(),
+            cols.i8(),
+            feat8.i8(),
+            p2acc.i32(),
+            p4acc.i32(),
+            p2.i8(),
+            p4.i8(),
         )?;
     }
     // The backbone's scratch is dead: the fusion's unpacked rows go over it.
-    let [feat8, fine, fusion_w, p2, p4, tmp] = carve(
+    let [feat8, fine, fusion_w, p2, p4, tmp] = carve_regions(
         arena,
         [p.feat8[side], p.fine[side], p.fusion_w, p.p2, p.p4, p.tmp],
     )?;
     tr.stage(Stage::Fusion);
     net.fusion.run(
-        cast::i8_slice_mut(p2),
-        cast::i8_slice_mut(p4),
-        cast::i8_slice_mut(feat8),
-        cast::i8_slice_mut(fine),
-        cast::i8_slice_mut(tmp),
+        p2.i8(),
+        p4.i8(),
+        feat8.i8(),
+        fine.i8(),
+        tmp.i8(),
         p.n8,
         // The aligned words of the span (all of it: the plan's offsets are 16-aligned); a
         // shorter view would only leave layers unprepared.
-        bytemuck::pod_align_to_mut::<u8, u32>(fusion_w).1,
+        fusion_w.words(),
     );
     Ok(())
 }
@@ -687,13 +653,13 @@ fn int8_side(
 fn int8_rest(
     net: &Int8Net<'_>,
     p: &QuantPlan,
-    arena: &mut [u8],
+    arena: &mut [u32],
     xa: Span,
     tr: &mut impl Trace,
 ) -> Result<usize, Error> {
     {
         let [xa, xb, q, k, v, stage, msg, acc, scores, probs, tok, tok_acc, tok_scale, mproj] =
-            carve(
+            carve_regions(
                 arena,
                 [
                     xa,
@@ -713,57 +679,48 @@ fn int8_rest(
                 ],
             )?;
         let mut s = coarse_attention::Int8Scratch {
-            q: cast::i8_slice_mut(q),
-            k: cast::i8_slice_mut(k),
-            v: cast::i8_slice_mut(v),
-            stage: cast::i8_slice_mut(stage),
-            msg: cast::i8_slice_mut(msg),
-            acc: i32_view(acc)?,
-            scores: i32_view(scores)?,
-            probs: cast::u16_slice_mut(probs).ok_or(Error::Internal { code: 105 })?,
-            tok: cast::i8_slice_mut(tok),
-            tok_acc: i32_view(tok_acc)?,
-            tok_scale: f32_view(tok_scale)?,
-            mproj: i32_view(mproj)?,
+            q: q.i8(),
+            k: k.i8(),
+            v: v.i8(),
+            stage: stage.i8(),
+            msg: msg.i8(),
+            acc: acc.i32(),
+            scores: scores.i32(),
+            probs: probs.u16(),
+            tok: tok.i8(),
+            tok_acc: tok_acc.i32(),
+            tok_scale: tok_scale.f32(),
+            mproj: mproj.i32(),
         };
         tr.stage(Stage::CoarseAttention);
-        net.attention.run(
-            cast::i8_slice_mut(xa),
-            cast::i8_slice_mut(xb),
-            p.h8,
-            p.w8,
-            &mut s,
-        );
+        net.attention.run(xa.i8(), xb.i8(), p.h8, p.w8, &mut s);
     }
     tr.stage(Stage::CoarseMatching);
     {
-        let [xa, xb, stats] = carve(arena, [xa, p.feat8[1], p.stats])?;
-        net.matching.scores(
-            cast::i8_slice(xa),
-            cast::i8_slice(xb),
-            p.n8,
-            f32_view(stats)?,
-        )?;
+        let [xa, xb, stats] = carve_regions(arena, [xa, p.feat8[1], p.stats])?;
+        net.matching.scores(xa.i8(), xb.i8(), p.n8, stats.f32())?;
     }
     // The coarse records may lie over the keyframe copy, which the scores were the last to read.
-    let [fa, fb, stats, coarse, head, head_f] = carve(
+    let [fa, fb, mut stats, coarse, head, head_f] = carve_regions(
         arena,
         [
             p.fine[0], p.fine[1], p.stats, p.coarse, p.head_tmp, p.head_f32,
         ],
     )?;
-    let coarse = coarse_view(coarse)?;
-    let n = net.matching.select(p.h8, p.w8, f32_view(stats)?, coarse)?;
+    let coarse = coarse.coarse();
+    let n = net
+        .matching
+        .select(p.h8, p.w8, stats.reborrow().f32(), coarse)?;
     tr.stage(Stage::EvidentialHead);
     // The statistics are dead after the selection: the head's unpacked rows go over them.
     net.head.run(
-        cast::i8_slice(fa),
-        cast::i8_slice(fb),
+        fa.i8(),
+        fb.i8(),
         coarse,
         n,
-        cast::i8_slice_mut(head),
-        f32_view(head_f)?,
-        bytemuck::pod_align_to_mut::<u8, u32>(stats).1,
+        head.i8(),
+        head_f.f32(),
+        stats.words(),
     );
     Ok(n)
 }

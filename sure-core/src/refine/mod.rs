@@ -224,7 +224,9 @@ impl RefineStats {
 /// for a refined point, the network's for one it left, the epistemic part divided by the
 /// coarse confidence). `Unsupported` for a radius out of
 /// range, non-finite thresholds or a side over [`MAX_REFINE_SIDE`], frame errors as the
-/// matchers give them.
+/// matchers give them. Out of line: its 5.6 KB frame (the window scratch) would otherwise
+/// add to the caller's while the network's deepest frames are on the stack.
+#[inline(never)]
 pub fn refine_matches(
     a: &Frame<'_>,
     b: &Frame<'_>,
