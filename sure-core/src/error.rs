@@ -158,8 +158,10 @@ pub enum Error {
     NoKeyframe,
     /// The output slice cannot hold all filtered matches.
     OutputTooSmall { needed: usize, got: usize },
-    /// A caller's scratch slice is shorter than the call needs (in elements).
-    ScratchTooSmall { needed: usize, got: usize },
+    /// A slice given to a stage or the filter (scratch, features, records) holds fewer elements
+    /// than the call needs. The matchers size every such slice from their plan (`new`), so only
+    /// a direct caller of a stage can meet it.
+    BufferTooSmall { needed: usize, got: usize },
     /// An internal invariant failed; please report it (it is never expected).
     Internal { code: u32 },
 }
@@ -217,8 +219,8 @@ impl fmt::Display for Error {
             OutputTooSmall { needed, got } => {
                 write!(f, "output holds {got} matches, {needed} needed")
             }
-            ScratchTooSmall { needed, got } => {
-                write!(f, "scratch holds {got} values, {needed} needed")
+            BufferTooSmall { needed, got } => {
+                write!(f, "buffer holds {got} elements, {needed} needed")
             }
             Internal { code } => write!(f, "internal error {code} (a bug in sure-core)"),
         }

@@ -122,7 +122,10 @@ impl CoarseMatching {
     ) -> Result<usize, Error> {
         let n = h8 * w8;
         if stats.len() < STATS_ARRAYS * n || coarse.len() < n {
-            return Err(Error::Internal { code: 30 });
+            return Err(Error::BufferTooSmall {
+                needed: STATS_ARRAYS * n,
+                got: stats.len().min(STATS_ARRAYS * coarse.len()),
+            });
         }
         let mut s = stats_scratch(stats, n);
         let trace_rows = tr.wants_tensors();

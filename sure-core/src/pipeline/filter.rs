@@ -13,7 +13,7 @@ use crate::pipeline::trace::{Trace, TraceData};
 use crate::pipeline::{Match, Refinement};
 
 /// Writes the kept matches of the first `n` records of `coarse` to `out` and returns how many.
-/// `w8` is the coarse grid width (cell index -> pixel centre). `ScratchTooSmall` when `coarse`
+/// `w8` is the coarse grid width (cell index -> pixel centre). `BufferTooSmall` when `coarse`
 /// or `sort_tmp` holds fewer than `n`, `OutputTooSmall` when `out` cannot hold the kept ones.
 #[allow(clippy::too_many_arguments)]
 pub fn filter(
@@ -26,12 +26,12 @@ pub fn filter(
     out: &mut [Match],
     tr: &mut impl Trace,
 ) -> Result<usize, Error> {
-    let coarse = coarse.get(..n).ok_or(Error::ScratchTooSmall {
+    let coarse = coarse.get(..n).ok_or(Error::BufferTooSmall {
         needed: n,
         got: coarse.len(),
     })?;
     if sort_tmp.len() < n {
-        return Err(Error::ScratchTooSmall {
+        return Err(Error::BufferTooSmall {
             needed: n,
             got: sort_tmp.len(),
         });
@@ -91,7 +91,7 @@ pub fn filter(
 
 /// The thresholds of the filter on finished matches: `(quantile(aleatoric, qa),
 /// quantile(epistemic, qe))` over the matches with finite uncertainties (infinite when there
-/// are none). `scratch` must hold `matches.len()` values (`ScratchTooSmall` otherwise).
+/// are none). `scratch` must hold `matches.len()` values (`BufferTooSmall` otherwise).
 pub fn thresholds(
     matches: &[Match],
     qa: f64,
@@ -99,7 +99,7 @@ pub fn thresholds(
     scratch: &mut [f32],
 ) -> Result<(f64, f64), Error> {
     if scratch.len() < matches.len() {
-        return Err(Error::ScratchTooSmall {
+        return Err(Error::BufferTooSmall {
             needed: matches.len(),
             got: scratch.len(),
         });
@@ -132,7 +132,7 @@ fn finite(m: &Match) -> bool {
 /// finite ones, and returns how many. This is the filter on the **final** uncertainty, run
 /// after [`crate::refine::refine_matches`] has given the refined points their own
 /// (the matcher's own filter is then switched off with `set_quantiles(1.0, 1.0)`). `scratch`
-/// must hold `matches.len()` values (`ScratchTooSmall` otherwise).
+/// must hold `matches.len()` values (`BufferTooSmall` otherwise).
 pub fn filter_matches(
     matches: &mut [Match],
     qa: f64,
@@ -222,7 +222,7 @@ mod tests {
         let mut ms = [Match::default(); 3];
         assert_eq!(
             filter_matches(&mut ms, 0.9, 0.9, &mut [0.0; 2]),
-            Err(Error::ScratchTooSmall {
+            Err(Error::BufferTooSmall {
                 needed: ms.len(),
                 got: 2
             })

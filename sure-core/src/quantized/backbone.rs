@@ -94,6 +94,14 @@ impl Geometry {
         }
     }
 
+    /// Elements of one output row of the last block: what `drive` needs of `last`.
+    pub fn last_row(&self) -> usize {
+        match self.n.checked_sub(1) {
+            Some(l) => self.blocks[l].c_out * self.blocks[l].w_out(),
+            None => 0,
+        }
+    }
+
     pub fn new(cfg: &Config, width: usize, height: usize) -> Self {
         let mut g = Geometry::EMPTY;
         g.fill(cfg, width, height);
@@ -190,57 +198,28 @@ where
     [c - 1, c, c + 1].map(|r| (r >= 0 && (r as usize) < b.h_in).then(|| get(r as usize)))
 }
 
-/// Runs every block over the frame, streamed: `conv(l, rows, out_row)` computes output row `y`
-/// of block `l` into the next block's ring (or `last` for the last block), then
-/// `tap(l, y, out_row)` sees it. `rings` holds [`ring_elems`] activations, `last` one output
-/// row of the last block. A block runs as soon as its next output row's inputs are in its ring
-/// (depth first), and a ring slot is overwritten only when no later output row of its block
-/// needs it: with three slots, row `r` lives in slot `r % 3`, and output row `y` needs rows
-/// `y s - 1 ..= y s + 1`, all received before row `y s + 2` arrives.
-fn drive<T: Copy>(
-    geo: &Geometry,
-    frame: &Frame<'_>,
-    rings: &mut [T],
-    last: &mut [T],
-    mut conv: impl FnMut(usize, Rows<'_, T>, &mut [T]),
-    mut tap: impl FnMut(usize, usize, &mut [T]),
-) -> Result<(), Error> {
+/// The streaming order: calls `step(l, y)` for output row `y` of block `l` in the order
+/// [`drive`] computes them, and returns whether every block emitted all its rows (which
+/// depends on the geometry alone: [`Geometry::check_schedule`] proves it once, in `init`). A
+/// block runs as soon as its next output row's inputs are in its ring (depth first), and a
+/// ring slot is overwritten only when no later output row of its block needs it: with three
+/// slots, row `r` lives in slot `r % 3`, and output row `y` needs rows `y s - 1 ..= y s + 1`,
+/// all received before row `y s + 2` arrives.
+fn schedule(geo: &Geometry, mut step: impl FnMut(usize, usize)) -> bool {
     let n = geo.n;
-    if n == 0 || rings.len() < geo.rings_end() {
-        return Err(Error::Internal { code: 12 });
+    if n == 0 {
+        return false;
     }
     let mut received = [0usize; MAX_BLOCKS];
     let mut emitted = [0usize; MAX_BLOCKS];
-    received[0] = frame.height; // the frame is random access
+    received[0] = geo.blocks[0].h_in; // the frame is random access
     let mut l = 0;
     loop {
         let b = geo.blocks[l];
         let y = emitted[l];
         let need = (y * b.stride + 1).min(b.h_in - 1);
         if y < b.h_out() && received[l] > need {
-            let row_out = b.c_out * b.w_out();
-            let split = if l + 1 < n {
-                geo.blocks[l + 1].ring_off
-            } else {
-                rings.len()
-            };
-            let (mine, next) = rings.split_at_mut(split);
-            let out: &mut [T] = if l + 1 < n {
-                &mut next[(y % 3) * row_out..(y % 3 + 1) * row_out]
-            } else {
-                &mut last[..row_out]
-            };
-            let rows = if l == 0 {
-                Rows::Frame(pick(&b, y, |r| frame.row(r)))
-            } else {
-                let row_in = b.c_in * b.w_in;
-                let ring = &mine[b.ring_off..b.ring_off + 3 * row_in];
-                Rows::Map(pick(&b, y, |r| {
-                    &ring[(r % 3) * row_in..(r % 3 + 1) * row_in]
-                }))
-            };
-            conv(l, rows, out);
-            tap(l, y, out);
+            step(l, y);
             emitted[l] += 1;
             if l + 1 < n {
                 received[l + 1] += 1;
@@ -252,9 +231,68 @@ fn drive<T: Copy>(
             l -= 1;
         }
     }
-    if emitted[n - 1] != geo.blocks[n - 1].h_out() {
-        return Err(Error::Internal { code: 11 });
+    emitted[n - 1] == geo.blocks[n - 1].h_out()
+}
+
+impl Geometry {
+    /// That the streaming order emits every row of every block for this geometry (`init`
+    /// calls it, so [`drive`] need not check it per frame).
+    pub fn check_schedule(&self) -> Result<(), Error> {
+        if schedule(self, |_, _| {}) {
+            Ok(())
+        } else {
+            Err(Error::Internal { code: 11 })
+        }
     }
+}
+
+/// Runs every block over the frame in the order of [`schedule`]: `conv(l, rows, out_row)`
+/// computes output row `y` of block `l` into the next block's ring (or `last` for the last
+/// block), then `tap(l, y, out_row)` sees it. `rings` holds [`ring_elems`] activations,
+/// `last` one output row of the last block (`BufferTooSmall` otherwise).
+fn drive<T: Copy>(
+    geo: &Geometry,
+    frame: &Frame<'_>,
+    rings: &mut [T],
+    last: &mut [T],
+    mut conv: impl FnMut(usize, Rows<'_, T>, &mut [T]),
+    mut tap: impl FnMut(usize, usize, &mut [T]),
+) -> Result<(), Error> {
+    let n = geo.n;
+    if n == 0 || rings.len() < geo.rings_end() || last.len() < geo.last_row() {
+        return Err(Error::BufferTooSmall {
+            needed: geo.rings_end().max(1),
+            got: rings.len(),
+        });
+    }
+    // The schedule's rows are the geometry's: the frame must be its size.
+    frame.check(geo.blocks[0].w_in, geo.blocks[0].h_in)?;
+    schedule(geo, |l, y| {
+        let b = geo.blocks[l];
+        let row_out = b.c_out * b.w_out();
+        let split = if l + 1 < n {
+            geo.blocks[l + 1].ring_off
+        } else {
+            rings.len()
+        };
+        let (mine, next) = rings.split_at_mut(split);
+        let out: &mut [T] = if l + 1 < n {
+            &mut next[(y % 3) * row_out..(y % 3 + 1) * row_out]
+        } else {
+            &mut last[..row_out]
+        };
+        let rows = if l == 0 {
+            Rows::Frame(pick(&b, y, |r| frame.row(r)))
+        } else {
+            let row_in = b.c_in * b.w_in;
+            let ring = &mine[b.ring_off..b.ring_off + 3 * row_in];
+            Rows::Map(pick(&b, y, |r| {
+                &ring[(r % 3) * row_in..(r % 3 + 1) * row_in]
+            }))
+        };
+        conv(l, rows, out);
+        tap(l, y, out);
+    });
     Ok(())
 }
 
@@ -321,6 +359,7 @@ impl<'w, W: FloatWeight> FloatBackbone<'w, W> {
     ) -> Result<(), Error> {
         let cfg = r.model.config();
         self.geo.fill(cfg, width, height);
+        self.geo.check_schedule()?;
         self.weights.fill((&[], &[]));
         let mut n = 0;
         for s in 0..N_STAGES {
@@ -481,6 +520,7 @@ impl<'w> Int8Backbone<'w> {
     ) -> Result<(), Error> {
         let cfg = r.model.config();
         self.geo.fill(cfg, width, height);
+        self.geo.check_schedule()?;
         self.blocks.fill(QWeight::EMPTY);
         self.zp.fill([0; 2]);
         let mut n: usize = 0;
@@ -520,13 +560,19 @@ impl<'w> Int8Backbone<'w> {
         let geo = &self.geo;
         let w8 = frame.width / 8;
         if p2acc.len() < w8 * geo.c2 || p4acc.len() < w8 * geo.c4 {
-            return Err(Error::Internal { code: 13 });
+            return Err(Error::BufferTooSmall {
+                needed: w8 * geo.c2.max(geo.c4),
+                got: p2acc.len().min(p4acc.len()),
+            });
         }
         let (p2acc, p4acc) = (&mut p2acc[..w8 * geo.c2], &mut p4acc[..w8 * geo.c4]);
         p2acc.fill(0);
         p4acc.fill(0);
         if cols.len() < self.cols_needed() {
-            return Err(Error::Internal { code: 15 });
+            return Err(Error::BufferTooSmall {
+                needed: self.cols_needed(),
+                got: cols.len(),
+            });
         }
         let conv = |l: usize, rows: Rows<'_, i8>, out: &mut [i8]| self.conv(l, rows, cols, out);
         let tap = |l: usize, y: usize, row: &mut [i8]| {
@@ -754,6 +800,22 @@ mod tests {
             |_, _, _| {},
             |_, _, _| {},
         );
-        assert_eq!(r, Err(Error::Internal { code: 12 }));
+        assert_eq!(
+            r,
+            Err(Error::BufferTooSmall {
+                needed: rings.len() + 1,
+                got: rings.len()
+            })
+        );
+        let mut rings = std::vec![0i8; ring_elems(&Config::TINY, 64)];
+        let r = drive(
+            &geo,
+            &frame,
+            &mut rings,
+            &mut last[..32 * 8 - 1],
+            |_, _, _| {},
+            |_, _, _| {},
+        );
+        assert!(matches!(r, Err(Error::BufferTooSmall { .. })));
     }
 }

@@ -70,8 +70,17 @@ impl Int8Matching {
     /// (`kernels::similarity`'s int8 island evaluates P only at the candidates). Reads the features only here, so that the
     /// coarse records may lie over them afterwards.
     pub fn scores(&self, xa: &[i8], xb: &[i8], n: usize, stats: &mut [f32]) -> Result<(), Error> {
-        if stats.len() < STATS_ARRAYS * n || xa.len() < n * self.d || xb.len() < n * self.d {
-            return Err(Error::Internal { code: 130 });
+        if stats.len() < STATS_ARRAYS * n {
+            return Err(Error::BufferTooSmall {
+                needed: STATS_ARRAYS * n,
+                got: stats.len(),
+            });
+        }
+        if xa.len().min(xb.len()) < n * self.d {
+            return Err(Error::BufferTooSmall {
+                needed: n * self.d,
+                got: xa.len().min(xb.len()),
+            });
         }
         let mut s = stats_scratch(stats, n);
         dual_softmax_mnn_i8_fast(
@@ -96,7 +105,10 @@ impl Int8Matching {
     ) -> Result<usize, Error> {
         let n = h8 * w8;
         if stats.len() < STATS_ARRAYS * n || coarse.len() < n {
-            return Err(Error::Internal { code: 130 });
+            return Err(Error::BufferTooSmall {
+                needed: STATS_ARRAYS * n,
+                got: stats.len().min(STATS_ARRAYS * coarse.len()),
+            });
         }
         let s = stats_scratch(stats, n);
         let n_matches = select_mnn(
