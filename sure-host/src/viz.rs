@@ -2,11 +2,17 @@
 //! coloured by its uncertainty on a green → yellow → red scale, and a legend with a colour bar
 //! labelled with the values at its ends and middle, in the spirit of the paper's figures.
 //!
+//! Lines, squares and dots are imageproc's (`draw_antialiased_line_segment_mut`, the rects).
 //! Text uses a built-in 5x7 bitmap font (upper case, digits and a few signs), so drawing needs
-//! no font file.
+//! no font file (imageproc's `draw_text_mut` needs a TrueType font).
 
 use anyhow::{Context, Result};
 use image::{GrayImage, Rgb, RgbImage};
+use imageproc::drawing::{
+    draw_antialiased_line_segment_mut, draw_filled_rect_mut, draw_hollow_rect_mut,
+};
+use imageproc::pixelops::interpolate;
+use imageproc::rect::Rect;
 use std::path::Path;
 
 use crate::engine::{Match, Refinement};
@@ -256,79 +262,32 @@ fn put(img: &mut RgbImage, x: i64, y: i64, c: Rgb<u8>) {
     }
 }
 
-fn blend(img: &mut RgbImage, x: i64, y: i64, c: Rgb<u8>, alpha: f64) {
-    if x >= 0 && y >= 0 && (x as u32) < img.width() && (y as u32) < img.height() {
-        let p = img.get_pixel_mut(x as u32, y as u32);
-        for k in 0..3 {
-            p.0[k] = (f64::from(p.0[k]) * (1.0 - alpha) + f64::from(c.0[k]) * alpha).round() as u8;
-        }
-    }
+/// A point as integer pixel coordinates, if finite and within reach of the canvas.
+fn pixel(p: (f64, f64)) -> Option<(i32, i32)> {
+    let ok = |v: f64| v.is_finite() && v.abs() < 1e6;
+    (ok(p.0) && ok(p.1)).then(|| (p.0.round() as i32, p.1.round() as i32))
 }
 
-/// An anti-aliased line (Xiaolin Wu's algorithm), slightly transparent.
+/// An anti-aliased line (imageproc's Xiaolin Wu), slightly transparent.
 fn draw_line(img: &mut RgbImage, p0: (f64, f64), p1: (f64, f64), c: Rgb<u8>) {
-    let (mut x0, mut y0, mut x1, mut y1) = (p0.0, p0.1, p1.0, p1.1);
-    if ![x0, y0, x1, y1]
-        .iter()
-        .all(|v| v.is_finite() && v.abs() < 1e6)
-    {
-        return;
-    }
-    let steep = (y1 - y0).abs() > (x1 - x0).abs();
-    if steep {
-        std::mem::swap(&mut x0, &mut y0);
-        std::mem::swap(&mut x1, &mut y1);
-    }
-    if x0 > x1 {
-        std::mem::swap(&mut x0, &mut x1);
-        std::mem::swap(&mut y0, &mut y1);
-    }
-    let dx = x1 - x0;
-    let gradient = if dx.abs() < 1e-12 {
-        1.0
-    } else {
-        (y1 - y0) / dx
-    };
-    let opacity = 0.85;
-    let mut y = y0 + gradient * (x0.round() - x0);
-    let mut x = x0.round() as i64;
-    while x as f64 <= x1.round() {
-        let yf = y.floor();
-        let frac = y - yf;
-        let (a, b) = ((1.0 - frac) * opacity, frac * opacity);
-        if steep {
-            blend(img, yf as i64, x, c, a);
-            blend(img, yf as i64 + 1, x, c, b);
-        } else {
-            blend(img, x, yf as i64, c, a);
-            blend(img, x, yf as i64 + 1, c, b);
-        }
-        y += gradient;
-        x += 1;
+    if let (Some(a), Some(b)) = (pixel(p0), pixel(p1)) {
+        draw_antialiased_line_segment_mut(img, a, b, c, |line, under, w| {
+            interpolate(line, under, 0.85 * w)
+        });
     }
 }
 
 /// An open 7x7 square around `p`.
 fn draw_square(img: &mut RgbImage, p: (f64, f64), c: Rgb<u8>) {
-    let (cx, cy) = (p.0.round() as i64, p.1.round() as i64);
-    for d in -3..=3 {
-        for (x, y) in [
-            (cx + d, cy - 3),
-            (cx + d, cy + 3),
-            (cx - 3, cy + d),
-            (cx + 3, cy + d),
-        ] {
-            put(img, x, y, c);
-        }
+    if let Some((x, y)) = pixel(p) {
+        draw_hollow_rect_mut(img, Rect::at(x - 3, y - 3).of_size(7, 7), c);
     }
 }
 
+/// A filled 3x3 dot at `p`.
 fn draw_dot(img: &mut RgbImage, p: (f64, f64), c: Rgb<u8>) {
-    let (cx, cy) = (p.0.round() as i64, p.1.round() as i64);
-    for dy in -1..=1 {
-        for dx in -1..=1 {
-            put(img, cx + dx, cy + dy, c);
-        }
+    if let Some((x, y)) = pixel(p) {
+        draw_filled_rect_mut(img, Rect::at(x - 1, y - 1).of_size(3, 3), c);
     }
 }
 
@@ -374,6 +333,7 @@ fn glyph(ch: char) -> [u8; 7] {
         '.' => [0, 0, 0, 0, 0, 0x0c, 0x0c],
         ',' => [0, 0, 0, 0, 0x0c, 0x04, 0x08],
         ':' => [0, 0x0c, 0x0c, 0, 0x0c, 0x0c, 0],
+        ';' => [0, 0x0c, 0x0c, 0, 0x0c, 0x04, 0x08],
         '-' => [0, 0, 0, 0x1f, 0, 0, 0],
         '+' => [0, 0x04, 0x04, 0x1f, 0x04, 0x04, 0],
         '_' => [0, 0, 0, 0, 0, 0, 0x1f],
@@ -440,6 +400,9 @@ mod tests {
         let matches = [
             m([10.0, 10.0], [150.0, 110.0], 0.0),
             m([300.0, 20.0], [5.0, 5.0], 1.0),
+            // Drawn nowhere, and no panic: a non-finite point and one far off the canvas.
+            m([f32::NAN, 10.0], [5.0, 5.0], 0.5),
+            m([1e9, -1e9], [5.0, 5.0], 0.5),
         ];
         let scene = Scene {
             a: &a,
