@@ -16,7 +16,8 @@
 //! A [`Trace`] is told when each stage begins, which is how firmware counts instructions per
 //! stage.
 
-use super::{carve_regions, int8_rest, int8_side, Error, Net, QuantMatcher};
+use super::driver::{int8_rest, int8_side};
+use super::{carve_regions, Error, Net, QuantMatcher};
 use crate::pipeline::filter::{filter, filter_matches};
 use crate::pipeline::trace::{Stage, Trace};
 use crate::pipeline::{Frame, Match};
@@ -35,9 +36,9 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
         let p = self.plan;
         match &self.net {
             #[cfg(feature = "f32")]
-            Net::F32(net) => super::float_side(net, &p, self.arena, 0, k, tr)?,
+            Net::F32(net) => super::driver::float_side(net, &p, self.arena, 0, k, tr)?,
             #[cfg(feature = "f16")]
-            Net::F16(net) => super::float_side(net, &p, self.arena, 0, k, tr)?,
+            Net::F16(net) => super::driver::float_side(net, &p, self.arena, 0, k, tr)?,
             Net::I8(net) => int8_side(net, &p, self.arena, 0, k, tr)?,
         }
         let [pixels] = carve_regions(self.arena, [self.plan.key_pixels])?;
@@ -139,15 +140,15 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
         match &self.net {
             #[cfg(feature = "f32")]
             Net::F32(net) => {
-                super::float_side(net, &p, self.arena, 1, f, tr)?;
+                super::driver::float_side(net, &p, self.arena, 1, f, tr)?;
                 copy_key(self.arena)?;
-                super::float_rest(net, &p, self.arena, &self.matching, p.key_copy, tr)
+                super::driver::float_rest(net, &p, self.arena, &self.matching, p.key_copy, tr)
             }
             #[cfg(feature = "f16")]
             Net::F16(net) => {
-                super::float_side(net, &p, self.arena, 1, f, tr)?;
+                super::driver::float_side(net, &p, self.arena, 1, f, tr)?;
                 copy_key(self.arena)?;
-                super::float_rest(net, &p, self.arena, &self.matching, p.key_copy, tr)
+                super::driver::float_rest(net, &p, self.arena, &self.matching, p.key_copy, tr)
             }
             Net::I8(net) => {
                 int8_side(net, &p, self.arena, 1, f, tr)?;
