@@ -145,7 +145,7 @@ impl<'b> Region<'b> {
 
     /// The region as [`Match`](crate::pipeline::Match) records.
     pub fn matches(self) -> &'b mut [crate::pipeline::Match] {
-        self.records::<_, 8>()
+        self.records::<_, 10>()
     }
 
     /// The region as records of `K` words (`T` is `K` words of plain data: `must_cast` checks
@@ -211,7 +211,7 @@ mod tests {
 
     #[test]
     fn regions_are_their_spans_bytes() {
-        let mut words = [0u32; 8];
+        let mut words = [0u32; 10];
         let spans = [Span::at(16, 10), Span::at(0, 16)];
         let [a, b] = carve_regions(&mut words, spans).unwrap();
         a.u8().copy_from_slice(&[1, 2, 3, 4, 5, 6, 7, 8, 9, 10]);
@@ -230,11 +230,11 @@ mod tests {
             words[..4],
             [-1i32 as u32, -2i32 as u32, -3i32 as u32, -4i32 as u32]
         );
-        let [m] = carve_regions(&mut words, [Span::at(0, 32)]).unwrap();
+        let [m] = carve_regions(&mut words, [Span::at(0, 40)]).unwrap();
         assert_eq!(m.matches().len(), 1);
         let [c] = carve_regions(&mut words, [Span::at(0, 30)]).unwrap();
         assert_eq!(c.coarse().len(), 1);
-        assert!(carve_regions(&mut words, [Span::at(16, 20)]).is_err());
+        assert!(carve_regions(&mut words, [Span::at(32, 12)]).is_err());
     }
 
     #[test]

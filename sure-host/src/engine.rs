@@ -13,96 +13,44 @@ use anyhow::{bail, Context, Result};
 use image::GrayImage;
 pub use sure_core::pipeline::Refinement;
 use sure_core::pipeline::{consistency, filter, CELL_PX};
-use sure_core::pipeline::{CoarseThreshold, Frame, Match as CoreMatch};
+use sure_core::pipeline::{CoarseThreshold, Frame};
 use sure_core::refine::{point_uncertainty, refine_matches};
 pub use sure_core::refine::{Motion, RefineParams, RefineStats};
 
 use crate::image_io::{self, GrayInput, InputSize};
 
-/// One match in pixel coordinates (continuous, pixel centres at `i + 0.5`).
-///
-/// Uncertainties are variances in **cells²** of the model input's coarse grid (one cell = 8
-/// input pixels), averaged over x and y, as `sure-core` gives them;
-/// [`Match::sigma_input_px`] turns one into a standard deviation in input pixels, and the
-/// JSON of `sure match` reports them in pixels of the original images.
-#[derive(Clone, Copy, Debug, PartialEq, Default)]
-pub struct Match {
-    /// Position in image A.
-    pub a: [f32; 2],
-    /// Position in image B.
-    pub b: [f32; 2],
-    /// Coarse confidence (dual-softmax probability).
-    pub confidence: f32,
-    /// Aleatoric uncertainty u_a of the output point (after the refinement, the refined
-    /// point's; see `sure_core::refine::point_uncertainty`).
-    pub aleatoric: f32,
-    /// Epistemic uncertainty u_e of the output point.
-    pub epistemic: f32,
-    /// The network's own u_a, for its own point (before any refinement).
-    pub net_aleatoric: f32,
-    /// The network's own u_e.
-    pub net_epistemic: f32,
-    /// What the refinement did to this match.
-    pub refine: Refinement,
+/// One match: `sure-core`'s record ([`sure_core::pipeline::Match`]), the same type on the host
+/// and the target. Positions in pixels (continuous, pixel centres at `i + 0.5`) of the model
+/// input, or of the original images once [`run_pair`] mapped them back; uncertainties are
+/// variances in **cells²** of the model input's coarse grid (one cell = 8 input pixels),
+/// averaged over x and y; `Match::sigma_px` turns one into a standard deviation in input
+/// pixels, and the JSON of `sure match` reports them in pixels of the original images.
+pub use sure_core::pipeline::Match;
+
+/// The A and B points of `ms` in f64 (for the geometry fits).
+pub fn point_pairs(ms: &[Match]) -> (Vec<[f64; 2]>, Vec<[f64; 2]>) {
+    ms.iter()
+        .map(|m| {
+            (
+                [f64::from(m.a[0]), f64::from(m.a[1])],
+                [f64::from(m.b[0]), f64::from(m.b[1])],
+            )
+        })
+        .unzip()
 }
 
-impl Match {
-    /// A variance in cells² as a standard deviation in model-input pixels: `8 sqrt(u)`.
-    pub fn sigma_input_px(u: f32) -> f32 {
-        8.0 * u.max(0.0).sqrt()
-    }
-
-    /// The host record of a `sure-core` match (the network's u kept beside the output's).
-    pub fn from_core(m: &CoreMatch) -> Self {
-        Match {
-            a: m.a,
-            b: m.b,
-            confidence: m.confidence,
-            aleatoric: m.aleatoric,
-            epistemic: m.epistemic,
-            net_aleatoric: m.aleatoric,
-            net_epistemic: m.epistemic,
-            refine: m.refine,
-        }
-    }
-
-    /// The A and B points of `ms` in f64 (for the geometry fits).
-    pub fn point_pairs(ms: &[Match]) -> (Vec<[f64; 2]>, Vec<[f64; 2]>) {
-        ms.iter()
-            .map(|m| {
-                (
-                    [f64::from(m.a[0]), f64::from(m.a[1])],
-                    [f64::from(m.b[0]), f64::from(m.b[1])],
-                )
-            })
-            .unzip()
-    }
-
-    /// A match from another method (`sure eval pose --matches`): no confidence to rank by (1),
-    /// no uncertainty (NaN), not refined.
-    pub fn external(a: [f32; 2], b: [f32; 2]) -> Self {
-        Match {
-            a,
-            b,
-            confidence: 1.0,
-            aleatoric: f32::NAN,
-            epistemic: f32::NAN,
-            net_aleatoric: f32::NAN,
-            net_epistemic: f32::NAN,
-            refine: Refinement::NOT_RUN,
-        }
-    }
-
-    /// The `sure-core` record (without the network's u).
-    pub fn to_core(self) -> CoreMatch {
-        CoreMatch {
-            a: self.a,
-            b: self.b,
-            confidence: self.confidence,
-            aleatoric: self.aleatoric,
-            epistemic: self.epistemic,
-            refine: self.refine,
-        }
+/// A match from another method (`sure eval pose --matches`): no confidence to rank by (1),
+/// no uncertainty (NaN), not refined.
+pub fn external_match(a: [f32; 2], b: [f32; 2]) -> Match {
+    Match {
+        a,
+        b,
+        confidence: 1.0,
+        aleatoric: f32::NAN,
+        epistemic: f32::NAN,
+        net_aleatoric: f32::NAN,
+        net_epistemic: f32::NAN,
+        refine: Refinement::NOT_RUN,
     }
 }
 
@@ -360,18 +308,14 @@ pub fn refine_in_input(
     let (w, h) = (ra.width() as usize, ra.height() as usize);
     let fa = Frame::new(ra.as_raw(), w, h);
     let fb = Frame::new(rb.as_raw(), w, h);
-    let mut core: Vec<CoreMatch> = matches.iter().map(|m| m.to_core()).collect();
-    let stats = refine_matches(&fa, &fb, &mut core, params)
+    let before: Vec<[f32; 2]> = matches.iter().map(|m| m.b).collect();
+    let stats = refine_matches(&fa, &fb, matches, params)
         .map_err(|e| anyhow::anyhow!("sub-pixel refinement: {e}"))?;
     let mut shifts: Vec<f32> = Vec::with_capacity(stats.refined);
-    for (m, c) in matches.iter_mut().zip(&core) {
-        if c.b != m.b {
-            shifts.push((c.b[0] - m.b[0]).hypot(c.b[1] - m.b[1]));
+    for (m, b) in matches.iter().zip(&before) {
+        if m.b != *b {
+            shifts.push((m.b[0] - b[0]).hypot(m.b[1] - b[1]));
         }
-        m.b = c.b;
-        m.aleatoric = c.aleatoric;
-        m.epistemic = c.epistemic;
-        m.refine = c.refine;
     }
     shifts.sort_by(f32::total_cmp);
     Ok(RefineReport {
@@ -411,11 +355,10 @@ pub fn run_pair(
             // point it leaves (u_a, and u_e over the coarse confidence P), so that u_e also
             // doubts the coarse cell (`point_uncertainty`), plus the variance of its
             // disagreement with its neighbours' affine motion (`consistency`; docs/MODEL.md).
-            let core: Vec<CoreMatch> = matches.iter().map(|m| m.to_core()).collect();
-            let mut motion = vec![0.0f32; core.len()];
+            let mut motion = vec![0.0f32; matches.len()];
             let grid = (size.width as usize / 8, size.height as usize / 8);
             let mut lookup = vec![0u16; grid.0 * grid.1];
-            consistency::motion_variance(&core, CELL_PX, grid, &mut lookup, &mut motion)
+            consistency::motion_variance(&matches, CELL_PX, grid, &mut lookup, &mut motion)
                 .map_err(|e| anyhow::anyhow!("motion consistency: {e}"))?;
             for (m, v) in matches.iter_mut().zip(motion) {
                 let (ua, ue) =
@@ -428,11 +371,10 @@ pub fn run_pair(
     };
     if filter == FilterMode::Final {
         let (qa, qe) = matcher.model_quantiles();
-        let core: Vec<CoreMatch> = matches.iter().map(|m| m.to_core()).collect();
-        let mut scratch = vec![0.0f32; core.len()];
-        let t = filter::thresholds(&core, qa, qe, &mut scratch)
+        let mut scratch = vec![0.0f32; matches.len()];
+        let t = filter::thresholds(&matches, qa, qe, &mut scratch)
             .map_err(|e| anyhow::anyhow!("uncertainty filter: {e}"))?;
-        matches.retain(|m| filter::passes(&m.to_core(), t));
+        matches.retain(|m| filter::passes(m, t));
     }
     let match_time = t0.elapsed();
     let (sax, say) = image_io::to_original_scale(a.size(), size);
@@ -607,7 +549,7 @@ mod backend {
             let n = matcher
                 .match_pair_traced(&fa, &fb, &mut self.out, &mut timer)
                 .map_err(|e| anyhow::anyhow!("matching failed: {e}"))?;
-            Ok(self.out[..n].iter().map(Match::from_core).collect())
+            Ok(self.out[..n].to_vec())
         }
 
         fn stage_times(&self) -> Option<&StageTimes> {
@@ -670,7 +612,7 @@ mod backend {
             let n = matcher
                 .match_pair_traced(&fa, &fb, &mut self.out, &mut timer)
                 .map_err(|e| anyhow::anyhow!("matching failed: {e}"))?;
-            Ok(self.out[..n].iter().map(Match::from_core).collect())
+            Ok(self.out[..n].to_vec())
         }
 
         fn stage_times(&self) -> Option<&StageTimes> {

@@ -236,7 +236,7 @@ pub fn read_match_file(path: &Path) -> Result<Vec<Match>> {
                     ln + 1
                 )
             })?;
-        out.push(Match::external([v[0], v[1]], [v[2], v[3]]));
+        out.push(crate::engine::external_match([v[0], v[1]], [v[2], v[3]]));
     }
     Ok(out)
 }
@@ -372,7 +372,7 @@ fn score(
     let mean_focal = (k0.fx + k0.fy + k1.fx + k1.fy) / 4.0;
     // The matches put pixel centres at i + 0.5, the pairs' intrinsics at i.
     let (k0, k1) = (k0.for_half_pixel_centres(), k1.for_half_pixel_centres());
-    let (src, dst) = Match::point_pairs(matches);
+    let (src, dst) = crate::engine::point_pairs(matches);
     let e_gt = pose::essential_from_pose(&pair.r, &pair.t);
     let mut good = 0usize;
     for (i, m) in matches.iter().enumerate() {

@@ -70,7 +70,8 @@ pub fn bits(m: &Match) -> Bits {
     ]
 }
 
-/// The match whose [`Bits`] these are (the inverse of [`bits`]).
+/// The match whose [`Bits`] these are (the inverse of [`bits`]; the results file does not
+/// carry the network's own u, which come back NaN).
 pub fn from_bits(b: &Bits) -> Match {
     Match {
         a: [f32::from_bits(b[0]), f32::from_bits(b[1])],
@@ -79,6 +80,8 @@ pub fn from_bits(b: &Bits) -> Match {
         aleatoric: f32::from_bits(b[5]),
         epistemic: f32::from_bits(b[6]),
         refine: Refinement(b[7]),
+        net_aleatoric: f32::NAN,
+        net_epistemic: f32::NAN,
     }
 }
 
@@ -568,7 +571,7 @@ pub fn host_matches(
     r.matches
         .iter()
         .map(|m| {
-            let mut c = m.to_core();
+            let mut c = *m;
             if refine.is_none() {
                 (c.aleatoric, c.epistemic) = (m.net_aleatoric, m.net_epistemic);
             }

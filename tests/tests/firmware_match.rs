@@ -418,7 +418,7 @@ fn host_reference_is_what_sure_match_outputs() {
         FilterMode::Final,
     )
     .expect("run_pair");
-    let got: Vec<Bits> = r.matches.iter().map(|m| bits(&m.to_core())).collect();
+    let got: Vec<Bits> = r.matches.iter().map(bits).collect();
     assert!(!got.is_empty());
     assert!(
         got == reference,

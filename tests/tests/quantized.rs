@@ -57,13 +57,9 @@ fn run_quant(blob: &[u8], a: &[u8], b: &[u8], w: usize, h: usize) -> (Precision,
     (p, out)
 }
 
-fn to_host(m: &[Match]) -> Vec<sure_host::engine::Match> {
-    m.iter().map(sure_host::engine::Match::from_core).collect()
-}
-
 /// `(Jaccard, median |b_f - b_q| px)` of two match sets at a 320x240 grid.
 fn agreement(f: &[Match], q: &[Match], w: usize, h: usize) -> (f64, f64) {
-    let (union, shared) = shared_matches(&to_host(f), &to_host(q), w / 8, h / 8);
+    let (union, shared) = shared_matches(f, q, w / 8, h / 8);
     let mut d: Vec<f64> = shared
         .iter()
         .map(|&(i, j)| f64::from(f[i].b[0] - q[j].b[0]).hypot(f64::from(f[i].b[1] - q[j].b[1])))

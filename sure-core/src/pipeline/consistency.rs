@@ -246,6 +246,7 @@ mod tests {
             aleatoric: 0.0,
             epistemic: 0.0,
             refine: Refinement::NOT_RUN,
+            ..Match::default()
         }; 64];
         for y in 0..h {
             for x in 0..w {
@@ -419,6 +420,7 @@ mod tests {
                             aleatoric: 0.0,
                             epistemic: 0.0,
                             refine: Refinement::NOT_RUN,
+                            ..Match::default()
                         });
                     }
                 }

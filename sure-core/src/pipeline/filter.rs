@@ -75,6 +75,8 @@ pub fn filter(
                     aleatoric: r.u_a,
                     epistemic: r.u_e,
                     refine: Refinement::NOT_RUN,
+                    net_aleatoric: r.u_a,
+                    net_epistemic: r.u_e,
                 };
             }
             kept += 1;
@@ -206,6 +208,8 @@ mod tests {
             let mut ms: [Match; 6] = core::array::from_fn(|k| Match {
                 aleatoric: us[k].0,
                 epistemic: us[k].1,
+                net_aleatoric: us[k].0,
+                net_epistemic: us[k].1,
                 a: [k as f32, 0.0],
                 ..Match::default()
             });

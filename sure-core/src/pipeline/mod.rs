@@ -92,7 +92,11 @@ impl<'a> Frame<'a> {
 /// deviation in those pixels is `8 * sqrt(u)`. The network's head gives them for its own B
 /// point (paper: `u_a = ρ/(κ−1)`, `u_e = ρ/(η(κ−1))`); after
 /// [`crate::refine::refine_matches`] moved the point, they describe the refined point instead (the
-/// refinement's own covariance, see that module), and `refine` records what it did.
+/// refinement's own covariance, see that module), and `refine` records what it did. The
+/// network's own `u_a`, `u_e` for its own point stay in `net_aleatoric`, `net_epistemic` (the
+/// filter sets both pairs alike; nothing in sure-core reads the network's pair afterwards: it
+/// is there for reports and the host's network-only output). One record for the firmware and
+/// the host (`sure-host` uses this type), 40 bytes, plain data.
 #[derive(Clone, Copy, Debug, PartialEq, Default, bytemuck::Pod, bytemuck::Zeroable)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 #[repr(C)]
@@ -105,6 +109,21 @@ pub struct Match {
     /// What the sub-pixel refinement did to this match ([`Refinement::NOT_RUN`] when it did
     /// not run).
     pub refine: Refinement,
+    /// The network's `u_a` for its own point (cells²), whatever later steps do to `aleatoric`.
+    pub net_aleatoric: f32,
+    /// The network's `u_e` for its own point.
+    pub net_epistemic: f32,
+}
+
+impl Match {
+    /// A variance in cells² as a standard deviation in pixels of the frame the matcher saw:
+    /// `8 sqrt(u)` (0 for a negative `u`; NaN, an unknown uncertainty, stays NaN).
+    pub fn sigma_px(u: f32) -> f32 {
+        if u.is_nan() {
+            return f32::NAN;
+        }
+        8.0 * crate::math::sqrt(u.max(0.0))
+    }
 }
 
 pub use crate::refine::Refinement;

@@ -23,14 +23,14 @@
 //! | `mproj` | `[2][Wr][2 d]` i32 (int8 only) | two rows of message tokens through the MLP's message half |
 //! | **phase: matching + head + filter + refinement** | | |
 //! | `stats` | 10 x `[N8]` f32 | matching |
-//! | `matches` | `[N8]` `Match` (32 B), over `stats` | filter → the caller (keyframe mode: returned in place) |
+//! | `matches` | `[N8]` `Match` (40 B), over `stats` | filter → the caller (keyframe mode: returned in place) |
 //! | `coarse` | `[N8]` `CoarseMatch` (28 B), over `key_copy` for int8 when `28 <= d` | matching → filter |
 //! | `head_tmp` | `[2 c_f + hidden + N + 3]` act + as many f32 | head |
 //! | `sort_tmp` | `[N8]` f32 | filters |
 //!
 //! The backbone streams rows through per-block rings (as the f32 reference): no whole block
 //! output is stored. `matches` lies over `stats`, which the dual softmax leaves dead (a `Match`
-//! is 32 B, the statistics 40 B per cell), and `coarse` over `key_copy`, which the dual
+//! is 40 B, as the statistics per cell), and `coarse` over `key_copy`, which the dual
 //! softmax reads last. Every region starts on a 16-byte boundary.
 
 use crate::arena::STATS_ARRAYS;
@@ -45,8 +45,8 @@ use crate::quantized::backbone::{im2col_elems, ring_elems};
 const COARSE_BYTES: usize = core::mem::size_of::<CoarseMatch>();
 const _: () = assert!(COARSE_BYTES == 28 && core::mem::align_of::<CoarseMatch>() == 4);
 
-/// Bytes of one [`Match`] (seven f32 and the u32 refinement code).
-const MATCH_BYTES: usize = 32;
+/// Bytes of one [`Match`] (nine f32 and the u32 refinement code).
+const MATCH_BYTES: usize = 40;
 const _: () =
     assert!(core::mem::size_of::<Match>() == MATCH_BYTES && core::mem::align_of::<Match>() == 4);
 // `matches` lies over `stats`.
@@ -227,7 +227,7 @@ impl QuantPlan {
         let head_tmp = b.take(head_len * act); // [2 c_f + hidden + N + 3] act
         let head_f32 = b.take(head_len * 4); // as many f32
         let sort_tmp = b.take(n8 * 4); // [N8] f32
-                                       // [N8] Match (32 B), over `stats`.
+                                       // [N8] Match (40 B), over `stats`.
         let matches = Span {
             off: stats.off,
             len: n8 * MATCH_BYTES,
@@ -429,7 +429,7 @@ mod tests {
         assert_eq!(p.tmp.off + p.tmp.len - p.rings.off, 68_480);
         assert_eq!(
             (p.matches.off, p.matches.len, p.stats.len),
-            (p.stats.off, 38_400, 48_000)
+            (p.stats.off, 48_000, 48_000)
         );
         assert_eq!((p.coarse.off, p.coarse.len), (p.key_copy.off, 33_600));
         // The fusion's unpacked rows (32 x (8 + 16 + 32 + 96 + 8) weights, two per word) over

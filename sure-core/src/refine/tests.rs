@@ -44,6 +44,8 @@ fn m(a: [f32; 2], b: [f32; 2]) -> Match {
         aleatoric: 1.0,
         epistemic: 2.0,
         refine: Refinement::NOT_RUN,
+        net_aleatoric: 1.0,
+        net_epistemic: 2.0,
     }
 }
 

@@ -91,7 +91,7 @@ fn fit_geometry(
 ) -> Result<GeometryJson> {
     use sure_geometry::homography::Slices;
     use sure_geometry::pose;
-    let (src, dst) = Match::point_pairs(ms);
+    let (src, dst) = engine::point_pairs(ms);
     let w = sure_host::hpatches::Weighting::InverseVariance.of(ms);
     let mut out = GeometryJson {
         homography: None,
@@ -323,7 +323,7 @@ pub fn run(args: Args) -> Result<()> {
     // Standard deviations in B's original pixels (the matches' coordinates are there too).
     let (sbx, sby) = image_io::to_original_scale(b.size(), size);
     let b_scale = (0.5 * (sbx + sby)) as f32;
-    let sigma = |u: f32| Match::sigma_input_px(u) * b_scale;
+    let sigma = |u: f32| Match::sigma_px(u) * b_scale;
     outln!(
         "filter:  {} (quantiles of u_a / u_e {})",
         match args.refine.filter {
@@ -376,7 +376,7 @@ pub fn run(args: Args) -> Result<()> {
                 within(3.0),
                 within(8.0)
             );
-            let (src, dst) = Match::point_pairs(ms);
+            let (src, dst) = engine::point_pairs(ms);
             let thr = 3.0 * f64::from(a.size().0.min(a.size().1)) / 480.0;
             match geometry::ransac_homography(
                 &src,
@@ -407,14 +407,8 @@ pub fn run(args: Args) -> Result<()> {
             confidence: ms.iter().map(|m| m.confidence).collect(),
             sigma_aleatoric_px: ms.iter().map(|m| sigma(m.aleatoric)).collect(),
             sigma_epistemic_px: ms.iter().map(|m| sigma(m.epistemic)).collect(),
-            sigma_aleatoric_input_px: ms
-                .iter()
-                .map(|m| Match::sigma_input_px(m.aleatoric))
-                .collect(),
-            sigma_epistemic_input_px: ms
-                .iter()
-                .map(|m| Match::sigma_input_px(m.epistemic))
-                .collect(),
+            sigma_aleatoric_input_px: ms.iter().map(|m| Match::sigma_px(m.aleatoric)).collect(),
+            sigma_epistemic_input_px: ms.iter().map(|m| Match::sigma_px(m.epistemic)).collect(),
             network_sigma_aleatoric_px: ms.iter().map(|m| sigma(m.net_aleatoric)).collect(),
             network_sigma_epistemic_px: ms.iter().map(|m| sigma(m.net_epistemic)).collect(),
             aleatoric_cells2: ms.iter().map(|m| m.aleatoric).collect(),

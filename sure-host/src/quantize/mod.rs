@@ -110,7 +110,7 @@ impl<'m> QuantPairMatcher<'m> {
         let n = m
             .match_pair_traced(&fa, &fb, &mut self.out, obs)
             .map_err(|e| anyhow!("matching failed: {e}"))?;
-        Ok(self.out[..n].iter().map(Match::from_core).collect())
+        Ok(self.out[..n].to_vec())
     }
 }
 
