@@ -254,6 +254,7 @@ pub fn refine_case(data: &[u8]) {
         eps: f32_of(&mut c, data, 90),
         max_shift: f32_of(&mut c, data, 91),
         min_eigen: f32_of(&mut c, data, 92),
+        max_matches: c.below(16) as u32,
     };
     let _ = refine_matches(&fa, &fb, &mut ms, &params);
 }

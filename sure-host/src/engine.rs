@@ -349,7 +349,12 @@ pub fn run_pair(
     matcher.set_filter(filter == FilterMode::Network);
     let mut matches = matcher.match_frames(&ra, &rb)?;
     let refine = match refine {
-        Some(p) => Some(refine_in_input(&ra, &rb, &mut matches, p)?),
+        Some(p) => {
+            let r = refine_in_input(&ra, &rb, &mut matches, p)?;
+            // Past a refinement budget: not output (`sure_core::refine::drop_skipped`).
+            matches.retain(|m| m.refine != Refinement::SKIPPED);
+            Some(r)
+        }
         None => {
             // The network's point goes out: its uncertainty is the one the refinement gives a
             // point it leaves (u_a, and u_e over the coarse confidence P), so that u_e also

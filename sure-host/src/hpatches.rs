@@ -634,8 +634,10 @@ pub fn evaluate(
                 match_seconds: match_time.as_secs_f64(),
                 total_seconds: t0.elapsed().as_secs_f64(),
                 refine_steps: refine.map(|r| r.stats.steps),
-                refine_matches: refine
-                    .map(|r| r.stats.refined + r.stats.flat + r.stats.outside + r.stats.diverged),
+                refine_matches: refine.map(|r| {
+                    let s = r.stats;
+                    s.refined + s.flat + s.outside + s.diverged + s.skipped
+                }),
             };
             pairs.push(outcome);
             progress(pairs.len(), total, pairs.last().expect("just pushed"));

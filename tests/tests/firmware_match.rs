@@ -198,7 +198,7 @@ fn host_loop_with_faults(
                         Frame::new(&frames[k], size.w, size.h),
                         Frame::new(&frames[i], size.w, size.h),
                     );
-                    host_refined(m, &a, &b, &mut out)
+                    host_refined(m, &a, &b, &mut out, &RefineParams::default())
                         .iter()
                         .map(bits)
                         .collect::<Vec<_>>()
@@ -245,18 +245,21 @@ fn host_loop_with_faults(
 /// What `sure match` does to one pair at the matcher's size (refinement on, `--filter
 /// final`), in sure-core's pieces: `match_pair` with the network's filter off, the default
 /// refinement on the two frames, the filter on the final uncertainties with the model's
-/// quantiles. The firmware's refined keyframe mode must give these bits.
+/// quantiles. The firmware's refined keyframe mode must give these bits. With a budget
+/// (`params.max_matches`) the skipped matches are dropped before the filter, as both do.
 fn host_refined<'o>(
     m: &mut QuantMatcher<'_, '_>,
     a: &Frame<'_>,
     b: &Frame<'_>,
     out: &'o mut [Match],
+    params: &RefineParams,
 ) -> &'o [Match] {
     let (qa, qe) = model_quantiles(m);
     m.set_quantiles(1.0, 1.0).expect("quantiles");
     let n = m.match_pair(a, b, out).expect("host match_pair");
     m.set_quantiles(qa, qe).expect("quantiles");
-    refine_matches(a, b, &mut out[..n], &RefineParams::default()).expect("refine");
+    refine_matches(a, b, &mut out[..n], params).expect("refine");
+    let n = sure_core::refine::drop_skipped(&mut out[..n]);
     let mut scratch = vec![0.0f32; n];
     let kept = filter_matches(&mut out[..n], qa, qe, &mut scratch).expect("filter");
     &out[..kept]
@@ -396,7 +399,10 @@ fn host_reference_is_what_sure_match_outputs() {
             Frame::new(&frames[0], size.w, size.h),
             Frame::new(&frames[1], size.w, size.h),
         );
-        host_refined(m, &a, &b, &mut out).iter().map(bits).collect()
+        host_refined(m, &a, &b, &mut out, &RefineParams::default())
+            .iter()
+            .map(bits)
+            .collect()
     });
     let model = engine::load_model(Some(&model_path())).expect("load the model");
     let input = InputSize {
@@ -806,6 +812,91 @@ fn instructions_within_bounds(log: &str, blob: &[u8]) {
         "slower than budgets/instructions.toml allows: {}",
         over.join(", ")
     );
+}
+
+/// The refinement budget of the robot's matcher (`refine=N`, docs/FIRMWARE.md): at most this
+/// many matches per pair are refined, the most confident first.
+const BUDGET: u32 = 400;
+
+#[test]
+#[ignore = "SKIPPED: needs qemu-system-arm, defmt-print and the cross toolchain; run scripts/test.sh"]
+fn a_refinement_budget_is_bit_identical_to_the_host_and_bounds_the_refinement() {
+    let elf = matcher_elf();
+    let root = repo_root();
+    let host = Host::load();
+    let frames = frames(QVGA);
+    let params = RefineParams {
+        max_matches: BUDGET,
+        ..RefineParams::default()
+    };
+    // Every frame against frame 0 (MIN_MATCHES 0: no re-key).
+    let expected: Vec<Vec<Bits>> = host.with_matcher(QVGA, |m| {
+        let mut out = vec![Match::default(); m.max_matches()];
+        let key = Frame::new(&frames[0], QVGA.w, QVGA.h);
+        (1..frames.len())
+            .map(|i| {
+                let f = Frame::new(&frames[i], QVGA.w, QVGA.h);
+                host_refined(m, &key, &f, &mut out, &params)
+                    .iter()
+                    .map(bits)
+                    .collect()
+            })
+            .collect()
+    });
+    let out_dir = std::env::temp_dir().join(format!("sure-firmware-budget-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out_dir);
+    std::fs::create_dir_all(&out_dir).expect("create the results directory");
+    let out = Command::new("timeout")
+        .arg("--kill-after=5")
+        .arg(RUN_TIMEOUT_S.to_string())
+        .arg(root.join("firmware-example/qemu-run.sh"))
+        .arg(&elf)
+        .arg(frames_path(QVGA))
+        .arg(&out_dir)
+        .arg("0")
+        .arg(format!("refine={BUDGET}"))
+        .current_dir(root.join("firmware-example"))
+        .output()
+        .expect("run timeout + firmware-example/qemu-run.sh");
+    let log = String::from_utf8_lossy(&out.stdout).into_owned();
+    println!(
+        "--- qemu-run.sh matcher refine={BUDGET}: {}\n{log}{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "the firmware must exit with success"
+    );
+    for (i, e) in (1..frames.len()).zip(&expected) {
+        let got = read_results(&out_dir.join(format!("frame_{i:03}.bin")));
+        assert_eq!((got.0, got.1), (0, i as u32), "keyframe of frame {i}");
+        assert_eq!(got.2.len(), e.len(), "frame {i}: match count");
+        assert!(got.2 == *e, "frame {i}: the matches differ in their bits");
+    }
+    // Frame 1 (852 matches unbounded): the budget binds, and the refinement stage stays within
+    // the speed issue's 40 M instructions.
+    let marker = "refine frame=1:";
+    let count = |key: &str| -> usize { field(&log, marker, key).parse().expect(key) };
+    let tried = ["refined", "flat", "border", "diverged"]
+        .map(count)
+        .iter()
+        .sum::<usize>();
+    let skipped = count("skipped");
+    assert_eq!(
+        tried, BUDGET as usize,
+        "{marker} matches the refinement ran on"
+    );
+    assert!(skipped > 0, "the budget must bind on frame 1");
+    let insns: u64 = field(&log, "stage match frame=1 refine:", "insns")
+        .parse()
+        .expect("refine insns");
+    assert!(
+        insns <= 40_000_000,
+        "refinement of frame 1 with refine={BUDGET}: {insns} instructions"
+    );
+    let _ = std::fs::remove_dir_all(&out_dir);
 }
 
 /// `f` (a `size` frame) moved by `(dx, dy)` pixels, the border replicated: a camera drifting,

@@ -554,12 +554,13 @@ fn match_frame<K: Clock, S: ResultSink>(
     let total = timer.log(seq, "match");
     if cfg.refine.is_some() {
         defmt::info!(
-            "refine frame={=u32}: refined={=usize} flat={=usize} border={=usize} diverged={=usize}",
+            "refine frame={=u32}: refined={=usize} flat={=usize} border={=usize} diverged={=usize} skipped={=usize}",
             seq,
             rs.refined,
             rs.flat,
             rs.outside,
-            rs.diverged
+            rs.diverged,
+            rs.skipped
         );
     }
     let t_med = clock.now();

@@ -7,7 +7,7 @@
 //! Command line (semihosting; `cargo run --release --bin matcher -- ARGS`):
 //!
 //! ```text
-//! matcher FRAMES [OUT_DIR [MIN_MATCHES]] [faults=N[:KIND]] [refine=off] [homography=off|unweighted]
+//! matcher FRAMES [OUT_DIR [MIN_MATCHES]] [faults=N[:KIND]] [refine=off|N] [homography=off|unweighted]
 //!         [intrinsics=FX,FY,CX,CY] [pose=unweighted]
 //! ```
 //! * `FRAMES`: host file of `W x H` 8-bit gray frames back to back (`SURE_FRAME`, default
@@ -21,6 +21,8 @@
 //!   `qemu_camera::parse_fault_plan`;
 //! * `refine=off`: the network's own matches and filter (the paper's pipeline; for measuring
 //!   what the refinement adds).
+//! * `refine=N`: refine at most N matches per pair, the most confident first (the others keep
+//!   the network's point, refinement code 5, `skipped`): a bound on the refinement's cycles.
 //! * `homography=off`: no homography fit; `homography=unweighted`: the fit without the
 //!   inverse-variance weights (default: weighted, `sure_match_loop::HomographyConfig`).
 //! * `intrinsics=FX,FY,CX,CY`: the camera (pixels, centres at integer coordinates, OpenCV's
@@ -127,14 +129,23 @@ fn main() -> ! {
     let Some(frames_path) = it.next() else {
         fail(
             "usage",
-            "matcher FRAMES [OUT_DIR [MIN_MATCHES]] [faults=N[:KIND]] [refine=off] [homography=off|unweighted] [intrinsics=FX,FY,CX,CY] [pose=unweighted]",
+            "matcher FRAMES [OUT_DIR [MIN_MATCHES]] [faults=N[:KIND]] [refine=off|N] [homography=off|unweighted] [intrinsics=FX,FY,CX,CY] [pose=unweighted]",
         )
     };
     let mut cfg = LoopConfig::new(WIDTH, HEIGHT);
     match words().find(|a| a.starts_with("refine=")) {
         None | Some("refine=on") => cfg.refine = Some(RefineParams::default()),
         Some("refine=off") => cfg.refine = None,
-        Some(a) => fail("refine= wants on or off", a),
+        Some(a) => match a.strip_prefix("refine=").map(str::parse::<u32>) {
+            // At most N matches per pair, the most confident first (`RefineParams::max_matches`).
+            Some(Ok(n)) if n > 0 => {
+                cfg.refine = Some(RefineParams {
+                    max_matches: n,
+                    ..RefineParams::default()
+                })
+            }
+            _ => fail("refine= wants on, off or a number of matches > 0", a),
+        },
     }
     match words().find(|a| a.starts_with("homography=")) {
         None | Some("homography=on") => {}

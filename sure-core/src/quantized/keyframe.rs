@@ -89,7 +89,8 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
     /// is the bits of `sure match` with `--refine` and `--filter final` on the same blob and
     /// frames: `match_pair` with quantiles (1, 1), `refine_matches`, `filter_matches`.
     /// Returns the matches in the arena (valid until the next call) and what the refinement
-    /// did; `tr` hears [`Stage::Refine`] and then [`Stage::Filter`] after the head.
+    /// did; `tr` hears [`Stage::Refine`] and then [`Stage::Filter`] after the head. With
+    /// `params.max_matches` the matches it skipped are not returned (`refine::drop_skipped`).
     pub fn match_to_keyframe_refined_in_arena(
         &mut self,
         f: &Frame<'_>,
@@ -108,6 +109,8 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
         // `n` is at most `n8`, the region's records (`collect`).
         let matches = matches.split_at_mut(n.min(matches.len())).0;
         let stats = refine_matches(&key, f, matches, params)?;
+        let n = refine::drop_skipped(matches);
+        let matches = matches.split_at_mut(n.min(matches.len())).0;
         tr.stage(Stage::Filter);
         let kept = filter_matches(matches, self.quantile_a, self.quantile_e, sort_tmp.f32())?;
         tr.stage(Stage::Done);

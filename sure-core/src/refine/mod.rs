@@ -98,6 +98,12 @@ pub struct RefineParams {
     /// Smallest eigenvalue of the structure tensor per window pixel (gray levels² / px²) below
     /// which the A patch counts as textureless.
     pub min_eigen: f32,
+    /// Refine at most this many matches of a call, the most confident first (coarse `P`; ties
+    /// in input order); the others keep the network's point and u as [`Outcome::Skipped`], and
+    /// the pipelines (the matcher's refined keyframe mode, `sure match`) drop them before the
+    /// final filter ([`drop_skipped`]). 0: every match. Bounds the refinement's cost per frame
+    /// pair (a robot's cycle budget; docs/FIRMWARE.md, "The refinement budget").
+    pub max_matches: u32,
 }
 
 impl RefineParams {
@@ -115,6 +121,7 @@ impl RefineParams {
         eps: 0.01,
         max_shift: 4.0,
         min_eigen: 0.5,
+        max_matches: 0,
     };
 }
 
@@ -138,6 +145,8 @@ pub enum Outcome {
     /// The estimate is implausible (more than `max_shift` away, walked out of the frame, a
     /// degenerate or extreme warp, a flat B window): `b` kept.
     Diverged,
+    /// Past [`RefineParams::max_matches`] (less confident than the matches refined): `b` kept.
+    Skipped,
 }
 
 /// What the refinement did to one match, as [`Match::refine`] stores it: a plain `u32` code
@@ -159,6 +168,8 @@ impl Refinement {
     pub const OUTSIDE: Refinement = Refinement(3);
     /// [`Outcome::Diverged`].
     pub const DIVERGED: Refinement = Refinement(4);
+    /// [`Outcome::Skipped`].
+    pub const SKIPPED: Refinement = Refinement(5);
 
     /// The outcome, `None` for [`Refinement::NOT_RUN`] and unknown codes.
     pub fn outcome(self) -> Option<Outcome> {
@@ -167,11 +178,13 @@ impl Refinement {
             Refinement::FLAT => Some(Outcome::Flat),
             Refinement::OUTSIDE => Some(Outcome::Outside),
             Refinement::DIVERGED => Some(Outcome::Diverged),
+            Refinement::SKIPPED => Some(Outcome::Skipped),
             _ => None,
         }
     }
 
-    /// A short name: `none`, `refined`, `flat`, `border`, `diverged` (`unknown` otherwise).
+    /// A short name: `none`, `refined`, `flat`, `border`, `diverged`, `skipped` (`unknown`
+    /// otherwise).
     pub fn name(self) -> &'static str {
         match self {
             Refinement::NOT_RUN => "none",
@@ -179,6 +192,7 @@ impl Refinement {
             Refinement::FLAT => "flat",
             Refinement::OUTSIDE => "border",
             Refinement::DIVERGED => "diverged",
+            Refinement::SKIPPED => "skipped",
             _ => "unknown",
         }
     }
@@ -191,6 +205,7 @@ impl From<Outcome> for Refinement {
             Outcome::Flat => Refinement::FLAT,
             Outcome::Outside => Refinement::OUTSIDE,
             Outcome::Diverged => Refinement::DIVERGED,
+            Outcome::Skipped => Refinement::SKIPPED,
         }
     }
 }
@@ -203,6 +218,8 @@ pub struct RefineStats {
     pub flat: usize,
     pub outside: usize,
     pub diverged: usize,
+    /// Left by [`RefineParams::max_matches`].
+    pub skipped: usize,
     /// Gauss-Newton steps taken, over all matches (each step warps and samples one window).
     pub steps: usize,
 }
@@ -214,6 +231,7 @@ impl RefineStats {
             Outcome::Flat => self.flat += 1,
             Outcome::Outside => self.outside += 1,
             Outcome::Diverged => self.diverged += 1,
+            Outcome::Skipped => self.skipped += 1,
         }
     }
 }
@@ -242,11 +260,15 @@ pub fn refine_matches(
         });
     }
     let mut stats = RefineStats::default();
+    let mut budget = Budget::new(matches, params.max_matches);
     // The windows, zeroed once for all matches (every value a match reads it writes first).
     let mut scratch = Scratch::new();
     for m in matches.iter_mut() {
-        let (pos, outcome, cov) =
-            refine_point(a, b, m.a, m.b, params, &mut scratch, &mut stats.steps);
+        let (pos, outcome, cov) = if budget.takes(m.confidence) {
+            refine_point(a, b, m.a, m.b, params, &mut scratch, &mut stats.steps)
+        } else {
+            (m.b, Outcome::Skipped, None)
+        };
         let (ua, ue) = point_uncertainty(cov, m.aleatoric, m.epistemic, m.confidence);
         m.aleatoric = ua;
         m.epistemic = ue;
@@ -255,6 +277,82 @@ pub fn refine_matches(
         stats.add(outcome);
     }
     Ok(stats)
+}
+
+/// Removes the matches [`RefineParams::max_matches`] skipped ([`Refinement::SKIPPED`]),
+/// keeping the others in order at the front of `matches`; returns how many are kept. A skipped
+/// match's point is the network's, about a pixel off where a refined one is a tenth of that:
+/// kept, they cost the val sequences' homographies 2 points of AUC@5 (S = 240, unweighted fit,
+/// a budget of 400), dropped nothing measurable.
+pub fn drop_skipped(matches: &mut [Match]) -> usize {
+    let mut kept = 0;
+    for i in 0..matches.len() {
+        if matches[i].refine != Refinement::SKIPPED {
+            matches.swap(kept, i);
+            kept += 1;
+        }
+    }
+    kept
+}
+
+/// Which matches [`RefineParams::max_matches`] lets through: those whose confidence is above
+/// the `k`-th largest, and of those equal to it the first ones in order, `k` in all. The
+/// threshold is found without a buffer by bisecting the bits of `f32::total_cmp`'s order (32
+/// counting passes over the confidences).
+struct Budget {
+    /// Order key of the `k`-th largest confidence (`None`: every match goes).
+    at: Option<u32>,
+    /// Matches equal to it still to take.
+    ties: usize,
+}
+
+impl Budget {
+    fn new(matches: &[Match], max: u32) -> Budget {
+        let k = max as usize;
+        if k == 0 || k >= matches.len() {
+            return Budget { at: None, ties: 0 };
+        }
+        let count_at_least = |t: u32| matches.iter().filter(|m| key(m.confidence) >= t).count();
+        // The largest t with at least k keys >= t is the k-th largest key.
+        let mut t = 0u32;
+        for bit in (0..32).rev() {
+            let c = t | (1 << bit);
+            if count_at_least(c) >= k {
+                t = c;
+            }
+        }
+        let above = matches.iter().filter(|m| key(m.confidence) > t).count();
+        Budget {
+            at: Some(t),
+            ties: k - above,
+        }
+    }
+
+    /// Whether the next match (in order) is refined.
+    fn takes(&mut self, confidence: f32) -> bool {
+        let Some(t) = self.at else {
+            return true;
+        };
+        let c = key(confidence);
+        if c > t {
+            true
+        } else if c == t && self.ties > 0 {
+            self.ties -= 1;
+            true
+        } else {
+            false
+        }
+    }
+}
+
+/// `f32::total_cmp`'s order as unsigned integers.
+fn key(x: f32) -> u32 {
+    let b = x.to_bits();
+    if b >> 31 == 1 {
+        !b
+    } else {
+        b | 1 << 31
+    }
 }
 
 /// The uncertainties of a match after the refinement, in cells² (the unit of [`Match`]).

@@ -753,3 +753,77 @@ fn bad_frames_and_parameters_are_errors() {
     let mut one = [m([1.5, 1.5], [1.5, 1.5])];
     assert_eq!(refine_matches(&ft, &ft, &mut one, &p).unwrap().outside, 1);
 }
+
+#[test]
+fn a_budget_refines_the_most_confident_and_skips_the_rest() {
+    let (w, h) = (96, 64);
+    let (dx, dy) = (1.37, -0.62);
+    let (da, db) = (render(w, h, 0.0, 0.0), render(w, h, dx, dy));
+    let (fa, fb) = (Frame::new(&da, w, h), Frame::new(&db, w, h));
+    // Twelve matches; confidences with ties (0.7 three times) and in no order.
+    let conf = [0.3, 0.7, 0.9, 0.7, 0.1, 0.8, 0.7, 0.2, 0.95, 0.5, 0.6, 0.4];
+    let ms: Vec<Match> = conf
+        .iter()
+        .enumerate()
+        .map(|(k, &c)| {
+            let (x, y) = (16.0 + 6.0 * k as f32, 20.0 + 2.0 * (k % 4) as f32);
+            Match {
+                confidence: c,
+                ..m([x, y], [x + dx + 0.8, y + dy - 0.6])
+            }
+        })
+        .collect();
+    let mut all = ms.clone();
+    let full = refine_matches(&fa, &fb, &mut all, &RefineParams::default()).unwrap();
+    assert_eq!(full.skipped, 0);
+    // A budget of 0 or of at least the count is no budget: the same bits.
+    for k in [0, 12, 13, 1000] {
+        let mut same = ms.clone();
+        let p = RefineParams {
+            max_matches: k,
+            ..RefineParams::default()
+        };
+        assert_eq!(refine_matches(&fa, &fb, &mut same, &p).unwrap(), full);
+        assert_eq!(same, all, "max_matches {k}");
+    }
+    for k in [1u32, 3, 4, 5, 6, 11] {
+        let mut some = ms.clone();
+        let p = RefineParams {
+            max_matches: k,
+            ..RefineParams::default()
+        };
+        let st = refine_matches(&fa, &fb, &mut some, &p).unwrap();
+        assert_eq!(st.skipped, 12 - k as usize, "k {k}: {st:?}");
+        // Which ones: by confidence, the ties in input order.
+        let mut order: Vec<usize> = (0..12).collect();
+        order.sort_by(|&i, &j| conf[j].total_cmp(&conf[i]).then(i.cmp(&j)));
+        let taken = &order[..k as usize];
+        for (i, (got, want)) in some.iter().zip(&all).enumerate() {
+            if taken.contains(&i) {
+                // Each match's refinement is its own: the same bits as without the budget.
+                assert_eq!(got, want, "k {k}, match {i}");
+            } else {
+                assert_eq!(got.refine, Refinement::SKIPPED);
+                assert_eq!(got.b, ms[i].b);
+                let (ua, ue) = point_uncertainty(None, 1.0, 2.0, conf[i]);
+                assert_eq!((got.aleatoric, got.epistemic), (ua, ue));
+            }
+        }
+    }
+    // The pipelines drop the skipped ones, the rest in order.
+    let mut some = ms.clone();
+    let p = RefineParams {
+        max_matches: 5,
+        ..RefineParams::default()
+    };
+    refine_matches(&fa, &fb, &mut some, &p).unwrap();
+    let want: Vec<Match> = some
+        .iter()
+        .filter(|m| m.refine != Refinement::SKIPPED)
+        .copied()
+        .collect();
+    let n = drop_skipped(&mut some);
+    assert_eq!((n, &some[..n]), (5, &want[..]));
+    assert_eq!(Refinement::SKIPPED.name(), "skipped");
+    assert_eq!(Refinement::SKIPPED.outcome(), Some(Outcome::Skipped));
+}

@@ -214,6 +214,8 @@ struct RefineStatsJson {
     flat: usize,
     outside: usize,
     diverged: usize,
+    /// Left unrefined by `--refine-max-matches`.
+    skipped: usize,
     /// Gauss-Newton steps over all matches.
     steps: usize,
     median_shift_input_px: Option<f32>,
@@ -304,12 +306,13 @@ pub fn run(args: Args) -> Result<()> {
     );
     match &result.refine {
         Some(r) => outln!(
-            "refine:  LK {kind} {w}x{w}: {} moved (median {} px at the input size), kept: {} flat, {} at a border, {} diverged; {} Gauss-Newton steps; {:.1} ms",
+            "refine:  LK {kind} {w}x{w}: {} moved (median {} px at the input size), kept: {} flat, {} at a border, {} diverged, {} skipped; {} Gauss-Newton steps; {:.1} ms",
             r.stats.refined,
             r.median_shift.map_or("n/a".to_string(), |v| format!("{v:.2}")),
             r.stats.flat,
             r.stats.outside,
             r.stats.diverged,
+            r.stats.skipped,
             r.stats.steps,
             r.time.as_secs_f64() * 1e3,
             w = 2 * r.params.radius + 1,
@@ -428,6 +431,7 @@ pub fn run(args: Args) -> Result<()> {
                 flat: r.stats.flat,
                 outside: r.stats.outside,
                 diverged: r.stats.diverged,
+                skipped: r.stats.skipped,
                 steps: r.stats.steps,
                 median_shift_input_px: r.median_shift,
             }),

@@ -115,6 +115,11 @@ pub struct RefineArgs {
     #[arg(long, default_value_t = sure_host::engine::RefineParams::DEFAULT.max_iters, value_name = "N",
           value_parser = clap::value_parser!(u32).range(1..=100))]
     pub refine_max_iters: u32,
+    /// Refine at most this many matches per pair, the most confident first (coarse P); the
+    /// others keep the network's point (refinement code `skipped`). 0: every match. Bounds
+    /// the refinement's cost on a robot (`refine_max=` of the firmware's matcher).
+    #[arg(long, default_value_t = 0, value_name = "N")]
+    pub refine_max_matches: u32,
     /// Coarse threshold in place of the model's `tau_c` (0.2 for sure-tiny): a mutual nearest
     /// neighbour of the dual softmax becomes a match above it, on grids of up to
     /// `tau_c_cells` cells per image (docs/MODEL.md, "Coarse threshold").
@@ -189,6 +194,7 @@ impl RefineArgs {
             min_eigen: self.refine_min_eigen,
             eps: self.refine_eps,
             max_iters: self.refine_max_iters,
+            max_matches: self.refine_max_matches,
             ..Default::default()
         })
     }
@@ -198,7 +204,7 @@ impl RefineArgs {
         match self.params() {
             None => "none".to_string(),
             Some(p) => format!(
-                "lk {5}{6} {0}x{0} window, {1} iterations, eps {2} px, max shift {3} px, min eigenvalue {4}",
+                "lk {5}{6} {0}x{0} window, {1} iterations, eps {2} px, max shift {3} px, min eigenvalue {4}{7}",
                 2 * p.radius + 1,
                 p.max_iters,
                 p.eps,
@@ -209,6 +215,11 @@ impl RefineArgs {
                     sure_host::engine::Motion::Translation => "translation",
                 },
                 if p.gain_bias { " gain-bias" } else { "" },
+                if p.max_matches > 0 {
+                    format!(", at most {} matches", p.max_matches)
+                } else {
+                    String::new()
+                },
             ),
         }
     }
