@@ -14,7 +14,7 @@ use image::GrayImage;
 pub use sure_core::pipeline::Refinement;
 use sure_core::pipeline::{consistency, filter, CELL_PX};
 use sure_core::pipeline::{CoarseThreshold, Frame};
-use sure_core::refine::{point_uncertainty, refine_matches};
+use sure_core::refine::{drop_skipped, point_uncertainty, refine_matches};
 pub use sure_core::refine::{Motion, RefineParams, RefineStats};
 
 use crate::image_io::{self, GrayInput, InputSize};
@@ -351,8 +351,9 @@ pub fn run_pair(
     let refine = match refine {
         Some(p) => {
             let r = refine_in_input(&ra, &rb, &mut matches, p)?;
-            // Past a refinement budget: not output (`sure_core::refine::drop_skipped`).
-            matches.retain(|m| m.refine != Refinement::SKIPPED);
+            // Past a refinement budget: not output, as in the firmware's keyframe mode.
+            let kept = drop_skipped(&mut matches);
+            matches.truncate(kept);
             Some(r)
         }
         None => {

@@ -27,6 +27,7 @@ pub mod stack;
 use embedded_hal::delay::DelayNs;
 use sure_camera::dma::{self, CameraDma, Capture, Fault};
 use sure_core::blob::Model;
+use sure_core::kernels::quantile::rank::{from_total_key, key_of_rank, total_key};
 use sure_core::pipeline::{Frame, Match};
 use sure_core::quantized::{Precision, QuantMatcher, Stage, Trace};
 use sure_core::refine::{RefineParams, RefineStats};
@@ -786,43 +787,12 @@ fn medians(m: &[Match]) -> (f32, f32) {
 }
 
 /// The lower median of `f` over `m` without scratch memory: the value of rank
-/// `k = (n - 1) / 2` in `f32::total_cmp`'s order. That order is the order of the keys
-/// [`total_key`], so the value is the smallest key `K` with more than `k` values at or below
-/// it, found by bisecting the 32 key bits: 32 counting passes over `m` (about 0.3 M
-/// instructions for 852 matches where the pairwise ranks, O(n^2), took 11.8 M), no buffer.
+/// `k = (n - 1) / 2` in `f32::total_cmp`'s order (`sure_core::kernels::quantile::rank`: 32
+/// counting passes over `m`, about 0.3 M instructions for 852 matches where the pairwise
+/// ranks, O(n^2), took 11.8 M).
 fn lower_median(m: &[Match], f: fn(&Match) -> f32) -> f32 {
-    let Some(k) = m.len().checked_sub(1).map(|n| n / 2) else {
-        return f32::NAN;
-    };
-    // Invariant: more than `k` keys are <= hi; at most `k` are < lo.
-    let (mut lo, mut hi) = (0u32, u32::MAX);
-    while lo < hi {
-        let mid = lo + (hi - lo) / 2;
-        let at_or_below = m.iter().filter(|x| total_key(f(x)) <= mid).count();
-        if at_or_below > k {
-            hi = mid;
-        } else {
-            lo = mid + 1;
-        }
-    }
-    // `lo` is a key some value has (the smallest with more than `k` at or below it).
-    from_total_key(lo)
-}
-
-/// `v`'s bits mapped so that unsigned order is `f32::total_cmp`'s order (negative values
-/// reversed below the positive ones).
-fn total_key(v: f32) -> u32 {
-    let b = v.to_bits();
-    if b >> 31 == 1 {
-        !b
-    } else {
-        b | 1 << 31
-    }
-}
-
-/// The inverse of [`total_key`].
-fn from_total_key(k: u32) -> f32 {
-    f32::from_bits(if k >> 31 == 1 { k & !(1 << 31) } else { !k })
+    let k = m.len().saturating_sub(1) / 2;
+    key_of_rank(|| m.iter().map(|x| total_key(f(x))), k).map_or(f32::NAN, from_total_key)
 }
 
 /// FNV-1a, to name the embedded blob in the log (the host test compares it with its file).

@@ -50,6 +50,7 @@ mod sampling;
 mod tests;
 
 use crate::error::Error;
+use crate::kernels::quantile::rank::{key_of_rank, total_key};
 use crate::math;
 use crate::pipeline::{Frame, Match};
 use gauss_newton::{cholesky, cholesky_solve, mean_std, template_gradient, Template};
@@ -297,8 +298,7 @@ pub fn drop_skipped(matches: &mut [Match]) -> usize {
 
 /// Which matches [`RefineParams::max_matches`] lets through: those whose confidence is above
 /// the `k`-th largest, and of those equal to it the first ones in order, `k` in all. The
-/// threshold is found without a buffer by bisecting the bits of `f32::total_cmp`'s order (32
-/// counting passes over the confidences).
+/// threshold is `kernels::quantile::rank`'s, without a buffer.
 struct Budget {
     /// Order key of the `k`-th largest confidence (`None`: every match goes).
     at: Option<u32>,
@@ -308,23 +308,17 @@ struct Budget {
 
 impl Budget {
     fn new(matches: &[Match], max: u32) -> Budget {
-        let k = max as usize;
-        if k == 0 || k >= matches.len() {
-            return Budget { at: None, ties: 0 };
-        }
-        let count_at_least = |t: u32| matches.iter().filter(|m| key(m.confidence) >= t).count();
-        // The largest t with at least k keys >= t is the k-th largest key.
-        let mut t = 0u32;
-        for bit in (0..32).rev() {
-            let c = t | (1 << bit);
-            if count_at_least(c) >= k {
-                t = c;
-            }
-        }
-        let above = matches.iter().filter(|m| key(m.confidence) > t).count();
+        let (n, k) = (matches.len(), max as usize);
+        let keys = || matches.iter().map(|m| total_key(m.confidence));
+        // The k-th largest of n is the one of ascending rank n - k.
+        let at = match n.checked_sub(k) {
+            Some(r) if k > 0 && r > 0 => key_of_rank(keys, r),
+            _ => None,
+        };
+        let above = at.map_or(0, |t| keys().filter(|&c| c > t).count());
         Budget {
-            at: Some(t),
-            ties: k - above,
+            at,
+            ties: k.saturating_sub(above),
         }
     }
 
@@ -333,7 +327,7 @@ impl Budget {
         let Some(t) = self.at else {
             return true;
         };
-        let c = key(confidence);
+        let c = total_key(confidence);
         if c > t {
             true
         } else if c == t && self.ties > 0 {
@@ -342,16 +336,6 @@ impl Budget {
         } else {
             false
         }
-    }
-}
-
-/// `f32::total_cmp`'s order as unsigned integers.
-fn key(x: f32) -> u32 {
-    let b = x.to_bits();
-    if b >> 31 == 1 {
-        !b
-    } else {
-        b | 1 << 31
     }
 }
 
