@@ -175,9 +175,9 @@ pub fn matcher_case(data: &[u8]) {
         let n = m.match_pair(&fa, &fb, &mut out);
         if m.set_keyframe(&fa).is_ok() {
             let _ = m.match_to_keyframe(&fb, &mut out);
-            // The firmware's call: network, refinement against the kept keyframe pixels,
-            // final filter.
-            let _ = m.match_to_keyframe_refined_in_arena(&fb, &RefineParams::default(), &mut ());
+            // The firmware's call: network, refinement (the robot's budget) against the kept
+            // keyframe pixels, final filter.
+            let _ = m.match_to_keyframe_refined_in_arena(&fb, &RefineParams::ON_TARGET, &mut ());
         }
         n
     };
@@ -187,7 +187,11 @@ pub fn matcher_case(data: &[u8]) {
             &fa,
             &Frame::new(&b, w, h),
             &mut out[..n],
-            &RefineParams::default(),
+            // A budget that binds on half the matches (0, every match, when there are none).
+            &RefineParams {
+                max_matches: (n / 2) as u32,
+                ..RefineParams::DEFAULT
+            },
         );
     }
 }

@@ -542,8 +542,8 @@ pub fn figures(matches: &[Match], h_gt: &Mat3, width: usize, height: usize) -> F
 
 /// The host reference of the firmware's matches on one pair of `width x height` frames:
 /// `sure match`'s engine (`engine::run_pair`) on frames already at the matcher's size, with
-/// the default refinement (`refine = Some(RefineParams::default())`, the firmware's output;
-/// `--filter final`) or without (`None`: the network's matches as the firmware's `refine=off`
+/// the refinement (`refine = Some(&RefineParams::ON_TARGET)`, the firmware's output, `sure
+/// match --refine-max-matches 400`; `--filter final`) or without (`None`: the network's matches as the firmware's `refine=off`
 /// gives them, the paper's pipeline: `--filter network` and the head's own u, which
 /// `sure match --refine none` keeps as `network_*` beside its output u). Returns sure-core
 /// matches.

@@ -14,8 +14,8 @@
 //! RANSAC (1.5 px, seed 0) on the host.
 //!
 //! * `host_figures_on_val_stream` (always runs) computes them for the host reference of the
-//!   firmware, `engine::run_pair` with the shipped model, the default refinement and `--filter
-//!   final` (and, for the report, the network's matches without refinement, `--filter network`
+//!   firmware, `engine::run_pair` with the shipped model, the firmware's refinement
+//!   (`RefineParams::ON_TARGET`) and `--filter final` (and, for the report, the network's matches without refinement, `--filter network`
 //!   with the head's u, as the firmware's `refine=off` gives them), prints a table,
 //!   and checks them against `val_320x240_expected.txt` within [`TOLERANCE`] and against the
 //!   absolute floors of [`check_floors`].
@@ -117,10 +117,12 @@ fn drift(what: &str, got: &Figures, want: &Figures) -> Vec<String> {
 
 /// Absolute floors of the refined figures, per pair, from the first real run (the expected
 /// file) with a margin of about 2x: median EPE at most 0.3 px (measured 0.053-0.148), at least
-/// 85 % within 1 px (89.1-100 %), corner error at most 0.5 px (0.051-0.147), at least 400
-/// matches (504-783), and the refinement at least halves the network's median EPE (measured:
-/// 11-19x smaller). They hold whatever the expected file says, so a re-blessed regression is
-/// still caught.
+/// 85 % within 1 px (89.1-100 %), corner error at most 0.5 px (0.051-0.147), and the
+/// refinement at least halves the network's median EPE (measured: 11-19x smaller). The counts
+/// are held against the robot's refinement budget (`RefineParams::ON_TARGET`, 400 matches,
+/// which caps the output): at least 85 % of it out and 80 % of it within 1 px (measured
+/// 366-379 and 340-379; 504-783 matches before the budget, when the floor was 400 of each).
+/// They hold whatever the expected file says, so a re-blessed regression is still caught.
 fn check_floors(k: usize, refined: &Figures, network: &Figures) -> Vec<String> {
     let mut out = Vec::new();
     let mut check = |ok: bool, msg: String| {
@@ -145,10 +147,14 @@ fn check_floors(k: usize, refined: &Figures, network: &Figures) -> Vec<String> {
     // A lower coarse threshold trades the share for more matches (docs/MODEL.md, "Coarse
     // threshold": at 0.02 frame 4 had 82 % of 595 within 1 px against 89 % of 504): the count
     // of good matches has its own floor.
+    let budget = RefineParams::ON_TARGET.max_matches as f64;
     let good = refined.within_1px * refined.matches as f64;
     check(
-        good >= 400.0,
-        format!("{good:.0} refined matches within 1 px, below the floor 400"),
+        good >= 0.8 * budget,
+        format!(
+            "{good:.0} refined matches within 1 px, below the floor {:.0}",
+            0.8 * budget
+        ),
     );
     check(
         refined.corner_error <= 0.5,
@@ -158,8 +164,12 @@ fn check_floors(k: usize, refined: &Figures, network: &Figures) -> Vec<String> {
         ),
     );
     check(
-        refined.matches >= 400,
-        format!("{} refined matches, below the floor 400", refined.matches),
+        refined.matches as f64 >= 0.85 * budget,
+        format!(
+            "{} refined matches, below the floor {:.0}",
+            refined.matches,
+            0.85 * budget
+        ),
     );
     check(
         refined.median_epe <= 0.5 * network.median_epe,
@@ -211,7 +221,7 @@ fn host_runs(frames: &[Vec<u8>], hs: &[(usize, Mat3)]) -> Vec<HostRun> {
     let input = InputSize::new(QVGA.0 as u32, QVGA.1 as u32).expect("QVGA");
     let mut matcher = engine::open_matcher(&model, input).expect("open the matcher");
     let m: &mut dyn PairMatcher = &mut *matcher;
-    let params = RefineParams::default();
+    let params = RefineParams::ON_TARGET;
     hs.iter()
         .map(|&(k, h)| HostRun {
             k,

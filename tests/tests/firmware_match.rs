@@ -198,7 +198,7 @@ fn host_loop_with_faults(
                         Frame::new(&frames[k], size.w, size.h),
                         Frame::new(&frames[i], size.w, size.h),
                     );
-                    host_refined(m, &a, &b, &mut out, &RefineParams::default())
+                    host_refined(m, &a, &b, &mut out, &RefineParams::ON_TARGET)
                         .iter()
                         .map(bits)
                         .collect::<Vec<_>>()
@@ -276,7 +276,7 @@ fn keyframe_mode_equals_match_pair() {
     let size = QQVGA;
     let frames = frames(size);
     let (threshold, reference) = host_loop(&host, size, &frames);
-    let params = RefineParams::default();
+    let params = RefineParams::ON_TARGET;
     let keyed = host.with_matcher(size, |m| {
         let mut out = vec![Match::default(); m.max_matches()];
         let mut plain = vec![Match::default(); m.max_matches()];
@@ -399,7 +399,7 @@ fn host_reference_is_what_sure_match_outputs() {
             Frame::new(&frames[0], size.w, size.h),
             Frame::new(&frames[1], size.w, size.h),
         );
-        host_refined(m, &a, &b, &mut out, &RefineParams::default())
+        host_refined(m, &a, &b, &mut out, &RefineParams::ON_TARGET)
             .iter()
             .map(bits)
             .collect()
@@ -420,7 +420,7 @@ fn host_reference_is_what_sure_match_outputs() {
         &mut *matcher,
         &gray(0),
         &gray(1),
-        Some(&RefineParams::default()),
+        Some(&RefineParams::ON_TARGET),
         FilterMode::Final,
     )
     .expect("run_pair");
@@ -655,6 +655,22 @@ fn firmware_matches_are_bit_identical_to_the_host() {
         field(&log, "matcher: model", "min_matches"),
         threshold.to_string()
     );
+    // The robot's default refinement budget, and on frame 1 (852 matches before it) it binds.
+    let budget = RefineParams::ON_TARGET.max_matches as usize;
+    assert_eq!(
+        field(&log, "matcher: model", "refine_max"),
+        budget.to_string()
+    );
+    let count = |key: &str| -> usize { field(&log, "refine frame=1:", key).parse().expect(key) };
+    let tried: usize = ["refined", "flat", "border", "diverged"]
+        .map(count)
+        .iter()
+        .sum();
+    assert_eq!(
+        tried, budget,
+        "refine frame=1: the matches the refinement ran on"
+    );
+    assert!(count("skipped") > 0, "the budget must bind on frame 1");
     assert!(
         log.contains("frame 320x240"),
         "the firmware was built for another SURE_FRAME"
@@ -814,21 +830,18 @@ fn instructions_within_bounds(log: &str, blob: &[u8]) {
     );
 }
 
-/// The refinement budget of the robot's matcher (`refine=N`, docs/FIRMWARE.md): at most this
-/// many matches per pair are refined, the most confident first.
-const BUDGET: u32 = 400;
-
+/// Refining every match (`refine=all` on the matcher, `sure match`'s default; the robot's
+/// default is the budget of [`RefineParams::ON_TARGET`], which
+/// `firmware_matches_are_bit_identical_to_the_host` holds): the host's bits too, and on frame 1
+/// (852 matches) more than the budget refines.
 #[test]
 #[ignore = "SKIPPED: needs qemu-system-arm, defmt-print and the cross toolchain; run scripts/test.sh"]
-fn a_refinement_budget_is_bit_identical_to_the_host_and_bounds_the_refinement() {
+fn refining_every_match_is_bit_identical_to_the_host() {
     let elf = matcher_elf();
     let root = repo_root();
     let host = Host::load();
     let frames = frames(QVGA);
-    let params = RefineParams {
-        max_matches: BUDGET,
-        ..RefineParams::default()
-    };
+    let params = RefineParams::DEFAULT;
     // Every frame against frame 0 (MIN_MATCHES 0: no re-key).
     let expected: Vec<Vec<Bits>> = host.with_matcher(QVGA, |m| {
         let mut out = vec![Match::default(); m.max_matches()];
@@ -843,7 +856,7 @@ fn a_refinement_budget_is_bit_identical_to_the_host_and_bounds_the_refinement() 
             })
             .collect()
     });
-    let out_dir = std::env::temp_dir().join(format!("sure-firmware-budget-{}", std::process::id()));
+    let out_dir = std::env::temp_dir().join(format!("sure-firmware-all-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out_dir);
     std::fs::create_dir_all(&out_dir).expect("create the results directory");
     let out = Command::new("timeout")
@@ -854,13 +867,13 @@ fn a_refinement_budget_is_bit_identical_to_the_host_and_bounds_the_refinement() 
         .arg(frames_path(QVGA))
         .arg(&out_dir)
         .arg("0")
-        .arg(format!("refine={BUDGET}"))
+        .arg("refine=all")
         .current_dir(root.join("firmware-example"))
         .output()
         .expect("run timeout + firmware-example/qemu-run.sh");
     let log = String::from_utf8_lossy(&out.stdout).into_owned();
     println!(
-        "--- qemu-run.sh matcher refine={BUDGET}: {}\n{log}{}",
+        "--- qemu-run.sh matcher refine=all: {}\n{log}{}",
         out.status,
         String::from_utf8_lossy(&out.stderr)
     );
@@ -869,32 +882,23 @@ fn a_refinement_budget_is_bit_identical_to_the_host_and_bounds_the_refinement() 
         Some(0),
         "the firmware must exit with success"
     );
+    assert_eq!(field(&log, "matcher: model", "refine_max"), "0");
     for (i, e) in (1..frames.len()).zip(&expected) {
         let got = read_results(&out_dir.join(format!("frame_{i:03}.bin")));
         assert_eq!((got.0, got.1), (0, i as u32), "keyframe of frame {i}");
         assert_eq!(got.2.len(), e.len(), "frame {i}: match count");
         assert!(got.2 == *e, "frame {i}: the matches differ in their bits");
     }
-    // Frame 1 (852 matches unbounded): the budget binds, and the refinement stage stays within
-    // the speed issue's 40 M instructions.
     let marker = "refine frame=1:";
     let count = |key: &str| -> usize { field(&log, marker, key).parse().expect(key) };
     let tried = ["refined", "flat", "border", "diverged"]
         .map(count)
         .iter()
         .sum::<usize>();
-    let skipped = count("skipped");
-    assert_eq!(
-        tried, BUDGET as usize,
-        "{marker} matches the refinement ran on"
-    );
-    assert!(skipped > 0, "the budget must bind on frame 1");
-    let insns: u64 = field(&log, "stage match frame=1 refine:", "insns")
-        .parse()
-        .expect("refine insns");
+    assert_eq!(count("skipped"), 0, "{marker} nothing skipped");
     assert!(
-        insns <= 40_000_000,
-        "refinement of frame 1 with refine={BUDGET}: {insns} instructions"
+        tried > RefineParams::ON_TARGET.max_matches as usize,
+        "{marker} frame 1 has more matches than the robot's budget: {tried}"
     );
     let _ = std::fs::remove_dir_all(&out_dir);
 }

@@ -110,7 +110,7 @@ fn firmware_pose_matches_the_host_and_the_truth() {
     let input = InputSize::new(QVGA.0 as u32, QVGA.1 as u32).unwrap();
     let mut matcher = engine::open_matcher(&model, input).expect("open the matcher");
     let m: &mut dyn PairMatcher = &mut *matcher;
-    let params = RefineParams::default();
+    let params = RefineParams::ON_TARGET;
     let budget = budget_pose();
     let mut good = 0;
     let mut most = 0u64;

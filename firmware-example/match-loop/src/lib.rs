@@ -290,14 +290,15 @@ pub struct LoopConfig {
 
 impl LoopConfig {
     /// The defaults for a `width` x `height` frame: re-key below a quarter of the coarse cells,
-    /// refinement on, 100 ms frame timeout, keyframe dropped after 3 faults in a row, the
-    /// weighted homography fit on ([`HomographyConfig::new`]).
+    /// refinement on with its budget of 400 matches per pair ([`RefineParams::ON_TARGET`]),
+    /// 100 ms frame timeout, keyframe dropped after 3 faults in a row, the weighted homography
+    /// fit on ([`HomographyConfig::new`]).
     pub fn new(width: usize, height: usize) -> Self {
         LoopConfig {
             width,
             height,
             min_matches: (width / 8) * (height / 8) / 4,
-            refine: Some(RefineParams::default()),
+            refine: Some(RefineParams::ON_TARGET),
             frame_timeout_us: 100_000,
             rekey_after_faults: 3,
             homography: Some(HomographyConfig::new(width, height)),
@@ -397,7 +398,7 @@ pub fn int8_model(blob: &[u8]) -> Result<Model<'_>, Stop> {
 /// their file), the frame size, the arena and the loop's settings.
 pub fn log_start(blob: &[u8], arena_bytes: usize, cfg: &LoopConfig) {
     defmt::info!(
-        "matcher: model {=usize} B fnv={=u32:#010x} int8, frame {=usize}x{=usize}, arena {=usize} B, min_matches={=usize}, refine={=bool}, homography={=bool}, pose={=bool}",
+        "matcher: model {=usize} B fnv={=u32:#010x} int8, frame {=usize}x{=usize}, arena {=usize} B, min_matches={=usize}, refine={=bool} refine_max={=u32}, homography={=bool}, pose={=bool}",
         blob.len(),
         fnv1a(blob),
         cfg.width,
@@ -405,6 +406,7 @@ pub fn log_start(blob: &[u8], arena_bytes: usize, cfg: &LoopConfig) {
         arena_bytes,
         cfg.min_matches,
         cfg.refine.is_some(),
+        cfg.refine.map_or(0, |r| r.max_matches),
         cfg.homography.is_some(),
         cfg.pose.is_some()
     );

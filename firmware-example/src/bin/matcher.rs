@@ -7,7 +7,7 @@
 //! Command line (semihosting; `cargo run --release --bin matcher -- ARGS`):
 //!
 //! ```text
-//! matcher FRAMES [OUT_DIR [MIN_MATCHES]] [faults=N[:KIND]] [refine=off|N] [homography=off|unweighted]
+//! matcher FRAMES [OUT_DIR [MIN_MATCHES]] [faults=N[:KIND]] [refine=off|all|N] [homography=off|unweighted]
 //!         [intrinsics=FX,FY,CX,CY] [pose=unweighted]
 //! ```
 //! * `FRAMES`: host file of `W x H` 8-bit gray frames back to back (`SURE_FRAME`, default
@@ -19,10 +19,12 @@
 //! * `faults=N`: inject a fault on every `N`-th capture, cycling through the classes
 //!   (`faults=N:KIND` for one class: timeout, short, torn, dma, abort); see
 //!   `qemu_camera::parse_fault_plan`;
-//! * `refine=off`: the network's own matches and filter (the paper's pipeline; for measuring
-//!   what the refinement adds).
-//! * `refine=N`: refine at most N matches per pair, the most confident first (the others keep
-//!   the network's point, refinement code 5, `skipped`): a bound on the refinement's cycles.
+//! * refinement: by default at most 400 matches per pair, the most confident first
+//!   (`RefineParams::ON_TARGET`; the others are dropped, as refinement code 5, `skipped`, before
+//!   the filter): a bound on the refinement's cycles. `refine=N` sets another budget,
+//!   `refine=all` refines every match (the bits of `sure match`'s defaults), `refine=off`
+//!   outputs the network's own matches and filter (the paper's pipeline; for measuring what
+//!   the refinement adds).
 //! * `homography=off`: no homography fit; `homography=unweighted`: the fit without the
 //!   inverse-variance weights (default: weighted, `sure_match_loop::HomographyConfig`).
 //! * `intrinsics=FX,FY,CX,CY`: the camera (pixels, centres at integer coordinates, OpenCV's
@@ -129,12 +131,13 @@ fn main() -> ! {
     let Some(frames_path) = it.next() else {
         fail(
             "usage",
-            "matcher FRAMES [OUT_DIR [MIN_MATCHES]] [faults=N[:KIND]] [refine=off|N] [homography=off|unweighted] [intrinsics=FX,FY,CX,CY] [pose=unweighted]",
+            "matcher FRAMES [OUT_DIR [MIN_MATCHES]] [faults=N[:KIND]] [refine=off|all|N] [homography=off|unweighted] [intrinsics=FX,FY,CX,CY] [pose=unweighted]",
         )
     };
     let mut cfg = LoopConfig::new(WIDTH, HEIGHT);
     match words().find(|a| a.starts_with("refine=")) {
-        None | Some("refine=on") => cfg.refine = Some(RefineParams::default()),
+        None | Some("refine=on") => {} // the loop's default, RefineParams::ON_TARGET
+        Some("refine=all") => cfg.refine = Some(RefineParams::DEFAULT),
         Some("refine=off") => cfg.refine = None,
         Some(a) => match a.strip_prefix("refine=").map(str::parse::<u32>) {
             // At most N matches per pair, the most confident first (`RefineParams::max_matches`).
@@ -144,7 +147,7 @@ fn main() -> ! {
                     ..RefineParams::default()
                 })
             }
-            _ => fail("refine= wants on, off or a number of matches > 0", a),
+            _ => fail("refine= wants on, all, off or a number of matches > 0", a),
         },
     }
     match words().find(|a| a.starts_with("homography=")) {

@@ -124,6 +124,19 @@ impl RefineParams {
         min_eigen: 0.5,
         max_matches: 0,
     };
+
+    /// [`RefineParams::DEFAULT`] with a budget of 400 matches per pair: the robot's default
+    /// (`sure_match_loop::LoopConfig::new`, the firmware images; `sure match
+    /// --refine-max-matches 400` gives its bits on the host). On `data/hpatches-val` at S = 240
+    /// (QVGA's 1,200 cells), mean of seeds 0-7, it kept the AUC@5 of refining every match
+    /// (87.67 against 87.61 unweighted, 90.01 against 90.03 inverse-variance, 308 matches per
+    /// pair against 462), and on the committed QVGA stream it took frame 1's refinement from
+    /// 86.1 M to 34.3 M instructions (docs/FIRMWARE.md, "The refinement budget"). It binds
+    /// only above 400 matches: at 160 x 120 (300 cells) it never does.
+    pub const ON_TARGET: RefineParams = RefineParams {
+        max_matches: 400,
+        ..Self::DEFAULT
+    };
 }
 
 impl Default for RefineParams {
