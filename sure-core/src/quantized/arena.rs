@@ -9,7 +9,7 @@
 //! | **phase: backbone + fusion** (one image at a time) | | |
 //! | `rings` | every block but the first: `[3][c_in][w_in]` act | backbone (streamed rows) |
 //! | `last_row` | `[d][W8]` act | backbone: one row of F(1/8) |
-//! | `cols` | `[w_out][9 c_in]` int8, the largest block after the first | int8 backbone: one output row's im2col patches |
+//! | `cols` | words: the Winograd transforms `[4][T][Kp]` + `[4][Kp/4][4][4]` int16 (stride 1) or the im2col patches `[w_out][9 c_in]` int8 (stride 2), the largest block after the first; int8 only | int8 backbone: one output row's conv scratch |
 //! | `p2acc`, `p4acc` | `[W8][C1]`, `[W8][C2]` i32 | int8: pooling sums of one 1/8 band |
 //! | `p2`, `p4` | `[N8][C1]`, `[N8][C2]` act | pooled F(1/2), F(1/4) → fusion |
 //! | `tmp` | `[max(3 W, 5 c_f)]` f32 | first conv (f32 pixels), fusion |
@@ -39,7 +39,7 @@ use crate::error::Error;
 use crate::pipeline::coarse_matching::CoarseMatch;
 use crate::pipeline::Match;
 use crate::quant::Requant;
-use crate::quantized::backbone::{im2col_elems, ring_elems};
+use crate::quantized::backbone::{conv_scratch_bytes, ring_elems};
 
 /// Bytes of one coarse record ([`CoarseMatch`]: two u32 cells and five f32).
 const COARSE_BYTES: usize = core::mem::size_of::<CoarseMatch>();
@@ -98,7 +98,8 @@ pub struct QuantPlan {
     pub rings: Span,
     /// One row of F(1/8), the last block's output.
     pub last_row: Span,
-    /// The int8 backbone's im2col scratch (one output row's patches).
+    /// The int8 backbone's conv scratch (one output row's Winograd transforms or im2col
+    /// patches).
     pub cols: Span,
     /// int8: the fusion's unpacked weight rows, over the backbone's dead scratch (`rings`
     /// to `p4acc`); empty for float models or when they do not fit there.
@@ -165,7 +166,12 @@ impl QuantPlan {
         // Backbone + fusion.
         let rings = b.take(ring_elems(cfg, width) * act); // per block > 0: [3][c_in][w_in] act
         let last_row = b.take(d * w8 * act); // [d][W8] act
-        let cols = b.take(im2col_elems(cfg, width)); // [w_out][9 c_in] int8, the largest block
+                                             // The int8 blocks' conv scratch (the float backbone has none), the largest block's.
+        let cols = b.take(if act == 1 {
+            conv_scratch_bytes(cfg, width)
+        } else {
+            0
+        });
         let p2acc = b.take(w8 * cfg.widths[1] * 4); // [W8][C1] i32
         let p4acc = b.take(w8 * cfg.widths[2] * 4); // [W8][C2] i32
         let p2 = b.take(n8 * cfg.widths[1] * act); // [N8][C1] act
@@ -173,7 +179,7 @@ impl QuantPlan {
         let tmp = b.take(max(3 * width, 5 * cf) * 4); // [max(3 W, 5 c_f)] f32
         let end_backbone = b.0;
         // The fusion's rows unpacked (two halfword pairs per 4 weights): over what the backbone
-        // leaves dead (rings, last row, im2col, band sums), never over p2, p4 or tmp.
+        // leaves dead (rings, last row, conv scratch, band sums), never over p2, p4 or tmp.
         let fusion_w_len = cf * (2 * cfg.widths[1] + cfg.widths[2] + d + 3 * cf) * 2;
         let fusion_w = Span {
             off: rings.off,
@@ -413,8 +419,9 @@ mod tests {
         // int8 at QVGA: persistent 4 x 38,400 B + 76,800 (keyframe pixels); the largest
         // phase is matching: key_copy 38,400 (the coarse records lie over it) + stats 48,000
         // (the matches lie over them) + head 160 + 592 + sort 4,800. The backbone phase is
-        // rings 5 x 3,840 + last row 1,280 + im2col 11,520 + band sums 1,280 + 2,560 + pooled
-        // 9,600 + 19,200 + tmp 3,840 = 68,480 B.
+        // rings 5 x 3,840 + last row 1,280 + conv scratch 18,480 (the Winograd transforms of
+        // the 32-channel block: 48 words x (4 x 20 tiles + 16) + a padding row of 12 words) +
+        // band sums 1,280 + 2,560 + pooled 9,600 + 19,200 + tmp 3,840 = 75,440 B.
         let persistent = 4 * 38_400 + 76_800;
         assert_eq!(
             quant_arena_bytes(&Config::TINY, 320, 240, true),
@@ -425,8 +432,8 @@ mod tests {
             p.last_row.off + p.last_row.len - p.rings.off,
             19_200 + 1_280
         );
-        assert_eq!(p.cols.len, 11_520);
-        assert_eq!(p.tmp.off + p.tmp.len - p.rings.off, 68_480);
+        assert_eq!(p.cols.len, 18_480);
+        assert_eq!(p.tmp.off + p.tmp.len - p.rings.off, 75_440);
         assert_eq!(
             (p.matches.off, p.matches.len, p.stats.len),
             (p.stats.off, 48_000, 48_000)
@@ -450,11 +457,11 @@ mod tests {
             0
         );
         // 160 x 120: a quarter of the cells; the backbone phase is the largest there (rings
-        // 5 x 1,920, last row 640, im2col 5,760, band sums 640 + 1,280, pooled 2,400 + 4,800,
-        // tmp 1,920).
+        // 5 x 1,920, last row 640, conv scratch 10,784: 48 words x (4 x 10 tiles + 16) + 8, band
+        // sums 640 + 1,280, pooled 2,400 + 4,800, tmp 1,920).
         assert_eq!(
             quant_arena_bytes(&Config::TINY, 160, 120, true),
-            4 * 9_600 + 19_200 + 9_600 + 640 + 5_760 + 640 + 1_280 + 2_400 + 4_800 + 1_920
+            4 * 9_600 + 19_200 + 9_600 + 640 + 10_784 + 640 + 1_280 + 2_400 + 4_800 + 1_920
         );
         // f16/f32 activations (the reference matcher's arena too): four times the activation
         // regions; the matching phase is the largest (key_copy 153,600, stats 48,000, the

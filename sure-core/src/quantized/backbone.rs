@@ -12,7 +12,9 @@
 use crate::blob::{TensorKey, TensorKind};
 use crate::config::{Config, MAX_BLOCKS_PER_STAGE, N_STAGES};
 use crate::error::Error;
-use crate::kernels::conv3x3::{conv3x3_row_i8_gemm, conv3x3_row_u8_i8_fast, im2col_len};
+use crate::kernels::conv3x3::{
+    conv3x3_row_i8_gemm, conv3x3_row_i8_wino, im2col_len, wino_serves, wino_words,
+};
 use crate::kernels::pool::{avg_pool_accumulate_row_f32, avg_pool_accumulate_row_i8};
 use crate::pipeline::trace::Trace;
 use crate::pipeline::Frame;
@@ -166,17 +168,23 @@ pub const fn ring_elems(cfg: &Config, width: usize) -> usize {
     total
 }
 
-/// Bytes of the int8 backbone's im2col scratch: the largest patch row `9 c_in w_out` of the
-/// blocks after the first (`kernels::conv3x3::im2col_len`).
-pub const fn im2col_elems(cfg: &Config, width: usize) -> usize {
+/// Bytes of the int8 backbone's conv scratch (a whole number of words): the largest block's,
+/// the Winograd transforms of a stride-1 block (`kernels::conv3x3::wino_words`), or the
+/// im2col patch row `9 c_in w_out` (`kernels::conv3x3::im2col_len`) of another, for the
+/// first block with its three input rows as int8.
+pub const fn conv_scratch_bytes(cfg: &Config, width: usize) -> usize {
     let (mut most, mut w, mut first) = (0, width, true);
     let mut s = 0;
     while s < N_STAGES {
         let mut b = 0;
         while b < cfg.blocks[s] {
-            let (c_in, _, stride) = cfg.block_io(s, b);
-            let n = im2col_len(c_in, w, stride);
-            if !first && n > most {
+            let (c_in, c_out, stride) = cfg.block_io(s, b);
+            let n = if first {
+                first_scratch_bytes(c_in, w, stride)
+            } else {
+                block_scratch_bytes(c_in, c_out, w, stride)
+            };
+            if n > most {
                 most = n;
             }
             first = false;
@@ -540,7 +548,7 @@ impl<'w> Int8Backbone<'w> {
     }
 
     /// As the float backbone, in int8: `rings` holds [`ring_elems`] int8, `last` one row of
-    /// F(1/8), `cols` the im2col scratch ([`im2col_elems`]); `p2acc`, `p4acc` are the int32
+    /// F(1/8), `cols` the conv scratch ([`conv_scratch_bytes`] / 4 words); `p2acc`, `p4acc` are the int32
     /// pooling sums of one band of 1/8 rows (`[W8][C]`), `p2`, `p4` their rounded means,
     /// written band by band (the scales and zero points of the stage outputs: the mean of `q`
     /// is the `q` of the mean).
@@ -550,7 +558,7 @@ impl<'w> Int8Backbone<'w> {
         frame: &Frame<'_>,
         rings: &mut [i8],
         last: &mut [i8],
-        cols: &mut [i8],
+        cols: &mut [u32],
         feat8: &mut [i8],
         p2acc: &mut [i32],
         p4acc: &mut [i32],
@@ -568,10 +576,10 @@ impl<'w> Int8Backbone<'w> {
         let (p2acc, p4acc) = (&mut p2acc[..w8 * geo.c2], &mut p4acc[..w8 * geo.c4]);
         p2acc.fill(0);
         p4acc.fill(0);
-        if cols.len() < self.cols_needed() {
+        if 4 * cols.len() < self.cols_needed() {
             return Err(Error::BufferTooSmall {
                 needed: self.cols_needed(),
-                got: cols.len(),
+                got: 4 * cols.len(),
             });
         }
         let conv = |l: usize, rows: Rows<'_, i8>, out: &mut [i8]| self.conv(l, rows, cols, out);
@@ -588,35 +596,121 @@ impl<'w> Int8Backbone<'w> {
         drive(geo, frame, rings, last, conv, tap)
     }
 
-    /// The im2col scratch the blocks after the first need.
+    /// The conv scratch the blocks need, in bytes.
     fn cols_needed(&self) -> usize {
         let g = &self.geo;
-        (1..g.n)
-            .map(|l| im2col_len(g.blocks[l].c_in, g.blocks[l].w_in, g.blocks[l].stride))
+        (0..g.n)
+            .map(|l| {
+                let b = &g.blocks[l];
+                if l == 0 {
+                    first_scratch_bytes(b.c_in, b.w_in, b.stride)
+                } else {
+                    block_scratch_bytes(b.c_in, b.c_out, b.w_in, b.stride)
+                }
+            })
             .max()
             .unwrap_or(0)
     }
 
-    /// Output row of block `l` from its input `rows` (`cols`: the im2col scratch).
-    fn conv(&self, l: usize, rows: Rows<'_, i8>, cols: &mut [i8], out: &mut [i8]) {
+    /// Output row of block `l` from its input `rows` (`cols`: the conv scratch): the first
+    /// block on the frame's pixels as int8 rows with zero point -128 (`q = p - 128`, so `q -
+    /// zp = p`: the sums of the pixel twin) by the im2col twin, the others by the Winograd twin
+    /// at stride 1 on the target ([`WINOGRAD`]) and the im2col twin otherwise (bit-identical
+    /// all to the reference twins).
+    fn conv(&self, l: usize, rows: Rows<'_, i8>, cols: &mut [u32], out: &mut [i8]) {
         let (b, q) = (&self.geo.blocks[l], &self.blocks[l]);
         let bias = q.b.unwrap_or_default();
         match rows {
-            Rows::Frame(r) => conv3x3_row_u8_i8_fast(
+            Rows::Frame(r) => {
+                let w = b.w_in;
+                let bytes: &mut [i8] = bytemuck::cast_slice_mut(cols);
+                let (patches, rows8) = bytes.split_at_mut(im2col_len(1, w, b.stride));
+                let rows8 = &mut rows8[..3 * w];
+                for (dst, src) in rows8.chunks_exact_mut(w).zip(r) {
+                    if let Some(src) = src {
+                        pixels_as_i8(&src[..w], dst);
+                    }
+                }
+                let rows8: &[i8] = rows8;
+                let picked: [Option<&[i8]>; 3] =
+                    core::array::from_fn(|k| r[k].map(|_| &rows8[k * w..(k + 1) * w]));
+                conv3x3_row_i8_gemm(
+                    picked,
+                    1,
+                    w,
+                    b.stride,
+                    q.w,
+                    bias,
+                    q.rq,
+                    [-128, self.zp[l][1]],
+                    true,
+                    patches,
+                    out,
+                )
+            }
+            Rows::Map(r) if uses_winograd(b.c_in, b.c_out, b.w_in, b.stride) => {
+                conv3x3_row_i8_wino(
+                    r, b.c_in, b.w_in, q.w, bias, q.rq, self.zp[l], true, cols, out,
+                )
+            }
+            Rows::Map(r) => conv3x3_row_i8_gemm(
                 r,
+                b.c_in,
                 b.w_in,
                 b.stride,
                 q.w,
                 bias,
                 q.rq,
-                self.zp[l][1],
+                self.zp[l],
                 true,
+                bytemuck::cast_slice_mut(cols),
                 out,
             ),
-            Rows::Map(r) => conv3x3_row_i8_gemm(
-                r, b.c_in, b.w_in, b.stride, q.w, bias, q.rq, self.zp[l], true, cols, out,
-            ),
         }
+    }
+}
+
+/// Whether the stride-1 blocks after the first take the Winograd twin: on a DSP Cortex-M,
+/// where its `SMLAD` loop over int16 pairs and its `asm!` transform make a QVGA frame's
+/// backbone cheaper (docs/FIRMWARE.md); the host keeps the im2col twin, whose SSE2 dot is
+/// faster there. Both are bit-identical to the reference twin (`conv3x3` property suites), so
+/// host and target give the same bits either way.
+const WINOGRAD: bool = cfg!(all(target_arch = "arm", target_feature = "dsp"));
+
+/// Whether a block after the first takes the Winograd twin ([`WINOGRAD`], stride 1, a shape
+/// that it serves).
+const fn uses_winograd(c_in: usize, c_out: usize, w_in: usize, stride: usize) -> bool {
+    WINOGRAD && stride == 1 && wino_serves(c_in, c_out, w_in)
+}
+
+/// `p - 128` of each pixel as int8 (`p ^ 0x80`), four at a time.
+fn pixels_as_i8(src: &[u8], dst: &mut [i8]) {
+    let (s4, d4) = (src.chunks_exact(4), dst.chunks_exact_mut(4));
+    let tail = s4.remainder().len();
+    for (s, d) in s4.zip(d4) {
+        let x = u32::from_ne_bytes([s[0], s[1], s[2], s[3]]) ^ 0x8080_8080;
+        d.copy_from_slice(bytemuck::cast_slice(&x.to_ne_bytes()));
+    }
+    let n = src.len();
+    for (d, &p) in dst[n - tail..n].iter_mut().zip(&src[n - tail..]) {
+        *d = (p ^ 0x80) as i8;
+    }
+}
+
+/// Bytes of conv scratch of the first block: its im2col patch row, then its three input rows
+/// as int8 ([`Int8Backbone::conv`]), in whole words.
+const fn first_scratch_bytes(c_in: usize, w_in: usize, stride: usize) -> usize {
+    (im2col_len(c_in, w_in, stride) + 3 * c_in * w_in).div_ceil(4) * 4
+}
+
+/// Bytes of conv scratch of one block after the first (see [`conv_scratch_bytes`]): what the
+/// Winograd twin needs for a stride-1 block it serves (on every target, so that the plan is
+/// the same on the host and the M7), the im2col patch row otherwise.
+const fn block_scratch_bytes(c_in: usize, c_out: usize, w_in: usize, stride: usize) -> usize {
+    if stride == 1 && wino_serves(c_in, c_out, w_in) {
+        4 * wino_words(c_in, w_in)
+    } else {
+        im2col_len(c_in, w_in, stride).div_ceil(4) * 4
     }
 }
 
@@ -701,7 +795,7 @@ mod tests {
             std::vec![0i8; n8 * c4],
         );
         let (mut p2acc, mut p4acc) = (std::vec![0i32; w8 * c2], std::vec![0i32; w8 * c4]);
-        let mut cols = std::vec![0i8; im2col_elems(cfg, w)];
+        let mut cols = std::vec![0u32; conv_scratch_bytes(cfg, w) / 4];
         bb.run(
             &frame, &mut rings, &mut last, &mut cols, &mut feat8, &mut p2acc, &mut p4acc, &mut p2,
             &mut p4,

@@ -149,7 +149,7 @@ pub(super) fn int8_side(
             frame,
             rings.i8(),
             last.i8(),
-            cols.i8(),
+            cols.words(),
             feat8.i8(),
             p2acc.i32(),
             p4acc.i32(),

@@ -5,7 +5,8 @@ use std::vec::Vec;
 
 use super::{
     conv3x3_row_f16, conv3x3_row_f32, conv3x3_row_i8, conv3x3_row_i8_fast, conv3x3_row_i8_gemm,
-    conv3x3_row_u8_i8, conv3x3_row_u8_i8_fast, im2col_len,
+    conv3x3_row_i8_wino, conv3x3_row_u8_i8, conv3x3_row_u8_i8_fast, im2col_len, wino_serves,
+    wino_words,
 };
 use crate::quant::testing::{
     kernel_suite, quantize_rows, quantize_sym, requant_exact, rq, KernelCase, Tolerance, XorShift,
@@ -120,6 +121,48 @@ impl ConvCase {
         self.run_kernel_with(fast, false)
     }
 
+    /// [`ConvCase::run_kernel`] with the backbone's choice for int8 rows: the Winograd twin at
+    /// stride 1 (with scratch that is not zeroed: the twin must write what it reads), the
+    /// im2col twin at stride 2; pixel rows keep the fast twin.
+    fn run_kernel_wino(&self) -> Vec<i8> {
+        if self.pixels || self.stride != 1 || !wino_serves(self.c_in, self.c_out, self.w) {
+            return self.run_kernel_with(true, !self.pixels);
+        }
+        let (c_in, h, w) = (self.c_in, self.h, self.w);
+        let rows_i8: Vec<Vec<i8>> = (0..h)
+            .map(|y| {
+                (0..c_in)
+                    .flat_map(|c| self.xq[(c * h + y) * w..(c * h + y + 1) * w].to_vec())
+                    .collect()
+            })
+            .collect();
+        let mut out = vec![0i8; self.c_out * h * w];
+        let mut row_out = vec![0i8; self.c_out * w];
+        let mut scratch = vec![0xA5A5_A5A5u32; wino_words(c_in, w)];
+        for oy in 0..h {
+            let ok = |r: isize| r >= 0 && (r as usize) < h;
+            let pick = |r: isize| ok(r).then(|| rows_i8[r as usize].as_slice());
+            let c = oy as isize;
+            conv3x3_row_i8_wino(
+                [pick(c - 1), pick(c), pick(c + 1)],
+                c_in,
+                w,
+                &self.wq,
+                &self.bq,
+                &self.rq,
+                [self.x_zp, self.y_zp],
+                self.relu,
+                &mut scratch,
+                &mut row_out,
+            );
+            for co in 0..self.c_out {
+                out[(co * h + oy) * w..(co * h + oy + 1) * w]
+                    .copy_from_slice(&row_out[co * w..(co + 1) * w]);
+            }
+        }
+        out
+    }
+
     /// [`ConvCase::run_kernel`]; `gemm` runs the im2col twin on int8 inputs (pixel inputs keep
     /// the `fast` choice: the im2col twin is for int8 rows).
     fn run_kernel_with(&self, fast: bool, gemm: bool) -> Vec<i8> {
@@ -221,7 +264,17 @@ impl KernelCase for ConvCase {
 impl ConvCase {
     /// A random case with `1..=w_max` columns.
     fn random_up_to_width(rng: &mut XorShift, w_max: usize) -> Self {
-        let pixels = rng.range_usize(0, 3) == 0;
+        Self::random_shaped(rng, w_max, None)
+    }
+
+    /// [`ConvCase::random_up_to_width`], or with `shape = Some((c_in, c_out, w))` an int8 case
+    /// of that shape at stride 1.
+    fn random_shaped(
+        rng: &mut XorShift,
+        w_max: usize,
+        shape: Option<(usize, usize, usize)>,
+    ) -> Self {
+        let pixels = shape.is_none() && rng.range_usize(0, 3) == 0;
         let c_in = if pixels { 1 } else { rng.range_usize(1, 6) };
         let (c_out, h, w) = (
             rng.range_usize(1, 6),
@@ -229,6 +282,10 @@ impl ConvCase {
             rng.range_usize(1, w_max),
         );
         let (stride, relu) = (rng.range_usize(1, 2), rng.range_usize(0, 1) == 1);
+        let (c_in, c_out, w, stride) = match shape {
+            Some((c_in, c_out, w)) => (c_in, c_out, w, 1),
+            None => (c_in, c_out, w, stride),
+        };
         let amp = rng.range_f32(0.01, 4.0);
         let px: Vec<u8> = (0..h * w).map(|_| rng.range_i32(0, 255) as u8).collect();
         // Asymmetric input (a ReLU output, zero point -128) or symmetric.
@@ -442,6 +499,47 @@ impl KernelCase for ConvCaseGemm {
 
 kernel_suite!(conv3x3_row_i8_gemm_suite, ConvCaseGemm, 0xC0_50);
 
+/// The Winograd twin (stride 1; the im2col twin at stride 2, as the backbone chooses) on the
+/// im2col twin's cases: odd and even widths, channel counts off the groups of four, missing
+/// rows, against the same integer reference and bit for bit against the reference twin.
+#[derive(Debug)]
+struct ConvCaseWino(ConvCase);
+
+impl KernelCase for ConvCaseWino {
+    fn random(rng: &mut XorShift) -> Self {
+        // Nine cases in ten of a shape that the twin serves (int8 rows, stride 1, 8 or 16
+        // input channels, output channels in fours, an even row of 8 to 100 values); the
+        // tenth as the other suites draw them (the im2col twin's).
+        if rng.range_usize(0, 9) == 0 {
+            return ConvCaseWino(ConvCase::random_up_to_width(rng, 40));
+        }
+        let c_in = 8 * rng.range_usize(1, 2);
+        let c_out = 4 * rng.range_usize(1, 3);
+        let w = 2 * rng.range_usize(4, 50);
+        let c = ConvCase::random_shaped(rng, w, Some((c_in, c_out, w)));
+        assert!(wino_serves(c.c_in, c.c_out, c.w));
+        ConvCaseWino(c)
+    }
+
+    fn kernel_and_integer_reference(&self) -> (Vec<i64>, Vec<i64>) {
+        let (_, want) = self.0.kernel_and_integer_reference_impl();
+        let slow = self.0.run_kernel(false);
+        let wino = self.0.run_kernel_wino();
+        assert_eq!(
+            wino, slow,
+            "Winograd twin differs from the reference twin: {:?}",
+            self.0
+        );
+        (wino.iter().map(|&v| v as i64).collect(), want)
+    }
+
+    fn dequantized_and_float(&self) -> (Vec<f64>, Vec<f64>, Tolerance) {
+        self.0.dequantized_and_float_impl()
+    }
+}
+
+kernel_suite!(conv3x3_row_i8_wino_suite, ConvCaseWino, 0xC0_51);
+
 #[test]
 fn conv3x3_row_f16_equals_f32_on_rounded_weights_and_is_within_f16_error() {
     let mut rng = XorShift::new(5);
@@ -496,5 +594,79 @@ fn conv3x3_row_f16_equals_f32_on_rounded_weights_and_is_within_f16_error() {
             &g,
             &orig.iter().map(|&v| v as f64).collect::<Vec<_>>(),
         );
+    }
+}
+
+/// The Winograd twin at the shipped blocks' shapes (`c_in` 8, 16, 32: `K` without padding, the
+/// groups of four output channels, the runs of 20 tiles) and two others, each output row with
+/// and without its missing rows, bit for bit against the reference twin; a shape it does not
+/// serve writes nothing.
+#[test]
+fn conv3x3_row_i8_wino_equals_the_reference_at_the_backbone_shapes() {
+    let mut rng = XorShift::new(0x5157);
+    for &(c_in, c_out, w, x_zp, relu) in &[
+        (8, 8, 160, -128, true),
+        (16, 16, 80, -128, true),
+        (32, 32, 40, -128, false),
+        (16, 12, 42, 0, true),
+        (8, 4, 8, 3, false),
+    ] {
+        let mut i8s =
+            |n: usize| -> Vec<i8> { (0..n).map(|_| rng.range_i32(-128, 127) as i8).collect() };
+        let rows: Vec<Vec<i8>> = (0..3).map(|_| i8s(c_in * w)).collect();
+        let weight = i8s(c_out * c_in * 9);
+        let bias: Vec<i32> = (0..c_out).map(|_| rng.range_i32(-20_000, 20_000)).collect();
+        let rq: Vec<Requant> = (0..c_out)
+            .map(|_| rq(rng.range_f64(0.0005, 0.004)))
+            .collect();
+        let mut scratch = vec![0x5A5A_5A5Au32; wino_words(c_in, w)];
+        for present in [[true; 3], [false, true, true], [true, true, false]] {
+            let r: [Option<&[i8]>; 3] =
+                core::array::from_fn(|k| present[k].then(|| rows[k].as_slice()));
+            let (mut want, mut got) = (vec![0i8; c_out * w], vec![1i8; c_out * w]);
+            let zp = [x_zp, -128];
+            conv3x3_row_i8(r, c_in, w, 1, &weight, &bias, &rq, zp, relu, &mut want);
+            conv3x3_row_i8_wino(
+                r,
+                c_in,
+                w,
+                &weight,
+                &bias,
+                &rq,
+                zp,
+                relu,
+                &mut scratch,
+                &mut got,
+            );
+            assert_eq!(
+                got, want,
+                "c_in {c_in} c_out {c_out} w {w} rows {present:?}"
+            );
+        }
+    }
+    // Not served: five channels, an odd row.
+    for (c_out, w) in [(5, 8), (4, 9)] {
+        let rows = vec![1i8; 8 * w];
+        let (weight, bias, rq) = (
+            vec![1i8; c_out * 72],
+            vec![0; c_out],
+            vec![rq(0.001); c_out],
+        );
+        let mut scratch = vec![0u32; wino_words(8, w)];
+        let mut got = vec![7i8; c_out * w];
+        let r = [Some(rows.as_slice()); 3];
+        conv3x3_row_i8_wino(
+            r,
+            8,
+            w,
+            &weight,
+            &bias,
+            &rq,
+            [0, 0],
+            true,
+            &mut scratch,
+            &mut got,
+        );
+        assert!(got.iter().all(|&v| v == 7), "c_out {c_out} w {w}: wrote");
     }
 }

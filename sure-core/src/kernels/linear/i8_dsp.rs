@@ -1085,13 +1085,84 @@ macro_rules! patch_ldm_step {
     };
 }
 
+/// Eight bytes of an int16 patch in [`dot4_patches_i16`]: two words of the patch (`r5`: its
+/// halves 0 and 1, `r4`: 2 and 3) by one `LDRD`, then two rows' four weight words by one `LDM`
+/// (`r8`-`r11`) and four `SMLAD`, twice: 11 instructions per 16 multiply-accumulates.
+macro_rules! patch_i16_step {
+    () => {
+        concat!(
+            "ldrd r5, r4, [r12], #8\n",
+            "ldm lr!, {{r8, r9, r10, r11}}\n",
+            "smlad r0, r5, r8, r0\n",
+            "smlad r0, r4, r9, r0\n",
+            "smlad r1, r5, r10, r1\n",
+            "smlad r1, r4, r11, r1\n",
+            "ldm lr!, {{r8, r9, r10, r11}}\n",
+            "smlad r2, r5, r8, r2\n",
+            "smlad r2, r4, r9, r2\n",
+            "smlad r3, r5, r10, r3\n",
+            "smlad r3, r4, r11, r3\n",
+        )
+    };
+}
+
+/// The loop over patches of [`dot4_patches_unpacked`] and [`dot4_patches_i16`]: `$step` twice
+/// per pass, the end of the patch (`$kk` bytes from its start) compared from the block's own
+/// 24-byte frame, which also holds the pointer to the sums, the end of the patches, `$kk` and
+/// the weights, so that the twelve registers hold the sums, the patch's words, the two rows'
+/// weights and the two pointers. Expands to an `asm!` block: the caller's `unsafe` and SAFETY
+/// note cover what its step reads and that `$kk` is a whole number of passes.
+macro_rules! dot4_patches_asm {
+    ($step:ident, $sums:expr, $end:expr, $kk:expr, $w:expr, $cols:expr) => {
+        asm!(
+            "sub sp, sp, #24",
+            "str r0, [sp, #0]",
+            "str r1, [sp, #4]",
+            "str r2, [sp, #8]",
+            "str r3, [sp, #12]",
+            "3:",
+            "ldr r4, [sp, #8]",
+            "add r4, r12, r4",
+            "str r4, [sp, #16]",
+            "ldr lr, [sp, #12]",
+            "movs r0, #0",
+            "movs r1, #0",
+            "movs r2, #0",
+            "movs r3, #0",
+            "2:",
+            $step!(),
+            $step!(),
+            "ldr r4, [sp, #16]",
+            "cmp r12, r4",
+            "bne 2b",
+            "ldr r4, [sp, #0]",
+            "strd r0, r1, [r4], #8",
+            "strd r2, r3, [r4], #8",
+            "str r4, [sp, #0]",
+            "ldr r4, [sp, #4]",
+            "cmp r12, r4",
+            "bne 3b",
+            "add sp, sp, #24",
+            inout("r0") $sums => _,
+            inout("r1") $end => _,
+            inout("r2") $kk => _,
+            inout("r3") $w => _,
+            inout("r12") $cols => _,
+            out("r4") _,
+            out("r5") _,
+            out("r8") _,
+            out("r9") _,
+            out("r10") _,
+            out("r11") _,
+            out("lr") _,
+        )
+    };
+}
+
 /// [`dot4_patch_unpacked`] of every patch `cols[x kk..(x + 1) kk]` into `sums[x]` (as many as
 /// the shorter holds; `kk` a multiple of 8, else nothing is written; `wu` holding `2 kk` words):
-/// one `asm!` loop over the patches, [`patch_ldm_step`] twice per 8 bytes and the end of the
-/// patch compared from the block's own 24-byte frame (29 instructions per 32
-/// multiply-accumulates), which also holds the pointer to the sums, the end of the patches,
-/// `kk` and the weights, so that the twelve registers hold the sums, the patch's word and its
-/// halves, the two rows' weights and the two pointers. A patch costs about 16 instructions
+/// one `asm!` loop over the patches ([`dot4_patches_asm`]), [`patch_ldm_step`] twice per 8
+/// bytes (29 instructions per 32 multiply-accumulates). A patch costs about 16 instructions
 /// besides its dot (the compiled loop around [`dot4_patch_unpacked`] spilled its sums: about
 /// 59).
 #[inline(never)]
@@ -1112,52 +1183,50 @@ pub(super) fn dot4_patches_unpacked(cols: &[i8], kk: usize, wu: &[u32], sums: &m
     // its frame holds the pointer into `sums` at [sp], the end of `cols` at [sp + 4], `kk` at
     // [sp + 8], the weights at [sp + 12] and the current patch's end at [sp + 16]. Patch `x` (of
     // `m >= 1`) reads bytes `x kk..(x + 1) kk` of `cols` (by post-increment up to `end`:
-    // `cols` holds `m kk` bytes) and words `0..2 kk` of `wu` (4-byte aligned as `LDM` needs),
-    // and writes the four i32 of `sums[x]` (`m` entries, borrowed exclusively). Every register
-    // it names is an operand, clobbered (`=> _` or `out`). SMLAD's Q flag cannot be set: at
-    // most 288 products of int8 values stay far below 2^31.
+    // `cols` holds `m kk` bytes, 8 per pass) and words `0..2 kk` of `wu` (4-byte aligned as
+    // `LDM` needs), and writes the four i32 of `sums[x]` (`m` entries, borrowed exclusively).
+    // Every register it names is an operand, clobbered (`=> _` or `out`). SMLAD's Q flag
+    // cannot be set: at most 288 products of int8 values stay far below 2^31.
     unsafe {
-        asm!(
-            "sub sp, sp, #24",
-            "str r0, [sp, #0]",
-            "str r1, [sp, #4]",
-            "str r2, [sp, #8]",
-            "str r3, [sp, #12]",
-            "3:",
-            "ldr r4, [sp, #8]",
-            "add r4, r12, r4",
-            "str r4, [sp, #16]",
-            "ldr lr, [sp, #12]",
-            "movs r0, #0",
-            "movs r1, #0",
-            "movs r2, #0",
-            "movs r3, #0",
-            "2:",
-            patch_ldm_step!(),
-            patch_ldm_step!(),
-            "ldr r4, [sp, #16]",
-            "cmp r12, r4",
-            "bne 2b",
-            "ldr r4, [sp, #0]",
-            "strd r0, r1, [r4], #8",
-            "strd r2, r3, [r4], #8",
-            "str r4, [sp, #0]",
-            "ldr r4, [sp, #4]",
-            "cmp r12, r4",
-            "bne 3b",
-            "add sp, sp, #24",
-            inout("r0") sums.as_mut_ptr() => _,
-            inout("r1") end => _,
-            inout("r2") kk => _,
-            inout("r3") wu.as_ptr() => _,
-            inout("r12") cols.as_ptr() => _,
-            out("r4") _,
-            out("r5") _,
-            out("r8") _,
-            out("r9") _,
-            out("r10") _,
-            out("r11") _,
-            out("lr") _,
+        dot4_patches_asm!(
+            patch_ldm_step,
+            sums.as_mut_ptr(),
+            end,
+            kk,
+            wu.as_ptr(),
+            cols.as_ptr()
+        );
+    }
+}
+
+/// [`super::dot4_i16_patches`] on the M7: every patch of `kw` words (two int16 each, `kw` a
+/// multiple of 4, else nothing is written) of `v` against the four rows of `wu` (`4 kw`
+/// words), into `sums`: one `asm!` loop over the patches ([`dot4_patches_asm`]),
+/// [`patch_i16_step`] twice per 8 halves (25 instructions per 32 multiply-accumulates).
+#[inline(never)]
+pub(super) fn dot4_patches_i16(v: &[u32], kw: usize, wu: &[u32], sums: &mut [[i32; 4]]) {
+    if kw == 0 || kw % 4 != 0 {
+        return;
+    }
+    let m = sums.len().min(v.len() / kw);
+    if m == 0 || wu.len() < 4 * kw {
+        return;
+    }
+    let v = &v[..m * kw];
+    let sums = &mut sums[..m];
+    let end = v.as_ptr_range().end;
+    // SAFETY: as in `dot4_patches_unpacked`, with patches of `4 kw` bytes (a multiple of 16,
+    // the 16 bytes of a pass: `v` holds `m kw` words, 4-byte aligned as `LDRD` needs) and
+    // words `0..4 kw` of `wu` (checked above). SMLAD's Q flag cannot be set: the callers'
+    // products of int16 values are below 2^19 and at most 96 of them are summed.
+    unsafe {
+        dot4_patches_asm!(
+            patch_i16_step,
+            sums.as_mut_ptr(),
+            end,
+            4 * kw,
+            wu.as_ptr(),
+            v.as_ptr()
         );
     }
 }

@@ -90,6 +90,42 @@ pub fn dot4_i8_patches(
     }
 }
 
+/// `sums[x][r] = sum_j lo(v_j) lo(w_j) + hi(v_j) hi(w_j)` over the `kw` words `v_j` of patch
+/// `x` (`v[x kw..(x + 1) kw]`, two int16 per word, low half first) and row `r` of `wu` (as
+/// many patches as both hold; `kw` a multiple of 4, else nothing is written): the int16
+/// patches of the Winograd conv (`kernels::conv3x3::conv3x3_row_i8_wino`). `wu` holds the four
+/// rows interleaved as [`dot4_i8_patches`] unpacks them: per two words of the patch, two words
+/// of each row in turn (`wu[8 s + 2 r..][..2]` for words `2 s, 2 s + 1`), `4 kw` words in all.
+/// Exact for sums below 2^31 (the caller's bound). On the M7 one `asm!` loop of `SMLAD` over
+/// the patches (`i8_dsp.rs`, 25 instructions per 32 multiply-accumulates); elsewhere the
+/// widened products.
+pub fn dot4_i16_patches(v: &[u32], kw: usize, wu: &[u32], sums: &mut [[i32; 4]]) {
+    if kw == 0 || !kw.is_multiple_of(4) || wu.len() < 4 * kw {
+        return;
+    }
+    #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+    {
+        super::i8_dsp::dot4_patches_i16(v, kw, wu, sums);
+    }
+    #[cfg(not(all(target_arch = "arm", target_feature = "dsp")))]
+    {
+        let half = |x: u32| [x as u16 as i16 as i32, (x >> 16) as u16 as i16 as i32];
+        let smlad = |a: u32, b: u32| {
+            let ([a0, a1], [b0, b1]) = (half(a), half(b));
+            a0 * b0 + a1 * b1
+        };
+        for (s, patch) in sums.iter_mut().zip(v.chunks_exact(kw)) {
+            let mut acc = [0i32; 4];
+            for (x, w) in patch.chunks_exact(2).zip(wu.chunks_exact(8)) {
+                for (r, a) in acc.iter_mut().enumerate() {
+                    *a += smlad(x[0], w[2 * r]) + smlad(x[1], w[2 * r + 1]);
+                }
+            }
+            *s = acc;
+        }
+    }
+}
+
 /// `out[j] = <q, rows[j stride..j stride + 8]>` for `j < out.len()` (exact int32): the
 /// attention heads' scores at the shipped head width 8, `rows` the keys from the head's column
 /// on. Panics when `rows` holds fewer than `(out.len() - 1) stride + 8` values. On the M7 one
