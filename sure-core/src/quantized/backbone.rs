@@ -13,7 +13,7 @@ use crate::blob::{TensorKey, TensorKind};
 use crate::config::{Config, MAX_BLOCKS_PER_STAGE, N_STAGES};
 use crate::error::Error;
 use crate::kernels::conv3x3::{
-    conv3x3_row_i8_gemm, conv3x3_row_i8_wino, im2col_len, wino_serves, wino_words,
+    conv3x3_row_i8_gemm, conv3x3_row_i8_wino, gemm_patches, im2col_len, wino_serves, wino_words,
 };
 use crate::kernels::pool::{avg_pool_accumulate_row_f32, avg_pool_accumulate_row_i8};
 use crate::pipeline::trace::Trace;
@@ -613,59 +613,67 @@ impl<'w> Int8Backbone<'w> {
     }
 
     /// Output row of block `l` from its input `rows` (`cols`: the conv scratch): the first
-    /// block on the frame's pixels as int8 rows with zero point -128 (`q = p - 128`, so `q -
-    /// zp = p`: the sums of the pixel twin) by the im2col twin, the others by the Winograd twin
-    /// at stride 1 on the target ([`WINOGRAD`]) and the im2col twin otherwise (bit-identical
-    /// all to the reference twins).
+    /// block on the frame's pixels as int8 patches with zero point -128 (`q = p - 128`, so `q -
+    /// zp = p`: the sums of the pixel twin) by the im2col twin's dots ([`first_patches`],
+    /// `gemm_patches`), the others by the Winograd twin at stride 1 on the target
+    /// ([`WINOGRAD`]) and the im2col twin otherwise (bit-identical all to the reference
+    /// twins).
     fn conv(&self, l: usize, rows: Rows<'_, i8>, cols: &mut [u32], out: &mut [i8]) {
         let (b, q) = (&self.geo.blocks[l], &self.blocks[l]);
         let bias = q.b.unwrap_or_default();
         match rows {
             Rows::Frame(r) => {
-                let w = b.w_in;
+                let (w, stride, w_out) = (b.w_in, b.stride, b.w_out());
                 let bytes: &mut [i8] = bytemuck::cast_slice_mut(cols);
-                let (patches, rows8) = bytes.split_at_mut(im2col_len(1, w, b.stride));
-                let rows8 = &mut rows8[..3 * w];
-                for (dst, src) in rows8.chunks_exact_mut(w).zip(r) {
-                    if let Some(src) = src {
-                        pixels_as_i8(&src[..w], dst);
+                let patches = &mut bytes[..FIRST_KK * w_out];
+                first_patches(r, w, stride, patches);
+                let patches: &[i8] = patches;
+                let zp = [-128, self.zp[l][1]];
+                // The weights' rows of nine as rows of FIRST_KK (zeros after the ninth), in
+                // chunks of FIRST_CO output channels.
+                let mut wpad = [0i8; FIRST_KK * FIRST_CO];
+                let chunks = q.w.chunks(9 * FIRST_CO).zip(bias.chunks(FIRST_CO));
+                for (c, (wc, bc)) in chunks.enumerate() {
+                    let n = bc.len();
+                    for (dst, src) in wpad.chunks_exact_mut(FIRST_KK).zip(wc.chunks_exact(9)) {
+                        dst[..9].copy_from_slice(src);
                     }
+                    let co = c * FIRST_CO;
+                    let o = &mut out[co * w_out..(co + n) * w_out];
+                    let rq = &q.rq[co..co + n];
+                    gemm_patches(
+                        patches,
+                        FIRST_KK,
+                        &wpad[..FIRST_KK * n],
+                        bc,
+                        rq,
+                        zp,
+                        true,
+                        o,
+                    );
                 }
-                let rows8: &[i8] = rows8;
-                let picked: [Option<&[i8]>; 3] =
-                    core::array::from_fn(|k| r[k].map(|_| &rows8[k * w..(k + 1) * w]));
-                conv3x3_row_i8_gemm(
-                    picked,
-                    1,
-                    w,
-                    b.stride,
-                    q.w,
-                    bias,
-                    q.rq,
-                    [-128, self.zp[l][1]],
-                    true,
-                    patches,
-                    out,
-                )
             }
-            Rows::Map(r) if uses_winograd(b.c_in, b.c_out, b.w_in, b.stride) => {
-                conv3x3_row_i8_wino(
-                    r, b.c_in, b.w_in, q.w, bias, q.rq, self.zp[l], true, cols, out,
-                )
+            Rows::Map(r) => {
+                let wino = uses_winograd(b.c_in, b.c_out, b.w_in, b.stride)
+                    && conv3x3_row_i8_wino(
+                        r, b.c_in, b.w_in, q.w, bias, q.rq, self.zp[l], true, cols, out,
+                    );
+                if !wino {
+                    conv3x3_row_i8_gemm(
+                        r,
+                        b.c_in,
+                        b.w_in,
+                        b.stride,
+                        q.w,
+                        bias,
+                        q.rq,
+                        self.zp[l],
+                        true,
+                        bytemuck::cast_slice_mut(cols),
+                        out,
+                    );
+                }
             }
-            Rows::Map(r) => conv3x3_row_i8_gemm(
-                r,
-                b.c_in,
-                b.w_in,
-                b.stride,
-                q.w,
-                bias,
-                q.rq,
-                self.zp[l],
-                true,
-                bytemuck::cast_slice_mut(cols),
-                out,
-            ),
         }
     }
 }
@@ -683,24 +691,46 @@ const fn uses_winograd(c_in: usize, c_out: usize, w_in: usize, stride: usize) ->
     WINOGRAD && stride == 1 && wino_serves(c_in, c_out, w_in)
 }
 
-/// `p - 128` of each pixel as int8 (`p ^ 0x80`), four at a time.
-fn pixels_as_i8(src: &[u8], dst: &mut [i8]) {
-    let (s4, d4) = (src.chunks_exact(4), dst.chunks_exact_mut(4));
-    let tail = s4.remainder().len();
-    for (s, d) in s4.zip(d4) {
-        let x = u32::from_ne_bytes([s[0], s[1], s[2], s[3]]) ^ 0x8080_8080;
-        d.copy_from_slice(bytemuck::cast_slice(&x.to_ne_bytes()));
-    }
-    let n = src.len();
-    for (d, &p) in dst[n - tail..n].iter_mut().zip(&src[n - tail..]) {
-        *d = (p ^ 0x80) as i8;
+/// Patch length of the first block's im2col rows: its nine taps (one input channel) and seven
+/// that the zero weights after them ignore, so that the dot takes the M7's `SMLAD` loop of
+/// 16-byte patches.
+const FIRST_KK: usize = 16;
+
+/// Output channels of the first block per pass (its padded weights live on the stack).
+const FIRST_CO: usize = 16;
+
+/// The first block's im2col patches of one output row (`patches`: `w_out` of [`FIRST_KK`]
+/// bytes) from the frame's `rows`: the nine taps `p - 128` as int8 (`p ^ 0x80`), -128 (the
+/// zero point, so a tap contributes nothing) outside the image, the rest of each patch 0.
+fn first_patches(rows: [Option<&[u8]>; 3], w: usize, stride: usize, patches: &mut [i8]) {
+    let q = |p: u8| (p ^ 0x80) as i8;
+    for (x, patch) in patches.chunks_exact_mut(FIRST_KK).enumerate() {
+        let c = x * stride;
+        for (taps, row) in patch.chunks_exact_mut(3).zip(rows) {
+            let at = |x: Option<usize>| match (row, x) {
+                (Some(r), Some(x)) if x < w => q(r[x]),
+                _ => -128,
+            };
+            match row {
+                Some(r) if c >= 1 && c + 1 < w => {
+                    let t: &[u8; 3] = r[c - 1..c + 2].try_into().unwrap();
+                    taps.copy_from_slice(&t.map(q));
+                }
+                _ => {
+                    taps[0] = at(c.checked_sub(1));
+                    taps[1] = at(Some(c));
+                    taps[2] = at(Some(c + 1));
+                }
+            }
+        }
+        patch[9..].fill(0);
     }
 }
 
-/// Bytes of conv scratch of the first block: its im2col patch row, then its three input rows
-/// as int8 ([`Int8Backbone::conv`]), in whole words.
-const fn first_scratch_bytes(c_in: usize, w_in: usize, stride: usize) -> usize {
-    (im2col_len(c_in, w_in, stride) + 3 * c_in * w_in).div_ceil(4) * 4
+/// Bytes of conv scratch of the first block: its im2col patch row of [`FIRST_KK`] bytes per
+/// output column (one input channel: the frame's), in whole words.
+const fn first_scratch_bytes(_c_in: usize, w_in: usize, stride: usize) -> usize {
+    (FIRST_KK * ((w_in - 1) / stride + 1)).div_ceil(4) * 4
 }
 
 /// Bytes of conv scratch of one block after the first (see [`conv_scratch_bytes`]): what the

@@ -36,13 +36,34 @@ pub fn conv3x3_row_i8_gemm(
 ) {
     let w_out = (w_in - 1) / stride + 1;
     let kk = 9 * c_in;
-    let [x_zp, y_zp] = zp;
-    let lo = if relu { y_zp } else { -127 };
     // The zero point of an int8 grid is an int8 value (-128 or 0 here).
-    let pad = x_zp.clamp(-128, 127) as i8;
+    let pad = zp[0].clamp(-128, 127) as i8;
     let cols = &mut cols[..kk * w_out];
     let rows = rows.map(|r| r.map(|r| &r[..c_in * w_in]));
     im2col_row(rows, c_in, w_in, stride, pad, cols);
+    gemm_patches(cols, kk, weight, bias, rq, zp, relu, out);
+}
+
+/// The dots and requantization of [`conv3x3_row_i8_gemm`] on patches already gathered:
+/// `cols` holds `w_out` patches of `kk` values (`out` is `[c_out][w_out]`), `weight` the
+/// `[c_out][kk]` rows (taps that a patch pads beyond its nine per channel take weight 0, so
+/// `sum k` is unchanged), `zp` the input zero point that the patches' missing taps hold and
+/// the output's.
+#[allow(clippy::too_many_arguments)]
+pub fn gemm_patches(
+    cols: &[i8],
+    kk: usize,
+    weight: &[i8],
+    bias: &[i32],
+    rq: &[Requant],
+    zp: [i32; 2],
+    relu: bool,
+    out: &mut [i8],
+) {
+    let [x_zp, y_zp] = zp;
+    let lo = if relu { y_zp } else { -127 };
+    let w_out = cols.len() / kk.max(1);
+    let cols = &cols[..kk * w_out];
     let c_out = bias.len();
     let weight = &weight[..c_out * kk];
     // By value (`move`) and `sat_i8_from` rather than `clamp`: the output closure below then

@@ -26,7 +26,7 @@
 //! twin.
 
 use crate::kernels::linear::dot4_i16_patches;
-use crate::quant::{sat_i8_from, sat_i8_full as sat_i8, Requant};
+use crate::quant::{sat_i8_from, NarrowRequant, Requant};
 
 /// Tiles of one Winograd pass over the sums (the rest of a row goes in further passes).
 const RUN: usize = 20;
@@ -57,9 +57,10 @@ pub const fn wino_words(c_in: usize, w_in: usize) -> usize {
 }
 
 /// Winograd twin of [`super::conv3x3_row_i8`] at stride 1 (the same arguments, bit-identical
-/// output) for the blocks it serves ([`wino_serves`]), with the scratch `scratch`
-/// ([`wino_words`] words). Another shape or a too-short `scratch` (a caller's error: the
-/// backbone checks the shape and sizes the scratch from its plan) writes nothing.
+/// output) for the blocks it serves ([`wino_serves`], every multiplier below 1/4:
+/// `Requant::narrow`), with the scratch `scratch` ([`wino_words`] words); true when it wrote
+/// the row. Another block or a too-short `scratch` writes nothing and gives false (the
+/// backbone then takes the im2col twin).
 #[allow(clippy::too_many_arguments)]
 pub fn conv3x3_row_i8_wino(
     rows: [Option<&[i8]>; 3],
@@ -72,15 +73,15 @@ pub fn conv3x3_row_i8_wino(
     relu: bool,
     scratch: &mut [u32],
     out: &mut [i8],
-) {
+) -> bool {
     let c_out = bias.len();
     let (w, kk) = (w_in, 9 * c_in);
-    if scratch.len() < wino_words(c_in, w) || !wino_serves(c_in, c_out, w) {
-        return;
+    let narrow = rq.len() >= c_out && rq[..c_out].iter().all(|r| r.narrow().is_some());
+    if scratch.len() < wino_words(c_in, w) || !wino_serves(c_in, c_out, w) || !narrow {
+        return false;
     }
     let [x_zp, y_zp] = zp;
     let lo = if relu { y_zp } else { -127 };
-    let rq_out = move |acc: i32, r: Requant| sat_i8_from(r.apply(acc) + y_zp, lo);
     // The zero point of an int8 grid is an int8 value (-128 or 0 here).
     let pad = x_zp.clamp(-128, 127) as i16;
     let rows = rows.map(|r| r.map(|r| &r[..c_in * w]));
@@ -108,26 +109,13 @@ pub fn conv3x3_row_i8_wino(
             tiles,
             kw,
         };
-        match r4.map(Requant::narrow) {
-            // Every multiplier below 1/4 and the zero point -128 (the shipped models' ReLU
-            // blocks): the saturation alone is the clamp, as in the im2col twin.
-            [Some(n0), Some(n1), Some(n2), Some(n3)] if lo == -128 => {
-                let n4 = [n0, n1, n2, n3];
-                let put = move |r: usize, s: i32| sat_i8(n4[r].apply(b[r] + s) + y_zp);
-                plan.group(&mut m, &mut outs, put);
-            }
-            [Some(n0), Some(n1), Some(n2), Some(n3)] => {
-                let n4 = [n0, n1, n2, n3];
-                let put = move |r: usize, s: i32| sat_i8_from(n4[r].apply(b[r] + s) + y_zp, lo);
-                plan.group(&mut m, &mut outs, put);
-            }
-            _ => {
-                let put = move |r: usize, s: i32| rq_out(b[r] + s, r4[r]);
-                plan.group(&mut m, &mut outs, put);
-            }
-        }
+        // Every multiplier below 1/4 (checked above: `Requant::narrow`).
+        let n4 = r4.map(|r| r.narrow().unwrap_or(NarrowRequant::ZERO));
+        let put = move |r: usize, s: i32| sat_i8_from(n4[r].apply(b[r] + s) + y_zp, lo);
+        plan.group(&mut m, &mut outs, put);
         co += 4;
     }
+    true
 }
 
 /// The transforms of one row (`v`: `[4][tiles][2 kw]` int16 as words; `u`: one group's
@@ -405,6 +393,7 @@ fn transform_weights(w4: &[i8], _c_in: usize, kp: usize, u: &mut [u32]) -> [i32;
 /// added into the channel's `sum k` by two `SXTAH`: 23 instructions per two rows.
 #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
 #[allow(unsafe_code)]
+#[inline(never)]
 fn transform_weights_row(k: &[i8], r: usize, planes: &mut [&mut [u32]; 4]) -> i32 {
     let kp = k.len() / 3;
     if kp < 4 || kp % 4 != 0 || r >= 4 || planes.iter().any(|p| p.len() < 2 * kp) {

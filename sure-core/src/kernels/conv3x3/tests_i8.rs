@@ -143,7 +143,7 @@ impl ConvCase {
             let ok = |r: isize| r >= 0 && (r as usize) < h;
             let pick = |r: isize| ok(r).then(|| rows_i8[r as usize].as_slice());
             let c = oy as isize;
-            conv3x3_row_i8_wino(
+            let wrote = conv3x3_row_i8_wino(
                 [pick(c - 1), pick(c), pick(c + 1)],
                 c_in,
                 w,
@@ -155,6 +155,10 @@ impl ConvCase {
                 &mut scratch,
                 &mut row_out,
             );
+            if !wrote {
+                // A multiplier of 1/4 or more: the backbone takes the im2col twin.
+                return self.run_kernel_with(true, true);
+            }
             for co in 0..self.c_out {
                 out[(co * h + oy) * w..(co * h + oy + 1) * w]
                     .copy_from_slice(&row_out[co * w..(co + 1) * w]);
@@ -626,7 +630,7 @@ fn conv3x3_row_i8_wino_equals_the_reference_at_the_backbone_shapes() {
             let (mut want, mut got) = (vec![0i8; c_out * w], vec![1i8; c_out * w]);
             let zp = [x_zp, -128];
             conv3x3_row_i8(r, c_in, w, 1, &weight, &bias, &rq, zp, relu, &mut want);
-            conv3x3_row_i8_wino(
+            let wrote = conv3x3_row_i8_wino(
                 r,
                 c_in,
                 w,
@@ -638,24 +642,21 @@ fn conv3x3_row_i8_wino_equals_the_reference_at_the_backbone_shapes() {
                 &mut scratch,
                 &mut got,
             );
+            assert!(wrote, "c_in {c_in} c_out {c_out} w {w}: served");
             assert_eq!(
                 got, want,
                 "c_in {c_in} c_out {c_out} w {w} rows {present:?}"
             );
         }
     }
-    // Not served: five channels, an odd row.
-    for (c_out, w) in [(5, 8), (4, 9)] {
+    // Not served: five channels, an odd row, a multiplier of 1/4 or more.
+    for (c_out, w, m) in [(5, 8, 0.001), (4, 9, 0.001), (4, 8, 0.5)] {
         let rows = vec![1i8; 8 * w];
-        let (weight, bias, rq) = (
-            vec![1i8; c_out * 72],
-            vec![0; c_out],
-            vec![rq(0.001); c_out],
-        );
+        let (weight, bias, rq) = (vec![1i8; c_out * 72], vec![0; c_out], vec![rq(m); c_out]);
         let mut scratch = vec![0u32; wino_words(8, w)];
         let mut got = vec![7i8; c_out * w];
         let r = [Some(rows.as_slice()); 3];
-        conv3x3_row_i8_wino(
+        let wrote = conv3x3_row_i8_wino(
             r,
             8,
             w,
@@ -667,6 +668,9 @@ fn conv3x3_row_i8_wino_equals_the_reference_at_the_backbone_shapes() {
             &mut scratch,
             &mut got,
         );
-        assert!(got.iter().all(|&v| v == 7), "c_out {c_out} w {w}: wrote");
+        assert!(
+            !wrote && got.iter().all(|&v| v == 7),
+            "c_out {c_out} w {w}: wrote"
+        );
     }
 }
