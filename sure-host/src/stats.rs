@@ -91,8 +91,8 @@ mod tests {
         // only in the last bit).
         let v: Vec<f64> = (0..101).map(|k| ((k * 37) % 101) as f64 * 0.25).collect();
         for q in [0.05, 0.5, 0.9, 0.95, 0.999] {
-            let mut f: Vec<f32> = v.iter().map(|&x| x as f32).collect();
-            let core = sure_core::kernels::quantile::quantile_linear_f64(&mut f, q).unwrap();
+            let f: Vec<f32> = v.iter().map(|&x| x as f32).collect();
+            let core = sure_core::kernels::quantile::quantile_linear_f64(&f, q).unwrap();
             let host = quantile(&v, q).unwrap();
             assert!(
                 (core - host).abs() <= 1e-12 * host.abs().max(1.0),

@@ -43,7 +43,7 @@ pub fn filter(
             tmp[m] = get(r);
             m += 1;
         }
-        quantile_linear_f64(&mut tmp[..m], q).unwrap_or(f64::INFINITY)
+        quantile_linear_f64(&tmp[..m], q).unwrap_or(f64::INFINITY)
     };
     let ta = threshold(|r| r.u_a, qa, sort_tmp);
     let te = threshold(|r| r.u_e, qe, sort_tmp);
@@ -112,7 +112,7 @@ pub fn thresholds(
             scratch[k] = get(m);
             k += 1;
         }
-        quantile_linear_f64(&mut scratch[..k], q).unwrap_or(f64::INFINITY)
+        quantile_linear_f64(&scratch[..k], q).unwrap_or(f64::INFINITY)
     };
     Ok((
         threshold(|m| m.aleatoric, qa),

@@ -165,7 +165,8 @@ impl Requant {
     pub fn narrow(self) -> Option<NarrowRequant> {
         (self.shift >= 2).then_some(NarrowRequant {
             mult: self.mult,
-            sh: (self.shift - 2) as u32,
+            round: 1 << (self.shift - 2),
+            sh1: (self.shift - 1) as u32,
         })
     }
 
@@ -215,24 +216,31 @@ pub fn sat_i8_full(v: i32) -> i8 {
 }
 
 /// [`Requant::apply`] for a multiplier below 1/4 ([`Requant::narrow`]): `((hi >> sh) + 1) >> 1`
-/// with `hi` the high word of `acc * mult` and `sh = shift - 2` (at most 28), the same value
-/// (`apply_equals_the_64_bit_form_everywhere` tests it on every shift and the extreme
-/// inputs).
+/// with `hi` the high word of `acc * mult` and `sh = shift - 2` (at most 28), computed as
+/// `(hi + 2^sh) >> (sh + 1)`, the same value (for `hi = q 2^sh + r`, `0 <= r < 2^sh`, both are
+/// `floor((q + 1) / 2)`; `|hi| < 2^30`, so the sum cannot overflow): on the M7 one `SMMLA`
+/// and one `ASR`, where the two shifts and the add took four.
+/// `apply_equals_the_64_bit_form_everywhere` tests it on every shift and the extreme inputs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct NarrowRequant {
     mult: i32,
-    sh: u32,
+    round: i32,
+    sh1: u32,
 }
 
 impl NarrowRequant {
     /// The zero multiplier (a placeholder for tables).
-    pub const ZERO: NarrowRequant = NarrowRequant { mult: 0, sh: 0 };
+    pub const ZERO: NarrowRequant = NarrowRequant {
+        mult: 0,
+        round: 0,
+        sh1: 1,
+    };
 
     /// `round(acc * M)`, as [`Requant::apply`] gives it.
     #[inline(always)]
     pub fn apply(self, acc: i32) -> i32 {
         let hi = ((acc as i64 * self.mult as i64) >> 32) as i32;
-        ((hi >> (self.sh & 31)) + 1) >> 1
+        (hi + self.round) >> (self.sh1 & 31)
     }
 }
 

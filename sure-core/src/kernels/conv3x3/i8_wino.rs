@@ -26,7 +26,7 @@
 //! twin.
 
 use crate::kernels::linear::dot4_i16_patches;
-use crate::quant::{sat_i8_from, NarrowRequant, Requant};
+use crate::quant::{sat_i8_from, sat_i8_full as sat_i8, NarrowRequant, Requant};
 
 /// Tiles of one Winograd pass over the sums (the rest of a row goes in further passes).
 const RUN: usize = 20;
@@ -111,8 +111,15 @@ pub fn conv3x3_row_i8_wino(
         };
         // Every multiplier below 1/4 (checked above: `Requant::narrow`).
         let n4 = r4.map(|r| r.narrow().unwrap_or(NarrowRequant::ZERO));
-        let put = move |r: usize, s: i32| sat_i8_from(n4[r].apply(b[r] + s) + y_zp, lo);
-        plan.group(&mut m, &mut outs, put);
+        if lo == -128 {
+            // The zero point -128 (the shipped models' ReLU blocks but the last): the
+            // saturation alone is the clamp, as in the im2col twin.
+            let put = move |r: usize, s: i32| sat_i8(n4[r].apply(b[r] + s) + y_zp);
+            plan.group(&mut m, &mut outs, put);
+        } else {
+            let put = move |r: usize, s: i32| sat_i8_from(n4[r].apply(b[r] + s) + y_zp, lo);
+            plan.group(&mut m, &mut outs, put);
+        }
         co += 4;
     }
     true
@@ -256,8 +263,8 @@ fn transform_interior<'r>(
 /// kp` even, at most [`K_MAX_ASM`], rows of at least four tiles): per pair of rows `K, K + 1` one unaligned
 /// word of each, `SXTB16` into their even and odd columns, `PKHBT`/`PKHTB` into the pairs `(d_j
 /// of K, d_j of K + 1)` and one `SSUB16`/`SADD16` per position, stored as the pair's word in
-/// each of the four planes: 23 instructions per two rows of a tile, where the value-by-value
-/// loop takes about 50 per row.
+/// each of the four planes: two pairs per pass, 41 instructions per four rows of a tile, where
+/// the value-by-value loop takes about 50 per row.
 #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
 #[allow(unsafe_code)]
 fn transform_interior<'r>(
@@ -269,7 +276,8 @@ fn transform_interior<'r>(
 ) {
     let tiles = w / 2;
     let ok = kp == 3 * c_in
-        && (2..=K_MAX_ASM).contains(&kp)
+        && kp % 4 == 0
+        && (4..=K_MAX_ASM).contains(&kp)
         && tiles >= 4
         && planes.iter().all(|p| p.len() >= tiles * kp);
     if !ok {
@@ -287,7 +295,8 @@ fn transform_interior<'r>(
     // For tile t in 1..tiles - 1 (the offset `2 t - 1` in r2, from 1 to `2 tiles - 5`,
     // stepping by 2) it reads, for each of the `kp` rows (the table: each row holds `w =
     // 2 tiles` values), the bytes `2 t - 1..2 t + 3 <= 2 tiles - 1 < w`; the table by `LDRD`
-    // (4-byte aligned pointers). It writes one word (two halves) per pair of rows into each
+    // (4-byte aligned pointers), two pairs per pass (`kp` a multiple of 4, so the table's end
+    // is a pass boundary). It writes one word (two halves) per pair of rows into each
     // plane, from half `kp` (tile 1) on, `(tiles - 2) kp` halves in all, inside each plane's
     // `tiles kp` halves (4-byte aligned: `kp` is even and the planes are word slices cut at
     // multiples of `tiles kp` halves), by post-increment. Every register it names is an
@@ -301,6 +310,25 @@ fn transform_interior<'r>(
             "3:",
             "ldr r0, [sp, #4]",
             "2:",
+            "ldrd r10, r11, [r0], #8",
+            "ldr r10, [r10, r2]",
+            "ldr r11, [r11, r2]",
+            "sxtb16 r12, r10, ror #8",
+            "sxtb16 r10, r10",
+            "sxtb16 lr, r11, ror #8",
+            "sxtb16 r11, r11",
+            "pkhbt r1, r10, r11, lsl #16",
+            "pkhtb r11, r11, r10, asr #16",
+            "pkhbt r3, r12, lr, lsl #16",
+            "pkhtb lr, lr, r12, asr #16",
+            "ssub16 r1, r1, r11",
+            "str r1, [r4], #4",
+            "sadd16 r10, r3, r11",
+            "str r10, [r5], #4",
+            "ssub16 r11, r11, r3",
+            "str r11, [r8], #4",
+            "ssub16 r3, r3, lr",
+            "str r3, [r9], #4",
             "ldrd r10, r11, [r0], #8",
             "ldr r10, [r10, r2]",
             "ldr r11, [r11, r2]",

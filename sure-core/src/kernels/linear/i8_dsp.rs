@@ -1107,23 +1107,21 @@ macro_rules! patch_i16_step {
 }
 
 /// The loop over patches of [`dot4_patches_unpacked`] and [`dot4_patches_i16`]: `$step` twice
-/// per pass, the end of the patch (`$kk` bytes from its start) compared from the block's own
-/// 24-byte frame, which also holds the pointer to the sums, the end of the patches, `$kk` and
-/// the weights, so that the twelve registers hold the sums, the patch's words, the two rows'
-/// weights and the two pointers. Expands to an `asm!` block: the caller's `unsafe` and SAFETY
-/// note cover what its step reads and that `$kk` is a whole number of passes.
+/// per pass until the weights' pointer reaches `$w_end` (a patch's passes read the weights
+/// from `$w` to `$w_end` once), compared from the block's own 16-byte frame, which also holds
+/// the pointer to the sums, the end of the patches and the weights, so that the twelve
+/// registers hold the sums, the patch's words, the two rows' weights and the two pointers.
+/// Expands to an `asm!` block: the caller's `unsafe` and SAFETY note cover what its step reads
+/// and that a patch is a whole number of passes over `$w..$w_end`.
 macro_rules! dot4_patches_asm {
-    ($step:ident, $sums:expr, $end:expr, $kk:expr, $w:expr, $cols:expr) => {
+    ($step:ident, $sums:expr, $end:expr, $w_end:expr, $w:expr, $cols:expr) => {
         asm!(
-            "sub sp, sp, #24",
+            "sub sp, sp, #16",
             "str r0, [sp, #0]",
             "str r1, [sp, #4]",
             "str r2, [sp, #8]",
             "str r3, [sp, #12]",
             "3:",
-            "ldr r4, [sp, #8]",
-            "add r4, r12, r4",
-            "str r4, [sp, #16]",
             "ldr lr, [sp, #12]",
             "movs r0, #0",
             "movs r1, #0",
@@ -1132,8 +1130,8 @@ macro_rules! dot4_patches_asm {
             "2:",
             $step!(),
             $step!(),
-            "ldr r4, [sp, #16]",
-            "cmp r12, r4",
+            "ldr r4, [sp, #8]",
+            "cmp lr, r4",
             "bne 2b",
             "ldr r4, [sp, #0]",
             "strd r0, r1, [r4], #8",
@@ -1142,10 +1140,10 @@ macro_rules! dot4_patches_asm {
             "ldr r4, [sp, #4]",
             "cmp r12, r4",
             "bne 3b",
-            "add sp, sp, #24",
+            "add sp, sp, #16",
             inout("r0") $sums => _,
             inout("r1") $end => _,
-            inout("r2") $kk => _,
+            inout("r2") $w_end => _,
             inout("r3") $w => _,
             inout("r12") $cols => _,
             out("r4") _,
@@ -1179,21 +1177,23 @@ pub(super) fn dot4_patches_unpacked(cols: &[i8], kk: usize, wu: &[u32], sums: &m
     let wu = &wu[..2 * kk];
     let sums = &mut sums[..m];
     let end = cols.as_ptr_range().end;
-    // SAFETY: the block lowers `sp` by 24 bytes (a multiple of 8) and restores it at the end;
-    // its frame holds the pointer into `sums` at [sp], the end of `cols` at [sp + 4], `kk` at
-    // [sp + 8], the weights at [sp + 12] and the current patch's end at [sp + 16]. Patch `x` (of
-    // `m >= 1`) reads bytes `x kk..(x + 1) kk` of `cols` (by post-increment up to `end`:
-    // `cols` holds `m kk` bytes, 8 per pass) and words `0..2 kk` of `wu` (4-byte aligned as
-    // `LDM` needs), and writes the four i32 of `sums[x]` (`m` entries, borrowed exclusively).
-    // Every register it names is an operand, clobbered (`=> _` or `out`). SMLAD's Q flag
-    // cannot be set: at most 288 products of int8 values stay far below 2^31.
+    let w = wu.as_ptr_range();
+    // SAFETY: the block lowers `sp` by 16 bytes (a multiple of 8) and restores it at the end;
+    // its frame holds the pointer into `sums` at [sp], the end of `cols` at [sp + 4], the end
+    // of the weights at [sp + 8] and their start at [sp + 12]. Patch `x` (of `m >= 1`) reads
+    // bytes `x kk..(x + 1) kk` of `cols` (by post-increment up to `end`: `cols` holds `m kk`
+    // bytes, 8 per pass, as many passes as the weights' `2 kk` words take, 64 bytes each)
+    // and words `0..2 kk` of `wu` (4-byte aligned as `LDM` needs), and writes the four i32 of
+    // `sums[x]` (`m` entries, borrowed exclusively). Every register it names is an operand,
+    // clobbered (`=> _` or `out`). SMLAD's Q flag cannot be set: at most 288 products of int8
+    // values stay far below 2^31.
     unsafe {
         dot4_patches_asm!(
             patch_ldm_step,
             sums.as_mut_ptr(),
             end,
-            kk,
-            wu.as_ptr(),
+            w.end,
+            w.start,
             cols.as_ptr()
         );
     }
@@ -1215,17 +1215,19 @@ pub(super) fn dot4_patches_i16(v: &[u32], kw: usize, wu: &[u32], sums: &mut [[i3
     let v = &v[..m * kw];
     let sums = &mut sums[..m];
     let end = v.as_ptr_range().end;
-    // SAFETY: as in `dot4_patches_unpacked`, with patches of `4 kw` bytes (a multiple of 16,
-    // the 16 bytes of a pass: `v` holds `m kw` words, 4-byte aligned as `LDRD` needs) and
-    // words `0..4 kw` of `wu` (checked above). SMLAD's Q flag cannot be set: the callers'
-    // products of int16 values are below 2^19 and at most 96 of them are summed.
+    let w = wu[..4 * kw].as_ptr_range();
+    // SAFETY: as in `dot4_patches_unpacked`, with patches of `4 kw` bytes (16 per pass, as many
+    // passes as the weights' `4 kw` words take, 64 bytes each: `v` holds `m kw` words, 4-byte
+    // aligned as `LDRD` needs) and words `0..4 kw` of `wu` (checked above). SMLAD's Q flag
+    // cannot be set: the callers' products of int16 values are below 2^17 and at most 96 of
+    // them are summed.
     unsafe {
         dot4_patches_asm!(
             patch_i16_step,
             sums.as_mut_ptr(),
             end,
-            4 * kw,
-            wu.as_ptr(),
+            w.end,
+            w.start,
             v.as_ptr()
         );
     }
