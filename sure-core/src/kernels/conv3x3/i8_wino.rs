@@ -259,6 +259,71 @@ fn transform_interior<'r>(
     }
 }
 
+/// One pair of rows `K, K + 1` of [`transform_interior`]: their base pointers from the table
+/// (`r0`), one unaligned word of each at the tile's offset (`r2`), their even and odd columns
+/// by `SXTB16`, the pairs `(d_j of K, d_j of K + 1)` by `PKHBT`/`PKHTB`, and `v` by
+/// `SSUB16`/`SADD16` into the four planes (`r4`, `r5`, `r8`, `r9`).
+#[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+macro_rules! row_pair_v {
+    () => {
+        concat!(
+            "ldrd r10, r11, [r0], #8\n",
+            "ldr r10, [r10, r2]\n",
+            "ldr r11, [r11, r2]\n",
+            "sxtb16 r12, r10, ror #8\n",
+            "sxtb16 r10, r10\n",
+            "sxtb16 lr, r11, ror #8\n",
+            "sxtb16 r11, r11\n",
+            "pkhbt r1, r10, r11, lsl #16\n",
+            "pkhtb r11, r11, r10, asr #16\n",
+            "pkhbt r3, r12, lr, lsl #16\n",
+            "pkhtb lr, lr, r12, asr #16\n",
+            "ssub16 r1, r1, r11\n",
+            "str r1, [r4], #4\n",
+            "sadd16 r10, r3, r11\n",
+            "str r10, [r5], #4\n",
+            "ssub16 r11, r11, r3\n",
+            "str r11, [r8], #4\n",
+            "ssub16 r3, r3, lr\n",
+            "str r3, [r9], #4\n",
+        )
+    };
+}
+
+/// One pair of rows `K, K + 1` of [`transform_weights_row`]: the word at `$w` and the halfword
+/// at `$h` bytes from the weights' pointer (six weights), `SXTB16` and `PKHBT` into the pairs
+/// `(g_j of K, g_j of K + 1)`, `u` by `SADD16`/`SSUB16`, `u1` into the channel's sum by two
+/// `SXTAH`, and the four words stored with the post-increment `$step`.
+#[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+#[rustfmt::skip]
+macro_rules! row_pair_u {
+    ($w:literal, $h:literal, $step:literal) => {
+        concat!(
+            "ldr {a}, [{wp}, #", $w, "]\n",
+            "ldrh {c}, [{wp}, #", $h, "]\n",
+            "sxtb16 {b}, {a}, ror #8\n",
+            "sxtb16 {a}, {a}\n",
+            "sxtb16 {d}, {c}, ror #8\n",
+            "sxtb16 {c}, {c}\n",
+            "pkhbt {x}, {b}, {c}, lsl #16\n",
+            "pkhbt {c}, {a}, {b}\n",
+            "lsr {b}, {a}, #16\n",
+            "pkhbt {a}, {b}, {d}, lsl #16\n",
+            "sadd16 {b}, {c}, {c}\n",
+            "sadd16 {d}, {a}, {a}\n",
+            "sadd16 {c}, {c}, {a}\n",
+            "sadd16 {a}, {c}, {x}\n",
+            "ssub16 {c}, {c}, {x}\n",
+            "sxtah {ks}, {ks}, {a}\n",
+            "sxtah {ks}, {ks}, {a}, ror #16\n",
+            "str {b}, [{p0}], #", $step, "\n",
+            "str {a}, [{p1}], #", $step, "\n",
+            "str {c}, [{p2}], #", $step, "\n",
+            "str {d}, [{p3}], #", $step, "\n",
+        )
+    };
+}
+
 /// [`transform_row`] of the interior tiles on the M7, for the shapes served (`K = 3 c_in =
 /// kp` even, at most [`K_MAX_ASM`], rows of at least four tiles): per pair of rows `K, K + 1` one unaligned
 /// word of each, `SXTB16` into their even and odd columns, `PKHBT`/`PKHTB` into the pairs `(d_j
@@ -310,44 +375,8 @@ fn transform_interior<'r>(
             "3:",
             "ldr r0, [sp, #4]",
             "2:",
-            "ldrd r10, r11, [r0], #8",
-            "ldr r10, [r10, r2]",
-            "ldr r11, [r11, r2]",
-            "sxtb16 r12, r10, ror #8",
-            "sxtb16 r10, r10",
-            "sxtb16 lr, r11, ror #8",
-            "sxtb16 r11, r11",
-            "pkhbt r1, r10, r11, lsl #16",
-            "pkhtb r11, r11, r10, asr #16",
-            "pkhbt r3, r12, lr, lsl #16",
-            "pkhtb lr, lr, r12, asr #16",
-            "ssub16 r1, r1, r11",
-            "str r1, [r4], #4",
-            "sadd16 r10, r3, r11",
-            "str r10, [r5], #4",
-            "ssub16 r11, r11, r3",
-            "str r11, [r8], #4",
-            "ssub16 r3, r3, lr",
-            "str r3, [r9], #4",
-            "ldrd r10, r11, [r0], #8",
-            "ldr r10, [r10, r2]",
-            "ldr r11, [r11, r2]",
-            "sxtb16 r12, r10, ror #8",
-            "sxtb16 r10, r10",
-            "sxtb16 lr, r11, ror #8",
-            "sxtb16 r11, r11",
-            "pkhbt r1, r10, r11, lsl #16",
-            "pkhtb r11, r11, r10, asr #16",
-            "pkhbt r3, r12, lr, lsl #16",
-            "pkhtb lr, lr, r12, asr #16",
-            "ssub16 r1, r1, r11",
-            "str r1, [r4], #4",
-            "sadd16 r10, r3, r11",
-            "str r10, [r5], #4",
-            "ssub16 r11, r11, r3",
-            "str r11, [r8], #4",
-            "ssub16 r3, r3, lr",
-            "str r3, [r9], #4",
+            row_pair_v!(),
+            row_pair_v!(),
             "ldr r1, [sp, #0]",
             "cmp r0, r1",
             "bne 2b",
@@ -437,49 +466,9 @@ fn transform_weights_row(k: &[i8], r: usize, planes: &mut [&mut [u32]; 4]) -> i3
     unsafe {
         core::arch::asm!(
             "2:",
-            "ldr {a}, [{wp}]",
-            "ldrh {c}, [{wp}, #4]",
-            "sxtb16 {b}, {a}, ror #8",
-            "sxtb16 {a}, {a}",
-            "sxtb16 {d}, {c}, ror #8",
-            "sxtb16 {c}, {c}",
-            "pkhbt {x}, {b}, {c}, lsl #16",
-            "pkhbt {c}, {a}, {b}",
-            "lsr {b}, {a}, #16",
-            "pkhbt {a}, {b}, {d}, lsl #16",
-            "sadd16 {b}, {c}, {c}",
-            "sadd16 {d}, {a}, {a}",
-            "sadd16 {c}, {c}, {a}",
-            "sadd16 {a}, {c}, {x}",
-            "ssub16 {c}, {c}, {x}",
-            "sxtah {ks}, {ks}, {a}",
-            "sxtah {ks}, {ks}, {a}, ror #16",
-            "str {b}, [{p0}], #4",
-            "str {a}, [{p1}], #4",
-            "str {c}, [{p2}], #4",
-            "str {d}, [{p3}], #4",
-            "ldr {a}, [{wp}, #6]",
-            "ldrh {c}, [{wp}, #10]",
+            row_pair_u!("0", "4", "4"),
+            row_pair_u!("6", "10", "28"),
             "adds {wp}, {wp}, #12",
-            "sxtb16 {b}, {a}, ror #8",
-            "sxtb16 {a}, {a}",
-            "sxtb16 {d}, {c}, ror #8",
-            "sxtb16 {c}, {c}",
-            "pkhbt {x}, {b}, {c}, lsl #16",
-            "pkhbt {c}, {a}, {b}",
-            "lsr {b}, {a}, #16",
-            "pkhbt {a}, {b}, {d}, lsl #16",
-            "sadd16 {b}, {c}, {c}",
-            "sadd16 {d}, {a}, {a}",
-            "sadd16 {c}, {c}, {a}",
-            "sadd16 {a}, {c}, {x}",
-            "ssub16 {c}, {c}, {x}",
-            "sxtah {ks}, {ks}, {a}",
-            "sxtah {ks}, {ks}, {a}, ror #16",
-            "str {b}, [{p0}], #28",
-            "str {a}, [{p1}], #28",
-            "str {c}, [{p2}], #28",
-            "str {d}, [{p3}], #28",
             "subs {n}, {n}, #1",
             "bne 2b",
             wp = inout(reg) k.as_ptr() => _,
