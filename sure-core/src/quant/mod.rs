@@ -163,7 +163,7 @@ impl Requant {
     /// whose multipliers all have it skips `apply`'s test of the shift and its subtraction
     /// per output.
     pub fn narrow(self) -> Option<NarrowRequant> {
-        (self.shift >= 2).then_some(NarrowRequant {
+        (self.shift >= 2).then(|| NarrowRequant {
             mult: self.mult,
             round: 1 << (self.shift - 2),
             sh1: (self.shift - 1) as u32,
