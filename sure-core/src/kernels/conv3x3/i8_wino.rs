@@ -19,11 +19,13 @@
 //! [`dot4_i16_patches`] for four output channels at a time. Taps outside the image hold the
 //! input zero point, so the sum is `sum k x - x_zp sum k` as in the im2col twin.
 //!
-//! Scratch ([`wino_words`]): `v` of the whole row, `[4][T][Kp]` int16 (`T = w / 2` tiles, `Kp`
-//! the `K` rounded up to 8 with zeros), and `u` of one group of four output channels,
-//! `[4][Kp / 4][4][4]` int16, rebuilt per group and row. It serves output channels in groups
-//! of four and even rows ([`wino_serves`], the shipped blocks); other shapes take the im2col
-//! twin.
+//! Scratch ([`wino_words`]): `v` of the whole row, `[4][T][K]` int16 (`T = w / 2` tiles), `u`
+//! of one group of four output channels, `[4][K / 4][4][4]` int16, rebuilt per group and row,
+//! and a row of the zero point for a missing input row. It serves input channels in eights up
+//! to 32, output channels in fours, even rows of at least 8 and multipliers below 1/4
+//! ([`wino_serves`], `Requant::narrow`: the shipped blocks) and says whether it wrote; other
+//! blocks take the im2col twin. On the M7 the row's and the weights' transforms are `asm!`
+//! loops (`transform_interior`, `transform_weights_row`); off it, value by value.
 
 use crate::kernels::linear::dot4_i16_patches;
 use crate::quant::{sat_i8_from, sat_i8_full as sat_i8, NarrowRequant, Requant};
