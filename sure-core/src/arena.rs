@@ -200,7 +200,7 @@ mod tests {
     /// its own plan before: the shared plan also holds the keyframe's pixels, for the
     /// refinement, and keeps the float coarse records apart from `key_copy`).
     const ARENA_320X240: usize = 932_384;
-    const ARENA_160X120: usize = 252_160;
+    const ARENA_160X120: usize = 246_400;
 
     #[test]
     fn bad_sizes_are_rejected() {
