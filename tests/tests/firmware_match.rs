@@ -828,6 +828,57 @@ fn instructions_within_bounds(log: &str, blob: &[u8]) {
         "slower than budgets/instructions.toml allows: {}",
         over.join(", ")
     );
+    stage_table_is_the_measurement(log);
+}
+
+/// docs/FIRMWARE.md's stage table (*Instructions per stage*): its last column is this tree, so
+/// each of its figures is within 1 % of what frame 1 measures now (a compiler's drift passes, a
+/// step that the table does not show fails).
+fn stage_table_is_the_measurement(log: &str) {
+    let path = repo_root().join("docs/FIRMWARE.md");
+    let text =
+        std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("read {}: {e}", path.display()));
+    let table: Vec<&str> = text
+        .lines()
+        .skip_while(|l| !l.starts_with("| stage | before |"))
+        .skip(2)
+        .take_while(|l| l.starts_with('|'))
+        .collect();
+    let mut stale = Vec::new();
+    let mut seen = 0;
+    for row in table {
+        let cells: Vec<&str> = row.trim_matches('|').split('|').map(str::trim).collect();
+        let stage = cells[0].trim_matches('*');
+        let Some(doc) = cells
+            .last()
+            .and_then(|c| c.trim_matches('*').replace(',', "").parse::<u64>().ok())
+        else {
+            continue;
+        };
+        let key = if stage == "pair" {
+            "pair key=0 frame=1:".to_string()
+        } else if stage.starts_with("keyframe") {
+            continue; // frame 0's cost, logged as the keyframe's stages
+        } else {
+            format!("stage match frame=1 {stage}:")
+        };
+        let got: u64 = field(log, &key, "insns").parse().expect("insns");
+        seen += 1;
+        if got.abs_diff(doc) * 100 > got {
+            stale.push(format!(
+                "{stage}: the table says {doc}, frame 1 measures {got}"
+            ));
+        }
+    }
+    assert!(
+        seen >= 8,
+        "docs/FIRMWARE.md's stage table: {seen} stages found"
+    );
+    assert!(
+        stale.is_empty(),
+        "docs/FIRMWARE.md's stage table is stale (update its last column): {}",
+        stale.join("; ")
+    );
 }
 
 /// Refining every match (`refine=all` on the matcher, `sure match`'s default; the robot's
