@@ -82,44 +82,44 @@ fn bench_conv3x3_i8(c: &mut Criterion) {
         let weight = values_i8(c_out * c_in * 9, 7);
         let bias: Vec<i32> = (0..c_out as i32).map(|i| i * 17 - 100).collect();
         let rq = requants(c_out);
-        let w_out = (w_in - 1) / stride + 1;
-        let mut out = vec![0i8; c_out * w_out];
-        g.throughput(Throughput::Elements((c_out * w_out * c_in * 9) as u64));
+        let l = conv3x3::ConvRowI8 {
+            c_in,
+            w_in,
+            stride,
+            weight: &weight,
+            bias: &bias,
+            rq: &rq,
+            zp: [0, 0],
+            relu: true,
+        };
+        let rows = [Some(&rows[0][..]), Some(&rows[1][..]), Some(&rows[2][..])];
+        let mut out = vec![0i8; c_out * l.w_out()];
+        g.throughput(Throughput::Elements((c_out * l.w_out() * c_in * 9) as u64));
         g.bench_function(BenchmarkId::from_parameter(name), |b| {
             b.iter(|| {
-                conv3x3::conv3x3_row_i8(
-                    [Some(&rows[0]), Some(&rows[1]), Some(&rows[2])],
-                    c_in,
-                    w_in,
-                    stride,
-                    black_box(&weight),
-                    &bias,
-                    &rq,
-                    [0, 0],
-                    true,
-                    &mut out,
-                );
+                conv3x3::conv3x3_row_i8(rows, black_box(&l), &mut out);
                 black_box(&out);
             })
         });
-        // The fast twin (what the quantized pipeline calls), same shape and inputs.
-        g.bench_function(BenchmarkId::new("fast", name), |b| {
+        // The im2col twin (what the host's backbone calls), same shape and inputs.
+        let mut cols = vec![0i8; conv3x3::im2col_len(c_in, w_in, stride)];
+        g.bench_function(BenchmarkId::new("im2col", name), |b| {
             b.iter(|| {
-                conv3x3::conv3x3_row_i8_fast(
-                    [Some(&rows[0]), Some(&rows[1]), Some(&rows[2])],
-                    c_in,
-                    w_in,
-                    stride,
-                    black_box(&weight),
-                    &bias,
-                    &rq,
-                    [0, 0],
-                    true,
-                    &mut out,
-                );
+                conv3x3::conv3x3_row_i8_gemm(rows, black_box(&l), &mut cols, &mut out);
                 black_box(&out);
             })
         });
+        // The Winograd twin (the M7's choice at stride 1; its portable form here).
+        if stride == 1 {
+            let mut scratch = vec![0u32; conv3x3::wino_words(c_in, w_in)];
+            g.bench_function(BenchmarkId::new("winograd", name), |b| {
+                b.iter(|| {
+                    let wrote =
+                        conv3x3::conv3x3_row_i8_wino(rows, black_box(&l), &mut scratch, &mut out);
+                    black_box((wrote, &out));
+                })
+            });
+        }
     }
     g.finish();
 }

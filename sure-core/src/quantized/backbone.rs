@@ -13,7 +13,8 @@ use crate::blob::{TensorKey, TensorKind};
 use crate::config::{Config, MAX_BLOCKS_PER_STAGE, N_STAGES};
 use crate::error::Error;
 use crate::kernels::conv3x3::{
-    conv3x3_row_i8_gemm, conv3x3_row_i8_wino, gemm_patches, im2col_len, wino_serves, wino_words,
+    conv3x3_row_i8_gemm, conv3x3_row_i8_wino, conv3x3_row_u8_i8_gemm, im2col_len,
+    pixel_patches_len, wino_serves, wino_words, ConvRowI8,
 };
 use crate::kernels::pool::{avg_pool_accumulate_row_f32, avg_pool_accumulate_row_i8};
 use crate::pipeline::trace::Trace;
@@ -613,65 +614,37 @@ impl<'w> Int8Backbone<'w> {
     }
 
     /// Output row of block `l` from its input `rows` (`cols`: the conv scratch): the first
-    /// block on the frame's pixels as int8 patches with zero point -128 (`q = p - 128`, so `q -
-    /// zp = p`: the sums of the pixel twin) by the im2col twin's dots ([`first_patches`],
-    /// `gemm_patches`), the others by the Winograd twin at stride 1 on the target
+    /// block on the frame's pixels by the im2col twin's 16-byte patches
+    /// (`conv3x3_row_u8_i8_gemm`), the others by the Winograd twin at stride 1 on the target
     /// ([`WINOGRAD`]) and the im2col twin otherwise (bit-identical all to the reference
     /// twins).
     fn conv(&self, l: usize, rows: Rows<'_, i8>, cols: &mut [u32], out: &mut [i8]) {
         let (b, q) = (&self.geo.blocks[l], &self.blocks[l]);
-        let bias = q.b.unwrap_or_default();
+        let layer = ConvRowI8 {
+            c_in: b.c_in,
+            w_in: b.w_in,
+            stride: b.stride,
+            weight: q.w,
+            bias: q.b.unwrap_or_default(),
+            rq: q.rq,
+            zp: self.zp[l],
+            relu: true,
+        };
         match rows {
             Rows::Frame(r) => {
-                let (w, stride, w_out) = (b.w_in, b.stride, b.w_out());
-                let bytes: &mut [i8] = bytemuck::cast_slice_mut(cols);
-                let patches = &mut bytes[..FIRST_KK * w_out];
-                first_patches(r, w, stride, patches);
-                let patches: &[i8] = patches;
-                let zp = [-128, self.zp[l][1]];
-                // The weights' rows of nine as rows of FIRST_KK (zeros after the ninth), in
-                // chunks of FIRST_CO output channels.
-                let mut wpad = [0i8; FIRST_KK * FIRST_CO];
-                let chunks = q.w.chunks(9 * FIRST_CO).zip(bias.chunks(FIRST_CO));
-                for (c, (wc, bc)) in chunks.enumerate() {
-                    let n = bc.len();
-                    for (dst, src) in wpad.chunks_exact_mut(FIRST_KK).zip(wc.chunks_exact(9)) {
-                        dst[..9].copy_from_slice(src);
-                    }
-                    let co = c * FIRST_CO;
-                    let o = &mut out[co * w_out..(co + n) * w_out];
-                    let rq = &q.rq[co..co + n];
-                    gemm_patches(
-                        patches,
-                        FIRST_KK,
-                        &wpad[..FIRST_KK * n],
-                        bc,
-                        rq,
-                        zp,
-                        true,
-                        o,
-                    );
-                }
+                let patches: &mut [i8] = bytemuck::cast_slice_mut(cols);
+                // Pixels: the reference's zero point 0 (the twin's patches carry -128).
+                let pixels = ConvRowI8 {
+                    zp: [0, layer.zp[1]],
+                    ..layer
+                };
+                conv3x3_row_u8_i8_gemm(r, &pixels, patches, out);
             }
             Rows::Map(r) => {
                 let wino = uses_winograd(b.c_in, b.c_out, b.w_in, b.stride)
-                    && conv3x3_row_i8_wino(
-                        r, b.c_in, b.w_in, q.w, bias, q.rq, self.zp[l], true, cols, out,
-                    );
+                    && conv3x3_row_i8_wino(r, &layer, cols, out);
                 if !wino {
-                    conv3x3_row_i8_gemm(
-                        r,
-                        b.c_in,
-                        b.w_in,
-                        b.stride,
-                        q.w,
-                        bias,
-                        q.rq,
-                        self.zp[l],
-                        true,
-                        bytemuck::cast_slice_mut(cols),
-                        out,
-                    );
+                    conv3x3_row_i8_gemm(r, &layer, bytemuck::cast_slice_mut(cols), out);
                 }
             }
         }
@@ -691,46 +664,10 @@ const fn uses_winograd(c_in: usize, c_out: usize, w_in: usize, stride: usize) ->
     WINOGRAD && stride == 1 && wino_serves(c_in, c_out, w_in)
 }
 
-/// Patch length of the first block's im2col rows: its nine taps (one input channel) and seven
-/// that the zero weights after them ignore, so that the dot takes the M7's `SMLAD` loop of
-/// 16-byte patches.
-const FIRST_KK: usize = 16;
-
-/// Output channels of the first block per pass (its padded weights live on the stack).
-const FIRST_CO: usize = 16;
-
-/// The first block's im2col patches of one output row (`patches`: `w_out` of [`FIRST_KK`]
-/// bytes) from the frame's `rows`: the nine taps `p - 128` as int8 (`p ^ 0x80`), -128 (the
-/// zero point, so a tap contributes nothing) outside the image, the rest of each patch 0.
-fn first_patches(rows: [Option<&[u8]>; 3], w: usize, stride: usize, patches: &mut [i8]) {
-    let q = |p: u8| (p ^ 0x80) as i8;
-    for (x, patch) in patches.chunks_exact_mut(FIRST_KK).enumerate() {
-        let c = x * stride;
-        for (taps, row) in patch.chunks_exact_mut(3).zip(rows) {
-            let at = |x: Option<usize>| match (row, x) {
-                (Some(r), Some(x)) if x < w => q(r[x]),
-                _ => -128,
-            };
-            match row {
-                Some(r) if c >= 1 && c + 1 < w => {
-                    let t: &[u8; 3] = r[c - 1..c + 2].try_into().unwrap();
-                    taps.copy_from_slice(&t.map(q));
-                }
-                _ => {
-                    taps[0] = at(c.checked_sub(1));
-                    taps[1] = at(Some(c));
-                    taps[2] = at(Some(c + 1));
-                }
-            }
-        }
-        patch[9..].fill(0);
-    }
-}
-
-/// Bytes of conv scratch of the first block: its im2col patch row of [`FIRST_KK`] bytes per
+/// Bytes of conv scratch of the first block: its im2col patch row of `PIXEL_KK` bytes per
 /// output column (one input channel: the frame's), in whole words.
 const fn first_scratch_bytes(_c_in: usize, w_in: usize, stride: usize) -> usize {
-    (FIRST_KK * ((w_in - 1) / stride + 1)).div_ceil(4) * 4
+    pixel_patches_len(w_in, stride).div_ceil(4) * 4
 }
 
 /// Bytes of conv scratch of one block after the first (see [`conv_scratch_bytes`]): what the

@@ -3,34 +3,48 @@
 
 use crate::quant::Requant;
 
-/// One output row of `rq(bias + conv3x3(x - x_zp, pad 1, stride)) + y_zp`, saturated to
-/// `lo..=127` with `lo = y_zp` when `relu` (the real zero) and -127 otherwise. Input values
-/// are `T` (int8 activations, or `u8` pixels with zero point 0); `zp = [x_zp, y_zp]` are the
-/// zero points of input and output (0 for symmetric tensors, -128 for the asymmetric ReLU
-/// outputs of the backbone). Padding is the real zero (the tap is skipped).
+/// One int8 block's parameters for an output row, the arguments that every int8 twin shares:
+/// `rq(bias + conv3x3(x - x_zp, pad 1, stride)) + y_zp`, saturated to `lo..=127` with
+/// `lo = y_zp` when `relu` (the real zero) and -127 otherwise.
 ///
-/// - `rows`: input rows `y*stride - 1`, `y*stride`, `y*stride + 1`, each `[c_in][w_in]`;
-///   `None` is a zero-padding row.
+/// - `c_in`, `w_in`: the input rows' `[c_in][w_in]` shape; `stride` 1 or 2.
 /// - `weight`: `[c_out][c_in][3][3]` int8, `bias`: `[c_out]` int32 at the accumulator scale,
 ///   `rq`: `[c_out]` requantization to the output scale.
-/// - `out`: `[c_out][w_out]`, `w_out = (w_in - 1) / stride + 1`.
-#[allow(clippy::too_many_arguments)]
-fn conv3x3_row<T: Copy + Into<i32>>(
+/// - `zp = [x_zp, y_zp]`: the zero points of input and output (0 for symmetric tensors, -128
+///   for the asymmetric ReLU outputs of the backbone; 0 for `u8` pixels).
+#[derive(Clone, Copy, Debug)]
+pub struct ConvRowI8<'a> {
+    pub c_in: usize,
+    pub w_in: usize,
+    pub stride: usize,
+    pub weight: &'a [i8],
+    pub bias: &'a [i32],
+    pub rq: &'a [Requant],
+    pub zp: [i32; 2],
+    pub relu: bool,
+}
+
+impl ConvRowI8<'_> {
+    /// Output columns of a row: `(w_in - 1) / stride + 1`.
+    pub const fn w_out(&self) -> usize {
+        (self.w_in - 1) / self.stride + 1
+    }
+}
+
+/// One output row of the block (`out`: `[c_out][w_out]`). Input values are `T` (int8
+/// activations, or `u8` pixels: one channel, zero point 0); `rows` are the input rows
+/// `y*stride - 1`, `y*stride`, `y*stride + 1`, each `[c_in][w_in]`, `None` a zero-padding row.
+/// Padding is the real zero (the tap is skipped).
+pub fn conv3x3_row_i8<T: Copy + Into<i32>>(
     rows: [Option<&[T]>; 3],
-    c_in: usize,
-    w_in: usize,
-    stride: usize,
-    weight: &[i8],
-    bias: &[i32],
-    rq: &[Requant],
-    zp: [i32; 2],
-    relu: bool,
+    l: &ConvRowI8<'_>,
     out: &mut [i8],
 ) {
-    let w_out = (w_in - 1) / stride + 1;
-    let [x_zp, y_zp] = zp;
-    let lo = if relu { y_zp } else { -127 };
-    for (co, (&b, &r)) in bias.iter().zip(rq).enumerate() {
+    let (c_in, w_in, stride, weight) = (l.c_in, l.w_in, l.stride, l.weight);
+    let w_out = l.w_out();
+    let [x_zp, y_zp] = l.zp;
+    let lo = if l.relu { y_zp } else { -127 };
+    for (co, (&b, &r)) in l.bias.iter().zip(l.rq).enumerate() {
         let o = &mut out[co * w_out..(co + 1) * w_out];
         for (ox, ov) in o.iter_mut().enumerate() {
             let c = ox * stride;
@@ -51,50 +65,4 @@ fn conv3x3_row<T: Copy + Into<i32>>(
             *ov = (r.apply(acc) + y_zp).clamp(lo, 127) as i8;
         }
     }
-}
-
-/// int8 rows: see [`conv3x3_row`].
-#[allow(clippy::too_many_arguments)]
-pub fn conv3x3_row_i8(
-    rows: [Option<&[i8]>; 3],
-    c_in: usize,
-    w_in: usize,
-    stride: usize,
-    weight: &[i8],
-    bias: &[i32],
-    rq: &[Requant],
-    zp: [i32; 2],
-    relu: bool,
-    out: &mut [i8],
-) {
-    conv3x3_row(rows, c_in, w_in, stride, weight, bias, rq, zp, relu, out);
-}
-
-/// The first block on an 8-bit gray frame: `u8` pixels are the int values of `pixel / 255`
-/// (scale [`crate::quant::PIXEL_SCALE`], zero point 0), one input channel; `y_zp` is the
-/// output's zero point.
-#[allow(clippy::too_many_arguments)]
-pub fn conv3x3_row_u8_i8(
-    rows: [Option<&[u8]>; 3],
-    w_in: usize,
-    stride: usize,
-    weight: &[i8],
-    bias: &[i32],
-    rq: &[Requant],
-    y_zp: i32,
-    relu: bool,
-    out: &mut [i8],
-) {
-    conv3x3_row(
-        rows,
-        1,
-        w_in,
-        stride,
-        weight,
-        bias,
-        rq,
-        [0, y_zp],
-        relu,
-        out,
-    );
 }

@@ -1,15 +1,16 @@
-//! im2col twin of `i8.rs` for int8 inputs (bit-exact with it; the property suite compares
-//! both with the same integer reference).
+//! im2col twins of `i8.rs`, for int8 rows and for the first block's `u8` pixels (bit-exact
+//! with it; the property suite compares both with the same integer reference).
 //!
 //! Each output column's `3 x 3 x c_in` patch is gathered once into `cols` (`[w_out][9 c_in]`,
 //! in the weights' `[ci][ky][kx]` order), and every output channel is then one dot product of
 //! its weight row with the patch: [`crate::kernels::linear::dot4_i8_patches`], four output
 //! channels per pass, which on a DSP Cortex-M is a register-blocked `SMLAD` loop (two
-//! multiply-accumulates per instruction) where the per-tap loops of `i8_fast.rs` compile to
-//! one `SMLABB` per multiply-accumulate. Taps outside the image (missing rows, the border
+//! multiply-accumulates per instruction) where per-tap loops compile to one `SMLABB` per
+//! multiply-accumulate. Taps outside the image (missing rows, the border
 //! columns) hold the input zero point, so `sum k (x - x_zp)` over the nine taps is
 //! `sum k x - x_zp sum k` with every weight in the sum: no border case remains.
 
+use super::ConvRowI8;
 use crate::kernels::linear::{dot4_i8_patches, dot_i8};
 use crate::quant::{sat_i8_from, sat_i8_full as sat_i8, Requant};
 
@@ -18,54 +19,118 @@ pub const fn im2col_len(c_in: usize, w_in: usize, stride: usize) -> usize {
     9 * c_in * ((w_in - 1) / stride + 1)
 }
 
-/// im2col twin of [`super::conv3x3_row_i8`] (same arguments, bit-identical output) with the
-/// patch scratch `cols` ([`im2col_len`] bytes).
-#[allow(clippy::too_many_arguments)]
+/// im2col twin of [`super::conv3x3_row_i8`] on int8 rows (bit-identical output) with the patch
+/// scratch `cols` ([`im2col_len`] bytes).
 pub fn conv3x3_row_i8_gemm(
     rows: [Option<&[i8]>; 3],
-    c_in: usize,
-    w_in: usize,
-    stride: usize,
-    weight: &[i8],
-    bias: &[i32],
-    rq: &[Requant],
-    zp: [i32; 2],
-    relu: bool,
+    l: &ConvRowI8<'_>,
     cols: &mut [i8],
     out: &mut [i8],
 ) {
-    let w_out = (w_in - 1) / stride + 1;
+    let (c_in, w_in) = (l.c_in, l.w_in);
     let kk = 9 * c_in;
     // The zero point of an int8 grid is an int8 value (-128 or 0 here).
-    let pad = zp[0].clamp(-128, 127) as i8;
-    let cols = &mut cols[..kk * w_out];
+    let pad = l.zp[0].clamp(-128, 127) as i8;
+    let cols = &mut cols[..kk * l.w_out()];
     let rows = rows.map(|r| r.map(|r| &r[..c_in * w_in]));
-    im2col_row(rows, c_in, w_in, stride, pad, cols);
-    gemm_patches(cols, kk, weight, bias, rq, zp, relu, out);
+    im2col_row(rows, c_in, w_in, l.stride, pad, cols);
+    gemm_patches(cols, kk, l, out);
+}
+
+/// Patch length of the pixel rows' im2col patches: their nine taps (one input channel) and
+/// seven that the zero weights after them ignore, so that the dot takes the M7's `SMLAD` loop
+/// of 16-byte patches.
+pub const PIXEL_KK: usize = 16;
+
+/// Output channels per pass of [`conv3x3_row_u8_i8_gemm`] (its padded weights live on the
+/// stack).
+const PIXEL_CO: usize = 16;
+
+/// Bytes of `patches` that [`conv3x3_row_u8_i8_gemm`] needs for one output row.
+pub const fn pixel_patches_len(w_in: usize, stride: usize) -> usize {
+    PIXEL_KK * ((w_in - 1) / stride + 1)
+}
+
+/// im2col twin of [`super::conv3x3_row_i8`] on `u8` pixel rows (one channel, zero point 0;
+/// bit-identical output), the backbone's first block: the pixels as int8 patches with zero
+/// point -128 (`q = p - 128`, so `q - zp = p`: the pixel twin's sums, [`pixel_patches`]) and
+/// the weights' rows of nine as rows of [`PIXEL_KK`], by [`gemm_patches`]; `patches` is
+/// [`pixel_patches_len`] bytes of scratch.
+pub fn conv3x3_row_u8_i8_gemm(
+    rows: [Option<&[u8]>; 3],
+    l: &ConvRowI8<'_>,
+    patches: &mut [i8],
+    out: &mut [i8],
+) {
+    let w_out = l.w_out();
+    let patches = &mut patches[..PIXEL_KK * w_out];
+    pixel_patches(rows, l.w_in, l.stride, patches);
+    let patches: &[i8] = patches;
+    let mut wpad = [0i8; PIXEL_KK * PIXEL_CO];
+    let chunks = l.weight.chunks(9 * PIXEL_CO).zip(l.bias.chunks(PIXEL_CO));
+    for (c, (wc, bias)) in chunks.enumerate() {
+        let n = bias.len();
+        for (dst, src) in wpad.chunks_exact_mut(PIXEL_KK).zip(wc.chunks_exact(9)) {
+            dst[..9].copy_from_slice(src);
+        }
+        let co = c * PIXEL_CO;
+        let chunk = ConvRowI8 {
+            weight: &wpad[..PIXEL_KK * n],
+            bias,
+            rq: &l.rq[co..co + n],
+            zp: [-128, l.zp[1]],
+            ..*l
+        };
+        gemm_patches(
+            patches,
+            PIXEL_KK,
+            &chunk,
+            &mut out[co * w_out..(co + n) * w_out],
+        );
+    }
+}
+
+/// The pixel rows' im2col patches of one output row (`patches`: `w_out` of [`PIXEL_KK`]
+/// bytes): the nine taps `p - 128` as int8 (`p ^ 0x80`), -128 (the zero point, so a tap
+/// contributes nothing) outside the image, the rest of each patch 0.
+fn pixel_patches(rows: [Option<&[u8]>; 3], w: usize, stride: usize, patches: &mut [i8]) {
+    let q = |p: u8| (p ^ 0x80) as i8;
+    for (x, patch) in patches.chunks_exact_mut(PIXEL_KK).enumerate() {
+        let c = x * stride;
+        for (taps, row) in patch.chunks_exact_mut(3).zip(rows) {
+            let at = |x: Option<usize>| match (row, x) {
+                (Some(r), Some(x)) if x < w => q(r[x]),
+                _ => -128,
+            };
+            match row {
+                Some(r) if c >= 1 && c + 1 < w => {
+                    let t: &[u8; 3] = r[c - 1..c + 2].try_into().unwrap();
+                    taps.copy_from_slice(&t.map(q));
+                }
+                _ => {
+                    taps[0] = at(c.checked_sub(1));
+                    taps[1] = at(Some(c));
+                    taps[2] = at(Some(c + 1));
+                }
+            }
+        }
+        patch[9..].fill(0);
+    }
 }
 
 /// The dots and requantization of [`conv3x3_row_i8_gemm`] on patches already gathered:
-/// `cols` holds `w_out` patches of `kk` values (`out` is `[c_out][w_out]`), `weight` the
+/// `cols` holds `w_out` patches of `kk` values (`out` is `[c_out][w_out]`), `l.weight` the
 /// `[c_out][kk]` rows (taps that a patch pads beyond its nine per channel take weight 0, so
-/// `sum k` is unchanged), `zp` the input zero point that the patches' missing taps hold and
-/// the output's.
-#[allow(clippy::too_many_arguments)]
-pub fn gemm_patches(
-    cols: &[i8],
-    kk: usize,
-    weight: &[i8],
-    bias: &[i32],
-    rq: &[Requant],
-    zp: [i32; 2],
-    relu: bool,
-    out: &mut [i8],
-) {
-    let [x_zp, y_zp] = zp;
-    let lo = if relu { y_zp } else { -127 };
+/// `sum k` is unchanged), `l.zp` the input zero point that the patches' missing taps hold and
+/// the output's (`l`'s shape is not read).
+pub fn gemm_patches(cols: &[i8], kk: usize, l: &ConvRowI8<'_>, out: &mut [i8]) {
+    let (bias, rq) = (l.bias, l.rq);
+    let [x_zp, y_zp] = l.zp;
+    let lo = if l.relu { y_zp } else { -127 };
     let w_out = cols.len() / kk.max(1);
     let cols = &cols[..kk * w_out];
     let c_out = bias.len();
-    let weight = &weight[..c_out * kk];
+    let weight = &l.weight[..c_out * kk];
     // By value (`move`) and `sat_i8_from` rather than `clamp`: the output closure below then
     // reads its constants from its own captures, one load each, and has no `min <= max` check
     // per output (`lo` is at most 127: an int8 zero point or -127).

@@ -27,6 +27,7 @@
 //! blocks take the im2col twin. On the M7 the row's and the weights' transforms are `asm!`
 //! loops (`transform_interior`, `transform_weights_row`); off it, value by value.
 
+use super::ConvRowI8;
 use crate::kernels::linear::dot4_i16_patches;
 use crate::quant::{sat_i8_from, sat_i8_full as sat_i8, NarrowRequant, Requant};
 
@@ -58,13 +59,35 @@ pub const fn wino_words(c_in: usize, w_in: usize) -> usize {
     kw * (4 * (w_in / 2) + 16) + 4 * w_in.div_ceil(16)
 }
 
-/// Winograd twin of [`super::conv3x3_row_i8`] at stride 1 (the same arguments, bit-identical
-/// output) for the blocks it serves ([`wino_serves`], every multiplier below 1/4:
-/// `Requant::narrow`), with the scratch `scratch` ([`wino_words`] words); true when it wrote
-/// the row. Another block or a too-short `scratch` writes nothing and gives false (the
-/// backbone then takes the im2col twin).
-#[allow(clippy::too_many_arguments)]
+/// Winograd twin of [`super::conv3x3_row_i8`] on int8 rows at stride 1 (bit-identical output)
+/// for the blocks it serves ([`wino_serves`], every multiplier below 1/4: `Requant::narrow`),
+/// with the scratch `scratch` ([`wino_words`] words); true when it wrote the row. Another
+/// block (stride 2 too) or a too-short `scratch` writes nothing and gives false (the backbone
+/// then takes the im2col twin).
 pub fn conv3x3_row_i8_wino(
+    rows: [Option<&[i8]>; 3],
+    l: &ConvRowI8<'_>,
+    scratch: &mut [u32],
+    out: &mut [i8],
+) -> bool {
+    let ConvRowI8 {
+        c_in,
+        w_in,
+        stride,
+        weight,
+        bias,
+        rq,
+        zp,
+        relu,
+    } = *l;
+    stride == 1 && row_stride1(rows, c_in, w_in, weight, bias, rq, zp, relu, scratch, out)
+}
+
+/// [`conv3x3_row_i8_wino`] at stride 1, its arguments as values: reading them through the
+/// `ConvRowI8` reference in the body cost 606 B more of the M7 image's flash (the same code).
+#[allow(clippy::too_many_arguments)]
+#[inline(never)]
+fn row_stride1(
     rows: [Option<&[i8]>; 3],
     c_in: usize,
     w_in: usize,

@@ -10,11 +10,12 @@ mod tests;
 mod f16;
 mod i8;
 pub use self::f16::{conv3x3_row_f16, conv3x3_row_u8_f16};
-pub use self::i8::{conv3x3_row_i8, conv3x3_row_u8_i8};
-mod i8_fast;
-pub use self::i8_fast::{conv3x3_row_i8_fast, conv3x3_row_u8_i8_fast};
+pub use self::i8::{conv3x3_row_i8, ConvRowI8};
 mod i8_gemm;
-pub use self::i8_gemm::{conv3x3_row_i8_gemm, gemm_patches, im2col_len};
+pub use self::i8_gemm::{
+    conv3x3_row_i8_gemm, conv3x3_row_u8_i8_gemm, gemm_patches, im2col_len, pixel_patches_len,
+    PIXEL_KK,
+};
 mod i8_wino;
 pub use self::i8_wino::{conv3x3_row_i8_wino, wino_serves, wino_words};
 #[cfg(test)]

@@ -4,9 +4,8 @@ use std::vec;
 use std::vec::Vec;
 
 use super::{
-    conv3x3_row_f16, conv3x3_row_f32, conv3x3_row_i8, conv3x3_row_i8_fast, conv3x3_row_i8_gemm,
-    conv3x3_row_i8_wino, conv3x3_row_u8_i8, conv3x3_row_u8_i8_fast, im2col_len, wino_serves,
-    wino_words,
+    conv3x3_row_f16, conv3x3_row_f32, conv3x3_row_i8, conv3x3_row_i8_gemm, conv3x3_row_i8_wino,
+    conv3x3_row_u8_i8_gemm, im2col_len, pixel_patches_len, wino_serves, wino_words, ConvRowI8,
 };
 use crate::quant::testing::{
     kernel_suite, quantize_rows, quantize_sym, requant_exact, rq, KernelCase, Tolerance, XorShift,
@@ -15,19 +14,24 @@ use crate::quant::Requant;
 
 extern crate std;
 
-type ConvI8 = fn(
-    [Option<&[i8]>; 3],
-    usize,
-    usize,
-    usize,
-    &[i8],
-    &[i32],
-    &[Requant],
-    [i32; 2],
-    bool,
-    &mut [i8],
-);
-type ConvU8 = fn([Option<&[u8]>; 3], usize, usize, &[i8], &[i32], &[Requant], i32, bool, &mut [i8]);
+/// The twin a case runs.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Twin {
+    Reference,
+    /// The im2col twins: of int8 rows, and of pixel rows (the backbone's first block).
+    Im2col,
+    /// The Winograd twin, and the im2col twins where it does not serve (stride 2, pixels,
+    /// another shape, a multiplier of 1/4 or more), as the backbone chooses.
+    Winograd,
+}
+
+/// Rows `c - 1, c, c + 1` of `rows`, `None` outside.
+fn three<T>(rows: &[Vec<T>], c: isize) -> [Option<&[T]>; 3] {
+    core::array::from_fn(|k| {
+        let r = c + k as isize - 1;
+        (r >= 0 && (r as usize) < rows.len()).then(|| rows[r as usize].as_slice())
+    })
+}
 
 #[derive(Debug)]
 struct ConvCase {
@@ -115,72 +119,25 @@ impl ConvCase {
         }
     }
 
-    /// Runs the row kernel (the reference twin, or the fast one) over every output row;
-    /// `[c_out][ho][wo]`.
-    fn run_kernel(&self, fast: bool) -> Vec<i8> {
-        self.run_kernel_with(fast, false)
+    fn layer(&self) -> ConvRowI8<'_> {
+        ConvRowI8 {
+            c_in: self.c_in,
+            w_in: self.w,
+            stride: self.stride,
+            weight: &self.wq,
+            bias: &self.bq,
+            rq: &self.rq,
+            zp: [self.x_zp, self.y_zp],
+            relu: self.relu,
+        }
     }
 
-    /// [`ConvCase::run_kernel`] with the backbone's choice for int8 rows: the Winograd twin at
-    /// stride 1 (with scratch that is not zeroed: the twin must write what it reads), the
-    /// im2col twin at stride 2; pixel rows keep the fast twin.
-    fn run_kernel_wino(&self) -> Vec<i8> {
-        if self.pixels || self.stride != 1 || !wino_serves(self.c_in, self.c_out, self.w) {
-            return self.run_kernel_with(true, !self.pixels);
-        }
-        let (c_in, h, w) = (self.c_in, self.h, self.w);
-        let rows_i8: Vec<Vec<i8>> = (0..h)
-            .map(|y| {
-                (0..c_in)
-                    .flat_map(|c| self.xq[(c * h + y) * w..(c * h + y + 1) * w].to_vec())
-                    .collect()
-            })
-            .collect();
-        let mut out = vec![0i8; self.c_out * h * w];
-        let mut row_out = vec![0i8; self.c_out * w];
-        let mut scratch = vec![0xA5A5_A5A5u32; wino_words(c_in, w)];
-        for oy in 0..h {
-            let ok = |r: isize| r >= 0 && (r as usize) < h;
-            let pick = |r: isize| ok(r).then(|| rows_i8[r as usize].as_slice());
-            let c = oy as isize;
-            let wrote = conv3x3_row_i8_wino(
-                [pick(c - 1), pick(c), pick(c + 1)],
-                c_in,
-                w,
-                &self.wq,
-                &self.bq,
-                &self.rq,
-                [self.x_zp, self.y_zp],
-                self.relu,
-                &mut scratch,
-                &mut row_out,
-            );
-            if !wrote {
-                // A multiplier of 1/4 or more: the backbone takes the im2col twin.
-                return self.run_kernel_with(true, true);
-            }
-            for co in 0..self.c_out {
-                out[(co * h + oy) * w..(co * h + oy + 1) * w]
-                    .copy_from_slice(&row_out[co * w..(co + 1) * w]);
-            }
-        }
-        out
-    }
-
-    /// [`ConvCase::run_kernel`]; `gemm` runs the im2col twin on int8 inputs (pixel inputs keep
-    /// the `fast` choice: the im2col twin is for int8 rows).
-    fn run_kernel_with(&self, fast: bool, gemm: bool) -> Vec<i8> {
-        let (k, ku8) = if fast {
-            (
-                conv3x3_row_i8_fast as ConvI8,
-                conv3x3_row_u8_i8_fast as ConvU8,
-            )
-        } else {
-            (conv3x3_row_i8 as ConvI8, conv3x3_row_u8_i8 as ConvU8)
-        };
+    /// Runs `twin` over every output row, with scratch that is not zeroed (a twin must write
+    /// what it reads); `[c_out][ho][wo]`.
+    fn run(&self, twin: Twin) -> Vec<i8> {
         let (ho, wo) = self.dims();
-        let (c_in, h, w) = (self.c_in, self.h, self.w);
-        let mut out = vec![0i8; self.c_out * ho * wo];
+        let (c_in, h, w, stride) = (self.c_in, self.h, self.w, self.stride);
+        let l = self.layer();
         let rows_i8: Vec<Vec<i8>> = (0..if self.pixels { 0 } else { h })
             .map(|y| {
                 (0..c_in)
@@ -191,55 +148,26 @@ impl ConvCase {
         let rows_u8: Vec<Vec<u8>> = (0..if self.pixels { h } else { 0 })
             .map(|y| self.px[y * w..(y + 1) * w].to_vec())
             .collect();
+        let mut out = vec![0i8; self.c_out * ho * wo];
         let mut row_out = vec![0i8; self.c_out * wo];
+        let mut cols = vec![0x5Ai8; im2col_len(c_in, w, stride).max(pixel_patches_len(w, stride))];
+        let mut scratch = vec![0xA5A5_A5A5u32; wino_words(c_in, w)];
         for oy in 0..ho {
-            let c = (oy * self.stride) as isize;
-            let ok = |r: isize| r >= 0 && (r as usize) < h;
+            let c = (oy * stride) as isize;
             if self.pixels {
-                let pick = |r: isize| ok(r).then(|| rows_u8[r as usize].as_slice());
-                let rows = [pick(c - 1), pick(c), pick(c + 1)];
-                ku8(
-                    rows,
-                    w,
-                    self.stride,
-                    &self.wq,
-                    &self.bq,
-                    &self.rq,
-                    self.y_zp,
-                    self.relu,
-                    &mut row_out,
-                );
+                let rows = three(&rows_u8, c);
+                match twin {
+                    Twin::Reference => conv3x3_row_i8(rows, &l, &mut row_out),
+                    _ => conv3x3_row_u8_i8_gemm(rows, &l, &mut cols, &mut row_out),
+                }
             } else {
-                let pick = |r: isize| ok(r).then(|| rows_i8[r as usize].as_slice());
-                let rows = [pick(c - 1), pick(c), pick(c + 1)];
-                if gemm {
-                    let mut cols = vec![0i8; im2col_len(c_in, w, self.stride)];
-                    conv3x3_row_i8_gemm(
-                        rows,
-                        c_in,
-                        w,
-                        self.stride,
-                        &self.wq,
-                        &self.bq,
-                        &self.rq,
-                        [self.x_zp, self.y_zp],
-                        self.relu,
-                        &mut cols,
-                        &mut row_out,
-                    );
-                } else {
-                    k(
-                        rows,
-                        c_in,
-                        w,
-                        self.stride,
-                        &self.wq,
-                        &self.bq,
-                        &self.rq,
-                        [self.x_zp, self.y_zp],
-                        self.relu,
-                        &mut row_out,
-                    );
+                let rows = three(&rows_i8, c);
+                let wrote = twin == Twin::Winograd
+                    && conv3x3_row_i8_wino(rows, &l, &mut scratch, &mut row_out);
+                match twin {
+                    Twin::Reference => conv3x3_row_i8(rows, &l, &mut row_out),
+                    _ if !wrote => conv3x3_row_i8_gemm(rows, &l, &mut cols, &mut row_out),
+                    _ => {}
                 }
             }
             for co in 0..self.c_out {
@@ -364,7 +292,11 @@ impl ConvCase {
     }
 
     fn kernel_and_integer_reference_impl(&self) -> (Vec<i64>, Vec<i64>) {
-        let got: Vec<i64> = self.run_kernel(false).iter().map(|&v| v as i64).collect();
+        let got: Vec<i64> = self
+            .run(Twin::Reference)
+            .iter()
+            .map(|&v| v as i64)
+            .collect();
         // Plain integer reference: textbook loops in i64, then the i128 requantization.
         let (ho, wo) = self.dims();
         let (c_in, h, w) = (self.c_in, self.h, self.w);
@@ -399,7 +331,7 @@ impl ConvCase {
 
     fn dequantized_and_float_impl(&self) -> (Vec<f64>, Vec<f64>, Tolerance) {
         let got: Vec<f64> = self
-            .run_kernel(false)
+            .run(Twin::Reference)
             .iter()
             .map(|&v| (v as i32 - self.y_zp) as f64 * self.sy as f64)
             .collect();
@@ -439,40 +371,8 @@ impl ConvCase {
 
 kernel_suite!(conv3x3_row_i8_suite, ConvCase, 0xC0_4E);
 
-/// The fast twin on the same kind of cases (wider rows, so that the four-output blocks, their
-/// tails and both borders all run), against the same integer reference and bit for bit against
-/// the reference twin.
-#[derive(Debug)]
-struct ConvCaseFast(ConvCase);
-
-impl KernelCase for ConvCaseFast {
-    fn random(rng: &mut XorShift) -> Self {
-        // Half the cases as wide as 40 columns (the base case has w <= 9).
-        let w_max = if rng.range_usize(0, 1) == 1 { 40 } else { 9 };
-        ConvCaseFast(ConvCase::random_up_to_width(rng, w_max))
-    }
-
-    fn kernel_and_integer_reference(&self) -> (Vec<i64>, Vec<i64>) {
-        let (_, want) = self.0.kernel_and_integer_reference_impl();
-        let slow = self.0.run_kernel(false);
-        let fast = self.0.run_kernel(true);
-        assert_eq!(
-            fast, slow,
-            "fast twin differs from the reference twin: {:?}",
-            self.0
-        );
-        (fast.iter().map(|&v| v as i64).collect(), want)
-    }
-
-    fn dequantized_and_float(&self) -> (Vec<f64>, Vec<f64>, Tolerance) {
-        self.0.dequantized_and_float_impl()
-    }
-}
-
-kernel_suite!(conv3x3_row_i8_fast_suite, ConvCaseFast, 0xC0_4F);
-
-/// The im2col twin on the fast twin's cases (int8 rows; pixel cases run the fast u8 twin),
-/// against the same integer reference and bit for bit against the reference twin.
+/// The im2col twins (int8 rows, and pixel rows: the first block's 16-byte patches) against the
+/// same integer reference and bit for bit against the reference twin.
 #[derive(Debug)]
 struct ConvCaseGemm(ConvCase);
 
@@ -486,8 +386,8 @@ impl KernelCase for ConvCaseGemm {
 
     fn kernel_and_integer_reference(&self) -> (Vec<i64>, Vec<i64>) {
         let (_, want) = self.0.kernel_and_integer_reference_impl();
-        let slow = self.0.run_kernel(false);
-        let gemm = self.0.run_kernel_with(true, true);
+        let slow = self.0.run(Twin::Reference);
+        let gemm = self.0.run(Twin::Im2col);
         assert_eq!(
             gemm, slow,
             "im2col twin differs from the reference twin: {:?}",
@@ -527,8 +427,8 @@ impl KernelCase for ConvCaseWino {
 
     fn kernel_and_integer_reference(&self) -> (Vec<i64>, Vec<i64>) {
         let (_, want) = self.0.kernel_and_integer_reference_impl();
-        let slow = self.0.run_kernel(false);
-        let wino = self.0.run_kernel_wino();
+        let slow = self.0.run(Twin::Reference);
+        let wino = self.0.run(Twin::Winograd);
         assert_eq!(
             wino, slow,
             "Winograd twin differs from the reference twin: {:?}",
@@ -628,20 +528,18 @@ fn conv3x3_row_i8_wino_equals_the_reference_at_the_backbone_shapes() {
             let r: [Option<&[i8]>; 3] =
                 core::array::from_fn(|k| present[k].then(|| rows[k].as_slice()));
             let (mut want, mut got) = (vec![0i8; c_out * w], vec![1i8; c_out * w]);
-            let zp = [x_zp, -128];
-            conv3x3_row_i8(r, c_in, w, 1, &weight, &bias, &rq, zp, relu, &mut want);
-            let wrote = conv3x3_row_i8_wino(
-                r,
+            let l = ConvRowI8 {
                 c_in,
-                w,
-                &weight,
-                &bias,
-                &rq,
-                zp,
+                w_in: w,
+                stride: 1,
+                weight: &weight,
+                bias: &bias,
+                rq: &rq,
+                zp: [x_zp, -128],
                 relu,
-                &mut scratch,
-                &mut got,
-            );
+            };
+            conv3x3_row_i8(r, &l, &mut want);
+            let wrote = conv3x3_row_i8_wino(r, &l, &mut scratch, &mut got);
             assert!(wrote, "c_in {c_in} c_out {c_out} w {w}: served");
             assert_eq!(
                 got, want,
@@ -656,21 +554,59 @@ fn conv3x3_row_i8_wino_equals_the_reference_at_the_backbone_shapes() {
         let mut scratch = vec![0u32; wino_words(8, w)];
         let mut got = vec![7i8; c_out * w];
         let r = [Some(rows.as_slice()); 3];
-        let wrote = conv3x3_row_i8_wino(
-            r,
-            8,
-            w,
-            &weight,
-            &bias,
-            &rq,
-            [0, 0],
-            true,
-            &mut scratch,
-            &mut got,
-        );
+        let l = ConvRowI8 {
+            c_in: 8,
+            w_in: w,
+            stride: 1,
+            weight: &weight,
+            bias: &bias,
+            rq: &rq,
+            zp: [0, 0],
+            relu: true,
+        };
+        let wrote = conv3x3_row_i8_wino(r, &l, &mut scratch, &mut got);
         assert!(
             !wrote && got.iter().all(|&v| v == 7),
             "c_out {c_out} w {w}: wrote"
         );
+    }
+}
+
+/// The first block's twin (pixel rows as 16-byte int8 patches, its weights in chunks of 16
+/// output channels) at the shipped first block's shape and at more output channels than one
+/// chunk, every row of a frame (both borders), bit for bit against the reference twin.
+#[test]
+fn conv3x3_row_u8_i8_gemm_equals_the_reference_at_the_first_block() {
+    let mut rng = XorShift::new(0x0F1B);
+    for &(c_out, w, h, stride, y_zp) in &[(8, 320, 4, 2, -128), (20, 17, 3, 1, 0), (16, 9, 2, 2, 5)]
+    {
+        let frame: Vec<Vec<u8>> = (0..h)
+            .map(|_| (0..w).map(|_| rng.range_i32(0, 255) as u8).collect())
+            .collect();
+        let weight: Vec<i8> = (0..c_out * 9)
+            .map(|_| rng.range_i32(-128, 127) as i8)
+            .collect();
+        let bias: Vec<i32> = (0..c_out).map(|_| rng.range_i32(-20_000, 20_000)).collect();
+        let rq: Vec<Requant> = (0..c_out)
+            .map(|_| rq(rng.range_f64(0.0005, 0.004)))
+            .collect();
+        let l = ConvRowI8 {
+            c_in: 1,
+            w_in: w,
+            stride,
+            weight: &weight,
+            bias: &bias,
+            rq: &rq,
+            zp: [0, y_zp],
+            relu: true,
+        };
+        let mut patches = vec![0x33i8; pixel_patches_len(w, stride)];
+        for oy in 0..(h - 1) / stride + 1 {
+            let rows = three(&frame, (oy * stride) as isize);
+            let (mut want, mut got) = (vec![0i8; c_out * l.w_out()], vec![1i8; c_out * l.w_out()]);
+            conv3x3_row_i8(rows, &l, &mut want);
+            conv3x3_row_u8_i8_gemm(rows, &l, &mut patches, &mut got);
+            assert_eq!(got, want, "c_out {c_out} w {w} stride {stride} row {oy}");
+        }
     }
 }
