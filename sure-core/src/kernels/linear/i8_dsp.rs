@@ -116,34 +116,57 @@ pub(super) fn dot4_dsp(a: &[i8], b: [&[i8]; 4]) -> [i32; 4] {
     s
 }
 
+/// One row word against the unpacked halves of four bytes of `a`, `{ae}` (bytes 0 and 2) and
+/// `{ao}` (bytes 1 and 3): the word loaded by `ldr {w}, <address>` (`[{base}, #offset]`, or
+/// the address written out after `raw`), then two `SMLAD` into the sum `{$s}` (`first`: the
+/// first as an `SMUAD`, which starts the sum). Five instructions; `{t}` is scratch.
+macro_rules! row_word {
+    ($base:literal, $off:literal, $s:literal) => {
+        row_word!(raw concat!("[{", $base, "}, #", $off, "]"), $s)
+    };
+    (first $base:literal, $off:literal, $s:literal) => {
+        concat!(
+            "ldr {w}, [{", $base, "}, #", $off, "]\n",
+            "sxtb16 {t}, {w}\n",
+            "smuad {", $s, "}, {ae}, {t}\n",
+            "sxtb16 {w}, {w}, ror #8\n",
+            "smlad {", $s, "}, {ao}, {w}, {", $s, "}\n",
+        )
+    };
+    (raw $addr:expr, $s:literal) => {
+        concat!(
+            "ldr {w}, ", $addr, "\n",
+            "sxtb16 {t}, {w}\n",
+            "smlad {", $s, "}, {ae}, {t}, {", $s, "}\n",
+            "sxtb16 {w}, {w}, ror #8\n",
+            "smlad {", $s, "}, {ao}, {w}, {", $s, "}\n",
+        )
+    };
+}
+
+/// Four bytes of `a` loaded by `ldr {w}, <address>` and unpacked into `{ae}`, `{ao}`.
+macro_rules! a_word {
+    ($addr:expr) => {
+        concat!(
+            "ldr {w}, ",
+            $addr,
+            "\n",
+            "sxtb16 {ae}, {w}\n",
+            "sxtb16 {ao}, {w}, ror #8\n"
+        )
+    };
+}
+
 /// One step of [`dot4_block32`]: four bytes of `a` against four bytes of each row (rows 2 and
 /// 3 at `dd` past rows 0 and 1); `pa`, `p0`, `p1` move on by 4.
 macro_rules! dot4_step {
     () => {
         concat!(
-            "ldr {w}, [{pa}], #4\n",
-            "sxtb16 {ae}, {w}\n",
-            "sxtb16 {ao}, {w}, ror #8\n",
-            "ldr {w}, [{p0}, {dd}]\n",
-            "sxtb16 {t}, {w}\n",
-            "smlad {s2}, {ae}, {t}, {s2}\n",
-            "sxtb16 {w}, {w}, ror #8\n",
-            "smlad {s2}, {ao}, {w}, {s2}\n",
-            "ldr {w}, [{p1}, {dd}]\n",
-            "sxtb16 {t}, {w}\n",
-            "smlad {s3}, {ae}, {t}, {s3}\n",
-            "sxtb16 {w}, {w}, ror #8\n",
-            "smlad {s3}, {ao}, {w}, {s3}\n",
-            "ldr {w}, [{p0}], #4\n",
-            "sxtb16 {t}, {w}\n",
-            "smlad {s0}, {ae}, {t}, {s0}\n",
-            "sxtb16 {w}, {w}, ror #8\n",
-            "smlad {s0}, {ao}, {w}, {s0}\n",
-            "ldr {w}, [{p1}], #4\n",
-            "sxtb16 {t}, {w}\n",
-            "smlad {s1}, {ae}, {t}, {s1}\n",
-            "sxtb16 {w}, {w}, ror #8\n",
-            "smlad {s1}, {ao}, {w}, {s1}\n",
+            a_word!("[{pa}], #4"),
+            row_word!(raw "[{p0}, {dd}]", "s2"),
+            row_word!(raw "[{p1}, {dd}]", "s3"),
+            row_word!(raw "[{p0}], #4", "s0"),
+            row_word!(raw "[{p1}], #4", "s1"),
         )
     };
 }
@@ -205,41 +228,37 @@ fn dot4_block32(
 macro_rules! imm_step {
     ($a:literal, $r0:literal, $r1:literal, $r2:literal, $r3:literal) => {
         concat!(
-            "ldr {w}, [{pa}, #",
-            $a,
-            "]\n",
-            "sxtb16 {ae}, {w}\n",
-            "sxtb16 {ao}, {w}, ror #8\n",
-            "ldr {w}, [{pb}, #",
-            $r0,
-            "]\n",
-            "sxtb16 {t}, {w}\n",
-            "smlad {s0}, {ae}, {t}, {s0}\n",
-            "sxtb16 {w}, {w}, ror #8\n",
-            "smlad {s0}, {ao}, {w}, {s0}\n",
-            "ldr {w}, [{pb}, #",
-            $r1,
-            "]\n",
-            "sxtb16 {t}, {w}\n",
-            "smlad {s1}, {ae}, {t}, {s1}\n",
-            "sxtb16 {w}, {w}, ror #8\n",
-            "smlad {s1}, {ao}, {w}, {s1}\n",
-            "ldr {w}, [{pb}, #",
-            $r2,
-            "]\n",
-            "sxtb16 {t}, {w}\n",
-            "smlad {s2}, {ae}, {t}, {s2}\n",
-            "sxtb16 {w}, {w}, ror #8\n",
-            "smlad {s2}, {ao}, {w}, {s2}\n",
-            "ldr {w}, [{pb}, #",
-            $r3,
-            "]\n",
-            "sxtb16 {t}, {w}\n",
-            "smlad {s3}, {ae}, {t}, {s3}\n",
-            "sxtb16 {w}, {w}, ror #8\n",
-            "smlad {s3}, {ao}, {w}, {s3}\n",
+            a_word!(concat!("[{pa}, #", $a, "]")),
+            row_word!("pb", $r0, "s0"),
+            row_word!("pb", $r1, "s1"),
+            row_word!("pb", $r2, "s2"),
+            row_word!("pb", $r3, "s3"),
         )
     };
+}
+
+/// The four sums of an immediate-offset block: the `imm_step!`s given, over `$a` (`pa`) and
+/// `$b` (`pb`), every address an immediate offset of the two base registers. Expands to an
+/// `asm!` block: the caller's `unsafe` and SAFETY note cover what its steps read.
+macro_rules! imm_block {
+    ($a:expr, $b:expr, $($step:expr),+ $(,)?) => {{
+        let (mut s0, mut s1, mut s2, mut s3) = (0i32, 0i32, 0i32, 0i32);
+        asm!(
+            $($step),+,
+            pa = in(reg) $a.as_ptr(),
+            pb = in(reg) $b.as_ptr(),
+            s0 = inout(reg) s0,
+            s1 = inout(reg) s1,
+            s2 = inout(reg) s2,
+            s3 = inout(reg) s3,
+            w = out(reg) _,
+            t = out(reg) _,
+            ae = out(reg) _,
+            ao = out(reg) _,
+            options(readonly, nostack),
+        );
+        [s0, s1, s2, s3]
+    }};
 }
 
 // `dot4_rows32` and `dot4_rows64`: `<a, b_r>` for the four consecutive rows
@@ -251,13 +270,14 @@ macro_rules! imm_step {
 /// The four dots for `D = 32`.
 #[inline(never)]
 pub(super) fn dot4_rows32(a: &[i8; 32], b: &[i8; 128]) -> [i32; 4] {
-    let (mut s0, mut s1, mut s2, mut s3) = (0i32, 0i32, 0i32, 0i32);
     // SAFETY: the block reads bytes 0..32 of `a` and 0..128 of `b` (the arrays' lengths;
     // every offset below is a literal under them), writes only its register operands
     // (`readonly`, no stack), and SMLAD's Q flag cannot be set: 32 products of int8 values
     // stay far below 2^31.
     unsafe {
-        asm!(
+        imm_block!(
+            a,
+            b,
             imm_step!(0, 0, 32, 64, 96),
             imm_step!(4, 4, 36, 68, 100),
             imm_step!(8, 8, 40, 72, 104),
@@ -266,30 +286,19 @@ pub(super) fn dot4_rows32(a: &[i8; 32], b: &[i8; 128]) -> [i32; 4] {
             imm_step!(20, 20, 52, 84, 116),
             imm_step!(24, 24, 56, 88, 120),
             imm_step!(28, 28, 60, 92, 124),
-            pa = in(reg) a.as_ptr(),
-            pb = in(reg) b.as_ptr(),
-            s0 = inout(reg) s0,
-            s1 = inout(reg) s1,
-            s2 = inout(reg) s2,
-            s3 = inout(reg) s3,
-            w = out(reg) _,
-            t = out(reg) _,
-            ae = out(reg) _,
-            ao = out(reg) _,
-            options(readonly, nostack),
-        );
+        )
     }
-    [s0, s1, s2, s3]
 }
 
 /// The four dots for `D = 64`.
 #[inline(never)]
 pub(super) fn dot4_rows64(a: &[i8; 64], b: &[i8; 256]) -> [i32; 4] {
-    let (mut s0, mut s1, mut s2, mut s3) = (0i32, 0i32, 0i32, 0i32);
     // SAFETY: as `dot4_rows32`, over bytes 0..64 of `a` and 0..256 of `b`: 64 products of
     // int8 values stay far below 2^31.
     unsafe {
-        asm!(
+        imm_block!(
+            a,
+            b,
             imm_step!(0, 0, 64, 128, 192),
             imm_step!(4, 4, 68, 132, 196),
             imm_step!(8, 8, 72, 136, 200),
@@ -306,20 +315,8 @@ pub(super) fn dot4_rows64(a: &[i8; 64], b: &[i8; 256]) -> [i32; 4] {
             imm_step!(52, 52, 116, 180, 244),
             imm_step!(56, 56, 120, 184, 248),
             imm_step!(60, 60, 124, 188, 252),
-            pa = in(reg) a.as_ptr(),
-            pb = in(reg) b.as_ptr(),
-            s0 = inout(reg) s0,
-            s1 = inout(reg) s1,
-            s2 = inout(reg) s2,
-            s3 = inout(reg) s3,
-            w = out(reg) _,
-            t = out(reg) _,
-            ae = out(reg) _,
-            ao = out(reg) _,
-            options(readonly, nostack),
-        );
+        )
     }
-    [s0, s1, s2, s3]
 }
 
 /// [`imm_step!`] with `a` already unpacked ([`unpack_sxtb16`]): its two halfword pairs for four
@@ -330,34 +327,10 @@ macro_rules! pre_step {
             "ldrd {ae}, {ao}, [{pa}, #",
             $a,
             "]\n",
-            "ldr {w}, [{pb}, #",
-            $r0,
-            "]\n",
-            "sxtb16 {t}, {w}\n",
-            "smlad {s0}, {ae}, {t}, {s0}\n",
-            "sxtb16 {w}, {w}, ror #8\n",
-            "smlad {s0}, {ao}, {w}, {s0}\n",
-            "ldr {w}, [{pb}, #",
-            $r1,
-            "]\n",
-            "sxtb16 {t}, {w}\n",
-            "smlad {s1}, {ae}, {t}, {s1}\n",
-            "sxtb16 {w}, {w}, ror #8\n",
-            "smlad {s1}, {ao}, {w}, {s1}\n",
-            "ldr {w}, [{pb}, #",
-            $r2,
-            "]\n",
-            "sxtb16 {t}, {w}\n",
-            "smlad {s2}, {ae}, {t}, {s2}\n",
-            "sxtb16 {w}, {w}, ror #8\n",
-            "smlad {s2}, {ao}, {w}, {s2}\n",
-            "ldr {w}, [{pb}, #",
-            $r3,
-            "]\n",
-            "sxtb16 {t}, {w}\n",
-            "smlad {s3}, {ae}, {t}, {s3}\n",
-            "sxtb16 {w}, {w}, ror #8\n",
-            "smlad {s3}, {ao}, {w}, {s3}\n",
+            row_word!("pb", $r0, "s0"),
+            row_word!("pb", $r1, "s1"),
+            row_word!("pb", $r2, "s2"),
+            row_word!("pb", $r3, "s3"),
         )
     };
 }
@@ -366,37 +339,11 @@ macro_rules! pre_step {
 macro_rules! pre_step_first {
     ($a:literal, $r0:literal, $r1:literal, $r2:literal, $r3:literal) => {
         concat!(
-            "ldrd {ae}, {ao}, [{pa}, #",
-            $a,
-            "]\n",
-            "ldr {w}, [{pb}, #",
-            $r0,
-            "]\n",
-            "sxtb16 {t}, {w}\n",
-            "smuad {s0}, {ae}, {t}\n",
-            "sxtb16 {w}, {w}, ror #8\n",
-            "smlad {s0}, {ao}, {w}, {s0}\n",
-            "ldr {w}, [{pb}, #",
-            $r1,
-            "]\n",
-            "sxtb16 {t}, {w}\n",
-            "smuad {s1}, {ae}, {t}\n",
-            "sxtb16 {w}, {w}, ror #8\n",
-            "smlad {s1}, {ao}, {w}, {s1}\n",
-            "ldr {w}, [{pb}, #",
-            $r2,
-            "]\n",
-            "sxtb16 {t}, {w}\n",
-            "smuad {s2}, {ae}, {t}\n",
-            "sxtb16 {w}, {w}, ror #8\n",
-            "smlad {s2}, {ao}, {w}, {s2}\n",
-            "ldr {w}, [{pb}, #",
-            $r3,
-            "]\n",
-            "sxtb16 {t}, {w}\n",
-            "smuad {s3}, {ae}, {t}\n",
-            "sxtb16 {w}, {w}, ror #8\n",
-            "smlad {s3}, {ao}, {w}, {s3}\n",
+            "ldrd {ae}, {ao}, [{pa}, #", $a, "]\n",
+            row_word!(first "pb", $r0, "s0"),
+            row_word!(first "pb", $r1, "s1"),
+            row_word!(first "pb", $r2, "s2"),
+            row_word!(first "pb", $r3, "s3"),
         )
     };
 }
@@ -421,13 +368,14 @@ fn unpack_sxtb16(a: &[i8; 32]) -> [u32; 16] {
 /// block of [`dot4_rows32`] with the rows' offsets of [`dot4_rows64`].
 #[inline(never)]
 pub(super) fn dot4_rows32_s64(a: &[i8; 32], b: &[i8; 224]) -> [i32; 4] {
-    let (mut s0, mut s1, mut s2, mut s3) = (0i32, 0i32, 0i32, 0i32);
     // SAFETY: the block reads bytes 0..32 of `a` and bytes 64 r..64 r + 32 (r < 4) of `b`, all
     // below 224 (the arrays' lengths; every offset is a literal under them), writes only its
     // register operands (`readonly`, no stack), and SMLAD's Q flag cannot be set: 32 products
     // of int8 values stay far below 2^31.
     unsafe {
-        asm!(
+        imm_block!(
+            a,
+            b,
             imm_step!(0, 0, 64, 128, 192),
             imm_step!(4, 4, 68, 132, 196),
             imm_step!(8, 8, 72, 136, 200),
@@ -436,20 +384,8 @@ pub(super) fn dot4_rows32_s64(a: &[i8; 32], b: &[i8; 224]) -> [i32; 4] {
             imm_step!(20, 20, 84, 148, 212),
             imm_step!(24, 24, 88, 152, 216),
             imm_step!(28, 28, 92, 156, 220),
-            pa = in(reg) a.as_ptr(),
-            pb = in(reg) b.as_ptr(),
-            s0 = inout(reg) s0,
-            s1 = inout(reg) s1,
-            s2 = inout(reg) s2,
-            s3 = inout(reg) s3,
-            w = out(reg) _,
-            t = out(reg) _,
-            ae = out(reg) _,
-            ao = out(reg) _,
-            options(readonly, nostack),
-        );
+        )
     }
-    [s0, s1, s2, s3]
 }
 
 /// `out[j] = <a, b_j>` for the `4 n` consecutive rows `b_j = b[32 j..32 (j + 1)]`, `n >= 1`:
