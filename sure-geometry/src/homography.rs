@@ -562,8 +562,32 @@ pub struct Ransac<T> {
 /// below 6e-8, an inlier ratio under 1.6 % for four points), which would give an infinite
 /// quotient and, rounded, a stop after one hypothesis.
 pub(crate) fn adaptive_iterations<T: Real>(p_good: T, confidence: T, max: usize) -> usize {
-    let denom = (-p_good).ln_1p();
-    if !(p_good > T::zero()) || !(denom < T::zero()) {
+    if !(p_good > T::zero()) {
+        return max;
+    }
+    iterations_for((-p_good).ln_1p(), confidence, max)
+}
+
+/// [`adaptive_iterations`] for draws that alternate between two kinds, whose samples are all
+/// inliers with probabilities `p_a` and `p_b`: `k` draws miss with probability
+/// `((1 - p_a) (1 - p_b))^(k / 2)`, so the denominator is the mean of the two logarithms.
+pub(crate) fn adaptive_iterations_alternating<T: Real>(
+    p_a: T,
+    p_b: T,
+    confidence: T,
+    max: usize,
+) -> usize {
+    if !(p_a > T::zero() || p_b > T::zero()) {
+        return max;
+    }
+    let denom = ((-p_a).ln_1p() + (-p_b).ln_1p()) * T::c(0.5);
+    iterations_for(denom, confidence, max)
+}
+
+/// `log(1 - confidence) / denom`, rounded up, at least 1 and at most `max` (`max` unless
+/// `denom` is negative).
+fn iterations_for<T: Real>(denom: T, confidence: T, max: usize) -> usize {
+    if !(denom < T::zero()) {
         return max;
     }
     let k = (T::one() - confidence).ln() / denom;

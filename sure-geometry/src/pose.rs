@@ -51,7 +51,8 @@
 //! matrices on the stack.
 
 use crate::homography::{
-    adaptive_iterations, check, check_ransac_input, hartley, Correspondences, Slices,
+    adaptive_iterations, adaptive_iterations_alternating, check, check_ransac_input, hartley,
+    Correspondences, Slices,
 };
 use crate::{Error, Mat3, Point, Real, SplitMix64};
 use nalgebra::{Matrix3, Rotation3, SMatrix, SVector, SymmetricEigen, Vector3, SVD};
@@ -726,6 +727,10 @@ pub struct PoseParams<T> {
     /// planar scene the homography's inlier ratio is high and its adaptive stop comes early;
     /// elsewhere this cap is what the start costs.
     pub planar_iterations: usize,
+    /// Every other minimal sample from the more certain half of the correspondences (weight
+    /// at least their median), as PROSAC draws from the best-ranked first; the others
+    /// uniform. Unweighted correspondences draw as without it.
+    pub guided: bool,
 }
 
 impl<T: Real> Default for PoseParams<T> {
@@ -737,6 +742,7 @@ impl<T: Real> Default for PoseParams<T> {
             seed: 0x5eed_5a3e,
             lm_iterations: 20,
             planar_iterations: 2000,
+            guided: true,
         }
     }
 }
@@ -794,9 +800,13 @@ fn ransac_dyn<T: Real>(
     let mut best: Option<(T, Matrix3<T>)> = None;
     let mut needed = params.max_iterations;
     let (mut iterations, mut attempts) = (0usize, 0usize);
+    let confident = params.guided.then(|| upper_half_weight(c)).flatten();
     while iterations < needed && attempts < params.max_iterations * 10 {
         attempts += 1;
-        let idx: [usize; MIN_POINTS] = rng.distinct(n);
+        let idx: [usize; MIN_POINTS] = match confident {
+            Some(w) if iterations % 2 == 0 => rng.distinct_where(n, |i| c.weight(i) >= w),
+            _ => rng.distinct(n),
+        };
         iterations += 1;
         let (s8, d8) = (idx.map(|i| c.src(i)), idx.map(|i| c.dst(i)));
         let Ok(e) = eight_point_minimal(&s8, &d8) else {
@@ -817,15 +827,29 @@ fn ransac_dyn<T: Real>(
             }
             let count = count_inliers(&e, c, thr_sq);
             best = Some((cost, e));
-            let ratio = T::c(count as f64 / n as f64);
-            let mut p_good = T::one();
-            for _ in 0..MIN_POINTS {
-                p_good *= ratio;
-            }
-            needed = if p_good >= T::one() - T::c(1e-12) {
-                iterations
-            } else {
-                adaptive_iterations(p_good, params.confidence, params.max_iterations)
+            // The chance that a sample is all inliers at this model's inlier ratio.
+            let p_all = |inliers: usize, of: usize| {
+                let ratio = T::c(inliers as f64 / of as f64);
+                (0..MIN_POINTS).fold(T::one(), |p, _| p * ratio)
+            };
+            let p_good = p_all(count, n);
+            needed = match confident {
+                _ if p_good >= T::one() - T::c(1e-12) => iterations,
+                // Every other draw from the certain half: its own ratio for those.
+                Some(w) => {
+                    let half = (0..n).filter(|&i| c.weight(i) >= w);
+                    let (inl, of) = half.fold((0, 0), |(k, m), i| {
+                        let inlier = sampson_sq(&e, c.src(i), c.dst(i)) <= thr_sq;
+                        (k + usize::from(inlier), m + 1)
+                    });
+                    adaptive_iterations_alternating(
+                        p_good,
+                        p_all(inl, of),
+                        params.confidence,
+                        params.max_iterations,
+                    )
+                }
+                None => adaptive_iterations(p_good, params.confidence, params.max_iterations),
             };
         }
     }
@@ -892,6 +916,39 @@ fn ransac_dyn<T: Real>(
         cost,
         covariance,
     })
+}
+
+/// The weight that at least half of the correspondences reach (the largest such value among
+/// them, found by bisection over the weights' values without a buffer); `None` when every weight
+/// is the same (unweighted) or fewer than [`MIN_POINTS`] would pass.
+fn upper_half_weight<T: Real>(c: &dyn Correspondences<T>) -> Option<T> {
+    let n = c.len();
+    let at_least = |w: T| (0..n).filter(|&i| c.weight(i) >= w).count();
+    let (mut lo, mut hi) = (c.weight(0), c.weight(0));
+    for i in 1..n {
+        let w = c.weight(i);
+        lo = if w < lo { w } else { lo };
+        hi = if w > hi { w } else { hi };
+    }
+    if !(hi > lo) {
+        return None;
+    }
+    // at_least(lo) = n >= n / 2; find the largest weight value with at_least >= ceil(n / 2).
+    let half = n.div_ceil(2);
+    // 24 halvings (a 2^-24 part of the range, an f32's resolution), then the weight itself.
+    for _ in 0..24 {
+        let mid = lo + (hi - lo) * T::c(0.5);
+        if at_least(mid) >= half {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    // The weight itself: the smallest at or above `lo` (no weight lies between them).
+    let t = (0..n)
+        .map(|i| c.weight(i))
+        .fold(hi, |t, w| if w >= lo && w < t { w } else { t });
+    (at_least(t) >= MIN_POINTS.max(half)).then_some(t)
 }
 
 /// Refines the start `(r0, t0)`: Levenberg-Marquardt on its inliers, twice (the inlier set

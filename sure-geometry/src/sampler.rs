@@ -35,6 +35,25 @@ impl SplitMix64 {
         idx
     }
 
+    /// [`SplitMix64::distinct`] among the indices that `keep` accepts (rejection: a drawn index
+    /// that `keep` refuses is drawn again), which must be at least `K` of `0..n`.
+    pub fn distinct_where<const K: usize>(
+        &mut self,
+        n: usize,
+        keep: impl Fn(usize) -> bool,
+    ) -> [usize; K] {
+        let mut idx = [0usize; K];
+        let mut k = 0;
+        while k < K {
+            let i = self.below(n);
+            if keep(i) && !idx[..k].contains(&i) {
+                idx[k] = i;
+                k += 1;
+            }
+        }
+        idx
+    }
+
     /// Uniform in `0..n` (`n > 0`), from the top 53 bits (no modulo bias beyond 2^-53).
     pub fn below(&mut self, n: usize) -> usize {
         (((self.next_u64() >> 11) as u128 * n as u128) >> 53) as usize

@@ -252,6 +252,8 @@ pub struct PoseConfig {
     pub seed: u64,
     /// Most RANSAC hypotheses (the adaptive stop usually ends far sooner).
     pub max_iterations: usize,
+    /// RANSAC's guided draws (`PoseParams::guided`).
+    pub guided: bool,
     /// Least-squares weights of the pose fit.
     pub weights: Weighting,
     /// Evaluate at most this many pairs.
@@ -396,6 +398,7 @@ fn score(
         threshold: pose::threshold_from_pixels(cfg.threshold_px, &k0, &k1),
         seed: cfg.seed,
         max_iterations: cfg.max_iterations,
+        guided: cfg.guided,
         ..PoseParams::default()
     };
     Ok(
@@ -505,8 +508,12 @@ pub fn markdown(r: &PoseReport) -> String {
     let _ = writeln!(s, "Data: `{}`  ", r.root);
     let _ = writeln!(
         s,
-        "Protocol: shorter side {} px, essential matrix by sure-geometry (eight-point LO-RANSAC, Sampson LM; f64) at {} px over the mean focal length, weights {:?}, seed {}; error max(R, t) in degrees.\n",
-        r.config.short_side, r.config.threshold_px, r.config.weights, r.config.seed
+        "Protocol: shorter side {} px, essential matrix by sure-geometry (eight-point LO-RANSAC, Sampson LM; f64) at {} px over the mean focal length, weights {:?}, {} sampling, seed {}; error max(R, t) in degrees.\n",
+        r.config.short_side,
+        r.config.threshold_px,
+        r.config.weights,
+        if r.config.guided { "guided" } else { "uniform" },
+        r.config.seed
     );
     let x = &r.summary;
     let _ = writeln!(
@@ -660,6 +667,7 @@ mod tests {
             threshold_px: THRESHOLD_PX,
             seed: 0,
             max_iterations: MAX_ITERATIONS,
+            guided: true,
             weights: Weighting::None,
             max_pairs: None,
             matches: "files".into(),

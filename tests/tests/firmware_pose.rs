@@ -162,9 +162,10 @@ fn firmware_pose_matches_the_host_and_the_truth() {
         "a pose fit took {most} instructions > {budget}"
     );
     // Host f64 evaluation of the same pairs (`sure eval pose`, 10,000 hypotheses): 5 of 6
-    // within 5 degrees; the target's f32 fit with at most 300 hypotheses must keep 4.
+    // within 5 degrees; the target's f32 fit with at most 300 guided hypotheses keeps them
+    // (4 with uniform draws: pair 3 came out 12.7 degrees off).
     assert!(
-        good >= 4,
+        good >= 5,
         "only {good} of {} pairs within 5 degrees",
         pairs.len()
     );

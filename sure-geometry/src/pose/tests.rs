@@ -490,3 +490,83 @@ fn the_minimal_solver_agrees_with_the_least_squares_one_on_eight_points() {
     let p = [[0.1, 0.2]; 8];
     assert_eq!(eight_point_minimal(&p, &p).unwrap_err(), Error::Degenerate);
 }
+
+/// The guided draws: on a scene whose weighted half is clean and whose other half is mostly
+/// outliers (55 % inliers overall, 0.8 % of uniform eight-point samples clean), RANSAC with
+/// the more certain half in every other draw stops far sooner than with uniform draws, and
+/// both recover the pose; without weights the two draw the same samples.
+#[test]
+fn guided_draws_from_the_certain_half_stop_sooner() {
+    let r = rot([0.3, -1.0, 0.2], 9.0);
+    let (src, mut dst) = scene(&r, &T_SIDE, 300, |_| 0.5, 31);
+    // The first 150 are certain (weight 4) and clean; 135 of the last 150 (weight 1) outliers.
+    let mut rng = SplitMix64(17);
+    for d in dst.iter_mut().skip(150).take(135) {
+        *d = [unit(&mut rng) * 640.0, unit(&mut rng) * 480.0];
+    }
+    let w: Vec<f64> = (0..300).map(|i| if i < 150 { 4.0 } else { 1.0 }).collect();
+    let run = |weights: Option<&[f64]>, guided: bool, seed: u64| {
+        let px = Slices::new(&src, &dst, weights).unwrap();
+        let c = Calibrated::new(&px, k(), k());
+        let params = PoseParams {
+            threshold: threshold_from_pixels(1.5, &k(), &k()),
+            seed,
+            guided,
+            ..PoseParams::default()
+        };
+        ransac(&c, &params, None).unwrap()
+    };
+    let (mut guided_its, mut uniform_its) = (0, 0);
+    for seed in 0..5 {
+        let (g, u) = (run(Some(&w), true, seed), run(Some(&w), false, seed));
+        for p in [&g, &u] {
+            let (er, et) = pose_errors(p, &r, &T_SIDE);
+            assert!(er < 1.0 && et < 2.0, "seed {seed}: R {er} deg, t {et} deg");
+        }
+        guided_its += g.iterations;
+        uniform_its += u.iterations;
+    }
+    assert!(
+        guided_its * 10 < uniform_its,
+        "guided {guided_its} vs uniform {uniform_its} hypotheses over five seeds"
+    );
+    // Unweighted: no certain half, the same draws.
+    let (g, u) = (run(None, true, 3), run(None, false, 3));
+    assert_eq!((g.iterations, g.r), (u.iterations, u.r));
+}
+
+#[test]
+fn the_certain_half_is_at_least_half_the_correspondences() {
+    let pts: Vec<Point<f64>> = (0..21).map(|i| [i as f64, 0.0]).collect();
+    for w in [
+        (0..21).map(|i| i as f64).collect::<Vec<_>>(),
+        (0..21).map(|i| if i < 14 { 1.0 } else { 2.0 }).collect(),
+        (0..21)
+            .map(|i| if i % 2 == 0 { 5.0 } else { 0.1 })
+            .collect(),
+    ] {
+        let c = Slices::new(&pts, &pts, Some(&w)).unwrap();
+        let t = upper_half_weight(&c).unwrap();
+        let above = w.iter().filter(|&&v| v >= t).count();
+        // At least half pass, and the next weight up would leave fewer than half.
+        assert!(above >= 11, "{w:?}: {t} keeps {above}");
+        let next = w
+            .iter()
+            .copied()
+            .filter(|&v| v > t)
+            .fold(f64::INFINITY, f64::min);
+        assert!(w.iter().filter(|&&v| v >= next).count() < 11, "{w:?}: {t}");
+    }
+    let ones = std::vec![1.0; 21];
+    assert_eq!(
+        upper_half_weight(&Slices::new(&pts, &pts, Some(&ones)).unwrap()),
+        None
+    );
+    // Drawing from a set: every index accepted and distinct.
+    let mut rng = SplitMix64(4);
+    for _ in 0..200 {
+        let idx: [usize; 8] = rng.distinct_where(20, |i| i % 2 == 0);
+        assert!(idx.iter().all(|i| i % 2 == 0));
+        assert!((0..8).all(|a| (0..a).all(|b| idx[a] != idx[b])));
+    }
+}

@@ -20,6 +20,13 @@ pub enum Benchmark {
     Pose(PoseArgs),
 }
 
+/// RANSAC's draws of minimal samples (`sure eval pose --sampling`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Sampling {
+    Guided,
+    Uniform,
+}
+
 /// Arguments of `sure eval pose`.
 #[derive(clap::Args)]
 pub struct PoseArgs {
@@ -48,6 +55,11 @@ pub struct PoseArgs {
     /// Most RANSAC hypotheses (eight-point samples; the adaptive stop usually ends sooner).
     #[arg(long, default_value_t = sure_host::pose_eval::MAX_ITERATIONS)]
     pub max_iterations: usize,
+    /// How RANSAC draws its eight-point samples: `guided` takes every other one from the more
+    /// certain half of the matches (weight at least the median; the same as uniform without
+    /// weights), `uniform` draws every one from all of them.
+    #[arg(long, value_enum, default_value_t = Sampling::Guided)]
+    pub sampling: Sampling,
     /// Evaluate only the first N pairs.
     #[arg(long, value_name = "N")]
     pub max_pairs: Option<usize>,
@@ -97,6 +109,7 @@ fn run_pose(args: PoseArgs) -> Result<()> {
         threshold_px: args.threshold_px,
         seed: args.seed,
         max_iterations: args.max_iterations.max(1),
+        guided: args.sampling == Sampling::Guided,
         weights,
         max_pairs: args.max_pairs,
         matches: match &args.matches {
