@@ -67,7 +67,8 @@ pub struct PoseArgs {
     pub refine: super::RefineArgs,
     /// How the pose fit weights the matches in its least-squares steps (default:
     /// inverse-variance for the model's matches, which raised AUC@5 on the rendered set from
-    /// 82.9 to 86.6 on data/pose-val at S = 240, 2026-12-22; none for match files, which carry no uncertainty).
+    /// 82.9 to 86.6 on data/pose-val at S = 240 with uniform draws, 2026-12-22; none for match
+    /// files, which carry no uncertainty).
     #[arg(long, value_enum)]
     pub weights: Option<sure_host::hpatches::Weighting>,
     /// Write the full report as JSON.
