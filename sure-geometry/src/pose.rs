@@ -432,9 +432,26 @@ fn msac_cost_below<T: Real>(
 }
 
 fn count_inliers<T: Real>(e: &Matrix3<T>, c: &dyn Correspondences<T>, thr_sq: T) -> usize {
-    (0..c.len())
-        .filter(|&i| sampson_sq(e, c.src(i), c.dst(i)) <= thr_sq)
-        .count()
+    count_inliers_from(e, c, thr_sq, None).0
+}
+
+/// The inliers of `e` among the correspondences of weight at least `w` (all when `None`), and
+/// how many those are.
+#[inline(never)]
+fn count_inliers_from<T: Real>(
+    e: &Matrix3<T>,
+    c: &dyn Correspondences<T>,
+    thr_sq: T,
+    w: Option<T>,
+) -> (usize, usize) {
+    let (mut inliers, mut of) = (0, 0);
+    for i in 0..c.len() {
+        if w.is_none_or(|w| c.weight(i) >= w) {
+            of += 1;
+            inliers += usize::from(sampson_sq(e, c.src(i), c.dst(i)) <= thr_sq);
+        }
+    }
+    (inliers, of)
 }
 
 /// Whether the point seen at `x1` and `x2` triangulates in front of both cameras under
@@ -837,11 +854,7 @@ fn ransac_dyn<T: Real>(
                 _ if p_good >= T::one() - T::c(1e-12) => iterations,
                 // Every other draw from the certain half: its own ratio for those.
                 Some(w) => {
-                    let half = (0..n).filter(|&i| c.weight(i) >= w);
-                    let (inl, of) = half.fold((0, 0), |(k, m), i| {
-                        let inlier = sampson_sq(&e, c.src(i), c.dst(i)) <= thr_sq;
-                        (k + usize::from(inlier), m + 1)
-                    });
+                    let (inl, of) = count_inliers_from(&e, c, thr_sq, Some(w));
                     adaptive_iterations_alternating(
                         p_good,
                         p_all(inl, of),
@@ -921,34 +934,51 @@ fn ransac_dyn<T: Real>(
 /// The weight that at least half of the correspondences reach (the largest such value among
 /// them, found by bisection over the weights' values without a buffer); `None` when every weight
 /// is the same (unweighted) or fewer than [`MIN_POINTS`] would pass.
+#[inline(never)]
 fn upper_half_weight<T: Real>(c: &dyn Correspondences<T>) -> Option<T> {
     let n = c.len();
-    let at_least = |w: T| (0..n).filter(|&i| c.weight(i) >= w).count();
-    let (mut lo, mut hi) = (c.weight(0), c.weight(0));
-    for i in 1..n {
-        let w = c.weight(i);
-        lo = if w < lo { w } else { lo };
-        hi = if w > hi { w } else { hi };
-    }
+    let at_or_above = |w: T| weights_at_or_above(c, w);
+    let (lo, _) = at_or_above(T::zero());
+    let mut lo = lo?;
+    let mut hi = (0..n)
+        .map(|i| c.weight(i))
+        .fold(lo, |m, v| if v > m { v } else { m });
     if !(hi > lo) {
         return None;
     }
-    // at_least(lo) = n >= n / 2; find the largest weight value with at_least >= ceil(n / 2).
+    // The largest `lo` that keeps at least half (ceil), by 24 halvings (a 2^-24 part of the
+    // range, an f32's resolution), then the weight itself.
     let half = n.div_ceil(2);
-    // 24 halvings (a 2^-24 part of the range, an f32's resolution), then the weight itself.
     for _ in 0..24 {
         let mid = lo + (hi - lo) * T::c(0.5);
-        if at_least(mid) >= half {
+        if at_or_above(mid).1 >= half {
             lo = mid;
         } else {
             hi = mid;
         }
     }
-    // The weight itself: the smallest at or above `lo` (no weight lies between them).
-    let t = (0..n)
-        .map(|i| c.weight(i))
-        .fold(hi, |t, w| if w >= lo && w < t { w } else { t });
-    (at_least(t) >= MIN_POINTS.max(half)).then_some(t)
+    match at_or_above(lo) {
+        (Some(t), count) if count >= MIN_POINTS.max(half) => Some(t),
+        _ => None,
+    }
+}
+
+/// The smallest weight at or above `w` (`None`: none is), and how many weights are at or above
+/// `w`.
+#[inline(never)]
+fn weights_at_or_above<T: Real>(c: &dyn Correspondences<T>, w: T) -> (Option<T>, usize) {
+    let (mut next, mut count) = (None, 0);
+    for i in 0..c.len() {
+        let v = c.weight(i);
+        if v >= w {
+            count += 1;
+            next = Some(match next {
+                Some(m) if m <= v => m,
+                _ => v,
+            });
+        }
+    }
+    (next, count)
 }
 
 /// Refines the start `(r0, t0)`: Levenberg-Marquardt on its inliers, twice (the inlier set

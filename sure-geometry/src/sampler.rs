@@ -23,16 +23,7 @@ impl SplitMix64 {
     /// `K` distinct indices uniform in `0..n` (`n >= K`), drawn in order (RANSAC's minimal
     /// sample).
     pub fn distinct<const K: usize>(&mut self, n: usize) -> [usize; K] {
-        let mut idx = [0usize; K];
-        let mut k = 0;
-        while k < K {
-            let i = self.below(n);
-            if !idx[..k].contains(&i) {
-                idx[k] = i;
-                k += 1;
-            }
-        }
-        idx
+        self.distinct_where(n, |_| true)
     }
 
     /// [`SplitMix64::distinct`] among the indices that `keep` accepts (rejection: a drawn index
