@@ -13,8 +13,8 @@ use crate::blob::{TensorKey, TensorKind};
 use crate::config::{Config, MAX_BLOCKS_PER_STAGE, N_STAGES};
 use crate::error::Error;
 use crate::kernels::conv3x3::{
-    conv3x3_row_i8_gemm, conv3x3_row_i8_wino, conv3x3_row_u8_i8_gemm, im2col_len,
-    pixel_patches_len, wino_serves, wino_words, ConvRowI8,
+    conv3x3_row_f32, conv3x3_row_i8_gemm, conv3x3_row_i8_wino, conv3x3_row_u8_f32,
+    conv3x3_row_u8_i8_gemm, im2col_len, pixel_patches_len, wino_serves, wino_words, ConvRowI8,
 };
 use crate::kernels::pool::{avg_pool_accumulate_row_f32, avg_pool_accumulate_row_i8};
 use crate::pipeline::trace::Trace;
@@ -406,7 +406,7 @@ impl<'w, W: FloatWeight> FloatBackbone<'w, W> {
         let conv = |l: usize, rows: Rows<'_, f32>, out: &mut [f32]| {
             let (b, (w, bias)) = (&geo.blocks[l], self.weights[l]);
             match rows {
-                Rows::Frame(r) => W::conv3x3_row_u8(
+                Rows::Frame(r) => conv3x3_row_u8_f32(
                     r,
                     b.w_in,
                     b.stride,
@@ -416,7 +416,7 @@ impl<'w, W: FloatWeight> FloatBackbone<'w, W> {
                     &mut tmp[..3 * b.w_in],
                     out,
                 ),
-                Rows::Map(r) => W::conv3x3_row(r, b.c_in, b.w_in, b.stride, w, bias, true, out),
+                Rows::Map(r) => conv3x3_row_f32(r, b.c_in, b.w_in, b.stride, w, bias, true, out),
             }
         };
         let tap = |l: usize, y: usize, row: &mut [f32]| {

@@ -27,12 +27,13 @@ use crate::blob::{TensorKey, TensorKind};
 use crate::config::{AttentionMode, LayerType, MAX_LAYERS};
 use crate::error::Error;
 use crate::kernels::linear::{
-    dot8_rows_strided, dot_f32, dot_i8, mix2_leaky_rq_i8_fast, mix2_leaky_rq_i8_narrow,
+    dot8_rows_strided, dot_f32, dot_i8, linear_f32, mix2_leaky_rq_i8_fast, mix2_leaky_rq_i8_narrow,
     PreparedRows,
 };
-use crate::kernels::norm::layer_norm_i32_i8;
+use crate::kernels::norm::{layer_norm_f32, layer_norm_i32_i8};
 use crate::kernels::pool::{
-    aggregate_dw_i8, bilinear_source, bilinear_up_token_f32, max_pool_f32, max_pool_i8, mix2_i32,
+    aggregate_dw_f32, aggregate_dw_i8, bilinear_source, bilinear_up_token_f32, max_pool_f32,
+    max_pool_i8, mix2_i32,
 };
 use crate::kernels::softmax::{softmax_f32, softmax_i32_q15};
 use crate::math::{self, ExpTable};
@@ -274,14 +275,14 @@ impl<'w, W: FloatWeight> FloatAttention<'w, W> {
         let (d, agg) = (self.c.d, self.c.agg);
         let (hr, wr) = (h8.div_ceil(agg), w8.div_ceil(agg));
         let nr = hr * wr;
-        W::aggregate_dw(x, h8, w8, d, agg, lw.aggregate, s.stage);
+        aggregate_dw_f32(x, h8, w8, d, agg, lw.aggregate, s.stage);
         for t in 0..nr {
             let q0 = &mut s.stage[t * d..(t + 1) * d];
-            W::layer_norm(q0, lw.norm1_w, lw.norm1_b, self.c.eps);
+            layer_norm_f32(q0, lw.norm1_w, lw.norm1_b, self.c.eps);
             if tr.wants_sites() {
                 tr.observe(Site::Q0(l), q0);
             }
-            W::linear(q0, lw.q, None, &mut s.q[t * d..(t + 1) * d]);
+            linear_f32(q0, lw.q, None, &mut s.q[t * d..(t + 1) * d]);
             if tr.wants_sites() {
                 tr.observe(Site::Q(l), &mut s.q[t * d..(t + 1) * d]);
             }
@@ -289,12 +290,12 @@ impl<'w, W: FloatWeight> FloatAttention<'w, W> {
         max_pool_f32(source, h8, w8, d, agg, s.stage);
         for t in 0..nr {
             let kv0 = &mut s.stage[t * d..(t + 1) * d];
-            W::layer_norm(kv0, lw.norm1_w, lw.norm1_b, self.c.eps);
+            layer_norm_f32(kv0, lw.norm1_w, lw.norm1_b, self.c.eps);
             if tr.wants_sites() {
                 tr.observe(Site::Kv0(l), kv0);
             }
-            W::linear(kv0, lw.k, None, &mut s.k[t * d..(t + 1) * d]);
-            W::linear(kv0, lw.v, None, &mut s.v[t * d..(t + 1) * d]);
+            linear_f32(kv0, lw.k, None, &mut s.k[t * d..(t + 1) * d]);
+            linear_f32(kv0, lw.v, None, &mut s.v[t * d..(t + 1) * d]);
             if tr.wants_sites() {
                 tr.observe(Site::K(l), &mut s.k[t * d..(t + 1) * d]);
                 tr.observe(Site::V(l), &mut s.v[t * d..(t + 1) * d]);
@@ -344,7 +345,7 @@ impl<'w, W: FloatWeight> FloatAttention<'w, W> {
             if tr.wants_sites() {
                 tr.observe(Site::O(l), o);
             }
-            W::linear(o, lw.merge, None, &mut s.msg[t * d..(t + 1) * d]);
+            linear_f32(o, lw.merge, None, &mut s.msg[t * d..(t + 1) * d]);
         }
     }
 
@@ -374,7 +375,7 @@ impl<'w, W: FloatWeight> FloatAttention<'w, W> {
                 if tr.wants_sites() {
                     tr.observe(Site::Cat(l), &mut cat[d..]);
                 }
-                W::linear(cat, lw.mlp0, None, hidden);
+                linear_f32(cat, lw.mlp0, None, hidden);
                 for hv in hidden.iter_mut() {
                     if *hv < 0.0 {
                         *hv *= self.c.slope;
@@ -383,8 +384,8 @@ impl<'w, W: FloatWeight> FloatAttention<'w, W> {
                 if tr.wants_sites() {
                     tr.observe(Site::Hidden(l), hidden);
                 }
-                W::linear(hidden, lw.mlp2, None, y);
-                W::layer_norm(y, lw.norm2_w, lw.norm2_b, self.c.eps);
+                linear_f32(hidden, lw.mlp2, None, y);
+                layer_norm_f32(y, lw.norm2_w, lw.norm2_b, self.c.eps);
                 for (xv, &yv) in xt.iter_mut().zip(y.iter()) {
                     *xv += yv;
                 }

@@ -13,7 +13,7 @@
 use crate::blob::{TensorKey, TensorKind};
 use crate::config::{BinLayout, Config, HeadAct, MAX_BINS};
 use crate::error::Error;
-use crate::kernels::linear::{linear_i8_fast, PreparedIn};
+use crate::kernels::linear::{linear_f32, linear_i8_fast, PreparedIn};
 use crate::kernels::softmax::softmax_f32;
 use crate::math;
 use crate::pipeline::coarse_matching::CoarseMatch;
@@ -173,7 +173,7 @@ impl<'w, W: FloatWeight> FloatHead<'w, W> {
             }
             let mut nig = [Nig::default(); 2];
             for (a, [w0, b0, w1, b1]) in self.axes.iter().enumerate() {
-                W::linear(v, w0, Some(b0), h);
+                linear_f32(v, w0, Some(b0), h);
                 for hv in h.iter_mut() {
                     *hv = match self.c.act {
                         HeadAct::Relu => hv.max(0.0),
@@ -183,7 +183,7 @@ impl<'w, W: FloatWeight> FloatHead<'w, W> {
                 if tr.wants_sites() {
                     tr.observe(Site::HeadHidden(a), h);
                 }
-                W::linear(h, w1, Some(b1), o);
+                linear_f32(h, w1, Some(b1), o);
                 if tr.wants_tensors() {
                     let name = if a == 0 { "head_x" } else { "head_y" };
                     tr.tensor(name, TraceData::MatchRow { k, data: o });

@@ -8,7 +8,7 @@
 
 use crate::blob::{TensorKey, TensorKind};
 use crate::error::Error;
-use crate::kernels::linear::PreparedIn;
+use crate::kernels::linear::{linear_f32, PreparedIn};
 use crate::pipeline::trace::{self, Trace, TraceData};
 use crate::quant::sat_i8;
 use crate::quantized::{FloatWeight, QWeight, Resolver, Site};
@@ -98,14 +98,14 @@ impl<'w, W: FloatWeight> FloatFusion<'w, W> {
         let [p2w, p4w, p8w, mw, rw] = self.convs;
         for t in 0..n8 {
             let x2 = &p2[t * c2..(t + 1) * c2];
-            W::linear(x2, p2w.0, Some(p2w.1), &mut cat[..cf]);
-            W::linear(
+            linear_f32(x2, p2w.0, Some(p2w.1), &mut cat[..cf]);
+            linear_f32(
                 &p4[t * c4..(t + 1) * c4],
                 p4w.0,
                 Some(p4w.1),
                 &mut cat[cf..2 * cf],
             );
-            W::linear(
+            linear_f32(
                 &feat8[t * d..(t + 1) * d],
                 p8w.0,
                 Some(p8w.1),
@@ -114,11 +114,11 @@ impl<'w, W: FloatWeight> FloatFusion<'w, W> {
             if tr.wants_sites() {
                 tr.observe(Site::FusionCat, cat);
             }
-            W::linear(cat, mw.0, Some(mw.1), fused);
+            linear_f32(cat, mw.0, Some(mw.1), fused);
             for v in fused.iter_mut() {
                 *v = v.max(0.0);
             }
-            W::linear(x2, rw.0, Some(rw.1), res);
+            linear_f32(x2, rw.0, Some(rw.1), res);
             let f = &mut fine[t * cf..(t + 1) * cf];
             for ((o, &a), &b) in f.iter_mut().zip(fused.iter()).zip(res.iter()) {
                 *o = a + b;

@@ -1,5 +1,5 @@
-//! The weights of the quantized matcher: [`FloatWeight`] (the f32 and f16 element types with
-//! their kernels) and [`Resolver`], which finds, checks and views every tensor of an int8 or
+//! The weights of the quantized matcher: [`FloatWeight`] (the f32 and f16 element types of
+//! the float kernels) and [`Resolver`], which finds, checks and views every tensor of an int8 or
 //! float blob once, at [`QuantMatcher::new`](super::QuantMatcher::new) (each accessor names
 //! what is wrong), and [`QWeight`], an int8 weight with its scales and requantization.
 
@@ -13,119 +13,28 @@ use crate::quant::Requant;
 use super::arena::cast;
 use super::sites::{self, Site};
 
-/// A weight element type of the float paths (f32 or f16), with its kernels.
-pub trait FloatWeight: Copy + 'static {
+/// A weight element type of the float paths (f32 or f16): the float kernels take it
+/// ([`kernels::Weight`]), and a blob's tensor is viewed as it.
+pub trait FloatWeight: kernels::Weight {
     /// The tensor's data as `Self`, if it has this dtype.
     fn view<'a>(t: &Tensor<'a>) -> Option<&'a [Self]>;
-    #[allow(clippy::too_many_arguments)]
-    fn conv3x3_row(
-        rows: [Option<&[f32]>; 3],
-        c_in: usize,
-        w_in: usize,
-        stride: usize,
-        w: &[Self],
-        b: &[Self],
-        relu: bool,
-        out: &mut [f32],
-    );
-    #[allow(clippy::too_many_arguments)]
-    fn conv3x3_row_u8(
-        rows: [Option<&[u8]>; 3],
-        w_in: usize,
-        stride: usize,
-        w: &[Self],
-        b: &[Self],
-        relu: bool,
-        tmp: &mut [f32],
-        out: &mut [f32],
-    );
-    fn linear(x: &[f32], w: &[Self], b: Option<&[Self]>, out: &mut [f32]);
-    fn layer_norm(x: &mut [f32], gamma: &[Self], beta: &[Self], eps: f32);
-    fn aggregate_dw(
-        x: &[f32],
-        h: usize,
-        w: usize,
-        d: usize,
-        agg: usize,
-        weight: &[Self],
-        out: &mut [f32],
-    );
 }
 
-/// `FloatWeight` for `$t`: `view` as given, the kernels by their names' suffix (`_f32`, `_f16`).
-macro_rules! float_weight {
-    ($t:ty, $view:expr, $conv:ident, $conv_u8:ident, $linear:ident, $norm:ident, $agg:ident) => {
-        impl FloatWeight for $t {
-            fn view<'a>(t: &Tensor<'a>) -> Option<&'a [$t]> {
-                $view(t)
-            }
-            fn conv3x3_row(
-                rows: [Option<&[f32]>; 3],
-                c_in: usize,
-                w_in: usize,
-                stride: usize,
-                w: &[$t],
-                b: &[$t],
-                relu: bool,
-                out: &mut [f32],
-            ) {
-                kernels::conv3x3::$conv(rows, c_in, w_in, stride, w, b, relu, out)
-            }
-            fn conv3x3_row_u8(
-                rows: [Option<&[u8]>; 3],
-                w_in: usize,
-                stride: usize,
-                w: &[$t],
-                b: &[$t],
-                relu: bool,
-                tmp: &mut [f32],
-                out: &mut [f32],
-            ) {
-                kernels::conv3x3::$conv_u8(rows, w_in, stride, w, b, relu, tmp, out)
-            }
-            fn linear(x: &[f32], w: &[$t], b: Option<&[$t]>, out: &mut [f32]) {
-                kernels::linear::$linear(x, w, b, out)
-            }
-            fn layer_norm(x: &mut [f32], gamma: &[$t], beta: &[$t], eps: f32) {
-                kernels::norm::$norm(x, gamma, beta, eps)
-            }
-            fn aggregate_dw(
-                x: &[f32],
-                h: usize,
-                w: usize,
-                d: usize,
-                agg: usize,
-                weight: &[$t],
-                out: &mut [f32],
-            ) {
-                kernels::pool::$agg(x, h, w, d, agg, weight, out)
-            }
+impl FloatWeight for f32 {
+    fn view<'a>(t: &Tensor<'a>) -> Option<&'a [f32]> {
+        t.as_f32()
+    }
+}
+
+impl FloatWeight for f16 {
+    fn view<'a>(t: &Tensor<'a>) -> Option<&'a [f16]> {
+        if t.dtype == DType::F16 {
+            cast::f16_slice(t.data)
+        } else {
+            None
         }
-    };
+    }
 }
-
-float_weight!(
-    f32,
-    |t: &Tensor<'a>| t.as_f32(),
-    conv3x3_row_f32,
-    conv3x3_row_u8_f32,
-    linear_f32,
-    layer_norm_f32,
-    aggregate_dw_f32
-);
-float_weight!(
-    f16,
-    |t: &Tensor<'a>| if t.dtype == DType::F16 {
-        cast::f16_slice(t.data)
-    } else {
-        None
-    },
-    conv3x3_row_f16,
-    conv3x3_row_u8_f16,
-    linear_f16,
-    layer_norm_f16,
-    aggregate_dw_f16
-);
 
 /// Resolves tensors of an int8 or float blob (every accessor names what is wrong).
 pub(crate) struct Resolver<'r, 'm> {

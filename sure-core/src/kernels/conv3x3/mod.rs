@@ -7,9 +7,7 @@ pub use reference::{conv3x3_row_f32, conv3x3_row_u8_f32};
 #[cfg(test)]
 mod tests;
 
-mod f16;
 mod i8;
-pub use self::f16::{conv3x3_row_f16, conv3x3_row_u8_f16};
 pub use self::i8::{conv3x3_row_i8, ConvRowI8};
 mod i8_gemm;
 pub use self::i8_gemm::{

@@ -1,17 +1,19 @@
-/// One output row of `relu?(conv3x3(x, pad 1, stride) + bias)`.
+use crate::kernels::Weight;
+
+/// One output row of `relu?(conv3x3(x, pad 1, stride) + bias)` (weights f32 or f16).
 ///
 /// - `rows`: input rows `y*stride - 1`, `y*stride`, `y*stride + 1`, each `[c_in][w_in]`;
 ///   `None` is a zero-padding row.
 /// - `weight`: `[c_out][c_in][3][3]`, `bias`: `[c_out]`.
 /// - `out`: `[c_out][w_out]`, `w_out = (w_in - 1) / stride + 1`.
 #[allow(clippy::too_many_arguments)]
-pub fn conv3x3_row_f32(
+pub fn conv3x3_row_f32<W: Weight>(
     rows: [Option<&[f32]>; 3],
     c_in: usize,
     w_in: usize,
     stride: usize,
-    weight: &[f32],
-    bias: &[f32],
+    weight: &[W],
+    bias: &[W],
     relu: bool,
     out: &mut [f32],
 ) {
@@ -19,13 +21,13 @@ pub fn conv3x3_row_f32(
     let c_out = bias.len();
     for co in 0..c_out {
         let o = &mut out[co * w_out..(co + 1) * w_out];
-        o.fill(bias[co]);
+        o.fill(bias[co].f32());
         for ci in 0..c_in {
             for (ky, row) in rows.iter().enumerate() {
                 let Some(row) = row else { continue };
                 let x = &row[ci * w_in..(ci + 1) * w_in];
                 let k = &weight[((co * c_in + ci) * 3 + ky) * 3..][..3];
-                tap_row(x, k, stride, o);
+                tap_row(x, [k[0].f32(), k[1].f32(), k[2].f32()], stride, o);
             }
         }
         if relu {
@@ -38,8 +40,8 @@ pub fn conv3x3_row_f32(
 
 /// `o[x] += k0 x[s x - 1] + k1 x[s x] + k2 x[s x + 1]` with zeros outside `x`.
 #[inline]
-fn tap_row(x: &[f32], k: &[f32], stride: usize, o: &mut [f32]) {
-    let (k0, k1, k2) = (k[0], k[1], k[2]);
+fn tap_row(x: &[f32], k: [f32; 3], stride: usize, o: &mut [f32]) {
+    let [k0, k1, k2] = k;
     let w_in = x.len();
     let w_out = o.len();
     // Left border (x = 0): the tap at -1 is padding.
@@ -71,12 +73,12 @@ fn tap_row(x: &[f32], k: &[f32], stride: usize, o: &mut [f32]) {
 /// The first backbone block on an 8-bit gray frame: input rows are `u8` pixels, converted to
 /// `pixel / 255` (as `SureModel.preprocess`) into `tmp` (`[3][w_in]`) and convolved.
 #[allow(clippy::too_many_arguments)]
-pub fn conv3x3_row_u8_f32(
+pub fn conv3x3_row_u8_f32<W: Weight>(
     rows: [Option<&[u8]>; 3],
     w_in: usize,
     stride: usize,
-    weight: &[f32],
-    bias: &[f32],
+    weight: &[W],
+    bias: &[W],
     relu: bool,
     tmp: &mut [f32],
     out: &mut [f32],

@@ -4,7 +4,7 @@ use std::vec;
 use std::vec::Vec;
 
 use super::{
-    conv3x3_row_f16, conv3x3_row_f32, conv3x3_row_i8, conv3x3_row_i8_gemm, conv3x3_row_i8_wino,
+    conv3x3_row_f32, conv3x3_row_i8, conv3x3_row_i8_gemm, conv3x3_row_i8_wino,
     conv3x3_row_u8_i8_gemm, im2col_len, pixel_patches_len, wino_serves, wino_words, ConvRowI8,
 };
 use crate::quant::testing::{
@@ -445,7 +445,7 @@ impl KernelCase for ConvCaseWino {
 kernel_suite!(conv3x3_row_i8_wino_suite, ConvCaseWino, 0xC0_51);
 
 #[test]
-fn conv3x3_row_f16_equals_f32_on_rounded_weights_and_is_within_f16_error() {
+fn conv3x3_row_with_f16_weights_equals_f32_on_rounded_weights_and_is_within_f16_error() {
     let mut rng = XorShift::new(5);
     for _ in 0..200 {
         let (c_in, c_out, w, stride) = (
@@ -472,20 +472,12 @@ fn conv3x3_row_f16_equals_f32_on_rounded_weights_and_is_within_f16_error() {
             vec![0.0; c_out * wo],
             vec![0.0; c_out * wo],
         );
-        conv3x3_row_f16(r, c_in, w, stride, &wh, &bh, false, &mut got);
+        conv3x3_row_f32(r, c_in, w, stride, &wh, &bh, false, &mut got);
         conv3x3_row_f32(r, c_in, w, stride, &wr, &br, false, &mut same);
         conv3x3_row_f32(r, c_in, w, stride, &wt, &b, false, &mut orig);
         let g: Vec<f64> = got.iter().map(|&v| v as f64).collect();
-        // F16_CONV_SUM_ORDER: the same products summed in another order (f32 rounding only).
-        Tolerance::Close {
-            abs: 1e-5,
-            rel: 1e-5,
-        }
-        .assert_all(
-            "f16 vs f32 on rounded weights",
-            &g,
-            &same.iter().map(|&v| v as f64).collect::<Vec<_>>(),
-        );
+        // The f16 weights are the rounded f32 ones, exactly (one generic kernel).
+        assert_eq!(got, same, "f16 vs f32 on rounded weights");
         // F16_CONV_WEIGHT_ROUNDING: each weight off by at most half an f16 ulp (2^-11 relative),
         // 9 c_in taps of |x| <= 2, plus the bias.
         let bound = (9 * c_in) as f64 * 2.0 * (1.0 / 2048.0) + 1.0 / 2048.0 + 1e-5;

@@ -6,9 +6,7 @@ pub use reference::{dot_f32, linear_f32};
 #[cfg(test)]
 mod tests;
 
-mod f16;
 mod i8;
-pub use self::f16::{dot_f16, linear_f16};
 pub use self::i8::{dot_i8, dots_cols_i8, leaky_rq_i8, linear_i8, linear_leaky_i8, linear_rq_i8};
 mod i8_fast;
 pub use self::i8_fast::{

@@ -4,8 +4,8 @@ extern crate std;
 use std::vec::Vec;
 
 use super::{
-    dots_cols_i8, dots_cols_i8_fast, leaky_rq_i8, linear_f16, linear_f32, linear_i8,
-    linear_i8_fast, linear_leaky_i8, linear_leaky_i8_fast, linear_rq_i8, linear_rq_i8_fast,
+    dots_cols_i8, dots_cols_i8_fast, leaky_rq_i8, linear_f32, linear_i8, linear_i8_fast,
+    linear_leaky_i8, linear_leaky_i8_fast, linear_rq_i8, linear_rq_i8_fast,
 };
 use crate::quant::testing::{
     kernel_suite, quantize_rows, quantize_sym, requant_exact, rq, KernelCase, Tolerance, XorShift,
@@ -217,7 +217,7 @@ impl KernelCase for LinearCaseFast {
 kernel_suite!(linear_i8_fast_suite, LinearCaseFast, 0x11_AF);
 
 #[test]
-fn linear_f16_is_within_half_precision_of_f32() {
+fn linear_with_f16_weights_is_within_half_precision_of_f32() {
     let mut rng = XorShift::new(9);
     for _ in 0..300 {
         let (n_in, n_out) = (rng.range_usize(1, 70), rng.range_usize(1, 6));
@@ -233,10 +233,10 @@ fn linear_f16_is_within_half_precision_of_f32() {
             std::vec![0.0; n_out],
             std::vec![0.0; n_out],
         );
-        linear_f16(&x, &wh, Some(&bh), &mut got);
+        linear_f32(&x, &wh, Some(&bh), &mut got);
         linear_f32(&x, &wr, Some(&br), &mut same);
         linear_f32(&x, &w, Some(&b), &mut orig);
-        // F16_LINEAR_SAME_ORDER: the f16 kernel sums the decoded weights in the reference's order.
+        // The f16 weights are the rounded f32 ones, exactly (one generic kernel).
         assert_eq!(got, same);
         // F16_LINEAR_WEIGHT_ROUNDING: n_in |x| <= 3 terms each off by half an f16 ulp (2^-11 rel).
         let g: Vec<f64> = got.iter().map(|&v| v as f64).collect();

@@ -6,9 +6,7 @@ pub use reference::layer_norm_f32;
 #[cfg(test)]
 mod tests;
 
-mod f16;
 mod i8;
-pub use self::f16::layer_norm_f16;
 pub use self::i8::layer_norm_i32_i8;
 #[cfg(test)]
 mod tests_i8;

@@ -4,7 +4,7 @@
 extern crate std;
 use std::vec::Vec;
 
-use super::{layer_norm_f16, layer_norm_f32, layer_norm_i32_i8};
+use super::{layer_norm_f32, layer_norm_i32_i8};
 use crate::quant::quantize_f32;
 use crate::quant::testing::{Tolerance, XorShift};
 
@@ -83,7 +83,7 @@ fn layer_norm_island_is_its_f32_expression_and_within_quantization_of_f64() {
 }
 
 #[test]
-fn layer_norm_f16_equals_f32_on_rounded_parameters() {
+fn layer_norm_with_f16_parameters_equals_f32_on_rounded_ones() {
     let mut rng = XorShift::new(4);
     for _ in 0..100 {
         let n = rng.range_usize(2, 64);
@@ -99,7 +99,7 @@ fn layer_norm_f16_equals_f32_on_rounded_parameters() {
             .map(|&v| half::f16::from_f32(v))
             .collect();
         let (mut a, mut c) = (x.clone(), x.clone());
-        layer_norm_f16(&mut a, &g, &b, 1e-5);
+        layer_norm_f32(&mut a, &g, &b, 1e-5);
         let gf: Vec<f32> = g.iter().map(|v| v.to_f32()).collect();
         let bf: Vec<f32> = b.iter().map(|v| v.to_f32()).collect();
         layer_norm_f32(&mut c, &gf, &bf, 1e-5);

@@ -9,9 +9,7 @@ pub use reference::{
 #[cfg(test)]
 mod tests;
 
-mod f16;
 mod i8;
-pub use self::f16::aggregate_dw_f16;
 pub use self::i8::{
     aggregate_dw_i8, avg_pool_accumulate_row_i8, bilinear_mix_add_i32, bilinear_source,
     bilinear_up_token_i8, max_pool_i8, mix2_i32,

@@ -1,3 +1,5 @@
+use crate::kernels::Weight;
+
 /// Adds one image row `row` (`[c][w]`) into the pooled token row `acc` (`[w / f][c]`):
 /// `acc[x / f][ch] += row[ch][x]`. After `f` rows the caller divides by `f * f`.
 pub fn avg_pool_accumulate_row_f32(row: &[f32], c: usize, w: usize, f: usize, acc: &mut [f32]) {
@@ -12,13 +14,13 @@ pub fn avg_pool_accumulate_row_f32(row: &[f32], c: usize, w: usize, f: usize, ac
 /// Depth-wise `agg x agg` convolution with stride `agg` and zero padding at the bottom/right,
 /// on a token map `x` `[h][w][d]`, giving `out` `[ceil(h/agg)][ceil(w/agg)][d]`;
 /// `weight` is `[d][agg][agg]`.
-pub fn aggregate_dw_f32(
+pub fn aggregate_dw_f32<W: Weight>(
     x: &[f32],
     h: usize,
     w: usize,
     d: usize,
     agg: usize,
-    weight: &[f32],
+    weight: &[W],
     out: &mut [f32],
 ) {
     let (hr, wr) = (h.div_ceil(agg), w.div_ceil(agg));
@@ -38,7 +40,7 @@ pub fn aggregate_dw_f32(
                     }
                     let t = &x[(y * w + xx) * d..(y * w + xx + 1) * d];
                     for (ch, (ov, &tv)) in o.iter_mut().zip(t).enumerate() {
-                        *ov += weight[(ch * agg + ky) * agg + kx] * tv;
+                        *ov += weight[(ch * agg + ky) * agg + kx].f32() * tv;
                     }
                 }
             }

@@ -4,9 +4,8 @@ extern crate std;
 use std::vec::Vec;
 
 use super::{
-    aggregate_dw_f16, aggregate_dw_f32, aggregate_dw_i8, avg_pool_accumulate_row_i8,
-    bilinear_mix_add_i32, bilinear_source, bilinear_up_token_f32, bilinear_up_token_i8,
-    max_pool_i8,
+    aggregate_dw_f32, aggregate_dw_i8, avg_pool_accumulate_row_i8, bilinear_mix_add_i32,
+    bilinear_source, bilinear_up_token_f32, bilinear_up_token_i8, max_pool_i8,
 };
 use crate::quant::div_round;
 use crate::quant::testing::{
@@ -216,7 +215,7 @@ fn avg_pool_sums_and_f16_aggregation() {
         let wf: Vec<f32> = wh.iter().map(|v| v.to_f32()).collect();
         let n = h.div_ceil(agg) * ww.div_ceil(agg) * d;
         let (mut a, mut b) = (std::vec![0.0; n], std::vec![0.0; n]);
-        aggregate_dw_f16(&x, h, ww, d, agg, &wh, &mut a);
+        aggregate_dw_f32(&x, h, ww, d, agg, &wh, &mut a);
         aggregate_dw_f32(&x, h, ww, d, agg, &wf, &mut b);
         assert_eq!(a, b);
     }
