@@ -12,7 +12,7 @@ pub mod trace;
 
 use crate::blob::{Model, TensorKey, TensorKind};
 use crate::error::Error;
-use crate::quantized::{Precision, QuantMatcher, QuantPlan};
+use crate::quantized::{Precision, QuantMatcher};
 pub use coarse_matching::CoarseThreshold;
 pub use trace::{Stage, Trace, TraceData};
 
@@ -134,7 +134,7 @@ pub use crate::refine::Refinement;
 /// `math::sin_cos_f32`, the values its int8 twin uses), reporting every stage and the
 /// goldens' tensors to a [`Trace`]. The weights are borrowed from the blob (lifetime `'m`), the
 /// arena from the caller (lifetime `'a`, [`crate::arena_bytes`] bytes), planned for one frame
-/// size.
+/// size. Its methods are the quantized matcher's, through `Deref`.
 pub struct Matcher<'m, 'a>(QuantMatcher<'m, 'a>);
 
 impl<'m, 'a> Matcher<'m, 'a> {
@@ -157,72 +157,20 @@ impl<'m, 'a> Matcher<'m, 'a> {
         m.0.use_libm_rope();
         Ok(m)
     }
+}
 
-    /// The arena plan in use.
-    pub fn plan(&self) -> &QuantPlan {
-        self.0.plan()
+/// Every other method is the quantized matcher's ([`QuantMatcher::match_pair`],
+/// [`QuantMatcher::set_keyframe`], [`QuantMatcher::set_quantiles`], ...): the reference adds
+/// only its checks in [`Matcher::new`] (an f32 blob) and libm's RoPE.
+impl<'m, 'a> core::ops::Deref for Matcher<'m, 'a> {
+    type Target = QuantMatcher<'m, 'a>;
+    fn deref(&self) -> &QuantMatcher<'m, 'a> {
+        &self.0
     }
+}
 
-    /// Most matches one pair can give (the number of coarse cells): an `out` this long never
-    /// overflows.
-    pub fn max_matches(&self) -> usize {
-        self.0.max_matches()
-    }
-
-    /// The uncertainty filter's quantiles (the model's `quantile_a`, `quantile_e` until
-    /// changed). `1.0, 1.0` keeps every match with finite uncertainties: the way to filter
-    /// after the refinement instead ([`crate::pipeline::filter::filter_matches`]).
-    /// `Unsupported` outside `[0, 1]` or NaN.
-    pub fn set_quantiles(&mut self, quantile_a: f64, quantile_e: f64) -> Result<(), Error> {
-        self.0.set_quantiles(quantile_a, quantile_e)
-    }
-
-    /// The coarse threshold: a mutual nearest neighbour becomes a match when its dual-softmax
-    /// probability exceeds `threshold.at(cells)` (the model's `tau_c` and `tau_c_cells` until
-    /// changed; [`CoarseThreshold`]). `Unsupported` unless [`CoarseThreshold::check`] passes.
-    pub fn set_coarse_threshold(&mut self, threshold: CoarseThreshold) -> Result<(), Error> {
-        self.0.set_coarse_threshold(threshold)
-    }
-
-    /// The coarse threshold in use.
-    pub fn coarse_threshold(&self) -> CoarseThreshold {
-        self.0.coarse_threshold()
-    }
-
-    /// Matches frame `a` to frame `b`; writes the filtered matches to `out` and returns their
-    /// number. Reuses the keyframe's storage: call [`Matcher::set_keyframe`] again afterwards.
-    pub fn match_pair(
-        &mut self,
-        a: &Frame<'_>,
-        b: &Frame<'_>,
-        out: &mut [Match],
-    ) -> Result<usize, Error> {
-        self.0.match_pair_traced(a, b, out, &mut ())
-    }
-
-    /// [`Matcher::match_pair`] reporting stages and tensors to `tr`.
-    pub fn match_pair_traced(
-        &mut self,
-        a: &Frame<'_>,
-        b: &Frame<'_>,
-        out: &mut [Match],
-        tr: &mut impl Trace,
-    ) -> Result<usize, Error> {
-        self.0.match_pair_traced(a, b, out, tr)
-    }
-
-    /// Computes and keeps the backbone and fusion features of keyframe `k`.
-    pub fn set_keyframe(&mut self, k: &Frame<'_>) -> Result<(), Error> {
-        self.0.set_keyframe_traced(k, &mut ())
-    }
-
-    /// [`Matcher::set_keyframe`] reporting to `tr`.
-    pub fn set_keyframe_traced(&mut self, k: &Frame<'_>, tr: &mut impl Trace) -> Result<(), Error> {
-        self.0.set_keyframe_traced(k, tr)
-    }
-
-    /// Matches the keyframe (as A) to `f` (as B) without recomputing the keyframe's backbone.
-    pub fn match_to_keyframe(&mut self, f: &Frame<'_>, out: &mut [Match]) -> Result<usize, Error> {
-        self.0.match_to_keyframe(f, out)
+impl<'m, 'a> core::ops::DerefMut for Matcher<'m, 'a> {
+    fn deref_mut(&mut self) -> &mut QuantMatcher<'m, 'a> {
+        &mut self.0
     }
 }

@@ -49,6 +49,11 @@ impl XorShift {
     pub fn f32s(&mut self, n: usize, lo: f32, hi: f32) -> Vec<f32> {
         (0..n).map(|_| self.range_f32(lo, hi)).collect()
     }
+
+    /// `n` int8 values drawn from `lo..=hi`.
+    pub fn i8s(&mut self, n: usize, lo: i32, hi: i32) -> Vec<i8> {
+        (0..n).map(|_| self.range_i32(lo, hi) as i8).collect()
+    }
 }
 
 /// A named tolerance: `|got - want| <= abs + rel * |want|` (the tests name each bound they

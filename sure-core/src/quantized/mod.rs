@@ -316,8 +316,9 @@ impl<'m, 'a> QuantMatcher<'m, 'a> {
         (self.quantile_a, self.quantile_e)
     }
 
-    /// The coarse threshold, as [`crate::pipeline::Matcher::set_coarse_threshold`] (every
-    /// precision). `Unsupported` unless [`CoarseThreshold::check`] passes.
+    /// The coarse threshold: a mutual nearest neighbour becomes a match when its dual-softmax
+    /// probability exceeds `threshold.at(cells)` (the model's `tau_c` and `tau_c_cells` until
+    /// changed; every precision). `Unsupported` unless [`CoarseThreshold::check`] passes.
     #[allow(irrefutable_let_patterns)] // one variant in an int8-only build
     pub fn set_coarse_threshold(&mut self, threshold: CoarseThreshold) -> Result<(), Error> {
         let threshold = threshold.check()?;

@@ -49,6 +49,14 @@ fn m(a: [f32; 2], b: [f32; 2]) -> Match {
     }
 }
 
+/// `data` as a frame of `w x h` pixels, rows `stride` apart.
+fn strided(data: &[u8], w: usize, h: usize, stride: usize) -> Frame<'_> {
+    Frame {
+        stride,
+        ..Frame::new(data, w, h)
+    }
+}
+
 /// Pseudo-random pixels (a multiplicative hash of the index).
 fn hashed_pixels(n: usize) -> Vec<u8> {
     (0..n).map(|k| ((k * 2_654_435_761) >> 13) as u8).collect()
@@ -58,12 +66,7 @@ fn hashed_pixels(n: usize) -> Vec<u8> {
 fn window_sampling_equals_the_plain_bilinear_sample() {
     let (w, h, stride) = (41, 29, 50);
     let data = hashed_pixels(stride * h);
-    let f = Frame {
-        data: &data,
-        width: w,
-        height: h,
-        stride,
-    };
+    let f = strided(&data, w, h, stride);
     let mut out = [0.0f32; MAX_T * MAX_T];
     for &(u, v, n) in &[
         (0.0, 0.0, 3),
@@ -90,12 +93,7 @@ fn window_sampling_equals_the_plain_bilinear_sample() {
 fn fixed_point_sample_is_the_bilinear_sample_on_its_grid() {
     let (w, h, stride) = (41, 29, 50);
     let data = hashed_pixels(stride * h);
-    let f = Frame {
-        data: &data,
-        width: w,
-        height: h,
-        stride,
-    };
+    let f = strided(&data, w, h, stride);
     for k in 0..5000 {
         let u = (w - 2) as f32 * (0.5 + 0.5 * noise(k, 1)).clamp(0.0, 1.0);
         let v = (h - 2) as f32 * (0.5 + 0.5 * noise(k, 2)).clamp(0.0, 1.0);
@@ -121,12 +119,7 @@ fn fixed_point_sample_is_the_bilinear_sample_on_its_grid() {
 fn warped_sampling_is_the_plain_form_bit_for_bit() {
     let (w, h, stride) = (64, 48, 70);
     let data = hashed_pixels(stride * h);
-    let f = Frame {
-        data: &data,
-        width: w,
-        height: h,
-        stride,
-    };
+    let f = strided(&data, w, h, stride);
     let (umax, vmax) = ((w - 2) as f32, (h - 2) as f32);
     let mut out = [0.0f32; MAX_W * MAX_W];
     let mut inside_windows = 0;
@@ -178,12 +171,7 @@ fn warped_sampling_is_the_plain_form_bit_for_bit() {
 fn fused_row_sums_equal_the_stored_row_bit_for_bit() {
     let (w, h, stride) = (64, 48, 70);
     let data = hashed_pixels(stride * h);
-    let f = Frame {
-        data: &data,
-        width: w,
-        height: h,
-        stride,
-    };
+    let f = strided(&data, w, h, stride);
     let mut fused = 0;
     for k in 0..2000 {
         let r = |s: usize| noise(k, s);
@@ -474,17 +462,12 @@ fn every_radius_and_a_strided_frame() {
     let (w, h, stride) = (80, 60, 97);
     let src = render(w, h, 0.0, 0.0);
     let moved = render(w, h, -0.8, 0.45);
-    let mut strided = vec![0u8; stride * h];
+    let mut padded = vec![0u8; stride * h];
     for j in 0..h {
-        strided[j * stride..j * stride + w].copy_from_slice(&moved[j * w..(j + 1) * w]);
+        padded[j * stride..j * stride + w].copy_from_slice(&moved[j * w..(j + 1) * w]);
     }
     let fa = Frame::new(&src, w, h);
-    let fb = Frame {
-        data: &strided,
-        width: w,
-        height: h,
-        stride,
-    };
+    let fb = strided(&padded, w, h, stride);
     for motion in [Motion::Translation, Motion::Affine] {
         let first = if motion == Motion::Affine {
             MIN_AFFINE_RADIUS

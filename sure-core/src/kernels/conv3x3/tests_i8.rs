@@ -185,7 +185,7 @@ impl KernelCase for ConvCase {
     }
 
     fn kernel_and_integer_reference(&self) -> (Vec<i64>, Vec<i64>) {
-        self.kernel_and_integer_reference_impl()
+        self.kernel_and_integer_reference_impl(Twin::Reference)
     }
 
     fn dequantized_and_float(&self) -> (Vec<f64>, Vec<f64>, Tolerance) {
@@ -291,12 +291,18 @@ impl ConvCase {
         }
     }
 
-    fn kernel_and_integer_reference_impl(&self) -> (Vec<i64>, Vec<i64>) {
-        let got: Vec<i64> = self
-            .run(Twin::Reference)
-            .iter()
-            .map(|&v| v as i64)
-            .collect();
+    /// `twin`'s output (bit for bit the reference twin's, checked here) and the plain integer
+    /// reference's.
+    fn kernel_and_integer_reference_impl(&self, twin: Twin) -> (Vec<i64>, Vec<i64>) {
+        let out = self.run(twin);
+        if twin != Twin::Reference {
+            let slow = self.run(Twin::Reference);
+            assert_eq!(
+                out, slow,
+                "{twin:?} twin differs from the reference twin: {self:?}"
+            );
+        }
+        let got: Vec<i64> = out.iter().map(|&v| v as i64).collect();
         // Plain integer reference: textbook loops in i64, then the i128 requantization.
         let (ho, wo) = self.dims();
         let (c_in, h, w) = (self.c_in, self.h, self.w);
@@ -385,15 +391,7 @@ impl KernelCase for ConvCaseGemm {
     }
 
     fn kernel_and_integer_reference(&self) -> (Vec<i64>, Vec<i64>) {
-        let (_, want) = self.0.kernel_and_integer_reference_impl();
-        let slow = self.0.run(Twin::Reference);
-        let gemm = self.0.run(Twin::Im2col);
-        assert_eq!(
-            gemm, slow,
-            "im2col twin differs from the reference twin: {:?}",
-            self.0
-        );
-        (gemm.iter().map(|&v| v as i64).collect(), want)
+        self.0.kernel_and_integer_reference_impl(Twin::Im2col)
     }
 
     fn dequantized_and_float(&self) -> (Vec<f64>, Vec<f64>, Tolerance) {
@@ -426,15 +424,7 @@ impl KernelCase for ConvCaseWino {
     }
 
     fn kernel_and_integer_reference(&self) -> (Vec<i64>, Vec<i64>) {
-        let (_, want) = self.0.kernel_and_integer_reference_impl();
-        let slow = self.0.run(Twin::Reference);
-        let wino = self.0.run(Twin::Winograd);
-        assert_eq!(
-            wino, slow,
-            "Winograd twin differs from the reference twin: {:?}",
-            self.0
-        );
-        (wino.iter().map(|&v| v as i64).collect(), want)
+        self.0.kernel_and_integer_reference_impl(Twin::Winograd)
     }
 
     fn dequantized_and_float(&self) -> (Vec<f64>, Vec<f64>, Tolerance) {
@@ -507,8 +497,7 @@ fn conv3x3_row_i8_wino_equals_the_reference_at_the_backbone_shapes() {
         (16, 12, 42, 0, true),
         (8, 4, 8, 3, false),
     ] {
-        let mut i8s =
-            |n: usize| -> Vec<i8> { (0..n).map(|_| rng.range_i32(-128, 127) as i8).collect() };
+        let mut i8s = |n: usize| -> Vec<i8> { rng.i8s(n, -128, 127) };
         let rows: Vec<Vec<i8>> = (0..3).map(|_| i8s(c_in * w)).collect();
         let weight = i8s(c_out * c_in * 9);
         let bias: Vec<i32> = (0..c_out).map(|_| rng.range_i32(-20_000, 20_000)).collect();
@@ -575,9 +564,7 @@ fn conv3x3_row_u8_i8_gemm_equals_the_reference_at_the_first_block() {
         let frame: Vec<Vec<u8>> = (0..h)
             .map(|_| (0..w).map(|_| rng.range_i32(0, 255) as u8).collect())
             .collect();
-        let weight: Vec<i8> = (0..c_out * 9)
-            .map(|_| rng.range_i32(-128, 127) as i8)
-            .collect();
+        let weight: Vec<i8> = rng.i8s(c_out * 9, -128, 127);
         let bias: Vec<i32> = (0..c_out).map(|_| rng.range_i32(-20_000, 20_000)).collect();
         let rq: Vec<Requant> = (0..c_out)
             .map(|_| rq(rng.range_f64(0.0005, 0.004)))

@@ -356,10 +356,8 @@ fn dots_cols_fast_equals_reference_and_textbook() {
             n + rng.range_usize(0, 9)
         };
         let first = rng.range_usize(0, stride - n);
-        let w: Vec<i8> = (0..n_out * stride)
-            .map(|_| rng.range_i32(-128, 127) as i8)
-            .collect();
-        let x: Vec<i8> = (0..n).map(|_| rng.range_i32(-128, 127) as i8).collect();
+        let w: Vec<i8> = rng.i8s(n_out * stride, -128, 127);
+        let x: Vec<i8> = rng.i8s(n, -128, 127);
         let (mut a, mut b) = (std::vec![0i32; n_out], std::vec![0i32; n_out]);
         dots_cols_i8(&x, &w[first..], stride, &mut a);
         dots_cols_i8_fast(&x, &w[first..], stride, &mut b);
@@ -466,10 +464,8 @@ fn prepared_rows_equal_the_plain_dots() {
     for case in 0..300 {
         let (n_in, n_out) = [(32, 64), (64, 32), (8, 4), (16, 12), (24, 7), (5, 8)][case % 6];
         let stride = n_in + [0, 32, 3][case % 3];
-        let w: Vec<i8> = (0..(n_out - 1) * stride + n_in)
-            .map(|_| rng.range_i32(-128, 127) as i8)
-            .collect();
-        let x: Vec<i8> = (0..n_in).map(|_| rng.range_i32(-128, 127) as i8).collect();
+        let w: Vec<i8> = rng.i8s((n_out - 1) * stride + n_in, -128, 127);
+        let x: Vec<i8> = rng.i8s(n_in, -128, 127);
         let mut p = PreparedRows::new();
         p.prepare(&w, stride, n_in, n_out);
         let (mut want, mut got) = (std::vec![0i32; n_out], std::vec![i32::MIN; n_out]);

@@ -22,7 +22,7 @@ fn layer_norm_island_is_its_f32_expression_and_within_quantization_of_f64() {
         };
         let gamma = rng.f32s(n, -2.0, 2.0);
         let beta = rng.f32s(n, -1.0, 1.0);
-        let res: Vec<i8> = (0..n).map(|_| rng.range_i32(-127, 127) as i8).collect();
+        let res: Vec<i8> = rng.i8s(n, -127, 127);
         let with_res = rng.range_usize(0, 1) == 1;
         let (rs, out_scale, eps) = (
             rng.range_f32(0.001, 0.05),

@@ -145,9 +145,7 @@ fn bilinear_i8_is_exact_rational_rounding_and_close_to_f32() {
             rng.range_usize(1, 6),
             rng.range_usize(1, 5),
         );
-        let m: Vec<i8> = (0..hr * wr * d)
-            .map(|_| rng.range_i32(-127, 127) as i8)
-            .collect();
+        let m: Vec<i8> = rng.i8s(hr * wr * d, -127, 127);
         let mf: Vec<f32> = m.iter().map(|&v| v as f32).collect();
         for y in 0..hr * agg {
             for x in 0..wr * agg {
@@ -191,7 +189,7 @@ fn avg_pool_sums_and_f16_aggregation() {
             rng.range_usize(1, 4),
         );
         let w = w - w % f;
-        let row: Vec<i8> = (0..c * w).map(|_| rng.range_i32(-127, 127) as i8).collect();
+        let row: Vec<i8> = rng.i8s(c * w, -127, 127);
         let mut acc = std::vec![0i32; (w / f) * c];
         avg_pool_accumulate_row_i8(&row, c, w, f, &mut acc);
         for x in 0..w / f {
@@ -237,12 +235,8 @@ fn bilinear_mix_of_projections_is_the_projection_of_the_exact_upsampling() {
             rng.range_usize(1, 9),
             rng.range_usize(1, 5),
         );
-        let m: Vec<i8> = (0..hr * wr * d)
-            .map(|_| rng.range_i32(-128, 127) as i8)
-            .collect();
-        let w: Vec<i8> = (0..n_out * d)
-            .map(|_| rng.range_i32(-128, 127) as i8)
-            .collect();
+        let m: Vec<i8> = rng.i8s(hr * wr * d, -128, 127);
+        let w: Vec<i8> = rng.i8s(n_out * d, -128, 127);
         // P_t = W m_t, [hr * wr][n_out].
         let proj: Vec<i32> = (0..hr * wr)
             .flat_map(|t| {

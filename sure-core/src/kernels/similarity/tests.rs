@@ -37,6 +37,49 @@ fn dense(a: &[f32], b: &[f32], d: usize, scale: f32) -> Vec<Vec<f64>> {
     p
 }
 
+/// The outputs of one dual softmax: row_best, row_arg, col_best, col_arg, and the row and
+/// column log-sum-exps (`row_max`, `col_max` after an int8 call).
+pub(super) type Out = (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>);
+
+/// Calls `f` on fresh scratch for `n` rows and `m` columns, `p_row` of `p_len` entries.
+pub(super) fn run<F: FnMut(&mut DualSoftmaxScratch<'_>)>(
+    n: usize,
+    m: usize,
+    p_len: usize,
+    mut f: F,
+) -> Out {
+    let mut r = vec![vec![0.0f32; n]; 4];
+    let mut c = vec![vec![0.0f32; m]; 5];
+    let mut p_row = vec![0.0f32; p_len];
+    let [r0, r1, r2, r3] = r.as_mut_slice() else {
+        unreachable!()
+    };
+    let [c0, c1, c2, c3, c4] = c.as_mut_slice() else {
+        unreachable!()
+    };
+    let mut s = DualSoftmaxScratch {
+        row_max: r0,
+        row_sum: r1,
+        row_best: r2,
+        row_arg: r3,
+        col_max: c0,
+        col_sum: c1,
+        col_best: c2,
+        col_arg: c3,
+        s_row: c4,
+        p_row: &mut p_row,
+    };
+    f(&mut s);
+    (
+        s.row_best.to_vec(),
+        s.row_arg.to_vec(),
+        s.col_best.to_vec(),
+        s.col_arg.to_vec(),
+        s.row_max.to_vec(),
+        s.col_max.to_vec(),
+    )
+}
+
 #[test]
 #[allow(clippy::needless_range_loop)]
 fn streaming_equals_dense_matrix() {
@@ -50,41 +93,22 @@ fn streaming_equals_dense_matrix() {
         let a: Vec<f32> = (0..n * d).map(|_| lcg(&mut seed)).collect();
         let b: Vec<f32> = (0..m * d).map(|_| lcg(&mut seed)).collect();
         let want = dense(&a, &b, d, scale);
-        let mut bufs = vec![vec![0.0f32; n]; 4];
-        let mut cbufs = vec![vec![0.0f32; m]; 6];
-        let (r, c) = (&mut bufs, &mut cbufs);
-        let [r0, r1, r2, r3] = r.as_mut_slice() else {
-            unreachable!()
-        };
-        let [c0, c1, c2, c3, c4, c5] = c.as_mut_slice() else {
-            unreachable!()
-        };
-        let mut s = DualSoftmaxScratch {
-            row_max: r0,
-            row_sum: r1,
-            row_best: r2,
-            row_arg: r3,
-            col_max: c0,
-            col_sum: c1,
-            col_best: c2,
-            col_arg: c3,
-            s_row: c4,
-            p_row: c5,
-        };
         let mut max_err = 0.0f64;
-        dual_softmax_mnn_f32(&a, &b, d, scale, &mut s, |i, _srow, prow| {
-            for j in 0..m {
-                max_err = max_err.max((prow[j] as f64 - want[i][j]).abs());
-            }
+        let (row_best, row_arg, col_best, col_arg, _, _) = run(n, m, m, |s| {
+            dual_softmax_mnn_f32(&a, &b, d, scale, s, |i, _srow, prow| {
+                for j in 0..m {
+                    max_err = max_err.max((prow[j] as f64 - want[i][j]).abs());
+                }
+            })
         });
         assert!(max_err < 1e-6, "{n}x{m}: {max_err}");
         for i in 0..n {
             let best = want[i].iter().cloned().fold(f64::MIN, f64::max);
-            assert!((s.row_best[i] as f64 - best).abs() < 1e-6);
+            assert!((row_best[i] as f64 - best).abs() < 1e-6);
         }
         for j in 0..m {
             let best = (0..n).map(|i| want[i][j]).fold(f64::MIN, f64::max);
-            assert!((s.col_best[j] as f64 - best).abs() < 1e-6);
+            assert!((col_best[j] as f64 - best).abs() < 1e-6);
         }
         for i in 0..n {
             let (mut bj, mut bv) = (0, f64::MIN);
@@ -94,7 +118,7 @@ fn streaming_equals_dense_matrix() {
                     bj = j;
                 }
             }
-            assert_eq!(s.row_arg[i] as usize, bj);
+            assert_eq!(row_arg[i] as usize, bj);
         }
         for j in 0..m {
             let (mut bi, mut bv) = (0, f64::MIN);
@@ -104,7 +128,7 @@ fn streaming_equals_dense_matrix() {
                     bi = i;
                 }
             }
-            assert_eq!(s.col_arg[j] as usize, bi);
+            assert_eq!(col_arg[j] as usize, bi);
         }
     }
 }
@@ -119,42 +143,18 @@ fn log_domain_pass_equals_full_pass() {
     ] {
         let a: Vec<f32> = (0..n * d).map(|_| lcg(&mut seed)).collect();
         let b: Vec<f32> = (0..m * d).map(|_| lcg(&mut seed)).collect();
-        let run = |want_rows: bool| {
-            let mut r = vec![vec![0.0f32; n]; 4];
-            let mut c = vec![vec![0.0f32; m]; 6];
-            let [r0, r1, r2, r3] = r.as_mut_slice() else {
-                unreachable!()
-            };
-            let [c0, c1, c2, c3, c4, c5] = c.as_mut_slice() else {
-                unreachable!()
-            };
-            let mut s = DualSoftmaxScratch {
-                row_max: r0,
-                row_sum: r1,
-                row_best: r2,
-                row_arg: r3,
-                col_max: c0,
-                col_sum: c1,
-                col_best: c2,
-                col_arg: c3,
-                s_row: c4,
-                p_row: c5,
-            };
-            dual_softmax_mnn_traced_f32(&a, &b, d, scale, &mut s, want_rows, |_, _, _| {});
-            (
-                s.row_arg.to_vec(),
-                s.col_arg.to_vec(),
-                s.row_best.to_vec(),
-                s.col_best.to_vec(),
-            )
+        let pass = |want_rows: bool| {
+            run(n, m, m, |s| {
+                dual_softmax_mnn_traced_f32(&a, &b, d, scale, s, want_rows, |_, _, _| {})
+            })
         };
-        let (full, fast) = (run(true), run(false));
-        assert_eq!(full.0, fast.0, "row argmax");
-        assert_eq!(full.1, fast.1, "column argmax");
+        let (full, fast) = (pass(true), pass(false));
+        assert_eq!(full.1, fast.1, "row argmax");
+        assert_eq!(full.3, fast.3, "column argmax");
         assert_eq!(
-            full.2, fast.2,
+            full.0, fast.0,
             "row maxima (same formula at the same cells)"
         );
-        assert_eq!(full.3, fast.3, "column maxima");
+        assert_eq!(full.2, fast.2, "column maxima");
     }
 }

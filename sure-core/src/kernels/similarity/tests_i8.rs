@@ -4,49 +4,12 @@ extern crate std;
 use std::vec;
 use std::vec::Vec;
 
+use super::tests::{run, Out};
 use super::{
     dual_softmax_mnn_f32, dual_softmax_mnn_i8, dual_softmax_mnn_i8_fast, sim_row_i8,
-    sim_row_i8_fast, DualSoftmaxScratch,
+    sim_row_i8_fast,
 };
 use crate::quant::testing::{kernel_suite, KernelCase, Tolerance, XorShift};
-
-/// The outputs of one dual softmax: row_best, row_arg, col_best, col_arg, and the row and
-/// column log-sum-exps (`row_max`, `col_max` after an int8 call).
-type Out = (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>);
-
-/// Calls `f` on fresh scratch for `n` rows and `m` columns, `p_row` of `p_len` entries.
-fn run<F: FnMut(&mut DualSoftmaxScratch<'_>)>(n: usize, m: usize, p_len: usize, mut f: F) -> Out {
-    let mut r = vec![vec![0.0f32; n]; 4];
-    let mut c = vec![vec![0.0f32; m]; 5];
-    let mut p_row = vec![0.0f32; p_len];
-    let [r0, r1, r2, r3] = r.as_mut_slice() else {
-        unreachable!()
-    };
-    let [c0, c1, c2, c3, c4] = c.as_mut_slice() else {
-        unreachable!()
-    };
-    let mut s = DualSoftmaxScratch {
-        row_max: r0,
-        row_sum: r1,
-        row_best: r2,
-        row_arg: r3,
-        col_max: c0,
-        col_sum: c1,
-        col_best: c2,
-        col_arg: c3,
-        s_row: c4,
-        p_row: &mut p_row,
-    };
-    f(&mut s);
-    (
-        s.row_best.to_vec(),
-        s.row_arg.to_vec(),
-        s.col_best.to_vec(),
-        s.col_arg.to_vec(),
-        s.row_max.to_vec(),
-        s.col_max.to_vec(),
-    )
-}
 
 #[test]
 fn dual_softmax_i8_equals_f32_on_dequantized_features() {
@@ -57,8 +20,8 @@ fn dual_softmax_i8_equals_f32_on_dequantized_features() {
             rng.range_usize(1, 30),
             rng.range_usize(1, 16),
         );
-        let a: Vec<i8> = (0..n * d).map(|_| rng.range_i32(-127, 127) as i8).collect();
-        let b: Vec<i8> = (0..m * d).map(|_| rng.range_i32(-127, 127) as i8).collect();
+        let a: Vec<i8> = rng.i8s(n * d, -127, 127);
+        let b: Vec<i8> = rng.i8s(m * d, -127, 127);
         let s_x = rng.range_f32(0.001, 0.05);
         let scale = s_x * s_x * rng.range_f32(1.0, 30.0);
         let mut rows = Vec::new();
@@ -148,10 +111,9 @@ impl KernelCase for SimRowCase {
         // a multiple of 4 (the remainder rows), and empty rows.
         let d = [0, 1, 3, 4, 8, 17, 32, 64][rng.range_usize(0, 7)];
         let m = rng.range_usize(0, 23);
-        let a = (0..d).map(|_| rng.range_i32(-128, 127) as i8).collect();
-        let b = (0..m * d + rng.range_usize(0, 5))
-            .map(|_| rng.range_i32(-128, 127) as i8)
-            .collect();
+        let a = rng.i8s(d, -128, 127);
+        let len = m * d + rng.range_usize(0, 5);
+        let b = rng.i8s(len, -128, 127);
         SimRowCase { a, b, m }
     }
 
@@ -180,14 +142,11 @@ fn two_rows_of_s_equal_two_plain_rows() {
     for case in 0..500 {
         let d = [0, 1, 4, 17, 32, 32, 64][case % 7];
         let m = rng.range_usize(0, 23);
-        let row = |rng: &mut XorShift| -> Vec<i8> {
-            (0..d).map(|_| rng.range_i32(-128, 127) as i8).collect()
-        };
+        let row = |rng: &mut XorShift| -> Vec<i8> { rng.i8s(d, -128, 127) };
         let (a0, a1) = (row(&mut rng), row(&mut rng));
         let a: Vec<i8> = a0.iter().chain(&a1).copied().collect();
-        let b: Vec<i8> = (0..m * d + rng.range_usize(0, 5))
-            .map(|_| rng.range_i32(-128, 127) as i8)
-            .collect();
+        let len = m * d + rng.range_usize(0, 5);
+        let b: Vec<i8> = rng.i8s(len, -128, 127);
         let (mut w0, mut w1) = (vec![i32::MAX; m], vec![i32::MAX; m]);
         let want = (sim_row_i8(&a0, &b, &mut w0), sim_row_i8(&a1, &b, &mut w1));
         for f in [sim_rows2_i8, sim_rows2_i8_fast] {
@@ -221,8 +180,8 @@ fn selection(o: &Out, tau_c: f32) -> Vec<(usize, usize, u32)> {
 /// Random features with a few planted near-duplicates, so that rows have peaked, tied and
 /// flat softmaxes.
 fn planted(rng: &mut XorShift, n: usize, m: usize, d: usize) -> (Vec<i8>, Vec<i8>) {
-    let a: Vec<i8> = (0..n * d).map(|_| rng.range_i32(-127, 127) as i8).collect();
-    let mut b: Vec<i8> = (0..m * d).map(|_| rng.range_i32(-127, 127) as i8).collect();
+    let a: Vec<i8> = rng.i8s(n * d, -127, 127);
+    let mut b: Vec<i8> = rng.i8s(m * d, -127, 127);
     for _ in 0..n.min(m) / 2 + 1 {
         let (i, j) = (rng.range_usize(0, n - 1), rng.range_usize(0, m - 1));
         for k in 0..d {
