@@ -704,6 +704,15 @@ fn parse_entry<'a>(table: &'a [u8], data: &'a [u8], index: usize) -> Result<Tens
     })
 }
 
+/// The enum coded at `off` of config block `c`: code `k` is `of[k]` (the enums' discriminants,
+/// which [`encode_config`] writes).
+fn variant<T: Copy>(c: &[u8], field: &'static str, off: usize, of: [T; 2]) -> Result<T, BlobError> {
+    match u32_at(c, off) {
+        v @ (0 | 1) => Ok(of[v as usize]),
+        value => Err(BlobError::BadConfig { field, value }),
+    }
+}
+
 fn parse_config(c: &[u8]) -> Result<Config, BlobError> {
     let bad = |field: &'static str, value: u32| BlobError::BadConfig { field, value };
     let u = |off: usize| u32_at(c, off);
@@ -724,11 +733,7 @@ fn parse_config(c: &[u8]) -> Result<Config, BlobError> {
         }
     };
     let mut cfg = Config::TINY;
-    cfg.input = match u(0) {
-        0 => InputMode::Gray255,
-        1 => InputMode::RgbImagenet,
-        v => return Err(bad("input", v)),
-    };
+    cfg.input = variant(c, "input", 0, [InputMode::Gray255, InputMode::RgbImagenet])?;
     for s in 0..N_STAGES {
         cfg.widths[s] = range("widths", 4 + 4 * s, 1, 4096)?;
         cfg.blocks[s] = range("blocks", 20 + 4 * s, 1, MAX_BLOCKS_PER_STAGE as u32)?;
@@ -767,40 +772,30 @@ fn parse_config(c: &[u8]) -> Result<Config, BlobError> {
     cfg.residual_bn_relu = flags & 4 != 0;
     cfg.head_bn = flags & 8 != 0;
     cfg.bidirectional = flags & 16 != 0;
-    cfg.attention = match u(76) {
-        0 => AttentionMode::Softmax,
-        1 => AttentionMode::Cosine,
-        v => return Err(bad("attention", v)),
-    };
+    cfg.attention = variant(
+        c,
+        "attention",
+        76,
+        [AttentionMode::Softmax, AttentionMode::Cosine],
+    )?;
     cfg.cosine_scale = real("cosine_scale", 80, -1e6, 1e6)?;
     cfg.mlp_slope = real("mlp_slope", 84, -1e6, 1e6)?;
     cfg.tau = real("tau", 88, f32::MIN_POSITIVE, 1e6)?;
     cfg.tau_c = real("tau_c", 92, -1e6, 1e6)?;
-    cfg.match_mode = match u(96) {
-        0 => MatchMode::Mnn,
-        1 => MatchMode::TopK,
-        v => return Err(bad("match_mode", v)),
-    };
+    cfg.match_mode = variant(c, "match_mode", 96, [MatchMode::Mnn, MatchMode::TopK])?;
     cfg.topk_ratio = real("topk_ratio", 100, 0.0, 1.0)?;
     cfg.border_rm = range("border_rm", 104, 0, 1024)?;
     cfg.c_f = range("c_f", 108, 1, 4096)?;
-    cfg.fine_input = match u(112) {
-        0 => FineInput::Fused,
-        1 => FineInput::FusedPlusCoarse,
-        v => return Err(bad("fine_input", v)),
-    };
+    cfg.fine_input = variant(
+        c,
+        "fine_input",
+        112,
+        [FineInput::Fused, FineInput::FusedPlusCoarse],
+    )?;
     cfg.head_hidden = range("head_hidden", 116, 1, 4096)?;
-    cfg.head_act = match u(120) {
-        0 => HeadAct::Relu,
-        1 => HeadAct::Gelu,
-        v => return Err(bad("head_act", v)),
-    };
+    cfg.head_act = variant(c, "head_act", 120, [HeadAct::Relu, HeadAct::Gelu])?;
     cfg.n_bins = range("n_bins", 124, 2, MAX_BINS as u32)?;
-    cfg.bin_layout = match u(128) {
-        0 => BinLayout::Mid,
-        1 => BinLayout::Endpoints,
-        v => return Err(bad("bin_layout", v)),
-    };
+    cfg.bin_layout = variant(c, "bin_layout", 128, [BinLayout::Mid, BinLayout::Endpoints])?;
     let real64 = |field: &'static str, off: usize| -> Result<f64, BlobError> {
         let v = f64::from_bits(u32_at(c, off) as u64 | (u32_at(c, off + 4) as u64) << 32);
         if v.is_finite() && (0.0..=1.0).contains(&v) {

@@ -234,17 +234,13 @@ impl<'w, W: FloatWeight> FloatAttention<'w, W> {
     ) {
         for (l, lw) in self.layers.iter().enumerate().take(self.c.n_layers) {
             let Some(lw) = lw else { continue };
-            if lw.cross {
-                self.message(l, lw, xa, xb, h8, w8, s, tr);
-                self.update(l, lw, xa, h8, w8, s, tr);
-                self.message(l, lw, xb, xa, h8, w8, s, tr);
-                self.update(l, lw, xb, h8, w8, s, tr);
-            } else {
-                self.message(l, lw, xa, xa, h8, w8, s, tr);
-                self.update(l, lw, xa, h8, w8, s, tr);
-                self.message(l, lw, xb, xb, h8, w8, s, tr);
-                self.update(l, lw, xb, h8, w8, s, tr);
-            }
+            // A cross layer's B reads the updated A.
+            let source = if lw.cross { &*xb } else { &*xa };
+            self.message(l, lw, xa, source, h8, w8, s, tr);
+            self.update(l, lw, xa, h8, w8, s, tr);
+            let source = if lw.cross { &*xa } else { &*xb };
+            self.message(l, lw, xb, source, h8, w8, s, tr);
+            self.update(l, lw, xb, h8, w8, s, tr);
             if tr.wants_tensors() {
                 for (side, x) in [(0, &*xa), (1, &*xb)] {
                     let nm = crate::pipeline::trace::name("coarse", Some(side), Some(l));
