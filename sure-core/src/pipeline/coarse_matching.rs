@@ -121,12 +121,7 @@ impl CoarseMatching {
         tr: &mut impl Trace,
     ) -> Result<usize, Error> {
         let n = h8 * w8;
-        if stats.len() < STATS_ARRAYS * n || coarse.len() < n {
-            return Err(Error::BufferTooSmall {
-                needed: STATS_ARRAYS * n,
-                got: stats.len().min(STATS_ARRAYS * coarse.len()),
-            });
-        }
+        check_buffers(stats, coarse, n)?;
         let mut s = stats_scratch(stats, n);
         let trace_rows = tr.wants_tensors();
         dual_softmax_mnn_traced_f32(
@@ -199,6 +194,17 @@ impl CoarseMatching {
         );
         Ok(n_matches)
     }
+}
+
+/// That `stats` holds the dual softmax's arrays for `n` cells and `coarse` a record per cell.
+pub(crate) fn check_buffers(stats: &[f32], coarse: &[CoarseMatch], n: usize) -> Result<(), Error> {
+    if stats.len() < STATS_ARRAYS * n || coarse.len() < n {
+        return Err(Error::BufferTooSmall {
+            needed: STATS_ARRAYS * n,
+            got: stats.len().min(STATS_ARRAYS * coarse.len()),
+        });
+    }
+    Ok(())
 }
 
 /// The dual softmax's arrays in `stats` (`STATS_ARRAYS` of `n`), for the float and the int8

@@ -7,7 +7,9 @@ use crate::arena::STATS_ARRAYS;
 use crate::config::Config;
 use crate::error::Error;
 use crate::kernels::similarity::dual_softmax_mnn_i8_fast;
-use crate::pipeline::coarse_matching::{select_mnn, stats_scratch, CoarseMatch, CoarseThreshold};
+use crate::pipeline::coarse_matching::{
+    check_buffers, select_mnn, stats_scratch, CoarseMatch, CoarseThreshold,
+};
 use crate::quantized::Site;
 
 pub struct Int8Matching {
@@ -49,22 +51,6 @@ impl Int8Matching {
         }
     }
 
-    /// Writes `(i, j, P)` of each coarse match into the records `coarse` and returns their
-    /// number; `stats` is `STATS_ARRAYS * N8` f32. [`Int8Matching::scores`] then
-    /// [`Int8Matching::select`].
-    pub fn run(
-        &self,
-        xa: &[i8],
-        xb: &[i8],
-        h8: usize,
-        w8: usize,
-        stats: &mut [f32],
-        coarse: &mut [CoarseMatch],
-    ) -> Result<usize, Error> {
-        self.scores(xa, xb, h8 * w8, stats)?;
-        self.select(h8, w8, stats, coarse)
-    }
-
     /// The dual softmax of the `n` cells' features: row and column maxima of P and their
     /// arguments into `stats` (`STATS_ARRAYS * n` f32), exact wherever they exceed `tau_c`
     /// (`kernels::similarity`'s int8 island evaluates P only at the candidates). Reads the features only here, so that the
@@ -104,12 +90,7 @@ impl Int8Matching {
         coarse: &mut [CoarseMatch],
     ) -> Result<usize, Error> {
         let n = h8 * w8;
-        if stats.len() < STATS_ARRAYS * n || coarse.len() < n {
-            return Err(Error::BufferTooSmall {
-                needed: STATS_ARRAYS * n,
-                got: stats.len().min(STATS_ARRAYS * coarse.len()),
-            });
-        }
+        check_buffers(stats, coarse, n)?;
         let s = stats_scratch(stats, n);
         let n_matches = select_mnn(
             &s,
