@@ -50,10 +50,27 @@ impl XorShift {
         (0..n).map(|_| self.range_f32(lo, hi)).collect()
     }
 
+    /// One draw of `range_usize` per range, in order.
+    pub fn usizes<const N: usize>(&mut self, r: [(usize, usize); N]) -> [usize; N] {
+        r.map(|(lo, hi)| self.range_usize(lo, hi))
+    }
+
     /// `n` int8 values drawn from `lo..=hi`.
     pub fn i8s(&mut self, n: usize, lo: i32, hi: i32) -> Vec<i8> {
         (0..n).map(|_| self.range_i32(lo, hi) as i8).collect()
     }
+}
+
+/// `v` rounded to f16, and the f16 values' exact f32 forms.
+pub fn f16_round(v: &[f32]) -> (Vec<half::f16>, Vec<f32>) {
+    let h: Vec<half::f16> = v.iter().map(|&x| half::f16::from_f32(x)).collect();
+    let f = h.iter().map(|x| x.to_f32()).collect();
+    (h, f)
+}
+
+/// [`Tolerance::Close`].
+pub fn close(abs: f64, rel: f64) -> Tolerance {
+    Tolerance::Close { abs, rel }
 }
 
 /// A named tolerance: `|got - want| <= abs + rel * |want|` (the tests name each bound they

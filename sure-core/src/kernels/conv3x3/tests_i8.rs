@@ -8,7 +8,8 @@ use super::{
     conv3x3_row_u8_i8_gemm, im2col_len, pixel_patches_len, wino_serves, wino_words, ConvRowI8,
 };
 use crate::quant::testing::{
-    kernel_suite, quantize_rows, quantize_sym, requant_exact, rq, KernelCase, Tolerance, XorShift,
+    close, f16_round, kernel_suite, quantize_rows, quantize_sym, requant_exact, rq, KernelCase,
+    Tolerance, XorShift,
 };
 use crate::quant::Requant;
 
@@ -208,11 +209,7 @@ impl ConvCase {
     ) -> Self {
         let pixels = shape.is_none() && rng.range_usize(0, 3) == 0;
         let c_in = if pixels { 1 } else { rng.range_usize(1, 6) };
-        let (c_out, h, w) = (
-            rng.range_usize(1, 6),
-            rng.range_usize(1, 7),
-            rng.range_usize(1, w_max),
-        );
+        let [c_out, h, w] = rng.usizes([(1, 6), (1, 7), (1, w_max)]);
         let (stride, relu) = (rng.range_usize(1, 2), rng.range_usize(0, 1) == 1);
         let (c_in, c_out, w, stride) = match shape {
             Some((c_in, c_out, w)) => (c_in, c_out, w, 1),
@@ -364,14 +361,7 @@ impl ConvCase {
         let bound = taps * (sx / 2.0 + xmax * swm / 2.0 + swm * sx / 4.0)
             + swm * self.sx as f64 / 2.0
             + self.sy as f64 * 0.501;
-        (
-            got,
-            want,
-            Tolerance::Close {
-                abs: bound,
-                rel: 1e-6,
-            },
-        )
+        (got, want, close(bound, 1e-6))
     }
 }
 
@@ -438,19 +428,11 @@ kernel_suite!(conv3x3_row_i8_wino_suite, ConvCaseWino, 0xC0_51);
 fn conv3x3_row_with_f16_weights_equals_f32_on_rounded_weights_and_is_within_f16_error() {
     let mut rng = XorShift::new(5);
     for _ in 0..200 {
-        let (c_in, c_out, w, stride) = (
-            rng.range_usize(1, 5),
-            rng.range_usize(1, 5),
-            rng.range_usize(1, 9),
-            rng.range_usize(1, 2),
-        );
+        let [c_in, c_out, w, stride] = rng.usizes([(1, 5), (1, 5), (1, 9), (1, 2)]);
         let rows: Vec<Vec<f32>> = (0..3).map(|_| rng.f32s(c_in * w, -2.0, 2.0)).collect();
         let wt = rng.f32s(c_out * c_in * 9, -1.0, 1.0);
         let b = rng.f32s(c_out, -1.0, 1.0);
-        let wh: Vec<half::f16> = wt.iter().map(|&v| half::f16::from_f32(v)).collect();
-        let bh: Vec<half::f16> = b.iter().map(|&v| half::f16::from_f32(v)).collect();
-        let wr: Vec<f32> = wh.iter().map(|v| v.to_f32()).collect();
-        let br: Vec<f32> = bh.iter().map(|v| v.to_f32()).collect();
+        let ((wh, wr), (bh, br)) = (f16_round(&wt), f16_round(&b));
         let wo = (w - 1) / stride + 1;
         let r = [
             Some(rows[0].as_slice()),
@@ -471,11 +453,7 @@ fn conv3x3_row_with_f16_weights_equals_f32_on_rounded_weights_and_is_within_f16_
         // F16_CONV_WEIGHT_ROUNDING: each weight off by at most half an f16 ulp (2^-11 relative),
         // 9 c_in taps of |x| <= 2, plus the bias.
         let bound = (9 * c_in) as f64 * 2.0 * (1.0 / 2048.0) + 1.0 / 2048.0 + 1e-5;
-        Tolerance::Close {
-            abs: bound,
-            rel: 0.0,
-        }
-        .assert_all(
+        close(bound, 0.0).assert_all(
             "f16 vs f32",
             &g,
             &orig.iter().map(|&v| v as f64).collect::<Vec<_>>(),

@@ -8,7 +8,8 @@ use super::{
     linear_leaky_i8, linear_leaky_i8_fast, linear_rq_i8, linear_rq_i8_fast,
 };
 use crate::quant::testing::{
-    kernel_suite, quantize_rows, quantize_sym, requant_exact, rq, KernelCase, Tolerance, XorShift,
+    close, f16_round, kernel_suite, quantize_rows, quantize_sym, requant_exact, rq, KernelCase,
+    Tolerance, XorShift,
 };
 use crate::quant::Requant;
 
@@ -84,11 +85,7 @@ impl LinearCase {
 
 impl KernelCase for LinearCase {
     fn random(rng: &mut XorShift) -> Self {
-        let (n_in, n_out, act) = (
-            rng.range_usize(1, 64),
-            rng.range_usize(1, 9),
-            rng.range_usize(0, 2),
-        );
+        let [n_in, n_out, act] = rng.usizes([(1, 64), (1, 9), (0, 2)]);
         let slope = rng.range_f64(0.0, 0.3);
         let amp = rng.range_f32(0.01, 8.0);
         let x = rng.f32s(n_in, -amp, amp);
@@ -174,14 +171,7 @@ impl KernelCase for LinearCase {
         let bound = self.n_in as f64 * (sx / 2.0 + xmax * swm / 2.0 + swm * sx / 4.0)
             + swm * sx / 2.0
             + self.sy as f64 * 0.501;
-        (
-            got,
-            self.float_out(),
-            Tolerance::Close {
-                abs: bound,
-                rel: 1e-6,
-            },
-        )
+        (got, self.float_out(), close(bound, 1e-6))
     }
 }
 
@@ -224,10 +214,7 @@ fn linear_with_f16_weights_is_within_half_precision_of_f32() {
         let x = rng.f32s(n_in, -3.0, 3.0);
         let w = rng.f32s(n_in * n_out, -1.0, 1.0);
         let b = rng.f32s(n_out, -1.0, 1.0);
-        let wh: Vec<half::f16> = w.iter().map(|&v| half::f16::from_f32(v)).collect();
-        let bh: Vec<half::f16> = b.iter().map(|&v| half::f16::from_f32(v)).collect();
-        let wr: Vec<f32> = wh.iter().map(|v| v.to_f32()).collect();
-        let br: Vec<f32> = bh.iter().map(|v| v.to_f32()).collect();
+        let ((wh, wr), (bh, br)) = (f16_round(&w), f16_round(&b));
         let (mut got, mut same, mut orig) = (
             std::vec![0.0; n_out],
             std::vec![0.0; n_out],
@@ -241,11 +228,7 @@ fn linear_with_f16_weights_is_within_half_precision_of_f32() {
         // F16_LINEAR_WEIGHT_ROUNDING: n_in |x| <= 3 terms each off by half an f16 ulp (2^-11 rel).
         let g: Vec<f64> = got.iter().map(|&v| v as f64).collect();
         let o: Vec<f64> = orig.iter().map(|&v| v as f64).collect();
-        Tolerance::Close {
-            abs: n_in as f64 * 3.0 / 2048.0 + 1.0 / 2048.0 + 1e-5,
-            rel: 0.0,
-        }
-        .assert_all("f16", &g, &o);
+        close(n_in as f64 * 3.0 / 2048.0 + 1.0 / 2048.0 + 1e-5, 0.0).assert_all("f16", &g, &o);
     }
 }
 

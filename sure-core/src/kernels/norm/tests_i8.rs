@@ -6,7 +6,7 @@ use std::vec::Vec;
 
 use super::{layer_norm_f32, layer_norm_i32_i8};
 use crate::quant::quantize_f32;
-use crate::quant::testing::{Tolerance, XorShift};
+use crate::quant::testing::{close, f16_round, XorShift};
 
 #[test]
 fn layer_norm_island_is_its_f32_expression_and_within_quantization_of_f64() {
@@ -74,11 +74,7 @@ fn layer_norm_island_is_its_f32_expression_and_within_quantization_of_f64() {
             })
             .collect();
         // LN_I8_OUTPUT_ROUNDING: half an output step (plus f32 rounding of the sums).
-        Tolerance::Close {
-            abs: out_scale as f64 * 0.5 + 1e-5,
-            rel: 1e-5,
-        }
-        .assert_all("ln", &g, &w);
+        close(out_scale as f64 * 0.5 + 1e-5, 1e-5).assert_all("ln", &g, &w);
     }
 }
 
@@ -88,20 +84,10 @@ fn layer_norm_with_f16_parameters_equals_f32_on_rounded_ones() {
     for _ in 0..100 {
         let n = rng.range_usize(2, 64);
         let x = rng.f32s(n, -5.0, 5.0);
-        let g: Vec<half::f16> = rng
-            .f32s(n, -2.0, 2.0)
-            .iter()
-            .map(|&v| half::f16::from_f32(v))
-            .collect();
-        let b: Vec<half::f16> = rng
-            .f32s(n, -2.0, 2.0)
-            .iter()
-            .map(|&v| half::f16::from_f32(v))
-            .collect();
+        let (g, gf) = f16_round(&rng.f32s(n, -2.0, 2.0));
+        let (b, bf) = f16_round(&rng.f32s(n, -2.0, 2.0));
         let (mut a, mut c) = (x.clone(), x.clone());
         layer_norm_f32(&mut a, &g, &b, 1e-5);
-        let gf: Vec<f32> = g.iter().map(|v| v.to_f32()).collect();
-        let bf: Vec<f32> = b.iter().map(|v| v.to_f32()).collect();
         layer_norm_f32(&mut c, &gf, &bf, 1e-5);
         assert_eq!(a, c);
     }

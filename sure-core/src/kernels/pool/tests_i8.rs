@@ -9,7 +9,7 @@ use super::{
 };
 use crate::quant::div_round;
 use crate::quant::testing::{
-    kernel_suite, quantize_rows, quantize_sym, KernelCase, Tolerance, XorShift,
+    close, f16_round, kernel_suite, quantize_rows, quantize_sym, KernelCase, Tolerance, XorShift,
 };
 
 #[derive(Debug)]
@@ -34,12 +34,7 @@ impl AggCase {
 
 impl KernelCase for AggCase {
     fn random(rng: &mut XorShift) -> Self {
-        let (h, w, d, agg) = (
-            rng.range_usize(1, 9),
-            rng.range_usize(1, 9),
-            rng.range_usize(1, 8),
-            rng.range_usize(1, 4),
-        );
+        let [h, w, d, agg] = rng.usizes([(1, 9), (1, 9), (1, 8), (1, 4)]);
         let x = rng.f32s(h * w * d, -2.0, 2.0);
         let wt = rng.f32s(d * agg * agg, -1.0, 1.0);
         let (xq, sx) = quantize_sym(&x);
@@ -125,10 +120,7 @@ impl KernelCase for AggCase {
         (
             got,
             f.iter().map(|&v| v as f64).collect(),
-            Tolerance::Close {
-                abs: bound,
-                rel: 1e-6,
-            },
+            close(bound, 1e-6),
         )
     }
 }
@@ -139,12 +131,7 @@ kernel_suite!(aggregate_dw_i8_suite, AggCase, 0xA6);
 fn bilinear_i8_is_exact_rational_rounding_and_close_to_f32() {
     let mut rng = XorShift::new(77);
     for _ in 0..300 {
-        let (hr, wr, d, agg) = (
-            rng.range_usize(1, 5),
-            rng.range_usize(1, 5),
-            rng.range_usize(1, 6),
-            rng.range_usize(1, 5),
-        );
+        let [hr, wr, d, agg] = rng.usizes([(1, 5), (1, 5), (1, 6), (1, 5)]);
         let m: Vec<i8> = rng.i8s(hr * wr * d, -127, 127);
         let mf: Vec<f32> = m.iter().map(|&v| v as f32).collect();
         for y in 0..hr * agg {
@@ -198,19 +185,9 @@ fn avg_pool_sums_and_f16_aggregation() {
                 assert_eq!(acc[x * c + ch], s);
             }
         }
-        let (h, ww, d, agg) = (
-            rng.range_usize(1, 6),
-            rng.range_usize(1, 6),
-            rng.range_usize(1, 5),
-            rng.range_usize(1, 3),
-        );
+        let [h, ww, d, agg] = rng.usizes([(1, 6), (1, 6), (1, 5), (1, 3)]);
         let x = rng.f32s(h * ww * d, -1.0, 1.0);
-        let wh: Vec<half::f16> = rng
-            .f32s(d * agg * agg, -1.0, 1.0)
-            .iter()
-            .map(|&v| half::f16::from_f32(v))
-            .collect();
-        let wf: Vec<f32> = wh.iter().map(|v| v.to_f32()).collect();
+        let (wh, wf) = f16_round(&rng.f32s(d * agg * agg, -1.0, 1.0));
         let n = h.div_ceil(agg) * ww.div_ceil(agg) * d;
         let (mut a, mut b) = (std::vec![0.0; n], std::vec![0.0; n]);
         aggregate_dw_f32(&x, h, ww, d, agg, &wh, &mut a);
@@ -228,13 +205,7 @@ fn avg_pool_sums_and_f16_aggregation() {
 fn bilinear_mix_of_projections_is_the_projection_of_the_exact_upsampling() {
     let mut rng = XorShift::new(0xB11);
     for case in 0..300 {
-        let (hr, wr, d, n_out, agg) = (
-            rng.range_usize(1, 4),
-            rng.range_usize(1, 4),
-            rng.range_usize(1, 8),
-            rng.range_usize(1, 9),
-            rng.range_usize(1, 5),
-        );
+        let [hr, wr, d, n_out, agg] = rng.usizes([(1, 4), (1, 4), (1, 8), (1, 9), (1, 5)]);
         let m: Vec<i8> = rng.i8s(hr * wr * d, -128, 127);
         let w: Vec<i8> = rng.i8s(n_out * d, -128, 127);
         // P_t = W m_t, [hr * wr][n_out].

@@ -15,11 +15,7 @@ use crate::quant::testing::{kernel_suite, KernelCase, Tolerance, XorShift};
 fn dual_softmax_i8_equals_f32_on_dequantized_features() {
     let mut rng = XorShift::new(41);
     for _ in 0..100 {
-        let (n, m, d) = (
-            rng.range_usize(1, 30),
-            rng.range_usize(1, 30),
-            rng.range_usize(1, 16),
-        );
+        let [n, m, d] = rng.usizes([(1, 30), (1, 30), (1, 16)]);
         let a: Vec<i8> = rng.i8s(n * d, -127, 127);
         let b: Vec<i8> = rng.i8s(m * d, -127, 127);
         let s_x = rng.range_f32(0.001, 0.05);
@@ -198,11 +194,7 @@ fn dual_softmax_i8_fast_selects_what_the_reference_twin_selects() {
     let mut selected = 0;
     let mut rounds = 0;
     for case in 0..300 {
-        let (n, m, d) = (
-            rng.range_usize(1, 40),
-            rng.range_usize(1, 40),
-            rng.range_usize(1, 30),
-        );
+        let [n, m, d] = rng.usizes([(1, 40), (1, 40), (1, 30)]);
         let (a, b) = planted(&mut rng, n, m, d);
         // From flat softmaxes (many candidates per row) to peaked ones.
         let scale = [1e-5, 1e-4, 5e-4, 2e-3, 0.05][case % 5] * rng.range_f32(0.5, 2.0);
@@ -262,11 +254,7 @@ fn dual_softmax_i8_fast_selects_what_the_reference_twin_selects() {
 fn dual_softmax_i8_fast_equals_f64_at_every_spread() {
     let mut rng = XorShift::new(47);
     for case in 0..200 {
-        let (n, m, d) = (
-            rng.range_usize(1, 30),
-            rng.range_usize(1, 30),
-            rng.range_usize(1, 24),
-        );
+        let [n, m, d] = rng.usizes([(1, 30), (1, 30), (1, 24)]);
         let (a, b) = planted(&mut rng, n, m, d);
         let scale = [1e-4, 1e-3, 1e-2, 0.1, 1.0][case % 5];
         let tau_c = 0.2;
