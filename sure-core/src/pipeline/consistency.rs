@@ -394,13 +394,7 @@ mod tests {
     fn the_cell_table_finds_the_neighbours_that_a_scan_of_every_match_finds() {
         // Random subsets of a 20 x 15 grid in random order (the neighbours' order in the fit
         // is the window's, row by row, in both), wrong cells, duplicates, points off the grid.
-        let mut state = 0x9E37_79B9_7F4A_7C15u64;
-        let mut next = || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            state
-        };
+        let mut next = crate::quant::testing::xorshift(0x9E37_79B9_7F4A_7C15);
         for case in 0..40 {
             let mut ms = Vec::new();
             for y in 0..15 {
@@ -408,7 +402,7 @@ mod tests {
                     if next() % 100 < 60 {
                         let a = [8.0 * x as f32 + 4.0, 8.0 * y as f32 + 4.0];
                         let noise = (next() % 1000) as f32 / 500.0 - 1.0;
-                        let wrong = if next() % 10 == 0 { 24.0 } else { 0.0 };
+                        let wrong = if next().is_multiple_of(10) { 24.0 } else { 0.0 };
                         let b = [
                             0.9 * a[0] + 0.1 * a[1] + 5.0 + noise + wrong,
                             1.1 * a[1] - 3.0,

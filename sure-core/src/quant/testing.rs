@@ -61,6 +61,24 @@ impl XorShift {
     }
 }
 
+/// Knuth's MMIX linear congruential step, its top 24 bits as an f32 in [-1, 1).
+pub fn lcg(seed: &mut u64) -> f32 {
+    *seed = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
+    ((*seed >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+}
+
+/// Marsaglia's 13/7/17 xorshift64 from `state` (nonzero), as a generator of its states.
+pub fn xorshift(mut state: u64) -> impl FnMut() -> u64 {
+    move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        state
+    }
+}
+
 /// `v` rounded to f16, and the f16 values' exact f32 forms.
 pub fn f16_round(v: &[f32]) -> (Vec<half::f16>, Vec<f32>) {
     let h: Vec<half::f16> = v.iter().map(|&x| half::f16::from_f32(x)).collect();

@@ -708,13 +708,7 @@ mod tests {
     /// bit.
     fn streamed_equals_whole(cfg: &Config, w: usize, h: usize, seed: u64) {
         let geo = Geometry::new(cfg, w, h);
-        let mut rng = seed;
-        let mut next = move || {
-            rng ^= rng << 13;
-            rng ^= rng >> 7;
-            rng ^= rng << 17;
-            rng
-        };
+        let mut next = crate::quant::testing::xorshift(seed);
         let mut weights = std::vec::Vec::new();
         let mut biases = std::vec::Vec::new();
         let mut rqs = std::vec::Vec::new();

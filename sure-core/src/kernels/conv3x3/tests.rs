@@ -1,50 +1,8 @@
 use std::prelude::rust_2021::*;
 
+use super::tests_i8::{conv_sums, f64s};
 use super::*;
-
-/// Plain full-image convolution, the textbook formula.
-fn conv_full(
-    x: &[f32],
-    c_in: usize,
-    h: usize,
-    w: usize,
-    stride: usize,
-    wt: &[f32],
-    b: &[f32],
-) -> Vec<f32> {
-    let c_out = b.len();
-    let (ho, wo) = ((h - 1) / stride + 1, (w - 1) / stride + 1);
-    let mut out = vec![0.0; c_out * ho * wo];
-    for co in 0..c_out {
-        for oy in 0..ho {
-            for ox in 0..wo {
-                let mut acc = b[co] as f64;
-                for ci in 0..c_in {
-                    for ky in 0..3 {
-                        for kx in 0..3 {
-                            let iy = (oy * stride + ky) as isize - 1;
-                            let ix = (ox * stride + kx) as isize - 1;
-                            if iy < 0 || ix < 0 || iy >= h as isize || ix >= w as isize {
-                                continue;
-                            }
-                            acc += wt[((co * c_in + ci) * 3 + ky) * 3 + kx] as f64
-                                * x[(ci * h + iy as usize) * w + ix as usize] as f64;
-                        }
-                    }
-                }
-                out[(co * ho + oy) * wo + ox] = (acc as f32).max(0.0);
-            }
-        }
-    }
-    out
-}
-
-fn lcg(seed: &mut u64) -> f32 {
-    *seed = seed
-        .wrapping_mul(6364136223846793005)
-        .wrapping_add(1442695040888963407);
-    ((*seed >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-}
+use crate::quant::testing::lcg;
 
 #[test]
 fn row_kernel_equals_full_conv() {
@@ -59,7 +17,11 @@ fn row_kernel_equals_full_conv() {
         let x: Vec<f32> = (0..c_in * h * w).map(|_| lcg(&mut seed)).collect();
         let wt: Vec<f32> = (0..c_out * c_in * 9).map(|_| lcg(&mut seed)).collect();
         let b: Vec<f32> = (0..c_out).map(|_| lcg(&mut seed)).collect();
-        let want = conv_full(&x, c_in, h, w, stride, &wt, &b);
+        // The textbook sums in f64, rounded to f32, then ReLU.
+        let want: Vec<f32> = conv_sums(&f64s(&x), (c_in, h, w, stride), &f64s(&wt), &f64s(&b))
+            .into_iter()
+            .map(|acc| (acc as f32).max(0.0))
+            .collect();
         let (ho, wo) = ((h - 1) / stride + 1, (w - 1) / stride + 1);
         // Rows in [c][w] layout.
         let rows: Vec<Vec<f32>> = (0..h)

@@ -60,44 +60,61 @@ struct ConvCase {
     rq: Vec<Requant>,
 }
 
-/// `[c][h][w]` textbook convolution in f64 (zero padding), then ReLU.
-#[allow(clippy::too_many_arguments)]
-fn conv_f64(
-    x: &[f64],
-    c_in: usize,
-    h: usize,
-    w: usize,
-    stride: usize,
-    wt: &[f64],
-    b: &[f64],
-    relu: bool,
-) -> Vec<f64> {
-    let c_out = b.len();
+/// The sums `b + W * x` (`[c_out][ho][wo]`, `c_out = b.len()`) of the textbook `[c][h][w]`
+/// 3x3 convolution with zero padding, accumulated in `T` in the order of the loops.
+pub(super) fn conv_sums<T>(
+    x: &[T],
+    (c_in, h, w, stride): (usize, usize, usize, usize),
+    wt: &[T],
+    b: &[T],
+) -> Vec<T>
+where
+    T: Copy + core::ops::AddAssign + core::ops::Mul<Output = T>,
+{
     let (ho, wo) = ((h - 1) / stride + 1, (w - 1) / stride + 1);
-    let mut out = vec![0.0; c_out * ho * wo];
-    for co in 0..c_out {
+    let mut out = Vec::with_capacity(b.len() * ho * wo);
+    for (co, &bias) in b.iter().enumerate() {
         for oy in 0..ho {
             for ox in 0..wo {
-                let mut acc = b[co];
+                let mut acc = bias;
                 for ci in 0..c_in {
                     for ky in 0..3 {
                         for kx in 0..3 {
                             let (iy, ix) = (
-                                (oy * stride + ky) as isize - 1,
-                                (ox * stride + kx) as isize - 1,
+                                (oy * stride + ky).wrapping_sub(1),
+                                (ox * stride + kx).wrapping_sub(1),
                             );
-                            if iy >= 0 && ix >= 0 && (iy as usize) < h && (ix as usize) < w {
+                            if iy < h && ix < w {
                                 acc += wt[((co * c_in + ci) * 3 + ky) * 3 + kx]
-                                    * x[(ci * h + iy as usize) * w + ix as usize];
+                                    * x[(ci * h + iy) * w + ix];
                             }
                         }
                     }
                 }
-                out[(co * ho + oy) * wo + ox] = if relu { acc.max(0.0) } else { acc };
+                out.push(acc);
             }
         }
     }
     out
+}
+
+/// `v` as f64.
+pub(super) fn f64s(v: &[f32]) -> Vec<f64> {
+    v.iter().map(|&x| x as f64).collect()
+}
+
+/// [`conv_sums`] of f32 data in f64, then ReLU when `relu`.
+pub(super) fn conv_f64(
+    x: &[f32],
+    shape: (usize, usize, usize, usize),
+    wt: &[f32],
+    b: &[f32],
+    relu: bool,
+) -> Vec<f64> {
+    let sums = conv_sums(&f64s(x), shape, &f64s(wt), &f64s(b));
+    sums.into_iter()
+        .map(|v| if relu { v.max(0.0) } else { v })
+        .collect()
 }
 
 impl ConvCase {
@@ -254,10 +271,7 @@ impl ConvCase {
         let bq: Vec<i32> = (0..c_out)
             .map(|o| libm::round(b[o] as f64 / (sw[o] as f64 * sx as f64)) as i32)
             .collect();
-        let xd: Vec<f64> = x.iter().map(|&v| v as f64).collect();
-        let wd: Vec<f64> = wt.iter().map(|&v| v as f64).collect();
-        let bd: Vec<f64> = b.iter().map(|&v| v as f64).collect();
-        let yf = conv_f64(&xd, c_in, h, w, stride, &wd, &bd, relu);
+        let yf = conv_f64(&x, (c_in, h, w, stride), &wt, &b, relu);
         let m = yf.iter().fold(0.0f64, |a, &v| a.max(v.abs()));
         let levels = if y_zp != 0 { 255.0 } else { 127.0 };
         let sy = if m > 0.0 { (m / levels) as f32 } else { 1.0 };
@@ -302,33 +316,18 @@ impl ConvCase {
         let got: Vec<i64> = out.iter().map(|&v| v as i64).collect();
         // Plain integer reference: textbook loops in i64, then the i128 requantization.
         let (ho, wo) = self.dims();
-        let (c_in, h, w) = (self.c_in, self.h, self.w);
-        let xi = self.x_int();
-        let mut want = vec![0i64; self.c_out * ho * wo];
-        for co in 0..self.c_out {
-            for oy in 0..ho {
-                for ox in 0..wo {
-                    let mut acc = self.bq[co] as i64;
-                    for ci in 0..c_in {
-                        for ky in 0..3 {
-                            for kx in 0..3 {
-                                let (iy, ix) = (
-                                    (oy * self.stride + ky) as isize - 1,
-                                    (ox * self.stride + kx) as isize - 1,
-                                );
-                                if iy >= 0 && ix >= 0 && (iy as usize) < h && (ix as usize) < w {
-                                    acc += self.wq[((co * c_in + ci) * 3 + ky) * 3 + kx] as i64
-                                        * xi[(ci * h + iy as usize) * w + ix as usize];
-                                }
-                            }
-                        }
-                    }
-                    let lo = if self.relu { self.y_zp as i64 } else { -127 };
-                    let r = requant_exact(acc, self.rq[co], i64::MIN / 4, i64::MAX / 4);
-                    want[(co * ho + oy) * wo + ox] = (r + self.y_zp as i64).clamp(lo, 127);
-                }
-            }
-        }
+        let wq: Vec<i64> = self.wq.iter().map(|&v| v as i64).collect();
+        let bq: Vec<i64> = self.bq.iter().map(|&v| v as i64).collect();
+        let shape = (self.c_in, self.h, self.w, self.stride);
+        let lo = if self.relu { self.y_zp as i64 } else { -127 };
+        let want = conv_sums(&self.x_int(), shape, &wq, &bq)
+            .into_iter()
+            .enumerate()
+            .map(|(k, acc)| {
+                let r = requant_exact(acc, self.rq[k / (ho * wo)], i64::MIN / 4, i64::MAX / 4);
+                (r + self.y_zp as i64).clamp(lo, 127)
+            })
+            .collect();
         (got, want)
     }
 
@@ -338,19 +337,8 @@ impl ConvCase {
             .iter()
             .map(|&v| (v as i32 - self.y_zp) as f64 * self.sy as f64)
             .collect();
-        let xd: Vec<f64> = self.x.iter().map(|&v| v as f64).collect();
-        let wd: Vec<f64> = self.wt.iter().map(|&v| v as f64).collect();
-        let bd: Vec<f64> = self.b.iter().map(|&v| v as f64).collect();
-        let want = conv_f64(
-            &xd,
-            self.c_in,
-            self.h,
-            self.w,
-            self.stride,
-            &wd,
-            &bd,
-            self.relu,
-        );
+        let shape = (self.c_in, self.h, self.w, self.stride);
+        let want = conv_f64(&self.x, shape, &self.wt, &self.b, self.relu);
         // CONV_I8_QUANT_BOUND: 9 c_in taps, each off by |w| s_x / 2 + |x| s_w / 2 + s_w s_x / 4
         // (input and weight rounding; pixels are exact), the bias by s_w s_x / 2, the output
         // by s_y / 2 (+ a little for the Q31 multiplier).

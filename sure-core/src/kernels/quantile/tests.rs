@@ -16,13 +16,7 @@ fn equals_numpy_linear_method() {
 /// zeros and infinities, for every length up to 40 and quantiles across [0, 1].
 #[test]
 fn equals_the_sorted_interpolation_bit_for_bit() {
-    let mut state = 0x9E37_79B9_7F4A_7C15u64;
-    let mut next = move || {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        state
-    };
+    let mut next = crate::quant::testing::xorshift(0x9E37_79B9_7F4A_7C15);
     let pool = [
         -0.0f32,
         0.0,

@@ -1,13 +1,7 @@
 use std::prelude::rust_2021::*;
 
 use super::*;
-
-fn lcg(seed: &mut u64) -> f32 {
-    *seed = seed
-        .wrapping_mul(6364136223846793005)
-        .wrapping_add(1442695040888963407);
-    ((*seed >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-}
+use crate::quant::testing::lcg;
 
 /// The full N x M computation, in f64, as the Python reference writes it.
 fn dense(a: &[f32], b: &[f32], d: usize, scale: f32) -> Vec<Vec<f64>> {
