@@ -26,11 +26,15 @@ fn texture(x: f32, y: f32) -> f32 {
 /// Frame whose pixel (i, j) holds `texture(i + 0.5 - dx, j + 0.5 - dy)`: the content
 /// moved by (+dx, +dy).
 fn render(w: usize, h: usize, dx: f32, dy: f32) -> Vec<u8> {
+    pixels(w, h, |x, y| texture(x - dx, y - dy))
+}
+
+/// The `w x h` frame whose pixel (i, j) is `f(i + 0.5, j + 0.5)` rounded.
+fn pixels(w: usize, h: usize, f: impl Fn(f32, f32) -> f32) -> Vec<u8> {
     let mut v = Vec::with_capacity(w * h);
     for j in 0..h {
         for i in 0..w {
-            let val = texture(i as f32 + 0.5 - dx, j as f32 + 0.5 - dy);
-            v.push(libm::roundf(val) as u8);
+            v.push(libm::roundf(f(i as f32 + 0.5, j as f32 + 0.5)) as u8);
         }
     }
     v
@@ -253,14 +257,8 @@ fn fused_gradient_equals_the_reference() {
                 sample_window(&fa, pa[0] - 0.5 - rt, pa[1] - 0.5 - rt, nt, &mut t);
                 let n = nw * nw;
                 let (mut tw, mut gx, mut gy) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
-                for j in 0..nw {
-                    for i in 0..nw {
-                        let c = (j + 1) * nt + (i + 1);
-                        tw[j * nw + i] = t[c];
-                        gx[j * nw + i] = 0.5 * (t[c + 1] - t[c - 1]);
-                        gy[j * nw + i] = 0.5 * (t[c + nt] - t[c - nt]);
-                    }
-                }
+                // (template_moments_equal_the_plain_sums checks these against the plain form.)
+                template_gradient(&t, nt, nw, np, &mut tw, &mut gx, &mut gy);
                 let (tm, ts) = mean_std(&tw);
                 let tpl = Template::new(&tw, &gx, &gy, nw, np, tm, ts);
                 for gain_bias in [false, true] {
@@ -524,16 +522,12 @@ fn render_warped(
         [s[1][1] / det, -s[0][1] / det],
         [-s[1][0] / det, s[0][0] / det],
     ];
-    let mut v = Vec::with_capacity(w * h);
-    for j in 0..h {
-        for i in 0..w {
-            let (qx, qy) = (i as f32 + 0.5 - cx - t[0], j as f32 + 0.5 - cy - t[1]);
-            let x = cx + inv[0][0] * qx + inv[0][1] * qy;
-            let y = cy + inv[1][0] * qx + inv[1][1] * qy;
-            v.push(libm::roundf((gain * rich(x, y) + bias).clamp(0.0, 255.0)) as u8);
-        }
-    }
-    v
+    pixels(w, h, |px, py| {
+        let (qx, qy) = (px - cx - t[0], py - cy - t[1]);
+        let x = cx + inv[0][0] * qx + inv[0][1] * qy;
+        let y = cy + inv[1][0] * qx + inv[1][1] * qy;
+        (gain * rich(x, y) + bias).clamp(0.0, 255.0)
+    })
 }
 
 /// Mean end-point error of refining guesses `truth + off` on a grid of A points.
@@ -758,24 +752,23 @@ fn a_budget_refines_the_most_confident_and_skips_the_rest() {
         .collect();
     let mut all = ms.clone();
     let full = refine_matches(&fa, &fb, &mut all, &RefineParams::default()).unwrap();
+    let budget = |max_matches| RefineParams {
+        max_matches,
+        ..RefineParams::default()
+    };
     assert_eq!(full.skipped, 0);
     // A budget of 0 or of at least the count is no budget: the same bits.
     for k in [0, 12, 13, 1000] {
         let mut same = ms.clone();
-        let p = RefineParams {
-            max_matches: k,
-            ..RefineParams::default()
-        };
-        assert_eq!(refine_matches(&fa, &fb, &mut same, &p).unwrap(), full);
+        assert_eq!(
+            refine_matches(&fa, &fb, &mut same, &budget(k)).unwrap(),
+            full
+        );
         assert_eq!(same, all, "max_matches {k}");
     }
     for k in [1u32, 3, 4, 5, 6, 11] {
         let mut some = ms.clone();
-        let p = RefineParams {
-            max_matches: k,
-            ..RefineParams::default()
-        };
-        let st = refine_matches(&fa, &fb, &mut some, &p).unwrap();
+        let st = refine_matches(&fa, &fb, &mut some, &budget(k)).unwrap();
         assert_eq!(st.skipped, 12 - k as usize, "k {k}: {st:?}");
         // Which ones: by confidence, the ties in input order.
         let mut order: Vec<usize> = (0..12).collect();
@@ -795,11 +788,7 @@ fn a_budget_refines_the_most_confident_and_skips_the_rest() {
     }
     // The pipelines drop the skipped ones, the rest in order.
     let mut some = ms.clone();
-    let p = RefineParams {
-        max_matches: 5,
-        ..RefineParams::default()
-    };
-    refine_matches(&fa, &fb, &mut some, &p).unwrap();
+    refine_matches(&fa, &fb, &mut some, &budget(5)).unwrap();
     let want: Vec<Match> = some
         .iter()
         .filter(|m| m.refine != Refinement::SKIPPED)

@@ -75,7 +75,6 @@ pub(super) fn run<F: FnMut(&mut DualSoftmaxScratch<'_>)>(
 }
 
 #[test]
-#[allow(clippy::needless_range_loop)]
 fn streaming_equals_dense_matrix() {
     let mut seed = 3;
     for &(n, m, d, scale) in &[
@@ -96,32 +95,19 @@ fn streaming_equals_dense_matrix() {
             })
         });
         assert!(max_err < 1e-6, "{n}x{m}: {max_err}");
+        // The first maximum of each row and column of P, and where it is.
+        let best = |v: &mut dyn Iterator<Item = f64>| {
+            v.enumerate()
+                .fold((0, f64::MIN), |b, (k, x)| if x > b.1 { (k, x) } else { b })
+        };
         for i in 0..n {
-            let best = want[i].iter().cloned().fold(f64::MIN, f64::max);
-            assert!((row_best[i] as f64 - best).abs() < 1e-6);
-        }
-        for j in 0..m {
-            let best = (0..n).map(|i| want[i][j]).fold(f64::MIN, f64::max);
-            assert!((col_best[j] as f64 - best).abs() < 1e-6);
-        }
-        for i in 0..n {
-            let (mut bj, mut bv) = (0, f64::MIN);
-            for j in 0..m {
-                if want[i][j] > bv {
-                    bv = want[i][j];
-                    bj = j;
-                }
-            }
+            let (bj, bv) = best(&mut (0..m).map(|j| want[i][j]));
+            assert!((row_best[i] as f64 - bv).abs() < 1e-6);
             assert_eq!(row_arg[i] as usize, bj);
         }
         for j in 0..m {
-            let (mut bi, mut bv) = (0, f64::MIN);
-            for i in 0..n {
-                if want[i][j] > bv {
-                    bv = want[i][j];
-                    bi = i;
-                }
-            }
+            let (bi, bv) = best(&mut (0..n).map(|i| want[i][j]));
+            assert!((col_best[j] as f64 - bv).abs() < 1e-6);
             assert_eq!(col_arg[j] as usize, bi);
         }
     }
