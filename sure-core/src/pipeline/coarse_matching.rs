@@ -132,41 +132,20 @@ impl CoarseMatching {
             &mut s,
             trace_rows,
             |i, srow, prow| {
-                tr.tensor(
-                    "sim",
-                    TraceData::MatRow {
-                        n,
-                        m: n,
-                        i,
-                        data: srow,
-                    },
-                );
-                tr.tensor(
-                    "conf",
-                    TraceData::MatRow {
-                        n,
-                        m: n,
-                        i,
-                        data: prow,
-                    },
-                );
+                for (name, data) in [("sim", srow), ("conf", prow)] {
+                    tr.tensor(name, TraceData::MatRow { n, m: n, i, data });
+                }
             },
         );
         if trace_rows {
             // The golden statistics: log-sum-exp of S per row and column, max/argmax of P.
-            for (lse, (&mx, &sm)) in s
-                .s_row
-                .iter_mut()
-                .zip(s.row_max.iter().zip(s.row_sum.iter()))
-            {
-                *lse = mx + math::ln(sm);
-            }
-            for (lse, (&mx, &sm)) in s
-                .p_row
-                .iter_mut()
-                .zip(s.col_max.iter().zip(s.col_sum.iter()))
-            {
-                *lse = mx + math::ln(sm);
+            for (lse, max, sum) in [
+                (&mut *s.s_row, &*s.row_max, &*s.row_sum),
+                (&mut *s.p_row, &*s.col_max, &*s.col_sum),
+            ] {
+                for (l, (&mx, &sm)) in lse.iter_mut().zip(max.iter().zip(sum)) {
+                    *l = mx + math::ln(sm);
+                }
             }
             tr.tensor("sim_row_lse", TraceData::Vector { data: s.s_row });
             tr.tensor("sim_col_lse", TraceData::Vector { data: s.p_row });

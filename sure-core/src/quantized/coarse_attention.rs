@@ -38,7 +38,7 @@ use crate::kernels::pool::{
 use crate::kernels::softmax::{softmax_f32, softmax_i32_q15};
 use crate::math::{self, ExpTable};
 use crate::pipeline::trace::Trace;
-use crate::quant::{sat_i8, NarrowRequant, Requant, PROB_SCALE};
+use crate::quant::{sat_i8, NarrowRequant, Requant};
 use crate::quantized::sites::x_site;
 use crate::quantized::{FloatWeight, QWeight, Resolver, Site};
 
@@ -872,9 +872,6 @@ fn project_tokens(
         p.linear_rq(x, q.w, None, q.rq, false, o, acc);
     }
 }
-
-/// The attention probabilities' scale (re-exported for the quantizer).
-pub const ATTENTION_PROB_SCALE: f32 = PROB_SCALE;
 
 /// `sum_j p_j v_j[at..at + DH]` over the keys (rows of `d` in `values`), the `DH` sums in
 /// registers.

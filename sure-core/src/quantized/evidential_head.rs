@@ -193,28 +193,16 @@ impl<'w, W: FloatWeight> FloatHead<'w, W> {
             let [x, y] = nig;
             store(rec, [(x.psi, x.u_a, x.u_e), (y.psi, y.u_a, y.u_e)]);
             if tr.wants_tensors() {
-                for (name, pair) in [
-                    ("psi", [x.psi, y.psi]),
-                    ("eta", [x.eta, y.eta]),
-                    ("kappa", [x.kappa, y.kappa]),
-                    ("rho", [x.rho, y.rho]),
+                for (name, data) in [
+                    ("psi", &[x.psi, y.psi][..]),
+                    ("eta", &[x.eta, y.eta][..]),
+                    ("kappa", &[x.kappa, y.kappa][..]),
+                    ("rho", &[x.rho, y.rho][..]),
+                    ("u_a", &[rec.u_a][..]),
+                    ("u_e", &[rec.u_e][..]),
                 ] {
-                    tr.tensor(name, TraceData::MatchRow { k, data: &pair });
+                    tr.tensor(name, TraceData::MatchRow { k, data });
                 }
-                tr.tensor(
-                    "u_a",
-                    TraceData::MatchRow {
-                        k,
-                        data: &[rec.u_a],
-                    },
-                );
-                tr.tensor(
-                    "u_e",
-                    TraceData::MatchRow {
-                        k,
-                        data: &[rec.u_e],
-                    },
-                );
             }
         }
     }

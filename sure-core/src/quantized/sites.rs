@@ -101,17 +101,9 @@ impl Site {
         let k = index - nb - 2;
         if k < PER_LAYER * nl {
             let (l, s) = (k / PER_LAYER, k % PER_LAYER);
-            return Some(match s {
-                0 => Site::Q0(l),
-                1 => Site::Kv0(l),
-                2 => Site::Q(l),
-                3 => Site::K(l),
-                4 => Site::V(l),
-                5 => Site::O(l),
-                6 => Site::Cat(l),
-                7 => Site::Hidden(l),
-                _ => Site::Out(l),
-            });
+            use Site::*;
+            const LAYER: [fn(usize) -> Site; PER_LAYER] = [Q0, Kv0, Q, K, V, O, Cat, Hidden, Out];
+            return Some(LAYER[s](l));
         }
         let a = k - PER_LAYER * nl;
         (a < 2).then_some(Site::HeadHidden(a))
@@ -210,71 +202,36 @@ pub fn role(cfg: &Config, key: TensorKey) -> WeightRole {
     let block_index = |s: usize, b: usize| cfg.blocks[..s].iter().sum::<usize>() + b;
     let req =
         |input: Option<Site>, out: Site, relu: bool| WeightRole::Requantized { input, out, relu };
+    let stage_end = |s: usize| Some(Site::Block(stage_end_block(cfg, s)));
+    let island = |input: Site| WeightRole::Island { input };
+    let bias = |weight: TensorKind| WeightRole::Bias { weight };
     match key.kind {
         BackboneWeight => {
             let idx = block_index(i, j);
             req(idx.checked_sub(1).map(Site::Block), Site::Block(idx), true)
         }
-        Proj2Weight => req(
-            Some(Site::Block(stage_end_block(cfg, 1))),
-            Site::FusionCat,
-            false,
-        ),
-        Proj4Weight => req(
-            Some(Site::Block(stage_end_block(cfg, 2))),
-            Site::FusionCat,
-            false,
-        ),
-        Proj8Weight => req(
-            Some(Site::Block(stage_end_block(cfg, 3))),
-            Site::FusionCat,
-            false,
-        ),
+        Proj2Weight => req(stage_end(1), Site::FusionCat, false),
+        Proj4Weight => req(stage_end(2), Site::FusionCat, false),
+        Proj8Weight => req(stage_end(3), Site::FusionCat, false),
         FusionMergeWeight => req(Some(Site::FusionCat), Site::Fine, true),
-        ResidualWeight => req(
-            Some(Site::Block(stage_end_block(cfg, 1))),
-            Site::Fine,
-            false,
-        ),
-        Aggregate => WeightRole::Island {
-            input: x_site(cfg, i),
-        },
+        ResidualWeight => req(stage_end(1), Site::Fine, false),
+        Aggregate => island(x_site(cfg, i)),
         QProj => req(Some(Site::Q0(i)), Site::Q(i), false),
         KProj => req(Some(Site::Kv0(i)), Site::K(i), false),
         VProj => req(Some(Site::Kv0(i)), Site::V(i), false),
         Merge => req(Some(Site::O(i)), Site::Cat(i), false),
         Mlp0 => req(Some(Site::Cat(i)), Site::Hidden(i), false),
-        Mlp2 => WeightRole::Island {
-            input: Site::Hidden(i),
-        },
+        Mlp2 => island(Site::Hidden(i)),
         Head0Weight => req(Some(Site::Fine), Site::HeadHidden(i), true),
-        Head1Weight => WeightRole::Island {
-            input: Site::HeadHidden(i),
-        },
-        BackboneBias => WeightRole::Bias {
-            weight: BackboneWeight,
-        },
-        Proj2Bias => WeightRole::Bias {
-            weight: Proj2Weight,
-        },
-        Proj4Bias => WeightRole::Bias {
-            weight: Proj4Weight,
-        },
-        Proj8Bias => WeightRole::Bias {
-            weight: Proj8Weight,
-        },
-        FusionMergeBias => WeightRole::Bias {
-            weight: FusionMergeWeight,
-        },
-        ResidualBias => WeightRole::Bias {
-            weight: ResidualWeight,
-        },
-        Head0Bias => WeightRole::Bias {
-            weight: Head0Weight,
-        },
-        Head1Bias => WeightRole::Bias {
-            weight: Head1Weight,
-        },
+        Head1Weight => island(Site::HeadHidden(i)),
+        BackboneBias => bias(BackboneWeight),
+        Proj2Bias => bias(Proj2Weight),
+        Proj4Bias => bias(Proj4Weight),
+        Proj8Bias => bias(Proj8Weight),
+        FusionMergeBias => bias(FusionMergeWeight),
+        ResidualBias => bias(ResidualWeight),
+        Head0Bias => bias(Head0Weight),
+        Head1Bias => bias(Head1Weight),
         Norm1Weight | Norm1Bias | Norm2Weight | Norm2Bias => WeightRole::Float,
     }
 }

@@ -147,11 +147,13 @@ impl Default for RefineParams {
 }
 
 /// What happened to one match.
+/// The discriminants are [`Refinement`]'s codes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[repr(u32)]
 pub enum Outcome {
     /// `b` moved to the refined position.
-    Refined,
+    Refined = 1,
     /// The A patch has no texture: `b` kept.
     Flat,
     /// A window around the network's points leaves its frame: `b` kept.
@@ -175,52 +177,34 @@ impl Refinement {
     /// The refinement did not run: the network's point and uncertainties.
     pub const NOT_RUN: Refinement = Refinement(0);
     /// [`Outcome::Refined`].
-    pub const REFINED: Refinement = Refinement(1);
+    pub const REFINED: Refinement = Refinement(Outcome::Refined as u32);
     /// [`Outcome::Flat`].
-    pub const FLAT: Refinement = Refinement(2);
+    pub const FLAT: Refinement = Refinement(Outcome::Flat as u32);
     /// [`Outcome::Outside`].
-    pub const OUTSIDE: Refinement = Refinement(3);
+    pub const OUTSIDE: Refinement = Refinement(Outcome::Outside as u32);
     /// [`Outcome::Diverged`].
-    pub const DIVERGED: Refinement = Refinement(4);
+    pub const DIVERGED: Refinement = Refinement(Outcome::Diverged as u32);
     /// [`Outcome::Skipped`].
-    pub const SKIPPED: Refinement = Refinement(5);
+    pub const SKIPPED: Refinement = Refinement(Outcome::Skipped as u32);
 
     /// The outcome, `None` for [`Refinement::NOT_RUN`] and unknown codes.
     pub fn outcome(self) -> Option<Outcome> {
-        match self {
-            Refinement::REFINED => Some(Outcome::Refined),
-            Refinement::FLAT => Some(Outcome::Flat),
-            Refinement::OUTSIDE => Some(Outcome::Outside),
-            Refinement::DIVERGED => Some(Outcome::Diverged),
-            Refinement::SKIPPED => Some(Outcome::Skipped),
-            _ => None,
-        }
+        use Outcome::*;
+        let by_code = [Refined, Flat, Outside, Diverged, Skipped];
+        by_code.into_iter().find(|&o| o as u32 == self.0)
     }
 
     /// A short name: `none`, `refined`, `flat`, `border`, `diverged`, `skipped` (`unknown`
     /// otherwise).
     pub fn name(self) -> &'static str {
-        match self {
-            Refinement::NOT_RUN => "none",
-            Refinement::REFINED => "refined",
-            Refinement::FLAT => "flat",
-            Refinement::OUTSIDE => "border",
-            Refinement::DIVERGED => "diverged",
-            Refinement::SKIPPED => "skipped",
-            _ => "unknown",
-        }
+        let names = ["none", "refined", "flat", "border", "diverged", "skipped"];
+        names.get(self.0 as usize).copied().unwrap_or("unknown")
     }
 }
 
 impl From<Outcome> for Refinement {
     fn from(o: Outcome) -> Self {
-        match o {
-            Outcome::Refined => Refinement::REFINED,
-            Outcome::Flat => Refinement::FLAT,
-            Outcome::Outside => Refinement::OUTSIDE,
-            Outcome::Diverged => Refinement::DIVERGED,
-            Outcome::Skipped => Refinement::SKIPPED,
-        }
+        Refinement(o as u32)
     }
 }
 
