@@ -151,22 +151,7 @@ enum Rows<'r, T> {
 /// Elements of the streamed backbone's rings: three input rows `[c_in][w_in]` of every block
 /// but the first (the arena plan's `rings` region, in activations).
 pub const fn ring_elems(cfg: &Config, width: usize) -> usize {
-    let (mut total, mut w, mut first) = (0, width, true);
-    let mut s = 0;
-    while s < N_STAGES {
-        let mut b = 0;
-        while b < cfg.blocks[s] {
-            let (c_in, _, stride) = cfg.block_io(s, b);
-            if !first {
-                total += 3 * c_in * w;
-            }
-            first = false;
-            w = (w - 1) / stride + 1;
-            b += 1;
-        }
-        s += 1;
-    }
-    total
+    backbone_sizes(cfg, width).0
 }
 
 /// Bytes of the int8 backbone's conv scratch (a whole number of words): the largest block's,
@@ -174,7 +159,12 @@ pub const fn ring_elems(cfg: &Config, width: usize) -> usize {
 /// im2col patch row `9 c_in w_out` (`kernels::conv3x3::im2col_len`) of another, for the
 /// first block with its three input rows as int8.
 pub const fn conv_scratch_bytes(cfg: &Config, width: usize) -> usize {
-    let (mut most, mut w, mut first) = (0, width, true);
+    backbone_sizes(cfg, width).1
+}
+
+/// [`ring_elems`] and [`conv_scratch_bytes`], from one walk over the blocks.
+const fn backbone_sizes(cfg: &Config, width: usize) -> (usize, usize) {
+    let (mut rings, mut most, mut w, mut first) = (0, 0, width, true);
     let mut s = 0;
     while s < N_STAGES {
         let mut b = 0;
@@ -183,6 +173,7 @@ pub const fn conv_scratch_bytes(cfg: &Config, width: usize) -> usize {
             let n = if first {
                 first_scratch_bytes(c_in, w, stride)
             } else {
+                rings += 3 * c_in * w;
                 block_scratch_bytes(c_in, c_out, w, stride)
             };
             if n > most {
@@ -194,7 +185,7 @@ pub const fn conv_scratch_bytes(cfg: &Config, width: usize) -> usize {
         }
         s += 1;
     }
-    most
+    (rings, most)
 }
 
 /// The three input rows `c - 1, c, c + 1` (`c = y * stride`) of output row `y` of block `b`
@@ -441,7 +432,7 @@ impl<'w, W: FloatWeight> FloatBackbone<'w, W> {
                 };
                 tr.tensor(nm.as_str(), data);
             }
-            float_tap(geo, b, y, row, feat8, p2, p4);
+            stage_tap(geo, b, y, row, feat8, p2, p4, avg_pool_accumulate_row_f32);
         };
         drive(geo, frame, rings, last, conv, tap)?;
         scale_pools(p2, p4);
@@ -449,35 +440,28 @@ impl<'w, W: FloatWeight> FloatBackbone<'w, W> {
     }
 }
 
-/// The float backbone's tap: pooling sums into `p2`, `p4`, tokens into `feat8`.
-fn float_tap(
+/// The tap of the whole-frame pooling (the float backbone's; the int8 one pools band by band):
+/// the end of stage 1 (2) summed into `p2` (`p4`) by `pool` over 4 (2) columns and rows, stage
+/// 3's rows as tokens into `feat8`.
+#[allow(clippy::too_many_arguments)]
+fn stage_tap<T: Copy, A>(
     geo: &Geometry,
     b: &BlockGeom,
     y: usize,
-    row: &[f32],
-    feat8: &mut [f32],
-    p2: &mut [f32],
-    p4: &mut [f32],
+    row: &[T],
+    feat8: &mut [T],
+    p2: &mut [A],
+    p4: &mut [A],
+    pool: impl Fn(&[T], usize, usize, usize, &mut [A]),
 ) {
     let w = b.w_out();
-    match b.ends_stage {
-        Some(1) => avg_pool_accumulate_row_f32(
-            row,
-            geo.c2,
-            w,
-            4,
-            &mut p2[(y / 4) * (w / 4) * geo.c2..][..(w / 4) * geo.c2],
-        ),
-        Some(2) => avg_pool_accumulate_row_f32(
-            row,
-            geo.c4,
-            w,
-            2,
-            &mut p4[(y / 2) * (w / 2) * geo.c4..][..(w / 2) * geo.c4],
-        ),
-        Some(3) => tokens(row, geo.d, w, y, feat8),
-        _ => {}
-    }
+    let (c, f, p) = match b.ends_stage {
+        Some(1) => (geo.c2, 4, p2),
+        Some(2) => (geo.c4, 2, p4),
+        Some(3) => return tokens(row, geo.d, w, y, feat8),
+        _ => return,
+    };
+    pool(row, c, w, f, &mut p[(y / f) * (w / f) * c..][..(w / f) * c]);
 }
 
 /// The pooling sums to means.
@@ -795,25 +779,16 @@ mod tests {
             |l, y, o| {
                 rows_w.push((l, y, o.to_vec()));
                 let b = &geo.blocks[l];
-                let wo = b.w_out();
-                match b.ends_stage {
-                    Some(1) => avg_pool_accumulate_row_i8(
-                        o,
-                        c2,
-                        wo,
-                        4,
-                        &mut s2[(y / 4) * (wo / 4) * c2..][..(wo / 4) * c2],
-                    ),
-                    Some(2) => avg_pool_accumulate_row_i8(
-                        o,
-                        c4,
-                        wo,
-                        2,
-                        &mut s4[(y / 2) * (wo / 2) * c4..][..(wo / 2) * c4],
-                    ),
-                    Some(3) => tokens(o, d, wo, y, &mut feat8_w),
-                    _ => {}
-                }
+                stage_tap(
+                    &geo,
+                    b,
+                    y,
+                    o,
+                    &mut feat8_w,
+                    &mut s2,
+                    &mut s4,
+                    avg_pool_accumulate_row_i8,
+                );
             },
         );
         rows_s.sort_by_key(|(l, y, _)| (*l, *y));
