@@ -175,14 +175,6 @@ pub fn carve_regions<'b, const N: usize>(
     }))
 }
 
-/// Viewing aligned blob bytes as f32 (`bytemuck`'s checked cast: alignment and length).
-pub mod cast {
-    /// `bytes` as f32 if it is 4-byte aligned and a multiple of 4 bytes long.
-    pub fn f32_slice(bytes: &[u8]) -> Option<&[f32]> {
-        bytemuck::try_cast_slice(bytes).ok()
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

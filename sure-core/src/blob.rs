@@ -8,7 +8,6 @@
 
 use core::fmt;
 
-use crate::arena::cast;
 use crate::config::{
     AttentionMode, BinLayout, Config, FineInput, HeadAct, InputMode, LayerType, MatchMode,
     MAX_BINS, MAX_BLOCKS_PER_STAGE, MAX_LAYERS, N_STAGES,
@@ -97,13 +96,18 @@ impl<'a> Tensor<'a> {
             .product()
     }
 
+    /// The data as `T` if the tensor's dtype is `dtype` and the data are aligned for `T` and a
+    /// whole number of them (`bytemuck`'s checked cast).
+    pub fn view<T: bytemuck::Pod>(&self, dtype: DType) -> Option<&'a [T]> {
+        if self.dtype != dtype {
+            return None;
+        }
+        bytemuck::try_cast_slice(self.data).ok()
+    }
+
     /// The data as f32, if this is an f32 tensor.
     pub fn as_f32(&self) -> Option<&'a [f32]> {
-        if self.dtype == DType::F32 {
-            cast::f32_slice(self.data)
-        } else {
-            None
-        }
+        self.view(DType::F32)
     }
 }
 
@@ -565,9 +569,14 @@ impl<'a> Model<'a> {
         self.tensor(key.name().as_str())
     }
 
+    /// The required tensor `key`, or `MissingTensor`.
+    pub fn require(&self, key: TensorKey) -> Result<Tensor<'a>, BlobError> {
+        self.get(key).ok_or(BlobError::MissingTensor { key })
+    }
+
     /// The required tensor `key` as f32 (the error names the tensor).
     pub fn f32(&self, key: TensorKey) -> Result<&'a [f32], crate::Error> {
-        let t = self.get(key).ok_or(BlobError::MissingTensor { key })?;
+        let t = self.require(key)?;
         t.as_f32().ok_or(crate::Error::WeightDtype { key })
     }
 
@@ -594,7 +603,7 @@ impl<'a> Model<'a> {
 
     fn check_required(&self) -> Result<(), BlobError> {
         for_each_required(&self.config, |key| {
-            let t = self.get(key).ok_or(BlobError::MissingTensor { key })?;
+            let t = self.require(key)?;
             let expected = expected_shape(&self.config, key);
             if t.shape != expected {
                 return Err(BlobError::WrongShape {

@@ -38,7 +38,6 @@ use crate::config::Config;
 use crate::error::Error;
 use crate::pipeline::coarse_matching::CoarseMatch;
 use crate::pipeline::Match;
-use crate::quant::Requant;
 use crate::quantized::backbone::{conv_scratch_bytes, ring_elems};
 
 /// Bytes of one coarse record ([`CoarseMatch`]: two u32 cells and five f32).
@@ -296,43 +295,6 @@ pub const fn quant_arena_bytes(cfg: &Config, width: usize, height: usize, int8: 
     match QuantPlan::new(cfg, width, height, if int8 { 1 } else { 4 }) {
         Ok(p) => p.bytes(),
         Err(_) => 0,
-    }
-}
-
-/// Typed views of blob bytes (`bytemuck`'s checked casts: alignment and length; every type
-/// here is plain old data). The arena's views are [`crate::arena::Region`]'s.
-pub mod cast {
-    use super::Requant;
-    use half::f16;
-
-    /// `bytes` as int8.
-    pub fn i8_slice(bytes: &[u8]) -> &[i8] {
-        bytemuck::cast_slice(bytes)
-    }
-
-    /// `bytes` as i32 if 4-byte aligned and a multiple of 4 long.
-    pub fn i32_slice(bytes: &[u8]) -> Option<&[i32]> {
-        bytemuck::try_cast_slice(bytes).ok()
-    }
-
-    /// `bytes` as f16 if 2-byte aligned and of even length.
-    pub fn f16_slice(bytes: &[u8]) -> Option<&[f16]> {
-        bytemuck::try_cast_slice(bytes).ok()
-    }
-
-    /// `bytes` as requantization pairs, if 4-byte aligned, a multiple of 8 long and every
-    /// pair is valid ([`Requant::from_words`]).
-    pub fn requant_slice(bytes: &[u8]) -> Option<&[Requant]> {
-        let words = i32_slice(bytes)?;
-        let valid = words.len() % 2 == 0
-            && words
-                .chunks_exact(2)
-                .all(|w| Requant::from_words([w[0], w[1]]).is_some());
-        if valid {
-            bytemuck::try_cast_slice(bytes).ok()
-        } else {
-            None
-        }
     }
 }
 

@@ -39,7 +39,7 @@ use half::f16;
 use crate::arena::carve_regions;
 use crate::blob::{DType, Model, TensorKey, TensorKind};
 use crate::config::{FineInput, HeadAct, InputMode, MatchMode};
-use crate::error::{BlobError, Error};
+use crate::error::Error;
 pub use crate::pipeline::trace::{Stage, Trace};
 use crate::pipeline::{filter::filter, CoarseThreshold, Frame, Match};
 pub use arena::{quant_arena_bytes, QuantPlan};
@@ -66,7 +66,7 @@ impl Precision {
     /// The precision of `model` (the dtype of its first backbone weight).
     pub fn of(model: &Model<'_>) -> Result<Precision, Error> {
         let key = TensorKey::new(TensorKind::BackboneWeight, 0, 0);
-        let t = model.get(key).ok_or(BlobError::MissingTensor { key })?;
+        let t = model.require(key)?;
         match t.dtype {
             DType::F32 => Ok(Precision::F32),
             DType::F16 => Ok(Precision::F16),

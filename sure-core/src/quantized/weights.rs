@@ -6,11 +6,10 @@
 use half::f16;
 
 use crate::blob::{DType, Model, Tensor, TensorKey};
-use crate::error::{BlobError, Error};
+use crate::error::Error;
 use crate::kernels;
 use crate::quant::Requant;
 
-use super::arena::cast;
 use super::sites::{self, Site};
 
 /// A weight element type of the float paths (f32 or f16): the float kernels take it
@@ -28,12 +27,21 @@ impl FloatWeight for f32 {
 
 impl FloatWeight for f16 {
     fn view<'a>(t: &Tensor<'a>) -> Option<&'a [f16]> {
-        if t.dtype == DType::F16 {
-            cast::f16_slice(t.data)
-        } else {
-            None
-        }
+        t.view(DType::F16)
     }
+}
+
+/// The tensor as requantization pairs, if it is i32 data of whole pairs and every pair is valid
+/// ([`Requant::from_words`]).
+fn requants<'a>(t: &Tensor<'a>) -> Option<&'a [Requant]> {
+    let words: &[i32] = t.view(DType::I32)?;
+    let valid = words.len().is_multiple_of(2)
+        && words
+            .chunks_exact(2)
+            .all(|w| Requant::from_words([w[0], w[1]]).is_some());
+    valid
+        .then(|| bytemuck::try_cast_slice(t.data).ok())
+        .flatten()
 }
 
 /// Resolves tensors of an int8 or float blob (every accessor names what is wrong).
@@ -68,11 +76,7 @@ const BAD_QUANT: Error = Error::Unsupported {
 
 impl<'m> Resolver<'_, 'm> {
     pub fn float<W: FloatWeight>(&self, key: TensorKey) -> Result<&'m [W], Error> {
-        let t = self
-            .model
-            .get(key)
-            .ok_or(BlobError::MissingTensor { key })?;
-        W::view(&t).ok_or(Error::WeightDtype { key })
+        W::view(&self.model.require(key)?).ok_or(Error::WeightDtype { key })
     }
 
     fn aux(&self, key: TensorKey, suffix: &str) -> Result<Tensor<'m>, Error> {
@@ -83,13 +87,9 @@ impl<'m> Resolver<'_, 'm> {
 
     /// Rows of `quant` tensors must be `c_out` long.
     fn rq(&self, key: TensorKey, suffix: &str, c_out: usize) -> Result<&'m [Requant], Error> {
-        let t = self.aux(key, suffix)?;
-        let r = if t.dtype == DType::I32 {
-            cast::requant_slice(t.data)
-        } else {
-            None
-        };
-        r.filter(|r| r.len() == c_out).ok_or(BAD_QUANT)
+        requants(&self.aux(key, suffix)?)
+            .filter(|r| r.len() == c_out)
+            .ok_or(BAD_QUANT)
     }
 
     /// The int8 weight `key` (and its bias `bias`, if any); `rq`/`rqn`: which requantizations
@@ -101,27 +101,16 @@ impl<'m> Resolver<'_, 'm> {
         rq: bool,
         rqn: bool,
     ) -> Result<QWeight<'m>, Error> {
-        let t = self
-            .model
-            .get(key)
-            .ok_or(BlobError::MissingTensor { key })?;
-        if t.dtype != DType::I8 {
-            return Err(Error::WeightDtype { key });
-        }
+        let t = self.model.require(key)?;
+        let w = t.view(DType::I8).ok_or(Error::WeightDtype { key })?;
         let c_out = t.shape[0] as usize;
         let b = match bias {
-            Some(bk) => {
-                let bt = self
-                    .model
-                    .get(bk)
-                    .ok_or(BlobError::MissingTensor { key: bk })?;
-                let v = if bt.dtype == DType::I32 {
-                    cast::i32_slice(bt.data)
-                } else {
-                    None
-                };
-                Some(v.ok_or(Error::WeightDtype { key: bk })?)
-            }
+            Some(bk) => Some(
+                self.model
+                    .require(bk)?
+                    .view(DType::I32)
+                    .ok_or(Error::WeightDtype { key: bk })?,
+            ),
             None => None,
         };
         let ws = self.aux(key, "wscale")?;
@@ -130,7 +119,7 @@ impl<'m> Resolver<'_, 'm> {
             .filter(|s| s.len() == c_out && s.iter().all(|v| v.is_finite() && *v > 0.0))
             .ok_or(BAD_QUANT)?;
         Ok(QWeight {
-            w: cast::i8_slice(t.data),
+            w,
             b,
             wscale,
             rq: if rq { self.rq(key, "rq", c_out)? } else { &[] },
@@ -155,11 +144,6 @@ impl<'m> Resolver<'_, 'm> {
     pub fn layer_rq(&self) -> Result<&'m [Requant], Error> {
         let n = self.model.config().n_layers;
         let t = self.model.tensor(sites::LAYER_RQ).ok_or(BAD_QUANT)?;
-        let r = if t.dtype == DType::I32 {
-            cast::requant_slice(t.data)
-        } else {
-            None
-        };
-        r.filter(|r| r.len() == 2 * n).ok_or(BAD_QUANT)
+        requants(&t).filter(|r| r.len() == 2 * n).ok_or(BAD_QUANT)
     }
 }
