@@ -30,23 +30,8 @@ pub fn filter(
         needed: n,
         got: coarse.len(),
     })?;
-    if sort_tmp.len() < n {
-        return Err(Error::BufferTooSmall {
-            needed: n,
-            got: sort_tmp.len(),
-        });
-    }
+    let (ta, te) = finite_quantiles(coarse, [|r| r.u_a, |r| r.u_e], [qa, qe], sort_tmp)?;
     let finite = |r: &CoarseMatch| r.u_a.is_finite() && r.u_e.is_finite();
-    let threshold = |get: fn(&CoarseMatch) -> f32, q: f64, tmp: &mut [f32]| {
-        let mut m = 0;
-        for r in coarse.iter().filter(|r| finite(r)) {
-            tmp[m] = get(r);
-            m += 1;
-        }
-        quantile_linear_f64(&tmp[..m], q).unwrap_or(f64::INFINITY)
-    };
-    let ta = threshold(|r| r.u_a, qa, sort_tmp);
-    let te = threshold(|r| r.u_e, qe, sort_tmp);
     let mut kept = 0;
     for (k, r) in coarse.iter().enumerate() {
         let (i, j) = (r.i as usize, r.j as usize);
@@ -100,24 +85,38 @@ pub fn thresholds(
     qe: f64,
     scratch: &mut [f32],
 ) -> Result<(f64, f64), Error> {
-    if scratch.len() < matches.len() {
+    let uncertainty: [fn(&Match) -> f32; 2] = [|m| m.aleatoric, |m| m.epistemic];
+    finite_quantiles(matches, uncertainty, [qa, qe], scratch)
+}
+
+/// `(quantile(get[0], q[0]), quantile(get[1], q[1]))` over the items whose two values are
+/// finite (infinite when there are none), each through a copy in `tmp`, which must hold
+/// `items.len()` values (`BufferTooSmall` otherwise).
+fn finite_quantiles<T>(
+    items: &[T],
+    get: [fn(&T) -> f32; 2],
+    q: [f64; 2],
+    tmp: &mut [f32],
+) -> Result<(f64, f64), Error> {
+    if tmp.len() < items.len() {
         return Err(Error::BufferTooSmall {
-            needed: matches.len(),
-            got: scratch.len(),
+            needed: items.len(),
+            got: tmp.len(),
         });
     }
-    let mut threshold = |get: fn(&Match) -> f32, q: f64| {
-        let mut k = 0;
-        for m in matches.iter().filter(|m| finite(m)) {
-            scratch[k] = get(m);
-            k += 1;
+    let mut t = [f64::INFINITY; 2];
+    for (k, tk) in t.iter_mut().enumerate() {
+        let mut m = 0;
+        for r in items
+            .iter()
+            .filter(|r| get[0](r).is_finite() && get[1](r).is_finite())
+        {
+            tmp[m] = get[k](r);
+            m += 1;
         }
-        quantile_linear_f64(&scratch[..k], q).unwrap_or(f64::INFINITY)
-    };
-    Ok((
-        threshold(|m| m.aleatoric, qa),
-        threshold(|m| m.epistemic, qe),
-    ))
+        *tk = quantile_linear_f64(&tmp[..m], q[k]).unwrap_or(f64::INFINITY);
+    }
+    Ok((t[0], t[1]))
 }
 
 /// Whether `m` passes the thresholds of [`thresholds`] (a non-finite uncertainty never does).
