@@ -212,26 +212,18 @@ fn dual_softmax_i8_fast_selects_what_the_reference_twin_selects() {
         assert_eq!(bits(&r.4), bits(&f.4), "case {case}");
         assert_eq!(bits(&r.5), bits(&f.5), "case {case}");
         // Above tau_c the maxima and their arguments are the same bits.
-        for i in 0..n {
-            if r.0[i] > tau_c {
-                assert_eq!(
-                    (r.0[i].to_bits(), r.1[i]),
-                    (f.0[i].to_bits(), f.1[i]),
-                    "case {case} row {i}"
-                );
-            } else {
-                assert!(f.0[i] <= r.0[i], "case {case} row {i}");
-            }
-        }
-        for j in 0..m {
-            if r.2[j] > tau_c {
-                assert_eq!(
-                    (r.2[j].to_bits(), r.3[j]),
-                    (f.2[j].to_bits(), f.3[j]),
-                    "case {case} col {j}"
-                );
-            } else {
-                assert!(f.2[j] <= r.2[j], "case {case} col {j}");
+        let sides = [
+            ("row", n, [&r.0, &r.1, &f.0, &f.1]),
+            ("col", m, [&r.2, &r.3, &f.2, &f.3]),
+        ];
+        for (side, len, [rb, ra, fb, fa]) in sides {
+            for i in 0..len {
+                if rb[i] > tau_c {
+                    let (want, got) = ((rb[i].to_bits(), ra[i]), (fb[i].to_bits(), fa[i]));
+                    assert_eq!(got, want, "case {case} {side} {i}");
+                } else {
+                    assert!(fb[i] <= rb[i], "case {case} {side} {i}");
+                }
             }
         }
         let sel = selection(&r, tau_c);
@@ -276,21 +268,12 @@ fn dual_softmax_i8_fast_equals_f64_at_every_spread() {
         let lc: Vec<f64> = (0..m)
             .map(|j| lse(&mut (0..n).map(|i| sim(i, j))))
             .collect();
-        for i in 0..n {
-            assert!(
-                (f.4[i] as f64 - lr[i]).abs() <= 1e-5 * lr[i].abs().max(1.0),
-                "case {case} row {i}: {} vs {}",
-                f.4[i],
-                lr[i]
-            );
-        }
-        for j in 0..m {
-            assert!(
-                (f.5[j] as f64 - lc[j]).abs() <= 1e-5 * lc[j].abs().max(1.0),
-                "case {case} col {j}: {} vs {}",
-                f.5[j],
-                lc[j]
-            );
+        for (side, len, got, want) in [("row", n, &f.4, &lr), ("col", m, &f.5, &lc)] {
+            for i in 0..len {
+                let (g, w) = (got[i] as f64, want[i]);
+                let ok = (g - w).abs() <= 1e-5 * w.abs().max(1.0);
+                assert!(ok, "case {case} {side} {i}: {g} vs {w}");
+            }
         }
         let p = |i: usize, j: usize| (2.0 * sim(i, j) - lr[i] - lc[j]).exp();
         // The f64 selection, keeping only the decisions that are clear of ties and of tau_c.
