@@ -166,6 +166,24 @@ pub enum Error {
     Internal { code: u32 },
 }
 
+impl Error {
+    /// `BufferTooSmall { needed, got }` unless `got >= needed`.
+    pub(crate) fn check_buffer(needed: usize, got: usize) -> Result<(), Error> {
+        if got < needed {
+            return Err(Error::BufferTooSmall { needed, got });
+        }
+        Ok(())
+    }
+
+    /// `OutputTooSmall { needed, got }` unless `got >= needed`.
+    pub(crate) fn check_output(needed: usize, got: usize) -> Result<(), Error> {
+        if got < needed {
+            return Err(Error::OutputTooSmall { needed, got });
+        }
+        Ok(())
+    }
+}
+
 impl From<BlobError> for Error {
     fn from(e: BlobError) -> Self {
         Error::Blob(e)

@@ -71,18 +71,8 @@ pub fn motion_variance(
     let cells = gw.checked_mul(gh).ok_or(Error::Unsupported {
         what: "motion consistency: the grid's cell count overflows",
     })?;
-    if out.len() < matches.len() {
-        return Err(Error::OutputTooSmall {
-            needed: matches.len(),
-            got: out.len(),
-        });
-    }
-    if lookup.len() < cells {
-        return Err(Error::OutputTooSmall {
-            needed: cells,
-            got: lookup.len(),
-        });
-    }
+    Error::check_output(matches.len(), out.len())?;
+    Error::check_output(cells, lookup.len())?;
     if matches.len() >= usize::from(u16::MAX) {
         return Err(Error::Unsupported {
             what: "motion consistency: at most 65,534 matches",
@@ -233,7 +223,6 @@ fn solve3(a: &[[f64; 3]; 3], b: &[f64; 3]) -> Option<[f64; 3]> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::refine::Refinement;
     use std::vec;
     use std::vec::Vec;
 
@@ -243,9 +232,6 @@ mod tests {
             a: [f32::NAN; 2],
             b: [f32::NAN; 2],
             confidence: 1.0,
-            aleatoric: 0.0,
-            epistemic: 0.0,
-            refine: Refinement::NOT_RUN,
             ..Match::default()
         }; 64];
         for y in 0..h {
@@ -411,9 +397,6 @@ mod tests {
                             a,
                             b,
                             confidence: 1.0,
-                            aleatoric: 0.0,
-                            epistemic: 0.0,
-                            refine: Refinement::NOT_RUN,
                             ..Match::default()
                         });
                     }

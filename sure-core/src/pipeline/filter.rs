@@ -67,12 +67,7 @@ pub fn filter(
             kept += 1;
         }
     }
-    if kept > out.len() {
-        return Err(Error::OutputTooSmall {
-            needed: kept,
-            got: out.len(),
-        });
-    }
+    Error::check_output(kept, out.len())?;
     Ok(kept)
 }
 
@@ -98,12 +93,7 @@ fn finite_quantiles<T>(
     q: [f64; 2],
     tmp: &mut [f32],
 ) -> Result<(f64, f64), Error> {
-    if tmp.len() < items.len() {
-        return Err(Error::BufferTooSmall {
-            needed: items.len(),
-            got: tmp.len(),
-        });
-    }
+    Error::check_buffer(items.len(), tmp.len())?;
     let mut t = [f64::INFINITY; 2];
     for (k, tk) in t.iter_mut().enumerate() {
         let mut m = 0;

@@ -56,18 +56,8 @@ impl Int8Matching {
     /// (`kernels::similarity`'s int8 island evaluates P only at the candidates). Reads the features only here, so that the
     /// coarse records may lie over them afterwards.
     pub fn scores(&self, xa: &[i8], xb: &[i8], n: usize, stats: &mut [f32]) -> Result<(), Error> {
-        if stats.len() < STATS_ARRAYS * n {
-            return Err(Error::BufferTooSmall {
-                needed: STATS_ARRAYS * n,
-                got: stats.len(),
-            });
-        }
-        if xa.len().min(xb.len()) < n * self.d {
-            return Err(Error::BufferTooSmall {
-                needed: n * self.d,
-                got: xa.len().min(xb.len()),
-            });
-        }
+        Error::check_buffer(STATS_ARRAYS * n, stats.len())?;
+        Error::check_buffer(n * self.d, xa.len().min(xb.len()))?;
         let mut s = stats_scratch(stats, n);
         dual_softmax_mnn_i8_fast(
             &xa[..n * self.d],
