@@ -98,19 +98,11 @@ impl<'w, W: FloatWeight> FloatFusion<'w, W> {
         let [p2w, p4w, p8w, mw, rw] = self.convs;
         for t in 0..n8 {
             let x2 = &p2[t * c2..(t + 1) * c2];
-            linear_f32(x2, p2w.0, Some(p2w.1), &mut cat[..cf]);
-            linear_f32(
-                &p4[t * c4..(t + 1) * c4],
-                p4w.0,
-                Some(p4w.1),
-                &mut cat[cf..2 * cf],
-            );
-            linear_f32(
-                &feat8[t * d..(t + 1) * d],
-                p8w.0,
-                Some(p8w.1),
-                &mut cat[2 * cf..],
-            );
+            let projections = [(p2w, p2, c2), (p4w, p4, c4), (p8w, feat8, d)];
+            for (k, ((w, b), x, c)) in projections.into_iter().enumerate() {
+                let out = &mut cat[k * cf..(k + 1) * cf];
+                linear_f32(&x[t * c..(t + 1) * c], w, Some(b), out);
+            }
             if tr.wants_sites() {
                 tr.observe(Site::FusionCat, cat);
             }

@@ -197,20 +197,6 @@ impl ConvCase {
     }
 }
 
-impl KernelCase for ConvCase {
-    fn random(rng: &mut XorShift) -> Self {
-        ConvCase::random_up_to_width(rng, 9)
-    }
-
-    fn kernel_and_integer_reference(&self) -> (Vec<i64>, Vec<i64>) {
-        self.kernel_and_integer_reference_impl(Twin::Reference)
-    }
-
-    fn dequantized_and_float(&self) -> (Vec<f64>, Vec<f64>, Tolerance) {
-        self.dequantized_and_float_impl()
-    }
-}
-
 impl ConvCase {
     /// A random case with `1..=w_max` columns.
     fn random_up_to_width(rng: &mut XorShift, w_max: usize) -> Self {
@@ -353,23 +339,44 @@ impl ConvCase {
     }
 }
 
-kernel_suite!(conv3x3_row_i8_suite, ConvCase, 0xC0_4E);
-
-/// The im2col twins (int8 rows, and pixel rows: the first block's 16-byte patches) against the
-/// same integer reference and bit for bit against the reference twin.
+/// A [`ConvCase`] for the twin `T` (a [`Twin`] as `u8`): drawn as that twin's suite draws its
+/// cases, checked against the integer reference and, for the optimized twins, bit for bit
+/// against the reference twin.
 #[derive(Debug)]
-struct ConvCaseGemm(ConvCase);
+struct TwinCase<const T: u8>(ConvCase);
 
-impl KernelCase for ConvCaseGemm {
+impl<const T: u8> TwinCase<T> {
+    const TWIN: Twin = [Twin::Reference, Twin::Im2col, Twin::Winograd][T as usize];
+}
+
+impl<const T: u8> KernelCase for TwinCase<T> {
     fn random(rng: &mut XorShift) -> Self {
-        // A third of the cases up to 100 columns: rows of more than one run of
-        // `PATCH_CHUNK` (40) patches, whose sums are requantized run by run.
-        let w_max = [9, 40, 100][rng.range_usize(0, 2)];
-        ConvCaseGemm(ConvCase::random_up_to_width(rng, w_max))
+        TwinCase(match Self::TWIN {
+            Twin::Reference => ConvCase::random_up_to_width(rng, 9),
+            // The im2col twins: a third of the cases up to 100 columns, rows of more than one
+            // run of `PATCH_CHUNK` (40) patches, whose sums are requantized run by run.
+            Twin::Im2col => {
+                let w_max = [9, 40, 100][rng.range_usize(0, 2)];
+                ConvCase::random_up_to_width(rng, w_max)
+            }
+            // The Winograd twin (stride 1; the im2col twin at stride 2, as the backbone
+            // chooses): nine cases in ten of a shape that it serves (int8 rows, stride 1, 8 or
+            // 16 input channels, output channels in fours, an even row of 8 to 100 values), the
+            // tenth as the im2col twin's.
+            Twin::Winograd if rng.range_usize(0, 9) == 0 => ConvCase::random_up_to_width(rng, 40),
+            Twin::Winograd => {
+                let c_in = 8 * rng.range_usize(1, 2);
+                let c_out = 4 * rng.range_usize(1, 3);
+                let w = 2 * rng.range_usize(4, 50);
+                let c = ConvCase::random_shaped(rng, w, Some((c_in, c_out, w)));
+                assert!(wino_serves(c.c_in, c.c_out, c.w));
+                c
+            }
+        })
     }
 
     fn kernel_and_integer_reference(&self) -> (Vec<i64>, Vec<i64>) {
-        self.0.kernel_and_integer_reference_impl(Twin::Im2col)
+        self.0.kernel_and_integer_reference_impl(Self::TWIN)
     }
 
     fn dequantized_and_float(&self) -> (Vec<f64>, Vec<f64>, Tolerance) {
@@ -377,40 +384,9 @@ impl KernelCase for ConvCaseGemm {
     }
 }
 
-kernel_suite!(conv3x3_row_i8_gemm_suite, ConvCaseGemm, 0xC0_50);
-
-/// The Winograd twin (stride 1; the im2col twin at stride 2, as the backbone chooses) on the
-/// im2col twin's cases: odd and even widths, channel counts off the groups of four, missing
-/// rows, against the same integer reference and bit for bit against the reference twin.
-#[derive(Debug)]
-struct ConvCaseWino(ConvCase);
-
-impl KernelCase for ConvCaseWino {
-    fn random(rng: &mut XorShift) -> Self {
-        // Nine cases in ten of a shape that the twin serves (int8 rows, stride 1, 8 or 16
-        // input channels, output channels in fours, an even row of 8 to 100 values); the
-        // tenth as the other suites draw them (the im2col twin's).
-        if rng.range_usize(0, 9) == 0 {
-            return ConvCaseWino(ConvCase::random_up_to_width(rng, 40));
-        }
-        let c_in = 8 * rng.range_usize(1, 2);
-        let c_out = 4 * rng.range_usize(1, 3);
-        let w = 2 * rng.range_usize(4, 50);
-        let c = ConvCase::random_shaped(rng, w, Some((c_in, c_out, w)));
-        assert!(wino_serves(c.c_in, c.c_out, c.w));
-        ConvCaseWino(c)
-    }
-
-    fn kernel_and_integer_reference(&self) -> (Vec<i64>, Vec<i64>) {
-        self.0.kernel_and_integer_reference_impl(Twin::Winograd)
-    }
-
-    fn dequantized_and_float(&self) -> (Vec<f64>, Vec<f64>, Tolerance) {
-        self.0.dequantized_and_float_impl()
-    }
-}
-
-kernel_suite!(conv3x3_row_i8_wino_suite, ConvCaseWino, 0xC0_51);
+kernel_suite!(conv3x3_row_i8_suite, TwinCase<0>, 0xC0_4E);
+kernel_suite!(conv3x3_row_i8_gemm_suite, TwinCase<1>, 0xC0_50);
+kernel_suite!(conv3x3_row_i8_wino_suite, TwinCase<2>, 0xC0_51);
 
 #[test]
 fn conv3x3_row_with_f16_weights_equals_f32_on_rounded_weights_and_is_within_f16_error() {
