@@ -561,7 +561,14 @@ impl<'w> Int8Backbone<'w> {
         let (p2acc, p4acc) = (&mut p2acc[..w8 * geo.c2], &mut p4acc[..w8 * geo.c4]);
         p2acc.fill(0);
         p4acc.fill(0);
-        Error::check_buffer(self.cols_needed(), 4 * cols.len())?;
+        // Written out: as `Error::check_buffer(..)?` the M7's backbone took 190,720 more
+        // instructions per frame (LLVM compiles the row loop below differently).
+        if 4 * cols.len() < self.cols_needed() {
+            return Err(Error::BufferTooSmall {
+                needed: self.cols_needed(),
+                got: 4 * cols.len(),
+            });
+        }
         let conv = |l: usize, rows: Rows<'_, i8>, out: &mut [i8]| self.conv(l, rows, cols, out);
         let tap = |l: usize, y: usize, row: &mut [i8]| {
             let b = &geo.blocks[l];

@@ -1,5 +1,6 @@
 //! int8 twins of `reference.rs`: integer pooling, aggregation and upsampling.
 
+use super::for_each_window;
 use crate::quant::div_round;
 
 /// Adds one int8 row `row` (`[c][w]`) into the int32 pooled token row `acc` (`[w / f][c]`).
@@ -25,42 +26,21 @@ pub fn aggregate_dw_i8(
     weight: &[i8],
     out: &mut [i32],
 ) {
-    let (hr, wr) = (h.div_ceil(agg), w.div_ceil(agg));
-    for r in 0..hr {
-        for c in 0..wr {
-            let o = &mut out[(r * wr + c) * d..(r * wr + c + 1) * d];
-            o.fill(0);
-            for ky in 0..agg.min(h - r * agg) {
-                for kx in 0..agg.min(w - c * agg) {
-                    let (y, xx) = (r * agg + ky, c * agg + kx);
-                    let t = &x[(y * w + xx) * d..(y * w + xx + 1) * d];
-                    for (ch, (ov, &tv)) in o.iter_mut().zip(t).enumerate() {
-                        *ov += weight[(ch * agg + ky) * agg + kx] as i32 * tv as i32;
-                    }
-                }
-            }
+    for_each_window(x, (h, w, d, agg), out, 0, |o, t, ky, kx| {
+        for (ch, (ov, &tv)) in o.iter_mut().zip(t).enumerate() {
+            *ov += weight[(ch * agg + ky) * agg + kx] as i32 * tv as i32;
         }
-    }
+    });
 }
 
 /// `agg x agg` max pooling with stride `agg` of an int8 token map (windows past the
 /// bottom/right take the maximum of their cells inside; exact, the scale is kept).
 pub fn max_pool_i8(x: &[i8], h: usize, w: usize, d: usize, agg: usize, out: &mut [i8]) {
-    let (hr, wr) = (h.div_ceil(agg), w.div_ceil(agg));
-    for r in 0..hr {
-        for c in 0..wr {
-            let o = &mut out[(r * wr + c) * d..(r * wr + c + 1) * d];
-            o.fill(i8::MIN);
-            for y in r * agg..((r + 1) * agg).min(h) {
-                for xx in c * agg..((c + 1) * agg).min(w) {
-                    let t = &x[(y * w + xx) * d..(y * w + xx + 1) * d];
-                    for (ov, &tv) in o.iter_mut().zip(t) {
-                        *ov = (*ov).max(tv);
-                    }
-                }
-            }
+    for_each_window(x, (h, w, d, agg), out, i8::MIN, |o, t, _, _| {
+        for (ov, &tv) in o.iter_mut().zip(t) {
+            *ov = (*ov).max(tv);
         }
-    }
+    });
 }
 
 /// Integer source of the bilinear upsampling by `agg` (align_corners = false), in units of

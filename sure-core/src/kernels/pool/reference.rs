@@ -1,3 +1,4 @@
+use super::for_each_window;
 use crate::kernels::Weight;
 
 /// Adds one image row `row` (`[c][w]`) into the pooled token row `acc` (`[w / f][c]`):
@@ -23,52 +24,24 @@ pub fn aggregate_dw_f32<W: Weight>(
     weight: &[W],
     out: &mut [f32],
 ) {
-    let (hr, wr) = (h.div_ceil(agg), w.div_ceil(agg));
-    for r in 0..hr {
-        for c in 0..wr {
-            let o = &mut out[(r * wr + c) * d..(r * wr + c + 1) * d];
-            o.fill(0.0);
-            for ky in 0..agg {
-                let y = r * agg + ky;
-                if y >= h {
-                    break;
-                }
-                for kx in 0..agg {
-                    let xx = c * agg + kx;
-                    if xx >= w {
-                        break;
-                    }
-                    let t = &x[(y * w + xx) * d..(y * w + xx + 1) * d];
-                    for (ch, (ov, &tv)) in o.iter_mut().zip(t).enumerate() {
-                        *ov += weight[(ch * agg + ky) * agg + kx].f32() * tv;
-                    }
-                }
-            }
+    for_each_window(x, (h, w, d, agg), out, 0.0, |o, t, ky, kx| {
+        for (ch, (ov, &tv)) in o.iter_mut().zip(t).enumerate() {
+            *ov += weight[(ch * agg + ky) * agg + kx].f32() * tv;
         }
-    }
+    });
 }
 
 /// `agg x agg` max pooling with stride `agg` (padding = -inf, so windows that run past the
 /// bottom/right take the maximum of their cells inside), `[h][w][d]` -> `[hr][wr][d]`.
 pub fn max_pool_f32(x: &[f32], h: usize, w: usize, d: usize, agg: usize, out: &mut [f32]) {
-    let (hr, wr) = (h.div_ceil(agg), w.div_ceil(agg));
-    for r in 0..hr {
-        for c in 0..wr {
-            let o = &mut out[(r * wr + c) * d..(r * wr + c + 1) * d];
-            o.fill(f32::NEG_INFINITY);
-            for y in r * agg..((r + 1) * agg).min(h) {
-                for xx in c * agg..((c + 1) * agg).min(w) {
-                    let t = &x[(y * w + xx) * d..(y * w + xx + 1) * d];
-                    for (ov, &tv) in o.iter_mut().zip(t) {
-                        // `max` of PyTorch's max_pool2d propagates NaN; f32::max would drop it.
-                        if tv > *ov || tv.is_nan() {
-                            *ov = tv;
-                        }
-                    }
-                }
+    for_each_window(x, (h, w, d, agg), out, f32::NEG_INFINITY, |o, t, _, _| {
+        for (ov, &tv) in o.iter_mut().zip(t) {
+            // `max` of PyTorch's max_pool2d propagates NaN; f32::max would drop it.
+            if tv > *ov || tv.is_nan() {
+                *ov = tv;
             }
         }
-    }
+    });
 }
 
 /// Source index and weight of PyTorch's bilinear upsampling (align_corners = false) with an
